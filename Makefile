@@ -1,0 +1,49 @@
+# Two commands on a fresh clone with nothing but python3 and make:
+#   make run   - plan case study 1 and write logs/<run-id>/ (plan.json + the paper's figures)
+#   make test  - lint, type-check and the whole test suite (unit, contract, end-to-end)
+# Both create or update .venv themselves.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+RUN_ID ?= $(shell date -u +%Y%m%dT%H%M%SZ)-case1
+SCENARIO ?= sim/scenarios/case1.toml
+
+.PHONY: venv run test lint typecheck unit contract e2e bench clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(PY) -m ground_station plan $(SCENARIO) --out logs/$(RUN_ID)
+
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+
+typecheck: $(STAMP)
+	$(PY) -m mypy fleet_wire ground_station vehicle sim
+
+unit: $(STAMP)
+	$(PY) -m pytest -q tests/unit
+
+contract: $(STAMP)
+	$(PY) -m pytest -q tests/contract
+
+e2e: $(STAMP)
+	$(PY) -m pytest -q tests/e2e
+
+test: lint typecheck
+	$(PY) -m pytest -q tests
+
+bench: $(STAMP)
+	$(PY) -m sim bench planner
+
+clean:
+	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache

@@ -1,0 +1,289 @@
+"""Continuum-deformation math of the leading triangle (paper Sections III, V; PAPER_NOTES 1-5).
+
+Frame: the paper's ground frame, x east, y north (metres); the formation flies at one altitude,
+so everything here is planar. A *triangle* is an array of shape (..., 3, 2): the x/y positions
+of leaders 1, 2, 3 in metres.
+
+The homogeneous transformation maps every UAV's initial position R_i0 to its desired position
+    r_i,HT = Q_CD R_i0 + D                                  (paper eq. maincontinum)
+with Q_CD and D fixed by the three leaders (PAPER_NOTES 1: the printed system is inverted):
+    Q_CD = [P2-P1, P3-P1] [P2_0-P1_0, P3_0-P1_0]^-1,        D = P1 - Q_CD P1_0.
+Polar decomposition Q_CD = R_CD U_CD; the eigenvalues lambda_1 <= lambda_2 of U_CD are the
+singular values of Q_CD (PAPER_NOTES 2).
+
+For a 2x2 matrix Q = [[a, b], [c, d]] write u = (a + d, c - b) and w = (a - d, b + c). Then
+    lambda_1 + lambda_2 = |u|,   lambda_2 - lambda_1 = |w|,   det Q = (|u|^2 - |w|^2) / 4,
+so the *signed* smallest singular value (|u| - |w|) / 2 is lambda_1 when det Q > 0 and is
+negative when the triangle has flipped. Along a segment the leaders interpolate linearly in a
+common beta, so Q(beta) = (1 - beta) Q_c + beta Q_n and u, w are affine in beta: the exact
+minimum of lambda_1 over the segment (PAPER_NOTES 3) is found among the endpoints and the
+real roots in (0, 1) of a quartic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+FloatArray = npt.NDArray[np.float64]
+
+
+# --------------------------------------------------------------------------------------------
+# alpha-weights and the homogeneous transformation
+# --------------------------------------------------------------------------------------------
+
+
+def alpha_weights(leaders_xy0_m: FloatArray, points_xy_m: FloatArray) -> FloatArray:
+    """Barycentric alpha-weights of points in the initial leading triangle (paper eq. alphaa).
+
+    Solves [[X1 X2 X3], [Y1 Y2 Y3], [1 1 1]] alpha = [X, Y, 1] for every point.
+    Returns shape (n, 3); each row sums to 1 and reproduces its point exactly.
+    """
+    tri = np.asarray(leaders_xy0_m, dtype=np.float64)
+    pts = np.atleast_2d(np.asarray(points_xy_m, dtype=np.float64))
+    m = np.vstack([tri.T, np.ones(3)])
+    rhs = np.vstack([pts.T, np.ones(pts.shape[0])])
+    return np.asarray(np.linalg.solve(m, rhs).T, dtype=np.float64)
+
+
+def edge_matrix(triangle_xy_m: FloatArray) -> FloatArray:
+    """[P2 - P1, P3 - P1] as columns, shape (..., 2, 2)."""
+    tri = np.asarray(triangle_xy_m, dtype=np.float64)
+    return np.stack([tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]], axis=-1)
+
+
+def jacobian_and_displacement(
+    triangle_xy_m: FloatArray, initial_triangle_xy_m: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Q_CD (..., 2, 2) and D (..., 2) of the homogeneous transformation (PAPER_NOTES 1)."""
+    tri = np.asarray(triangle_xy_m, dtype=np.float64)
+    tri0 = np.asarray(initial_triangle_xy_m, dtype=np.float64)
+    q = edge_matrix(tri) @ np.linalg.inv(edge_matrix(tri0))
+    d = tri[..., 0, :] - np.einsum("...ij,j->...i", q, tri0[0])
+    return q, d
+
+
+def transform(q: FloatArray, d: FloatArray, initial_xy_m: FloatArray) -> FloatArray:
+    """r_HT = Q R_0 + D for every initial position; q (..., 2, 2), d (..., 2) -> (..., n, 2)."""
+    r0 = np.asarray(initial_xy_m, dtype=np.float64)
+    return np.asarray(
+        np.einsum("...ij,nj->...ni", q, r0) + np.asarray(d)[..., None, :], dtype=np.float64
+    )
+
+
+def polar_decomposition(q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Q = R U with R a rotation (det +1) and U symmetric positive definite, for det Q > 0.
+
+    Works on stacks (..., 2, 2) through the SVD Q = W S V^T: R = W V^T, U = V S V^T.
+    """
+    w, s, vt = np.linalg.svd(np.asarray(q, dtype=np.float64))
+    r = w @ vt
+    u = np.swapaxes(vt, -1, -2) @ (s[..., :, None] * vt)
+    return r, u
+
+
+def deformation_eigenvalues(q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(lambda_1, lambda_2) of U_CD, the singular values of Q_CD, lambda_1 <= lambda_2.
+
+    lambda_1 is *signed*: negative when det Q < 0 (a flipped triangle), so a single test
+    lambda_1 >= lambda_min > 0 also enforces the rank and orientation condition.
+    """
+    qa = np.asarray(q, dtype=np.float64)
+    a, b, c, d = qa[..., 0, 0], qa[..., 0, 1], qa[..., 1, 0], qa[..., 1, 1]
+    nu = np.hypot(a + d, c - b)
+    nw = np.hypot(a - d, b + c)
+    return 0.5 * (nu - nw), 0.5 * (nu + nw)
+
+
+# --------------------------------------------------------------------------------------------
+# Theorem 1
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SafetyBounds:
+    """Theorem 1 quantities of an initial formation (PAPER_NOTES 5).
+
+    d_s_m: smallest distance between two UAVs at t0; d_b_m: smallest distance of a follower
+    from a side of the leading triangle at t0; delta_max_m = min((d_s - 2 eps)/2, d_b - eps);
+    lambda_min = (delta + eps) / (delta_max + eps), the smallest admissible lambda_1 of U_CD.
+    """
+
+    d_s_m: float
+    d_b_m: float
+    delta_max_m: float
+    lambda_min: float
+
+
+def point_to_segment_distance_m(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """Distance from points p (..., 2) to segments a-b (..., 2), broadcasting."""
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
+    t = np.clip(np.sum((p - a) * ab, axis=-1) / denom, 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    return np.asarray(np.linalg.norm(p - closest, axis=-1), dtype=np.float64)
+
+
+def safety_bounds(
+    leaders_xy0_m: FloatArray, followers_xy0_m: FloatArray, epsilon_m: float, delta_m: float
+) -> SafetyBounds:
+    """d_s, d_b, delta_max and lambda_min of Theorem 1 from the initial formation."""
+    tri = np.asarray(leaders_xy0_m, dtype=np.float64)
+    fol = np.asarray(followers_xy0_m, dtype=np.float64).reshape(-1, 2)
+    everyone = np.vstack([tri, fol])
+    diff = everyone[:, None, :] - everyone[None, :, :]
+    dist = np.linalg.norm(diff, axis=-1)
+    dist[np.diag_indices_from(dist)] = np.inf
+    d_s = float(dist.min())
+    if fol.shape[0] == 0:
+        d_b = float("inf")
+    else:
+        sides = [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])]
+        d_b = float(
+            min(point_to_segment_distance_m(fol, a[None, :], b[None, :]).min() for a, b in sides)
+        )
+    delta_max = min(0.5 * (d_s - 2.0 * epsilon_m), d_b - epsilon_m)
+    lam = (delta_m + epsilon_m) / (delta_max + epsilon_m) if delta_max > 0 else float("inf")
+    return SafetyBounds(d_s_m=d_s, d_b_m=d_b, delta_max_m=delta_max, lambda_min=lam)
+
+
+# --------------------------------------------------------------------------------------------
+# Exact minimum of lambda_1 along a segment (PAPER_NOTES 3)
+# --------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _uw(
+    q00: float, q01: float, q10: float, q11: float
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    return q00 + q11, q10 - q01, q00 - q11, q01 + q10
+
+
+@njit(cache=True)
+def signed_lambda1_scalar(
+    q00: float, q01: float, q10: float, q11: float
+) -> float:  # pragma: no cover - compiled
+    """Signed smallest singular value of [[q00, q01], [q10, q11]] (negative if det < 0)."""
+    u0, u1, w0, w1 = _uw(q00, q01, q10, q11)
+    return 0.5 * (np.sqrt(u0 * u0 + u1 * u1) - np.sqrt(w0 * w0 + w1 * w1))
+
+
+@njit(cache=True)
+def spectral_norm_scalar(
+    q00: float, q01: float, q10: float, q11: float
+) -> float:  # pragma: no cover - compiled
+    """Largest singular value of [[q00, q01], [q10, q11]]."""
+    u0, u1, w0, w1 = _uw(q00, q01, q10, q11)
+    return 0.5 * (np.sqrt(u0 * u0 + u1 * u1) + np.sqrt(w0 * w0 + w1 * w1))
+
+
+@njit(cache=True)
+def _poly_mul3(p: FloatArray, q: FloatArray) -> FloatArray:  # pragma: no cover - compiled
+    out = np.zeros(5)
+    for i in range(3):
+        for j in range(3):
+            out[i + j] += p[i] * q[j]
+    return out
+
+
+@njit(cache=True)
+def segment_min_lambda1_scalar(
+    qc00: float,
+    qc01: float,
+    qc10: float,
+    qc11: float,
+    qn00: float,
+    qn01: float,
+    qn10: float,
+    qn11: float,
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Exact min over beta in [0, 1] of signed lambda_1((1 - beta) Q_c + beta Q_n).
+
+    Returns (minimum, beta at the minimum). With u(beta) = u_c + beta du (same for w),
+    f(beta) = (|u| - |w|)/2 and |u|^2 = A_u beta^2 + 2 B_u beta + C_u. Interior minima satisfy
+    (A_u beta + B_u) |w| = (A_w beta + B_w) |u|; squaring gives the quartic
+    (A_u beta + B_u)^2 |w|^2 - (A_w beta + B_w)^2 |u|^2 = 0. Its real roots in (0, 1), plus the
+    two endpoints, contain the minimiser (spurious roots of the squaring only add candidates).
+    Where w = 0 (a conformal Q) f has a kink, but a local maximum, never a minimum.
+    """
+    uc0, uc1, wc0, wc1 = _uw(qc00, qc01, qc10, qc11)
+    un0, un1, wn0, wn1 = _uw(qn00, qn01, qn10, qn11)
+    du0, du1, dw0, dw1 = un0 - uc0, un1 - uc1, wn0 - wc0, wn1 - wc1
+    a_u = du0 * du0 + du1 * du1
+    b_u = uc0 * du0 + uc1 * du1
+    c_u = uc0 * uc0 + uc1 * uc1
+    a_w = dw0 * dw0 + dw1 * dw1
+    b_w = wc0 * dw0 + wc1 * dw1
+    c_w = wc0 * wc0 + wc1 * wc1
+
+    f_c = 0.5 * (np.sqrt(c_u) - np.sqrt(c_w))
+    f_n = 0.5 * (np.sqrt(a_u + 2.0 * b_u + c_u) - np.sqrt(a_w + 2.0 * b_w + c_w))
+    best = f_c
+    best_beta = 0.0
+    if f_n < best:
+        best = f_n
+        best_beta = 1.0
+
+    lhs = _poly_mul3(np.array([a_u * a_u, 2.0 * a_u * b_u, b_u * b_u]), np.array([a_w, 2.0 * b_w, c_w]))
+    rhs = _poly_mul3(np.array([a_w * a_w, 2.0 * a_w * b_w, b_w * b_w]), np.array([a_u, 2.0 * b_u, c_u]))
+    poly = lhs - rhs
+    scale = np.max(np.abs(poly))
+    if scale <= 1e-300:
+        return best, best_beta
+    poly = poly / scale
+    start = 0
+    while start < 4 and abs(poly[start]) < 1e-12:
+        start += 1
+    if start >= 4:
+        return best, best_beta
+    roots = np.roots(poly[start:].astype(np.complex128))
+    for r in roots:
+        beta = r.real
+        if abs(r.imag) > 1e-6 * (1.0 + abs(beta)) or beta <= 0.0 or beta >= 1.0:
+            continue
+        uu = a_u * beta * beta + 2.0 * b_u * beta + c_u
+        ww = a_w * beta * beta + 2.0 * b_w * beta + c_w
+        f = 0.5 * (np.sqrt(max(uu, 0.0)) - np.sqrt(max(ww, 0.0)))
+        if f < best:
+            best = f
+            best_beta = beta
+    return best, best_beta
+
+
+def segment_min_lambda1(q_start: FloatArray, q_end: FloatArray) -> tuple[float, float]:
+    """Exact minimum of lambda_1 of U_CD over a segment Q(beta) = (1-beta) Q_s + beta Q_e.
+
+    Returns (lambda_1 minimum, beta where it occurs). Signed: negative if the triangle flips.
+    """
+    qs = np.asarray(q_start, dtype=np.float64)
+    qe = np.asarray(q_end, dtype=np.float64)
+    value, beta = segment_min_lambda1_scalar(
+        qs[0, 0], qs[0, 1], qs[1, 0], qs[1, 1], qe[0, 0], qe[0, 1], qe[1, 0], qe[1, 1]
+    )
+    return float(value), float(beta)
+
+
+# --------------------------------------------------------------------------------------------
+# Desired states of every UAV (paper Section VI, followers' desired trajectories)
+# --------------------------------------------------------------------------------------------
+
+
+def desired_states(
+    alphas: FloatArray,
+    leaders_pos_xy_m: FloatArray,
+    leaders_vel_xy_mps: FloatArray,
+    leaders_acc_xy_mps2: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Desired position, velocity and acceleration of every UAV from the leaders' (eq. globdespos).
+
+    alphas (n, 3); leader arrays (..., 3, 2). Each follower's desired state is the same convex
+    combination of the leaders' desired states, with time-invariant weights.
+    """
+    a = np.asarray(alphas, dtype=np.float64)
+    pos = np.einsum("nl,...lj->...nj", a, leaders_pos_xy_m)
+    vel = np.einsum("nl,...lj->...nj", a, leaders_vel_xy_mps)
+    acc = np.einsum("nl,...lj->...nj", a, leaders_acc_xy_mps2)
+    return pos, vel, acc

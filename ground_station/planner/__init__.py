@@ -1,0 +1,9 @@
+"""A* over leading-triangle configurations (paper Section V; PAPER_NOTES 3, 4, 7, 8, 9).
+
+`plan_deformation(scenario)` returns a `SearchResult`: the optimal sequence of leader
+configurations on the grid (one per search step of dt_s), its cost and the search statistics.
+"""
+
+from ground_station.planner.result import SearchResult
+
+__all__ = ["SearchResult"]

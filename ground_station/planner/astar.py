@@ -1,0 +1,339 @@
+"""A* driver: builds the search problem from a Scenario, runs the compiled kernel, explains failure.
+
+The search is bounded by the scenario's node limit (planner.max_expansions) and wall-time
+limit (planner.time_limit_s); it never hangs. A search that cannot succeed ends with
+`NoValidDeformationError` saying why: the target violates lambda_min, the target (or start)
+is inside an inflated no-fly zone, the reachable space is exhausted, or a limit was hit (with
+the best partial progress: the configuration closest to the target by the heuristic).
+On a terminal, searches longer than a second show a progress line (expansions, best f,
+open-list size, elapsed).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from numba import types
+from numba.typed import Dict, List
+from tqdm import tqdm
+
+from ground_station.deformation import (
+    alpha_weights,
+    deformation_eigenvalues,
+    edge_matrix,
+    jacobian_and_displacement,
+    safety_bounds,
+)
+from ground_station.errors import NoValidDeformationError
+from ground_station.geometry import hull_zones_clearance_m
+from ground_station.planner import kernel
+from ground_station.planner.heuristic import blocked_points, leader_cost_to_go
+from ground_station.planner.result import SearchResult
+from ground_station.scenario import Scenario
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+CHUNK_EXPANSIONS = 2000
+
+
+@dataclass(frozen=True)
+class SearchProblem:
+    """Everything the kernel needs, derived once from a scenario (arrays are read-only)."""
+
+    xs_m: FloatArray
+    ys_m: FloatArray
+    start_idx: IntArray
+    goal_idx: IntArray
+    nt: int
+    time_varying: bool
+    moves: IntArray
+    e0_inv: FloatArray
+    alphas: FloatArray
+    lambda_min: float
+    zones_xy: FloatArray
+    zone_offsets: IntArray
+    zone_boxes: FloatArray
+    clearance_m: float
+    bumps: FloatArray
+    bump_reach: FloatArray
+    cost_model: int
+    zeta_s: float
+    zeta_h: float
+    dt_s: float
+    h_tables: FloatArray
+
+    @property
+    def nx(self) -> int:
+        return int(self.xs_m.size)
+
+    @property
+    def ny(self) -> int:
+        return int(self.ys_m.size)
+
+    def positions(self, idx: IntArray) -> FloatArray:
+        """(3, 2) leader positions (m) of a 6-index configuration."""
+        return np.array([[self.xs_m[idx[2 * l]], self.ys_m[idx[2 * l + 1]]] for l in range(3)])
+
+
+def _grid_index(values_m: FloatArray, lo_m: float, dp_m: float, what: str) -> IntArray:
+    idx = np.rint((values_m - lo_m) / dp_m).astype(np.int64)
+    if np.any(np.abs(lo_m + idx * dp_m - values_m) > 1e-6):
+        raise NoValidDeformationError("off_grid", f"{what} {values_m.tolist()} is not on the grid")
+    return idx
+
+
+def build_problem(scenario: Scenario) -> SearchProblem:
+    """Derive the search problem; raises NoValidDeformationError when it cannot succeed."""
+    s = scenario
+    b = s.bounds
+    nx = int(round((b.x_max_m - b.x_min_m) / s.dp_m)) + 1
+    ny = int(round((b.y_max_m - b.y_min_m) / s.dp_m)) + 1
+    xs = b.x_min_m + s.dp_m * np.arange(nx)
+    ys = b.y_min_m + s.dp_m * np.arange(ny)
+    start = np.empty(6, dtype=np.int64)
+    goal = np.empty(6, dtype=np.int64)
+    start[0::2] = _grid_index(s.leaders_initial[:, 0], b.x_min_m, s.dp_m, "initial x")
+    start[1::2] = _grid_index(s.leaders_initial[:, 1], b.y_min_m, s.dp_m, "initial y")
+    goal[0::2] = _grid_index(s.leaders_target[:, 0], b.x_min_m, s.dp_m, "target x")
+    goal[1::2] = _grid_index(s.leaders_target[:, 1], b.y_min_m, s.dp_m, "target y")
+    for name, idx in (("initial", start), ("target", goal)):
+        if np.any(idx[0::2] < 0) or np.any(idx[0::2] >= nx) or np.any(idx[1::2] < 0):
+            raise NoValidDeformationError("out_of_bounds", f"{name} leaders outside the grid")
+        if np.any(idx[1::2] >= ny):
+            raise NoValidDeformationError("out_of_bounds", f"{name} leaders outside the grid")
+
+    bounds = safety_bounds(s.leaders_initial, s.followers_initial, s.epsilon_m, s.delta_m)
+    if not bounds.delta_max_m > 0.0:
+        raise NoValidDeformationError(
+            "start_invalid", f"delta_max = {bounds.delta_max_m:.4g} m <= 0 (Theorem 1 premise)"
+        )
+    q_goal, _ = jacobian_and_displacement(s.leaders_target, s.leaders_initial)
+    lam_goal = float(deformation_eigenvalues(q_goal)[0])
+    if lam_goal < bounds.lambda_min:
+        raise NoValidDeformationError(
+            "target_violates_lambda_min",
+            f"lambda_1 of the target {lam_goal:.4f} < lambda_min {bounds.lambda_min:.4f}",
+        )
+    clearance = s.epsilon_m + s.delta_m
+    zones = s.zones
+    for name, tri in (("target", s.leaders_target), ("initial", s.leaders_initial)):
+        c = hull_zones_clearance_m(tri, zones)
+        if c < clearance:
+            raise NoValidDeformationError(
+                "target_in_no_fly_zone" if name == "target" else "start_invalid",
+                f"the {name} triangle is {c:.3f} m from a no-fly zone, "
+                f"closer than epsilon + delta = {clearance:.3f} m",
+            )
+
+    bumps = s.presence.packed()
+    time_varying = bool(s.presence.time_varying and s.zeta_h > 0.0)
+    if time_varying:
+        t_static = max(bmp.t_end_s for bmp in s.presence.bumps if bmp.moving)
+        nt = int(math.ceil(t_static / s.dt_s)) + 1
+    else:
+        nt = 1
+    reach = np.zeros((bumps.shape[0], 4))
+    for k, bmp in enumerate(s.presence.bumps):
+        r = bmp.cutoff_sigmas * bmp.sigma_m
+        c0 = bmp.centre_at(bmp.t_start_s)
+        c1 = bmp.centre_at(bmp.t_end_s)
+        reach[k] = (min(c0[0], c1[0]) - r, max(c0[0], c1[0]) + r)[0:2] + (
+            min(c0[1], c1[1]) - r,
+            max(c0[1], c1[1]) + r,
+        )
+
+    if zones:
+        zones_xy = np.ascontiguousarray(np.vstack(zones), dtype=np.float64)
+        offsets = np.cumsum([0] + [len(z) for z in zones]).astype(np.int64)
+        boxes = np.array([[z[:, 0].min(), z[:, 0].max(), z[:, 1].min(), z[:, 1].max()] for z in zones])
+    else:
+        zones_xy = np.zeros((0, 2))
+        offsets = np.zeros(1, dtype=np.int64)
+        boxes = np.zeros((0, 4))
+
+    blocked = blocked_points(xs, ys, zones, clearance)
+    goals_ij = [(int(goal[2 * l]), int(goal[2 * l + 1])) for l in range(3)]
+    h_tables = leader_cost_to_go(
+        xs,
+        ys,
+        blocked,
+        goals_ij,
+        zeta_s=s.zeta_s,
+        zeta_h=s.zeta_h,
+        cost_model=s.cost_model,
+        bumps=bumps,
+        time_varying=time_varying,
+        dt_s=s.dt_s,
+        gl_s=kernel.GL_S,
+        gl_w=kernel.GL_W,
+        gl_beta=kernel.GL_BETA,
+    )
+    alphas = np.ascontiguousarray(alpha_weights(s.leaders_initial, s.everyone_initial))
+    return SearchProblem(
+        xs_m=xs,
+        ys_m=ys,
+        start_idx=start,
+        goal_idx=goal,
+        nt=nt,
+        time_varying=time_varying,
+        moves=kernel.all_moves(include_stay=time_varying),
+        e0_inv=np.ascontiguousarray(np.linalg.inv(edge_matrix(s.leaders_initial))),
+        alphas=alphas,
+        lambda_min=bounds.lambda_min,
+        zones_xy=zones_xy,
+        zone_offsets=offsets,
+        zone_boxes=np.ascontiguousarray(boxes, dtype=np.float64),
+        clearance_m=clearance,
+        bumps=np.ascontiguousarray(bumps),
+        bump_reach=reach,
+        cost_model=kernel.COST_EXPOSURE if s.cost_model == "exposure" else kernel.COST_PAPER,
+        zeta_s=s.zeta_s,
+        zeta_h=s.zeta_h,
+        dt_s=s.dt_s,
+        h_tables=h_tables,
+    )
+
+
+ProgressCallback = Callable[[int, float, int, float], None]
+
+
+def _new_state() -> tuple[List, Dict, Dict, Dict, IntArray]:  # type: ignore[type-arg]
+    heap = List()
+    heap.append((0.0, 0.0, np.int64(0)))
+    heap.pop()
+    best_g = Dict.empty(key_type=types.int64, value_type=types.float64)
+    parent = Dict.empty(key_type=types.int64, value_type=types.int64)
+    closed = Dict.empty(key_type=types.int64, value_type=types.boolean)
+    counters = np.zeros(5, dtype=np.int64)
+    counters[kernel.C_GOAL_KEY] = -1
+    return heap, best_g, parent, closed, counters
+
+
+def search(
+    problem: SearchProblem,
+    *,
+    max_expansions: int,
+    time_limit_s: float,
+    progress: bool | None = None,
+    cost_model_name: str = "exposure",
+) -> SearchResult:
+    """Run A* on a built problem. progress=None shows a line only on a terminal."""
+    p = problem
+    heap, best_g, parent, closed, counters = _new_state()
+    h0 = float(kernel.heuristic(p.h_tables, p.start_idx))
+    if not np.isfinite(h0):
+        raise NoValidDeformationError(
+            "search_exhausted", "a leader cannot reach its target around the no-fly zones"
+        )
+    start_key = int(kernel.encode(p.start_idx, 0, p.nx, p.ny, p.nt))
+    best_g[start_key] = 0.0
+    kernel.heap_push(heap, h0, h0, start_key)
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = tqdm(
+        desc="A*",
+        unit=" exp",
+        delay=1.0,
+        disable=not show,
+        file=sys.stderr,
+        dynamic_ncols=True,
+        leave=False,
+    )
+    t0 = time.perf_counter()
+    status = kernel.RUNNING
+    try:
+        while True:
+            chunk = min(CHUNK_EXPANSIONS, max_expansions - int(counters[kernel.C_EXPANSIONS]))
+            if chunk <= 0:
+                break
+            before = int(counters[kernel.C_EXPANSIONS])
+            status = kernel.astar_run(
+                heap, best_g, parent, closed, counters, p.goal_idx, p.nx, p.ny, p.nt,
+                p.time_varying, p.moves, float(p.xs_m[0]), float(p.ys_m[0]),
+                float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
+                p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
+                p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA,
+                p.h_tables, chunk,
+            )  # fmt: skip
+            elapsed = time.perf_counter() - t0
+            bar.update(int(counters[kernel.C_EXPANSIONS]) - before)
+            if len(heap):
+                bar.set_postfix_str(f"best f={heap[0][0]:.3f} open={len(heap)}", refresh=False)
+            if status != kernel.RUNNING or elapsed > time_limit_s:
+                break
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - t0
+    if status == kernel.FOUND:
+        return _result(p, best_g, parent, counters, elapsed, h0, cost_model_name)
+    best_idx = np.empty(6, dtype=np.int64)
+    kernel.decode(int(counters[kernel.C_BEST_H_KEY]), p.nx, p.ny, p.nt, best_idx)
+    best_h = float(kernel.heuristic(p.h_tables, best_idx))
+    partial = (
+        f"closest configuration reached: leaders at {p.positions(best_idx).round(3).tolist()} "
+        f"with cost-to-go >= {best_h:.3f} of {h0:.3f} at the start; "
+        f"{int(counters[kernel.C_EXPANSIONS])} expansions in {elapsed:.2f} s"
+    )
+    if status == kernel.EXHAUSTED:
+        raise NoValidDeformationError(
+            "search_exhausted",
+            "every reachable valid configuration was expanded without reaching the target; "
+            + partial,
+        )
+    if int(counters[kernel.C_EXPANSIONS]) >= max_expansions:
+        raise NoValidDeformationError("node_limit", f"node limit {max_expansions} hit; {partial}")
+    raise NoValidDeformationError("time_limit", f"time limit {time_limit_s} s hit; {partial}")
+
+
+def _result(
+    p: SearchProblem,
+    best_g: Dict,  # type: ignore[type-arg]
+    parent: Dict,  # type: ignore[type-arg]
+    counters: IntArray,
+    elapsed: float,
+    h0: float,
+    cost_model_name: str,
+) -> SearchResult:
+    goal_key = int(counters[kernel.C_GOAL_KEY])
+    keys = [goal_key]
+    while keys[-1] in parent:
+        keys.append(int(parent[keys[-1]]))
+    keys.reverse()
+    idx = np.empty(6, dtype=np.int64)
+    configs = []
+    for key in keys:
+        kernel.decode(key, p.nx, p.ny, p.nt, idx)
+        configs.append(p.positions(idx))
+    conf = np.asarray(configs)
+    total = float(best_g[goal_key])
+    distance = float(p.zeta_s * np.linalg.norm(np.diff(conf, axis=0), axis=-1).sum())
+    return SearchResult(
+        cost_model=cost_model_name,
+        configurations_xy_m=conf,
+        step_times_s=p.dt_s * np.arange(conf.shape[0], dtype=np.float64),
+        cost=total,
+        cost_distance=distance,
+        cost_presence=total - distance,
+        expansions=int(counters[kernel.C_EXPANSIONS]),
+        successors_validated=int(counters[kernel.C_VALIDATED]),
+        planning_time_s=elapsed,
+        heuristic_start=h0,
+    )
+
+
+def plan_deformation(scenario: Scenario, *, progress: bool | None = None) -> SearchResult:
+    """Optimal leader-configuration sequence for a scenario (A*, bounded, never hangs)."""
+    problem = build_problem(scenario)
+    return search(
+        problem,
+        max_expansions=scenario.planner.max_expansions,
+        time_limit_s=scenario.planner.time_limit_s,
+        progress=progress,
+        cost_model_name=scenario.cost_model,
+    )

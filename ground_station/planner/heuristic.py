@@ -1,0 +1,118 @@
+"""Admissible, consistent A* heuristic: per-leader 2-D cost-to-go tables (PAPER_NOTES 8).
+
+Relaxation: drop the coupling between the leaders (the lambda_min and swept-hull constraints)
+and every follower's share of the cost. What is left separates per leader: leader l walks the
+8-connected grid from its position to its target, never standing within epsilon + delta of a
+no-fly zone (no valid configuration has a leader there), paying zeta_s * step length plus,
+for a time-invariant presence field, its *own* part of the presence cost on that step (the
+exposure model's leader term, or the paper model's |delta Pr| of that leader). One Dijkstra
+from each target gives H_l; h = sum_l H_l is a lower bound of the true cost-to-go because
+every real move of the formation costs at least the sum of the leaders' relaxed step costs,
+and it is consistent because each H_l satisfies the triangle inequality on every grid step
+("stay" costs >= 0). With zeta_h = 0 and no zones it is zeta_s * sum_l octile distance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from ground_station.geometry import hull_zone_distance
+from ground_station.presence import presence_at
+
+FloatArray = npt.NDArray[np.float64]
+
+NEIGHBOURS = ((1, 0), (0, 1), (1, 1), (1, -1))  # each undirected edge once
+
+
+def blocked_points(
+    xs_m: FloatArray, ys_m: FloatArray, zones: tuple[FloatArray, ...], clearance_m: float
+) -> npt.NDArray[np.bool_]:
+    """(nx, ny) mask of grid points closer than clearance_m to a zone."""
+    mask = np.zeros((xs_m.size, ys_m.size), dtype=bool)
+    point = np.empty((1, 2))
+    for zone in zones:
+        z = np.ascontiguousarray(zone, dtype=np.float64)
+        x_lo, x_hi = z[:, 0].min() - clearance_m, z[:, 0].max() + clearance_m
+        y_lo, y_hi = z[:, 1].min() - clearance_m, z[:, 1].max() + clearance_m
+        for i in np.nonzero((xs_m > x_lo) & (xs_m < x_hi))[0]:
+            for j in np.nonzero((ys_m > y_lo) & (ys_m < y_hi))[0]:
+                point[0, 0], point[0, 1] = xs_m[i], ys_m[j]
+                if hull_zone_distance(point, z) < clearance_m:
+                    mask[i, j] = True
+    return mask
+
+
+def leader_step_costs(
+    xa: FloatArray,
+    ya: FloatArray,
+    xb: FloatArray,
+    yb: FloatArray,
+    length_m: float,
+    *,
+    zeta_s: float,
+    zeta_h: float,
+    cost_model: str,
+    bumps: FloatArray,
+    time_varying: bool,
+    dt_s: float,
+    gl_s: FloatArray,
+    gl_w: FloatArray,
+    gl_beta: FloatArray,
+) -> FloatArray:
+    """Relaxed cost of one leader stepping a -> b (arrays of steps of one length)."""
+    cost = np.full(xa.shape, zeta_s * length_m)
+    if zeta_h <= 0.0 or time_varying or bumps.shape[0] == 0:
+        return cost
+    if cost_model == "exposure":
+        for s, w, beta in zip(gl_s, gl_w, gl_beta, strict=True):
+            del s
+            xq = (1.0 - beta) * xa + beta * xb
+            yq = (1.0 - beta) * ya + beta * yb
+            pr = np.array([presence_at(bumps, x, y, 0.0) for x, y in zip(xq, yq, strict=True)])
+            cost += zeta_h * dt_s * w * pr
+    else:
+        pa = np.array([presence_at(bumps, x, y, 0.0) for x, y in zip(xa, ya, strict=True)])
+        pb = np.array([presence_at(bumps, x, y, 0.0) for x, y in zip(xb, yb, strict=True)])
+        cost += zeta_h * np.abs(pb - pa)
+    return cost
+
+
+def leader_cost_to_go(
+    xs_m: FloatArray,
+    ys_m: FloatArray,
+    blocked: npt.NDArray[np.bool_],
+    goals_idx: list[tuple[int, int]],
+    **step_kwargs: object,
+) -> FloatArray:
+    """(3, nx, ny) tables H_l: relaxed cost from every grid point to leader l's target."""
+    nx, ny = xs_m.size, ys_m.size
+    node = np.arange(nx * ny).reshape(nx, ny)
+    rows: list[npt.NDArray[np.int64]] = []
+    cols: list[npt.NDArray[np.int64]] = []
+    weights: list[FloatArray] = []
+    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    for di, dj in NEIGHBOURS:
+        ia, ja = gx.ravel(), gy.ravel()
+        ib, jb = ia + di, ja + dj
+        ok = (ib >= 0) & (ib < nx) & (jb >= 0) & (jb < ny)
+        ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
+        ok = ~blocked[ia, ja] & ~blocked[ib, jb]
+        ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
+        dp = float(xs_m[1] - xs_m[0]) if nx > 1 else float(ys_m[1] - ys_m[0])
+        length = dp * (np.sqrt(2.0) if di and dj else 1.0)
+        w = leader_step_costs(
+            xs_m[ia], ys_m[ja], xs_m[ib], ys_m[jb], length, **step_kwargs  # type: ignore[arg-type]
+        )
+        rows.append(node[ia, ja])
+        cols.append(node[ib, jb])
+        weights.append(w)
+    graph = coo_matrix(
+        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(nx * ny, nx * ny),
+    ).tocsr()
+    goals = [int(node[i, j]) for i, j in goals_idx]
+    dist = dijkstra(graph, directed=False, indices=goals)
+    return np.ascontiguousarray(np.asarray(dist, dtype=np.float64).reshape(3, nx, ny))

@@ -1,0 +1,338 @@
+"""Compiled A* kernel (numba, nopython, cached on disk).
+
+One call of `astar_run` expands up to `max_expansions` nodes and returns, so that the Python
+driver can print progress and enforce its node and time limits between calls; the open list
+(a binary heap of (f, h, key) tuples), the best-g table, the parents and the closed set live
+in numba typed containers that persist across calls.
+
+State key: the six leader grid indices and (only when the presence field moves) the step
+index k, packed in mixed radix into one int64. Every expansion generates the paper's
+9^3 = 729 moves (h in {-1, 0, 1}^2 for each leader, PAPER_NOTES 9: "all stay" only when time
+is part of the state) and validates them as one batch:
+  1. leaders inside the grid;
+  2. lambda_1 of U_CD at the successor >= lambda_min (Theorem 1; the signed lambda_1 also
+     rejects flipped triangles, PAPER_NOTES 2);
+  3. the exact minimum of lambda_1 over the segment >= lambda_min (PAPER_NOTES 3), accepted
+     without the quartic when Weyl's bound (lambda_c + lambda_n - ||Q_n - Q_c||_2) / 2 already
+     clears it;
+  4. the hull of the six vertices at least epsilon + delta from every zone (PAPER_NOTES 4),
+     accepted without the exact distance when bounding boxes are already that far apart.
+Edge cost (PAPER_NOTES 7): zeta_s * sum_l |P_l,n - P_l,c| plus either
+  exposure: zeta_h * dt * sum over every UAV of the time-average presence under it along the
+            segment (3-point Gauss-Legendre in normalised time s, positions at beta(s)), or
+  paper:    zeta_h * sum_l |Pr(P_l,n, t_n) - Pr(P_l,c, t_c)|.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from ground_station.deformation import segment_min_lambda1_scalar
+from ground_station.geometry import hull_zone_distance
+from ground_station.presence import presence_at
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+COST_EXPOSURE = 0
+COST_PAPER = 1
+
+# Status codes returned by astar_run.
+RUNNING = 0
+FOUND = 1
+EXHAUSTED = 2
+
+# Counter slots (int64 array shared with the driver).
+C_EXPANSIONS = 0
+C_GENERATED = 1
+C_VALIDATED = 2
+C_GOAL_KEY = 3
+C_BEST_H_KEY = 4
+
+# Gauss-Legendre nodes and weights on [0, 1] (exact for degree-5 polynomials).
+GL_S = np.array([0.5 - np.sqrt(0.15), 0.5, 0.5 + np.sqrt(0.15)])
+GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
+
+
+def quintic_beta(s: FloatArray) -> FloatArray:
+    """Minimum-jerk time law beta(s) = 10 s^3 - 15 s^4 + 6 s^5 (PAPER_NOTES 6)."""
+    return np.asarray(10.0 * s**3 - 15.0 * s**4 + 6.0 * s**5, dtype=np.float64)
+
+
+GL_BETA = quintic_beta(GL_S)
+
+
+def all_moves(include_stay: bool) -> IntArray:
+    """(729 or 728, 6) integer moves (dx1, dy1, dx2, dy2, dx3, dy3), each in {-1, 0, 1}."""
+    axis = np.array([-1, 0, 1], dtype=np.int64)
+    grid = np.stack(np.meshgrid(*([axis] * 6), indexing="ij"), axis=-1).reshape(-1, 6)
+    if not include_stay:
+        grid = grid[np.any(grid != 0, axis=1)]
+    return np.ascontiguousarray(grid)
+
+
+@njit(cache=True)
+def encode(idx: IntArray, k: int, nx: int, ny: int, nt: int) -> int:  # pragma: no cover
+    key = 0
+    for l in range(3):
+        key = (key * nx + idx[2 * l]) * ny + idx[2 * l + 1]
+    return key * nt + k
+
+
+@njit(cache=True)
+def decode(key: int, nx: int, ny: int, nt: int, out: IntArray) -> int:  # pragma: no cover
+    k = key % nt
+    key //= nt
+    for l in range(2, -1, -1):
+        out[2 * l + 1] = key % ny
+        key //= ny
+        out[2 * l] = key % nx
+        key //= nx
+    return k
+
+
+@njit(cache=True)
+def heuristic(h_tables: FloatArray, idx: IntArray) -> float:  # pragma: no cover
+    return h_tables[0, idx[0], idx[1]] + h_tables[1, idx[2], idx[3]] + h_tables[2, idx[4], idx[5]]
+
+
+@njit(cache=True)
+def _zones_clear(
+    six: FloatArray,
+    zones_xy: FloatArray,
+    zone_offsets: IntArray,
+    zone_boxes: FloatArray,
+    clearance: float,
+) -> bool:  # pragma: no cover
+    xmin = six[:, 0].min()
+    xmax = six[:, 0].max()
+    ymin = six[:, 1].min()
+    ymax = six[:, 1].max()
+    for z in range(zone_offsets.shape[0] - 1):
+        gap_x = max(zone_boxes[z, 0] - xmax, xmin - zone_boxes[z, 1])
+        gap_y = max(zone_boxes[z, 2] - ymax, ymin - zone_boxes[z, 3])
+        if gap_x >= clearance or gap_y >= clearance:
+            continue
+        zone = zones_xy[zone_offsets[z] : zone_offsets[z + 1]]
+        if hull_zone_distance(six, zone) < clearance:
+            return False
+    return True
+
+
+@njit(cache=True)
+def astar_run(
+    # search state (mutated)
+    heap,  # typed List[(f, h, key)]
+    best_g,  # typed Dict[int64, float64]
+    parent,  # typed Dict[int64, int64]
+    closed,  # typed Dict[int64, bool]
+    counters: IntArray,
+    # problem
+    goal_idx: IntArray,
+    nx: int,
+    ny: int,
+    nt: int,
+    time_varying: bool,
+    moves: IntArray,
+    x_min: float,
+    y_min: float,
+    dp: float,
+    e0_inv: FloatArray,
+    alphas: FloatArray,
+    lambda_min: float,
+    zones_xy: FloatArray,
+    zone_offsets: IntArray,
+    zone_boxes: FloatArray,
+    clearance: float,
+    bumps: FloatArray,
+    bump_reach: FloatArray,
+    cost_model: int,
+    zeta_s: float,
+    zeta_h: float,
+    dt: float,
+    gl_s: FloatArray,
+    gl_w: FloatArray,
+    gl_beta: FloatArray,
+    h_tables: FloatArray,
+    max_expansions: int,
+) -> int:  # pragma: no cover - compiled
+    n_uav = alphas.shape[0]
+    n_bumps = bumps.shape[0]
+    cur = np.empty(6, dtype=np.int64)
+    nxt = np.empty(6, dtype=np.int64)
+    pc = np.empty((3, 2))
+    pn = np.empty((3, 2))
+    rc = np.empty((n_uav, 2))
+    six = np.empty((6, 2))
+    near_bump = np.zeros(n_bumps, dtype=np.bool_)
+    step_len = np.array([np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)])
+    best_h = np.inf
+    done = 0
+    while done < max_expansions:
+        if len(heap) == 0:
+            return EXHAUSTED
+        f_c, h_c, key = heapq.heappop(heap)
+        if key in closed:
+            continue
+        g_c = best_g[key]
+        closed[key] = True
+        k_c = decode(key, nx, ny, nt, cur)
+        done += 1
+        counters[C_EXPANSIONS] += 1
+        if h_c < best_h:
+            best_h = h_c
+            counters[C_BEST_H_KEY] = key
+        same = True
+        for j in range(6):
+            if cur[j] != goal_idx[j]:
+                same = False
+        if same:
+            counters[C_GOAL_KEY] = key
+            return FOUND
+
+        t_c = k_c * dt
+        k_n = min(k_c + 1, nt - 1) if time_varying else 0
+        for l in range(3):
+            pc[l, 0] = x_min + cur[2 * l] * dp
+            pc[l, 1] = y_min + cur[2 * l + 1] * dp
+            six[l, 0] = pc[l, 0]
+            six[l, 1] = pc[l, 1]
+        # Q_c = [P2 - P1, P3 - P1] E0^-1
+        a0 = pc[1, 0] - pc[0, 0]
+        a1 = pc[2, 0] - pc[0, 0]
+        b0 = pc[1, 1] - pc[0, 1]
+        b1 = pc[2, 1] - pc[0, 1]
+        qc00 = a0 * e0_inv[0, 0] + a1 * e0_inv[1, 0]
+        qc01 = a0 * e0_inv[0, 1] + a1 * e0_inv[1, 1]
+        qc10 = b0 * e0_inv[0, 0] + b1 * e0_inv[1, 0]
+        qc11 = b0 * e0_inv[0, 1] + b1 * e0_inv[1, 1]
+        uc0 = qc00 + qc11
+        uc1 = qc10 - qc01
+        wc0 = qc00 - qc11
+        wc1 = qc01 + qc10
+        lam_c = 0.5 * (np.sqrt(uc0 * uc0 + uc1 * uc1) - np.sqrt(wc0 * wc0 + wc1 * wc1))
+
+        # Which presence bumps can matter during this step (box test on the reachable area).
+        any_bump = False
+        if zeta_h > 0.0:
+            bx0 = pc[:, 0].min() - dp
+            bx1 = pc[:, 0].max() + dp
+            by0 = pc[:, 1].min() - dp
+            by1 = pc[:, 1].max() + dp
+            for b in range(n_bumps):
+                near_bump[b] = not (
+                    bump_reach[b, 0] > bx1
+                    or bump_reach[b, 1] < bx0
+                    or bump_reach[b, 2] > by1
+                    or bump_reach[b, 3] < by0
+                )
+                if near_bump[b]:
+                    any_bump = True
+        if any_bump:
+            for i in range(n_uav):
+                rc[i, 0] = alphas[i, 0] * pc[0, 0] + alphas[i, 1] * pc[1, 0] + alphas[i, 2] * pc[2, 0]
+                rc[i, 1] = alphas[i, 0] * pc[0, 1] + alphas[i, 1] * pc[1, 1] + alphas[i, 2] * pc[2, 1]
+        pr_c0 = 0.0
+        pr_c1 = 0.0
+        pr_c2 = 0.0
+        if cost_model == COST_PAPER and any_bump:
+            pr_c0 = presence_at(bumps, pc[0, 0], pc[0, 1], t_c)
+            pr_c1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
+            pr_c2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
+
+        for m in range(moves.shape[0]):
+            counters[C_GENERATED] += 1
+            inside = True
+            for l in range(3):
+                nxt[2 * l] = cur[2 * l] + moves[m, 2 * l]
+                nxt[2 * l + 1] = cur[2 * l + 1] + moves[m, 2 * l + 1]
+                if nxt[2 * l] < 0 or nxt[2 * l] >= nx or nxt[2 * l + 1] < 0 or nxt[2 * l + 1] >= ny:
+                    inside = False
+            if not inside:
+                continue
+            key_n = encode(nxt, k_n, nx, ny, nt)
+            if key_n in closed:
+                continue
+            counters[C_VALIDATED] += 1
+            for l in range(3):
+                pn[l, 0] = x_min + nxt[2 * l] * dp
+                pn[l, 1] = y_min + nxt[2 * l + 1] * dp
+            a0 = pn[1, 0] - pn[0, 0]
+            a1 = pn[2, 0] - pn[0, 0]
+            b0 = pn[1, 1] - pn[0, 1]
+            b1 = pn[2, 1] - pn[0, 1]
+            qn00 = a0 * e0_inv[0, 0] + a1 * e0_inv[1, 0]
+            qn01 = a0 * e0_inv[0, 1] + a1 * e0_inv[1, 1]
+            qn10 = b0 * e0_inv[0, 0] + b1 * e0_inv[1, 0]
+            qn11 = b0 * e0_inv[0, 1] + b1 * e0_inv[1, 1]
+            un0 = qn00 + qn11
+            un1 = qn10 - qn01
+            wn0 = qn00 - qn11
+            wn1 = qn01 + qn10
+            lam_n = 0.5 * (np.sqrt(un0 * un0 + un1 * un1) - np.sqrt(wn0 * wn0 + wn1 * wn1))
+            if lam_n < lambda_min:
+                continue
+            # Weyl: sigma_min(Q(beta)) >= (lam_c + lam_n - ||dQ||_2) / 2 over the whole segment.
+            d0 = (qn00 - qc00) + (qn11 - qc11)
+            d1 = (qn10 - qc10) - (qn01 - qc01)
+            d2 = (qn00 - qc00) - (qn11 - qc11)
+            d3 = (qn01 - qc01) + (qn10 - qc10)
+            dq_norm = 0.5 * (np.sqrt(d0 * d0 + d1 * d1) + np.sqrt(d2 * d2 + d3 * d3))
+            if 0.5 * (lam_c + lam_n - dq_norm) < lambda_min:
+                seg_min, _ = segment_min_lambda1_scalar(
+                    qc00, qc01, qc10, qc11, qn00, qn01, qn10, qn11
+                )
+                if seg_min < lambda_min:
+                    continue
+            if zone_offsets.shape[0] > 1:
+                for l in range(3):
+                    six[3 + l, 0] = pn[l, 0]
+                    six[3 + l, 1] = pn[l, 1]
+                if not _zones_clear(six, zones_xy, zone_offsets, zone_boxes, clearance):
+                    continue
+
+            # ---- edge cost ------------------------------------------------------------
+            dist = 0.0
+            for l in range(3):
+                dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
+            cost = zeta_s * dp * dist
+            if any_bump:
+                if cost_model == COST_EXPOSURE:
+                    exposure = 0.0
+                    for q in range(gl_s.shape[0]):
+                        beta = gl_beta[q]
+                        tq = t_c + gl_s[q] * dt
+                        acc = 0.0
+                        for i in range(n_uav):
+                            xn = alphas[i, 0] * pn[0, 0] + alphas[i, 1] * pn[1, 0] + alphas[i, 2] * pn[2, 0]
+                            yn = alphas[i, 0] * pn[0, 1] + alphas[i, 1] * pn[1, 1] + alphas[i, 2] * pn[2, 1]
+                            xq = (1.0 - beta) * rc[i, 0] + beta * xn
+                            yq = (1.0 - beta) * rc[i, 1] + beta * yn
+                            acc += presence_at(bumps, xq, yq, tq)
+                        exposure += gl_w[q] * acc
+                    cost += zeta_h * dt * exposure
+                else:
+                    t_n = t_c + dt
+                    cost += zeta_h * (
+                        abs(presence_at(bumps, pn[0, 0], pn[0, 1], t_n) - pr_c0)
+                        + abs(presence_at(bumps, pn[1, 0], pn[1, 1], t_n) - pr_c1)
+                        + abs(presence_at(bumps, pn[2, 0], pn[2, 1], t_n) - pr_c2)
+                    )
+            g_n = g_c + cost
+            old = best_g.get(key_n, np.inf)
+            if g_n < old - 1e-12:
+                best_g[key_n] = g_n
+                parent[key_n] = key
+                h_n = heuristic(h_tables, nxt)
+                heapq.heappush(heap, (g_n + h_n, h_n, key_n))
+    return RUNNING
+
+
+@njit(cache=True)
+def heap_push(heap, f: float, h: float, key: int) -> None:  # type: ignore[no-untyped-def]  # pragma: no cover
+    """Push onto the typed-list heap (the stdlib heapq does not accept numba typed lists)."""
+    heapq.heappush(heap, (f, h, np.int64(key)))

@@ -1,0 +1,38 @@
+"""What one A* search returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """The optimal leader-configuration sequence and how it was found.
+
+    configurations_xy_m: (K + 1, 3, 2) leader positions at every search step, start first,
+    target last (m, x east, y north). step_times_s: (K + 1,) t_k = k * dt_s.
+    cost: total edge cost; cost_distance: its travel-distance part (zeta_s times metres);
+    cost_presence: its human-presence part (zeta_h times the model's presence measure).
+    expansions: nodes expanded; successors_validated: successors whose validity was decided;
+    planning_time_s: wall time of the search (excluding one-off compilation).
+    """
+
+    cost_model: str
+    configurations_xy_m: FloatArray
+    step_times_s: FloatArray
+    cost: float
+    cost_distance: float
+    cost_presence: float
+    expansions: int
+    successors_validated: int
+    planning_time_s: float
+    heuristic_start: float
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.configurations_xy_m.shape[0] - 1)
