@@ -168,7 +168,7 @@ def signed_lambda1_scalar(
 ) -> float:  # pragma: no cover - compiled
     """Signed smallest singular value of [[q00, q01], [q10, q11]] (negative if det < 0)."""
     u0, u1, w0, w1 = _uw(q00, q01, q10, q11)
-    return 0.5 * (np.sqrt(u0 * u0 + u1 * u1) - np.sqrt(w0 * w0 + w1 * w1))
+    return float(0.5 * (np.sqrt(u0 * u0 + u1 * u1) - np.sqrt(w0 * w0 + w1 * w1)))
 
 
 @njit(cache=True)
@@ -177,7 +177,7 @@ def spectral_norm_scalar(
 ) -> float:  # pragma: no cover - compiled
     """Largest singular value of [[q00, q01], [q10, q11]]."""
     u0, u1, w0, w1 = _uw(q00, q01, q10, q11)
-    return 0.5 * (np.sqrt(u0 * u0 + u1 * u1) + np.sqrt(w0 * w0 + w1 * w1))
+    return float(0.5 * (np.sqrt(u0 * u0 + u1 * u1) + np.sqrt(w0 * w0 + w1 * w1)))
 
 
 @njit(cache=True)
@@ -227,8 +227,12 @@ def segment_min_lambda1_scalar(
         best = f_n
         best_beta = 1.0
 
-    lhs = _poly_mul3(np.array([a_u * a_u, 2.0 * a_u * b_u, b_u * b_u]), np.array([a_w, 2.0 * b_w, c_w]))
-    rhs = _poly_mul3(np.array([a_w * a_w, 2.0 * a_w * b_w, b_w * b_w]), np.array([a_u, 2.0 * b_u, c_u]))
+    lhs = _poly_mul3(
+        np.array([a_u * a_u, 2.0 * a_u * b_u, b_u * b_u]), np.array([a_w, 2.0 * b_w, c_w])
+    )
+    rhs = _poly_mul3(
+        np.array([a_w * a_w, 2.0 * a_w * b_w, b_w * b_w]), np.array([a_u, 2.0 * b_u, c_u])
+    )
     poly = lhs - rhs
     scale = np.max(np.abs(poly))
     if scale <= 1e-300:

@@ -37,7 +37,9 @@ def _point_segment_distance(
 
 
 @njit(cache=True)
-def _separated_on_axis(points: FloatArray, zone: FloatArray, nx: float, ny: float) -> bool:  # pragma: no cover
+def _separated_on_axis(
+    points: FloatArray, zone: FloatArray, nx: float, ny: float
+) -> bool:  # pragma: no cover
     if nx == 0.0 and ny == 0.0:
         return False
     pmin = np.inf

@@ -110,7 +110,9 @@ def presence_at(bumps: FloatArray, x: float, y: float, t: float) -> float:  # pr
 
 
 @njit(cache=True)
-def presence_many(bumps: FloatArray, xs: FloatArray, ys: FloatArray, t: float) -> FloatArray:  # pragma: no cover
+def presence_many(
+    bumps: FloatArray, xs: FloatArray, ys: FloatArray, t: float
+) -> FloatArray:  # pragma: no cover
     out = np.empty(xs.shape[0])
     for i in range(xs.shape[0]):
         out[i] = presence_at(bumps, xs[i], ys[i], t)

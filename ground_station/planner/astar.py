@@ -93,10 +93,10 @@ def build_problem(scenario: Scenario) -> SearchProblem:
     """Derive the search problem; raises NoValidDeformationError when it cannot succeed."""
     s = scenario
     b = s.bounds
-    nx = int(round((b.x_max_m - b.x_min_m) / s.dp_m)) + 1
-    ny = int(round((b.y_max_m - b.y_min_m) / s.dp_m)) + 1
-    xs = b.x_min_m + s.dp_m * np.arange(nx)
-    ys = b.y_min_m + s.dp_m * np.arange(ny)
+    nx = round((b.x_max_m - b.x_min_m) / s.dp_m) + 1
+    ny = round((b.y_max_m - b.y_min_m) / s.dp_m) + 1
+    xs: FloatArray = b.x_min_m + s.dp_m * np.arange(nx, dtype=np.float64)
+    ys: FloatArray = b.y_min_m + s.dp_m * np.arange(ny, dtype=np.float64)
     start = np.empty(6, dtype=np.int64)
     goal = np.empty(6, dtype=np.int64)
     start[0::2] = _grid_index(s.leaders_initial[:, 0], b.x_min_m, s.dp_m, "initial x")
@@ -136,7 +136,7 @@ def build_problem(scenario: Scenario) -> SearchProblem:
     time_varying = bool(s.presence.time_varying and s.zeta_h > 0.0)
     if time_varying:
         t_static = max(bmp.t_end_s for bmp in s.presence.bumps if bmp.moving)
-        nt = int(math.ceil(t_static / s.dt_s)) + 1
+        nt = math.ceil(t_static / s.dt_s) + 1
     else:
         nt = 1
     reach = np.zeros((bumps.shape[0], 4))
@@ -144,15 +144,19 @@ def build_problem(scenario: Scenario) -> SearchProblem:
         r = bmp.cutoff_sigmas * bmp.sigma_m
         c0 = bmp.centre_at(bmp.t_start_s)
         c1 = bmp.centre_at(bmp.t_end_s)
-        reach[k] = (min(c0[0], c1[0]) - r, max(c0[0], c1[0]) + r)[0:2] + (
+        reach[k] = (
+            min(c0[0], c1[0]) - r,
+            max(c0[0], c1[0]) + r,
             min(c0[1], c1[1]) - r,
             max(c0[1], c1[1]) + r,
         )
 
     if zones:
         zones_xy = np.ascontiguousarray(np.vstack(zones), dtype=np.float64)
-        offsets = np.cumsum([0] + [len(z) for z in zones]).astype(np.int64)
-        boxes = np.array([[z[:, 0].min(), z[:, 0].max(), z[:, 1].min(), z[:, 1].max()] for z in zones])
+        offsets = np.cumsum([0, *[len(z) for z in zones]]).astype(np.int64)
+        boxes = np.array(
+            [[z[:, 0].min(), z[:, 0].max(), z[:, 1].min(), z[:, 1].max()] for z in zones]
+        )
     else:
         zones_xy = np.zeros((0, 2))
         offsets = np.zeros(1, dtype=np.int64)
@@ -204,16 +208,18 @@ def build_problem(scenario: Scenario) -> SearchProblem:
 ProgressCallback = Callable[[int, float, int, float], None]
 
 
-def _new_state() -> tuple[List, Dict, Dict, Dict, IntArray]:  # type: ignore[type-arg]
+NODE_TYPE = types.Tuple((types.float64, types.float64, types.int64, types.boolean))  # type: ignore[no-untyped-call]
+
+
+def _new_state() -> tuple[List, Dict, IntArray, FloatArray]:
+    """Empty open list, node table {key: (g, F, parent key, closed)}, counters, best h."""
     heap = List()
     heap.append((0.0, 0.0, np.int64(0)))
     heap.pop()
-    best_g = Dict.empty(key_type=types.int64, value_type=types.float64)
-    parent = Dict.empty(key_type=types.int64, value_type=types.int64)
-    closed = Dict.empty(key_type=types.int64, value_type=types.boolean)
-    counters = np.zeros(5, dtype=np.int64)
+    nodes = Dict.empty(key_type=types.int64, value_type=NODE_TYPE)
+    counters = np.zeros(kernel.N_COUNTERS, dtype=np.int64)
     counters[kernel.C_GOAL_KEY] = -1
-    return heap, best_g, parent, closed, counters
+    return heap, nodes, counters, np.array([np.inf])
 
 
 def search(
@@ -226,14 +232,14 @@ def search(
 ) -> SearchResult:
     """Run A* on a built problem. progress=None shows a line only on a terminal."""
     p = problem
-    heap, best_g, parent, closed, counters = _new_state()
+    heap, nodes, counters, best_h_seen = _new_state()
     h0 = float(kernel.heuristic(p.h_tables, p.start_idx))
     if not np.isfinite(h0):
         raise NoValidDeformationError(
             "search_exhausted", "a leader cannot reach its target around the no-fly zones"
         )
     start_key = int(kernel.encode(p.start_idx, 0, p.nx, p.ny, p.nt))
-    best_g[start_key] = 0.0
+    nodes[start_key] = (0.0, h0, np.int64(-1), False)
     kernel.heap_push(heap, h0, h0, start_key)
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(
@@ -254,7 +260,7 @@ def search(
                 break
             before = int(counters[kernel.C_EXPANSIONS])
             status = kernel.astar_run(
-                heap, best_g, parent, closed, counters, p.goal_idx, p.nx, p.ny, p.nt,
+                heap, nodes, counters, best_h_seen, p.goal_idx, p.nx, p.ny, p.nt,
                 p.time_varying, p.moves, float(p.xs_m[0]), float(p.ys_m[0]),
                 float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
                 p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
@@ -271,7 +277,7 @@ def search(
         bar.close()
     elapsed = time.perf_counter() - t0
     if status == kernel.FOUND:
-        return _result(p, best_g, parent, counters, elapsed, h0, cost_model_name)
+        return _result(p, nodes, counters, elapsed, h0, cost_model_name)
     best_idx = np.empty(6, dtype=np.int64)
     kernel.decode(int(counters[kernel.C_BEST_H_KEY]), p.nx, p.ny, p.nt, best_idx)
     best_h = float(kernel.heuristic(p.h_tables, best_idx))
@@ -293,8 +299,7 @@ def search(
 
 def _result(
     p: SearchProblem,
-    best_g: Dict,  # type: ignore[type-arg]
-    parent: Dict,  # type: ignore[type-arg]
+    nodes: Dict,
     counters: IntArray,
     elapsed: float,
     h0: float,
@@ -302,8 +307,8 @@ def _result(
 ) -> SearchResult:
     goal_key = int(counters[kernel.C_GOAL_KEY])
     keys = [goal_key]
-    while keys[-1] in parent:
-        keys.append(int(parent[keys[-1]]))
+    while int(nodes[keys[-1]][2]) >= 0:
+        keys.append(int(nodes[keys[-1]][2]))
     keys.reverse()
     idx = np.empty(6, dtype=np.int64)
     configs = []
@@ -311,7 +316,7 @@ def _result(
         kernel.decode(key, p.nx, p.ny, p.nt, idx)
         configs.append(p.positions(idx))
     conf = np.asarray(configs)
-    total = float(best_g[goal_key])
+    total = float(nodes[goal_key][0])
     distance = float(p.zeta_s * np.linalg.norm(np.diff(conf, axis=0), axis=-1).sum())
     return SearchResult(
         cost_model=cost_model_name,

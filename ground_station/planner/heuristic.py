@@ -104,7 +104,12 @@ def leader_cost_to_go(
         dp = float(xs_m[1] - xs_m[0]) if nx > 1 else float(ys_m[1] - ys_m[0])
         length = dp * (np.sqrt(2.0) if di and dj else 1.0)
         w = leader_step_costs(
-            xs_m[ia], ys_m[ja], xs_m[ib], ys_m[jb], length, **step_kwargs  # type: ignore[arg-type]
+            xs_m[ia],
+            ys_m[ja],
+            xs_m[ib],
+            ys_m[jb],
+            length,
+            **step_kwargs,  # type: ignore[arg-type]
         )
         rows.append(node[ia, ja])
         cols.append(node[ib, jb])

@@ -52,6 +52,7 @@ C_GENERATED = 1
 C_VALIDATED = 2
 C_GOAL_KEY = 3
 C_BEST_H_KEY = 4
+N_COUNTERS = 5
 
 # Gauss-Legendre nodes and weights on [0, 1] (exact for degree-5 polynomials).
 GL_S = np.array([0.5 - np.sqrt(0.15), 0.5, 0.5 + np.sqrt(0.15)])
@@ -97,7 +98,10 @@ def decode(key: int, nx: int, ny: int, nt: int, out: IntArray) -> int:  # pragma
 
 @njit(cache=True)
 def heuristic(h_tables: FloatArray, idx: IntArray) -> float:  # pragma: no cover
-    return h_tables[0, idx[0], idx[1]] + h_tables[1, idx[2], idx[3]] + h_tables[2, idx[4], idx[5]]
+    """h = sum over leaders of the per-leader cost-to-go tables (see heuristic.py)."""
+    return float(
+        h_tables[0, idx[0], idx[1]] + h_tables[1, idx[2], idx[3]] + h_tables[2, idx[4], idx[5]]
+    )
 
 
 @njit(cache=True)
@@ -125,12 +129,11 @@ def _zones_clear(
 
 @njit(cache=True)
 def astar_run(
-    # search state (mutated)
-    heap,  # typed List[(f, h, key)]
-    best_g,  # typed Dict[int64, float64]
-    parent,  # typed Dict[int64, int64]
-    closed,  # typed Dict[int64, bool]
+    # search state (mutated across calls)
+    heap: list[tuple[float, float, int]],  # numba typed List: the open list (F, h, key)
+    nodes: dict[int, tuple[float, float, int, bool]],  # typed Dict: key -> (g, F, parent, closed)
     counters: IntArray,
+    best_h: FloatArray,  # [smallest h expanded so far], for the "best partial progress" report
     # problem
     goal_idx: IntArray,
     nx: int,
@@ -160,6 +163,13 @@ def astar_run(
     h_tables: FloatArray,
     max_expansions: int,
 ) -> int:  # pragma: no cover - compiled
+    """Partial-expansion A* (Yoshizumi, Miura and Ishida, AAAI 2000).
+
+    With 729 successors per node, most of them never lie on an optimal path. A node popped
+    at level F validates all its successors, but only those with f <= F enter the open list;
+    the node itself goes back with F = the smallest f it withheld, and is closed once it
+    withholds nothing. Expansion order and the optimal cost are those of A*.
+    """
     n_uav = alphas.shape[0]
     n_bumps = bumps.shape[0]
     cur = np.empty(6, dtype=np.int64)
@@ -169,22 +179,23 @@ def astar_run(
     rc = np.empty((n_uav, 2))
     six = np.empty((6, 2))
     near_bump = np.zeros(n_bumps, dtype=np.bool_)
-    step_len = np.array([np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)])
-    best_h = np.inf
+    step_len = np.array(
+        [np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)]
+    )
+    tol = 1e-9
     done = 0
     while done < max_expansions:
         if len(heap) == 0:
             return EXHAUSTED
-        f_c, h_c, key = heapq.heappop(heap)
-        if key in closed:
-            continue
-        g_c = best_g[key]
-        closed[key] = True
+        f_pop, h_c, key = heapq.heappop(heap)
+        g_c, f_stored, par_c, closed_c = nodes[key]
+        if closed_c or f_pop != f_stored:
+            continue  # stale entry
         k_c = decode(key, nx, ny, nt, cur)
         done += 1
         counters[C_EXPANSIONS] += 1
-        if h_c < best_h:
-            best_h = h_c
+        if h_c < best_h[0]:
+            best_h[0] = h_c
             counters[C_BEST_H_KEY] = key
         same = True
         for j in range(6):
@@ -192,6 +203,7 @@ def astar_run(
                 same = False
         if same:
             counters[C_GOAL_KEY] = key
+            nodes[key] = (g_c, f_stored, par_c, True)
             return FOUND
 
         t_c = k_c * dt
@@ -201,7 +213,7 @@ def astar_run(
             pc[l, 1] = y_min + cur[2 * l + 1] * dp
             six[l, 0] = pc[l, 0]
             six[l, 1] = pc[l, 1]
-        # Q_c = [P2 - P1, P3 - P1] E0^-1
+        # Q_c = [P2 - P1, P3 - P1] E0^-1 (PAPER_NOTES 1)
         a0 = pc[1, 0] - pc[0, 0]
         a1 = pc[2, 0] - pc[0, 0]
         b0 = pc[1, 1] - pc[0, 1]
@@ -234,8 +246,12 @@ def astar_run(
                     any_bump = True
         if any_bump:
             for i in range(n_uav):
-                rc[i, 0] = alphas[i, 0] * pc[0, 0] + alphas[i, 1] * pc[1, 0] + alphas[i, 2] * pc[2, 0]
-                rc[i, 1] = alphas[i, 0] * pc[0, 1] + alphas[i, 1] * pc[1, 1] + alphas[i, 2] * pc[2, 1]
+                rc[i, 0] = (
+                    alphas[i, 0] * pc[0, 0] + alphas[i, 1] * pc[1, 0] + alphas[i, 2] * pc[2, 0]
+                )
+                rc[i, 1] = (
+                    alphas[i, 0] * pc[0, 1] + alphas[i, 1] * pc[1, 1] + alphas[i, 2] * pc[2, 1]
+                )
         pr_c0 = 0.0
         pr_c1 = 0.0
         pr_c2 = 0.0
@@ -244,6 +260,7 @@ def astar_run(
             pr_c1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
             pr_c2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
 
+        withheld = np.inf
         for m in range(moves.shape[0]):
             counters[C_GENERATED] += 1
             inside = True
@@ -254,9 +271,23 @@ def astar_run(
                     inside = False
             if not inside:
                 continue
+            h_n = heuristic(h_tables, nxt)
+            if h_n == np.inf:
+                continue  # a leader cannot reach its target from there
             key_n = encode(nxt, k_n, nx, ny, nt)
-            if key_n in closed:
-                continue
+            g_old = np.inf
+            if key_n in nodes:
+                g_old, _f_old, _par_old, closed_old = nodes[key_n]
+                if closed_old:
+                    continue
+            dist = 0.0
+            for l in range(3):
+                dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
+            g_lo = g_c + zeta_s * dp * dist  # presence cost >= 0
+            if g_lo >= g_old - tol:
+                continue  # cannot improve, whatever its presence cost
+            if g_lo + h_n > f_pop + tol and g_lo + h_n >= withheld:
+                continue  # withheld anyway, and not the smallest withheld f
             counters[C_VALIDATED] += 1
             for l in range(3):
                 pn[l, 0] = x_min + nxt[2 * l] * dp
@@ -295,10 +326,7 @@ def astar_run(
                 if not _zones_clear(six, zones_xy, zone_offsets, zone_boxes, clearance):
                     continue
 
-            # ---- edge cost ------------------------------------------------------------
-            dist = 0.0
-            for l in range(3):
-                dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
+            # ---- edge cost (PAPER_NOTES 7) ---------------------------------------------
             cost = zeta_s * dp * dist
             if any_bump:
                 if cost_model == COST_EXPOSURE:
@@ -308,8 +336,16 @@ def astar_run(
                         tq = t_c + gl_s[q] * dt
                         acc = 0.0
                         for i in range(n_uav):
-                            xn = alphas[i, 0] * pn[0, 0] + alphas[i, 1] * pn[1, 0] + alphas[i, 2] * pn[2, 0]
-                            yn = alphas[i, 0] * pn[0, 1] + alphas[i, 1] * pn[1, 1] + alphas[i, 2] * pn[2, 1]
+                            xn = (
+                                alphas[i, 0] * pn[0, 0]
+                                + alphas[i, 1] * pn[1, 0]
+                                + alphas[i, 2] * pn[2, 0]
+                            )
+                            yn = (
+                                alphas[i, 0] * pn[0, 1]
+                                + alphas[i, 1] * pn[1, 1]
+                                + alphas[i, 2] * pn[2, 1]
+                            )
                             xq = (1.0 - beta) * rc[i, 0] + beta * xn
                             yq = (1.0 - beta) * rc[i, 1] + beta * yn
                             acc += presence_at(bumps, xq, yq, tq)
@@ -323,16 +359,25 @@ def astar_run(
                         + abs(presence_at(bumps, pn[2, 0], pn[2, 1], t_n) - pr_c2)
                     )
             g_n = g_c + cost
-            old = best_g.get(key_n, np.inf)
-            if g_n < old - 1e-12:
-                best_g[key_n] = g_n
-                parent[key_n] = key
-                h_n = heuristic(h_tables, nxt)
-                heapq.heappush(heap, (g_n + h_n, h_n, key_n))
+            if g_n >= g_old - tol:
+                continue
+            f_n = g_n + h_n
+            if f_n > f_pop + tol:
+                withheld = min(withheld, f_n)
+                continue
+            nodes[key_n] = (g_n, f_n, key, False)
+            heapq.heappush(heap, (f_n, h_n, key_n))
+        if withheld < np.inf:
+            nodes[key] = (g_c, withheld, par_c, False)
+            heapq.heappush(heap, (withheld, h_c, key))
+        else:
+            nodes[key] = (g_c, f_stored, par_c, True)
     return RUNNING
 
 
 @njit(cache=True)
-def heap_push(heap, f: float, h: float, key: int) -> None:  # type: ignore[no-untyped-def]  # pragma: no cover
+def heap_push(
+    heap: list[tuple[float, float, int]], f: float, h: float, key: int
+) -> None:  # pragma: no cover
     """Push onto the typed-list heap (the stdlib heapq does not accept numba typed lists)."""
-    heapq.heappush(heap, (f, h, np.int64(key)))
+    heapq.heappush(heap, (f, h, int(np.int64(key))))

@@ -1,0 +1,1 @@
+"""Simulation: scenarios, the simulated world, the launcher, replay and benchmarks."""

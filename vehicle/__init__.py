@@ -1,0 +1,1 @@
+"""Vehicle flight software: dynamics, control, autopilot and MAVLink endpoint (issue 3)."""
