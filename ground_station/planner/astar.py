@@ -219,7 +219,28 @@ def _new_state() -> tuple[List, Dict, IntArray, FloatArray]:
     nodes = Dict.empty(key_type=types.int64, value_type=NODE_TYPE)
     counters = np.zeros(kernel.N_COUNTERS, dtype=np.int64)
     counters[kernel.C_GOAL_KEY] = -1
-    return heap, nodes, counters, np.array([np.inf])
+    return heap, nodes, counters, np.array([np.inf, 0.0])
+
+
+def _run_kernel(
+    p: SearchProblem,
+    heap: List,
+    nodes: Dict,
+    counters: IntArray,
+    best_h_seen: FloatArray,
+    max_expansions: int,
+) -> int:
+    """One bounded call of the compiled search (see kernel.astar_run)."""
+    return int(
+        kernel.astar_run(
+            heap, nodes, counters, best_h_seen, p.goal_idx, p.nx, p.ny, p.nt,
+            p.time_varying, p.moves, float(p.xs_m[0]), float(p.ys_m[0]),
+            float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
+            p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
+            p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA,
+            p.h_tables, max_expansions,
+        )
+    )  # fmt: skip
 
 
 def search(
@@ -241,6 +262,8 @@ def search(
     start_key = int(kernel.encode(p.start_idx, 0, p.nx, p.ny, p.nt))
     nodes[start_key] = (0.0, h0, np.int64(-1), False)
     kernel.heap_push(heap, h0, h0, start_key)
+    # Load (or compile, the first time ever) the kernel outside the timed search.
+    _run_kernel(p, *_new_state(), 0)
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(
         desc="A*",
@@ -259,18 +282,12 @@ def search(
             if chunk <= 0:
                 break
             before = int(counters[kernel.C_EXPANSIONS])
-            status = kernel.astar_run(
-                heap, nodes, counters, best_h_seen, p.goal_idx, p.nx, p.ny, p.nt,
-                p.time_varying, p.moves, float(p.xs_m[0]), float(p.ys_m[0]),
-                float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
-                p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
-                p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA,
-                p.h_tables, chunk,
-            )  # fmt: skip
+            status = _run_kernel(p, heap, nodes, counters, best_h_seen, chunk)
             elapsed = time.perf_counter() - t0
             bar.update(int(counters[kernel.C_EXPANSIONS]) - before)
-            if len(heap):
-                bar.set_postfix_str(f"best f={heap[0][0]:.3f} open={len(heap)}", refresh=False)
+            bar.set_postfix_str(
+                f"best f={best_h_seen[1]:.3f} open={int(counters[kernel.C_OPEN])}", refresh=False
+            )
             if status != kernel.RUNNING or elapsed > time_limit_s:
                 break
     finally:
@@ -324,9 +341,10 @@ def _result(
         step_times_s=p.dt_s * np.arange(conf.shape[0], dtype=np.float64),
         cost=total,
         cost_distance=distance,
-        cost_presence=total - distance,
+        cost_presence=max(total - distance, 0.0),  # >= 0; clip float round-off
         expansions=int(counters[kernel.C_EXPANSIONS]),
         successors_validated=int(counters[kernel.C_VALIDATED]),
+        successors_generated=int(counters[kernel.C_GENERATED]),
         planning_time_s=elapsed,
         heuristic_start=h0,
     )

@@ -52,7 +52,8 @@ C_GENERATED = 1
 C_VALIDATED = 2
 C_GOAL_KEY = 3
 C_BEST_H_KEY = 4
-N_COUNTERS = 5
+C_OPEN = 5
+N_COUNTERS = 6
 
 # Gauss-Legendre nodes and weights on [0, 1] (exact for degree-5 polynomials).
 GL_S = np.array([0.5 - np.sqrt(0.15), 0.5, 0.5 + np.sqrt(0.15)])
@@ -133,7 +134,7 @@ def astar_run(
     heap: list[tuple[float, float, int]],  # numba typed List: the open list (F, h, key)
     nodes: dict[int, tuple[float, float, int, bool]],  # typed Dict: key -> (g, F, parent, closed)
     counters: IntArray,
-    best_h: FloatArray,  # [smallest h expanded so far], for the "best partial progress" report
+    floats: FloatArray,  # [smallest h expanded (best partial progress), F of the last pop]
     # problem
     goal_idx: IntArray,
     nx: int,
@@ -185,6 +186,7 @@ def astar_run(
     tol = 1e-9
     done = 0
     while done < max_expansions:
+        counters[C_OPEN] = len(heap)
         if len(heap) == 0:
             return EXHAUSTED
         f_pop, h_c, key = heapq.heappop(heap)
@@ -194,8 +196,9 @@ def astar_run(
         k_c = decode(key, nx, ny, nt, cur)
         done += 1
         counters[C_EXPANSIONS] += 1
-        if h_c < best_h[0]:
-            best_h[0] = h_c
+        floats[1] = f_pop
+        if h_c < floats[0]:
+            floats[0] = h_c
             counters[C_BEST_H_KEY] = key
         same = True
         for j in range(6):
@@ -203,6 +206,7 @@ def astar_run(
                 same = False
         if same:
             counters[C_GOAL_KEY] = key
+            counters[C_OPEN] = len(heap)
             nodes[key] = (g_c, f_stored, par_c, True)
             return FOUND
 
@@ -274,20 +278,21 @@ def astar_run(
             h_n = heuristic(h_tables, nxt)
             if h_n == np.inf:
                 continue  # a leader cannot reach its target from there
+            dist = 0.0
+            for l in range(3):
+                dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
+            g_lo = g_c + zeta_s * dp * dist  # presence cost >= 0
+            f_lo = g_lo + h_n
+            if f_lo > f_pop + tol and f_lo >= withheld:
+                continue  # withheld anyway, and cannot lower the smallest withheld f
             key_n = encode(nxt, k_n, nx, ny, nt)
             g_old = np.inf
             if key_n in nodes:
                 g_old, _f_old, _par_old, closed_old = nodes[key_n]
                 if closed_old:
                     continue
-            dist = 0.0
-            for l in range(3):
-                dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
-            g_lo = g_c + zeta_s * dp * dist  # presence cost >= 0
             if g_lo >= g_old - tol:
                 continue  # cannot improve, whatever its presence cost
-            if g_lo + h_n > f_pop + tol and g_lo + h_n >= withheld:
-                continue  # withheld anyway, and not the smallest withheld f
             counters[C_VALIDATED] += 1
             for l in range(3):
                 pn[l, 0] = x_min + nxt[2 * l] * dp
@@ -372,6 +377,7 @@ def astar_run(
             heapq.heappush(heap, (withheld, h_c, key))
         else:
             nodes[key] = (g_c, f_stored, par_c, True)
+    counters[C_OPEN] = len(heap)
     return RUNNING
 
 

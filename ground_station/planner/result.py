@@ -18,7 +18,10 @@ class SearchResult:
     target last (m, x east, y north). step_times_s: (K + 1,) t_k = k * dt_s.
     cost: total edge cost; cost_distance: its travel-distance part (zeta_s times metres);
     cost_presence: its human-presence part (zeta_h times the model's presence measure).
-    expansions: nodes expanded; successors_validated: successors whose validity was decided;
+    expansions: nodes expanded (a partially expanded node counts once per expansion);
+    successors_generated: successors generated and decided (in bounds, closed, pruned by the
+    f-bound, or validated); successors_validated: those that went through the full validity
+    checks (lambda_1 at the end and along the segment, swept-hull clearance);
     planning_time_s: wall time of the search (excluding one-off compilation).
     """
 
@@ -32,6 +35,7 @@ class SearchResult:
     successors_validated: int
     planning_time_s: float
     heuristic_start: float
+    successors_generated: int = 0
 
     @property
     def n_steps(self) -> int:

@@ -1,0 +1,118 @@
+"""Command line of the ground station.
+
+    python -m ground_station plan SCENARIO --out DIR [--no-figures] [--progress | --no-progress]
+
+loads and validates a scenario file, plans the leaders' deformation (A*), builds the leaders'
+trajectory, writes DIR/plan.json (atomically) and the paper's figures, and prints a summary.
+
+Exit status: 0 success; 2 bad input (scenario or plan file, missing file, bad arguments), with
+one line "error: <message>" on stderr and no traceback; 3 no valid deformation exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from ground_station.errors import GroundStationError, NoValidDeformationError
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+EXIT_NO_DEFORMATION = 3
+
+
+def _one_line(message: object) -> str:
+    return " ".join(str(message).split())
+
+
+def error_exit_code(exc: BaseException) -> int:
+    """Exit status of an error caught at the top: 3 for no valid deformation, else 2."""
+    return EXIT_NO_DEFORMATION if isinstance(exc, NoValidDeformationError) else EXIT_BAD_INPUT
+
+
+def report_error(exc: BaseException) -> int:
+    """Print one line "error: <message>" on stderr; return the exit status."""
+    if isinstance(exc, OSError) and exc.filename is not None:
+        message = f"{exc.filename}: {exc.strerror or exc}"
+    else:
+        message = str(exc)
+    print(f"error: {_one_line(message)}", file=sys.stderr)
+    return error_exit_code(exc)
+
+
+def _fmt(value: object, spec: str = ".4g") -> str:
+    return "none" if value is None else format(value, spec)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    """Plan one scenario and write plan.json (and figures) into args.out."""
+    # Imported here so that argument errors and --help stay fast (no numba import).
+    from ground_station.plan_io import build_plan_document, write_json_atomic
+    from ground_station.planner.astar import plan_deformation
+    from ground_station.scenario import load_scenario
+    from ground_station.trajectory import build_leader_trajectory
+
+    scenario = load_scenario(args.scenario)
+    result = plan_deformation(scenario, progress=args.progress)
+    trajectory = build_leader_trajectory(result, scenario)
+    doc = build_plan_document(scenario, result, trajectory)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [write_json_atomic(out / "plan.json", doc)]
+    if args.figures:
+        from ground_station.figures import write_figures
+
+        written += write_figures(scenario, trajectory, doc, out)
+    safety = doc["safety"]
+    cost = doc["cost"]
+    lines = [
+        f"scenario      {scenario.name} ({args.scenario})",
+        f"cost model    {result.cost_model}",
+        f"search steps  {result.n_steps} (dt {scenario.dt_s:g} s)",
+        f"waypoints     {trajectory.n_segments + 1} "
+        f"({'merged' if trajectory.merged else 'unmerged'}), duration {trajectory.duration_s:g} s",
+        f"cost          {cost['total']:.4f} = distance {cost['distance']:.4f}"
+        f" + presence {cost['presence']:.4f}",
+        f"expansions    {result.expansions} ({result.successors_validated} successors validated)",
+        f"planning time {result.planning_time_s:.3f} s",
+        f"lambda_min    {_fmt(safety['lambda_min'], '.4f')}, "
+        f"min lambda_1 along plan {_fmt(safety['min_lambda1_along_plan'], '.4f')}",
+        f"clearance     min {_fmt(safety['min_nfz_clearance_m'], '.3f')} m "
+        f"(required {safety['required_clearance_m']:.3f} m)",
+    ]
+    lines += [f"wrote         {p}" for p in written]
+    print("\n".join(lines))
+    return EXIT_OK
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error message (argparse's own exit status 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"error: {_one_line(message)}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m ground_station", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    plan = sub.add_parser("plan", help="plan a scenario: plan.json and figures")
+    plan.add_argument("scenario", help="scenario TOML file (see sim/scenarios/case1.toml)")
+    plan.add_argument("--out", required=True, help="output folder (created if missing)")
+    plan.add_argument("--no-figures", dest="figures", action="store_false",
+                      help="write plan.json only")  # fmt: skip
+    plan.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                      help="A* progress line on stderr (default: only on a terminal)")  # fmt: skip
+    plan.set_defaults(func=cmd_plan)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = build_parser().parse_args(list(argv) if argv is not None else None)
+    try:
+        status: int = args.func(args)
+    except (GroundStationError, OSError) as exc:
+        return report_error(exc)
+    return status

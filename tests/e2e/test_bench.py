@@ -1,0 +1,70 @@
+"""`python -m sim bench planner`: one JSON line per scenario (run as a subprocess)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.scenarios_small import small_scenario_toml
+
+pytestmark = pytest.mark.e2e
+
+REPO = Path(__file__).resolve().parents[2]
+KEYS = {
+    "scenario",
+    "cost_model",
+    "runs",
+    "planning_time_s_median",
+    "planning_time_s_all",
+    "expansions",
+    "successors_validated",
+    "successors_validated_per_s",
+    "cost",
+    "dp_m",
+}
+
+
+def _run(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "sim", "bench", "planner", *map(str, args)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+
+
+def test_bench_one_run_per_scenario(tmp_path: Path) -> None:
+    a = tmp_path / "a.toml"
+    a.write_text(small_scenario_toml())
+    b = tmp_path / "b.toml"
+    b.write_text(small_scenario_toml(with_zone=False))
+    proc = _run("--runs", "2", a, b)
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
+    assert [r["scenario"] for r in records] == [str(a), str(b)]
+    for r in records:
+        assert set(r) == KEYS
+        assert r["runs"] == 2 and len(r["planning_time_s_all"]) == 2
+        assert r["planning_time_s_median"] == pytest.approx(
+            sorted(r["planning_time_s_all"])[0] / 2 + sorted(r["planning_time_s_all"])[1] / 2
+        )
+        assert r["cost_model"] == "exposure"
+        assert r["dp_m"] == 1.0
+        assert r["expansions"] > 0 and r["successors_validated"] >= r["expansions"]
+        assert r["successors_validated_per_s"] > 0
+        assert r["cost"] == pytest.approx(28.727922061357855, rel=1e-9)  # zeta_h = 0: distance
+
+
+def test_bench_errors_are_one_line(tmp_path: Path) -> None:
+    proc = _run("--runs", "1", tmp_path / "missing.toml")
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "missing.toml" in proc.stderr
+    proc = _run("--runs", "0")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
