@@ -5,7 +5,9 @@ compiles/loads the numba kernels, then N timed searches run. Planning time is th
 wall time (SearchResult.planning_time_s, compilation excluded). One JSON object per scenario is
 printed on stdout:
     scenario, cost_model, runs, planning_time_s_median, planning_time_s_all, expansions,
-    successors_validated, successors_validated_per_s (median over runs), cost, dp_m.
+    successors_validated, successors_validated_per_s (median over runs), successors_generated,
+    successors_generated_per_s (every generated move decided: off-grid, closed, pruned by the
+    f-bound, or validated in full), cost, dp_m.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ def bench_planner(scenario_path: str | Path, runs: int) -> dict[str, Any]:
     results = [plan_deformation(scenario, progress=False) for _ in range(runs)]
     times = [r.planning_time_s for r in results]
     rates = [r.successors_validated / max(r.planning_time_s, 1e-12) for r in results]
+    gen_rates = [r.successors_generated / max(r.planning_time_s, 1e-12) for r in results]
     last = results[-1]
     return {
         "scenario": str(scenario_path),
@@ -42,6 +45,8 @@ def bench_planner(scenario_path: str | Path, runs: int) -> dict[str, Any]:
         "expansions": last.expansions,
         "successors_validated": last.successors_validated,
         "successors_validated_per_s": statistics.median(rates),
+        "successors_generated": last.successors_generated,
+        "successors_generated_per_s": statistics.median(gen_rates),
         "cost": last.cost,
         "dp_m": scenario.dp_m,
     }

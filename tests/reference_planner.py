@@ -82,11 +82,7 @@ class Reference:
             self.nt = math.ceil(t_static / s.dt_s) + 1
         else:
             self.nt = 1
-        steps = [
-            h
-            for h in itertools.product((-1, 0, 1), repeat=6)
-            if self.time_varying or any(h)
-        ]
+        steps = [h for h in itertools.product((-1, 0, 1), repeat=6) if self.time_varying or any(h)]
         self.moves = np.array(steps, dtype=np.int64)
 
     # ---- geometry of configurations --------------------------------------------------------
