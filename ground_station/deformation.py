@@ -227,6 +227,16 @@ def segment_min_lambda1_scalar(
         best = f_n
         best_beta = 1.0
 
+    # |u| has its minimum (a kink if u reaches 0, which happens only where det Q <= 0) at
+    # -B_u / A_u; such a point can be the minimiser of f, so it is always a candidate.
+    if a_u > 0.0:
+        beta = -b_u / a_u
+        if 0.0 < beta < 1.0:
+            f = _f_at(beta, a_u, b_u, c_u, a_w, b_w, c_w)
+            if f < best:
+                best = f
+                best_beta = beta
+
     lhs = _poly_mul3(
         np.array([a_u * a_u, 2.0 * a_u * b_u, b_u * b_u]), np.array([a_w, 2.0 * b_w, c_w])
     )
@@ -243,18 +253,46 @@ def segment_min_lambda1_scalar(
         start += 1
     if start >= 4:
         return best, best_beta
-    roots = np.roots(poly[start:].astype(np.complex128))
+    trimmed = poly[start:]
+    roots = np.roots(trimmed.astype(np.complex128))
+    deriv = np.zeros(trimmed.shape[0] - 1)
+    for i in range(deriv.shape[0]):
+        deriv[i] = trimmed[i] * (trimmed.shape[0] - 1 - i)
     for r in roots:
         beta = r.real
-        if abs(r.imag) > 1e-6 * (1.0 + abs(beta)) or beta <= 0.0 or beta >= 1.0:
+        if abs(r.imag) > 1e-6 * (1.0 + abs(beta)):
             continue
-        uu = a_u * beta * beta + 2.0 * b_u * beta + c_u
-        ww = a_w * beta * beta + 2.0 * b_w * beta + c_w
-        f = 0.5 * (np.sqrt(max(uu, 0.0)) - np.sqrt(max(ww, 0.0)))
+        for _ in range(3):  # Newton polishing of the root on the real quartic
+            d = 0.0
+            for i in range(deriv.shape[0]):
+                d = d * beta + deriv[i]
+            if d == 0.0:
+                break
+            v = 0.0
+            for i in range(trimmed.shape[0]):
+                v = v * beta + trimmed[i]
+            beta -= v / d
+        if beta <= 0.0 or beta >= 1.0:
+            continue
+        f = _f_at(beta, a_u, b_u, c_u, a_w, b_w, c_w)
         if f < best:
             best = f
             best_beta = beta
+    # Report the value from u and w themselves (no cancellation in the quadratic forms).
+    ux, uy = uc0 + best_beta * du0, uc1 + best_beta * du1
+    wx, wy = wc0 + best_beta * dw0, wc1 + best_beta * dw1
+    best = 0.5 * (np.sqrt(ux * ux + uy * uy) - np.sqrt(wx * wx + wy * wy))
     return best, best_beta
+
+
+@njit(cache=True)
+def _f_at(
+    beta: float, a_u: float, b_u: float, c_u: float, a_w: float, b_w: float, c_w: float
+) -> float:  # pragma: no cover - compiled
+    """Signed lambda_1 at beta from the quadratic coefficients of |u|^2 and |w|^2."""
+    uu = a_u * beta * beta + 2.0 * b_u * beta + c_u
+    ww = a_w * beta * beta + 2.0 * b_w * beta + c_w
+    return float(0.5 * (np.sqrt(max(uu, 0.0)) - np.sqrt(max(ww, 0.0))))
 
 
 def segment_min_lambda1(q_start: FloatArray, q_end: FloatArray) -> tuple[float, float]:

@@ -65,8 +65,8 @@ class Reference:
         self.dp = s.dp_m
         self.x0 = s.bounds.x_min_m
         self.y0 = s.bounds.y_min_m
-        self.nx = int(round((s.bounds.x_max_m - s.bounds.x_min_m) / s.dp_m)) + 1
-        self.ny = int(round((s.bounds.y_max_m - s.bounds.y_min_m) / s.dp_m)) + 1
+        self.nx = round((s.bounds.x_max_m - s.bounds.x_min_m) / s.dp_m) + 1
+        self.ny = round((s.bounds.y_max_m - s.bounds.y_min_m) / s.dp_m) + 1
         self.tri0 = s.leaders_initial
         self.e0 = np.column_stack([self.tri0[1] - self.tri0[0], self.tri0[2] - self.tri0[0]])
         self.e0_inv = np.linalg.inv(self.e0)
@@ -84,6 +84,7 @@ class Reference:
             self.nt = 1
         steps = [h for h in itertools.product((-1, 0, 1), repeat=6) if self.time_varying or any(h)]
         self.moves = np.array(steps, dtype=np.int64)
+        self._shape_cache: dict[tuple[int, ...], bool] = {}
 
     # ---- geometry of configurations --------------------------------------------------------
 
@@ -111,12 +112,30 @@ class Reference:
         j = idx[..., 1::2]
         return np.all((i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny), axis=-1)
 
+    def shape_valid(self, tri_c: FloatArray, tri_n: FloatArray) -> bool:
+        """lambda_1 >= lambda_min at the successor and over the whole segment.
+
+        Depends only on the leader differences, so it is cached on them.
+        """
+        key = tuple(
+            np.rint(np.concatenate([tri_c[1:] - tri_c[0], tri_n[1:] - tri_n[0]]) / self.dp)
+            .astype(int)
+            .ravel()
+            .tolist()
+        )
+        hit = self._shape_cache.get(key)
+        if hit is None:
+            qc, qn = self.q_of(tri_c), self.q_of(tri_n)
+            hit = bool(
+                float(deformation_eigenvalues(qn)[0]) >= self.lambda_min
+                and segment_min_lambda1(qc, qn)[0] >= self.lambda_min
+            )
+            self._shape_cache[key] = hit
+        return hit
+
     def move_valid(self, tri_c: FloatArray, tri_n: FloatArray) -> bool:
         """Validity of one move between two on-grid configurations."""
-        qc, qn = self.q_of(tri_c), self.q_of(tri_n)
-        if float(deformation_eigenvalues(qn)[0]) < self.lambda_min:
-            return False
-        if segment_min_lambda1(qc, qn)[0] < self.lambda_min:
+        if not self.shape_valid(tri_c, tri_n):
             return False
         return not (self.zones and segment_clearance_m(tri_c, tri_n, self.zones) < self.clearance)
 
@@ -157,8 +176,23 @@ class Reference:
         lam_n = deformation_eigenvalues(self.q_of(tris_n))[0]
         keep = lam_n >= self.lambda_min
         nxt, tris_n = nxt[keep], tris_n[keep]
-        ok = np.array([self.move_valid(tri_c, t) for t in tris_n], dtype=bool)
+        # shape validity (lambda_1 over the segment) depends on the leader differences only
+        legs = np.concatenate([cur[2:4] - cur[:2], cur[4:6] - cur[:2]])
+        legs_n = np.concatenate([nxt[:, 2:4] - nxt[:, :2], nxt[:, 4:6] - nxt[:, :2]], axis=1)
+        ok = np.empty(nxt.shape[0], dtype=bool)
+        for e in range(nxt.shape[0]):
+            key = (*legs.tolist(), *legs_n[e].tolist())
+            hit = self._shape_cache.get(key)
+            if hit is None:
+                hit = self.shape_valid(tri_c, tris_n[e])
+            ok[e] = hit
         nxt, tris_n = nxt[ok], tris_n[ok]
+        if self.zones:
+            clear = np.array(
+                [segment_clearance_m(tri_c, t, self.zones) >= self.clearance for t in tris_n] + [],
+                dtype=bool,
+            ).reshape(-1)
+            nxt, tris_n = nxt[clear.astype(bool)], tris_n[clear.astype(bool)]
         if nxt.shape[0] == 0:
             return []
         costs = self.edge_costs(tri_c, tris_n, k)

@@ -23,6 +23,8 @@ KEYS = {
     "expansions",
     "successors_validated",
     "successors_validated_per_s",
+    "successors_generated",
+    "successors_generated_per_s",
     "cost",
     "dp_m",
 }

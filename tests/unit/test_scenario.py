@@ -43,8 +43,15 @@ def _case1_data() -> dict[str, Any]:
 CASE1 = _case1_data()
 
 
+# The mutation tests start from case 1 with one tall "tower" (x 24..30, y 14..40) as the only
+# zone, so that their zone coordinates do not depend on how the shipped file is tuned.
+TOWER = [[24.0, 14.0], [30.0, 14.0], [30.0, 40.0], [24.0, 40.0]]
+
+
 def fresh() -> dict[str, Any]:
-    return copy.deepcopy(CASE1)
+    data = copy.deepcopy(CASE1)
+    data["no_fly_zones"] = [{"name": "tower", "vertices_xy_m": copy.deepcopy(TOWER)}]
+    return data
 
 
 def lattice_followers(tri: np.ndarray) -> list[list[float]]:
@@ -85,8 +92,12 @@ def test_shipped_scenario_values(case: str) -> None:
     assert s.followers_initial_xy_m == tuple(tuple(p) for p in lattice_followers(s.leaders_initial))
     assert s.leaders_target_xy_m == ((50.0, 5.0), (50.0, 20.0), (35.0, 15.0))
     assert (s.z_m, s.epsilon_m, s.delta_m, s.dp_m, s.dt_s) == (10.0, 0.35, 0.5, 1.0, 4.0)
-    assert s.cost_model == "exposure"
-    assert s.no_fly_zones == (((24.0, 14.0), (30.0, 14.0), (30.0, 40.0), (24.0, 40.0)),)
+    assert s.cost_model == "paper"
+    assert s.zeta_h == 10.0
+    # Two buildings leaving a 14 m canyon (12.3 m once inflated by epsilon + delta).
+    south, north = s.no_fly_zones
+    assert north[0][1] - south[2][1] == pytest.approx(14.0)
+    assert (south[0][0], south[1][0]) == (24.0, 30.0)
     assert s.airframe.max_tilt_rad == pytest.approx(math.radians(30.0))
     assert (s.home.lat_deg, s.home.lon_deg, s.home.alt_m) == (42.2936, -83.7166, 260.0)
     assert s.planner.max_expansions == 2_000_000
@@ -94,13 +105,11 @@ def test_shipped_scenario_values(case: str) -> None:
         assert s.leaders_initial_xy_m == ((5.0, 5.0), (20.0, 15.0), (5.0, 25.0))
         assert not s.presence.time_varying
         assert len(s.presence.bumps) == 3
-        assert s.zeta_h == 0.2
     else:
         assert s.leaders_initial_xy_m == ((5.0, 10.0), (20.0, 20.0), (5.0, 30.0))
         assert s.presence.time_varying
         (walker,) = s.presence.bumps
         assert walker.centre_at(200.0) == pytest.approx((5.0, 25.0))
-        assert s.zeta_h == 1.0
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -110,8 +119,8 @@ def test_round_trip_through_json(case: str) -> None:
     text = json.dumps(d, allow_nan=False)
     assert scenario_from_dict(json.loads(text)) == s
     assert scenario_from_dict(d) == s
-    assert d["no_fly_zones"][0][0] == [24.0, 14.0]
-    assert d["cost_model"] == "exposure"
+    assert d["no_fly_zones"][0][0] == [24.0, 0.0]
+    assert d["cost_model"] == "paper"
     assert set(d["presence"]["bumps"][0]) >= {"peak", "centre_xy_m", "sigma_m", "t_end_s"}
 
 
@@ -449,4 +458,4 @@ def test_binary_file(tmp_path: Path) -> None:
 
 def test_load_equals_parse(tmp_path: Path) -> None:
     s = load_scenario(SCENARIOS / "case1.toml")
-    assert parse_scenario(fresh(), str(SCENARIOS / "case1.toml")) == s
+    assert parse_scenario(copy.deepcopy(CASE1), str(SCENARIOS / "case1.toml")) == s
