@@ -181,12 +181,100 @@ def spectral_norm_scalar(
 
 
 @njit(cache=True)
-def _poly_mul3(p: FloatArray, q: FloatArray) -> FloatArray:  # pragma: no cover - compiled
-    out = np.zeros(5)
-    for i in range(3):
-        for j in range(3):
-            out[i + j] += p[i] * q[j]
-    return out
+def _horner(c: FloatArray, n: int, x: float) -> float:  # pragma: no cover - compiled
+    """Value at x of the polynomial c[0] x^(n-1) + ... + c[n-1] (first n coefficients)."""
+    v = 0.0
+    for i in range(n):
+        v = v * x + c[i]
+    return float(v)
+
+
+@njit(cache=True)
+def _monotone_root(c: FloatArray, n: int, lo: float, hi: float) -> float:  # pragma: no cover
+    """Root in [lo, hi] of a polynomial monotone there; -1 if it does not change sign.
+
+    Illinois variant of regula falsi (superlinear, and bracketing, so it cannot escape the
+    interval), stopped once the bracket is narrower than 1e-13; a bisection step replaces a
+    secant step that falls outside the bracket.
+    """
+    f_lo = _horner(c, n, lo)
+    f_hi = _horner(c, n, hi)
+    if f_lo == 0.0:
+        return lo
+    if f_hi == 0.0:
+        return hi
+    if (f_lo > 0.0) == (f_hi > 0.0):
+        return -1.0
+    side = 0
+    for _ in range(200):
+        if hi - lo <= 1e-13:
+            break
+        x = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        if not lo < x < hi:
+            x = 0.5 * (lo + hi)
+        f_x = _horner(c, n, x)
+        if f_x == 0.0:
+            return x
+        if (f_x > 0.0) == (f_hi > 0.0):
+            hi, f_hi = x, f_x
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+        else:
+            lo, f_lo = x, f_x
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
+    return 0.5 * (lo + hi)
+
+
+@njit(cache=True)
+def _quartic_candidates(p: FloatArray, out: FloatArray) -> int:  # pragma: no cover - compiled
+    """Points of [0, 1] where a polynomial of degree <= 4 can vanish, in real arithmetic.
+
+    p: 5 coefficients, highest first. Writes into out (>= 16 slots) the real roots in [0, 1],
+    located by bisection on the intervals where the polynomial is monotone (bounded by the
+    roots of its derivative, found the same way from the lowest derivative up), and the
+    critical points themselves, so that a root where the polynomial only touches zero (a
+    double root that rounding may lift off zero) is a candidate too. Returns the count. No
+    complex eigenvalues are involved, so no root is lost to a tolerance on an imaginary part.
+    """
+    d = np.zeros((4, 5))  # derivatives D_0 = p .. D_3, highest coefficient first
+    for i in range(5):
+        d[0, i] = p[i]
+    for k in range(1, 4):
+        n_prev = 6 - k
+        for i in range(n_prev - 1):
+            d[k, i] = d[k - 1, i] * (n_prev - 1 - i)
+    breaks = np.empty(6)
+    breaks[0] = 0.0
+    breaks[1] = 1.0
+    nb = 2
+    new = np.empty(6)
+    m = 0
+    for k in range(3, -1, -1):
+        n_coef = 5 - k
+        if k == 0:
+            for j in range(nb):  # critical points of p (and the endpoints)
+                out[m] = breaks[j]
+                m += 1
+        nn = 1
+        new[0] = 0.0
+        for j in range(nb - 1):  # D_k is monotone between consecutive breaks
+            r = _monotone_root(d[k], n_coef, breaks[j], breaks[j + 1])
+            if r >= 0.0:
+                if k == 0:
+                    out[m] = r
+                    m += 1
+                elif breaks[j] < r < breaks[j + 1]:
+                    new[nn] = r
+                    nn += 1
+        new[nn] = 1.0
+        nn += 1
+        for j in range(nn):
+            breaks[j] = new[j]
+        nb = nn
+    return m
 
 
 @njit(cache=True)
@@ -219,8 +307,11 @@ def segment_min_lambda1_scalar(
     b_w = wc0 * dw0 + wc1 * dw1
     c_w = wc0 * wc0 + wc1 * wc1
 
-    f_c = 0.5 * (np.sqrt(c_u) - np.sqrt(c_w))
-    f_n = 0.5 * (np.sqrt(a_u + 2.0 * b_u + c_u) - np.sqrt(a_w + 2.0 * b_w + c_w))
+    # Every candidate is evaluated from u and w themselves (not from the quadratic forms,
+    # which cancel catastrophically near u = 0 or w = 0), so the minimum chosen is the value
+    # reported.
+    f_c = _f_uw(0.0, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1)
+    f_n = _f_uw(1.0, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1)
     best = f_c
     best_beta = 0.0
     if f_n < best:
@@ -232,67 +323,104 @@ def segment_min_lambda1_scalar(
     if a_u > 0.0:
         beta = -b_u / a_u
         if 0.0 < beta < 1.0:
-            f = _f_at(beta, a_u, b_u, c_u, a_w, b_w, c_w)
+            f = _f_uw(beta, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1)
             if f < best:
                 best = f
                 best_beta = beta
 
-    lhs = _poly_mul3(
-        np.array([a_u * a_u, 2.0 * a_u * b_u, b_u * b_u]), np.array([a_w, 2.0 * b_w, c_w])
-    )
-    rhs = _poly_mul3(
-        np.array([a_w * a_w, 2.0 * a_w * b_w, b_w * b_w]), np.array([a_u, 2.0 * b_u, c_u])
-    )
-    poly = lhs - rhs
+    # The quartic (A_u b + B_u)^2 |w|^2 - (A_w b + B_w)^2 |u|^2, highest power first.
+    au2, aub, bu2 = a_u * a_u, 2.0 * a_u * b_u, b_u * b_u
+    aw2, awb, bw2 = a_w * a_w, 2.0 * a_w * b_w, b_w * b_w
+    poly = np.empty(5)
+    poly[0] = au2 * a_w - aw2 * a_u
+    poly[1] = au2 * 2.0 * b_w + aub * a_w - aw2 * 2.0 * b_u - awb * a_u
+    poly[2] = au2 * c_w + aub * 2.0 * b_w + bu2 * a_w - aw2 * c_u - awb * 2.0 * b_u - bw2 * a_u
+    poly[3] = aub * c_w + bu2 * 2.0 * b_w - awb * c_u - bw2 * 2.0 * b_u
+    poly[4] = bu2 * c_w - bw2 * c_u
     scale = np.max(np.abs(poly))
-    if scale <= 1e-300:
-        return best, best_beta
-    poly = poly / scale
-    start = 0
-    while start < 4 and abs(poly[start]) < 1e-12:
-        start += 1
-    if start >= 4:
-        return best, best_beta
-    trimmed = poly[start:]
-    roots = np.roots(trimmed.astype(np.complex128))
-    deriv = np.zeros(trimmed.shape[0] - 1)
-    for i in range(deriv.shape[0]):
-        deriv[i] = trimmed[i] * (trimmed.shape[0] - 1 - i)
-    for r in roots:
-        beta = r.real
-        if abs(r.imag) > 1e-6 * (1.0 + abs(beta)):
-            continue
-        for _ in range(3):  # Newton polishing of the root on the real quartic
-            d = 0.0
-            for i in range(deriv.shape[0]):
-                d = d * beta + deriv[i]
-            if d == 0.0:
-                break
-            v = 0.0
-            for i in range(trimmed.shape[0]):
-                v = v * beta + trimmed[i]
-            beta -= v / d
-        if beta <= 0.0 or beta >= 1.0:
-            continue
-        f = _f_at(beta, a_u, b_u, c_u, a_w, b_w, c_w)
-        if f < best:
-            best = f
-            best_beta = beta
-    # Report the value from u and w themselves (no cancellation in the quadratic forms).
-    ux, uy = uc0 + best_beta * du0, uc1 + best_beta * du1
-    wx, wy = wc0 + best_beta * dw0, wc1 + best_beta * dw1
-    best = 0.5 * (np.sqrt(ux * ux + uy * uy) - np.sqrt(wx * wx + wy * wy))
+    if scale > 1e-300:
+        cand = np.empty(16)
+        n_cand = _quartic_candidates(poly / scale, cand)
+        for i in range(n_cand):
+            beta = cand[i]
+            f = _f_uw(beta, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1)
+            if f < best:
+                best = f
+                best_beta = beta
+    # The squared quartic is ill-conditioned where f is nearly flat (a near-double root, seen
+    # on almost singular segments), costing up to sqrt(machine eps) in beta. So the sign
+    # changes of the unsquared derivative f' on a fixed grid are bracketed and bisected too.
+    n_grid = 16
+    prev_beta = 0.0
+    prev_d = _df_uw(0.0, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1)
+    for g in range(1, n_grid + 1):
+        beta_g = g / n_grid
+        d_g = _df_uw(beta_g, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1)
+        if prev_d < 0.0 <= d_g:  # f decreases then increases: a local minimum inside
+            lo, hi = prev_beta, beta_g
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                if mid <= lo or mid >= hi:
+                    break
+                if _df_uw(mid, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1) < 0.0:
+                    lo = mid
+                else:
+                    hi = mid
+            for beta in (lo, hi):
+                f = _f_uw(beta, uc0, uc1, du0, du1, wc0, wc1, dw0, dw1)
+                if f < best:
+                    best = f
+                    best_beta = beta
+        prev_beta = beta_g
+        prev_d = d_g
     return best, best_beta
 
 
 @njit(cache=True)
-def _f_at(
-    beta: float, a_u: float, b_u: float, c_u: float, a_w: float, b_w: float, c_w: float
+def _df_uw(
+    beta: float,
+    uc0: float,
+    uc1: float,
+    du0: float,
+    du1: float,
+    wc0: float,
+    wc1: float,
+    dw0: float,
+    dw1: float,
 ) -> float:  # pragma: no cover - compiled
-    """Signed lambda_1 at beta from the quadratic coefficients of |u|^2 and |w|^2."""
-    uu = a_u * beta * beta + 2.0 * b_u * beta + c_u
-    ww = a_w * beta * beta + 2.0 * b_w * beta + c_w
-    return float(0.5 * (np.sqrt(max(uu, 0.0)) - np.sqrt(max(ww, 0.0))))
+    """d/dbeta of 2 lambda_1 = |u| - |w| (0 contribution from a term whose vector is 0)."""
+    ux = uc0 + beta * du0
+    uy = uc1 + beta * du1
+    wx = wc0 + beta * dw0
+    wy = wc1 + beta * dw1
+    nu = np.sqrt(ux * ux + uy * uy)
+    nw = np.sqrt(wx * wx + wy * wy)
+    d = 0.0
+    if nu > 0.0:
+        d += (ux * du0 + uy * du1) / nu
+    if nw > 0.0:
+        d -= (wx * dw0 + wy * dw1) / nw
+    return float(d)
+
+
+@njit(cache=True)
+def _f_uw(
+    beta: float,
+    uc0: float,
+    uc1: float,
+    du0: float,
+    du1: float,
+    wc0: float,
+    wc1: float,
+    dw0: float,
+    dw1: float,
+) -> float:  # pragma: no cover - compiled
+    """Signed lambda_1 = (|u| - |w|) / 2 at beta, with u = u_c + beta du and w = w_c + beta dw."""
+    ux = uc0 + beta * du0
+    uy = uc1 + beta * du1
+    wx = wc0 + beta * dw0
+    wy = wc1 + beta * dw1
+    return float(0.5 * (np.sqrt(ux * ux + uy * uy) - np.sqrt(wx * wx + wy * wy)))
 
 
 def segment_min_lambda1(q_start: FloatArray, q_end: FloatArray) -> tuple[float, float]:

@@ -39,6 +39,7 @@ from ground_station.scenario import Scenario
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
 
 CHUNK_EXPANSIONS = 2000
 
@@ -360,3 +361,30 @@ def plan_deformation(scenario: Scenario, *, progress: bool | None = None) -> Sea
         progress=progress,
         cost_model_name=scenario.cost_model,
     )
+
+
+def validate_all_successors(problem: SearchProblem, states_idx: IntArray) -> BoolArray:
+    """Validity of every move of every state, as one batch: (S, n_moves) booleans.
+
+    states_idx: (S, 6) grid indices of valid configurations. The same checks as the search
+    (lambda_1 at the end and over the segment, the swept hull against the zones), without the
+    search's pruning; used to cross-check the validity test and to measure its throughput.
+    """
+    p = problem
+    states = np.ascontiguousarray(states_idx, dtype=np.int64).reshape(-1, 6)
+    out = np.zeros((states.shape[0], p.moves.shape[0]), dtype=np.bool_)
+    kernel.validate_successors(
+        states, p.moves, p.nx, p.ny, float(p.xs_m[0]), float(p.ys_m[0]),
+        float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.lambda_min, p.zones_xy, p.zone_offsets,
+        p.zone_boxes, p.clearance_m, out,
+    )  # fmt: skip
+    return out
+
+
+def grid_indices(problem: SearchProblem, configurations_xy_m: FloatArray) -> IntArray:
+    """(..., 6) grid indices of (..., 3, 2) leader positions that lie on the grid."""
+    p = problem
+    conf = np.asarray(configurations_xy_m, dtype=np.float64)
+    dp = float(p.xs_m[1] - p.xs_m[0])
+    ij = np.rint((conf - np.array([p.xs_m[0], p.ys_m[0]])) / dp).astype(np.int64)
+    return np.asarray(ij.reshape(*conf.shape[:-2], 6), dtype=np.int64)

@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from ground_station.deformation import segment_min_lambda1_scalar
+from ground_station.deformation import segment_min_lambda1_scalar, signed_lambda1_scalar
 from ground_station.geometry import hull_zone_distance
 from ground_station.presence import presence_at
 
@@ -129,6 +129,184 @@ def _zones_clear(
 
 
 @njit(cache=True)
+def _convexity_bound(
+    uc0: float,
+    uc1: float,
+    wc0: float,
+    wc1: float,
+    un0: float,
+    un1: float,
+    wn0: float,
+    wn1: float,
+) -> float:  # pragma: no cover - compiled
+    """Lower bound of min over the segment of lambda_1 = (|u| - |w|) / 2, both ends valid.
+
+    u(beta) and w(beta) are affine, so |u| and |w| are convex in beta: |u| lies above its
+    tangents at beta = 0 and 1 and |w| below its chord. The bound max(tangents) - chord is
+    piecewise linear, so its minimum is at an end or where the tangents cross. For the short
+    segments of one grid step it is within a hair of the exact minimum, which is then
+    needed only for the few segments that graze lambda_min. Needs |u| > 0 at both ends
+    (true where lambda_1 > 0).
+    """
+    du0 = un0 - uc0
+    du1 = un1 - uc1
+    nu_c = np.sqrt(uc0 * uc0 + uc1 * uc1)
+    nu_n = np.sqrt(un0 * un0 + un1 * un1)
+    nw_c = np.sqrt(wc0 * wc0 + wc1 * wc1)
+    nw_n = np.sqrt(wn0 * wn0 + wn1 * wn1)
+    slope_c = (uc0 * du0 + uc1 * du1) / nu_c  # d|u|/dbeta at beta = 0
+    slope_n = (un0 * du0 + un1 * du1) / nu_n  # d|u|/dbeta at beta = 1
+    chord = nw_n - nw_c
+    best = min(nu_c - nw_c, nu_n - nw_n)
+    if slope_n > slope_c:
+        beta = (nu_n - slope_n - nu_c) / (slope_c - slope_n)
+        if 0.0 < beta < 1.0:
+            best = min(best, nu_c + beta * slope_c - (nw_c + beta * chord))
+    return float(0.5 * best)
+
+
+@njit(cache=True)
+def _q_cd(
+    p: FloatArray, e0_inv: FloatArray
+) -> tuple[float, float, float, float]:  # pragma: no cover
+    """Q_CD = [P2 - P1, P3 - P1] E0^-1 of leader positions p (3, 2) (PAPER_NOTES 1), row-major."""
+    a0 = p[1, 0] - p[0, 0]
+    a1 = p[2, 0] - p[0, 0]
+    b0 = p[1, 1] - p[0, 1]
+    b1 = p[2, 1] - p[0, 1]
+    return (
+        a0 * e0_inv[0, 0] + a1 * e0_inv[1, 0],
+        a0 * e0_inv[0, 1] + a1 * e0_inv[1, 1],
+        b0 * e0_inv[0, 0] + b1 * e0_inv[1, 0],
+        b0 * e0_inv[0, 1] + b1 * e0_inv[1, 1],
+    )
+
+
+@njit(cache=True)
+def _segment_valid(
+    qc00: float,
+    qc01: float,
+    qc10: float,
+    qc11: float,
+    lam_c: float,
+    pn: FloatArray,
+    e0_inv: FloatArray,
+    lambda_min: float,
+    check_zones: bool,
+    six: FloatArray,
+    zones_xy: FloatArray,
+    zone_offsets: IntArray,
+    zone_boxes: FloatArray,
+    clearance: float,
+) -> bool:  # pragma: no cover - compiled
+    """Validity of the segment from a valid configuration (Q_c, lambda_1 = lam_c) to pn.
+
+    pn: (3, 2) next leader positions; six: (6, 2) scratch whose first 3 rows hold the current
+    leaders. Checks, cheapest first: lambda_1 of the end (con2, Theorem 1), lambda_1 over the
+    whole segment (PAPER_NOTES 3: Weyl bound, then the convexity bound, then the exact
+    minimum), and, if check_zones, the swept hull against every inflated zone (PAPER_NOTES 4).
+    """
+    qn00, qn01, qn10, qn11 = _q_cd(pn, e0_inv)
+    un0 = qn00 + qn11
+    un1 = qn10 - qn01
+    wn0 = qn00 - qn11
+    wn1 = qn01 + qn10
+    lam_n = 0.5 * (np.sqrt(un0 * un0 + un1 * un1) - np.sqrt(wn0 * wn0 + wn1 * wn1))
+    if lam_n < lambda_min:
+        return False
+    # Weyl: sigma_min(Q(beta)) >= (lam_c + lam_n - ||dQ||_2) / 2 over the whole segment.
+    d0 = (qn00 - qc00) + (qn11 - qc11)
+    d1 = (qn10 - qc10) - (qn01 - qc01)
+    d2 = (qn00 - qc00) - (qn11 - qc11)
+    d3 = (qn01 - qc01) + (qn10 - qc10)
+    dq_norm = 0.5 * (np.sqrt(d0 * d0 + d1 * d1) + np.sqrt(d2 * d2 + d3 * d3))
+    if 0.5 * (lam_c + lam_n - dq_norm) < lambda_min:
+        uc0 = qc00 + qc11
+        uc1 = qc10 - qc01
+        wc0 = qc00 - qc11
+        wc1 = qc01 + qc10
+        if _convexity_bound(uc0, uc1, wc0, wc1, un0, un1, wn0, wn1) < lambda_min:
+            seg_min, _ = segment_min_lambda1_scalar(qc00, qc01, qc10, qc11, qn00, qn01, qn10, qn11)
+            if seg_min < lambda_min:
+                return False
+    if check_zones:
+        for l in range(3):
+            six[3 + l, 0] = pn[l, 0]
+            six[3 + l, 1] = pn[l, 1]
+        if not _zones_clear(six, zones_xy, zone_offsets, zone_boxes, clearance):
+            return False
+    return True
+
+
+@njit(cache=True)
+def validate_successors(
+    states: IntArray,
+    moves: IntArray,
+    nx: int,
+    ny: int,
+    x_min: float,
+    y_min: float,
+    dp: float,
+    e0_inv: FloatArray,
+    lambda_min: float,
+    zones_xy: FloatArray,
+    zone_offsets: IntArray,
+    zone_boxes: FloatArray,
+    clearance: float,
+    out_valid: npt.NDArray[np.bool_],
+) -> int:  # pragma: no cover - compiled
+    """Validate every move of every state as one batch: out_valid[s, m]; returns the count.
+
+    states: (S, 6) grid indices of valid configurations. The same checks as the search
+    (_segment_valid), without pruning: this is the planner's validation throughput.
+    """
+    pc = np.empty((3, 2))
+    pn = np.empty((3, 2))
+    six = np.empty((6, 2))
+    n_valid = 0
+    for s in range(states.shape[0]):
+        for l in range(3):
+            pc[l, 0] = x_min + states[s, 2 * l] * dp
+            pc[l, 1] = y_min + states[s, 2 * l + 1] * dp
+            six[l, 0] = pc[l, 0]
+            six[l, 1] = pc[l, 1]
+        qc00, qc01, qc10, qc11 = _q_cd(pc, e0_inv)
+        lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
+        check_zones = zone_offsets.shape[0] > 1 and not _zones_clear(
+            pc, zones_xy, zone_offsets, zone_boxes, clearance + np.sqrt(2.0) * dp
+        )
+        for m in range(moves.shape[0]):
+            inside = True
+            for l in range(3):
+                ix = states[s, 2 * l] + moves[m, 2 * l]
+                iy = states[s, 2 * l + 1] + moves[m, 2 * l + 1]
+                if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+                    inside = False
+                pn[l, 0] = x_min + ix * dp
+                pn[l, 1] = y_min + iy * dp
+            ok = inside and _segment_valid(
+                qc00,
+                qc01,
+                qc10,
+                qc11,
+                lam_c,
+                pn,
+                e0_inv,
+                lambda_min,
+                check_zones,
+                six,
+                zones_xy,
+                zone_offsets,
+                zone_boxes,
+                clearance,
+            )
+            out_valid[s, m] = ok
+            if ok:
+                n_valid += 1
+    return n_valid
+
+
+@njit(cache=True)
 def astar_run(
     # search state (mutated across calls)
     heap: list[tuple[float, float, int]],  # numba typed List: the open list (F, h, key)
@@ -179,6 +357,8 @@ def astar_run(
     pn = np.empty((3, 2))
     rc = np.empty((n_uav, 2))
     six = np.empty((6, 2))
+    tri_c = np.empty((3, 2))
+    absent = (np.inf, np.inf, np.int64(-1), False)  # node-table entry of an unseen key
     near_bump = np.zeros(n_bumps, dtype=np.bool_)
     step_len = np.array(
         [np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)]
@@ -217,20 +397,8 @@ def astar_run(
             pc[l, 1] = y_min + cur[2 * l + 1] * dp
             six[l, 0] = pc[l, 0]
             six[l, 1] = pc[l, 1]
-        # Q_c = [P2 - P1, P3 - P1] E0^-1 (PAPER_NOTES 1)
-        a0 = pc[1, 0] - pc[0, 0]
-        a1 = pc[2, 0] - pc[0, 0]
-        b0 = pc[1, 1] - pc[0, 1]
-        b1 = pc[2, 1] - pc[0, 1]
-        qc00 = a0 * e0_inv[0, 0] + a1 * e0_inv[1, 0]
-        qc01 = a0 * e0_inv[0, 1] + a1 * e0_inv[1, 1]
-        qc10 = b0 * e0_inv[0, 0] + b1 * e0_inv[1, 0]
-        qc11 = b0 * e0_inv[0, 1] + b1 * e0_inv[1, 1]
-        uc0 = qc00 + qc11
-        uc1 = qc10 - qc01
-        wc0 = qc00 - qc11
-        wc1 = qc01 + qc10
-        lam_c = 0.5 * (np.sqrt(uc0 * uc0 + uc1 * uc1) - np.sqrt(wc0 * wc0 + wc1 * wc1))
+        qc00, qc01, qc10, qc11 = _q_cd(pc, e0_inv)
+        lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
 
         # Which presence bumps can matter during this step (box test on the reachable area).
         any_bump = False
@@ -264,6 +432,19 @@ def astar_run(
             pr_c1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
             pr_c2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
 
+        # Every successor's swept hull lies within sqrt(2) dp of the current triangle (each
+        # vertex moves at most one diagonal grid step and the hull of the six vertices is
+        # inside triangle_c + disk(sqrt(2) dp)), so if the current triangle clears every
+        # zone by clearance + sqrt(2) dp no successor needs the per-segment zone test.
+        check_zones = False
+        if zone_offsets.shape[0] > 1:
+            for l in range(3):
+                tri_c[l, 0] = pc[l, 0]
+                tri_c[l, 1] = pc[l, 1]
+            check_zones = not _zones_clear(
+                tri_c, zones_xy, zone_offsets, zone_boxes, clearance + np.sqrt(2.0) * dp
+            )
+
         withheld = np.inf
         for m in range(moves.shape[0]):
             counters[C_GENERATED] += 1
@@ -283,53 +464,38 @@ def astar_run(
                 dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
             g_lo = g_c + zeta_s * dp * dist  # presence cost >= 0
             f_lo = g_lo + h_n
-            if f_lo > f_pop + tol and f_lo >= withheld:
-                continue  # withheld anyway, and cannot lower the smallest withheld f
+            if f_lo > f_pop + tol:
+                # Withheld whatever its presence cost. Its lower bound f_lo is enough to
+                # re-queue the parent no later than needed, so it is not validated now.
+                withheld = min(withheld, f_lo)
+                continue
             key_n = encode(nxt, k_n, nx, ny, nt)
-            g_old = np.inf
-            if key_n in nodes:
-                g_old, _f_old, _par_old, closed_old = nodes[key_n]
-                if closed_old:
-                    continue
+            g_old, _f_old, _par_old, closed_old = nodes.get(key_n, absent)
+            if closed_old:
+                continue
             if g_lo >= g_old - tol:
                 continue  # cannot improve, whatever its presence cost
             counters[C_VALIDATED] += 1
             for l in range(3):
                 pn[l, 0] = x_min + nxt[2 * l] * dp
                 pn[l, 1] = y_min + nxt[2 * l + 1] * dp
-            a0 = pn[1, 0] - pn[0, 0]
-            a1 = pn[2, 0] - pn[0, 0]
-            b0 = pn[1, 1] - pn[0, 1]
-            b1 = pn[2, 1] - pn[0, 1]
-            qn00 = a0 * e0_inv[0, 0] + a1 * e0_inv[1, 0]
-            qn01 = a0 * e0_inv[0, 1] + a1 * e0_inv[1, 1]
-            qn10 = b0 * e0_inv[0, 0] + b1 * e0_inv[1, 0]
-            qn11 = b0 * e0_inv[0, 1] + b1 * e0_inv[1, 1]
-            un0 = qn00 + qn11
-            un1 = qn10 - qn01
-            wn0 = qn00 - qn11
-            wn1 = qn01 + qn10
-            lam_n = 0.5 * (np.sqrt(un0 * un0 + un1 * un1) - np.sqrt(wn0 * wn0 + wn1 * wn1))
-            if lam_n < lambda_min:
+            if not _segment_valid(
+                qc00,
+                qc01,
+                qc10,
+                qc11,
+                lam_c,
+                pn,
+                e0_inv,
+                lambda_min,
+                check_zones,
+                six,
+                zones_xy,
+                zone_offsets,
+                zone_boxes,
+                clearance,
+            ):
                 continue
-            # Weyl: sigma_min(Q(beta)) >= (lam_c + lam_n - ||dQ||_2) / 2 over the whole segment.
-            d0 = (qn00 - qc00) + (qn11 - qc11)
-            d1 = (qn10 - qc10) - (qn01 - qc01)
-            d2 = (qn00 - qc00) - (qn11 - qc11)
-            d3 = (qn01 - qc01) + (qn10 - qc10)
-            dq_norm = 0.5 * (np.sqrt(d0 * d0 + d1 * d1) + np.sqrt(d2 * d2 + d3 * d3))
-            if 0.5 * (lam_c + lam_n - dq_norm) < lambda_min:
-                seg_min, _ = segment_min_lambda1_scalar(
-                    qc00, qc01, qc10, qc11, qn00, qn01, qn10, qn11
-                )
-                if seg_min < lambda_min:
-                    continue
-            if zone_offsets.shape[0] > 1:
-                for l in range(3):
-                    six[3 + l, 0] = pn[l, 0]
-                    six[3 + l, 1] = pn[l, 1]
-                if not _zones_clear(six, zones_xy, zone_offsets, zone_boxes, clearance):
-                    continue
 
             # ---- edge cost (PAPER_NOTES 7) ---------------------------------------------
             cost = zeta_s * dp * dist

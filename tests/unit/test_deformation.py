@@ -18,6 +18,7 @@ from ground_station.deformation import (
     segment_min_lambda1,
     transform,
 )
+from ground_station.planner.kernel import _convexity_bound
 
 pytestmark = pytest.mark.unit
 
@@ -295,10 +296,6 @@ def _check_segment_min(pair: tuple[np.ndarray, np.ndarray]) -> None:
     assert abs(value - refined) <= 1e-6
 
 
-@pytest.mark.xfail(
-    reason="open bug (issue 2 note): on flipped segments the root is ~1e-9 off the minimiser",
-    strict=False,
-)
 @SETTINGS
 @given(pair=segment_pairs("random"))
 def test_segment_min_lambda1_is_exact_random(pair: tuple[np.ndarray, np.ndarray]) -> None:
@@ -311,20 +308,12 @@ def test_segment_min_lambda1_is_exact_near_rotation(pair: tuple[np.ndarray, np.n
     _check_segment_min(pair)
 
 
-@pytest.mark.xfail(
-    reason="open bug (issue 2 note): on flipped segments the root is ~1e-9 off the minimiser",
-    strict=False,
-)
 @SETTINGS
 @given(pair=segment_pairs("flip"))
 def test_segment_min_lambda1_is_exact_flip(pair: tuple[np.ndarray, np.ndarray]) -> None:
     _check_segment_min(pair)
 
 
-@pytest.mark.xfail(
-    reason="open bug (issue 2 note): on flipped segments the root is ~1e-9 off the minimiser",
-    strict=False,
-)
 @SETTINGS
 @given(pair=segment_pairs("rotation"))
 def test_segment_min_lambda1_is_exact_scaled_rotations(pair: tuple[np.ndarray, np.ndarray]) -> None:
@@ -339,3 +328,23 @@ def test_segment_min_of_rotation_interpolation_dips() -> None:
     assert beta == pytest.approx(0.5, abs=1e-6)
     # deformation_eigenvalues agrees at the endpoints
     assert float(deformation_eigenvalues(np.eye(2))[0]) == pytest.approx(1.0)
+
+
+@SETTINGS
+@given(
+    q=matrices(),
+    step=st.lists(st.floats(-0.3, 0.3), min_size=4, max_size=4),
+)
+def test_convexity_bound_never_above_the_segment_minimum(q: np.ndarray, step: list[float]) -> None:
+    """The planner's cheap lower bound (planner.kernel._convexity_bound) is a lower bound."""
+    qn = q + np.array(step).reshape(2, 2)
+    ends = _signed_lambda1(np.stack([q, qn]))
+    if ends.min() <= 1e-3:
+        return  # the bound is used only between two valid (lambda_1 > 0) configurations
+    uc = (q[0, 0] + q[1, 1], q[1, 0] - q[0, 1], q[0, 0] - q[1, 1], q[0, 1] + q[1, 0])
+    un = (qn[0, 0] + qn[1, 1], qn[1, 0] - qn[0, 1], qn[0, 0] - qn[1, 1], qn[0, 1] + qn[1, 0])
+    bound = _convexity_bound(*uc, *un)
+    qs = (1.0 - BETAS)[:, None, None] * q + BETAS[:, None, None] * qn
+    assert bound <= _signed_lambda1(qs).min() + 1e-12
+    exact, _ = segment_min_lambda1(q, qn)
+    assert bound <= exact + 1e-12

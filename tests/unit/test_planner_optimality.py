@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,14 +16,27 @@ from ground_station.deformation import (
 from ground_station.errors import NoValidDeformationError
 from ground_station.geometry import hull_zones_clearance_m
 from ground_station.planner import kernel
-from ground_station.planner.astar import build_problem, search
+from ground_station.planner.astar import (
+    build_problem,
+    grid_indices,
+    search,
+    validate_all_successors,
+)
 from ground_station.presence import PresenceBump, PresenceField
-from ground_station.scenario import Airframe, Bounds, Home, PlannerLimits, Scenario
+from ground_station.scenario import (
+    Airframe,
+    Bounds,
+    Home,
+    PlannerLimits,
+    Scenario,
+    load_scenario,
+)
 from tests.reference_planner import Reference, uniform_cost_search
 
 pytestmark = pytest.mark.unit
 
 UCS_NODE_LIMIT = 3000
+SCENARIOS = Path(__file__).resolve().parents[2] / "sim" / "scenarios"
 
 
 def small_scenario(
@@ -214,3 +228,41 @@ def test_target_below_lambda_min_is_rejected() -> None:
     with pytest.raises(NoValidDeformationError) as info:
         build_problem(scenario)
     assert info.value.reason == "target_violates_lambda_min"
+
+
+# --------------------------------------------------------------------------------------------
+# the kernel's validity test (with its prefilters) against the reference's plain checks
+# --------------------------------------------------------------------------------------------
+
+
+def _assert_batch_matches_reference(scenario: Scenario, states: np.ndarray) -> int:
+    ref = Reference(scenario)
+    problem = build_problem(scenario)
+    valid = validate_all_successors(problem, states)
+    assert valid.shape == (states.shape[0], problem.moves.shape[0])
+    for s, cfg in enumerate(states):
+        expected = {c for c, _, _ in ref.successors(tuple(int(v) for v in cfg), 0)}  # type: ignore[arg-type]
+        got = {tuple(int(v) for v in cfg + problem.moves[m]) for m in np.flatnonzero(valid[s])}
+        assert got == expected, (cfg.tolist(), sorted(got ^ expected)[:5])
+    return int(valid.sum())
+
+
+@pytest.mark.parametrize(("seed", "cost_model", "zone", "bump"), INSTANCES)
+def test_batch_validation_matches_reference(
+    seed: int, cost_model: str, zone: bool, bump: str | None
+) -> None:
+    scenario = small_scenario(seed, cost_model, zone, bump)
+    _, ucs_path = uniform_cost_search(Reference(scenario), UCS_NODE_LIMIT)
+    assert _assert_batch_matches_reference(scenario, np.array(ucs_path, dtype=np.int64)) > 0
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_batch_validation_matches_reference_on_case_paths(case: str) -> None:
+    """Along the case plans the formation grazes lambda_min and the canyon's walls: the regime
+    where the Weyl and convexity bounds and the far-from-zones shortcut must not err."""
+    scenario = load_scenario(SCENARIOS / f"{case}.toml")
+    problem = build_problem(scenario)
+    result = search(problem, max_expansions=200_000, time_limit_s=60.0, progress=False)
+    states = grid_indices(problem, result.configurations_xy_m)
+    picks = np.unique(np.linspace(0, states.shape[0] - 1, 12).round().astype(int))
+    assert _assert_batch_matches_reference(scenario, states[picks]) > 0
