@@ -1,17 +1,71 @@
 """The autopilot: flight modes, arming checks and mission execution (pure, driven by t_s).
 
-INTERFACE SKELETON (to be implemented): the signatures below are the contract between the
-MAVLink endpoint (`vehicle.endpoint`), the in-process simulator and this module.
+The contract between the MAVLink endpoint (`vehicle.endpoint`), the in-process simulator and
+this module: commands (set_mission, arm, disarm, takeoff, start_mission, hold, land, plus
+gcs_heartbeat and leader_mission_complete) return a CommandResult, and update() is called once
+per control period with the vehicle's state and the latest leader setpoints heard on the link;
+it returns the Setpoint the controller tracks. Every mode change and every refusal is queued as
+an AutopilotEvent (drain_events), which the endpoint sends as STATUSTEXT.
+
+Modes (as PX4, armed is a separate flag):
+
+    STANDBY --arm--> STANDBY(armed) --takeoff--> TAKEOFF --(altitude reached)--> HOLD
+    HOLD --start_mission--> MISSION --(last waypoint time)--> HOLD
+    TAKEOFF / HOLD / MISSION --land--> LAND --(touchdown)--> STANDBY (disarmed)
+    TAKEOFF / HOLD / MISSION --(GCS link lost, leader lost)--> FAILSAFE (lands in place)
+    FAILSAFE --land--> LAND;  FAILSAFE --(touchdown)--> STANDBY (disarmed)
+    TAKEOFF / MISSION / LAND --hold--> HOLD
+
+Design choices (see also AutopilotConfig):
+- start_mission is accepted only in HOLD (airborne, after a take-off); from the ground it is
+  refused ("take off first"), the ground station sequences arm, takeoff, start_mission.
+- Mission clock: starts at start_at_s (a common commanded time, so that the whole fleet starts
+  together) or, when none is given, now plus the time a leader needs to reach its first
+  waypoint. Until then the vehicle is in MISSION but waits: a leader flies a minimum-jerk
+  transfer from its hold position to its first waypoint (zero-length when it is already
+  within the acceptance radius), a follower holds. A start_mission always starts from item 0.
+- Leaders emit "item_reached" for waypoint k when the mission time passes its time (item 0 at
+  the start), "mission_complete" after the last, and then HOLD at the last waypoint.
+- Followers: formation follow (paper Section VI-B) from the leader setpoints given to
+  update(); a leader setpoint missing or older than leader_timeout_s once the mission clock
+  runs sends the follower to FAILSAFE. A follower's mission is complete when the endpoint
+  has reported all three leaders complete through leader_mission_complete(); without those
+  reports it keeps following its (holding) leaders until commanded.
+- Yaw: take-off, hold and land keep the yaw the vehicle had when the mode was entered; in
+  MISSION every vehicle flies config.mission_yaw_rad (0: not a combination of the leaders').
+- Hold keeps the current desired position when there is one (so a formation paused by the
+  ground station keeps its validated geometry), else the measured position.
+- Arming needs: STANDBY, finite position and velocity, on the ground (reported contact and
+  z <= ground_altitude_tolerance_m), a mission (unless require_mission_to_arm is False) and,
+  for a leader, the first waypoint within max_first_waypoint_distance_m horizontally. Disarm
+  is refused in the air unless forced; landing and failsafe disarm on touchdown; an armed
+  vehicle that does not take off within preflight_disarm_timeout_s disarms.
+- Link loss: once a first gcs_heartbeat() has been received, more than gcs_link_timeout_s
+  without one in TAKEOFF, HOLD or MISSION gives FAILSAFE (lands in place). In FAILSAFE only
+  land (-> LAND, same descent) and disarm are accepted; it ends in STANDBY on touchdown.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from vehicle.mission import Mission
-from vehicle.setpoint import KinematicState, Setpoint
+from vehicle.errors import VehicleConfigError
+from vehicle.guidance import (
+    GuidanceLimits,
+    LandingProfile,
+    LeaderGuidance,
+    MinJerkMove,
+    formation_setpoint,
+    hold_setpoint,
+    takeoff_move,
+)
+from vehicle.mission import FollowerMission, LeaderMission, Mission
+from vehicle.setpoint import KinematicState, Setpoint, Vec3
 
 
 class FlightMode(enum.Enum):
@@ -23,6 +77,10 @@ class FlightMode(enum.Enum):
     MISSION = "mission"  # flying the uploaded mission (leader waypoints or formation follow)
     LAND = "land"  # descending at the current horizontal position, disarms on touchdown
     FAILSAFE = "failsafe"  # link or leader lost: lands in place; only disarm/land accepted
+
+
+# Modes that the GCS link-loss failsafe interrupts (a landing already lands).
+LINK_LOSS_MODES = frozenset({FlightMode.TAKEOFF, FlightMode.HOLD, FlightMode.MISSION})
 
 
 @dataclass(frozen=True)
@@ -44,60 +102,628 @@ class AutopilotEvent:
     item: int = -1
 
 
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise VehicleConfigError(name, value, "must be a finite number > 0")
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """Autopilot parameters (frame: x east, y north, z up; z relative to home, ground z = 0).
+
+    takeoff_altitude_m: default take-off altitude (m); Autopilot's takeoff_altitude_m
+        argument overrides it.
+    min_altitude_m / max_altitude_m: allowed take-off and waypoint altitudes (m).
+    max_speed_mps / max_climb_mps / max_accel_mps2: horizontal speed (m/s), vertical speed
+        (m/s) and acceleration (m/s^2) limits of take-off, landing and transfer profiles.
+    acceptance_radius_m: distance (m) within which a target counts as reached (take-off
+        altitude, first waypoint at mission start).
+    max_first_waypoint_distance_m: a leader refuses to arm when its first waypoint is farther
+        than this horizontally (m), and to start the mission when farther in 3-D (m).
+    ground_altitude_tolerance_m: highest z (m) at which a vehicle reporting on_ground counts
+        as on the ground (arming, take-off, disarm checks).
+    touchdown_altitude_m / touchdown_speed_mps / touchdown_dwell_s: touchdown is z <=
+        touchdown_altitude_m with |v_z| <= touchdown_speed_mps (or a reported ground contact)
+        held for touchdown_dwell_s (s) after the descent profile reached z = 0; the profile
+        then keeps descending at touchdown_speed_mps (m/s).
+    leader_timeout_s: a follower in MISSION fails safe when a leader's setpoint is older
+        than this (s); younger setpoints are extrapolated to now.
+    gcs_link_timeout_s: failsafe after this long (s) without gcs_heartbeat(), once one has been
+        received; None disables the link-loss failsafe.
+    preflight_disarm_timeout_s: an armed vehicle that does not take off within this time (s)
+        disarms (PX4 COM_DISARM_PRFLT); None disables.
+    max_late_start_s: start_mission refuses a start_at_s more than this far in the past (s):
+        the setpoint would jump to mid-trajectory.
+    mission_yaw_rad: yaw (rad, from east toward north) every vehicle flies in MISSION.
+    require_mission_to_arm: refuse to arm without a mission.
+    event_queue_length: events kept until drained (oldest dropped first).
+    """
+
+    takeoff_altitude_m: float = 10.0
+    min_altitude_m: float = 1.0
+    max_altitude_m: float = 120.0
+    max_speed_mps: float = 5.0
+    max_climb_mps: float = 2.0
+    max_accel_mps2: float = 3.0
+    acceptance_radius_m: float = 0.5
+    max_first_waypoint_distance_m: float = 20.0
+    ground_altitude_tolerance_m: float = 0.3
+    touchdown_altitude_m: float = 0.1
+    touchdown_speed_mps: float = 0.3
+    touchdown_dwell_s: float = 0.5
+    leader_timeout_s: float = 1.0
+    gcs_link_timeout_s: float | None = 5.0
+    preflight_disarm_timeout_s: float | None = 60.0
+    max_late_start_s: float = 0.5
+    mission_yaw_rad: float = 0.0
+    require_mission_to_arm: bool = True
+    event_queue_length: int = 256
+
+    def __post_init__(self) -> None:
+        for name in (
+            "min_altitude_m",
+            "max_altitude_m",
+            "max_speed_mps",
+            "max_climb_mps",
+            "max_accel_mps2",
+            "acceptance_radius_m",
+            "max_first_waypoint_distance_m",
+            "ground_altitude_tolerance_m",
+            "touchdown_altitude_m",
+            "touchdown_speed_mps",
+            "leader_timeout_s",
+        ):
+            _positive(name, getattr(self, name))
+        for name in ("touchdown_dwell_s", "max_late_start_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise VehicleConfigError(name, value, "must be a finite number >= 0")
+        for name in ("gcs_link_timeout_s", "preflight_disarm_timeout_s"):
+            value = getattr(self, name)
+            if value is not None:
+                _positive(name, value)
+        if self.min_altitude_m >= self.max_altitude_m:
+            raise VehicleConfigError(
+                "min_altitude_m", self.min_altitude_m, "must be below max_altitude_m"
+            )
+        if not self.min_altitude_m <= self.takeoff_altitude_m <= self.max_altitude_m:
+            raise VehicleConfigError(
+                "takeoff_altitude_m",
+                self.takeoff_altitude_m,
+                f"must be within [{self.min_altitude_m:g}, {self.max_altitude_m:g}] m",
+            )
+        if self.touchdown_speed_mps > self.max_climb_mps:
+            raise VehicleConfigError(
+                "touchdown_speed_mps", self.touchdown_speed_mps, "must not exceed max_climb_mps"
+            )
+        if not math.isfinite(self.mission_yaw_rad):
+            raise VehicleConfigError("mission_yaw_rad", self.mission_yaw_rad, "must be finite")
+        if self.event_queue_length < 1:
+            raise VehicleConfigError("event_queue_length", self.event_queue_length, "must be >= 1")
+
+    @property
+    def limits(self) -> GuidanceLimits:
+        """The speed and acceleration limits of take-off, landing and transfer profiles."""
+        return GuidanceLimits(self.max_speed_mps, self.max_climb_mps, self.max_accel_mps2)
+
+
+def _finite3(v: Vec3) -> bool:
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+def _distance_m(a: Vec3, b: Vec3) -> float:
+    return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+
+
 class Autopilot:
     """One vehicle's autopilot.
 
     Calls: set_mission / arm / disarm / takeoff / start_mission / hold / land (from commands),
     then update() once per control period, which returns the setpoint the controller tracks.
+    sysid is the vehicle's MAVLink system id (1..255); takeoff_altitude_m the default take-off
+    altitude (m, z up above home), overriding config.takeoff_altitude_m.
     """
 
-    def __init__(self, sysid: int, takeoff_altitude_m: float) -> None:
-        raise NotImplementedError
+    def __init__(
+        self, sysid: int, takeoff_altitude_m: float, config: AutopilotConfig | None = None
+    ) -> None:
+        if not 1 <= sysid <= 255:
+            raise VehicleConfigError("sysid", sysid, "must be a MAVLink system id 1..255")
+        base = config if config is not None else AutopilotConfig()
+        self._config = dataclasses.replace(base, takeoff_altitude_m=float(takeoff_altitude_m))
+        self._limits = self._config.limits
+        # Hot-path copies of configuration values.
+        self._mission_yaw_rad = self._config.mission_yaw_rad
+        self._leader_timeout_s = self._config.leader_timeout_s
+        self._link_timeout_s = self._config.gcs_link_timeout_s
+        self._sysid = sysid
+        self._mode = FlightMode.STANDBY
+        self._armed = False
+        self._armed_at_s = 0.0
+        self._mission: Mission | None = None
+        self._leader_guidance: LeaderGuidance | None = None
+        self._events: deque[AutopilotEvent] = deque(maxlen=self._config.event_queue_length)
+        self._current_setpoint: Setpoint | None = None
+        # Mode-specific state.
+        self._yaw_hold_rad = 0.0
+        self._hold_position_enu_m: Vec3 = (0.0, 0.0, 0.0)
+        self._takeoff: MinJerkMove | None = None
+        self._landing: LandingProfile | None = None
+        self._touchdown_since_s: float | None = None
+        self._mission_start_s = 0.0
+        self._transfer: MinJerkMove | None = None
+        self._next_item = 0
+        self._next_item_t_s = math.inf  # mission time of the next "item_reached" (s)
+        self._mission_current = 0
+        self._leaders_complete: set[int] = set()
+        self._last_gcs_heartbeat_s: float | None = None
+
+    # ----------------------------------------------------------------------------------------
+    # Read-only state
+
+    @property
+    def sysid(self) -> int:
+        """This vehicle's MAVLink system id."""
+        return self._sysid
+
+    @property
+    def config(self) -> AutopilotConfig:
+        """The effective configuration (take-off altitude from the constructor)."""
+        return self._config
 
     @property
     def mode(self) -> FlightMode:
-        raise NotImplementedError
+        return self._mode
 
     @property
     def armed(self) -> bool:
-        raise NotImplementedError
+        return self._armed
 
     @property
     def mission(self) -> Mission | None:
-        raise NotImplementedError
+        return self._mission
 
     @property
     def mission_current(self) -> int:
-        """Index of the mission item being flown (MISSION_CURRENT.seq)."""
-        raise NotImplementedError
+        """Index of the mission item being flown (MISSION_CURRENT.seq).
+
+        Leaders: the waypoint being flown to (0 before the start, the last one once complete).
+        Followers: always 0 (their mission is one formation-follow item).
+        """
+        return self._mission_current
+
+    @property
+    def mission_start_s(self) -> float | None:
+        """Vehicle time (s) at which the mission clock starts, None outside MISSION."""
+        return self._mission_start_s if self._mode is FlightMode.MISSION else None
+
+    @property
+    def current_setpoint(self) -> Setpoint | None:
+        """The vehicle's own desired setpoint from the last update() (what a leader broadcasts
+        in POSITION_TARGET_LOCAL_NED); None when idle on the ground."""
+        return self._current_setpoint
+
+    # ----------------------------------------------------------------------------------------
+    # Events
+
+    def drain_events(self) -> list[AutopilotEvent]:
+        """The events queued since the last call, oldest first."""
+        events = list(self._events)
+        self._events.clear()
+        return events
+
+    def _emit(self, t_s: float, kind: str, text: str, item: int = -1) -> None:
+        self._events.append(AutopilotEvent(t_s, kind, text, item))
+
+    def _refuse(self, t_s: float, reason: str) -> CommandResult:
+        self._emit(t_s, "rejected", reason)
+        return CommandResult(False, reason)
+
+    def _set_mode(self, t_s: float, mode: FlightMode, why: str) -> None:
+        if mode is self._mode:
+            return
+        text = f"mode {self._mode.value} -> {mode.value}: {why}"
+        self._mode = mode
+        self._emit(t_s, "mode", text)
+
+    # ----------------------------------------------------------------------------------------
+    # Helpers
+
+    def _on_ground(self, state: KinematicState) -> bool:
+        """The vehicle reports ground contact and is no higher than the ground tolerance."""
+        return (
+            state.on_ground and state.position_enu_m[2] <= self._config.ground_altitude_tolerance_m
+        )
+
+    def _failsafe_refusal(self, t_s: float) -> CommandResult:
+        return self._refuse(t_s, "In failsafe: only land or disarm accepted")
+
+    def _desired_or_measured(self, state: KinematicState) -> Vec3:
+        sp = self._current_setpoint
+        return sp.position_enu_m if sp is not None else state.position_enu_m
+
+    def _enter_hold(self, t_s: float, position_enu_m: Vec3, yaw_rad: float, why: str) -> None:
+        self._hold_position_enu_m = position_enu_m
+        self._yaw_hold_rad = yaw_rad
+        self._set_mode(t_s, FlightMode.HOLD, why)
+
+    def _enter_landing(self, t_s: float, state: KinematicState, mode: FlightMode, why: str) -> None:
+        self._landing = LandingProfile(
+            t_s, state.position_enu_m, self._limits, self._config.touchdown_speed_mps
+        )
+        self._touchdown_since_s = None
+        self._yaw_hold_rad = state.yaw_rad
+        self._set_mode(t_s, mode, why)
+
+    def _do_disarm(self, t_s: float, why: str) -> None:
+        self._armed = False
+        self._takeoff = None
+        self._landing = None
+        self._transfer = None
+        self._current_setpoint = None
+        self._set_mode(t_s, FlightMode.STANDBY, why)
+        self._emit(t_s, "info", f"Disarmed: {why}")
+
+    def _failsafe(self, t_s: float, state: KinematicState, why: str) -> None:
+        self._emit(t_s, "info", f"Failsafe: {why}; landing in place")
+        self._enter_landing(t_s, state, FlightMode.FAILSAFE, why)
+
+    # ----------------------------------------------------------------------------------------
+    # Commands
 
     def set_mission(self, mission: Mission | None, t_s: float) -> CommandResult:
-        raise NotImplementedError
+        """Replace the mission (None clears it). Refused while flying it or in failsafe."""
+        if self._mode is FlightMode.MISSION:
+            return self._refuse(t_s, "Mission change refused while flying the mission")
+        if self._mode is FlightMode.FAILSAFE:
+            return self._failsafe_refusal(t_s)
+        if mission is None:
+            self._mission = None
+            self._leader_guidance = None
+            self._emit(t_s, "info", "Mission cleared")
+            return CommandResult(True)
+        cfg = self._config
+        if isinstance(mission, LeaderMission):
+            for k, wp in enumerate(mission.waypoints):
+                z = wp.position_enu_m[2]
+                if not cfg.min_altitude_m <= z <= cfg.max_altitude_m:
+                    return self._refuse(
+                        t_s,
+                        f"Waypoint {k} altitude {z:g} m outside "
+                        f"[{cfg.min_altitude_m:g}, {cfg.max_altitude_m:g}] m",
+                    )
+            self._leader_guidance = LeaderGuidance(mission)
+            text = (
+                f"Leader mission accepted: {len(mission.waypoints)} waypoints, "
+                f"{mission.duration_s:g} s"
+            )
+        elif isinstance(mission, FollowerMission):
+            if self._sysid in mission.leader_sysids:
+                return self._refuse(t_s, f"Follower {self._sysid} cannot be its own leader")
+            self._leader_guidance = None
+            text = f"Follower mission accepted: leaders {mission.leader_sysids}"
+        else:  # pragma: no cover - the type says it cannot happen
+            return self._refuse(t_s, f"Unknown mission type {type(mission).__name__}")
+        self._mission = mission
+        self._mission_current = 0
+        self._emit(t_s, "info", text)
+        return CommandResult(True)
 
     def arm(self, t_s: float, state: KinematicState) -> CommandResult:
-        raise NotImplementedError
+        """Arm: on the ground in STANDBY, with a valid mission and a valid position."""
+        if self._mode is FlightMode.FAILSAFE:
+            return self._failsafe_refusal(t_s)
+        if self._mode is not FlightMode.STANDBY:
+            return self._refuse(t_s, "Arming refused: already flying")
+        if self._armed:
+            return CommandResult(True, "Already armed")
+        pos = state.position_enu_m
+        if not _finite3(pos) or not _finite3(state.velocity_enu_m_s):
+            return self._refuse(t_s, "Arming refused: no valid position")
+        if not self._on_ground(state):
+            return self._refuse(t_s, f"Arming refused: not on the ground (z = {pos[2]:.2f} m)")
+        cfg = self._config
+        if cfg.require_mission_to_arm and self._mission is None:
+            return self._refuse(t_s, "Arming refused: no mission")
+        if self._leader_guidance is not None:
+            first = self._leader_guidance.positions_enu_m[0]
+            d_m = math.hypot(first[0] - pos[0], first[1] - pos[1])
+            if d_m > cfg.max_first_waypoint_distance_m:
+                return self._refuse(
+                    t_s,
+                    f"Arming refused: first waypoint {d_m:.1f} m away "
+                    f"(limit {cfg.max_first_waypoint_distance_m:g} m)",
+                )
+        self._armed = True
+        self._armed_at_s = t_s
+        self._emit(t_s, "info", "Armed")
+        return CommandResult(True)
 
     def disarm(self, t_s: float, state: KinematicState, force: bool = False) -> CommandResult:
-        raise NotImplementedError
+        """Disarm: on the ground, or anywhere with force (the motors stop: it falls)."""
+        if not self._armed:
+            return CommandResult(True, "Already disarmed")
+        if self._mode is not FlightMode.STANDBY and not self._on_ground(state) and not force:
+            return self._refuse(t_s, "Disarm refused: flying (land first or force)")
+        self._do_disarm(t_s, "forced" if force else "commanded")
+        return CommandResult(True)
 
     def takeoff(self, t_s: float, state: KinematicState, altitude_m: float | None) -> CommandResult:
-        raise NotImplementedError
+        """Climb vertically to altitude_m (m, z up above home; None: the default)."""
+        if self._mode is FlightMode.FAILSAFE:
+            return self._failsafe_refusal(t_s)
+        if self._mode is not FlightMode.STANDBY:
+            return self._refuse(t_s, "Takeoff refused: already flying")
+        if not self._armed:
+            return self._refuse(t_s, "Takeoff refused: not armed")
+        if not self._on_ground(state) or not _finite3(state.position_enu_m):
+            return self._refuse(t_s, "Takeoff refused: not on the ground")
+        cfg = self._config
+        alt = cfg.takeoff_altitude_m if altitude_m is None else float(altitude_m)
+        if not (math.isfinite(alt) and cfg.min_altitude_m <= alt <= cfg.max_altitude_m):
+            return self._refuse(
+                t_s,
+                f"Takeoff refused: altitude {alt:g} m outside "
+                f"[{cfg.min_altitude_m:g}, {cfg.max_altitude_m:g}] m",
+            )
+        self._takeoff = takeoff_move(t_s, state.position_enu_m, alt, self._limits)
+        self._yaw_hold_rad = state.yaw_rad
+        self._set_mode(t_s, FlightMode.TAKEOFF, f"climbing to {alt:g} m")
+        return CommandResult(True)
 
     def start_mission(
         self, t_s: float, state: KinematicState, start_at_s: float | None = None
     ) -> CommandResult:
-        raise NotImplementedError
+        """Start the mission from item 0 (only in HOLD, with a mission).
+
+        The mission clock starts at start_at_s (vehicle time, s) if given, else now plus the
+        leader's transfer time to its first waypoint; until then the vehicle waits in MISSION.
+        """
+        if self._mode is FlightMode.FAILSAFE:
+            return self._failsafe_refusal(t_s)
+        if self._mission is None:
+            return self._refuse(t_s, "Mission start refused: no mission")
+        if self._mode is FlightMode.MISSION:
+            return self._refuse(t_s, "Mission start refused: mission already running")
+        if self._mode is not FlightMode.HOLD:
+            why = {
+                FlightMode.STANDBY: "on the ground, take off first",
+                FlightMode.TAKEOFF: "take-off in progress",
+                FlightMode.LAND: "landing",
+            }.get(self._mode, self._mode.value)
+            return self._refuse(t_s, f"Mission start refused: {why}")
+        if start_at_s is not None:
+            if not math.isfinite(start_at_s):
+                return self._refuse(t_s, "Mission start refused: start time not finite")
+            late_s = t_s - start_at_s
+            if late_s > self._config.max_late_start_s:
+                # Starting late would jump the setpoint to mid-trajectory.
+                return self._refuse(
+                    t_s, f"Mission start refused: start time {late_s:.2f} s in the past"
+                )
+        here = self._hold_position_enu_m
+        self._transfer = None
+        ready_s = t_s
+        if self._leader_guidance is not None:
+            first = self._leader_guidance.positions_enu_m[0]
+            d_m = _distance_m(here, first)
+            limit = self._config.max_first_waypoint_distance_m
+            if d_m > limit:
+                return self._refuse(
+                    t_s,
+                    f"Mission start refused: first waypoint {d_m:.1f} m away (limit {limit:g} m)",
+                )
+            if d_m > self._config.acceptance_radius_m:
+                self._transfer = MinJerkMove.within_limits(t_s, here, first, self._limits)
+                ready_s = self._transfer.end_t_s
+        if start_at_s is None:
+            self._mission_start_s = ready_s
+        else:
+            self._mission_start_s = float(start_at_s)
+            if ready_s > self._mission_start_s:
+                self._emit(
+                    t_s,
+                    "info",
+                    f"First waypoint reached {ready_s - self._mission_start_s:.1f} s after "
+                    "the start time",
+                )
+        self._next_item = 0
+        self._next_item_t_s = 0.0
+        self._mission_current = 0
+        self._leaders_complete.clear()
+        self._set_mode(
+            t_s, FlightMode.MISSION, f"mission starts at t = {self._mission_start_s:.3f} s"
+        )
+        return CommandResult(True)
 
     def hold(self, t_s: float, state: KinematicState) -> CommandResult:
-        raise NotImplementedError
+        """Hold the current desired position (or the measured one), airborne only."""
+        if self._mode is FlightMode.FAILSAFE:
+            return self._failsafe_refusal(t_s)
+        if self._mode is FlightMode.STANDBY:
+            return self._refuse(t_s, "Hold refused: not flying")
+        if self._mode is FlightMode.HOLD:
+            return CommandResult(True, "Already holding")
+        self._transfer = None
+        self._takeoff = None
+        self._landing = None
+        self._enter_hold(t_s, self._desired_or_measured(state), state.yaw_rad, "commanded")
+        return CommandResult(True)
 
     def land(self, t_s: float, state: KinematicState) -> CommandResult:
-        raise NotImplementedError
+        """Land at the current horizontal position; disarms on touchdown."""
+        if self._mode is FlightMode.LAND:
+            return CommandResult(True, "Already landing")
+        if self._mode is FlightMode.FAILSAFE:
+            # Keep the failsafe's descent profile; only the mode name changes.
+            self._set_mode(t_s, FlightMode.LAND, "commanded during failsafe")
+            return CommandResult(True)
+        if self._mode is FlightMode.STANDBY:
+            if self._armed:
+                self._do_disarm(t_s, "land on the ground")
+            return CommandResult(True, "Already on the ground")
+        self._transfer = None
+        self._takeoff = None
+        self._enter_landing(t_s, state, FlightMode.LAND, "commanded")
+        return CommandResult(True)
+
+    def gcs_heartbeat(self, t_s: float) -> None:
+        """Record a heartbeat from the ground station (for the link-loss failsafe)."""
+        self._last_gcs_heartbeat_s = t_s
+
+    def leader_mission_complete(self, t_s: float, leader_sysid: int) -> None:
+        """Record that leader leader_sysid finished its mission (a follower completes its own
+        mission at the next update() once all three of its leaders are recorded)."""
+        mission = self._mission
+        if isinstance(mission, FollowerMission) and leader_sysid in mission.leader_sysids:
+            self._leaders_complete.add(leader_sysid)
+
+    # ----------------------------------------------------------------------------------------
+    # The periodic step
 
     def update(
         self, t_s: float, state: KinematicState, leader_setpoints: Mapping[int, Setpoint]
     ) -> Setpoint | None:
-        raise NotImplementedError
+        """Advance the mode logic to t_s and return the setpoint to track (None: motors idle).
 
-    def drain_events(self) -> list[AutopilotEvent]:
-        raise NotImplementedError
+        t_s: vehicle time (s); state: the measured state at t_s; leader_setpoints: the latest
+        setpoint heard from each leader (keyed by sysid, each stamped with its own t_s); only
+        a follower in MISSION reads it. Returns None in STANDBY (and on the touchdown tick),
+        else the take-off / hold / mission / landing setpoint stamped t_s; the same value is
+        kept in current_setpoint. Automatic transitions (altitude reached, waypoint times,
+        mission end, touchdown, link or leader loss, pre-flight auto-disarm) happen here.
+        """
+        mode = self._mode
+        if mode is FlightMode.STANDBY:
+            timeout = self._config.preflight_disarm_timeout_s
+            if self._armed and timeout is not None and t_s - self._armed_at_s > timeout:
+                self._do_disarm(t_s, f"no take-off within {timeout:g} s of arming")
+            self._current_setpoint = None
+            return None
+        last = self._last_gcs_heartbeat_s
+        link_timeout = self._link_timeout_s
+        if (
+            last is not None
+            and link_timeout is not None
+            and t_s - last > link_timeout
+            and mode in LINK_LOSS_MODES
+        ):
+            self._failsafe(t_s, state, f"ground station link lost for {t_s - last:.1f} s")
+            mode = self._mode
+        if mode is FlightMode.MISSION:
+            sp = self._update_mission(t_s, state, leader_setpoints)
+        elif mode is FlightMode.HOLD:
+            sp = hold_setpoint(t_s, self._hold_position_enu_m, self._yaw_hold_rad)
+        elif mode is FlightMode.TAKEOFF:
+            sp = self._update_takeoff(t_s, state)
+        else:  # LAND, FAILSAFE
+            sp = self._update_landing(t_s, state)
+        self._current_setpoint = sp
+        return sp
+
+    def _update_takeoff(self, t_s: float, state: KinematicState) -> Setpoint:
+        move = self._takeoff
+        assert move is not None
+        target = move.end_enu_m
+        if (
+            move.finished(t_s)
+            and abs(state.position_enu_m[2] - target[2]) <= self._config.acceptance_radius_m
+        ):
+            self._takeoff = None
+            self._enter_hold(t_s, target, self._yaw_hold_rad, f"reached {target[2]:g} m")
+            return hold_setpoint(t_s, target, self._yaw_hold_rad)
+        return move.setpoint(t_s, self._yaw_hold_rad)
+
+    def _update_landing(self, t_s: float, state: KinematicState) -> Setpoint | None:
+        landing = self._landing
+        assert landing is not None
+        cfg = self._config
+        z_m = state.position_enu_m[2]
+        if (
+            t_s >= landing.descent_end_t_s
+            and z_m <= cfg.touchdown_altitude_m
+            and (state.on_ground or abs(state.velocity_enu_m_s[2]) <= cfg.touchdown_speed_mps * 1.5)
+        ):
+            if self._touchdown_since_s is None:
+                self._touchdown_since_s = t_s
+            if t_s - self._touchdown_since_s >= cfg.touchdown_dwell_s:
+                self._do_disarm(t_s, "landed")
+                return None
+        else:
+            self._touchdown_since_s = None
+        return landing.setpoint(t_s, self._yaw_hold_rad)
+
+    def _update_mission(
+        self, t_s: float, state: KinematicState, leader_setpoints: Mapping[int, Setpoint]
+    ) -> Setpoint | None:
+        t_mission_s = t_s - self._mission_start_s
+        guidance = self._leader_guidance
+        yaw = self._mission_yaw_rad
+        if guidance is not None:
+            if t_mission_s >= self._next_item_t_s:
+                done = self._leader_items_reached(t_s, t_mission_s, guidance)
+                if done is not None:
+                    return done
+            elif t_mission_s < 0.0 and self._transfer is not None:
+                return self._transfer.setpoint(t_s, yaw)
+            pos, vel, acc = guidance.evaluate(t_mission_s)
+            return Setpoint(t_s, pos, vel, acc, yaw)
+        mission = self._mission
+        assert isinstance(mission, FollowerMission)
+        if len(self._leaders_complete) == 3:
+            here = self._desired_or_measured(state)
+            self._emit(t_s, "mission_complete", "Mission complete: all leaders done", 0)
+            self._enter_hold(t_s, here, yaw, "mission complete")
+            return hold_setpoint(t_s, here, yaw)
+        if t_mission_s < 0.0:
+            return hold_setpoint(t_s, self._hold_position_enu_m, yaw)
+        # Paper Section VI-B: r_i = sum_l alpha_i,l r_l, from the leaders' latest broadcasts.
+        timeout = self._leader_timeout_s
+        get = leader_setpoints.get
+        id1, id2, id3 = mission.leader_sysids
+        sp1, sp2, sp3 = get(id1), get(id2), get(id3)
+        if (
+            sp1 is None
+            or sp2 is None
+            or sp3 is None
+            or not -timeout <= t_s - sp1.t_s <= timeout
+            or not -timeout <= t_s - sp2.t_s <= timeout
+            or not -timeout <= t_s - sp3.t_s <= timeout
+        ):
+            self._failsafe(t_s, state, self._leader_problem(t_s, mission, leader_setpoints))
+            return self._update_landing(t_s, state)
+        return formation_setpoint(t_s, (sp1, sp2, sp3), mission.alphas, yaw)
+
+    def _leader_items_reached(
+        self, t_s: float, t_mission_s: float, guidance: LeaderGuidance
+    ) -> Setpoint | None:
+        """Report the waypoints whose time has passed; at the last, complete and HOLD there."""
+        times = guidance.times_s
+        last = len(times) - 1
+        k = self._next_item
+        while k <= last and t_mission_s >= times[k]:
+            self._emit(t_s, "item_reached", f"Reached waypoint {k}", k)
+            k += 1
+        self._next_item = k
+        self._mission_current = min(k, last)
+        self._next_item_t_s = times[k] if k <= last else math.inf
+        if k <= last:
+            return None
+        end = guidance.positions_enu_m[-1]
+        yaw = self._mission_yaw_rad
+        self._emit(t_s, "mission_complete", "Mission complete", last)
+        self._enter_hold(t_s, end, yaw, "mission complete")
+        return hold_setpoint(t_s, end, yaw)
+
+    def _leader_problem(
+        self, t_s: float, mission: FollowerMission, leader_setpoints: Mapping[int, Setpoint]
+    ) -> str:
+        """Why the leaders' setpoints cannot be used (the first missing or stale one)."""
+        for sysid in mission.leader_sysids:
+            sp = leader_setpoints.get(sysid)
+            if sp is None:
+                return f"no setpoint from leader {sysid}"
+            age_s = t_s - sp.t_s
+            if abs(age_s) > self._leader_timeout_s:
+                return f"leader {sysid} setpoint {age_s:.2f} s old"
+        return "leader setpoints unusable"  # pragma: no cover - only called on a problem

@@ -1,0 +1,305 @@
+"""MAVLink 2 on the wire: the dialect, a connection-less codec, PX4 custom modes, fleet commands.
+
+- Dialect: pymavlink's generated `common` dialect, MAVLink 2 (`pymavlink.dialects.v20.common`,
+  re-exported here as `mav`). Both sides import it from here, so they agree on the message set.
+- `MavlinkCodec`: packs decoded messages into MAVLink 2 frames for one (system, component) and
+  parses frames back, with no socket; the bytes travel on zenoh or a UDP bridge.
+- PX4 custom modes: a vehicle that declares MAV_AUTOPILOT_PX4 puts its flight mode into
+  HEARTBEAT.custom_mode as PX4 does: main mode in bits 16..23, sub mode in bits 24..31. MAVSDK
+  decodes it into its FlightMode, and DO_SET_MODE carries the same main/sub modes in param2/3.
+- The fleet's one custom command, `CMD_START_MISSION_AT` (MAV_CMD_USER_1): start the uploaded
+  mission at a common time of the shared clock (see `encode_start_at` for the layout).
+- Home and geodetic positions: `enu_to_geodetic` / `geodetic_to_enu` convert the paper frame
+  (x east, y north, z up, metres from home) to latitude, longitude and altitude (WGS-84)
+  exactly (through ECEF, no flat-earth approximation), for GLOBAL_POSITION_INT and
+  HOME_POSITION. (They belong next to `fleet_wire.frames`; kept here to leave that file alone.)
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mav
+
+__all__ = [
+    "CMD_START_MISSION_AT",
+    "PX4_AUTO_LAND",
+    "PX4_AUTO_LOITER",
+    "PX4_AUTO_MISSION",
+    "PX4_AUTO_READY",
+    "PX4_AUTO_RTL",
+    "PX4_AUTO_TAKEOFF",
+    "PX4_MAIN_MODE_AUTO",
+    "GeodeticHome",
+    "MavlinkCodec",
+    "MavlinkMessage",
+    "StatustextSource",
+    "decode_px4_custom_mode",
+    "decode_start_at",
+    "encode_px4_custom_mode",
+    "encode_start_at",
+    "enu_to_geodetic",
+    "f32",
+    "geodetic_to_enu",
+    "mav",
+    "statustext_messages",
+]
+
+MavlinkMessage = Any
+"""A decoded pymavlink message (`mav.MAVLink_message` subclass); pymavlink has no type stubs."""
+
+# PX4 custom main modes (px4_custom_mode.h) and AUTO sub modes used by the fleet.
+PX4_MAIN_MODE_MANUAL = 1
+PX4_MAIN_MODE_ALTCTL = 2
+PX4_MAIN_MODE_POSCTL = 3
+PX4_MAIN_MODE_AUTO = 4
+PX4_MAIN_MODE_ACRO = 5
+PX4_MAIN_MODE_OFFBOARD = 6
+PX4_MAIN_MODE_STABILIZED = 7
+PX4_AUTO_READY = 1
+PX4_AUTO_TAKEOFF = 2
+PX4_AUTO_LOITER = 3
+PX4_AUTO_MISSION = 4
+PX4_AUTO_RTL = 5
+PX4_AUTO_LAND = 6
+
+CMD_START_MISSION_AT: int = mav.MAV_CMD_USER_1
+"""COMMAND_LONG/COMMAND_INT 31010: start the mission when the shared clock reads start_at_s."""
+
+_START_AT_HIGH_S = 65536.0
+
+
+def f32(value: float) -> float:
+    """`value` rounded to the nearest float32, as it comes out of a MAVLink float field."""
+    return float(struct.unpack("<f", struct.pack("<f", value))[0])
+
+
+def encode_px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
+    """HEARTBEAT.custom_mode for a PX4 main/sub mode: main in bits 16..23, sub in 24..31."""
+    if not (0 <= main_mode <= 255 and 0 <= sub_mode <= 255):
+        raise ValueError(f"PX4 main/sub modes are bytes, got {main_mode}/{sub_mode}")
+    return (main_mode << 16) | (sub_mode << 24)
+
+
+def decode_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
+    """(main mode, sub mode) of a PX4 HEARTBEAT.custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def encode_start_at(start_at_s: float) -> tuple[float, float, float]:
+    """COMMAND params 1..3 of CMD_START_MISSION_AT for a start time on the shared clock.
+
+    A float32 param cannot hold a clock reading exactly (epoch seconds need 31 bits), so the
+    time is split: param1 = floor(t / 65536), param2 = floor(t) mod 65536 (whole seconds),
+    param3 = t - floor(t) (fraction). Each part is exact in float32 for 0 <= t < 2^40 s, the
+    fraction to 6e-8 s. Params 4..7 are unused (0 or NaN).
+    """
+    if not (math.isfinite(start_at_s) and 0.0 <= start_at_s < 2.0**40):
+        raise ValueError(f"start time must be finite, 0 <= t < 2^40 s, got {start_at_s!r}")
+    whole_s = math.floor(start_at_s)
+    high = math.floor(whole_s / _START_AT_HIGH_S)
+    return float(high), float(whole_s - high * _START_AT_HIGH_S), start_at_s - whole_s
+
+
+def decode_start_at(param1: float, param2: float, param3: float) -> float:
+    """The start time on the shared clock from CMD_START_MISSION_AT params 1..3 (seconds).
+
+    Raises ValueError if the params are not a valid split (see `encode_start_at`).
+    """
+    values = (param1, param2, param3)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"start time params must be finite, got {values}")
+    if param1 < 0 or param1 != math.floor(param1):
+        raise ValueError(f"param1 must be a whole number >= 0, got {param1!r}")
+    if not (0 <= param2 < _START_AT_HIGH_S) or param2 != math.floor(param2):
+        raise ValueError(f"param2 must be a whole number 0..65535, got {param2!r}")
+    if not 0.0 <= param3 < 1.0:
+        raise ValueError(f"param3 must be a fraction 0 <= f < 1, got {param3!r}")
+    return param1 * _START_AT_HIGH_S + param2 + param3
+
+
+class MavlinkCodec:
+    """MAVLink 2 framing for one (system id, component id), without a connection.
+
+    `encode` packs a decoded message into a frame (assigning this sender's sequence numbers);
+    `decode` parses any number of frames, possibly split across calls, and drops frames with a
+    bad checksum (pymavlink counts them in `bad_frames`).
+    """
+
+    def __init__(self, system_id: int, component_id: int) -> None:
+        self.system_id = system_id
+        self.component_id = component_id
+        self._mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._mav.robust_parsing = True
+        self.bad_frames = 0
+
+    def encode(self, message: MavlinkMessage) -> bytes:
+        """One MAVLink 2 frame carrying `message`, from this codec's system and component."""
+        frame: bytes = message.pack(self._mav)
+        return frame
+
+    def encode_all(self, messages: list[MavlinkMessage]) -> list[bytes]:
+        """One frame per message, in order."""
+        return [self.encode(m) for m in messages]
+
+    def decode(self, data: bytes) -> list[MavlinkMessage]:
+        """Decoded messages of the complete frames in `data` (and earlier partial data)."""
+        out: list[MavlinkMessage] = []
+        parsed = self._mav.parse_buffer(data)
+        for message in parsed or []:
+            if message.get_type() == "BAD_DATA":
+                self.bad_frames += 1
+                continue
+            out.append(message)
+        return out
+
+
+# --- geodetic positions (WGS-84) -------------------------------------------------------------
+
+_WGS84_A_M = 6378137.0
+_WGS84_F = 1.0 / 298.257223563
+_WGS84_B_M = _WGS84_A_M * (1.0 - _WGS84_F)
+_WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
+_WGS84_EP2 = _WGS84_E2 / (1.0 - _WGS84_E2)
+
+
+@dataclass(frozen=True)
+class GeodeticHome:
+    """The home position: latitude and longitude (degrees, WGS-84) and altitude (m AMSL).
+
+    It is the origin of the paper frame and of LOCAL_POSITION_NED. (The altitude is treated as
+    height above the ellipsoid for the conversion; the geoid offset is constant over the
+    fleet's area and cancels out of every relative altitude.)
+    """
+
+    latitude_deg: float
+    longitude_deg: float
+    altitude_m: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.latitude_deg) and -90.0 < self.latitude_deg < 90.0):
+            raise ValueError(f"home latitude must be in (-90, 90) deg, got {self.latitude_deg}")
+        if not (math.isfinite(self.longitude_deg) and -180.0 <= self.longitude_deg <= 180.0):
+            raise ValueError(f"home longitude must be in [-180, 180] deg, got {self.longitude_deg}")
+        if not math.isfinite(self.altitude_m):
+            raise ValueError(f"home altitude must be finite, got {self.altitude_m}")
+
+
+def _geodetic_to_ecef(lat_rad: float, lon_rad: float, h_m: float) -> tuple[float, float, float]:
+    sin_lat = math.sin(lat_rad)
+    n_m = _WGS84_A_M / math.sqrt(1.0 - _WGS84_E2 * sin_lat * sin_lat)
+    r_m = (n_m + h_m) * math.cos(lat_rad)
+    return (
+        r_m * math.cos(lon_rad),
+        r_m * math.sin(lon_rad),
+        (n_m * (1.0 - _WGS84_E2) + h_m) * sin_lat,
+    )
+
+
+def _ecef_to_geodetic(x_m: float, y_m: float, z_m: float) -> tuple[float, float, float]:
+    """Heikkinen's closed form (exact to well below a millimetre near the Earth's surface)."""
+    p_m = math.hypot(x_m, y_m)
+    f_val = 54.0 * _WGS84_B_M**2 * z_m**2
+    g_val = p_m**2 + (1.0 - _WGS84_E2) * z_m**2 - _WGS84_E2 * (_WGS84_A_M**2 - _WGS84_B_M**2)
+    c_val = _WGS84_E2**2 * f_val * p_m**2 / g_val**3
+    s_val = (1.0 + c_val + math.sqrt(c_val * c_val + 2.0 * c_val)) ** (1.0 / 3.0)
+    k_val = s_val + 1.0 + 1.0 / s_val
+    p_val = f_val / (3.0 * k_val * k_val * g_val * g_val)
+    q_val = math.sqrt(1.0 + 2.0 * _WGS84_E2**2 * p_val)
+    r0 = -(p_val * _WGS84_E2 * p_m) / (1.0 + q_val) + math.sqrt(
+        0.5 * _WGS84_A_M**2 * (1.0 + 1.0 / q_val)
+        - p_val * (1.0 - _WGS84_E2) * z_m**2 / (q_val * (1.0 + q_val))
+        - 0.5 * p_val * p_m**2
+    )
+    u_val = math.hypot(p_m - _WGS84_E2 * r0, z_m)
+    v_val = math.sqrt((p_m - _WGS84_E2 * r0) ** 2 + (1.0 - _WGS84_E2) * z_m**2)
+    z0 = _WGS84_B_M**2 * z_m / (_WGS84_A_M * v_val)
+    h_m = u_val * (1.0 - _WGS84_B_M**2 / (_WGS84_A_M * v_val))
+    lat_rad = math.atan2(z_m + _WGS84_EP2 * z0, p_m)
+    lon_rad = math.atan2(y_m, x_m)
+    return lat_rad, lon_rad, h_m
+
+
+def enu_to_geodetic(
+    home: GeodeticHome, position_enu_m: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """(latitude deg, longitude deg, altitude m AMSL) of a paper-frame position (m from home).
+
+    The paper frame is the local tangent plane at home (x east, y north, z up); the conversion
+    goes through ECEF and is exact (no flat-earth approximation).
+    """
+    lat0 = math.radians(home.latitude_deg)
+    lon0 = math.radians(home.longitude_deg)
+    x0, y0, z0 = _geodetic_to_ecef(lat0, lon0, home.altitude_m)
+    east_m, north_m, up_m = position_enu_m
+    sl, cl = math.sin(lat0), math.cos(lat0)
+    so, co = math.sin(lon0), math.cos(lon0)
+    dx = -so * east_m - sl * co * north_m + cl * co * up_m
+    dy = co * east_m - sl * so * north_m + cl * so * up_m
+    dz = cl * north_m + sl * up_m
+    lat, lon, h_m = _ecef_to_geodetic(x0 + dx, y0 + dy, z0 + dz)
+    return math.degrees(lat), math.degrees(lon), h_m
+
+
+def geodetic_to_enu(
+    home: GeodeticHome, latitude_deg: float, longitude_deg: float, altitude_m: float
+) -> tuple[float, float, float]:
+    """The paper-frame position (x east, y north, z up, m from home) of a geodetic position."""
+    lat0 = math.radians(home.latitude_deg)
+    lon0 = math.radians(home.longitude_deg)
+    x0, y0, z0 = _geodetic_to_ecef(lat0, lon0, home.altitude_m)
+    x1, y1, z1 = _geodetic_to_ecef(
+        math.radians(latitude_deg), math.radians(longitude_deg), altitude_m
+    )
+    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+    sl, cl = math.sin(lat0), math.cos(lat0)
+    so, co = math.sin(lon0), math.cos(lon0)
+    east_m = -so * dx + co * dy
+    north_m = -sl * co * dx - sl * so * dy + cl * dz
+    up_m = cl * co * dx + cl * so * dy + sl * dz
+    return east_m, north_m, up_m
+
+
+# --- STATUSTEXT -------------------------------------------------------------------------------
+
+STATUSTEXT_CHUNK_CHARS = 50
+
+
+def statustext_messages(severity: int, text: str, chunk_id: int) -> list[MavlinkMessage]:
+    """STATUSTEXT messages carrying `text` (MAVLink 2 chunking for more than 50 characters).
+
+    A text of up to 50 characters is one message with id 0. A longer one is split into
+    50-character chunks that share `chunk_id` (1..65535, distinct for each long text) and count
+    chunk_seq 0, 1, ...; a text whose length is a multiple of 50 ends with an empty chunk, as
+    the spec requires, so the receiver knows it is complete. Non-ASCII characters become '?'.
+    """
+    data = text.encode("ascii", errors="replace")
+    if len(data) <= STATUSTEXT_CHUNK_CHARS:
+        return [mav.MAVLink_statustext_message(severity, data, 0, 0)]
+    if not 1 <= chunk_id <= 65535:
+        raise ValueError(f"chunk id must be 1..65535, got {chunk_id}")
+    chunks = [
+        data[k : k + STATUSTEXT_CHUNK_CHARS] for k in range(0, len(data), STATUSTEXT_CHUNK_CHARS)
+    ]
+    if len(chunks[-1]) == STATUSTEXT_CHUNK_CHARS:
+        chunks.append(b"")
+    return [
+        mav.MAVLink_statustext_message(severity, chunk, chunk_id, seq)
+        for seq, chunk in enumerate(chunks)
+    ]
+
+
+class StatustextSource:
+    """Builds STATUSTEXT messages for one sender, numbering its chunked texts 1, 2, ..."""
+
+    def __init__(self) -> None:
+        self._next_chunk_id = 1
+
+    def __call__(self, severity: int, text: str) -> list[MavlinkMessage]:
+        messages = statustext_messages(severity, text, self._next_chunk_id)
+        if len(messages) > 1:
+            self._next_chunk_id = self._next_chunk_id % 65535 + 1
+        return messages

@@ -1,0 +1,343 @@
+"""How a plan travels as MISSION_ITEM_INT: the field mapping and pure encode/decode functions.
+
+A leader's mission is its timed waypoints, one MAV_CMD_NAV_WAYPOINT item each, in
+MAV_FRAME_LOCAL_NED (origin = home). A follower's mission is one formation item,
+MAV_CMD_WAYPOINT_USER_1 in MAV_FRAME_MISSION, carrying its three leaders' system ids and its
+alpha-weights. The full table (which param carries what, units, scaling, and which
+MAV_MISSION_RESULT a bad value earns) is in fleet_wire/README.md; in short:
+
+  leader waypoint   frame LOCAL_NED (1), command NAV_WAYPOINT (16)
+                    param1 = t_s (arrival time after mission start, s; float32)
+                    param2 = 0 (acceptance radius: vehicle default), param3 = 0 (pass radius)
+                    param4 = NaN (yaw: not controlled by the mission)
+                    x = north_m * 1e4, y = east_m * 1e4 (int32, spec scaling of local frames)
+                    z = down_m (float32) = -z_up_m
+  follower item     frame MISSION (2), command WAYPOINT_USER_1 (31000)
+                    param1..3 = alpha_1..3 (float32, >= 0, sum 1 within 1e-5), param4 = 0
+                    x, y = leader sysid 1, 2 (int32), z = leader sysid 3 (float32, whole)
+
+Decoding checks every field it can check without knowing the fleet (the vehicle also checks
+the leader ids against the fleet and the mission as a whole) and raises `MissionItemError`
+with the MAV_MISSION_RESULT to send back and a one-line reason for STATUSTEXT.
+
+Nothing here imports the vehicle: missions are plain `TimedWaypointSpec` / `FormationSpec`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+from fleet_wire.frames import enu_to_ned, ned_to_enu
+from fleet_wire.mavlink import MavlinkMessage, f32, mav
+
+LEADER_WAYPOINT_COMMAND: int = mav.MAV_CMD_NAV_WAYPOINT
+LEADER_WAYPOINT_FRAME: int = mav.MAV_FRAME_LOCAL_NED
+FORMATION_COMMAND: int = mav.MAV_CMD_WAYPOINT_USER_1
+FORMATION_FRAME: int = mav.MAV_FRAME_MISSION
+LOCAL_XY_SCALE = 1e4
+"""MISSION_ITEM_INT x/y in local frames are metres * 1e4 (0.1 mm resolution, +-214 km)."""
+ALPHA_SUM_TOLERANCE = 1e-5
+"""The alpha-weights must sum to 1 within this (they travel as float32)."""
+
+_INT32_MIN = -(2**31)
+_INT32_MAX = 2**31 - 1
+
+R_ACCEPTED: int = mav.MAV_MISSION_ACCEPTED
+R_ERROR: int = mav.MAV_MISSION_ERROR
+R_UNSUPPORTED_FRAME: int = mav.MAV_MISSION_UNSUPPORTED_FRAME
+R_UNSUPPORTED: int = mav.MAV_MISSION_UNSUPPORTED
+R_NO_SPACE: int = mav.MAV_MISSION_NO_SPACE
+R_INVALID: int = mav.MAV_MISSION_INVALID
+R_INVALID_PARAM1: int = mav.MAV_MISSION_INVALID_PARAM1
+R_INVALID_PARAM2: int = mav.MAV_MISSION_INVALID_PARAM2
+R_INVALID_PARAM3: int = mav.MAV_MISSION_INVALID_PARAM3
+R_INVALID_PARAM4: int = mav.MAV_MISSION_INVALID_PARAM4
+R_INVALID_PARAM5_X: int = mav.MAV_MISSION_INVALID_PARAM5_X
+R_INVALID_PARAM6_Y: int = mav.MAV_MISSION_INVALID_PARAM6_Y
+R_INVALID_PARAM7: int = mav.MAV_MISSION_INVALID_PARAM7
+R_INVALID_SEQUENCE: int = mav.MAV_MISSION_INVALID_SEQUENCE
+R_DENIED: int = mav.MAV_MISSION_DENIED
+R_OPERATION_CANCELLED: int = mav.MAV_MISSION_OPERATION_CANCELLED
+
+
+class MissionItemError(ValueError):
+    """A mission item (or the item list) that cannot be accepted.
+
+    `result` is the MAV_MISSION_RESULT for MISSION_ACK, `seq` the offending item (-1 for the
+    list as a whole) and `reason` the text for STATUSTEXT.
+    """
+
+    def __init__(self, result: int, seq: int, reason: str) -> None:
+        self.result = result
+        self.seq = seq
+        self.reason = reason
+        super().__init__(reason if seq < 0 else f"item {seq}: {reason}")
+
+
+@dataclass(frozen=True)
+class TimedWaypointSpec:
+    """A leader waypoint: reach position_enu_m (x east, y north, z up, m from home) at t_s."""
+
+    t_s: float
+    position_enu_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """Formation follow: the follower's alpha-weights of the leaders with these system ids."""
+
+    leader_sysids: tuple[int, int, int]
+    alphas: tuple[float, float, float]
+
+
+MissionSpec = tuple[TimedWaypointSpec, ...] | FormationSpec
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+@dataclass(frozen=True, eq=False)
+class MissionItemInt:
+    """The fields of one MISSION_ITEM_INT (without the target address).
+
+    Equality treats NaN params as equal to each other, so that an item equals itself after a
+    trip over the wire (params and z are float32 on the wire: build items with `f32` values,
+    as the encoders here do, for exact equality).
+    """
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int = mav.MAV_MISSION_TYPE_MISSION
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MissionItemInt):
+            return NotImplemented
+        return all(_same(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+
+    def __hash__(self) -> int:
+        return hash((self.seq, self.frame, self.command, self.x, self.y))
+
+    def to_message(self, target_system: int, target_component: int) -> MavlinkMessage:
+        """The MISSION_ITEM_INT message for this item, addressed to the given component."""
+        return mav.MAVLink_mission_item_int_message(
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
+        )
+
+    @classmethod
+    def from_message(cls, message: MavlinkMessage) -> MissionItemInt:
+        """The fields of a decoded MISSION_ITEM_INT message."""
+        return cls(
+            seq=int(message.seq),
+            frame=int(message.frame),
+            command=int(message.command),
+            current=int(message.current),
+            autocontinue=int(message.autocontinue),
+            param1=float(message.param1),
+            param2=float(message.param2),
+            param3=float(message.param3),
+            param4=float(message.param4),
+            x=int(message.x),
+            y=int(message.y),
+            z=float(message.z),
+            mission_type=int(message.mission_type),
+        )
+
+
+def _to_local_int(value_m: float, what: str) -> int:
+    scaled = round(value_m * LOCAL_XY_SCALE)
+    if not (math.isfinite(value_m) and _INT32_MIN <= scaled <= _INT32_MAX):
+        raise ValueError(f"{what} {value_m!r} m does not fit MISSION_ITEM_INT (|v| < 214 km)")
+    return int(scaled)
+
+
+def encode_leader_mission(waypoints: Sequence[TimedWaypointSpec]) -> list[MissionItemInt]:
+    """MISSION_ITEM_INT fields for a leader's timed waypoints (seq 0 is current)."""
+    items: list[MissionItemInt] = []
+    for seq, wp in enumerate(waypoints):
+        north_m, east_m, down_m = enu_to_ned(*wp.position_enu_m)
+        if not (math.isfinite(wp.t_s) and math.isfinite(down_m)):
+            raise ValueError(f"waypoint {seq} has a non-finite value {wp}")
+        items.append(
+            MissionItemInt(
+                seq=seq,
+                frame=LEADER_WAYPOINT_FRAME,
+                command=LEADER_WAYPOINT_COMMAND,
+                current=1 if seq == 0 else 0,
+                autocontinue=1,
+                param1=f32(wp.t_s),
+                param2=0.0,
+                param3=0.0,
+                param4=math.nan,
+                x=_to_local_int(north_m, f"waypoint {seq} north"),
+                y=_to_local_int(east_m, f"waypoint {seq} east"),
+                z=f32(down_m),
+            )
+        )
+    return items
+
+
+def encode_follower_mission(formation: FormationSpec) -> list[MissionItemInt]:
+    """The one MISSION_ITEM_INT of a follower's formation-follow mission."""
+    s1, s2, s3 = formation.leader_sysids
+    a1, a2, a3 = formation.alphas
+    return [
+        MissionItemInt(
+            seq=0,
+            frame=FORMATION_FRAME,
+            command=FORMATION_COMMAND,
+            current=1,
+            autocontinue=1,
+            param1=f32(a1),
+            param2=f32(a2),
+            param3=f32(a3),
+            param4=0.0,
+            x=int(s1),
+            y=int(s2),
+            z=float(s3),
+        )
+    ]
+
+
+def encode_mission(spec: MissionSpec) -> list[MissionItemInt]:
+    """MISSION_ITEM_INT fields for either kind of mission."""
+    if isinstance(spec, FormationSpec):
+        return encode_follower_mission(spec)
+    return encode_leader_mission(spec)
+
+
+def _check_item_kind(item: MissionItemInt) -> None:
+    if item.command not in (LEADER_WAYPOINT_COMMAND, FORMATION_COMMAND):
+        raise MissionItemError(R_UNSUPPORTED, item.seq, f"command {item.command} is not supported")
+    expected_frame = (
+        LEADER_WAYPOINT_FRAME if item.command == LEADER_WAYPOINT_COMMAND else FORMATION_FRAME
+    )
+    if item.frame != expected_frame:
+        raise MissionItemError(
+            R_UNSUPPORTED_FRAME,
+            item.seq,
+            f"frame {item.frame} is not supported for command {item.command} "
+            f"(use frame {expected_frame})",
+        )
+
+
+def _decode_waypoint(item: MissionItemInt) -> TimedWaypointSpec:
+    seq = item.seq
+    if not math.isfinite(item.param1) or item.param1 < 0.0:
+        raise MissionItemError(
+            R_INVALID_PARAM1, seq, f"waypoint time {item.param1!r} s must be finite and >= 0"
+        )
+    if item.param2 != 0.0:
+        raise MissionItemError(
+            R_INVALID_PARAM2, seq, f"acceptance radius {item.param2!r} unsupported (use 0)"
+        )
+    if item.param3 != 0.0:
+        raise MissionItemError(
+            R_INVALID_PARAM3, seq, f"pass radius {item.param3!r} unsupported (use 0)"
+        )
+    if not math.isnan(item.param4):
+        raise MissionItemError(R_INVALID_PARAM4, seq, f"yaw {item.param4!r} unsupported (use NaN)")
+    if not math.isfinite(item.z):
+        raise MissionItemError(R_INVALID_PARAM7, seq, f"altitude z {item.z!r} is not finite")
+    position_enu_m = ned_to_enu(item.x / LOCAL_XY_SCALE, item.y / LOCAL_XY_SCALE, item.z)
+    return TimedWaypointSpec(t_s=item.param1, position_enu_m=position_enu_m)
+
+
+def _decode_formation(item: MissionItemInt) -> FormationSpec:
+    seq = item.seq
+    alphas = (item.param1, item.param2, item.param3)
+    alpha_results = (R_INVALID_PARAM1, R_INVALID_PARAM2, R_INVALID_PARAM3)
+    for k, (alpha, result) in enumerate(zip(alphas, alpha_results, strict=True)):
+        if not math.isfinite(alpha):
+            raise MissionItemError(result, seq, f"alpha {k + 1} = {alpha!r} is not finite")
+        if alpha < 0.0:
+            raise MissionItemError(result, seq, f"alpha {k + 1} = {alpha:g} is negative")
+    total = math.fsum(alphas)
+    if abs(total - 1.0) > ALPHA_SUM_TOLERANCE:
+        raise MissionItemError(R_INVALID_PARAM1, seq, f"alpha-weights sum to {total:.9g}, not 1")
+    if item.param4 != 0.0:
+        raise MissionItemError(R_INVALID_PARAM4, seq, f"param4 {item.param4!r} must be 0")
+    raw_ids = (float(item.x), float(item.y), item.z)
+    id_results = (R_INVALID_PARAM5_X, R_INVALID_PARAM6_Y, R_INVALID_PARAM7)
+    sysids: list[int] = []
+    for k, (raw, result) in enumerate(zip(raw_ids, id_results, strict=True)):
+        if not (math.isfinite(raw) and raw == math.floor(raw) and 1 <= raw <= 255):
+            raise MissionItemError(
+                result, seq, f"leader {k + 1} system id {raw!r} is not an integer 1..255"
+            )
+        if int(raw) in sysids:
+            raise MissionItemError(result, seq, f"leader {k + 1} system id {int(raw)} is repeated")
+        sysids.append(int(raw))
+    return FormationSpec(
+        leader_sysids=(sysids[0], sysids[1], sysids[2]),
+        alphas=(alphas[0], alphas[1], alphas[2]),
+    )
+
+
+def decode_mission(items: Sequence[MissionItemInt]) -> MissionSpec:
+    """The mission carried by a complete, ordered item list; raises MissionItemError.
+
+    Checks: seq numbers 0..n-1, one mission type, supported commands and frames, each field
+    (see the table), waypoint times starting at 0 and strictly increasing, and that a follower
+    mission is exactly one formation item.
+    """
+    if not items:
+        raise MissionItemError(R_INVALID, -1, "mission has no items")
+    for k, item in enumerate(items):
+        if item.seq != k:
+            raise MissionItemError(
+                R_INVALID_SEQUENCE, item.seq, f"item at position {k} has seq {item.seq}"
+            )
+        _check_item_kind(item)
+    commands = {item.command for item in items}
+    if FORMATION_COMMAND in commands:
+        if len(items) != 1:
+            raise MissionItemError(
+                R_INVALID,
+                -1,
+                f"a formation mission is exactly 1 item, got {len(items)} "
+                f"({'mixed with waypoints' if len(commands) > 1 else 'repeated'})",
+            )
+        return _decode_formation(items[0])
+    waypoints = tuple(_decode_waypoint(item) for item in items)
+    if waypoints[0].t_s != 0.0:
+        raise MissionItemError(
+            R_INVALID_PARAM1, 0, f"first waypoint time must be 0 s, got {waypoints[0].t_s:g}"
+        )
+    for k in range(1, len(waypoints)):
+        if not waypoints[k].t_s > waypoints[k - 1].t_s:
+            raise MissionItemError(
+                R_INVALID_PARAM1,
+                k,
+                f"waypoint time {waypoints[k].t_s:g} s does not increase "
+                f"(previous {waypoints[k - 1].t_s:g} s)",
+            )
+    return waypoints

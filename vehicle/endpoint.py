@@ -1,0 +1,917 @@
+"""The vehicle's MAVLink endpoint: a pure message-in / message-out core (no sockets, no clock).
+
+`VehicleEndpoint.handle(message, t_s)` answers one decoded incoming message (commands, mission
+protocol, parameters, pings, heartbeats of the ground station and of other vehicles) with the
+messages to send; `tick(t_s, state, setpoint)` produces the periodic telemetry and the
+autopilot's events. The I/O shell packs the returned messages with a
+`fleet_wire.mavlink.MavlinkCodec` for this vehicle and sends the frames.
+
+What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle, works):
+- HEARTBEAT (1 Hz): MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode with CUSTOM_MODE_ENABLED,
+  the AUTO/GUIDED/STABILIZE flags and SAFETY_ARMED when armed; custom_mode is PX4's encoding of
+  the flight mode (`MODE_TO_PX4`); system_status STANDBY / ACTIVE / CRITICAL (failsafe).
+  An extra HEARTBEAT goes out right after a mode or arming change.
+- streams with configurable rates (`StreamRates`, changed at run time by
+  MAV_CMD_SET_MESSAGE_INTERVAL): SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, LOCAL_POSITION_NED,
+  GLOBAL_POSITION_INT (exact geodetic conversion from the configured home),
+  POSITION_TARGET_LOCAL_NED (the autopilot's setpoint: position, velocity and acceleration;
+  followers read it from their leaders), MISSION_CURRENT, HOME_POSITION.
+- events: STATUSTEXT for every mode change, rejection and notice of the autopilot, and
+  MISSION_ITEM_REACHED for reached items.
+- commands (COMMAND_LONG and COMMAND_INT, answered by COMMAND_ACK addressed to the sender):
+  COMPONENT_ARM_DISARM (param2 21196 forces), NAV_TAKEOFF, NAV_LAND, MISSION_START,
+  DO_SET_MODE (PX4 main/sub modes), the fleet's CMD_START_MISSION_AT (MAV_CMD_USER_1: start at
+  a common time of the shared clock), REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES,
+  SET_/GET_MESSAGE_INTERVAL; anything else is MAV_RESULT_UNSUPPORTED. A command the autopilot
+  refuses is MAV_RESULT_TEMPORARILY_REJECTED, one with invalid params MAV_RESULT_DENIED, both
+  with a STATUSTEXT saying why.
+- AUTOPILOT_VERSION declares MISSION_INT, COMMAND_INT, MAVLINK2, SET_POSITION_TARGET_LOCAL_NED
+  and PARAM_ENCODE_BYTEWISE: MAVSDK refuses mission uploads if MISSION_INT is missing.
+- parameters: a small PX4-named table (MIS_TAKEOFF_ALT, MAV_SYS_ID, MAV_TYPE) for
+  PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET.
+- link loss: every HEARTBEAT from a ground station (MAV_TYPE_GCS) updates
+  `last_gcs_heartbeat_t_s` and calls `on_gcs_heartbeat(t_s)` (pass `Autopilot.gcs_heartbeat`).
+- other vehicles: their POSITION_TARGET_LOCAL_NED is kept in `leader_setpoints` (for the
+  autopilot's update()); their MISSION_CURRENT with mission_state COMPLETED calls
+  `on_leader_mission_complete(t_s, sysid)` once (pass `Autopilot.leader_mission_complete`).
+  This vehicle's MISSION_CURRENT says COMPLETED after its autopilot reports the mission
+  complete, until the mission runs again or is replaced.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Protocol
+
+from fleet_wire.frames import enu_to_ned, ned_to_enu
+from fleet_wire.ids import VEHICLE_COMPONENT_ID, VEHICLE_MAV_AUTOPILOT, VEHICLE_MAV_TYPE
+from fleet_wire.mavlink import (
+    CMD_START_MISSION_AT,
+    PX4_AUTO_LAND,
+    PX4_AUTO_LOITER,
+    PX4_AUTO_MISSION,
+    PX4_AUTO_READY,
+    PX4_AUTO_TAKEOFF,
+    PX4_MAIN_MODE_AUTO,
+    GeodeticHome,
+    MavlinkMessage,
+    StatustextSource,
+    decode_start_at,
+    encode_px4_custom_mode,
+    enu_to_geodetic,
+    mav,
+)
+from fleet_wire.mission_items import R_ACCEPTED, R_DENIED, MissionItemError, MissionItemInt
+from vehicle.autopilot import AutopilotEvent, CommandResult, FlightMode
+from vehicle.mission import Mission
+from vehicle.mission_protocol import (
+    MissionProtocol,
+    MissionProtocolConfig,
+    MissionVerdict,
+    mission_from_items,
+)
+from vehicle.setpoint import KinematicState, Setpoint
+
+FORCE_MAGIC = 21196.0
+"""MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming/disarming (PX4, ArduPilot)."""
+
+MODE_TO_PX4: dict[FlightMode, tuple[int, int]] = {
+    FlightMode.STANDBY: (PX4_MAIN_MODE_AUTO, PX4_AUTO_READY),
+    FlightMode.TAKEOFF: (PX4_MAIN_MODE_AUTO, PX4_AUTO_TAKEOFF),
+    FlightMode.HOLD: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER),
+    FlightMode.MISSION: (PX4_MAIN_MODE_AUTO, PX4_AUTO_MISSION),
+    FlightMode.LAND: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND),
+    # PX4 shows a failsafe as the mode of its action (here: land) with MAV_STATE_CRITICAL.
+    FlightMode.FAILSAFE: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND),
+}
+"""PX4 (main mode, sub mode) shown in HEARTBEAT.custom_mode for each flight mode."""
+
+_MSG = mav
+_ID_HEARTBEAT: int = _MSG.MAVLINK_MSG_ID_HEARTBEAT
+_ID_SYS_STATUS: int = _MSG.MAVLINK_MSG_ID_SYS_STATUS
+_ID_EXTENDED_SYS_STATE: int = _MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+_ID_ATTITUDE: int = _MSG.MAVLINK_MSG_ID_ATTITUDE
+_ID_LOCAL_POSITION_NED: int = _MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_ID_GLOBAL_POSITION_INT: int = _MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+_ID_POSITION_TARGET_LOCAL_NED: int = _MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+_ID_MISSION_CURRENT: int = _MSG.MAVLINK_MSG_ID_MISSION_CURRENT
+_ID_HOME_POSITION: int = _MSG.MAVLINK_MSG_ID_HOME_POSITION
+_ID_AUTOPILOT_VERSION: int = _MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+
+_CAPABILITIES: int = (
+    _MSG.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | _MSG.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | _MSG.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | _MSG.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | _MSG.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+)
+_SENSORS: int = (
+    _MSG.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | _MSG.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | _MSG.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | _MSG.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | _MSG.MAV_SYS_STATUS_SENSOR_GPS
+    | _MSG.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | _MSG.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | _MSG.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | _MSG.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | _MSG.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | _MSG.MAV_SYS_STATUS_PREARM_CHECK
+)
+# POSITION_TARGET_LOCAL_NED type_mask: position, velocity, acceleration and yaw are set; the
+# acceleration is an acceleration (not a force); yaw rate is not set.
+POSITION_TARGET_TYPE_MASK: int = _MSG.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+_TYPEMASK_POSITION: int = (
+    _MSG.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | _MSG.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | _MSG.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+_TYPEMASK_VELOCITY: int = (
+    _MSG.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | _MSG.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | _MSG.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+_TYPEMASK_ACCEL: int = (
+    _MSG.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | _MSG.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | _MSG.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | _MSG.POSITION_TARGET_TYPEMASK_FORCE_SET
+)
+
+
+class AutopilotLike(Protocol):
+    """What the endpoint needs of `vehicle.autopilot.Autopilot` (tests use a fake)."""
+
+    @property
+    def mode(self) -> FlightMode: ...
+
+    @property
+    def armed(self) -> bool: ...
+
+    @property
+    def mission_current(self) -> int: ...
+
+    def set_mission(self, mission: Mission | None, t_s: float) -> CommandResult: ...
+
+    def arm(self, t_s: float, state: KinematicState) -> CommandResult: ...
+
+    def disarm(self, t_s: float, state: KinematicState, force: bool = False) -> CommandResult: ...
+
+    def takeoff(
+        self, t_s: float, state: KinematicState, altitude_m: float | None
+    ) -> CommandResult: ...
+
+    def start_mission(
+        self, t_s: float, state: KinematicState, start_at_s: float | None = None
+    ) -> CommandResult: ...
+
+    def hold(self, t_s: float, state: KinematicState) -> CommandResult: ...
+
+    def land(self, t_s: float, state: KinematicState) -> CommandResult: ...
+
+    def drain_events(self) -> list[AutopilotEvent]: ...
+
+
+@dataclass(frozen=True)
+class StreamRates:
+    """Default rates of the periodic messages (Hz; 0 = not streamed until requested)."""
+
+    heartbeat_hz: float = 1.0
+    sys_status_hz: float = 1.0
+    extended_sys_state_hz: float = 1.0
+    attitude_hz: float = 10.0
+    local_position_ned_hz: float = 10.0
+    global_position_int_hz: float = 5.0
+    position_target_local_ned_hz: float = 10.0
+    mission_current_hz: float = 1.0
+    home_position_hz: float = 0.2
+
+    def by_message_id(self) -> dict[int, float]:
+        """Rate (Hz) for each streamed message id."""
+        return {
+            _ID_HEARTBEAT: self.heartbeat_hz,
+            _ID_SYS_STATUS: self.sys_status_hz,
+            _ID_EXTENDED_SYS_STATE: self.extended_sys_state_hz,
+            _ID_ATTITUDE: self.attitude_hz,
+            _ID_LOCAL_POSITION_NED: self.local_position_ned_hz,
+            _ID_GLOBAL_POSITION_INT: self.global_position_int_hz,
+            _ID_POSITION_TARGET_LOCAL_NED: self.position_target_local_ned_hz,
+            _ID_MISSION_CURRENT: self.mission_current_hz,
+            _ID_HOME_POSITION: self.home_position_hz,
+        }
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{f.name} must be a finite rate >= 0 Hz, got {value!r}")
+
+
+@dataclass(frozen=True)
+class EndpointConfig:
+    """One vehicle's MAVLink identity, home, stream rates and protocol limits."""
+
+    system_id: int
+    home: GeodeticHome
+    component_id: int = VEHICLE_COMPONENT_ID
+    rates: StreamRates = field(default_factory=StreamRates)
+    leader_sysids: frozenset[int] | None = None
+    """System ids a follower may follow (None: any other vehicle)."""
+    takeoff_altitude_m: float = 10.0
+    """MIS_TAKEOFF_ALT: takeoff height above home when NAV_TAKEOFF gives none (m)."""
+    mission: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
+    flight_sw_version: int = 0x01000000
+    uid: int = 0
+    command_replay_window_s: float = 3.0
+    """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.system_id <= 255:
+            raise ValueError(f"system_id must be 1..255, got {self.system_id}")
+
+
+@dataclass(frozen=True)
+class _Command:
+    """COMMAND_LONG and COMMAND_INT, normalised (COMMAND_INT x/y are kept as integers)."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    confirmation: int
+    frame: int | None  # None for COMMAND_LONG
+    source: tuple[int, int]
+
+
+@dataclass
+class _Stream:
+    interval_s: float  # 0: off
+    default_interval_s: float
+    next_due_t_s: float
+
+
+def _interval_s(rate_hz: float) -> float:
+    return 1.0 / rate_hz if rate_hz > 0.0 else 0.0
+
+
+def _nan_to_none(value: float) -> float | None:
+    return None if math.isnan(value) else value
+
+
+class VehicleEndpoint:
+    """One vehicle's MAVLink endpoint core (see the module docstring for what it speaks)."""
+
+    def __init__(
+        self,
+        config: EndpointConfig,
+        autopilot: AutopilotLike,
+        initial_state: KinematicState,
+        on_gcs_heartbeat: Callable[[float], None] | None = None,
+        on_leader_mission_complete: Callable[[float, int], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.autopilot = autopilot
+        self._state = initial_state
+        self._setpoint: Setpoint | None = None
+        self._boot_t_s = initial_state.t_s
+        self._on_gcs_heartbeat = on_gcs_heartbeat
+        self._on_leader_mission_complete = on_leader_mission_complete
+        self._mission_completed = False
+        self._leaders_completed: set[int] = set()
+        self._last_gcs_heartbeat_t_s: float | None = None
+        self._leader_setpoints: dict[int, Setpoint] = {}
+        self._statustext = StatustextSource()
+        self._streams: dict[int, _Stream] = {}
+        for msg_id, rate_hz in config.rates.by_message_id().items():
+            interval = _interval_s(rate_hz)
+            self._streams[msg_id] = _Stream(interval, interval, initial_state.t_s)
+        self._params: dict[str, tuple[float, int]] = {
+            "MIS_TAKEOFF_ALT": (config.takeoff_altitude_m, mav.MAV_PARAM_TYPE_REAL32),
+            "MAV_SYS_ID": (float(config.system_id), mav.MAV_PARAM_TYPE_INT32),
+            "MAV_TYPE": (float(VEHICLE_MAV_TYPE), mav.MAV_PARAM_TYPE_INT32),
+        }
+        self._recent_commands: dict[tuple[int, int, int], tuple[float, _Command, int]] = {}
+        self._last_mode: FlightMode = autopilot.mode
+        self._last_armed: bool = autopilot.armed
+        self.missions = MissionProtocol(
+            config.system_id,
+            config.component_id,
+            decide=self._decide_items,
+            clear=self._clear_mission,
+            config=config.mission,
+            notify=self._statustext,
+        )
+
+    # --- state read by the shell -------------------------------------------------------------
+
+    @property
+    def last_gcs_heartbeat_t_s(self) -> float | None:
+        """t_s of the last HEARTBEAT from a ground station (None: none yet), for failsafe."""
+        return self._last_gcs_heartbeat_t_s
+
+    @property
+    def leader_setpoints(self) -> Mapping[int, Setpoint]:
+        """Latest setpoint broadcast by each other vehicle (POSITION_TARGET_LOCAL_NED), by sysid.
+
+        Setpoint.t_s is the t_s at which it was received (the shared clock).
+        """
+        return self._leader_setpoints
+
+    @property
+    def mission_items(self) -> tuple[MissionItemInt, ...]:
+        """The accepted mission's items, as uploaded."""
+        return self.missions.items
+
+    def message_interval_s(self, message_id: int) -> float | None:
+        """Current streaming interval of a message (0: off; None: not a streamed message)."""
+        stream = self._streams.get(message_id)
+        return None if stream is None else stream.interval_s
+
+    # --- incoming ----------------------------------------------------------------------------
+
+    def handle(self, message: MavlinkMessage, t_s: float) -> list[MavlinkMessage]:
+        """The messages to send in answer to one decoded incoming message at t_s."""
+        kind = message.get_type()
+        if kind == "HEARTBEAT":
+            self._on_heartbeat(message, t_s)
+            return []
+        if kind == "POSITION_TARGET_LOCAL_NED":
+            self._on_position_target(message, t_s)
+            return []
+        if kind == "MISSION_CURRENT":
+            self._on_other_mission_current(message, t_s)
+            return []
+        if not self._addressed_to_me(message):
+            return []
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            return self._on_command(self._normalise_command(message), t_s)
+        if kind.startswith("MISSION_") and kind not in ("MISSION_SET_CURRENT",):
+            return self.missions.handle(message, t_s)
+        if kind == "MISSION_SET_CURRENT":
+            return [self._mission_current_message()]
+        if kind == "PING":
+            return self._on_ping(message)
+        if kind == "PARAM_REQUEST_LIST":
+            return self._param_values(message, list(self._params))
+        if kind == "PARAM_REQUEST_READ":
+            return self._on_param_read(message)
+        if kind == "PARAM_SET":
+            return self._on_param_set(message)
+        return []
+
+    def _addressed_to_me(self, message: MavlinkMessage) -> bool:
+        target_system = getattr(message, "target_system", 0)
+        target_component = getattr(message, "target_component", 0)
+        if target_system not in (0, self.config.system_id):
+            return False
+        return target_component in (0, self.config.component_id)
+
+    def _on_heartbeat(self, message: MavlinkMessage, t_s: float) -> None:
+        if int(message.type) != mav.MAV_TYPE_GCS:
+            return
+        self._last_gcs_heartbeat_t_s = t_s
+        if self._on_gcs_heartbeat is not None:
+            self._on_gcs_heartbeat(t_s)
+
+    def _on_position_target(self, message: MavlinkMessage, t_s: float) -> None:
+        sysid = int(message.get_srcSystem())
+        if sysid == self.config.system_id:
+            return
+        if self.config.leader_sysids is not None and sysid not in self.config.leader_sysids:
+            return
+        if int(message.coordinate_frame) != mav.MAV_FRAME_LOCAL_NED:
+            return
+        mask = int(message.type_mask)
+        if mask & (_TYPEMASK_POSITION | _TYPEMASK_VELOCITY | _TYPEMASK_ACCEL):
+            return  # followers need all three (paper Section VI-B)
+        yaw_rad = (
+            0.0 if mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE else _ned_yaw(float(message.yaw))
+        )
+        self._leader_setpoints[sysid] = Setpoint(
+            t_s=t_s,
+            position_enu_m=ned_to_enu(float(message.x), float(message.y), float(message.z)),
+            velocity_enu_m_s=ned_to_enu(float(message.vx), float(message.vy), float(message.vz)),
+            accel_enu_m_s2=ned_to_enu(float(message.afx), float(message.afy), float(message.afz)),
+            yaw_rad=yaw_rad,
+        )
+
+    def _on_other_mission_current(self, message: MavlinkMessage, t_s: float) -> None:
+        sysid = int(message.get_srcSystem())
+        if sysid == self.config.system_id:
+            return
+        completed = int(message.mission_state) == mav.MISSION_STATE_COMPLETE
+        if not completed:
+            self._leaders_completed.discard(sysid)
+            return
+        if sysid in self._leaders_completed:
+            return
+        self._leaders_completed.add(sysid)
+        if self._on_leader_mission_complete is not None:
+            self._on_leader_mission_complete(t_s, sysid)
+
+    def _on_ping(self, message: MavlinkMessage) -> list[MavlinkMessage]:
+        if int(message.target_system) != 0 or int(message.target_component) != 0:
+            return []  # a reply to someone else's ping, or a reply to us
+        return [
+            mav.MAVLink_ping_message(
+                int(message.time_usec),
+                int(message.seq),
+                int(message.get_srcSystem()),
+                int(message.get_srcComponent()),
+            )
+        ]
+
+    # --- parameters --------------------------------------------------------------------------
+
+    def _param_value_message(self, name: str, index: int) -> MavlinkMessage:
+        value, param_type = self._params[name]
+        if param_type == mav.MAV_PARAM_TYPE_INT32:
+            # PX4 sends integers byte-wise: the int32's bytes reinterpreted as a float32.
+            wire_value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        else:
+            wire_value = value
+        return mav.MAVLink_param_value_message(
+            name.encode("ascii"), wire_value, param_type, len(self._params), index
+        )
+
+    def _param_values(self, message: MavlinkMessage, names: list[str]) -> list[MavlinkMessage]:
+        order = list(self._params)
+        return [self._param_value_message(name, order.index(name)) for name in names]
+
+    def _on_param_read(self, message: MavlinkMessage) -> list[MavlinkMessage]:
+        order = list(self._params)
+        index = int(message.param_index)
+        name = str(message.param_id).rstrip("\x00")
+        if index >= 0:
+            if index >= len(order):
+                return []
+            name = order[index]
+        if name not in self._params:
+            return []  # unknown parameter: no answer, as PX4
+        return self._param_values(message, [name])
+
+    def _on_param_set(self, message: MavlinkMessage) -> list[MavlinkMessage]:
+        name = str(message.param_id).rstrip("\x00")
+        if name not in self._params:
+            return self._statustext(mav.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
+        if name != "MIS_TAKEOFF_ALT":
+            # read-only here; answer with the unchanged value, as PX4 does for a refused set
+            return self._param_values(message, [name])
+        value = float(message.param_value)
+        if not (math.isfinite(value) and value > 0.0):
+            return self._param_values(message, [name]) + self._statustext(
+                mav.MAV_SEVERITY_WARNING, f"MIS_TAKEOFF_ALT must be > 0 m, got {value!r}"
+            )
+        self._params[name] = (value, self._params[name][1])
+        return self._param_values(message, [name])
+
+    # --- commands ----------------------------------------------------------------------------
+
+    @staticmethod
+    def _normalise_command(message: MavlinkMessage) -> _Command:
+        source = (int(message.get_srcSystem()), int(message.get_srcComponent()))
+        if message.get_type() == "COMMAND_INT":
+            params = (
+                float(message.param1),
+                float(message.param2),
+                float(message.param3),
+                float(message.param4),
+                float(message.x),
+                float(message.y),
+                float(message.z),
+            )
+            return _Command(int(message.command), params, 0, int(message.frame), source)
+        params = (
+            float(message.param1),
+            float(message.param2),
+            float(message.param3),
+            float(message.param4),
+            float(message.param5),
+            float(message.param6),
+            float(message.param7),
+        )
+        return _Command(int(message.command), params, int(message.confirmation), None, source)
+
+    def _ack(self, command: _Command, result: int) -> MavlinkMessage:
+        return mav.MAVLink_command_ack_message(
+            command.command, result, 0, 0, command.source[0], command.source[1]
+        )
+
+    def _on_command(self, command: _Command, t_s: float) -> list[MavlinkMessage]:
+        key = (command.source[0], command.source[1], command.command)
+        previous = self._recent_commands.get(key)
+        if (
+            command.confirmation > 0
+            and previous is not None
+            and t_s - previous[0] <= self.config.command_replay_window_s
+            and _same_params(previous[1], command)
+        ):
+            return [self._ack(command, previous[2])]  # a retransmission: do not act twice
+        out = self._execute(command, t_s)
+        result = int(out[0].result) if out and out[0].get_type() == "COMMAND_ACK" else -1
+        self._recent_commands[key] = (t_s, command, result)
+        return out + self._event_messages() + self._change_heartbeat(t_s)
+
+    def _execute(self, command: _Command, t_s: float) -> list[MavlinkMessage]:
+        c = command.command
+        p = command.params
+        state = self._state_at(t_s)
+        ap = self.autopilot
+        if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = p[1] == FORCE_MAGIC
+            if p[0] == 1.0:
+                return self._result(command, ap.arm(t_s, state))
+            if p[0] == 0.0:
+                return self._result(command, ap.disarm(t_s, state, force=force))
+            return self._denied(command, f"arm/disarm param1 must be 0 or 1, got {p[0]!r}")
+        if c == mav.MAV_CMD_NAV_TAKEOFF:
+            altitude = self._takeoff_altitude(command)
+            if isinstance(altitude, str):
+                return self._denied(command, altitude)
+            return self._result(command, ap.takeoff(t_s, state, altitude))
+        if c == mav.MAV_CMD_NAV_LAND:
+            return self._result(command, ap.land(t_s, state))
+        if c == mav.MAV_CMD_MISSION_START:
+            if not (math.isnan(p[0]) or p[0] == 0.0):
+                return self._denied(command, f"mission starts at item 0, not {p[0]:g}")
+            return self._result(command, ap.start_mission(t_s, state))
+        if c == CMD_START_MISSION_AT:
+            try:
+                start_at_s = decode_start_at(p[0], p[1], p[2])
+            except ValueError as exc:
+                return self._denied(command, f"start time: {exc}")
+            return self._result(command, ap.start_mission(t_s, state, start_at_s))
+        if c == mav.MAV_CMD_DO_SET_MODE:
+            return self._set_mode(command, t_s, state)
+        if c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_message_interval(command, t_s)
+        if c == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
+            return self._get_message_interval(command)
+        if c == mav.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(command, int(p[0]) if math.isfinite(p[0]) else -1)
+        if c == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED), self._autopilot_version()]
+        return [self._ack(command, mav.MAV_RESULT_UNSUPPORTED)]
+
+    def _result(self, command: _Command, result: CommandResult) -> list[MavlinkMessage]:
+        if result.accepted:
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED)]
+        out = [self._ack(command, mav.MAV_RESULT_TEMPORARILY_REJECTED)]
+        events = self.autopilot.drain_events()
+        out += self._messages_for_events(events)
+        if not any(e.kind == "rejected" for e in events):
+            out += self._statustext(
+                mav.MAV_SEVERITY_WARNING, result.reason or f"command {command.command} refused"
+            )
+        return out
+
+    def _denied(self, command: _Command, reason: str) -> list[MavlinkMessage]:
+        return [
+            self._ack(command, mav.MAV_RESULT_DENIED),
+            *self._statustext(
+                mav.MAV_SEVERITY_WARNING, f"Command {command.command} denied: {reason}"
+            ),
+        ]
+
+    def _takeoff_altitude(self, command: _Command) -> float | str:
+        """Takeoff height above home (m), or a reason to deny."""
+        z = command.params[6]
+        if math.isnan(z):
+            return self._params["MIS_TAKEOFF_ALT"][0]
+        if not math.isfinite(z):
+            return f"takeoff altitude {z!r} is not finite"
+        relative_frames = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        absolute_frames = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
+        if command.frame is None or command.frame in absolute_frames:
+            altitude_m = z - self.config.home.altitude_m  # PX4: param7 is AMSL
+        elif command.frame in relative_frames:
+            altitude_m = z
+        else:
+            return f"takeoff frame {command.frame} unsupported (use a global frame)"
+        if altitude_m <= 0.0:
+            return f"takeoff altitude {altitude_m:g} m above home must be > 0"
+        return altitude_m
+
+    def _set_mode(
+        self, command: _Command, t_s: float, state: KinematicState
+    ) -> list[MavlinkMessage]:
+        base_mode, main_mode, sub_mode = command.params[0], command.params[1], command.params[2]
+        if not (
+            math.isfinite(base_mode) and int(base_mode) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        ):
+            return self._denied(command, "only custom (PX4) modes can be set")
+        main = int(main_mode) if math.isfinite(main_mode) else -1
+        sub = int(sub_mode) if math.isfinite(sub_mode) else 0
+        if (main, sub) == MODE_TO_PX4[self.autopilot.mode]:
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED)]
+        ap = self.autopilot
+        if main == PX4_MAIN_MODE_AUTO:
+            if sub == PX4_AUTO_LOITER:
+                return self._result(command, ap.hold(t_s, state))
+            if sub == PX4_AUTO_MISSION:
+                return self._result(command, ap.start_mission(t_s, state))
+            if sub == PX4_AUTO_LAND:
+                return self._result(command, ap.land(t_s, state))
+            if sub == PX4_AUTO_TAKEOFF:
+                altitude = self._params["MIS_TAKEOFF_ALT"][0]
+                return self._result(command, ap.takeoff(t_s, state, altitude))
+        return self._denied(command, f"PX4 mode {main}/{sub} is not supported")
+
+    def _set_message_interval(self, command: _Command, t_s: float) -> list[MavlinkMessage]:
+        message_id = int(command.params[0]) if math.isfinite(command.params[0]) else -1
+        interval_us = command.params[1]
+        stream = self._streams.get(message_id)
+        if stream is None:
+            return self._denied(command, f"message {message_id} cannot be streamed")
+        if not math.isfinite(interval_us) or (interval_us < 0.0 and interval_us != -1.0):
+            return self._denied(command, f"interval {interval_us!r} us is invalid")
+        if interval_us == -1.0:
+            stream.interval_s = 0.0
+        elif interval_us == 0.0:
+            stream.interval_s = stream.default_interval_s
+        else:
+            stream.interval_s = interval_us * 1e-6
+        stream.next_due_t_s = t_s
+        return [self._ack(command, mav.MAV_RESULT_ACCEPTED)]
+
+    def _get_message_interval(self, command: _Command) -> list[MavlinkMessage]:
+        message_id = int(command.params[0]) if math.isfinite(command.params[0]) else -1
+        stream = self._streams.get(message_id)
+        if stream is None:
+            interval_us = 0  # not available
+        elif stream.interval_s == 0.0:
+            interval_us = -1
+        else:
+            interval_us = round(stream.interval_s * 1e6)
+        return [
+            self._ack(command, mav.MAV_RESULT_ACCEPTED),
+            mav.MAVLink_message_interval_message(max(0, message_id), interval_us),
+        ]
+
+    def _request_message(self, command: _Command, message_id: int) -> list[MavlinkMessage]:
+        if message_id == _ID_AUTOPILOT_VERSION:
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED), self._autopilot_version()]
+        if message_id in self._streams:
+            built = self._build(message_id)
+            if built is None:
+                return self._denied(command, f"message {message_id} is not available now")
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED), built]
+        return self._denied(command, f"message {message_id} cannot be requested")
+
+    # --- missions ----------------------------------------------------------------------------
+
+    def _decide_items(self, items: tuple[MissionItemInt, ...], t_s: float) -> MissionVerdict:
+        try:
+            mission = mission_from_items(items, self.config.system_id, self.config.leader_sysids)
+        except MissionItemError as exc:
+            return MissionVerdict(exc.result, str(exc))
+        result = self.autopilot.set_mission(mission, t_s)
+        if not result.accepted:
+            return MissionVerdict(R_DENIED, result.reason or "the autopilot refused the mission")
+        self._mission_completed = False
+        return MissionVerdict(R_ACCEPTED)
+
+    def _clear_mission(self, t_s: float) -> MissionVerdict:
+        result = self.autopilot.set_mission(None, t_s)
+        if not result.accepted:
+            return MissionVerdict(R_DENIED, result.reason or "the autopilot refused to clear")
+        return MissionVerdict(R_ACCEPTED)
+
+    # --- periodic ----------------------------------------------------------------------------
+
+    def tick(
+        self, t_s: float, state: KinematicState, setpoint: Setpoint | None
+    ) -> list[MavlinkMessage]:
+        """Telemetry due at t_s, the autopilot's events, and mission-protocol retries.
+
+        Call it once per control period with the current state and the autopilot's setpoint
+        (None when there is none: POSITION_TARGET_LOCAL_NED is then not sent).
+        """
+        self._state = state
+        self._setpoint = setpoint
+        out = self._event_messages()
+        out += self._change_heartbeat(t_s)
+        out += self.missions.tick(t_s)
+        for message_id, stream in self._streams.items():
+            if stream.interval_s <= 0.0 or t_s < stream.next_due_t_s:
+                continue
+            stream.next_due_t_s += stream.interval_s
+            if stream.next_due_t_s <= t_s:  # fell behind (a pause): do not burst
+                stream.next_due_t_s = t_s + stream.interval_s
+            built = self._build(message_id)
+            if built is not None:
+                out.append(built)
+        return out
+
+    def _state_at(self, t_s: float) -> KinematicState:
+        return self._state if self._state.t_s == t_s else replace(self._state, t_s=t_s)
+
+    def _event_messages(self) -> list[MavlinkMessage]:
+        return self._messages_for_events(self.autopilot.drain_events())
+
+    def _messages_for_events(self, events: list[AutopilotEvent]) -> list[MavlinkMessage]:
+        out: list[MavlinkMessage] = []
+        for event in events:
+            if event.kind == "item_reached":
+                out.append(mav.MAVLink_mission_item_reached_message(max(0, event.item)))
+                if event.text:
+                    out += self._statustext(mav.MAV_SEVERITY_INFO, event.text)
+            elif event.kind == "rejected":
+                out += self._statustext(mav.MAV_SEVERITY_WARNING, event.text)
+            elif event.kind == "mission_complete":
+                self._mission_completed = True
+                out += self._statustext(mav.MAV_SEVERITY_INFO, event.text or "Mission finished")
+                out.append(self._mission_current_message())
+            else:  # "mode", "info" and anything new
+                out += self._statustext(mav.MAV_SEVERITY_INFO, event.text)
+        return out
+
+    def _change_heartbeat(self, t_s: float) -> list[MavlinkMessage]:
+        mode, armed = self.autopilot.mode, self.autopilot.armed
+        if mode == self._last_mode and armed == self._last_armed:
+            return []
+        if mode is FlightMode.MISSION and self._last_mode is not FlightMode.MISSION:
+            self._mission_completed = False  # a new run of the mission
+        self._last_mode, self._last_armed = mode, armed
+        return [self._heartbeat()]
+
+    # --- message builders --------------------------------------------------------------------
+
+    def _time_boot_ms(self) -> int:
+        return max(0, round((self._state.t_s - self._boot_t_s) * 1000.0)) & 0xFFFFFFFF
+
+    def _build(self, message_id: int) -> MavlinkMessage | None:
+        if message_id == _ID_HEARTBEAT:
+            return self._heartbeat()
+        if message_id == _ID_SYS_STATUS:
+            return mav.MAVLink_sys_status_message(
+                _SENSORS, _SENSORS, _SENSORS, 0, 16000, -1, -1, 0, 0, 0, 0, 0, 0
+            )
+        if message_id == _ID_EXTENDED_SYS_STATE:
+            return mav.MAVLink_extended_sys_state_message(
+                mav.MAV_VTOL_STATE_UNDEFINED, self._landed_state()
+            )
+        if message_id == _ID_ATTITUDE:
+            s = self._state
+            return mav.MAVLink_attitude_message(
+                self._time_boot_ms(), s.roll_rad, s.pitch_rad, _ned_yaw(s.yaw_rad), 0.0, 0.0, 0.0
+            )
+        if message_id == _ID_LOCAL_POSITION_NED:
+            north, east, down = enu_to_ned(*self._state.position_enu_m)
+            vn, ve, vd = enu_to_ned(*self._state.velocity_enu_m_s)
+            return mav.MAVLink_local_position_ned_message(
+                self._time_boot_ms(), north, east, down, vn, ve, vd
+            )
+        if message_id == _ID_GLOBAL_POSITION_INT:
+            return self._global_position_int()
+        if message_id == _ID_POSITION_TARGET_LOCAL_NED:
+            return self._position_target()
+        if message_id == _ID_MISSION_CURRENT:
+            return self._mission_current_message()
+        if message_id == _ID_HOME_POSITION:
+            return self._home_position()
+        return None
+
+    def _heartbeat(self) -> MavlinkMessage:
+        mode = self.autopilot.mode
+        main, sub = MODE_TO_PX4[mode]
+        base_mode = (
+            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | mav.MAV_MODE_FLAG_AUTO_ENABLED
+            | mav.MAV_MODE_FLAG_GUIDED_ENABLED
+            | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+        )
+        if self.autopilot.armed:
+            base_mode |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        if mode is FlightMode.FAILSAFE:
+            system_status = mav.MAV_STATE_CRITICAL
+        elif self.autopilot.armed:
+            system_status = mav.MAV_STATE_ACTIVE
+        else:
+            system_status = mav.MAV_STATE_STANDBY
+        return mav.MAVLink_heartbeat_message(
+            VEHICLE_MAV_TYPE,
+            VEHICLE_MAV_AUTOPILOT,
+            base_mode,
+            encode_px4_custom_mode(main, sub),
+            system_status,
+            3,
+        )
+
+    def _landed_state(self) -> int:
+        mode = self.autopilot.mode
+        if self._state.on_ground:
+            return int(mav.MAV_LANDED_STATE_ON_GROUND)
+        if mode is FlightMode.TAKEOFF:
+            return int(mav.MAV_LANDED_STATE_TAKEOFF)
+        if mode in (FlightMode.LAND, FlightMode.FAILSAFE):
+            return int(mav.MAV_LANDED_STATE_LANDING)
+        return int(mav.MAV_LANDED_STATE_IN_AIR)
+
+    def _global_position_int(self) -> MavlinkMessage:
+        s = self._state
+        lat_deg, lon_deg, alt_m = enu_to_geodetic(self.config.home, s.position_enu_m)
+        vn, ve, vd = enu_to_ned(*s.velocity_enu_m_s)
+        heading_cdeg = round(math.degrees(_ned_yaw(s.yaw_rad)) % 360.0 * 100.0) % 36000
+        return mav.MAVLink_global_position_int_message(
+            self._time_boot_ms(),
+            round(lat_deg * 1e7),
+            round(lon_deg * 1e7),
+            round(alt_m * 1000.0),
+            round(s.position_enu_m[2] * 1000.0),
+            _clamp_i16(vn * 100.0),
+            _clamp_i16(ve * 100.0),
+            _clamp_i16(vd * 100.0),
+            heading_cdeg,
+        )
+
+    def _position_target(self) -> MavlinkMessage | None:
+        sp = self._setpoint
+        if sp is None:
+            return None
+        north, east, down = enu_to_ned(*sp.position_enu_m)
+        vn, ve, vd = enu_to_ned(*sp.velocity_enu_m_s)
+        an, ae, ad = enu_to_ned(*sp.accel_enu_m_s2)
+        return mav.MAVLink_position_target_local_ned_message(
+            self._time_boot_ms(),
+            mav.MAV_FRAME_LOCAL_NED,
+            POSITION_TARGET_TYPE_MASK,
+            north,
+            east,
+            down,
+            vn,
+            ve,
+            vd,
+            an,
+            ae,
+            ad,
+            _ned_yaw(sp.yaw_rad),
+            0.0,
+        )
+
+    def _mission_current_message(self) -> MavlinkMessage:
+        total = len(self.missions.items)
+        mode = self.autopilot.mode
+        if total == 0:
+            mission_state = mav.MISSION_STATE_NO_MISSION
+        elif self._mission_completed:
+            mission_state = mav.MISSION_STATE_COMPLETE
+        elif mode is FlightMode.MISSION:
+            mission_state = mav.MISSION_STATE_ACTIVE
+        else:
+            mission_state = mav.MISSION_STATE_NOT_STARTED
+        return mav.MAVLink_mission_current_message(
+            max(0, self.autopilot.mission_current),
+            total,
+            mission_state,
+            1 if mode is FlightMode.MISSION else 0,
+        )
+
+    def _home_position(self) -> MavlinkMessage:
+        home = self.config.home
+        return mav.MAVLink_home_position_message(
+            round(home.latitude_deg * 1e7),
+            round(home.longitude_deg * 1e7),
+            round(home.altitude_m * 1000.0),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            0,
+        )
+
+    def _autopilot_version(self) -> MavlinkMessage:
+        return mav.MAVLink_autopilot_version_message(
+            _CAPABILITIES,
+            self.config.flight_sw_version,
+            0,
+            0,
+            0,
+            b"\x00" * 8,
+            b"\x00" * 8,
+            b"\x00" * 8,
+            0,
+            0,
+            self.config.uid,
+            [0] * 18,
+        )
+
+
+def _ned_yaw(yaw_enu_rad: float) -> float:
+    """Heading (NED yaw, from north towards east) of a paper-frame yaw (from east towards north)."""
+    heading = math.pi / 2.0 - yaw_enu_rad
+    return math.atan2(math.sin(heading), math.cos(heading))
+
+
+def _clamp_i16(value: float) -> int:
+    return int(max(-32768, min(32767, round(value))))
+
+
+def _same_params(a: _Command, b: _Command) -> bool:
+    return all(
+        (math.isnan(x) and math.isnan(y)) or x == y for x, y in zip(a.params, b.params, strict=True)
+    )
