@@ -1,0 +1,132 @@
+"""The zenoh bus: key expressions, and how every process opens its session.
+
+Topology: one zenoh **router** and every other process a **client** of it (star). The router
+runs inside the simulation's world process (`python -m sim world`, started by the launcher)
+and listens on `tcp/127.0.0.1:7447` by default; clients connect to it explicitly
+(`--connect tcp/HOST:PORT`). Multicast and gossip scouting are off, so nothing depends on
+being on one LAN segment and nothing finds a stray fleet: the same processes run on one host
+or many by changing the endpoint. A star also gives the recorder one place where every
+frame passes, and keeps the number of links linear in the number of processes (a peer mesh
+of 20 processes would hold 190 links).
+
+Keys (all under `cdf/`, one per vehicle and direction):
+
+| key | payload | publisher -> subscribers |
+|---|---|---|
+| `cdf/mav/<sysid>/out` | frames sent by vehicle `sysid` | vehicle -> GCS, followers, recorder |
+| `cdf/mav/<sysid>/in` | MAVLink 2 frames for vehicle `sysid` | ground station / bridge -> vehicle |
+| `cdf/sim/clock` | `fleet_wire.clock.ClockTick` | world -> vehicle hosts, ground station |
+| `cdf/sim/done/<participant>` | `fleet_wire.clock.StepDone` | vehicle host -> world |
+| `cdf/sim/start` | `fleet_wire.clock.StartRequest` | ground station -> world (opens the gate) |
+| `cdf/sim/world` | JSON `{"t_s", "people": [{"x_m", "y_m"}]}` | world -> anyone (walking person) |
+| `cdf/sim/participant/<name>` | liveliness token | every lockstep participant |
+
+MAVLink frames travel unchanged: a sample carries one or more whole or partial frames, and
+receivers run a stream parser per key (frames may be split or merged across samples). Frames
+addressed to a vehicle by a ground station that sees the fleet through one connection (MAVSDK
+with one `raw://` link) are routed to `cdf/mav/<target_system>/in`; broadcast frames
+(target 0, or messages without a target, e.g. the GCS HEARTBEAT) go to every vehicle.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import zenoh
+
+PREFIX = "cdf"
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+
+VEHICLE_OUT_ALL = f"{PREFIX}/mav/*/out"
+"""Subscribe here for the frames of every vehicle."""
+VEHICLE_IN_ALL = f"{PREFIX}/mav/*/in"
+"""Subscribe here for the frames sent to every vehicle (recorder)."""
+CLOCK_KEY = f"{PREFIX}/sim/clock"
+DONE_ALL = f"{PREFIX}/sim/done/*"
+START_KEY = f"{PREFIX}/sim/start"
+WORLD_KEY = f"{PREFIX}/sim/world"
+PARTICIPANT_ALL = f"{PREFIX}/sim/participant/*"
+
+
+class BusKeyError(ValueError):
+    """A key expression that is not one of the fleet's."""
+
+
+def vehicle_out_key(sysid: int) -> str:
+    """Key of the frames vehicle `sysid` sends."""
+    return f"{PREFIX}/mav/{_sysid(sysid)}/out"
+
+
+def vehicle_in_key(sysid: int) -> str:
+    """Key of the frames sent to vehicle `sysid`."""
+    return f"{PREFIX}/mav/{_sysid(sysid)}/in"
+
+
+def done_key(participant: str) -> str:
+    """Key on which lockstep participant `participant` reports finished steps."""
+    return f"{PREFIX}/sim/done/{_name(participant)}"
+
+
+def participant_key(participant: str) -> str:
+    """Liveliness key of a lockstep participant."""
+    return f"{PREFIX}/sim/participant/{_name(participant)}"
+
+
+def parse_vehicle_key(key: str) -> tuple[int, str]:
+    """(sysid, "in" | "out") of a `cdf/mav/<sysid>/<dir>` key; BusKeyError otherwise."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != PREFIX or parts[1] != "mav" or parts[3] not in ("in", "out"):
+        raise BusKeyError(f"not a vehicle key: {key!r}")
+    try:
+        sysid = int(parts[2])
+    except ValueError as exc:
+        raise BusKeyError(f"not a vehicle key: {key!r}") from exc
+    return _sysid(sysid), parts[3]
+
+
+def participant_of(key: str) -> str:
+    """The participant name at the end of a done or liveliness key."""
+    return key.rsplit("/", 1)[-1]
+
+
+def _sysid(sysid: int) -> int:
+    if not 1 <= int(sysid) <= 255:
+        raise BusKeyError(f"system id must be 1..255, got {sysid}")
+    return int(sysid)
+
+
+def _name(name: str) -> str:
+    if not name or any(c in name for c in "/*$?#") or name.strip() != name:
+        raise BusKeyError(f"participant name must be one non-empty key chunk, got {name!r}")
+    return name
+
+
+def session_config(
+    *,
+    mode: str = "client",
+    connect: Sequence[str] = (DEFAULT_ROUTER_ENDPOINT,),
+    listen: Sequence[str] = (),
+) -> zenoh.Config:
+    """A zenoh configuration with explicit endpoints and no scouting.
+
+    mode: "client" (every process but the router) or "router" (the world process);
+    connect / listen: zenoh endpoints such as `tcp/127.0.0.1:7447`.
+    """
+    import zenoh
+
+    if mode not in ("client", "router", "peer"):
+        raise BusKeyError(f"zenoh mode must be client, router or peer, got {mode!r}")
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if mode == "client":
+        # Keep retrying the router instead of failing at open: processes start in any order.
+        config.insert_json5("connect/timeout_ms", "-1")
+        config.insert_json5("connect/exit_on_failure", "false")
+    return config
