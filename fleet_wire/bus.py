@@ -18,6 +18,7 @@ Keys (all under `cdf/`, one per vehicle and direction):
 | `cdf/sim/clock` | `fleet_wire.clock.ClockTick` | world -> vehicle hosts, ground station |
 | `cdf/sim/done/<participant>` | `fleet_wire.clock.StepDone` | vehicle host -> world |
 | `cdf/sim/start` | `fleet_wire.clock.StartRequest` | ground station -> world (opens the gate) |
+| `cdf/sim/pause` | `fleet_wire.clock.PauseRequest` | ground station -> world (gate after step k) |
 | `cdf/sim/world` | JSON `{"t_s", "people": [{"x_m", "y_m"}]}` | world -> anyone (walking person) |
 | `cdf/sim/participant/<name>` | liveliness token | every lockstep participant |
 
@@ -47,6 +48,7 @@ VEHICLE_IN_ALL = f"{PREFIX}/mav/*/in"
 CLOCK_KEY = f"{PREFIX}/sim/clock"
 DONE_ALL = f"{PREFIX}/sim/done/*"
 START_KEY = f"{PREFIX}/sim/start"
+PAUSE_KEY = f"{PREFIX}/sim/pause"
 WORLD_KEY = f"{PREFIX}/sim/world"
 PARTICIPANT_ALL = f"{PREFIX}/sim/participant/*"
 

@@ -20,7 +20,12 @@ t_k = k * period_s (t_0 = 0, period_s = 0.02 s by default: the vehicles' guidanc
    followers step k + 1 with their leaders' setpoints of step k, every run alike.
    With `--realtime [--speed X]` the world also waits until wall time catches up with
    t_k / X before each tick.
-5. **Stop.** `ClockTick(step=k, t_s=t_k, stop=True)` asks every participant to finish.
+5. **Pause.** `PauseRequest(step=k)` on `cdf/sim/pause` closes the gate again once step k
+   is done (the world ticks up to k, then waits for the next StartRequest). The ground station
+   uses it to send commands at a simulated time it chose in advance (land at the end of the
+   plan), so that commands, like the initial set-up, land at the same simulated time in every
+   run, however long MAVSDK takes in wall time.
+6. **Stop.** `ClockTick(step=k, t_s=t_k, stop=True)` asks every participant to finish.
 
 Payloads are fixed little-endian structs (not JSON) so that a tick costs a few bytes and
 no parsing.
@@ -91,6 +96,22 @@ class StartRequest:
         if data != cls.MARKER:
             raise ClockMessageError(f"start request must be {cls.MARKER!r}, got {data[:16]!r}")
         return cls()
+
+
+@dataclass(frozen=True)
+class PauseRequest:
+    """Close the gate after step `step` (the world then waits for a StartRequest)."""
+
+    step: int
+
+    def encode(self) -> bytes:
+        return _DONE.pack(self.step)
+
+    @classmethod
+    def decode(cls, data: bytes) -> PauseRequest:
+        if len(data) != _DONE.size:
+            raise ClockMessageError(f"pause request must be {_DONE.size} bytes, got {len(data)}")
+        return cls(step=int(_DONE.unpack(data)[0]))
 
 
 def step_time_s(step: int, period_s: float = DEFAULT_PERIOD_S) -> float:

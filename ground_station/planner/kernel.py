@@ -345,9 +345,14 @@ def astar_run(
     """Partial-expansion A* (Yoshizumi, Miura and Ishida, AAAI 2000).
 
     With 729 successors per node, most of them never lie on an optimal path. A node popped
-    at level F validates all its successors, but only those with f <= F enter the open list;
-    the node itself goes back with F = the smallest f it withheld, and is closed once it
-    withholds nothing. Expansion order and the optimal cost are those of A*.
+    at level F puts into the open list only the successors with f <= F + band (band = half
+    a straight grid step's distance cost, zeta_s dp / 2); the node itself goes back with F = the
+    smallest f it withheld, and is closed once it withholds nothing. A successor is validated
+    only when its lower bound f_lo (distance cost, presence >= 0) is within the band: a
+    withheld one re-queues its parent at f_lo, never later than its true f, so expansion
+    order and the optimal cost are those of A*. The band bounds how many times a node is
+    re-expanded (about (max f - F) / band) where exact withheld levels would re-expand it
+    once per distinct successor f.
     """
     n_uav = alphas.shape[0]
     n_bumps = bumps.shape[0]
@@ -364,6 +369,7 @@ def astar_run(
         [np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)]
     )
     tol = 1e-9
+    band = 0.5 * zeta_s * dp + tol
     done = 0
     while done < max_expansions:
         counters[C_OPEN] = len(heap)
@@ -446,6 +452,7 @@ def astar_run(
             )
 
         withheld = np.inf
+        f_bound = f_pop + band
         for m in range(moves.shape[0]):
             counters[C_GENERATED] += 1
             inside = True
@@ -464,7 +471,7 @@ def astar_run(
                 dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
             g_lo = g_c + zeta_s * dp * dist  # presence cost >= 0
             f_lo = g_lo + h_n
-            if f_lo > f_pop + tol:
+            if f_lo > f_bound:
                 # Withheld whatever its presence cost. Its lower bound f_lo is enough to
                 # re-queue the parent no later than needed, so it is not validated now.
                 withheld = min(withheld, f_lo)
@@ -533,7 +540,7 @@ def astar_run(
             if g_n >= g_old - tol:
                 continue
             f_n = g_n + h_n
-            if f_n > f_pop + tol:
+            if f_n > f_bound:
                 withheld = min(withheld, f_n)
                 continue
             nodes[key_n] = (g_n, f_n, key, False)

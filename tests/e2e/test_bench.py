@@ -25,6 +25,7 @@ KEYS = {
     "successors_validated_per_s",
     "successors_generated",
     "successors_generated_per_s",
+    "batch_validated_per_s",
     "cost",
     "dp_m",
 }

@@ -211,7 +211,7 @@ def test_zone_wall_exhausts_search() -> None:
     assert hull_zones_clearance_m(scenario.leaders_initial, scenario.zones) >= clear
     assert hull_zones_clearance_m(scenario.leaders_target, scenario.zones) >= clear
     with pytest.raises(NoValidDeformationError) as info:
-        search(build_problem(scenario), max_expansions=100_000, time_limit_s=60.0, progress=False)
+        search(build_problem(scenario), max_expansions=400_000, time_limit_s=120.0, progress=False)
     assert info.value.reason == "search_exhausted"
 
 

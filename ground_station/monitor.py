@@ -1,0 +1,201 @@
+"""Live safety monitor of the fleet, from downlinked telemetry only (pure, driven by t_s).
+
+The ground station feeds it every vehicle's position as reported in LOCAL_POSITION_NED
+(converted to the paper frame, x east, y north, z up, metres from home) with the report's
+time stamp t_s (the fleet's shared clock: simulated time in lockstep). In lockstep every
+vehicle reports at the same instants, so samples are grouped by time stamp; a group that
+holds every vehicle is a *fleet sample*, on which the fleet-wide quantities are computed:
+
+- min separation: the smallest distance between two UAVs (3-D), against 2 epsilon;
+- lambda_1, lambda_2 of U_CD of the leaders' *actual* triangle against the initial one
+  (PAPER_NOTES 1, 2), against lambda_min;
+- no-fly-zone clearance: the smallest horizontal distance of any UAV to any zone (0 inside),
+  and the number of samples closer than epsilon (inside the zone inflated by the body
+  radius: a violation);
+- deviation: |r_i - r_i,HT| of every UAV during the mission window, with r_i,HT the plan's
+  desired position by the homogeneous transformation (paper eq. globdespos) at the mission
+  time t_s - t_start, at the formation altitude z.
+
+The monitor keeps the latest value of each (the live status line) and the extrema over the
+run (the summary written at the end, with the same keys as the in-process summary).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+
+from ground_station.deformation import deformation_eigenvalues, jacobian_and_displacement
+from ground_station.trajectory import LeaderTrajectory
+
+FloatArray = npt.NDArray[np.float64]
+Vec3 = tuple[float, float, float]
+
+# Groups of time stamps kept while waiting for every vehicle (older ones are dropped).
+MAX_PENDING_GROUPS = 64
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """What the monitor checks against (all from the plan).
+
+    sysids: the vehicles, leaders first (their order matches alphas' rows);
+    alphas_m: (N, 3) alpha-weights; initial_leaders_xy_m: (3, 2) the initial triangle;
+    zones_xy_m: no-fly-zone polygons (each (m, 2)); epsilon_m, delta_m, lambda_min, z_m.
+    """
+
+    sysids: tuple[int, ...]
+    alphas: FloatArray
+    initial_leaders_xy_m: FloatArray
+    zones_xy_m: tuple[FloatArray, ...]
+    epsilon_m: float
+    delta_m: float
+    lambda_min: float
+    z_m: float
+
+
+@dataclass
+class FleetStatus:
+    """Latest fleet sample and the extrema over the run (NaN / inf until known)."""
+
+    t_s: float = math.nan
+    min_separation_m: float = math.inf
+    lambda1: float = math.nan
+    lambda2: float = math.nan
+    nfz_clearance_m: float = math.inf
+    deviation_m: dict[int, float] = field(default_factory=dict)
+    # extrema over the run
+    run_min_separation_m: float = math.inf
+    run_min_lambda1: float = math.inf
+    run_max_lambda2: float = -math.inf
+    run_min_nfz_clearance_m: float = math.inf
+    run_max_deviation_m: float = -math.inf
+    nfz_violations: int = 0
+    fleet_samples: int = 0
+
+
+class FleetMonitor:
+    """Groups position reports by time stamp and evaluates every complete fleet sample."""
+
+    def __init__(self, config: MonitorConfig, trajectory: LeaderTrajectory) -> None:
+        self._config = config
+        self._trajectory = trajectory
+        self._index = {sysid: i for i, sysid in enumerate(config.sysids)}
+        self._n = len(config.sysids)
+        self._pending: dict[float, dict[int, Vec3]] = {}
+        self._latest: dict[int, tuple[float, Vec3]] = {}
+        self._zones = [shapely.Polygon(z) for z in config.zones_xy_m]
+        self._mission_start_s = math.nan
+        self._mission_end_s = math.nan
+        self.status = FleetStatus()
+
+    @property
+    def latest_positions(self) -> Mapping[int, tuple[float, Vec3]]:
+        """Last reported (t_s, position_enu_m) of every vehicle heard."""
+        return self._latest
+
+    def set_mission_window(self, start_s: float, end_s: float | None = None) -> None:
+        """Deviation is measured from start_s (the common mission start) to end_s."""
+        self._mission_start_s = float(start_s)
+        self._mission_end_s = math.inf if end_s is None else float(end_s)
+
+    def add_position(self, sysid: int, t_s: float, position_enu_m: Vec3) -> bool:
+        """One position report; returns True when it completed a fleet sample."""
+        if sysid not in self._index:
+            return False
+        self._latest[sysid] = (t_s, position_enu_m)
+        group = self._pending.setdefault(t_s, {})
+        group[sysid] = position_enu_m
+        if len(group) < self._n:
+            if len(self._pending) > MAX_PENDING_GROUPS:
+                del self._pending[min(self._pending)]
+            return False
+        del self._pending[t_s]
+        for old in [t for t in self._pending if t < t_s]:
+            del self._pending[old]
+        positions = np.array([group[s] for s in self._config.sysids], dtype=np.float64)
+        self._evaluate(t_s, positions)
+        return True
+
+    def _evaluate(self, t_s: float, positions: FloatArray) -> None:
+        cfg = self._config
+        st = self.status
+        st.t_s = t_s
+        st.fleet_samples += 1
+        # min separation (3-D)
+        diff = positions[:, None, :] - positions[None, :, :]
+        dist = np.sqrt((diff * diff).sum(axis=-1))
+        dist[np.diag_indices(self._n)] = np.inf
+        st.min_separation_m = float(dist.min())
+        st.run_min_separation_m = min(st.run_min_separation_m, st.min_separation_m)
+        # deformation of the actual leading triangle
+        q, _ = jacobian_and_displacement(positions[:3, :2], cfg.initial_leaders_xy_m)
+        lam1, lam2 = deformation_eigenvalues(q)
+        st.lambda1, st.lambda2 = float(lam1), float(lam2)
+        st.run_min_lambda1 = min(st.run_min_lambda1, st.lambda1)
+        st.run_max_lambda2 = max(st.run_max_lambda2, st.lambda2)
+        # no-fly zones
+        if self._zones:
+            points = shapely.points(positions[:, :2])
+            d = np.min([shapely.distance(z, points) for z in self._zones], axis=0)
+            st.nfz_clearance_m = float(d.min())
+            st.nfz_violations += int(np.count_nonzero(d < cfg.epsilon_m))
+            st.run_min_nfz_clearance_m = min(st.run_min_nfz_clearance_m, st.nfz_clearance_m)
+        # deviation from the plan during the mission window
+        if self._mission_start_s <= t_s <= self._mission_end_s:
+            t_plan = t_s - self._mission_start_s + float(self._trajectory.times_s[0])
+            pos_l, _, _ = self._trajectory.sample(np.array([t_plan]))
+            desired_xy = cfg.alphas @ pos_l[0]
+            desired = np.column_stack([desired_xy, np.full(self._n, cfg.z_m)])
+            dev = np.linalg.norm(positions - desired, axis=1)
+            st.deviation_m = {s: float(dev[i]) for i, s in enumerate(cfg.sysids)}
+            st.run_max_deviation_m = max(st.run_max_deviation_m, float(dev.max()))
+
+    def summary(self) -> dict[str, float | int | None]:
+        """The run's extrema under the summary.json keys (None where never measured)."""
+        st = self.status
+
+        def finite(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        return {
+            "min_separation_m": finite(st.run_min_separation_m),
+            "required_separation_m": 2.0 * self._config.epsilon_m,
+            "max_deviation_m": finite(st.run_max_deviation_m),
+            "delta_m": self._config.delta_m,
+            "nfz_violations": st.nfz_violations,
+            "min_nfz_clearance_m": finite(st.run_min_nfz_clearance_m),
+            "min_lambda1": finite(st.run_min_lambda1),
+            "max_lambda2": finite(st.run_max_lambda2),
+            "lambda_min": self._config.lambda_min,
+            "fleet_samples": st.fleet_samples,
+        }
+
+
+def final_position_error_m(
+    positions_enu_m: Mapping[int, Vec3], targets_enu_m: Mapping[int, Vec3]
+) -> float:
+    """Largest 3-D distance of a vehicle from its target (NaN if a vehicle is missing)."""
+    errors: list[float] = []
+    for sysid, target in targets_enu_m.items():
+        if sysid not in positions_enu_m:
+            return math.nan
+        p = positions_enu_m[sysid]
+        errors.append(math.dist(p, target))
+    return max(errors) if errors else math.nan
+
+
+def targets_enu_m(
+    config: MonitorConfig, leaders_target_xy_m: Sequence[Sequence[float]]
+) -> dict[int, Vec3]:
+    """Every vehicle's target position (alpha-weights on the leaders' targets, at z)."""
+    xy = config.alphas @ np.asarray(leaders_target_xy_m, dtype=np.float64)
+    return {
+        s: (float(xy[i, 0]), float(xy[i, 1]), float(config.z_m))
+        for i, s in enumerate(config.sysids)
+    }

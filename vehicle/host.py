@@ -1,0 +1,366 @@
+"""A vehicle host: k simulated vehicles in one process, each its own MAVLink system (pure core).
+
+`VehicleHost` owns, for every hosted vehicle, an `Autopilot`, a `VehicleEndpoint` and a
+`MavlinkCodec` (its own system id and sequence numbers), and the 14-entry states of all of
+them in one (k, 14) array that `vehicle.flight_core.advance` moves forward in ONE batch call
+per step. There are no sockets and no clock: the I/O shell calls
+
+- `receive(sysid, data, t_s)` with bytes from the ground side for one vehicle (any split of
+  the frames: each vehicle keeps its own parser); it returns that vehicle's immediate answer
+  (command acks, mission-protocol replies) as bytes to send back;
+- `receive_peer(source, data, t_s)` with bytes broadcast by vehicles of other hosts (a bus);
+  `source` names the sender's stream (one parser per source), e.g. its system id;
+- `step(t_s)` once per guidance period: the physics advances from the previous step's time to
+  t_s under the previous setpoints (one batch call), then every autopilot updates at t_s with
+  its vehicle's state and the leader setpoints its endpoint has heard, and every endpoint's
+  `tick` produces the telemetry due at t_s. It returns the encoded outgoing bytes by sysid.
+
+What one vehicle sends is what every other vehicle would hear on a shared bus: inside the host
+the messages another vehicle acts on (POSITION_TARGET_LOCAL_NED for formation follow,
+MISSION_CURRENT for the leaders' mission completion; `PEER_MESSAGE_TYPES`) are handed to the
+other hosted endpoints directly, without a decode; the shell forwards the bytes returned by
+`step`/`receive` to the ground station and to vehicles on other hosts, which feed them to their
+host's `receive_peer`. Inside a host these messages go only to the vehicles whose mission
+follows the sender (a follower's three leaders): the endpoint ignores every other message from
+a vehicle and the autopilot reads only its leaders' setpoints, so this is what a bus would do,
+without parsing 17 setpoints per broadcast in an 18-vehicle host. (A follower starts hearing
+its leaders when its mission is accepted; they broadcast at 10 Hz, well within the leader
+timeout, so the setpoints are fresh when the mission starts.)
+
+Times are the fleet's shared clock t_s (s): sim time in lockstep, or a wall-derived clock in
+the real-time shell (`vehicle.udp_link`). Positions are in the paper frame (x east, y north,
+z up, m from the fleet's home); every vehicle of a fleet shares one home, so that leader
+setpoints (LOCAL_NED from home) combine directly into follower setpoints.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Hashable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fleet_wire.ids import VEHICLE_COMPONENT_ID
+from fleet_wire.mavlink import GeodeticHome, MavlinkCodec, MavlinkMessage
+from vehicle.airframe import AirframeParams, ControlGains
+from vehicle.autopilot import Autopilot, AutopilotConfig
+from vehicle.endpoint import EndpointConfig, StreamRates, VehicleEndpoint
+from vehicle.flight_core import (
+    I_PHI,
+    I_PSI,
+    I_THETA,
+    I_VX,
+    I_VY,
+    I_VZ,
+    I_X,
+    I_Y,
+    I_Z,
+    IX_POS,
+    ON_GROUND_HEIGHT_M,
+    STATE_SIZE,
+    advance,
+    hover_state,
+    kinematic_state,
+)
+from vehicle.mission import FollowerMission
+from vehicle.mission_protocol import MissionProtocolConfig
+from vehicle.setpoint import ZERO3, KinematicState, Setpoint, Vec3
+
+DEFAULT_HOME = GeodeticHome(47.397742, 8.545594, 488.0)
+"""Home of the fleet when none is configured (PX4 SITL's default home, Zurich)."""
+
+PEER_MESSAGE_TYPES = frozenset({"POSITION_TARGET_LOCAL_NED", "MISSION_CURRENT"})
+"""Message types one vehicle's endpoint acts on when they come from another vehicle."""
+
+DEFAULT_PERIOD_S = 0.02
+"""Guidance period (s): autopilots update and the physics batch advances at 50 Hz."""
+
+
+class HostError(ValueError):
+    """A host configuration or call that cannot be honoured (duplicate or unknown sysid...)."""
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """One hosted vehicle: identity, start pose, home, take-off altitude, link settings.
+
+    sysid: MAVLink system id (1..255; the fleet uses vehicle index + 1).
+    initial_position_enu_m: start position (m, x east, y north, z up, from home); z = 0 is on
+        the ground (motors off), z > 0 starts hovering.
+    initial_yaw_rad: start yaw (rad, from east towards north).
+    home: the fleet's home (origin of the paper frame, LOCAL_NED and GLOBAL_POSITION_INT).
+    takeoff_altitude_m: MIS_TAKEOFF_ALT, take-off height above home (m).
+    rates: default stream rates (Hz, of the clock t_s).
+    leader_sysids: the system ids a follower may follow (None: any other vehicle).
+    autopilot: autopilot parameters (None: defaults).
+    mission: mission-protocol limits and timeouts (s of t_s).
+    """
+
+    sysid: int
+    initial_position_enu_m: Vec3 = (0.0, 0.0, 0.0)
+    initial_yaw_rad: float = 0.0
+    home: GeodeticHome = DEFAULT_HOME
+    takeoff_altitude_m: float = 10.0
+    rates: StreamRates = field(default_factory=StreamRates)
+    leader_sysids: frozenset[int] | None = None
+    autopilot: AutopilotConfig | None = None
+    mission: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 255:
+            raise HostError(f"sysid must be 1..255, got {self.sysid}")
+        if not all(math.isfinite(c) for c in self.initial_position_enu_m):
+            raise HostError(f"vehicle {self.sysid}: initial position must be finite")
+        if self.initial_position_enu_m[2] < 0.0:
+            raise HostError(f"vehicle {self.sysid}: initial position is below the ground")
+
+
+class _Hosted:
+    """One hosted vehicle's parts (the row of the batch state array is its index)."""
+
+    __slots__ = ("autopilot", "codec", "config", "endpoint", "index", "parser", "setpoint")
+
+    def __init__(
+        self, index: int, config: VehicleConfig, autopilot: Autopilot, endpoint: VehicleEndpoint
+    ) -> None:
+        self.index = index
+        self.config = config
+        self.autopilot = autopilot
+        self.endpoint = endpoint
+        self.codec = MavlinkCodec(config.sysid, VEHICLE_COMPONENT_ID)
+        self.parser = MavlinkCodec(config.sysid, VEHICLE_COMPONENT_ID)  # ground -> vehicle
+        self.setpoint: Setpoint | None = None
+
+
+class VehicleHost:
+    """k simulated vehicles, one batch physics call per step (see the module docstring).
+
+    configs: one VehicleConfig per vehicle (distinct sysids).
+    airframe, gains: shared by every hosted vehicle.
+    period_s: nominal guidance period (s); `run` steps by it. `step` accepts any later t_s.
+    t0_s: the clock reading (s) at which the vehicles are in their initial state.
+    """
+
+    def __init__(
+        self,
+        configs: Sequence[VehicleConfig],
+        airframe: AirframeParams | None = None,
+        gains: ControlGains | None = None,
+        period_s: float = DEFAULT_PERIOD_S,
+        t0_s: float = 0.0,
+    ) -> None:
+        if not configs:
+            raise HostError("a host needs at least one vehicle")
+        sysids = [c.sysid for c in configs]
+        if len(set(sysids)) != len(sysids):
+            raise HostError(f"duplicate system ids in {sysids}")
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise HostError(f"period_s must be a finite number > 0, got {period_s!r}")
+        self.airframe = airframe if airframe is not None else AirframeParams()
+        self.gains = gains if gains is not None else ControlGains()
+        self.period_s = float(period_s)
+        self._t_s = float(t0_s)
+        n = len(configs)
+        self._states: NDArray[np.float64] = np.empty((n, STATE_SIZE), dtype=np.float64)
+        self._pos_d = np.zeros((n, 3), dtype=np.float64)
+        self._vel_d = np.zeros((n, 3), dtype=np.float64)
+        self._acc_d = np.zeros((n, 3), dtype=np.float64)
+        self._yaw_d = np.zeros(n, dtype=np.float64)
+        self._armed = np.zeros(n, dtype=np.bool_)
+        self._vehicles: list[_Hosted] = []
+        self._by_sysid: dict[int, _Hosted] = {}
+        self._peer_parsers: dict[Hashable, MavlinkCodec] = {}
+        for index, cfg in enumerate(configs):
+            self._states[index] = hover_state(cfg.initial_position_enu_m, cfg.initial_yaw_rad)
+            autopilot = Autopilot(cfg.sysid, cfg.takeoff_altitude_m, cfg.autopilot)
+            endpoint = VehicleEndpoint(
+                EndpointConfig(
+                    system_id=cfg.sysid,
+                    home=cfg.home,
+                    rates=cfg.rates,
+                    leader_sysids=cfg.leader_sysids,
+                    takeoff_altitude_m=cfg.takeoff_altitude_m,
+                    mission=cfg.mission,
+                    uid=cfg.sysid,
+                ),
+                autopilot,
+                kinematic_state(self._states[index], self._t_s),
+                on_gcs_heartbeat=autopilot.gcs_heartbeat,
+                on_leader_mission_complete=autopilot.leader_mission_complete,
+            )
+            hosted = _Hosted(index, cfg, autopilot, endpoint)
+            self._vehicles.append(hosted)
+            self._by_sysid[cfg.sysid] = hosted
+        self.on_peer_bytes: Callable[[int, bytes], None] | None = None
+        """Optional hook: called with (sysid, bytes) for everything a hosted vehicle sends, so
+        that a transport can broadcast it to vehicles of other hosts (the same bytes that
+        `step` and `receive` return)."""
+
+    # --- read-only views ---------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        """The clock reading (s) of the current states (the last step's t_s)."""
+        return self._t_s
+
+    @property
+    def sysids(self) -> tuple[int, ...]:
+        """System ids of the hosted vehicles, in row order."""
+        return tuple(v.config.sysid for v in self._vehicles)
+
+    def autopilot(self, sysid: int) -> Autopilot:
+        """The autopilot of a hosted vehicle."""
+        return self._get(sysid).autopilot
+
+    def endpoint(self, sysid: int) -> VehicleEndpoint:
+        """The MAVLink endpoint of a hosted vehicle."""
+        return self._get(sysid).endpoint
+
+    def state(self, sysid: int) -> KinematicState:
+        """The kinematic state of a hosted vehicle at `t_s`."""
+        return kinematic_state(self._states[self._get(sysid).index], self._t_s)
+
+    def position_enu_m(self, sysid: int) -> Vec3:
+        """Position (m, x east, y north, z up, from home) of a hosted vehicle at `t_s`."""
+        row = self._states[self._get(sysid).index, IX_POS]
+        return (float(row[0]), float(row[1]), float(row[2]))
+
+    def states(self) -> NDArray[np.float64]:
+        """A copy of the (k, 14) state array (row order of `sysids`)."""
+        return self._states.copy()
+
+    def _get(self, sysid: int) -> _Hosted:
+        hosted = self._by_sysid.get(sysid)
+        if hosted is None:
+            raise HostError(f"vehicle {sysid} is not hosted here (hosted: {list(self._by_sysid)})")
+        return hosted
+
+    # --- input -------------------------------------------------------------------------------
+
+    def receive(self, sysid: int, data: bytes, t_s: float) -> bytes:
+        """Feed bytes from the ground side to vehicle `sysid`; returns its immediate answers.
+
+        Frames may be split across calls. Messages addressed to another system are ignored by
+        the endpoint. t_s should not be earlier than the last step's t_s.
+        """
+        hosted = self._get(sysid)
+        out: list[MavlinkMessage] = []
+        endpoint = hosted.endpoint
+        for message in hosted.parser.decode(data):
+            out += endpoint.handle(message, t_s)
+        return self._send(hosted, out, t_s)
+
+    def receive_peer(self, source: Hashable, data: bytes, t_s: float) -> None:
+        """Feed bytes broadcast by vehicles of another host (one parser per `source`).
+
+        The hosted followers of the sender hear its messages of `PEER_MESSAGE_TYPES`.
+        """
+        parser = self._peer_parsers.get(source)
+        if parser is None:
+            parser = self._peer_parsers[source] = MavlinkCodec(0, 0)
+        for message in parser.decode(data):
+            if message.get_type() in PEER_MESSAGE_TYPES:
+                self._deliver_to_peers(int(message.get_srcSystem()), message, t_s)
+
+    def _deliver_to_peers(self, sender: int, message: MavlinkMessage, t_s: float) -> None:
+        for other in self._vehicles:
+            mission = other.autopilot.mission
+            if isinstance(mission, FollowerMission) and sender in mission.leader_sysids:
+                other.endpoint.handle(message, t_s)
+
+    # --- the periodic step -------------------------------------------------------------------
+
+    def step(self, t_s: float) -> dict[int, bytes]:
+        """Advance every vehicle to t_s and return the bytes each one sends (by sysid).
+
+        Physics: one batch `advance` from the previous t_s to t_s under the setpoints of the
+        previous step (a vehicle without a setpoint has its motors off). Then, per vehicle, in
+        row order: autopilot.update(t_s, state, leader setpoints heard so far), endpoint.tick.
+        A t_s equal to the current one only updates (no physics); an earlier one raises.
+        """
+        dt_s = t_s - self._t_s
+        if dt_s < -1e-9:
+            raise HostError(f"step to t = {t_s} s is before the host's t = {self._t_s} s")
+        if dt_s > 1e-9:
+            advance(
+                self._states,
+                self._pos_d,
+                self._vel_d,
+                self._acc_d,
+                self._yaw_d,
+                self._armed,
+                dt_s,
+                self.airframe,
+                self.gains,
+                out=self._states,
+            )
+        self._t_s = t_s
+        out: dict[int, bytes] = {}
+        rows = self._states.tolist()  # one conversion for all vehicles (hot path)
+        pos_d: list[Vec3] = []
+        vel_d: list[Vec3] = []
+        acc_d: list[Vec3] = []
+        yaw_d: list[float] = []
+        for hosted, r in zip(self._vehicles, rows, strict=True):
+            state = KinematicState(
+                t_s,
+                (r[I_X], r[I_Y], r[I_Z]),
+                (r[I_VX], r[I_VY], r[I_VZ]),
+                r[I_PHI],
+                r[I_THETA],
+                r[I_PSI],
+                r[I_Z] <= ON_GROUND_HEIGHT_M,
+            )
+            sp = hosted.autopilot.update(t_s, state, hosted.endpoint.leader_setpoints)
+            hosted.setpoint = sp
+            if sp is None:  # motors off; the setpoint rows are not used
+                self._armed[hosted.index] = False
+                pos_d.append(state.position_enu_m)
+                vel_d.append(ZERO3)
+                acc_d.append(ZERO3)
+                yaw_d.append(r[I_PSI])
+            else:
+                self._armed[hosted.index] = True
+                pos_d.append(sp.position_enu_m)
+                vel_d.append(sp.velocity_enu_m_s)
+                acc_d.append(sp.accel_enu_m_s2)
+                yaw_d.append(sp.yaw_rad)
+            data = self._send(hosted, hosted.endpoint.tick(t_s, state, sp), t_s)
+            if data:
+                out[hosted.config.sysid] = data
+        self._pos_d[:] = pos_d
+        self._vel_d[:] = vel_d
+        self._acc_d[:] = acc_d
+        self._yaw_d[:] = yaw_d
+        return out
+
+    def run(
+        self,
+        duration_s: float,
+        on_output: Callable[[float, Mapping[int, bytes]], None] | None = None,
+    ) -> None:
+        """Step by period_s for duration_s (s of t_s), passing each step's output on."""
+        steps = max(0, round(duration_s / self.period_s))
+        t0 = self._t_s
+        for k in range(1, steps + 1):
+            t = t0 + k * self.period_s
+            output = self.step(t)
+            if on_output is not None:
+                on_output(t, output)
+
+    def _send(self, hosted: _Hosted, messages: list[MavlinkMessage], t_s: float) -> bytes:
+        if not messages:
+            return b""
+        encode = hosted.codec.encode
+        frames = [encode(m) for m in messages]  # sets each message's source header
+        sender = hosted.config.sysid
+        if len(self._vehicles) > 1:
+            for m in messages:
+                if m.get_type() in PEER_MESSAGE_TYPES:
+                    self._deliver_to_peers(sender, m, t_s)
+        data = b"".join(frames)
+        if self.on_peer_bytes is not None:
+            self.on_peer_bytes(sender, data)
+        return data
