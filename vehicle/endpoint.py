@@ -773,6 +773,14 @@ class VehicleEndpoint:
             return self._home_position()
         return None
 
+    def heartbeat(self) -> MavlinkMessage:
+        """A HEARTBEAT with the current mode and arming state, out of the 1 Hz schedule.
+
+        For a shell whose clock is paused (the lockstep gate): the link must stay alive in
+        wall time while simulated time stands still.
+        """
+        return self._heartbeat()
+
     def _heartbeat(self) -> MavlinkMessage:
         mode = self.autopilot.mode
         main, sub = MODE_TO_PX4[mode]

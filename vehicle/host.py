@@ -350,6 +350,17 @@ class VehicleHost:
             if on_output is not None:
                 on_output(t, output)
 
+    def keepalive(self) -> dict[int, bytes]:
+        """One HEARTBEAT per hosted vehicle at the current t_s, without stepping (bytes by sysid).
+
+        While the lockstep clock is paused, simulated time stands still but ground stations
+        time links out in wall time; the shell calls this about once a wall second.
+        """
+        return {
+            h.config.sysid: self._send(h, [h.endpoint.heartbeat()], self._t_s)
+            for h in self._vehicles
+        }
+
     def _send(self, hosted: _Hosted, messages: list[MavlinkMessage], t_s: float) -> bytes:
         if not messages:
             return b""

@@ -1,0 +1,58 @@
+"""`python -m vehicle`: simulated vehicles on the zenoh bus, stepped by the world's clock.
+
+    python -m vehicle --config FLEET.json --sysids 1-18 [--name NAME]
+                      [--connect tcp/127.0.0.1:7447 ...]
+
+hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
+own MAVLink system, in one process (`vehicle.bus_link`). Exit status: 0 after a clock stop or
+SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from vehicle.errors import VehicleError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"error: {' '.join(message.split())}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m vehicle", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="fleet file (JSON, see fleet_config)")
+    parser.add_argument("--sysids", required=True, help="hosted system ids, e.g. 1-3,7")
+    parser.add_argument("--name", help="lockstep participant name (default: vehicles-<ids>)")
+    parser.add_argument("--connect", action="append", default=None,
+                        help="zenoh router endpoint (default tcp/127.0.0.1:7447)")  # fmt: skip
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(list(argv) if argv is not None else None)
+    from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT, BusKeyError, participant_key
+    from vehicle.bus_link import BusLinkConfig, main_loop
+    from vehicle.fleet_config import load_fleet_config, parse_sysids
+
+    try:
+        fleet = load_fleet_config(args.config)
+        sysids = parse_sysids(args.sysids, fleet)
+        name = args.name or f"vehicles-{args.sysids.replace(',', '_')}"
+        participant_key(name)  # validates the name
+        config = BusLinkConfig(
+            name=name,
+            sysids=sysids,
+            connect=tuple(args.connect or [DEFAULT_ROUTER_ENDPOINT]),
+        )
+    except (VehicleError, BusKeyError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    return main_loop(fleet, config)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,219 @@
+"""The vehicle process on the zenoh bus: a `VehicleHost` driven by the world's lockstep clock.
+
+Thin I/O shell; one concurrency model: zenoh callbacks only put items on one queue, and the
+main thread owns the host (`fleet_wire/clock.py` gives the protocol):
+
+- frames for a hosted vehicle (`cdf/mav/<sysid>/in`) are handed to it at once, stamped with
+  the current simulated time, and its answers published on `cdf/mav/<sysid>/out`: MAVSDK's
+  wall-time timeouts never wait for the clock;
+- frames of the leaders hosted elsewhere (`cdf/mav/<leader>/out`) reach the hosted followers;
+- on `ClockTick(k)` the host steps to t_k, publishes each vehicle's frames of the step (one
+  sample per vehicle per step), then `StepDone(k)`;
+- while the clock is paused (the gate), every vehicle sends a HEARTBEAT about once a wall
+  second so that ground stations keep the link;
+- the ground-station link-loss failsafe counts wall time: as long as a GCS HEARTBEAT arrived
+  in the last `link_timeout_wall_s`, every step refreshes the autopilots' link clock, so a
+  run at 40x real time does not time the link out after 1/40 of the timeout.
+
+The process holds a liveliness token `cdf/sim/participant/<name>` and prints one JSON line
+`{"ready": ...}` on stdout once its subscriptions are declared.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import FrameType
+from typing import Any
+
+from fleet_wire import bus
+from fleet_wire.clock import ClockMessageError, ClockTick, StepDone
+from vehicle.autopilot import AutopilotConfig
+from vehicle.fleet_config import FleetConfig
+from vehicle.host import VehicleConfig, VehicleHost
+
+KEEPALIVE_WALL_S = 1.0
+"""While no tick arrives for this long (wall s), every vehicle sends a HEARTBEAT."""
+LINK_TIMEOUT_WALL_S = 5.0
+"""Ground-station link loss (wall s) that sends the vehicles to FAILSAFE."""
+
+
+@dataclass(frozen=True)
+class BusLinkConfig:
+    """name: participant name; sysids: hosted vehicles; connect: zenoh endpoints."""
+
+    name: str
+    sysids: tuple[int, ...]
+    connect: tuple[str, ...] = (bus.DEFAULT_ROUTER_ENDPOINT,)
+
+
+def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
+    """The host of these vehicles of the fleet (link-loss failsafe left to the shell)."""
+    af = fleet.airframe
+    autopilot = AutopilotConfig(
+        takeoff_altitude_m=fleet.takeoff_altitude_m,
+        max_speed_mps=af.max_speed_mps,
+        max_climb_mps=af.max_climb_mps,
+        max_accel_mps2=af.max_accel_mps2,
+        gcs_link_timeout_s=LINK_TIMEOUT_WALL_S,
+    )
+    leaders = frozenset(fleet.leader_sysids)
+    configs = [
+        VehicleConfig(
+            sysid=s,
+            initial_position_enu_m=fleet.vehicle(s).initial_position_enu_m,
+            home=fleet.home,
+            takeoff_altitude_m=fleet.takeoff_altitude_m,
+            leader_sysids=leaders,
+            autopilot=autopilot,
+        )
+        for s in sysids
+    ]
+    return VehicleHost(configs, airframe=af, period_s=fleet.period_s)
+
+
+class BusLink:
+    """Runs one host on the bus until the clock says stop or a signal arrives."""
+
+    def __init__(self, fleet: FleetConfig, config: BusLinkConfig) -> None:
+        self._fleet = fleet
+        self._config = config
+        self._host = build_host(fleet, config.sysids)
+        self._queue: queue.Queue[tuple[str, Any, bytes]] = queue.Queue()
+        self._stop = False
+        self._step = 0
+        self._t_s = 0.0
+        self._last_gcs_wall_s: float | None = None
+        self.steps_done = 0
+
+    def request_stop(self, *_: object) -> None:
+        self._stop = True
+        self._queue.put(("wake", None, b""))
+
+    def run(self) -> int:
+        """Serve until stopped; returns the exit status (0)."""
+        import zenoh
+
+        cfg = self._config
+        hosted = set(cfg.sysids)
+        session = zenoh.open(bus.session_config(mode="client", connect=cfg.connect))
+        declared: list[Any] = []
+        try:
+            q = self._queue
+
+            def inbound(sysid: int) -> Any:
+                return lambda sample: q.put(("in", sysid, sample.payload.to_bytes()))
+
+            def peer(sysid: int) -> Any:
+                return lambda sample: q.put(("peer", sysid, sample.payload.to_bytes()))
+
+            for s in cfg.sysids:
+                declared.append(session.declare_subscriber(bus.vehicle_in_key(s), inbound(s)))
+            for leader in self._fleet.leader_sysids:
+                if leader not in hosted:
+                    declared.append(
+                        session.declare_subscriber(bus.vehicle_out_key(leader), peer(leader))
+                    )
+            declared.append(
+                session.declare_subscriber(
+                    bus.CLOCK_KEY, lambda sample: q.put(("tick", None, sample.payload.to_bytes()))
+                )
+            )
+            publishers = {s: session.declare_publisher(bus.vehicle_out_key(s)) for s in cfg.sysids}
+            declared.extend(publishers.values())
+            done_pub = session.declare_publisher(bus.done_key(cfg.name))
+            declared.append(done_pub)
+            token = session.liveliness().declare_token(bus.participant_key(cfg.name))
+            declared.append(token)
+            print(json.dumps({"ready": cfg.name, "sysids": list(cfg.sysids)}), flush=True)
+            self._serve(publishers, done_pub)
+        finally:
+            for d in reversed(declared):
+                d.undeclare()
+            session.close()  # type: ignore[no-untyped-call]
+        return 0
+
+    def _publish(self, publishers: dict[int, Any], out: dict[int, bytes]) -> None:
+        for sysid, data in out.items():
+            if data:
+                publishers[sysid].put(data)
+
+    def _serve(self, publishers: dict[int, Any], done_pub: Any) -> None:
+        host = self._host
+        last_activity = time.monotonic()
+        while not self._stop:
+            try:
+                kind, who, data = self._queue.get(timeout=KEEPALIVE_WALL_S / 2)
+            except queue.Empty:
+                kind, who, data = "idle", None, b""
+            now = time.monotonic()
+            if kind == "in":
+                if _has_gcs_heartbeat(data):
+                    self._last_gcs_wall_s = now
+                reply = host.receive(who, data, self._t_s)
+                if reply:
+                    publishers[who].put(reply)
+            elif kind == "peer":
+                host.receive_peer(who, data, self._t_s)
+            elif kind == "tick":
+                try:
+                    tick = ClockTick.decode(data)
+                except ClockMessageError:
+                    continue
+                if tick.stop:
+                    break
+                if tick.step <= self._step:
+                    continue  # a repeated tick (already stepped)
+                self._t_s = tick.t_s
+                self._refresh_link(now)
+                self._publish(publishers, host.step(tick.t_s))
+                self._step = tick.step
+                self.steps_done += 1
+                done_pub.put(StepDone(tick.step).encode())
+                last_activity = now
+            if kind != "tick" and now - last_activity >= KEEPALIVE_WALL_S:
+                self._publish(publishers, host.keepalive())
+                last_activity = now
+
+    def _refresh_link(self, now_wall_s: float) -> None:
+        """Keep the autopilots' link clock in wall time (see the module docstring)."""
+        last = self._last_gcs_wall_s
+        if last is not None and now_wall_s - last < LINK_TIMEOUT_WALL_S:
+            for s in self._config.sysids:
+                self._host.autopilot(s).gcs_heartbeat(self._t_s)
+
+
+def _has_gcs_heartbeat(data: bytes) -> bool:
+    """Cheap test: a MAVLink 2 HEARTBEAT frame (msgid 0) in the bytes (from a GCS or not).
+
+    The endpoint still checks the sender's MAV_TYPE before it counts as a ground station; this
+    only feeds the shell's wall-time link clock, which only matters while one is heard at all.
+    """
+    i = data.find(b"\xfd")
+    while 0 <= i <= len(data) - 10:
+        if data[i + 7] == 0 and data[i + 8] == 0 and data[i + 9] == 0:
+            return True
+        i = data.find(b"\xfd", i + 1)
+    return False
+
+
+def install_signal_handlers(link: BusLink) -> None:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        link.request_stop()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def main_loop(fleet: FleetConfig, config: BusLinkConfig) -> int:
+    link = BusLink(fleet, config)
+    install_signal_handlers(link)
+    status = link.run()
+    print(json.dumps({"stopped": config.name, "steps": link.steps_done}), flush=True)
+    sys.stdout.flush()
+    return status
