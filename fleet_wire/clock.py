@@ -21,11 +21,16 @@ t_k = k * period_s (t_0 = 0, period_s = 0.02 s by default: the vehicles' guidanc
    With `--realtime [--speed X]` the world also waits until wall time catches up with
    t_k / X before each tick.
 5. **Pause.** `PauseRequest(step=k)` on `cdf/sim/pause` closes the gate again once step k
-   is done (the world ticks up to k, then waits for the next StartRequest). The ground station
-   uses it to send commands at a simulated time it chose in advance (land at the end of the
-   plan), so that commands, like the initial set-up, land at the same simulated time in every
-   run, however long MAVSDK takes in wall time.
+   is done (the world ticks up to k, waits until every participant has reported it, then
+   publishes `ClockTick(step=k, paused=True)` and waits for the next StartRequest). The
+   ground station uses it to send commands at a simulated time it chose in advance (land at
+   the end of the plan), so that commands, like the initial set-up, land at the same
+   simulated time in every run, however long MAVSDK takes in wall time.
 6. **Stop.** `ClockTick(step=k, t_s=t_k, stop=True)` asks every participant to finish.
+
+Subscribers must keep the arrival order across keys: zenoh-python runs each subscriber's
+callback in its own thread by default, so declare them with
+`zenoh.handlers.Callback(cb, indirect=False)` (run in the receive thread, in order).
 
 Payloads are fixed little-endian structs (not JSON) so that a tick costs a few bytes and
 no parsing.
@@ -49,21 +54,28 @@ class ClockMessageError(ValueError):
 
 @dataclass(frozen=True)
 class ClockTick:
-    """Advance to step `step`, simulated time t_s (s since the start of the run)."""
+    """Advance to step `step`, simulated time t_s (s since the start of the run).
+
+    stop: the run is over (participants finish). paused: not a new step but a notice that
+    every participant has finished step `step` and the gate is closed (a PauseRequest was
+    honoured): commands sent now take effect at t_s in every run. Participants ignore a
+    tick whose step they have already done.
+    """
 
     step: int
     t_s: float
     stop: bool = False
+    paused: bool = False
 
     def encode(self) -> bytes:
-        return _TICK.pack(self.step, self.t_s, 1 if self.stop else 0)
+        return _TICK.pack(self.step, self.t_s, (1 if self.stop else 0) | (2 if self.paused else 0))
 
     @classmethod
     def decode(cls, data: bytes) -> ClockTick:
         if len(data) != _TICK.size:
             raise ClockMessageError(f"clock tick must be {_TICK.size} bytes, got {len(data)}")
-        step, t_s, stop = _TICK.unpack(data)
-        return cls(step=int(step), t_s=float(t_s), stop=bool(stop))
+        step, t_s, flags = _TICK.unpack(data)
+        return cls(step=int(step), t_s=float(t_s), stop=bool(flags & 1), paused=bool(flags & 2))
 
 
 @dataclass(frozen=True)

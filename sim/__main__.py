@@ -1,7 +1,11 @@
 """`python -m sim ...`: simulation tools.
 
     python -m sim bench planner [--runs N] [SCENARIO ...]
-    python -m sim run [SCENARIO] [--plan PLAN.json] --in-process --log-dir DIR [--no-figures]
+    python -m sim run [SCENARIO] [--plan PLAN.json] --log-dir DIR [--in-process] [--no-figures]
+                      [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
+    python -m sim world [--listen EP] [--participants A,B] [--period-s S] [--realtime]
+                        [--speed X] [--max-sim-s T] [--scenario FILE]
+    python -m sim bridge [--udp HOST:PORT] [--bind HOST:PORT] [--connect EP]
 
 Exit status: 0 success (for `run`: the mission completed within every safety bound); 1 the
 mission flew but did not complete or broke a bound (see DIR/summary.json); 2 bad input (one
@@ -54,18 +58,59 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--log-dir", required=True, help="run folder (created if missing)")
     run.add_argument("--no-figures", dest="figures", action="store_false",
                      help="do not draw the plan's figures")  # fmt: skip
+    run.add_argument("--bus", help="zenoh endpoint of the world's router "
+                     "(default: a free port on tcp/127.0.0.1)")  # fmt: skip
+    run.add_argument("--vehicle-processes", type=_positive_int, default=2,
+                     help="vehicle processes sharing the fleet (default 2)")  # fmt: skip
+    run.add_argument("--realtime", action="store_true",
+                     help="pace simulated time to the wall clock (default: lockstep)")  # fmt: skip
+    run.add_argument("--speed", type=float, default=1.0,
+                     help="with --realtime: simulated seconds per wall second")  # fmt: skip
+    run.add_argument("--timeout-s", type=float, default=1800.0,
+                     help="wall-time limit of the run (default 1800 s)")  # fmt: skip
+    run.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
+                     help="the ground station's live status (default: on a terminal)")  # fmt: skip
+    from sim.bridge import add_bridge_arguments
+    from sim.world import add_world_arguments
+
+    add_world_arguments(sub.add_parser("world", help="the bus router and the lockstep clock"))
+    add_bridge_arguments(
+        sub.add_parser("bridge", help="forward the fleet's MAVLink frames to a UDP ground station")
+    )
     return parser
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim.inprocess import run_in_process
 
-    if not args.in_process:
-        raise SimUsageError(
-            "--in-process: the multi-process run over the bus is not built yet (issue 4); "
-            "add --in-process"
+    if args.in_process:
+        summary = run_in_process(args.scenario, args.plan, args.log_dir, figures=args.figures)
+    else:
+        from pathlib import Path
+
+        from sim.bus_io import check_endpoint
+        from sim.launcher import LaunchConfig, launch
+
+        if args.bus is not None:
+            check_endpoint("--bus", args.bus)
+        if not (args.speed > 0 and args.speed < float("inf")):
+            raise SimUsageError(f"--speed: must be a number > 0 (got {args.speed!r})")
+        if not args.timeout_s > 0:
+            raise SimUsageError(f"--timeout-s: must be > 0 (got {args.timeout_s!r})")
+        summary = launch(
+            LaunchConfig(
+                scenario_path=args.scenario,
+                plan_path=args.plan,
+                log_dir=Path(args.log_dir),
+                bus_endpoint=args.bus,
+                vehicle_processes=args.vehicle_processes,
+                realtime=args.realtime,
+                speed=args.speed,
+                timeout_s=args.timeout_s,
+                figures=args.figures,
+                status=args.status,
+            )
         )
-    summary = run_in_process(args.scenario, args.plan, args.log_dir, figures=args.figures)
     ok = (
         summary.mission_complete
         and summary.max_deviation_m <= summary.delta_m
@@ -73,9 +118,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         and summary.nfz_violations == 0
     )
     print(
-        f"mission {'complete' if summary.mission_complete else 'NOT complete'}: "
-        f"{summary.vehicles} UAVs, {summary.sim_time_s:.1f} s simulated in "
-        f"{summary.wall_time_s:.1f} s ({summary.real_time_factor:.1f}x real time); "
+        f"mission {'complete' if summary.mission_complete else 'NOT complete'} "
+        f"({summary.mode}): {summary.vehicles} UAVs, {summary.sim_time_s:.1f} s simulated, "
+        f"{summary.wall_time_s:.1f} s wall ({summary.real_time_factor:.1f}x real time); "
         f"max deviation {summary.max_deviation_m:.3f} m (delta {summary.delta_m:g}), "
         f"min separation {summary.min_separation_m:.3f} m "
         f"(2 eps {summary.required_separation_m:g}), nfz violations {summary.nfz_violations}; "
@@ -88,6 +133,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(argv) if argv is not None else None)
     from sim.inprocess import SimError
 
+    if args.command == "world":
+        from sim.world import cmd_world
+
+        return cmd_world(args)
+    if args.command == "bridge":
+        from sim.bridge import cmd_bridge
+
+        return cmd_bridge(args)
     try:
         if args.command == "run":
             return _cmd_run(args)
@@ -97,6 +150,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (GroundStationError, SimError, SimUsageError, VehicleError, OSError) as exc:
         status = report_error(exc)
         return status
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

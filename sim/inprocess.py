@@ -328,18 +328,9 @@ def fly_in_process(
     complete = bool(landed and len(leaders_done) == 3 and failsafes == 0)
     t = record.t_s
     positions = record.positions_enu_m
-    deviation = math.nan
-    if not math.isnan(mission_start_s):
-        end = mission_end_s if not math.isnan(mission_end_s) else t[-1]
-        window = (t >= mission_start_s) & (t <= end)
-        if window.any():
-            pos_l, _, _ = trajectory.sample(t[window] - mission_start_s + trajectory.times_s[0])
-            desired_xy = np.einsum("nl,tlj->tnj", alphas, pos_l)
-            desired = np.concatenate(
-                [desired_xy, np.full((*desired_xy.shape[:2], 1), scenario.z_m)], axis=-1
-            )
-            deviation = float(np.linalg.norm(positions[window] - desired, axis=-1).max())
-    nfz_d = zone_distances_m(scenario, positions) if scenario.zones else np.full(1, np.inf)
+    metrics = flight_metrics(
+        scenario, trajectory, alphas, t, positions, mission_start_s, mission_end_s
+    )
     wall = time.perf_counter() - wall0
     return FlightSummary(
         mission_complete=complete,
@@ -347,16 +338,64 @@ def fly_in_process(
         sim_time_s=float(t_s),
         wall_time_s=wall,
         real_time_factor=float(t_s) / wall if wall > 0 else math.inf,
-        min_separation_m=min_pairwise_distance_m(positions),
+        min_separation_m=metrics.min_separation_m,
         required_separation_m=2.0 * scenario.epsilon_m,
-        max_deviation_m=deviation,
+        max_deviation_m=metrics.max_deviation_m,
         delta_m=scenario.delta_m,
-        nfz_violations=int(np.count_nonzero(nfz_d < scenario.epsilon_m)),
-        min_nfz_clearance_m=float(nfz_d.min()),
+        nfz_violations=metrics.nfz_violations,
+        min_nfz_clearance_m=metrics.min_nfz_clearance_m,
         final_position_error_m=final_error_m,
         mission_start_s=mission_start_s,
         mission_end_s=mission_end_s,
         failsafes=failsafes,
+    )
+
+
+@dataclass(frozen=True)
+class FlightMetrics:
+    """The safety figures of a flight, from sampled positions (see FlightSummary)."""
+
+    min_separation_m: float
+    max_deviation_m: float
+    nfz_violations: int
+    min_nfz_clearance_m: float
+
+
+def flight_metrics(
+    scenario: Scenario,
+    trajectory: LeaderTrajectory,
+    alphas: FloatArray,
+    t_s: FloatArray,
+    positions_enu_m: FloatArray,
+    mission_start_s: float,
+    mission_end_s: float,
+) -> FlightMetrics:
+    """Separation, deviation from the plan's r_HT in the mission window, no-fly zones.
+
+    t_s (T,) sample times (s); positions_enu_m (T, N, 3). The same function scores the
+    in-process flight (every guidance period) and the multi-process one (the downlinked
+    LOCAL_POSITION_NED samples).
+    """
+    deviation = math.nan
+    if not math.isnan(mission_start_s) and t_s.size:
+        end = mission_end_s if not math.isnan(mission_end_s) else float(t_s[-1])
+        window = (t_s >= mission_start_s) & (t_s <= end)
+        if window.any():
+            pos_l, _, _ = trajectory.sample(t_s[window] - mission_start_s + trajectory.times_s[0])
+            desired_xy = np.einsum("nl,tlj->tnj", alphas, pos_l)
+            desired = np.concatenate(
+                [desired_xy, np.full((*desired_xy.shape[:2], 1), scenario.z_m)], axis=-1
+            )
+            deviation = float(np.linalg.norm(positions_enu_m[window] - desired, axis=-1).max())
+    if scenario.zones and t_s.size:
+        nfz_d = zone_distances_m(scenario, positions_enu_m)
+    else:
+        nfz_d = np.full(1, np.inf)
+    return FlightMetrics(
+        min_separation_m=min_pairwise_distance_m(positions_enu_m) if t_s.size else math.nan,
+        max_deviation_m=deviation,
+        nfz_violations=int(np.count_nonzero(nfz_d < scenario.epsilon_m)),
+        min_nfz_clearance_m=float(nfz_d.min()),
     )
 
 

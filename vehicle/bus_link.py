@@ -106,11 +106,20 @@ class BusLink:
         try:
             q = self._queue
 
+            # indirect=False: callbacks run in zenoh's receive thread in arrival order, so a
+            # leader's frames of step k are queued before tick k + 1 (with the default, each
+            # subscriber has its own thread and that order is lost).
             def inbound(sysid: int) -> Any:
-                return lambda sample: q.put(("in", sysid, sample.payload.to_bytes()))
+                return zenoh.handlers.Callback(
+                    lambda sample: q.put(("in", sysid, sample.payload.to_bytes())),
+                    indirect=False,
+                )
 
             def peer(sysid: int) -> Any:
-                return lambda sample: q.put(("peer", sysid, sample.payload.to_bytes()))
+                return zenoh.handlers.Callback(
+                    lambda sample: q.put(("peer", sysid, sample.payload.to_bytes())),
+                    indirect=False,
+                )
 
             for s in cfg.sysids:
                 declared.append(session.declare_subscriber(bus.vehicle_in_key(s), inbound(s)))
@@ -119,9 +128,13 @@ class BusLink:
                     declared.append(
                         session.declare_subscriber(bus.vehicle_out_key(leader), peer(leader))
                     )
+
+            def on_tick(sample: zenoh.Sample) -> None:
+                q.put(("tick", None, sample.payload.to_bytes()))
+
             declared.append(
                 session.declare_subscriber(
-                    bus.CLOCK_KEY, lambda sample: q.put(("tick", None, sample.payload.to_bytes()))
+                    bus.CLOCK_KEY, zenoh.handlers.Callback(on_tick, indirect=False)
                 )
             )
             publishers = {s: session.declare_publisher(bus.vehicle_out_key(s)) for s in cfg.sysids}

@@ -1,0 +1,337 @@
+"""The UDP bridge (`python -m sim bridge`): any MAVLink ground station sees the whole fleet.
+
+QGroundControl, MAVProxy, MAVSDK (`udpin://`) or pymavlink listen on a UDP port and expect
+vehicles to send to it, as PX4 SITL does to 14550. The bridge is one such "vehicle" for the
+whole fleet:
+
+- **bus -> UDP.** Every frame on `cdf/mav/*/out` (what each vehicle sends) goes to the UDP
+  peers: the configured `--udp HOST:PORT` and every address that sent a datagram to the
+  bridge's own socket within `peer_timeout_s` (so a GCS that connects to the bridge, like
+  `udpout:` to a PX4, is answered too). Samples are re-framed with one stream parser per key,
+  so every datagram holds whole frames (the frames of one sample, in order).
+- **UDP -> bus.** Datagrams are parsed with one stream parser per sending address (MAVLink 2
+  and 1; a frame may be split over datagrams and a datagram may hold several frames); each
+  frame goes to `cdf/mav/<target_system>/in` if the message has a target system (MANUAL_CONTROL
+  calls it `target`), or to every known vehicle if the target is 0 or the message has none
+  (e.g. the GCS's HEARTBEAT). Known vehicles are the system ids seen on `cdf/mav/*/out`.
+- Frames are forwarded unchanged: the exact bytes of each frame (`msg.get_msgbuf()`, the
+  signature block included); frames that fail to parse (bad CRC, garbage) are dropped and
+  counted.
+
+`BridgeCore` is the pure part (no sockets, wall time passed in); the shell runs one zenoh
+client session and one UDP socket. Concurrency: zenoh callbacks, the UDP reader thread and
+signal handlers push events into one queue; the main thread owns the core and sends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import queue
+import socket
+import sys
+import threading
+import time
+from collections.abc import Hashable, Iterable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, TextIO
+
+from fleet_wire.bus import (
+    DEFAULT_ROUTER_ENDPOINT,
+    VEHICLE_OUT_ALL,
+    BusKeyError,
+    parse_vehicle_key,
+    vehicle_in_key,
+)
+from sim.bus_io import (
+    BusArgumentError,
+    BusSession,
+    check_endpoint,
+    install_stop_signals,
+    parse_host_port,
+)
+
+if TYPE_CHECKING:
+    import zenoh
+
+Address = tuple[str, int]
+
+DEFAULT_GCS_UDP = "127.0.0.1:14550"
+"""Where a ground station listens by default (QGroundControl, MAVProxy, MAVSDK udpin)."""
+
+
+def _stream_parser() -> Any:
+    from fleet_wire.mavlink import mav
+
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
+def target_system_of(message: Any) -> int:
+    """The system a message is addressed to; 0 (everyone) when it has no target."""
+    target = getattr(message, "target_system", None)
+    if target is None and message.get_type() == "MANUAL_CONTROL":
+        target = message.target
+    return int(target) if target is not None else 0
+
+
+@dataclass
+class BridgeStats:
+    """Counters of a bridge's life (frames, not datagrams)."""
+
+    frames_to_udp: int = 0
+    frames_to_bus: int = 0
+    bad_frames: int = 0
+    unroutable_frames: int = 0
+    """Broadcast frames from the UDP side while no vehicle was known yet."""
+
+
+@dataclass
+class BridgeCore:
+    """Routing and framing of the bridge, without sockets (see the module doc).
+
+    fixed_peers: UDP addresses always sent to (the configured ground station);
+    peer_timeout_s: how long an address that sent to the bridge stays a peer (wall s).
+    """
+
+    fixed_peers: tuple[Address, ...] = ()
+    peer_timeout_s: float = 30.0
+    stats: BridgeStats = field(default_factory=BridgeStats)
+    _vehicles: set[int] = field(default_factory=set)
+    _bus_parsers: dict[str, Any] = field(default_factory=dict)
+    _udp_parsers: dict[Hashable, Any] = field(default_factory=dict)
+    _learned_peers: dict[Address, float] = field(default_factory=dict)
+
+    @property
+    def vehicles(self) -> tuple[int, ...]:
+        """System ids seen on the vehicles' out keys (sorted)."""
+        return tuple(sorted(self._vehicles))
+
+    def from_bus(self, key: str, data: bytes) -> bytes:
+        """A sample from `cdf/<...>/mav/<sysid>/out`: the whole frames to send to the peers."""
+        try:
+            sysid, direction = parse_vehicle_key(key)
+        except BusKeyError:
+            return b""
+        if direction != "out":
+            return b""
+        self._vehicles.add(sysid)
+        parser = self._bus_parsers.get(key)
+        if parser is None:
+            parser = self._bus_parsers[key] = _stream_parser()
+        out = bytearray()
+        for message in parser.parse_buffer(data) or ():
+            if message.get_type() == "BAD_DATA":
+                self.stats.bad_frames += 1
+                continue
+            out += message.get_msgbuf()
+            self.stats.frames_to_udp += 1
+        return bytes(out)
+
+    def from_udp(self, source: Hashable, data: bytes) -> list[tuple[str, bytes]]:
+        """A datagram from `source`: (key, bytes) to publish, frames merged per key in order."""
+        parser = self._udp_parsers.get(source)
+        if parser is None:
+            parser = self._udp_parsers[source] = _stream_parser()
+        routed: dict[str, bytearray] = {}
+        for message in parser.parse_buffer(data) or ():
+            if message.get_type() == "BAD_DATA":
+                self.stats.bad_frames += 1
+                continue
+            target = target_system_of(message)
+            targets: Iterable[int] = (target,) if target != 0 else self.vehicles
+            frame = message.get_msgbuf()
+            sent = False
+            for sysid in targets:
+                routed.setdefault(vehicle_in_key(sysid), bytearray()).extend(frame)
+                sent = True
+            if sent:
+                self.stats.frames_to_bus += 1
+            else:
+                self.stats.unroutable_frames += 1
+        return [(key, bytes(frames)) for key, frames in routed.items()]
+
+    def heard_from(self, address: Address, wall_s: float) -> None:
+        """`address` sent a datagram at wall time `wall_s`: it becomes (or stays) a peer."""
+        self._learned_peers[address] = wall_s
+
+    def peers(self, wall_s: float) -> list[Address]:
+        """The addresses to send to now: the fixed peers, then the recent senders."""
+        horizon_s = wall_s - self.peer_timeout_s
+        for address in [a for a, t in self._learned_peers.items() if t < horizon_s]:
+            del self._learned_peers[address]
+        out = list(self.fixed_peers)
+        out += [a for a in self._learned_peers if a not in self.fixed_peers]
+        return out
+
+
+# ---- the shell ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """udp_peer: the ground station's address; bind: the bridge's own UDP address;
+    connect: the zenoh router endpoints."""
+
+    udp_peer: Address
+    bind: Address
+    connect: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _BusSample:
+    key: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class _Datagram:
+    address: Address
+    data: bytes
+
+
+@dataclass(frozen=True)
+class _Stop:
+    pass
+
+
+_Event = _BusSample | _Datagram | _Stop
+
+
+def _udp_reader(
+    sock: socket.socket, events: queue.SimpleQueue[_Event], stop: threading.Event
+) -> None:
+    while not stop.is_set():
+        try:
+            data, address = sock.recvfrom(65535)
+        except TimeoutError:
+            continue
+        except OSError:
+            if stop.is_set():
+                return
+            continue  # e.g. ECONNREFUSED reported for an earlier send: keep listening
+        events.put(_Datagram((str(address[0]), int(address[1])), data))
+
+
+def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
+    """Run the bridge until SIGINT/SIGTERM; returns 0."""
+    core = BridgeCore(fixed_peers=(config.udp_peer,))
+    events: queue.SimpleQueue[_Event] = queue.SimpleQueue()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stop = threading.Event()
+    reader: threading.Thread | None = None
+    bus: BusSession | None = None
+    try:
+        sock.bind(config.bind)
+        sock.settimeout(0.2)
+        bus = BusSession(mode="client", connect=config.connect)
+        publishers: dict[str, zenoh.Publisher] = {}
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            events.put(_BusSample(str(sample.key_expr), sample.payload.to_bytes()))
+
+        bus.subscribe(VEHICLE_OUT_ALL, on_sample)
+        reader = threading.Thread(target=_udp_reader, args=(sock, events, stop), daemon=True)
+        reader.start()
+        restore = install_stop_signals(events, _Stop())
+        host, port = sock.getsockname()
+        print(
+            f"bridge ready: udp {host}:{port} <-> {config.udp_peer[0]}:{config.udp_peer[1]}, "
+            f"bus {', '.join(config.connect)}",
+            file=out,
+            flush=True,
+        )
+        try:
+            while True:
+                event = events.get()
+                if isinstance(event, _Stop):
+                    break
+                if isinstance(event, _BusSample):
+                    frames = core.from_bus(event.key, event.data)
+                    if frames:
+                        for peer in core.peers(time.monotonic()):
+                            # A peer that is gone: UDP has no delivery promise.
+                            with contextlib.suppress(OSError):
+                                sock.sendto(frames, peer)
+                    continue
+                core.heard_from(event.address, time.monotonic())
+                for key, data in core.from_udp(event.address, event.data):
+                    pub = publishers.get(key)
+                    if pub is None:
+                        pub = publishers[key] = bus.publisher(key)
+                    pub.put(data)
+        finally:
+            restore()
+    finally:
+        stop.set()
+        if reader is not None:
+            reader.join(timeout=2.0)
+        sock.close()
+        if bus is not None:
+            bus.close()
+    s = core.stats
+    print(
+        f"bridge stopped: {s.frames_to_udp} frames to udp, {s.frames_to_bus} frames to the bus, "
+        f"{s.bad_frames} bad, {s.unroutable_frames} unroutable; vehicles seen: "
+        f"{', '.join(map(str, core.vehicles)) or 'none'}",
+        file=out,
+        flush=True,
+    )
+    return 0
+
+
+# ---- command line ------------------------------------------------------------------------
+
+
+def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `python -m sim bridge`."""
+    parser.add_argument(
+        "--udp",
+        default=DEFAULT_GCS_UDP,
+        metavar="HOST:PORT",
+        help=f"the ground station's UDP address (default {DEFAULT_GCS_UDP})",
+    )
+    parser.add_argument(
+        "--bind",
+        default="0.0.0.0:0",
+        metavar="HOST:PORT",
+        help="the bridge's own UDP address (default 0.0.0.0:0, any port)",
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
+    )
+
+
+def _resolve(option: str, text: str) -> Address:
+    host, port = parse_host_port(option, text)
+    try:
+        return socket.gethostbyname(host), port
+    except OSError as exc:
+        raise BusArgumentError(f"{option}: cannot resolve host {host!r} (got {text!r})") from exc
+
+
+def cmd_bridge(args: argparse.Namespace) -> int:
+    """`python -m sim bridge`: 0 after SIGINT/SIGTERM, 2 for bad input."""
+    try:
+        connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
+        for endpoint in connect:
+            check_endpoint("--connect", endpoint)
+        config = BridgeConfig(
+            udp_peer=_resolve("--udp", args.udp),
+            bind=_resolve("--bind", args.bind),
+            connect=connect,
+        )
+        if config.udp_peer[1] == 0:
+            raise BusArgumentError(f"--udp: the port must be 1..65535, got {args.udp!r}")
+    except BusArgumentError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return run_bridge(config)
+    except OSError as exc:
+        print(f"error: --bind {args.bind}: {exc.strerror or exc}", file=sys.stderr)
+        return 2

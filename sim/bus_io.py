@@ -1,0 +1,133 @@
+"""Shared pieces of the sim's zenoh shells (world, bridge): sessions, signals, addresses.
+
+Every shell follows one concurrency model: zenoh callbacks (zenoh's threads) and signal
+handlers only push events into a `queue.SimpleQueue` (its put is reentrant, so a signal
+handler may call it), and the main thread owns all state and does all the publishing.
+`BusSession` remembers what was declared and undeclares it, in reverse order, before it
+closes the session (a process whose session is left open hangs at exit). zenoh itself is
+imported only when a session opens, so that command-line errors and --help stay fast.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import signal
+from collections.abc import Callable, Sequence
+from types import FrameType
+from typing import TYPE_CHECKING, Any
+
+from fleet_wire.bus import session_config
+
+if TYPE_CHECKING:
+    import zenoh
+
+STOP_KEY = "cdf/sim/stop"
+"""Key of a stop request for the world (any payload): stop at the end of the current step."""
+
+_ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+
+
+class BusArgumentError(ValueError):
+    """A bad endpoint or address on the command line (names the option and the value)."""
+
+
+def check_endpoint(option: str, endpoint: str) -> str:
+    """A zenoh endpoint `proto/address` (e.g. tcp/127.0.0.1:7447); BusArgumentError otherwise."""
+    proto, sep, address = endpoint.partition("/")
+    if not sep or proto not in _ENDPOINT_PROTOCOLS or not address:
+        raise BusArgumentError(
+            f"{option}: expected a zenoh endpoint like tcp/127.0.0.1:7447, got {endpoint!r}"
+        )
+    if proto in ("tcp", "udp", "tls", "quic"):
+        parse_host_port(option, address)
+    return endpoint
+
+
+def parse_host_port(option: str, text: str) -> tuple[str, int]:
+    """(host, port) of `HOST:PORT` (port 0..65535); BusArgumentError naming `option`."""
+    host, sep, port_text = text.rpartition(":")
+    host = host.strip("[]")
+    try:
+        port = int(port_text)
+    except ValueError:
+        port = -1
+    if not sep or not host or not 0 <= port <= 65535:
+        raise BusArgumentError(f"{option}: expected HOST:PORT with a port 0..65535, got {text!r}")
+    return host, port
+
+
+class BusSession:
+    """A zenoh session and everything declared on it; `close()` undeclares all, then closes."""
+
+    def __init__(
+        self, *, mode: str, connect: Sequence[str] = (), listen: Sequence[str] = ()
+    ) -> None:
+        import zenoh
+
+        self.session = zenoh.open(session_config(mode=mode, connect=connect, listen=listen))
+        self._declared: list[Any] = []
+
+    def subscribe(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """Call `callback` in zenoh's network thread for every sample on `key`.
+
+        The callback must be short (push into a queue). It runs in the thread that reads the
+        link (`indirect=False`), so samples of every subscriber of this session arrive in the
+        order the router sent them; with zenoh-python's default (one Python thread per
+        subscriber) a frame on one key can be seen after a tick on another that was sent later.
+        """
+        import zenoh
+
+        handler = zenoh.handlers.Callback(callback, indirect=False)
+        self._declared.append(self.session.declare_subscriber(key, handler))
+
+    def subscribe_liveliness(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """Call `callback` for every liveliness token on `key` (PUT: present, DELETE: gone),
+        tokens already present included; in the network thread, as `subscribe`."""
+        import zenoh
+
+        handler = zenoh.handlers.Callback(callback, indirect=False)
+        self._declared.append(
+            self.session.liveliness().declare_subscriber(key, handler, history=True)
+        )
+
+    def publisher(self, key: str, *, express: bool = False) -> zenoh.Publisher:
+        """A reliable publisher on `key` that blocks rather than drops when congested."""
+        import zenoh
+
+        pub = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, express=express
+        )
+        self._declared.append(pub)
+        return pub
+
+    def token(self, key: str) -> None:
+        """Declare a liveliness token on `key` (held until close)."""
+        self._declared.append(self.session.liveliness().declare_token(key))
+
+    def close(self) -> None:
+        """Undeclare everything (newest first), then close the session. Idempotent."""
+        import zenoh
+
+        while self._declared:
+            entity = self._declared.pop()
+            with contextlib.suppress(zenoh.ZError):
+                entity.undeclare()
+        if not self.session.is_closed():
+            self.session.close()  # type: ignore[no-untyped-call]
+
+
+def install_stop_signals(events: queue.SimpleQueue[Any], event: object) -> Callable[[], None]:
+    """On SIGINT and SIGTERM, push `event` into `events`; returns a function restoring the
+    previous handlers."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        events.put(event)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+    return restore

@@ -1,0 +1,448 @@
+"""`python -m sim run SCENARIO --log-dir DIR`: the whole fleet as separate processes on the bus.
+
+The launcher plans (or loads the plan), writes the run folder (plan.json, figures, the fleet
+file the vehicles read), then starts and supervises, each as its own process (subprocess,
+never fork: the launcher itself holds a zenoh session):
+
+1. the world (`python -m sim world`): the zenoh router and the lockstep clock, whose
+   participants are the vehicle processes;
+2. the vehicle processes (`python -m vehicle`), `--vehicle-processes` of them, each hosting a
+   contiguous block of system ids (leaders first);
+3. once every vehicle's HEARTBEAT has been seen on the bus (readiness by heartbeat, never by
+   sleeping), the ground station (`python -m ground_station fly`), which drives the fleet
+   through MAVSDK and ends the mission.
+
+Supervision: a child that exits before the ground station has finished is reported (name,
+exit status, last line of its log) and ends the run: every other child is stopped (SIGTERM,
+then SIGKILL after a grace period), nothing is left running. Ctrl-C (SIGINT) or SIGTERM does
+the same. Every child's output goes to DIR/<name>.log (the ground station's live status
+goes to the terminal).
+
+DIR/summary.json (written atomically, last) has the keys of the in-process summary, computed
+from the frames that crossed the bus (`sim.telemetry`), not from inside the vehicles.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from fleet_wire import bus
+from fleet_wire.clock import ClockMessageError, ClockTick
+from ground_station.plan_io import write_json_atomic
+from ground_station.scenario import Scenario
+from ground_station.trajectory import LeaderTrajectory
+from sim.bus_io import STOP_KEY
+from sim.inprocess import (
+    HOLD_AFTER_S,
+    FlightSummary,
+    SimError,
+    flight_metrics,
+    resolve_plan,
+    scenario_targets,
+)
+from sim.telemetry import FleetTelemetry
+
+READY_TIMEOUT_S = 120.0
+"""Wall time (s) a child may take to report ready (first runs compile numba kernels)."""
+STOP_GRACE_S = 10.0
+"""Wall time (s) a child gets to exit after SIGTERM before SIGKILL."""
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    """Options of a multi-process run (see the module docstring)."""
+
+    scenario_path: str | None
+    plan_path: str | None
+    log_dir: Path
+    bus_endpoint: str | None = None  # default: a free port on 127.0.0.1
+    vehicle_processes: int = 2
+    realtime: bool = False
+    speed: float = 1.0
+    timeout_s: float = 1800.0
+    figures: bool = True
+    status: bool | None = None  # the ground station's live status (None: if a terminal)
+
+
+def free_tcp_endpoint() -> str:
+    """tcp/127.0.0.1:<a port free right now>."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def fleet_file(scenario: Scenario, period_s: float = 0.02) -> dict[str, Any]:
+    """The fleet file (`vehicle.fleet_config`) of a scenario: vehicle i is system i + 1."""
+    af = scenario.airframe
+    return {
+        "home": {
+            "lat_deg": scenario.home.lat_deg,
+            "lon_deg": scenario.home.lon_deg,
+            "alt_m": scenario.home.alt_m,
+        },
+        "airframe": {
+            "mass_kg": af.mass_kg,
+            "max_thrust_n": af.max_thrust_n,
+            "max_tilt_rad": af.max_tilt_rad,
+            "max_speed_mps": af.max_speed_mps,
+            "max_accel_mps2": af.max_accel_mps2,
+            "max_climb_mps": af.max_climb_mps,
+        },
+        "takeoff_altitude_m": scenario.z_m,
+        "period_s": period_s,
+        "leader_sysids": [1, 2, 3],
+        "vehicles": [
+            {"sysid": i + 1, "initial_position_enu_m": [float(p[0]), float(p[1]), 0.0]}
+            for i, p in enumerate(scenario.everyone_initial)
+        ],
+    }
+
+
+def split_sysids(n_vehicles: int, n_processes: int) -> list[tuple[int, int]]:
+    """Contiguous blocks (first, last) of system ids 1..n for n_processes hosts."""
+    k = max(1, min(n_processes, n_vehicles))
+    bounds = np.linspace(0, n_vehicles, k + 1).round().astype(int)
+    return [(int(bounds[i]) + 1, int(bounds[i + 1])) for i in range(k)]
+
+
+@dataclass
+class _Child:
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: IO[bytes]
+    lines: queue.Queue[str] = field(default_factory=queue.Queue)
+    last_line: str = ""
+
+
+class Children:
+    """The launcher's child processes: start, readiness lines, supervision, orderly stop."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self._log_dir = log_dir
+        self.children: dict[str, _Child] = {}
+
+    def start(self, name: str, argv: Sequence[str], *, capture: bool = True) -> _Child:
+        log = (self._log_dir / f"{name}.log").open("wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        proc = subprocess.Popen(
+            list(argv),
+            stdout=subprocess.PIPE if capture else None,
+            stderr=log if capture else None,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,  # the launcher, not the terminal, signals its children
+            env=env,
+        )
+        child = _Child(name, proc, log)
+        self.children[name] = child
+        if capture and proc.stdout is not None:
+            threading.Thread(target=self._pump, args=(child,), daemon=True).start()
+        return child
+
+    @staticmethod
+    def _pump(child: _Child) -> None:
+        assert child.proc.stdout is not None
+        for raw in child.proc.stdout:
+            child.log.write(raw)
+            child.log.flush()
+            line = raw.decode("utf-8", "replace").rstrip()
+            child.last_line = line
+            child.lines.put(line)
+
+    def wait_line(self, name: str, predicate: Any, timeout_s: float) -> str:
+        """The first stdout line of child `name` that satisfies predicate; SimError if the
+        child exits or the timeout passes first."""
+        child = self.children[name]
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise SimError(f"{name}: not ready after {timeout_s:g} s")
+            try:
+                line = child.lines.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                if child.proc.poll() is not None:
+                    raise SimError(
+                        f"{name} exited with status {child.proc.returncode} before it was ready"
+                        f" ({self.last_words(name)})"
+                    ) from None
+                continue
+            if predicate(line):
+                return line
+
+    def last_words(self, name: str) -> str:
+        """The last line the child wrote (stdout or its log)."""
+        child = self.children[name]
+        try:
+            tail = (self._log_dir / f"{name}.log").read_text(errors="replace").strip()
+        except OSError:
+            tail = ""
+        last = tail.splitlines()[-1] if tail else child.last_line
+        return last or "no output"
+
+    def exited(self) -> list[_Child]:
+        return [c for c in self.children.values() if c.proc.poll() is not None]
+
+    def stop(self, names: Sequence[str], grace_s: float = STOP_GRACE_S) -> None:
+        """SIGTERM the named children, wait, SIGKILL what is left; close their logs."""
+        live = [self.children[n] for n in names if n in self.children]
+        for c in live:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for c in live:
+            try:
+                c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+
+    def close(self) -> None:
+        self.stop(list(self.children))
+        for c in self.children.values():
+            c.log.close()
+
+
+class _InterruptedError(Exception):
+    pass
+
+
+def launch(config: LaunchConfig) -> FlightSummary:
+    """Run the fleet (see the module docstring) and write DIR/summary.json."""
+    wall0 = time.perf_counter()
+    scenario, trajectory, doc = resolve_plan(config.scenario_path, config.plan_path)
+    out = config.log_dir
+    out.mkdir(parents=True, exist_ok=True)
+    plan_path = write_json_atomic(out / "plan.json", doc)
+    if config.figures:
+        from ground_station.figures import write_figures
+
+        write_figures(scenario, trajectory, doc, out)
+    fleet_path = write_json_atomic(out / "fleet.json", fleet_file(scenario))
+    alphas = np.asarray(doc["alphas"], dtype=np.float64)
+    endpoint = config.bus_endpoint or free_tcp_endpoint()
+    py = sys.executable
+    blocks = split_sysids(scenario.n_uavs, config.vehicle_processes)
+    names = [f"vehicles-{a}-{b}" for a, b in blocks]
+    sysids = tuple(range(1, scenario.n_uavs + 1))
+
+    interrupted: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        interrupted.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    children = Children(out)
+    telemetry = FleetTelemetry(sysids)
+    samples: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    last_tick = [0.0]
+    tick_wall = [math.nan, math.nan]  # wall time (perf_counter) of the first and last tick
+    failure = ""
+    gs_status: int | None = None
+    run_wall_s = math.nan
+    import zenoh
+
+    session: Any = None
+    declared: list[Any] = []
+    try:
+        world_argv = [py, "-m", "sim", "world", "--listen", endpoint,
+                      "--participants", ",".join(names), "--scenario",
+                      str(config.scenario_path or plan_path)]  # fmt: skip
+        if config.scenario_path is None:
+            world_argv = world_argv[:-2]
+        if config.realtime:
+            world_argv += ["--realtime", "--speed", f"{config.speed:g}"]
+        children.start("world", world_argv)
+        children.wait_line("world", lambda s: s.startswith("world ready"), READY_TIMEOUT_S)
+        # A client session blocks until its router exists: open it once the world is up.
+        session = zenoh.open(bus.session_config(mode="client", connect=(endpoint,)))
+
+        def on_sample(sample: Any) -> None:
+            samples.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        def on_tick(sample: Any) -> None:
+            try:
+                last_tick[0] = ClockTick.decode(sample.payload.to_bytes()).t_s
+            except ClockMessageError:
+                return
+            now = time.perf_counter()
+            if math.isnan(tick_wall[0]):
+                tick_wall[0] = now
+            tick_wall[1] = now
+
+        # Callbacks run in zenoh's receive thread (indirect=False), in arrival order.
+        for key, cb in ((bus.VEHICLE_OUT_ALL, on_sample), (bus.VEHICLE_IN_ALL, on_sample),
+                        (bus.CLOCK_KEY, on_tick)):  # fmt: skip
+            declared.append(
+                session.declare_subscriber(key, zenoh.handlers.Callback(cb, indirect=False))
+            )
+        for name, (a, b) in zip(names, blocks, strict=True):
+            children.start(name, [py, "-m", "vehicle", "--config", str(fleet_path),
+                                  "--sysids", f"{a}-{b}", "--name", name,
+                                  "--connect", endpoint])  # fmt: skip
+        for name in names:
+            children.wait_line(name, lambda s: s.startswith('{"ready"'), READY_TIMEOUT_S)
+        # readiness by heartbeat: every vehicle heard on the bus
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while any(telemetry.links[s].heartbeats == 0 for s in sysids):
+            _drain(samples, telemetry, 0.2)
+            _check(children, interrupted, [*names, "world"])
+            if time.monotonic() > deadline:
+                missing = [s for s in sysids if telemetry.links[s].heartbeats == 0]
+                raise SimError(f"no HEARTBEAT from vehicles {missing} in {READY_TIMEOUT_S:g} s")
+        gs_argv = [py, "-m", "ground_station", "fly", str(plan_path), "--connect", endpoint,
+                   "--log-dir", str(out)]  # fmt: skip
+        if config.status is not None:
+            gs_argv.append("--status" if config.status else "--no-status")
+        children.start("ground_station", gs_argv, capture=False)
+        gs = children.children["ground_station"]
+        deadline = time.monotonic() + config.timeout_s
+        while gs.proc.poll() is None:
+            _drain(samples, telemetry, 0.2)
+            _check(children, interrupted, [*names, "world"])
+            if time.monotonic() > deadline:
+                raise SimError(f"the run took longer than {config.timeout_s:g} s")
+        gs_status = gs.proc.returncode
+        run_wall_s = tick_wall[1] - tick_wall[0]
+        _drain(samples, telemetry, 0.3)
+        if gs_status != 0:
+            failure = f"ground station exited with status {gs_status}"
+        session.put(STOP_KEY, b"stop")
+        for name in ["world", *names]:
+            try:
+                children.children[name].proc.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                break
+        _drain(samples, telemetry, 0.0)
+    except _InterruptedError:
+        failure = "interrupted"
+    except SimError as exc:
+        failure = str(exc)
+    finally:
+        # Stop what is still running, ground station first (it may still be commanding).
+        children.stop(["ground_station"])
+        children.stop(names)
+        children.stop(["world"])
+        for c in children.children.values():
+            c.log.close()
+        for d in reversed(declared):
+            d.undeclare()
+        if session is not None:
+            session.close()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    summary = _summary(
+        scenario, trajectory, alphas, telemetry, last_tick[0], wall0, run_wall_s, failure
+    )
+    record = summary.to_dict()
+    record.update(
+        scenario=scenario.name,
+        bus_endpoint=endpoint,
+        vehicle_processes=len(names),
+        ground_station_status=gs_status,
+        failure=failure or None,
+        lockstep=not config.realtime,
+        frames_decoded=telemetry.frames_seen,
+        incomplete_position_groups=telemetry.incomplete_groups,
+    )
+    gs_json = out / "ground_station.json"
+    if gs_json.exists():
+        try:
+            gs_doc = json.loads(gs_json.read_text())
+            record["upload_wall_time_s"] = gs_doc.get("upload_wall_time_s")
+        except (OSError, json.JSONDecodeError):
+            pass
+    write_json_atomic(out / "summary.json", record)
+    if failure:
+        print(f"error: {failure}", file=sys.stderr)
+    if interrupted:
+        raise KeyboardInterrupt
+    return summary
+
+
+def _drain(
+    samples: queue.SimpleQueue[tuple[str, bytes]], telemetry: FleetTelemetry, wait_s: float
+) -> None:
+    try:
+        key, data = samples.get(timeout=wait_s) if wait_s > 0 else samples.get_nowait()
+    except queue.Empty:
+        return
+    telemetry.feed(key, data)
+    while True:
+        try:
+            key, data = samples.get_nowait()
+        except queue.Empty:
+            return
+        telemetry.feed(key, data)
+
+
+def _check(children: Children, interrupted: list[int], names: Sequence[str]) -> None:
+    if interrupted:
+        raise _InterruptedError
+    for c in children.exited():
+        if c.name in names:
+            raise SimError(
+                f"{c.name} exited with status {c.proc.returncode} during the run "
+                f"({children.last_words(c.name)})"
+            )
+
+
+def _summary(
+    scenario: Scenario,
+    trajectory: LeaderTrajectory,
+    alphas: np.ndarray,
+    telemetry: FleetTelemetry,
+    sim_time_s: float,
+    wall0: float,
+    run_wall_s: float,
+    failure: str,
+) -> FlightSummary:
+    t, positions = telemetry.fleet_samples()
+    start = telemetry.mission_start_s
+    end = start + trajectory.duration_s if not math.isnan(start) else math.nan
+    metrics = flight_metrics(scenario, trajectory, alphas, t, positions, start, end)
+    final_error = math.nan
+    if not math.isnan(end) and t.size:
+        before = np.flatnonzero(t <= end + HOLD_AFTER_S)
+        if before.size:
+            n = scenario.n_uavs
+            target = np.column_stack([scenario_targets(scenario, alphas), np.full(n, scenario.z_m)])
+            final_error = float(np.linalg.norm(positions[before[-1]] - target, axis=1).max())
+    links = telemetry.links.values()
+    landed = all(link.heartbeats > 0 and not link.armed for link in links)
+    leaders_done = all(telemetry.links[s].mission_complete for s in (1, 2, 3))
+    failsafes = sum(1 for link in links if link.ever_critical)
+    complete = bool(not failure and landed and leaders_done and failsafes == 0)
+    wall = time.perf_counter() - wall0
+    return FlightSummary(
+        mission_complete=complete,
+        vehicles=scenario.n_uavs,
+        sim_time_s=float(sim_time_s),
+        wall_time_s=wall,
+        real_time_factor=float(sim_time_s) / run_wall_s if run_wall_s > 0 else math.nan,
+        min_separation_m=metrics.min_separation_m,
+        required_separation_m=2.0 * scenario.epsilon_m,
+        max_deviation_m=metrics.max_deviation_m,
+        delta_m=scenario.delta_m,
+        nfz_violations=metrics.nfz_violations,
+        min_nfz_clearance_m=metrics.min_nfz_clearance_m,
+        final_position_error_m=final_error,
+        mode="multi-process",
+        mission_start_s=start,
+        mission_end_s=end,
+        failsafes=failsafes,
+    )

@@ -1,0 +1,171 @@
+"""What the launcher learns from the bus alone: positions, modes, mission events (pure core).
+
+The launcher's summary of a multi-process run is computed from the frames that crossed the
+bus, never from inside the vehicles: `FleetTelemetry.feed(key, data)` takes every sample of
+`cdf/mav/*/out` (vehicles' frames) and `cdf/mav/*/in` (what the ground station sent them),
+parses it with one MAVLink stream parser per key, and keeps
+
+- the positions of LOCAL_POSITION_NED, converted to the paper frame and grouped by their
+  time stamp (time_boot_ms: the vehicles share the simulated clock, so in lockstep all report
+  at the same instants); a group holding every vehicle is one fleet sample;
+- each vehicle's last HEARTBEAT (armed flag, PX4 custom mode, system status) and whether it
+  ever reported MAV_STATE_CRITICAL (the failsafe);
+- which leaders reported their mission complete (MISSION_CURRENT.mission_state);
+- the common mission start time, read from the CMD_START_MISSION_AT commands the ground
+  station sent.
+
+Only those message ids are decoded (the id is read from the MAVLink 2 header first).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from pymavlink.dialects.v20 import common as mav
+
+from fleet_wire.bus import BusKeyError, parse_vehicle_key
+from fleet_wire.frames import ned_to_enu
+from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at
+
+FloatArray = npt.NDArray[np.float64]
+
+_WANTED_OUT = frozenset(
+    {
+        mav.MAVLINK_MSG_ID_HEARTBEAT,
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mav.MAVLINK_MSG_ID_MISSION_CURRENT,
+    }
+)
+_WANTED_IN = frozenset({mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT})
+_STX_V2 = 0xFD
+
+
+@dataclass
+class VehicleLink:
+    """What the bus told about one vehicle (sysid)."""
+
+    heartbeats: int = 0
+    armed: bool = False
+    custom_mode: int = 0
+    system_status: int = 0
+    ever_critical: bool = False
+    mission_complete: bool = False
+    last_t_s: float = math.nan
+
+
+def _frames_of_interest(buffer: bytearray, wanted: frozenset[int]) -> tuple[bytes, bytearray]:
+    """Split a byte stream into (frames to decode, unconsumed tail).
+
+    MAVLink 2 frames are kept when their message id is wanted; other frames are skipped
+    without decoding; bytes that do not start a frame are dropped (resynchronisation).
+    A partial frame at the end stays in the tail for the next call.
+    """
+    keep = bytearray()
+    i = 0
+    n = len(buffer)
+    while i < n:
+        if buffer[i] != _STX_V2:
+            i += 1
+            continue
+        if n - i < 10:
+            break
+        payload_len = buffer[i + 1]
+        signed = buffer[i + 2] & 0x01
+        size = 12 + payload_len + (13 if signed else 0)
+        if n - i < size:
+            break
+        msgid = buffer[i + 7] | (buffer[i + 8] << 8) | (buffer[i + 9] << 16)
+        if msgid in wanted:
+            keep += buffer[i : i + size]
+        i += size
+    return bytes(keep), bytearray(buffer[i:])
+
+
+class FleetTelemetry:
+    """Bus frames in; positions, modes and mission events of the fleet out (see module doc)."""
+
+    def __init__(self, sysids: tuple[int, ...]) -> None:
+        self.sysids = sysids
+        self._index = {s: i for i, s in enumerate(sysids)}
+        self.links = {s: VehicleLink() for s in sysids}
+        self._buffers: dict[str, bytearray] = {}
+        self._parsers: dict[str, mav.MAVLink] = {}
+        self._groups: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self._t_ms: list[int] = []
+        self._positions: list[FloatArray] = []
+        self.mission_start_s = math.nan
+        self.frames_seen = 0
+
+    def feed(self, key: str, data: bytes) -> None:
+        """One bus sample (any split of frames) from key `cdf/mav/<sysid>/<in|out>`."""
+        try:
+            sysid, direction = parse_vehicle_key(key)
+        except BusKeyError:
+            return
+        buf = self._buffers.setdefault(key, bytearray())
+        buf += data
+        wanted = _WANTED_OUT if direction == "out" else _WANTED_IN
+        frames, tail = _frames_of_interest(buf, wanted)
+        self._buffers[key] = tail
+        if not frames:
+            return
+        parser = self._parsers.get(key)
+        if parser is None:
+            parser = self._parsers[key] = mav.MAVLink(None)
+            parser.robust_parsing = True
+        for message in parser.parse_buffer(frames) or []:
+            self.frames_seen += 1
+            if direction == "out":
+                self._on_vehicle_message(sysid, message)
+            else:
+                self._on_command(message)
+
+    def _on_vehicle_message(self, sysid: int, message: mav.MAVLink_message) -> None:
+        link = self.links.get(sysid)
+        if link is None:
+            return
+        kind = message.get_type()
+        if kind == "HEARTBEAT":
+            link.heartbeats += 1
+            link.armed = bool(message.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            link.custom_mode = int(message.custom_mode)
+            link.system_status = int(message.system_status)
+            link.ever_critical |= link.system_status == mav.MAV_STATE_CRITICAL
+        elif kind == "MISSION_CURRENT":
+            state = getattr(message, "mission_state", 0)
+            link.mission_complete = state == mav.MISSION_STATE_COMPLETE
+        elif kind == "LOCAL_POSITION_NED":
+            t_ms = int(message.time_boot_ms)
+            link.last_t_s = t_ms / 1000.0
+            group = self._groups.setdefault(t_ms, {})
+            group[sysid] = ned_to_enu(message.x, message.y, message.z)
+            if len(group) == len(self.sysids):
+                del self._groups[t_ms]
+                self._t_ms.append(t_ms)
+                self._positions.append(np.array([group[s] for s in self.sysids]))
+
+    def _on_command(self, message: mav.MAVLink_message) -> None:
+        if int(message.command) != CMD_START_MISSION_AT:
+            return
+        try:
+            start = decode_start_at(message.param1, message.param2, message.param3)
+        except ValueError:
+            return
+        if math.isnan(self.mission_start_s):
+            self.mission_start_s = start
+
+    @property
+    def incomplete_groups(self) -> int:
+        """Time stamps at which some vehicle's position never arrived."""
+        return len(self._groups)
+
+    def fleet_samples(self) -> tuple[FloatArray, FloatArray]:
+        """(t_s (T,), positions_enu_m (T, N, 3)) of every complete fleet sample, in time order."""
+        if not self._t_ms:
+            return np.zeros(0), np.zeros((0, len(self.sysids), 3))
+        order = np.argsort(np.array(self._t_ms), kind="stable")
+        t = np.array(self._t_ms, dtype=np.float64)[order] / 1000.0
+        return t, np.stack(self._positions)[order]

@@ -1,0 +1,473 @@
+"""The world process (`python -m sim world`): the bus's zenoh router and the simulated clock.
+
+It opens the fleet's one zenoh **router** session (see `fleet_wire.bus`), runs the
+`sim.clock.LockstepClock` on the bus and publishes what the world contains:
+
+- `cdf/sim/start` (StartRequest) opens the gate; the clock ticks on `cdf/sim/clock` once every
+  expected participant (`--participants`) holds its liveliness token
+  `cdf/sim/participant/<name>`, and each next tick once all of them have published
+  `cdf/sim/done/<name>` for the previous step (in `--realtime` mode also once the wall clock
+  has caught up, at `--speed` simulated seconds per wall second);
+- `cdf/sim/world`: JSON `{"t_s": t, "people": [{"x_m": .., "y_m": ..}]}`, the centres of the
+  scenario's moving presence bumps (the walking person of case study 2), every
+  `world_period_s` of simulated time (step 0 included, just before tick 1);
+- the run ends with the stop tick (ClockTick stop=True) at `--max-sim-s` (safety limit), on
+  a stop request on `cdf/sim/stop` (at the end of the current step), or on SIGTERM/SIGINT (at
+  once); the world then waits (at most `stop_grace_s`) for the participants to drop their
+  tokens, so that none is left waiting for a router that is gone, closes its session and
+  exits 0. A participant that loses its token before the stop, or breaks the protocol, ends
+  the run too: stop tick, one `error: ...` line on stderr, exit 1.
+
+stdout carries one readiness line (`world ready: listening on ...`) once every subscriber is
+declared, and one line of statistics at the end. The shell follows one concurrency model:
+zenoh callbacks and signal handlers push events into a queue; the main thread owns the clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import queue
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, TextIO
+
+from fleet_wire.bus import (
+    CLOCK_KEY,
+    DEFAULT_ROUTER_ENDPOINT,
+    DONE_ALL,
+    PARTICIPANT_ALL,
+    PAUSE_KEY,
+    START_KEY,
+    WORLD_KEY,
+    BusKeyError,
+    participant_key,
+    participant_of,
+)
+from fleet_wire.clock import (
+    DEFAULT_PERIOD_S,
+    ClockMessageError,
+    PauseRequest,
+    StartRequest,
+    StepDone,
+    step_time_s,
+)
+from sim.bus_io import STOP_KEY, BusArgumentError, BusSession, check_endpoint, install_stop_signals
+from sim.clock import (
+    ClockConfig,
+    ClockProtocolError,
+    LockstepClock,
+    UnknownParticipantError,
+    stop_step_for,
+)
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from ground_station.presence import PresenceBump
+
+EXIT_OK = 0
+EXIT_RUN_FAILED = 1
+
+_MAX_WAIT_S = 1.0
+"""Longest wait for an event in one go (the loop re-checks its state at least this often)."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The world process's settings.
+
+    listen: zenoh endpoints of the router; clock: the lockstep clock's configuration;
+    people: the presence bumps whose centres are published as people (moving bumps);
+    world_period_s: simulated seconds between world-state messages; stop_grace_s: wall
+    seconds to wait after the stop tick for the participants to leave.
+    """
+
+    listen: tuple[str, ...]
+    clock: ClockConfig
+    people: tuple[PresenceBump, ...] = ()
+    world_period_s: float = 0.1
+    stop_grace_s: float = 5.0
+
+
+# ---- events (pushed by zenoh callbacks and signal handlers, consumed by the main thread) ----
+
+
+@dataclass(frozen=True)
+class _Start:
+    pass
+
+
+@dataclass(frozen=True)
+class _Done:
+    participant: str
+    step: int
+
+
+@dataclass(frozen=True)
+class _Token:
+    participant: str
+    present: bool
+
+
+@dataclass(frozen=True)
+class _Stop:
+    reason: str
+    at_once: bool
+
+
+@dataclass(frozen=True)
+class _Pause:
+    step: int
+
+
+@dataclass(frozen=True)
+class _BadMessage:
+    text: str
+
+
+_Event = _Start | _Done | _Token | _Stop | _Pause | _BadMessage
+
+
+# ---- pure pieces -------------------------------------------------------------------------
+
+
+def moving_people(bumps: Sequence[PresenceBump]) -> tuple[PresenceBump, ...]:
+    """The bumps that stand for walking people (the moving ones)."""
+    return tuple(b for b in bumps if b.moving)
+
+
+def world_state_json(t_s: float, people: Sequence[PresenceBump]) -> bytes:
+    """The world-state payload at simulated time t_s: the people's centres (m, paper frame)."""
+    centres = [b.centre_at(t_s) for b in people]
+    doc = {"t_s": t_s, "people": [{"x_m": x, "y_m": y} for x, y in centres]}
+    return json.dumps(doc, separators=(",", ":")).encode()
+
+
+def world_every_steps(world_period_s: float, period_s: float) -> int:
+    """Steps between world-state messages (at least 1)."""
+    return max(1, round(world_period_s / period_s))
+
+
+@dataclass(frozen=True)
+class WorldStats:
+    """What a run did: steps ticked, simulated and wall time (from the first tick)."""
+
+    steps: int
+    sim_time_s: float
+    wall_time_s: float
+    reason: str
+
+    @property
+    def ticks_per_s(self) -> float:
+        return self.steps / self.wall_time_s if self.wall_time_s > 0.0 else 0.0
+
+    def line(self) -> str:
+        return (
+            f"world stopped ({self.reason}): {self.steps} steps, "
+            f"{self.sim_time_s:.3f} s simulated in {self.wall_time_s:.3f} s wall, "
+            f"{self.ticks_per_s:.0f} ticks/s"
+        )
+
+
+# ---- the shell ---------------------------------------------------------------------------
+
+
+class _World:
+    """The world's main loop over one router session (owned by the main thread)."""
+
+    def __init__(self, config: WorldConfig, bus: BusSession, err: TextIO) -> None:
+        import zenoh
+
+        self._put_kind = zenoh.SampleKind.PUT
+        self.config = config
+        self.bus = bus
+        self.err = err
+        self.events: queue.SimpleQueue[_Event] = queue.SimpleQueue()
+        self.clock = LockstepClock(config.clock)
+        self.every = world_every_steps(config.world_period_s, config.clock.period_s)
+        self.clock_pub = bus.publisher(CLOCK_KEY, express=True)
+        self.world_pub = bus.publisher(WORLD_KEY)
+        self.warned: set[str] = set()
+        bus.subscribe(DONE_ALL, self._on_done_sample)
+        bus.subscribe(START_KEY, self._on_start_sample)
+        bus.subscribe(STOP_KEY, self._on_stop_sample)
+        bus.subscribe(PAUSE_KEY, self._on_pause_sample)
+        bus.subscribe_liveliness(PARTICIPANT_ALL, self._on_token_sample)
+
+    # zenoh threads: decode and push, nothing else.
+    def _on_done_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            step = StepDone.decode(sample.payload.to_bytes()).step
+        except ClockMessageError as exc:
+            self.events.put(_BadMessage(f"{key}: {exc}"))
+            return
+        self.events.put(_Done(participant_of(key), step))
+
+    def _on_start_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            StartRequest.decode(sample.payload.to_bytes())
+        except ClockMessageError as exc:
+            self.events.put(_BadMessage(f"{START_KEY}: {exc}"))
+            return
+        self.events.put(_Start())
+
+    def _on_pause_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            step = PauseRequest.decode(sample.payload.to_bytes()).step
+        except ClockMessageError as exc:
+            self.events.put(_BadMessage(f"{PAUSE_KEY}: {exc}"))
+            return
+        self.events.put(_Pause(step))
+
+    def _on_stop_sample(self, sample: zenoh.Sample) -> None:
+        self.events.put(_Stop(f"stop request on {STOP_KEY}", at_once=False))
+
+    def _on_token_sample(self, sample: zenoh.Sample) -> None:
+        present = sample.kind == self._put_kind
+        self.events.put(_Token(participant_of(str(sample.key_expr)), present))
+
+    # main thread
+    def warn(self, text: str) -> None:
+        if text not in self.warned:
+            self.warned.add(text)
+            print(f"warning: {text}", file=self.err, flush=True)
+
+    def publish_world(self, step: int) -> None:
+        t_s = step_time_s(step, self.config.clock.period_s)
+        self.world_pub.put(world_state_json(t_s, self.config.people))
+
+    def run(self) -> tuple[int, WorldStats]:
+        """Tick until the stop; returns the exit status and the statistics."""
+        status, reason = EXIT_OK, ""
+        first_tick_wall_s: float | None = None
+        clock = self.clock
+        while True:
+            now_s = time.monotonic()
+            tick = clock.next_tick(now_s)
+            if tick is not None:
+                if tick.stop:
+                    self.clock_pub.put(tick.encode())
+                    stop_step = clock.config.stop_step
+                    reason = reason or (
+                        f"max sim time reached at step {stop_step}"
+                        if tick.step == stop_step
+                        else "stopped"
+                    )
+                    break
+                if tick.paused:  # the gate closed after this step: tell the ground station
+                    self.clock_pub.put(tick.encode())
+                    continue
+                if first_tick_wall_s is None:
+                    first_tick_wall_s = now_s
+                    self.publish_world(0)
+                if tick.step % self.every == 0:
+                    self.publish_world(tick.step)
+                self.clock_pub.put(tick.encode())
+                continue
+            if clock.failure is not None:
+                status, reason = EXIT_RUN_FAILED, str(clock.failure)
+                print(f"error: {reason}; ending the run", file=self.err, flush=True)
+                self.clock_pub.put(clock.force_stop().encode())
+                break
+            wait_s = clock.wait_s(now_s)
+            timeout_s = _MAX_WAIT_S if not wait_s else min(wait_s, _MAX_WAIT_S)
+            try:
+                event = self.events.get(timeout=timeout_s)
+            except queue.Empty:
+                continue
+            problem = self.handle(event)
+            if problem is not None:
+                status, reason = EXIT_RUN_FAILED, problem
+                print(f"error: {problem}; ending the run", file=self.err, flush=True)
+                self.clock_pub.put(clock.force_stop().encode())
+                break
+            if isinstance(event, _Stop):
+                reason = event.reason
+                if event.at_once:
+                    self.clock_pub.put(clock.force_stop().encode())
+                    break
+        end_wall_s = time.monotonic()
+        self.wait_for_leavers()
+        wall_s = end_wall_s - first_tick_wall_s if first_tick_wall_s is not None else 0.0
+        return status, WorldStats(clock.step, clock.t_s, wall_s, reason)
+
+    def handle(self, event: _Event) -> str | None:
+        """Apply one event to the clock; a message if it ends the run."""
+        clock = self.clock
+        if isinstance(event, _Done):
+            try:
+                clock.on_done(event.participant, event.step)
+            except UnknownParticipantError as exc:
+                self.warn(f"{exc}; its reports are ignored")
+            except ClockProtocolError as exc:
+                return str(exc)
+        elif isinstance(event, _Token):
+            if event.present:
+                clock.on_joined(event.participant)
+                if event.participant not in clock.config.participants:
+                    self.warn(f"participant {event.participant!r} joined but is not expected")
+            else:
+                clock.on_lost(event.participant)
+        elif isinstance(event, _Start):
+            clock.start(time.monotonic())
+        elif isinstance(event, _Stop):
+            clock.request_stop()
+        elif isinstance(event, _Pause):
+            clock.request_pause(event.step)
+        else:
+            self.warn(f"ignored a bad message: {event.text}")
+        return None
+
+    def wait_for_leavers(self) -> None:
+        """After the stop tick: wait until every participant has dropped its token."""
+        deadline_s = time.monotonic() + self.config.stop_grace_s
+        while self.clock.joined:
+            remaining_s = deadline_s - time.monotonic()
+            if remaining_s <= 0.0:
+                self.warn(
+                    f"participants still on the bus after the stop: {', '.join(self.clock.joined)}"
+                )
+                return
+            try:
+                event = self.events.get(timeout=remaining_s)
+            except queue.Empty:
+                continue
+            if isinstance(event, _Token):
+                if event.present:
+                    self.clock.on_joined(event.participant)
+                else:
+                    self.clock.on_lost(event.participant)
+            elif isinstance(event, _Stop) and event.at_once:
+                return
+
+
+def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> int:
+    """Run the world until the stop; returns the exit status (0, or 1 if the run failed)."""
+    bus = BusSession(mode="router", listen=config.listen, connect=())
+    try:
+        world = _World(config, bus, err)
+        restore = install_stop_signals(world.events, _Stop("signal", at_once=True))
+        try:
+            print(f"world ready: listening on {', '.join(config.listen)}", file=out, flush=True)
+            status, stats = world.run()
+        finally:
+            restore()
+        print(stats.line(), file=out, flush=True)
+        return status
+    finally:
+        bus.close()
+
+
+# ---- command line ------------------------------------------------------------------------
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a positive number (got {text!r})")
+    return value
+
+
+def _participant_list(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    for name in names:
+        try:
+            participant_key(name)
+        except BusKeyError as exc:
+            raise argparse.ArgumentTypeError(f"{exc} (in {text!r})") from exc
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"repeated participant name (got {text!r})")
+    return names
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `python -m sim world`."""
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint the router listens on, repeatable "
+        f"(default {DEFAULT_ROUTER_ENDPOINT})",
+    )
+    parser.add_argument(
+        "--participants",
+        type=_participant_list,
+        default=(),
+        metavar="NAME[,NAME...]",
+        help="lockstep participants every tick waits for (default: none)",
+    )
+    parser.add_argument(
+        "--period-s",
+        type=_positive_float,
+        default=DEFAULT_PERIOD_S,
+        help=f"simulated seconds per step (default {DEFAULT_PERIOD_S})",
+    )
+    parser.add_argument(
+        "--realtime", action="store_true", help="pace simulated time to the wall clock"
+    )
+    parser.add_argument(
+        "--speed",
+        type=_positive_float,
+        default=1.0,
+        help="with --realtime: simulated seconds per wall second (default 1)",
+    )
+    parser.add_argument(
+        "--max-sim-s",
+        type=_positive_float,
+        default=3600.0,
+        help="safety stop after this much simulated time (default 3600 s)",
+    )
+    parser.add_argument("--scenario", help="scenario TOML: its moving presence bumps are people")
+
+
+def config_from_args(args: argparse.Namespace) -> WorldConfig:
+    """The world's configuration from parsed options (loads the scenario, if any)."""
+    listen = tuple(args.listen or (DEFAULT_ROUTER_ENDPOINT,))
+    for endpoint in listen:
+        check_endpoint("--listen", endpoint)
+    people: tuple[PresenceBump, ...] = ()
+    if args.scenario is not None:
+        from ground_station.scenario import load_scenario
+
+        people = moving_people(load_scenario(args.scenario).presence.bumps)
+    clock = ClockConfig(
+        participants=tuple(args.participants),
+        period_s=args.period_s,
+        realtime=args.realtime,
+        speed=args.speed,
+        stop_step=stop_step_for(args.max_sim_s, args.period_s),
+    )
+    return WorldConfig(listen=listen, clock=clock, people=people)
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    """`python -m sim world`: 0 after a stop, 1 if the run failed, 2 for bad input."""
+    from ground_station.errors import GroundStationError
+
+    try:
+        config = config_from_args(args)
+    except (BusArgumentError, GroundStationError, ValueError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: --scenario {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    try:
+        return run_world(config)
+    except Exception as exc:  # zenoh.ZError: e.g. the listen endpoint is taken
+        if type(exc).__name__ != "ZError":
+            raise
+        print(
+            f"error: --listen {', '.join(config.listen)}: cannot open the router: "
+            f"{' '.join(str(exc).split())}",
+            file=sys.stderr,
+        )
+        return 2
