@@ -296,6 +296,10 @@ def launch(config: LaunchConfig) -> FlightSummary:
                                   "--connect", endpoint])  # fmt: skip
         for name in names:
             children.wait_line(name, lambda s: s.startswith('{"ready"'), READY_TIMEOUT_S)
+        write_json_atomic(
+            out / "processes.json",
+            {name: c.proc.pid for name, c in children.children.items()},
+        )
         # readiness by heartbeat: every vehicle heard on the bus
         deadline = time.monotonic() + READY_TIMEOUT_S
         while any(telemetry.links[s].heartbeats == 0 for s in sysids):
@@ -308,8 +312,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
                    "--log-dir", str(out)]  # fmt: skip
         if config.status is not None:
             gs_argv.append("--status" if config.status else "--no-status")
-        children.start("ground_station", gs_argv, capture=False)
-        gs = children.children["ground_station"]
+        gs = children.start("ground_station", gs_argv, capture=False)
+        write_json_atomic(
+            out / "processes.json",
+            {name: c.proc.pid for name, c in children.children.items()},
+        )
         deadline = time.monotonic() + config.timeout_s
         while gs.proc.poll() is None:
             _drain(samples, telemetry, 0.2)
@@ -357,6 +364,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         failure=failure or None,
         lockstep=not config.realtime,
         frames_decoded=telemetry.frames_seen,
+        telemetry_digest=telemetry.telemetry_digest(),
         incomplete_position_groups=telemetry.incomplete_groups,
     )
     gs_json = out / "ground_station.json"

@@ -19,8 +19,10 @@ Only those message ids are decoded (the id is read from the MAVLink 2 header fir
 
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +34,15 @@ from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at
 
 FloatArray = npt.NDArray[np.float64]
 
+_DIGESTED = frozenset(
+    {
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mav.MAVLINK_MSG_ID_ATTITUDE,
+        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    }
+)
+"""The periodic state messages whose payloads make a run's telemetry digest."""
 _WANTED_OUT = frozenset(
     {
         mav.MAVLINK_MSG_ID_HEARTBEAT,
@@ -54,14 +65,21 @@ class VehicleLink:
     ever_critical: bool = False
     mission_complete: bool = False
     last_t_s: float = math.nan
+    digest: Any = field(default_factory=hashlib.sha256)
+    digested: int = 0
 
 
-def _frames_of_interest(buffer: bytearray, wanted: frozenset[int]) -> tuple[bytes, bytearray]:
+def _frames_of_interest(
+    buffer: bytearray, wanted: frozenset[int], link: VehicleLink | None = None
+) -> tuple[bytes, bytearray]:
     """Split a byte stream into (frames to decode, unconsumed tail).
 
     MAVLink 2 frames are kept when their message id is wanted; other frames are skipped
     without decoding; bytes that do not start a frame are dropped (resynchronisation).
-    A partial frame at the end stays in the tail for the next call.
+    A partial frame at the end stays in the tail for the next call. With a link, the
+    payloads of the digested messages (message id and payload, not the header: sequence
+    numbers count every frame, answers to a ground station's requests included) are
+    added to its digest.
     """
     keep = bytearray()
     i = 0
@@ -80,6 +98,9 @@ def _frames_of_interest(buffer: bytearray, wanted: frozenset[int]) -> tuple[byte
         msgid = buffer[i + 7] | (buffer[i + 8] << 8) | (buffer[i + 9] << 16)
         if msgid in wanted:
             keep += buffer[i : i + size]
+        if link is not None and msgid in _DIGESTED:
+            link.digest.update(bytes(buffer[i + 7 : i + 10 + payload_len]))
+            link.digested += 1
         i += size
     return bytes(keep), bytearray(buffer[i:])
 
@@ -108,7 +129,8 @@ class FleetTelemetry:
         buf = self._buffers.setdefault(key, bytearray())
         buf += data
         wanted = _WANTED_OUT if direction == "out" else _WANTED_IN
-        frames, tail = _frames_of_interest(buf, wanted)
+        link = self.links.get(sysid) if direction == "out" else None
+        frames, tail = _frames_of_interest(buf, wanted, link)
         self._buffers[key] = tail
         if not frames:
             return
@@ -156,6 +178,16 @@ class FleetTelemetry:
             return
         if math.isnan(self.mission_start_s):
             self.mission_start_s = start
+
+    def telemetry_digest(self) -> dict[str, Any]:
+        """SHA-256 per vehicle of its periodic state messages (ids and payloads, in order).
+
+        Equal digests mean the same telemetry content: the determinism check of lockstep.
+        """
+        return {
+            str(s): {"sha256": link.digest.hexdigest(), "messages": link.digested}
+            for s, link in self.links.items()
+        }
 
     @property
     def incomplete_groups(self) -> int:
