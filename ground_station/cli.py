@@ -1,9 +1,15 @@
 """Command line of the ground station.
 
     python -m ground_station plan SCENARIO --out DIR [--no-figures] [--progress | --no-progress]
+    python -m ground_station fly SCENARIO_OR_PLAN [--connect tcp/HOST:PORT] [--log-dir DIR]
+                                 [--status | --no-status] [--timeout-s T]
 
 loads and validates a scenario file, plans the leaders' deformation (A*), builds the leaders'
 trajectory, writes DIR/plan.json (atomically) and the paper's figures, and prints a summary.
+
+`fly` flies a plan with the fleet on the bus (see ground_station.fleet.procedure) and
+writes DIR/ground_station.json; it exits 1 when the flight failed or broke a bound (one line
+"error: <reason>" on stderr).
 
 Exit status: 0 success; 2 bad input (scenario or plan file, missing file, bad arguments), with
 one line "error: <message>" on stderr and no traceback; 3 no valid deformation exists.
@@ -87,6 +93,34 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_fly(args: argparse.Namespace) -> int:
+    """Fly a plan (or a scenario, planned first) with the fleet on the bus (exit 0 / 1)."""
+    from ground_station.fleet import fly
+    from ground_station.fleet.errors import FlightFailedError
+
+    try:
+        return fly(
+            args.plan,
+            connect=args.connect,
+            log_dir=args.log_dir,
+            status=args.status,
+            timeout_s=args.timeout_s,
+        )
+    except FlightFailedError as exc:
+        print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
+        return 1
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0.0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds (got {text!r})")
+    return value
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error message (argparse's own exit status 2)."""
 
@@ -105,6 +139,16 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                       help="A* progress line on stderr (default: only on a terminal)")  # fmt: skip
     plan.set_defaults(func=cmd_plan)
+    fly = sub.add_parser("fly", help="fly a plan with the fleet on the bus (MAVSDK over zenoh)")
+    fly.add_argument("plan", help="plan.json, or a scenario TOML file (planned first)")
+    fly.add_argument("--connect", default="tcp/127.0.0.1:7447",
+                     help="zenoh router endpoint (default tcp/127.0.0.1:7447)")  # fmt: skip
+    fly.add_argument("--log-dir", help="write DIR/ground_station.json (atomically)")
+    fly.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
+                     help="live status on stderr (default: only on a terminal)")  # fmt: skip
+    fly.add_argument("--timeout-s", type=_positive_seconds, default=600.0,
+                     help="wall-time limit of the whole flight (default 600 s)")  # fmt: skip
+    fly.set_defaults(func=cmd_fly)
     return parser
 
 

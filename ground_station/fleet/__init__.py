@@ -1,0 +1,231 @@
+"""Flying a plan with the fleet over the bus: `python -m ground_station fly`.
+
+- `missions`: the plan -> each vehicle's MISSION_ITEM_INT list (pure);
+- `link`: one zenoh session + ONE MAVSDK instance (`raw://`) for the whole fleet;
+- `procedure`: the flight procedure, a state machine driven by observations, with the
+  simulation's clock gate;
+- `status`: the live status on stderr.
+
+`fly()` ties them together and writes DIR/ground_station.json.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ground_station.fleet.errors import FleetInputError, FlightFailedError
+
+if TYPE_CHECKING:
+    from ground_station.fleet.missions import FlightPlan
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+RESULT_FORMAT = "cdflight.ground_station/1"
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9a-fA-F:]+\]|[^/:\s]+):(\d{1,5})$")
+
+
+def check_connect(endpoint: str) -> str:
+    """A zenoh endpoint `tcp/HOST:PORT`; FleetInputError naming --connect otherwise."""
+    m = _ENDPOINT.match(endpoint)
+    if m is None or not 0 < int(m.group(3)) <= 65535:
+        raise FleetInputError(
+            f"--connect: expected a zenoh endpoint like tcp/127.0.0.1:7447, got {endpoint!r}"
+        )
+    return endpoint
+
+
+def load_flight_plan(source: str | Path) -> FlightPlan:
+    """The FlightPlan of a scenario .toml (planned now, A*) or of a plan.json."""
+    from ground_station.fleet.missions import flight_plan
+    from ground_station.plan_io import load_plan, plan_alphas
+
+    path = Path(source)
+    if path.suffix.lower() == ".toml":
+        from ground_station.planner.astar import plan_deformation
+        from ground_station.scenario import load_scenario
+        from ground_station.trajectory import build_leader_trajectory
+
+        scenario = load_scenario(path)
+        result = plan_deformation(scenario, progress=False)
+        trajectory = build_leader_trajectory(result, scenario)
+        return flight_plan(scenario, trajectory, plan_alphas(scenario))
+    scenario, trajectory, doc = load_plan(path)
+    return flight_plan(scenario, trajectory, np.asarray(doc["alphas"], dtype=np.float64))
+
+
+def _clean(value: Any) -> Any:
+    """JSON-ready copy: NaN/inf floats -> None, tuples -> lists, int keys -> str."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.floating | np.integer):
+        return _clean(value.item())
+    return value
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
+
+
+def verdict(
+    mission_complete: bool, failure: str | None, summary: dict[str, Any]
+) -> tuple[bool, str]:
+    """(ok, reason): ok when the mission completed and the summary is within bounds."""
+    if failure:
+        return False, failure
+    if not mission_complete:
+        return False, "mission not complete"
+    dev = summary.get("max_deviation_m")
+    if dev is None or dev > summary["delta_m"]:
+        return False, f"max deviation {dev} m exceeds delta {summary['delta_m']} m"
+    sep = summary.get("min_separation_m")
+    if sep is None or sep < summary["required_separation_m"]:
+        return False, (
+            f"min separation {sep} m below 2 epsilon {summary['required_separation_m']} m"
+        )
+    if summary.get("nfz_violations", 0):
+        return False, f"{summary['nfz_violations']} no-fly-zone violations"
+    return True, "mission complete within bounds"
+
+
+def fly(
+    source: str,
+    *,
+    connect: str,
+    log_dir: str | None = None,
+    status: bool | None = None,
+    timeout_s: float = 600.0,
+) -> int:
+    """Fly a plan (or a scenario, planned first); returns the exit status (0 or 1).
+
+    Raises FleetInputError / PlanFileError / ScenarioError (exit 2) and
+    NoValidDeformationError (exit 3) before anything is sent.
+    """
+    from ground_station.fleet.link import FleetLink
+    from ground_station.fleet.procedure import (
+        Procedure,
+        ProcedureConfig,
+        abort_flight,
+        run_procedure,
+    )
+    from ground_station.fleet.status import StatusConfig, StatusPrinter
+    from ground_station.monitor import FleetMonitor
+    from ground_station.plan_io import write_json_atomic
+
+    check_connect(connect)
+    if not (math.isfinite(timeout_s) and timeout_s > 0):
+        raise FleetInputError(f"--timeout-s: expected a positive number, got {timeout_s!r}")
+    wall0 = time.monotonic()
+    plan = load_flight_plan(source)
+    monitor = FleetMonitor(plan.monitor, plan.trajectory)
+    config = ProcedureConfig(
+        sysids=plan.sysids,
+        leader_sysids=plan.leader_sysids,
+        z_m=plan.z_m,
+        duration_s=plan.duration_s,
+        discovery_timeout_s=min(60.0, timeout_s),
+    )
+    procedure = Procedure(config)
+    printer = StatusPrinter(
+        StatusConfig(2.0 * plan.scenario.epsilon_m, plan.monitor.lambda_min), enabled=status
+    )
+    link = FleetLink(plan.sysids, connect, monitor, open_timeout_s=min(30.0, timeout_s))
+
+    def on_tick(proc: Procedure, obs: Any) -> None:
+        with link.changed:
+            printer.update(proc, obs, link.state, monitor.status)
+
+    try:
+        try:
+            link.open()
+        except FlightFailedError as exc:
+            procedure.fail(exc.reason)
+            record = None
+        else:
+            record = run_procedure(
+                link, plan, procedure, deadline_s=wall0 + timeout_s, on_tick=on_tick
+            )
+            if procedure.failure and procedure.flying:
+                abort_flight(link, procedure)
+        with link.changed:
+            summary = monitor.summary()
+            state = link.state
+            finals = {
+                s: {
+                    "mode": v.mode,
+                    "armed": v.armed,
+                    "landed": v.landed,
+                    "mission_state": v.mission_state,
+                    "mission_item": v.mission_seq,
+                    "position_enu_m": v.position_enu_m,
+                }
+                for s, v in state.vehicles.items()
+            }
+            events = list(state.events)
+            frames_in = state.frames_in
+            ticks = state.ticks
+        ok, reason = verdict(procedure.mission_complete, procedure.failure, summary)
+        sched = procedure.schedule
+        doc: dict[str, Any] = {
+            "format": RESULT_FORMAT,
+            "source": str(source),
+            "scenario": plan.scenario.name,
+            "vehicles": len(plan.sysids),
+            "connect": connect,
+            "ok": ok,
+            "reason": reason,
+            "mission_complete": procedure.mission_complete,
+            "failure": procedure.failure,
+            "summary": summary,
+            "final_position_error_m": None if record is None else record.final_position_error_m,
+            "upload_wall_time_s": None if record is None else record.upload_wall_time_s,
+            "verify_wall_time_s": None if record is None else record.verify_wall_time_s,
+            "discovery_wall_time_s": None if record is None else record.discovery_wall_time_s,
+            "command_wall_s": {} if record is None else record.command_wall_s,
+            "gate": {
+                "used": procedure.gate,
+                "honoured": procedure.gate_honoured,
+                "k1": sched.k1,
+                "t_k1_s": sched.t_k1_s,
+                "start_at_s": procedure.start_at_s,
+                "mission_end_s": sched.mission_end_s,
+                "k2": sched.k2,
+                "t_k2_s": sched.t_k2_s,
+            },
+            "phases": procedure.timeline,
+            "wall_time_s": time.monotonic() - wall0,
+            "final": finals,
+            "events": events,
+            "frames_in": frames_in,
+            "frames_out": link.frames_out,
+            "clock_ticks": ticks,
+        }
+        if log_dir is not None:
+            write_json_atomic(Path(log_dir) / "ground_station.json", _clean(doc))
+        line = (
+            f"fly: {'OK' if ok else 'FAILED'} ({reason}); {len(plan.sysids)} UAVs, "
+            f"upload {_fmt(None if record is None else record.upload_wall_time_s)} s wall, "
+            f"max deviation {_fmt(summary['max_deviation_m'])} m "
+            f"(delta {plan.scenario.delta_m:g}), "
+            f"min separation {_fmt(summary['min_separation_m'])} m, "
+            f"nfz violations {summary['nfz_violations']}"
+        )
+        print(line, flush=True)
+        if not ok:
+            print(f"error: {reason}", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        return EXIT_OK if ok else EXIT_FAILED
+    finally:
+        link.close()

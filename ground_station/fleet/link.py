@@ -1,0 +1,769 @@
+"""The ground station's link to the fleet: one zenoh session and ONE MAVSDK instance.
+
+MAVSDK sees the whole fleet through a single `raw://` connection: the bytes it receives are
+passed in with `Mavsdk.pass_received_raw_bytes`, the bytes it sends come out of
+`subscribe_raw_bytes_to_be_sent`. zenoh carries them (`fleet_wire.bus`):
+
+- **uplink**: MAVSDK's outgoing bytes are cut into MAVLink frames (`FrameSplitter`; a call may
+  carry part of a frame or several) and routed by `OutgoingRouter`: a frame whose message has
+  a `target_system` in 1..255 goes to `cdf/mav/<target>/in`; a frame with target 0 or
+  without a target (HEARTBEAT, ...) goes to every vehicle of the plan. Frames travel
+  unchanged (the exact bytes of each frame).
+- **downlink**: the session subscribes `cdf/mav/*/out`, the clock `cdf/sim/clock` and the
+  lockstep participants' liveliness tokens (a simulation is on the bus). zenoh's
+  callbacks only put `(key, payload)` on a queue. One feeder thread, owned by the link, is
+  the only caller of `pass_received_raw_bytes`: per key it cuts the stream into whole frames
+  (so that two vehicles' partial frames never interleave inside MAVSDK's one parser), passes
+  them to MAVSDK, and decodes the few messages the ground station watches itself, chosen by
+  the message id in the frame header before any decoding: HEARTBEAT (link age, PX4 mode,
+  armed), LOCAL_POSITION_NED (with its time_boot_ms, into the `FleetMonitor`),
+  MISSION_CURRENT (item, mission state), EXTENDED_SYS_STATE (landed), STATUSTEXT (events).
+  Clock ticks update the simulated time the link knows (`TelemetryState`).
+
+Teardown (`close`), in an order that is clean at exit with MAVSDK 4.1: zenoh subscribers
+undeclared, the feeder thread stopped and joined (no more `pass_received_raw_bytes`),
+plugins destroyed in reverse order of creation, systems destroyed, the raw-bytes
+subscription released, `Mavsdk.destroy()`, `Configuration.destroy()`, MAVSDK's log hook
+released, then the zenoh publishers and the session. (The link holds no other MAVSDK
+subscription: it decodes the telemetry it watches itself.)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import queue
+import re
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from fleet_wire.bus import (
+    CLOCK_KEY,
+    PARTICIPANT_ALL,
+    PAUSE_KEY,
+    START_KEY,
+    VEHICLE_OUT_ALL,
+    BusKeyError,
+    parse_vehicle_key,
+    participant_of,
+    session_config,
+    vehicle_in_key,
+)
+from fleet_wire.clock import ClockMessageError, ClockTick, PauseRequest, StartRequest
+from fleet_wire.frames import ned_to_enu
+from fleet_wire.mavlink import (
+    CMD_START_MISSION_AT,
+    decode_px4_custom_mode,
+    encode_start_at,
+    mav,
+)
+from fleet_wire.mission_items import MissionItemInt
+from ground_station.fleet.errors import LinkError
+from ground_station.fleet.missions import from_mavsdk_items, mission_differences, to_mavsdk_items
+from ground_station.monitor import FleetMonitor
+
+if TYPE_CHECKING:
+    import zenoh
+
+# ---- MAVLink framing (pure) ----------------------------------------------------------------
+
+_MAGIC_V2 = 0xFD
+_MAGIC_V1 = 0xFE
+_V2_HEADER = 10
+_V1_HEADER = 6
+_CRC_LEN = 2
+_SIGNATURE_LEN = 13
+_INCOMPAT_SIGNED = 0x01
+
+
+def _target_offsets() -> dict[int, int]:
+    """Byte offset of `target_system` in the payload, for every message id that has one.
+
+    Computed from pymavlink's wire-order struct format (fields sorted by size), so it is the
+    dialect's own layout.
+    """
+    out: dict[int, int] = {}
+    for msgid, cls in mav.mavlink_map.items():
+        names = list(cls.ordered_fieldnames)
+        if "target_system" not in names:
+            continue
+        tokens = re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format.lstrip("<"))
+        if len(tokens) != len(names):
+            continue
+        index = names.index("target_system")
+        out[int(msgid)] = struct.calcsize("<" + "".join(n + t for n, t in tokens[:index]))
+    return out
+
+
+TARGET_SYSTEM_OFFSETS: Mapping[int, int] = _target_offsets()
+"""Message id -> offset of target_system in the payload (messages that address a system)."""
+
+
+def frame_message_id(frame: bytes) -> int:
+    """Message id from a MAVLink 1 or 2 frame header."""
+    if frame[0] == _MAGIC_V2:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    return frame[5]
+
+
+def frame_system_id(frame: bytes) -> int:
+    """Sender system id from a MAVLink 1 or 2 frame header."""
+    return frame[5] if frame[0] == _MAGIC_V2 else frame[3]
+
+
+def frame_target_system(frame: bytes) -> int | None:
+    """The frame's target_system, or None if its message has none.
+
+    MAVLink 2 trims trailing zero bytes of the payload: a target beyond the payload is 0.
+    """
+    offset = TARGET_SYSTEM_OFFSETS.get(frame_message_id(frame))
+    if offset is None:
+        return None
+    header = _V2_HEADER if frame[0] == _MAGIC_V2 else _V1_HEADER
+    length = frame[1]
+    return frame[header + offset] if offset < length else 0
+
+
+class FrameSplitter:
+    """Cuts a byte stream into whole MAVLink 1/2 frames (frames split or merged across calls).
+
+    Frames are delimited by their header's payload length (and the signature flag); the bytes
+    of each frame are returned unchanged and checked by their receivers (CRC). Bytes before a
+    start marker are skipped and counted in `skipped_bytes`.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.skipped_bytes = 0
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an incomplete frame held for the next call."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """The frames completed by `data` (and earlier partial data), in order."""
+        buf = self._buf
+        buf += data
+        frames: list[bytes] = []
+        i = 0
+        n = len(buf)
+        while i < n:
+            magic = buf[i]
+            if magic == _MAGIC_V2:
+                if n - i < _V2_HEADER:
+                    break
+                size = _V2_HEADER + buf[i + 1] + _CRC_LEN
+                if buf[i + 2] & _INCOMPAT_SIGNED:
+                    size += _SIGNATURE_LEN
+            elif magic == _MAGIC_V1:
+                if n - i < _V1_HEADER:
+                    break
+                size = _V1_HEADER + buf[i + 1] + _CRC_LEN
+            else:
+                i += 1
+                self.skipped_bytes += 1
+                continue
+            if n - i < size:
+                break
+            frames.append(bytes(buf[i : i + size]))
+            i += size
+        del buf[:i]
+        return frames
+
+
+class OutgoingRouter:
+    """Routes MAVSDK's outgoing bytes to the vehicles' `in` keys (pure).
+
+    `sysids` are the plan's vehicles: broadcast frames (target 0 or no target) go to each.
+    """
+
+    def __init__(self, sysids: Sequence[int]) -> None:
+        self._broadcast = tuple(vehicle_in_key(s) for s in sysids)
+        self._splitter = FrameSplitter()
+
+    def feed(self, data: bytes) -> list[tuple[str, bytes]]:
+        """(key, frame) for every frame completed by `data`, in order."""
+        out: list[tuple[str, bytes]] = []
+        for frame in self._splitter.feed(data):
+            target = frame_target_system(frame)
+            if target is None or target == 0:
+                out.extend((key, frame) for key in self._broadcast)
+            else:
+                out.append((vehicle_in_key(target), frame))
+        return out
+
+
+# ---- what the ground station watches (pure, guarded by one lock in the shell) -------------
+
+MODE_NAMES: Mapping[tuple[int, int], str] = {
+    (4, 1): "STANDBY",
+    (4, 2): "TAKEOFF",
+    (4, 3): "HOLD",
+    (4, 4): "MISSION",
+    (4, 6): "LAND",
+}
+"""PX4 (main, sub) custom modes of the fleet's vehicles (fleet_wire/README.md)."""
+
+WATCHED_IDS = frozenset(
+    {
+        mav.MAVLINK_MSG_ID_HEARTBEAT,
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mav.MAVLINK_MSG_ID_MISSION_CURRENT,
+        mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mav.MAVLINK_MSG_ID_STATUSTEXT,
+    }
+)
+
+
+def mode_name(custom_mode: int, system_status: int) -> str:
+    """The vehicle mode of a HEARTBEAT (FAILSAFE: LAND with MAV_STATE_CRITICAL)."""
+    main, sub = decode_px4_custom_mode(custom_mode)
+    name = MODE_NAMES.get((main, sub), f"PX4 {main}/{sub}")
+    if name == "LAND" and system_status == mav.MAV_STATE_CRITICAL:
+        return "FAILSAFE"
+    return name
+
+
+@dataclass
+class VehicleTelemetry:
+    """What the ground station knows of one vehicle (NaN / None until heard)."""
+
+    sysid: int
+    heard_wall_s: float = math.nan
+    heard_clock_s: float = math.nan
+    heartbeat: bool = False
+    mode: str = "?"
+    armed: bool = False
+    landed_state: int | None = None
+    mission_seq: int = -1
+    mission_total: int = -1
+    mission_state: int = 0
+    t_boot_s: float = math.nan
+    position_enu_m: tuple[float, float, float] | None = None
+
+    @property
+    def landed(self) -> bool:
+        """On the ground: EXTENDED_SYS_STATE says so, or (without it) disarmed."""
+        if self.landed_state is not None:
+            return bool(self.landed_state == mav.MAV_LANDED_STATE_ON_GROUND)
+        return not self.armed
+
+    @property
+    def mission_complete(self) -> bool:
+        return bool(self.mission_state == mav.MISSION_STATE_COMPLETE)
+
+
+@dataclass(frozen=True)
+class ClockState:
+    """The simulation clock as last heard: step, t_s, and whether a stop tick came."""
+
+    step: int
+    t_s: float
+    stop: bool
+    wall_s: float
+
+
+@dataclass
+class TelemetryState:
+    """The link's view of the fleet: per-vehicle telemetry, the clock, the events."""
+
+    sysids: tuple[int, ...]
+    monitor: FleetMonitor | None = None
+    vehicles: dict[int, VehicleTelemetry] = field(default_factory=dict)
+    clock: ClockState | None = None
+    ticks: int = 0
+    events: list[dict[str, Any]] = field(default_factory=list)
+    frames_in: int = 0
+    participants: set[str] = field(default_factory=set)
+
+    @property
+    def simulated(self) -> bool:
+        """A simulation is on the bus: a clock ticked, or lockstep participants are present."""
+        return self.clock is not None or bool(self.participants)
+
+    def __post_init__(self) -> None:
+        for s in self.sysids:
+            self.vehicles.setdefault(s, VehicleTelemetry(s))
+
+    @property
+    def clock_s(self) -> float:
+        """Simulated time (s) of the last tick (NaN before the first)."""
+        return self.clock.t_s if self.clock is not None else math.nan
+
+    def on_tick(self, tick: ClockTick, wall_s: float) -> None:
+        self.clock = ClockState(tick.step, tick.t_s, tick.stop, wall_s)
+        self.ticks += 1
+
+    def on_message(self, sysid: int, message: Any, wall_s: float) -> None:
+        """One decoded message from vehicle `sysid` (any message refreshes its link age)."""
+        v = self.vehicles.get(sysid)
+        if v is None:
+            return
+        v.heard_wall_s = wall_s
+        v.heard_clock_s = self.clock_s if self.clock is not None else 0.0
+        kind = message.get_type()
+        if kind == "HEARTBEAT":
+            v.heartbeat = True
+            v.mode = mode_name(int(message.custom_mode), int(message.system_status))
+            v.armed = bool(int(message.base_mode) & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif kind == "LOCAL_POSITION_NED":
+            t_s = int(message.time_boot_ms) / 1000.0
+            enu = ned_to_enu(float(message.x), float(message.y), float(message.z))
+            v.t_boot_s = t_s
+            v.position_enu_m = enu
+            if self.monitor is not None:
+                self.monitor.add_position(sysid, t_s, enu)
+        elif kind == "MISSION_CURRENT":
+            v.mission_seq = int(message.seq)
+            v.mission_total = int(getattr(message, "total", -1))
+            v.mission_state = int(getattr(message, "mission_state", 0))
+        elif kind == "EXTENDED_SYS_STATE":
+            v.landed_state = int(message.landed_state)
+        elif kind == "STATUSTEXT":
+            text = message.text
+            if isinstance(text, bytes):
+                text = text.decode("utf-8", "replace")
+            self.events.append(
+                {
+                    "t_s": None if self.clock is None else self.clock.t_s,
+                    "t_boot_s": None if math.isnan(v.t_boot_s) else v.t_boot_s,
+                    "wall_s": round(wall_s, 3),
+                    "sysid": sysid,
+                    "severity": int(message.severity),
+                    "text": str(text).rstrip("\x00"),
+                }
+            )
+
+    def link_age_s(self, sysid: int, wall_s: float) -> float:
+        """Time since vehicle `sysid` was last heard: simulated seconds when a clock ticks
+        (it does not grow while the clock is held), wall seconds otherwise; inf if never."""
+        v = self.vehicles[sysid]
+        if math.isnan(v.heard_wall_s):
+            return math.inf
+        if self.clock is not None:
+            return max(0.0, self.clock.t_s - v.heard_clock_s)
+        return max(0.0, wall_s - v.heard_wall_s)
+
+
+# ---- the shell ------------------------------------------------------------------------------
+
+_STOP = object()
+_TOKEN = "<participant token>"
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """Result of one MAVSDK request to one vehicle: ok, or the reason it failed."""
+
+    sysid: int
+    ok: bool
+    reason: str = ""
+
+
+class FleetLink:
+    """One zenoh client session and one MAVSDK instance carrying the whole fleet.
+
+    `open()` connects (zenoh endpoint `connect`), starts the feeder thread and MAVSDK;
+    `close()` tears everything down (see the module docstring); use it as a context manager.
+    `changed` is a condition notified whenever telemetry or the clock changes; hold it (it is
+    the telemetry lock) to read `state`.
+    """
+
+    def __init__(
+        self,
+        sysids: Sequence[int],
+        connect: str,
+        monitor: FleetMonitor | None = None,
+        *,
+        open_timeout_s: float = 30.0,
+    ) -> None:
+        self.sysids = tuple(sysids)
+        self.connect = connect
+        self.open_timeout_s = open_timeout_s
+        self.changed = threading.Condition()
+        self.state = TelemetryState(self.sysids, monitor)
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._router = OutgoingRouter(self.sysids)
+        self._out_lock = threading.Lock()
+        self._session: zenoh.Session | None = None
+        self._subscribers: list[Any] = []
+        self._publishers: dict[str, Any] = {}
+        self._feeder: threading.Thread | None = None
+        self._mavsdk: Any = None
+        self._config: Any = None
+        self._raw_handle: Any = None
+        self._systems: dict[int, Any] = {}
+        self._plugins: list[Any] = []
+        self.mission: dict[int, Any] = {}
+        self.action: dict[int, Any] = {}
+        self.direct: dict[int, Any] = {}
+        self.frames_out = 0
+        self.feeder_error: str | None = None
+        self._logging = False
+        self._quiet = False
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    def __enter__(self) -> FleetLink:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Connect to the bus, start MAVSDK and the feeder thread."""
+        import zenoh
+        from mavsdk import ComponentType, Configuration, Mavsdk
+
+        config = session_config(mode="client", connect=(self.connect,))
+        config.insert_json5("connect/timeout_ms", json.dumps(int(self.open_timeout_s * 1000)))
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise LinkError(
+                f"--connect {self.connect}: cannot reach the zenoh router within "
+                f"{self.open_timeout_s:g} s"
+            ) from exc
+        from mavsdk.logging import LogLevel, log_subscribe
+
+        # MAVSDK's debug and info lines (one per STATUSTEXT) are dropped; warnings stay,
+        # except while it is set up and torn down (`_quiet`: a heartbeat it cannot send
+        # then is not news).
+        log_subscribe(lambda level, _msg, _file, _line: bool(level < LogLevel.WARN or self._quiet))
+        self._logging = True
+        self._config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._quiet = True  # its warning about subscribing before the connection exists
+        self._mavsdk = Mavsdk(self._config)
+        # Subscribe before adding the connection: a heartbeat sent in between would fail.
+        self._raw_handle = self._mavsdk.subscribe_raw_bytes_to_be_sent(self._on_mavsdk_bytes)
+        self._mavsdk.add_any_connection("raw://")
+        self._quiet = False
+        self._feeder = threading.Thread(target=self._feed_loop, name="mavlink-feeder")
+        self._feeder.start()
+        session = self._session
+        for key in (VEHICLE_OUT_ALL, CLOCK_KEY):
+            handler = zenoh.handlers.Callback(self._on_sample, indirect=False)
+            self._subscribers.append(session.declare_subscriber(key, handler))
+        # Lockstep participants (their liveliness tokens) say a simulation is on the bus.
+        put = zenoh.SampleKind.PUT
+
+        def on_token(sample: zenoh.Sample) -> None:
+            self._queue.put((_TOKEN, (participant_of(str(sample.key_expr)), sample.kind == put)))
+
+        token_handler = zenoh.handlers.Callback(on_token, indirect=False)
+        self._subscribers.append(
+            session.liveliness().declare_subscriber(PARTICIPANT_ALL, token_handler, history=True)
+        )
+        for key in (START_KEY, PAUSE_KEY):
+            self._publishers[key] = session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK
+            )
+
+    def close(self) -> None:
+        """Tear down in the clean order; idempotent."""
+        import zenoh
+
+        for sub in reversed(self._subscribers):
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+        self._subscribers.clear()
+        if self._feeder is not None:
+            self._queue.put(_STOP)
+            self._feeder.join()
+            self._feeder = None
+        self._quiet = True
+        if self._mavsdk is not None:
+            for plugin in reversed(self._plugins):
+                plugin.destroy()
+            self._plugins.clear()
+            for system in self._systems.values():
+                system.destroy()
+            self._systems.clear()
+            # The uplink last, just before the instance: MAVSDK logs an error for every
+            # message it cannot hand to a raw subscriber (its heartbeat, between the two).
+            if self._raw_handle is not None:
+                self._mavsdk.unsubscribe_raw_bytes_to_be_sent(self._raw_handle)
+                self._raw_handle = None
+            self._mavsdk.destroy()
+            self._mavsdk = None
+        if self._config is not None:
+            self._config.destroy()
+            self._config = None
+        if self._logging:
+            from mavsdk.logging import log_unsubscribe
+
+            log_unsubscribe()
+            self._logging = False
+        for pub in self._publishers.values():
+            with contextlib.suppress(zenoh.ZError):
+                pub.undeclare()
+        self._publishers.clear()
+        if self._session is not None:
+            if not self._session.is_closed():
+                self._session.close()  # type: ignore[no-untyped-call]
+            self._session = None
+
+    # -- threads: zenoh callbacks, the feeder, MAVSDK's sender ----------------------------
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _feed_loop(self) -> None:
+        splitters: dict[str, FrameSplitter] = {}
+        decoder = mav.MAVLink(None)
+        mavsdk = self._mavsdk
+        state = self.state
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                return
+            key, payload = item
+            now = time.monotonic()
+            try:
+                if key is _TOKEN:
+                    name, present = payload
+                    with self.changed:
+                        if present:
+                            state.participants.add(name)
+                        else:
+                            state.participants.discard(name)
+                        self.changed.notify_all()
+                    continue
+                if key == CLOCK_KEY:
+                    tick = ClockTick.decode(payload)
+                    with self.changed:
+                        state.on_tick(tick, now)
+                        self.changed.notify_all()
+                    continue
+                splitter = splitters.get(key)
+                if splitter is None:
+                    parse_vehicle_key(key)
+                    splitter = splitters[key] = FrameSplitter()
+                frames = splitter.feed(payload)
+                if not frames:
+                    continue
+                mavsdk.pass_received_raw_bytes(b"".join(frames))
+                watched = [f for f in frames if frame_message_id(f) in WATCHED_IDS]
+                if not watched:
+                    with self.changed:
+                        state.frames_in += len(frames)
+                        for f in frames:
+                            self._touch(frame_system_id(f), now)
+                    continue
+                decoded: list[tuple[int, Any]] = []
+                for f in watched:
+                    try:
+                        msg = decoder.decode(bytearray(f))
+                    except Exception:
+                        continue
+                    decoded.append((frame_system_id(f), msg))
+                with self.changed:
+                    state.frames_in += len(frames)
+                    for f in frames:
+                        self._touch(frame_system_id(f), now)
+                    for sysid, msg in decoded:
+                        state.on_message(sysid, msg, now)
+                    self.changed.notify_all()
+            except (ClockMessageError, BusKeyError) as exc:
+                self.feeder_error = str(exc)  # a stray sample: ignored
+            except Exception as exc:  # the feeder must outlive any one bad sample
+                self.feeder_error = f"{type(exc).__name__}: {exc}"
+
+    def _touch(self, sysid: int, now: float) -> None:
+        v = self.state.vehicles.get(sysid)
+        if v is not None:
+            v.heard_wall_s = now
+            v.heard_clock_s = self.state.clock_s if self.state.clock is not None else 0.0
+
+    def _on_mavsdk_bytes(self, data: bytes) -> None:
+        """MAVSDK's outgoing bytes (MAVSDK's threads): route each frame to its key."""
+        with self._out_lock:
+            session = self._session
+            if session is None:
+                return
+            for key, frame in self._router.feed(data):
+                pub = self._publishers.get(key)
+                if pub is None:
+                    import zenoh
+
+                    pub = session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK
+                    )
+                    self._publishers[key] = pub
+                pub.put(frame)
+                self.frames_out += 1
+
+    # -- the clock gate ---------------------------------------------------------------------
+
+    def publish_pause(self, step: int) -> None:
+        """PauseRequest(step): the world stops after step `step` until the next start."""
+        self._publishers[PAUSE_KEY].put(PauseRequest(step).encode())
+
+    def publish_start(self) -> None:
+        """StartRequest: the world (re)starts advancing simulated time."""
+        self._publishers[START_KEY].put(StartRequest().encode())
+
+    # -- waiting ------------------------------------------------------------------------------
+
+    def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait (holding `changed` while testing) until predicate() or the timeout."""
+        end = time.monotonic() + timeout_s
+        with self.changed:
+            while not predicate():
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self.changed.wait(left)
+        return True
+
+    # -- MAVSDK: discovery and plugins --------------------------------------------------------
+
+    def discover(self, timeout_s: float) -> float:
+        """Wait until MAVSDK knows every vehicle of the plan; returns the wall time it took.
+
+        Raises LinkError naming the missing system ids.
+        """
+        from mavsdk.plugins.action import Action
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+        from mavsdk.plugins.mission_raw import MissionRaw
+
+        mavsdk = self._mavsdk
+        found = threading.Event()
+        handle = mavsdk.subscribe_on_new_system(lambda _ud: found.set())
+        t0 = time.monotonic()
+        try:
+            while True:
+                by_id: dict[int, Any] = {}
+                for system in mavsdk.get_systems():
+                    sid = system.get_system_id()
+                    if sid in self.sysids and sid not in by_id and system.has_autopilot():
+                        by_id[sid] = system
+                    else:
+                        system.destroy()
+                if len(by_id) == len(self.sysids):
+                    self._systems = by_id
+                    break
+                for system in by_id.values():
+                    system.destroy()
+                if time.monotonic() - t0 > timeout_s:
+                    missing = sorted(set(self.sysids) - set(by_id))
+                    raise LinkError(
+                        f"vehicles {_ids(missing)} not discovered within {timeout_s:g} s "
+                        f"(heard {_ids(sorted(by_id))})"
+                    )
+                found.wait(0.25)
+                found.clear()
+        finally:
+            mavsdk.unsubscribe_on_new_system(handle)
+        for sid in self.sysids:
+            system = self._systems[sid]
+            self.mission[sid] = MissionRaw(system)
+            self.action[sid] = Action(system)
+            self.direct[sid] = MavlinkDirect(system)
+            self._plugins += [self.mission[sid], self.action[sid], self.direct[sid]]
+        return time.monotonic() - t0
+
+    def for_each(
+        self, work: Callable[[int], None], sysids: Iterable[int] | None = None
+    ) -> list[CommandOutcome]:
+        """Run work(sysid) for every vehicle in parallel threads; one outcome each."""
+        ids = tuple(self.sysids if sysids is None else sysids)
+
+        def one(sid: int) -> CommandOutcome:
+            try:
+                work(sid)
+            except Exception as exc:
+                return CommandOutcome(sid, False, _reason(exc))
+            return CommandOutcome(sid, True)
+
+        with ThreadPoolExecutor(max_workers=max(1, len(ids))) as pool:
+            return list(pool.map(one, ids))
+
+    def upload_missions(
+        self, missions: Mapping[int, Sequence[MissionItemInt]]
+    ) -> list[CommandOutcome]:
+        """mission_raw upload of every vehicle's items, in parallel."""
+
+        def work(sid: int) -> None:
+            self.mission[sid].upload_mission(to_mavsdk_items(missions[sid]))
+
+        return self.for_each(work)
+
+    def verify_missions(
+        self, missions: Mapping[int, Sequence[MissionItemInt]]
+    ) -> list[CommandOutcome]:
+        """mission_raw download of every vehicle's mission, compared with what was sent."""
+
+        def work(sid: int) -> None:
+            got = from_mavsdk_items(self.mission[sid].download_mission())
+            diff = mission_differences(list(missions[sid]), got)
+            if diff:
+                raise LinkError(f"downloaded mission differs: {'; '.join(diff[:3])}")
+
+        return self.for_each(work)
+
+    def arm(self) -> list[CommandOutcome]:
+        return self.for_each(lambda sid: self.action[sid].arm())
+
+    def takeoff(self, altitude_m: float) -> list[CommandOutcome]:
+        """Action.set_takeoff_altitude (MIS_TAKEOFF_ALT) then Action.takeoff, per vehicle."""
+
+        def work(sid: int) -> None:
+            self.action[sid].set_takeoff_altitude(float(altitude_m))
+            self.action[sid].takeoff()
+
+        return self.for_each(work)
+
+    def land(self) -> list[CommandOutcome]:
+        return self.for_each(lambda sid: self.action[sid].land())
+
+    def start_mission_at(self, start_at_s: float) -> list[CommandOutcome]:
+        """CMD_START_MISSION_AT through MavlinkDirect.send_command; accepted acks only."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        p1, p2, p3 = encode_start_at(start_at_s)
+
+        def work(sid: int) -> None:
+            fields = {
+                "target_system": sid,
+                "target_component": 1,
+                "command": CMD_START_MISSION_AT,
+                "confirmation": 0,
+                "param1": p1,
+                "param2": p2,
+                "param3": p3,
+                "param4": 0.0,
+                "param5": 0.0,
+                "param6": 0.0,
+                "param7": 0.0,
+            }
+            ack = self.direct[sid].send_command(
+                MavlinkMessage("COMMAND_LONG", 0, 0, sid, 1, json.dumps(fields))
+            )
+            result = int(json.loads(ack.fields_json)["result"])
+            if result != mav.MAV_RESULT_ACCEPTED:
+                raise LinkError(f"start-at command refused (MAV_RESULT {_result_name(result)})")
+
+        return self.for_each(work)
+
+
+def _ids(ids: Sequence[int]) -> str:
+    return ",".join(str(i) for i in ids) if ids else "none"
+
+
+def _reason(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def _result_name(result: int) -> str:
+    entry = mav.enums["MAV_RESULT"].get(result)
+    return f"{result} {entry.name}" if entry is not None else str(result)

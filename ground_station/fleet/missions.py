@@ -1,0 +1,217 @@
+"""From a plan to what each vehicle is sent: mission items, MAVSDK items, comparison (pure).
+
+Vehicle i of the plan (0-based, leaders first) is MAVLink system i + 1 (`fleet_wire.ids`).
+A leader's mission is its timed waypoints: one MISSION_ITEM_INT per waypoint of the plan's
+`leader_waypoints`, at the formation altitude z, with the arrival times taken relative to the
+first waypoint (item 0 is the initial position, at t = 0). A follower's mission is the one
+formation item carrying its alpha row and the leaders' system ids 1, 2, 3. The field mapping
+is `fleet_wire.mission_items` (table in fleet_wire/README.md).
+
+MAVSDK's `mission_raw.MissionItem` has the same thirteen fields as `MissionItemInt`; the
+conversions below copy them field by field. A downloaded mission equals the uploaded one when
+every field is equal, NaN params counting as equal (`MissionItemInt.__eq__`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fleet_wire.ids import vehicle_sysid
+from fleet_wire.mission_items import (
+    FormationSpec,
+    MissionItemInt,
+    TimedWaypointSpec,
+    encode_follower_mission,
+    encode_leader_mission,
+)
+from ground_station.errors import PlanFileError
+from ground_station.monitor import MonitorConfig, targets_enu_m
+from ground_station.scenario import Scenario
+from ground_station.trajectory import LeaderTrajectory
+
+FloatArray = npt.NDArray[np.float64]
+Vec3 = tuple[float, float, float]
+
+LEADER_SYSIDS: tuple[int, int, int] = (1, 2, 3)
+"""System ids of the three leaders (vehicles 0, 1, 2 of every plan)."""
+
+_ITEM_FIELDS = tuple(f.name for f in fields(MissionItemInt))
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """Everything the flight procedure needs from a plan.
+
+    sysids: every vehicle's system id, leaders first; missions: each vehicle's item list;
+    duration_s: the leaders' mission duration (last waypoint time); z_m: formation altitude;
+    monitor: the safety monitor's configuration; targets_enu_m: every vehicle's final
+    position (the alpha-weights applied to the leaders' targets, at z).
+    """
+
+    scenario: Scenario
+    trajectory: LeaderTrajectory
+    alphas: FloatArray
+    sysids: tuple[int, ...]
+    missions: Mapping[int, tuple[MissionItemInt, ...]]
+    duration_s: float
+    z_m: float
+    monitor: MonitorConfig
+    targets_enu_m: Mapping[int, Vec3]
+
+    @property
+    def leader_sysids(self) -> tuple[int, ...]:
+        return self.sysids[:3]
+
+    @property
+    def follower_sysids(self) -> tuple[int, ...]:
+        return self.sysids[3:]
+
+
+def leader_waypoints(
+    trajectory: LeaderTrajectory, leader: int, z_m: float
+) -> list[TimedWaypointSpec]:
+    """Timed waypoints of leader `leader` (0, 1, 2): times relative to the first waypoint."""
+    t0 = float(trajectory.times_s[0])
+    return [
+        TimedWaypointSpec(float(t) - t0, (float(p[leader, 0]), float(p[leader, 1]), float(z_m)))
+        for t, p in zip(trajectory.times_s, trajectory.waypoints_xy_m, strict=True)
+    ]
+
+
+def fleet_missions(
+    trajectory: LeaderTrajectory, alphas: FloatArray, z_m: float
+) -> dict[int, tuple[MissionItemInt, ...]]:
+    """Every vehicle's MISSION_ITEM_INT list by system id (leaders 1..3, then followers)."""
+    a = np.asarray(alphas, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 3:
+        raise PlanFileError(f"alphas: expected (N >= 3, 3) weights, got shape {a.shape}")
+    out: dict[int, tuple[MissionItemInt, ...]] = {}
+    for i in range(a.shape[0]):
+        sysid = vehicle_sysid(i)
+        if i < 3:
+            items = encode_leader_mission(leader_waypoints(trajectory, i, z_m))
+        else:
+            row = (float(a[i, 0]), float(a[i, 1]), float(a[i, 2]))
+            items = encode_follower_mission(FormationSpec(LEADER_SYSIDS, row))
+        out[sysid] = tuple(items)
+    return out
+
+
+def monitor_config(scenario: Scenario, alphas: FloatArray) -> MonitorConfig:
+    """The safety monitor's configuration for a plan (every vehicle, leaders first)."""
+    a = np.asarray(alphas, dtype=np.float64)
+    return MonitorConfig(
+        sysids=tuple(vehicle_sysid(i) for i in range(a.shape[0])),
+        alphas=a,
+        initial_leaders_xy_m=scenario.leaders_initial,
+        zones_xy_m=scenario.zones,
+        epsilon_m=scenario.epsilon_m,
+        delta_m=scenario.delta_m,
+        lambda_min=_lambda_min(scenario),
+        z_m=scenario.z_m,
+    )
+
+
+def _lambda_min(scenario: Scenario) -> float:
+    from ground_station.deformation import safety_bounds
+
+    bounds = safety_bounds(
+        scenario.leaders_initial, scenario.followers_initial, scenario.epsilon_m, scenario.delta_m
+    )
+    return float(bounds.lambda_min)
+
+
+def flight_plan(scenario: Scenario, trajectory: LeaderTrajectory, alphas: FloatArray) -> FlightPlan:
+    """The flight plan of a planned (or loaded) deformation."""
+    a = np.asarray(alphas, dtype=np.float64)
+    if a.shape != (scenario.n_uavs, 3):
+        raise PlanFileError(
+            f"alphas: expected {scenario.n_uavs} rows of 3 weights, got shape {a.shape}"
+        )
+    missions = fleet_missions(trajectory, a, scenario.z_m)
+    config = monitor_config(scenario, a)
+    return FlightPlan(
+        scenario=scenario,
+        trajectory=trajectory,
+        alphas=a,
+        sysids=config.sysids,
+        missions=missions,
+        duration_s=trajectory.duration_s,
+        z_m=float(scenario.z_m),
+        monitor=config,
+        targets_enu_m=targets_enu_m(config, scenario.leaders_target.tolist()),
+    )
+
+
+# ---- MAVSDK mission_raw items ---------------------------------------------------------------
+
+
+def _mavsdk_item_class() -> Callable[..., Any]:
+    from mavsdk.plugins.mission_raw import MissionItem
+
+    cls: Callable[..., Any] = MissionItem
+    return cls
+
+
+def to_mavsdk_items(
+    items: Sequence[MissionItemInt], item_class: Callable[..., Any] | None = None
+) -> list[Any]:
+    """MAVSDK `mission_raw.MissionItem`s (or `item_class` objects) with the same fields."""
+    cls = item_class if item_class is not None else _mavsdk_item_class()
+    return [cls(*(getattr(it, name) for name in _ITEM_FIELDS)) for it in items]
+
+
+def from_mavsdk_items(items: Sequence[Any]) -> list[MissionItemInt]:
+    """`MissionItemInt`s from objects with MAVSDK's MissionItem attributes."""
+    out: list[MissionItemInt] = []
+    for m in items:
+        out.append(
+            MissionItemInt(
+                seq=int(m.seq),
+                frame=int(m.frame),
+                command=int(m.command),
+                current=int(m.current),
+                autocontinue=int(m.autocontinue),
+                param1=float(m.param1),
+                param2=float(m.param2),
+                param3=float(m.param3),
+                param4=float(m.param4),
+                x=int(m.x),
+                y=int(m.y),
+                z=float(m.z),
+                mission_type=int(m.mission_type),
+            )
+        )
+    return out
+
+
+def mission_differences(
+    uploaded: Sequence[MissionItemInt], downloaded: Sequence[MissionItemInt]
+) -> list[str]:
+    """What differs between an uploaded and a downloaded mission (empty when equal).
+
+    Each entry is one short phrase ("2 items downloaded, 3 uploaded", "item 1 param1 0.5 !=
+    0.25"); NaN equals NaN.
+    """
+    problems: list[str] = []
+    if len(uploaded) != len(downloaded):
+        problems.append(f"{len(downloaded)} items downloaded, {len(uploaded)} uploaded")
+    for up, down in zip(uploaded, downloaded, strict=False):
+        if up == down:
+            continue
+        for name in _ITEM_FIELDS:
+            a, b = getattr(up, name), getattr(down, name)
+            if not _same(a, b):
+                problems.append(f"item {up.seq} {name} {a!r} != {b!r}")
+    return problems
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
+        return True
+    return a == b

@@ -1,0 +1,619 @@
+"""The flight procedure: a small state machine driven by observations (pure core + shell).
+
+Phases, in order (each one's wall-time limit in `ProcedureConfig`):
+
+1. DISCOVER: every vehicle of the plan heard (HEARTBEAT), then known to MAVSDK.
+2. UPLOAD / VERIFY: every mission uploaded with mission_raw (in parallel threads; the wall
+   time is reported), then downloaded back and compared item by item (NaN-equal).
+3. ARM, TAKEOFF: Action.arm, Action.set_takeoff_altitude(z) (MIS_TAKEOFF_ALT) and
+   Action.takeoff for every vehicle.
+4. CLIMB: with the simulation's clock gate (fleet_wire/clock.py): PauseRequest(k1), with t_k1
+   a generous take-off allowance, then StartRequest. When the clock reports step k1 (it is
+   then held) and every vehicle's HEARTBEAT says HOLD:
+5. START: CMD_START_MISSION_AT (start at t_k1 + start margin) to every vehicle, each
+   COMMAND_ACK accepted; then PauseRequest(k2) with t_k2 = start + plan duration + hold, and
+   StartRequest.
+6. MISSION: at step k2 every leader must report its mission complete (MISSION_CURRENT
+   mission_state COMPLETE); the final position error is taken there (end of the hold);
+   then LAND: Action.land for every vehicle, StartRequest;
+7. LANDING: until every vehicle is disarmed and on the ground -> DONE.
+
+Commands are sent only while the clock is held, so they take effect at the same simulated
+time in every run, however long MAVSDK takes in wall time (determinism).
+
+**Without a simulation** (no clock tick within `clock_detect_s` of the first StartRequest
+and no lockstep participant's liveliness token on the bus: real vehicles) the gate is
+skipped and the same order runs on wall-time waits: start when every vehicle holds, at epoch
+time + start margin (the fleet clock of real vehicles); land `hold_s` after every leader
+reported its mission complete.
+
+Any failure ends the procedure in FAILED with a one-line reason: a vehicle not discovered,
+lost (no frame for `link_timeout_s` of the clock's time: simulated seconds, which do not pass
+while the clock is held; wall seconds without a simulation), in FAILSAFE, a refused command or
+upload, a mission that does not complete, a phase over its time limit.
+
+The core (`Procedure`) reads `Observation`s and returns `Command`s; the shell
+(`run_procedure`) executes them on a `FleetLink` and feeds the outcomes back.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import TYPE_CHECKING, Any
+
+from fleet_wire.clock import DEFAULT_PERIOD_S, step_time_s
+
+if TYPE_CHECKING:
+    from ground_station.fleet.link import FleetLink
+    from ground_station.fleet.missions import FlightPlan
+
+
+class Phase(Enum):
+    DISCOVER = "discover"
+    UPLOAD = "upload"
+    VERIFY = "verify"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    CLIMB = "climb"
+    START = "start"
+    MISSION = "mission"
+    LAND = "land"
+    LANDING = "landing"
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class ProcedureConfig:
+    """The procedure's settings. Times in s: simulated for gate steps, wall otherwise.
+
+    takeoff_allowance_s: simulated time from the first start to the mission gate (t_k1);
+    start_margin_s: mission start after t_k1; hold_s: hold after the plan's end before the
+    landing gate; *_timeout_s: wall-time limits of the phases; clock_detect_s: wall time
+    after the first StartRequest without a tick before flying without the gate;
+    link_timeout_s: a vehicle not heard this long (clock time) is lost;
+    wall_link_timeout_s: ... or this long in wall time (vehicles send a HEARTBEAT about every
+    wall second while the clock is held, so this only fires when a process is gone).
+    """
+
+    sysids: tuple[int, ...]
+    leader_sysids: tuple[int, ...]
+    z_m: float
+    duration_s: float
+    period_s: float = DEFAULT_PERIOD_S
+    takeoff_allowance_s: float = 25.0
+    start_margin_s: float = 1.0
+    hold_s: float = 3.0
+    discovery_timeout_s: float = 30.0
+    command_timeout_s: float = 60.0
+    gate_timeout_s: float = 300.0
+    hold_wait_s: float = 10.0
+    clock_detect_s: float = 3.0
+    link_timeout_s: float = 3.0
+    wall_link_timeout_s: float = 10.0
+    land_timeout_s: float = 120.0
+
+
+@dataclass(frozen=True)
+class GateSchedule:
+    """The two clock gates: k1 (take-off done, start sent) and k2 (mission held, land)."""
+
+    k1: int
+    t_k1_s: float
+    start_at_s: float
+    mission_end_s: float
+    k2: int
+    t_k2_s: float
+
+
+def gate_schedule(config: ProcedureConfig) -> GateSchedule:
+    """Steps and times of the gates for a plan (pure)."""
+    p = config.period_s
+    k1 = max(1, math.ceil(config.takeoff_allowance_s / p - 1e-9))
+    t_k1 = step_time_s(k1, p)
+    start = round(t_k1 + config.start_margin_s, 9)
+    end = round(start + config.duration_s, 9)
+    k2 = math.ceil((end + config.hold_s) / p - 1e-9)
+    return GateSchedule(k1, t_k1, start, end, k2, step_time_s(k2, p))
+
+
+# ---- observations and commands -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """One vehicle as the link sees it now."""
+
+    heard: bool
+    link_age_s: float
+    mode: str
+    armed: bool
+    landed: bool
+    mission_complete: bool
+    wall_age_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A snapshot of the fleet: wall time (monotonic), epoch time, the clock (None before a
+    tick) and every vehicle."""
+
+    wall_s: float
+    epoch_s: float
+    clock_step: int | None
+    clock_t_s: float | None
+    vehicles: Mapping[int, VehicleView]
+    clock_stopped: bool = False
+    simulated: bool = False
+
+
+@dataclass(frozen=True)
+class Command:
+    """Something for the shell to do; `blocking` ones report an outcome (`on_result`)."""
+
+    name: str
+    blocking: bool = True
+    altitude_m: float = math.nan
+    step: int = -1
+    start_at_s: float = math.nan
+    end_s: float = math.nan
+
+
+DISCOVER = Command("discover")
+UPLOAD = Command("upload")
+VERIFY = Command("verify")
+ARM = Command("arm")
+LAND = Command("land")
+START = Command("start", blocking=False)
+RECORD_FINAL = Command("record_final", blocking=False)
+
+
+def takeoff_command(altitude_m: float) -> Command:
+    return Command("takeoff", altitude_m=altitude_m)
+
+
+def pause_command(step: int) -> Command:
+    return Command("pause", blocking=False, step=step)
+
+
+def start_at_command(start_at_s: float) -> Command:
+    return Command("start_at", start_at_s=start_at_s)
+
+
+def window_command(start_s: float, end_s: float) -> Command:
+    return Command("mission_window", blocking=False, start_at_s=start_s, end_s=end_s)
+
+
+_REFUSED = {
+    "discover": "discovery failed",
+    "upload": "mission upload refused",
+    "verify": "mission download check failed",
+    "arm": "arm refused",
+    "takeoff": "take-off refused",
+    "start_at": "start-at command refused",
+    "land": "land refused",
+}
+_FLYING = (Phase.CLIMB, Phase.START, Phase.MISSION, Phase.LAND, Phase.LANDING)
+
+
+@dataclass
+class Procedure:
+    """The state machine. `update(obs)` -> commands; `on_result(command, failures)`.
+
+    failures maps a system id (0: the fleet) to the reason its request failed; empty = ok.
+    `phase`, `failure`, `gate` (True: clock gate, False: wall-time mode, None: not known yet),
+    `gate_honoured` (False once the clock was seen past a gate step: the world did not hold
+    it, so the command times are not deterministic) and `timeline` (phase entries with wall
+    and clock time) describe the run.
+    """
+
+    config: ProcedureConfig
+    phase: Phase = Phase.DISCOVER
+    failure: str | None = None
+    gate: bool | None = None
+    gate_honoured: bool = True
+    schedule: GateSchedule = field(init=False)
+    timeline: list[dict[str, Any]] = field(default_factory=list)
+    start_at_s: float = math.nan
+    mission_complete: bool = False
+    _awaiting: Command | None = None
+    _phase_wall_s: float = math.nan
+    _wall0_s: float = math.nan
+    _mark_wall_s: float = math.nan
+    _last: Observation | None = None
+
+    def __post_init__(self) -> None:
+        self.schedule = gate_schedule(self.config)
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in (Phase.DONE, Phase.FAILED)
+
+    @property
+    def flying(self) -> bool:
+        """True once take-off was commanded and until the fleet is down (for a safe abort)."""
+        return self.phase in _FLYING or (self.phase is Phase.TAKEOFF and self._awaiting is None)
+
+    # -- transitions ------------------------------------------------------------------------
+
+    def _enter(self, phase: Phase, obs: Observation) -> None:
+        self.phase = phase
+        self._phase_wall_s = obs.wall_s
+        self._mark_wall_s = math.nan
+        self.timeline.append(
+            {
+                "phase": phase.value,
+                "wall_s": round(obs.wall_s - self._wall0_s, 3),
+                "t_s": obs.clock_t_s,
+            }
+        )
+
+    def fail(self, reason: str, obs: Observation | None = None) -> None:
+        """End in FAILED with a one-line reason (the first failure wins)."""
+        if self.finished:
+            return
+        self.failure = " ".join(reason.split())
+        where = obs if obs is not None else self._last
+        if where is not None:
+            self._enter(Phase.FAILED, where)
+        else:
+            self.phase = Phase.FAILED
+
+    def _ask(self, command: Command) -> list[Command]:
+        self._awaiting = command
+        return [command]
+
+    def update(self, obs: Observation) -> list[Command]:
+        """Advance on a new observation; returns what the shell must do now, in order."""
+        if math.isnan(self._wall0_s):
+            self._wall0_s = obs.wall_s
+            self._enter(Phase.DISCOVER, obs)
+        self._last = obs
+        if self.finished or self._awaiting is not None:
+            return []
+        cfg = self.config
+        waited_s = obs.wall_s - self._phase_wall_s
+        views = obs.vehicles
+        if self.phase is not Phase.DISCOVER:
+            for sid in cfg.sysids:
+                v = views[sid]
+                if v.link_age_s > cfg.link_timeout_s:
+                    age = "ever" if math.isinf(v.link_age_s) else f"{v.link_age_s:.1f} s"
+                    self.fail(f"vehicle {sid} lost: no frame for {age}", obs)
+                    return []
+                if v.wall_age_s > cfg.wall_link_timeout_s:
+                    self.fail(
+                        f"vehicle {sid} lost: no frame for {v.wall_age_s:.1f} s of wall time", obs
+                    )
+                    return []
+                if v.mode == "FAILSAFE" and self.phase is not Phase.LANDING:
+                    self.fail(f"vehicle {sid} in FAILSAFE during {self.phase.value}", obs)
+                    return []
+        if obs.clock_stopped:
+            self.fail(f"the simulation stopped at t = {obs.clock_t_s:g} s", obs)
+            return []
+        phase = self.phase
+        if phase is Phase.DISCOVER:
+            if all(views[s].heard for s in cfg.sysids):
+                return self._ask(DISCOVER)
+            if waited_s > cfg.discovery_timeout_s:
+                missing = [s for s in cfg.sysids if not views[s].heard]
+                self.fail(
+                    f"vehicles {_ids(missing)} not heard within {cfg.discovery_timeout_s:g} s",
+                    obs,
+                )
+            return []
+        if phase is Phase.CLIMB:
+            return self._climb(obs, waited_s)
+        if phase is Phase.MISSION:
+            return self._mission(obs, waited_s)
+        if phase is Phase.LANDING:
+            if all(not views[s].armed and views[s].landed for s in cfg.sysids):
+                self._enter(Phase.DONE, obs)
+                self.mission_complete = True
+            elif waited_s > cfg.land_timeout_s:
+                up = [s for s in cfg.sysids if views[s].armed or not views[s].landed]
+                self.fail(
+                    f"vehicles {_ids(up)} not landed and disarmed within {cfg.land_timeout_s:g} s",
+                    obs,
+                )
+        return []
+
+    def _climb(self, obs: Observation, waited_s: float) -> list[Command]:
+        cfg = self.config
+        views = obs.vehicles
+        if self.gate is None:
+            if obs.clock_step is not None or obs.simulated:
+                self.gate = True
+            elif waited_s > cfg.clock_detect_s:
+                self.gate = False  # no simulation on the bus: wall-time waits
+                self._mark_wall_s = obs.wall_s
+        if self.gate is None:
+            return []
+        holding = all(views[s].mode == "HOLD" for s in cfg.sysids)
+        if self.gate:
+            step = obs.clock_step if obs.clock_step is not None else 0
+            t_s = obs.clock_t_s if obs.clock_t_s is not None else 0.0
+            if step < self.schedule.k1:
+                if waited_s > cfg.gate_timeout_s:
+                    self.fail(
+                        f"the clock did not reach step {self.schedule.k1} within "
+                        f"{cfg.gate_timeout_s:g} s (at step {step})",
+                        obs,
+                    )
+                return []
+            if math.isnan(self._mark_wall_s):
+                self._mark_wall_s = obs.wall_s
+            if not holding:
+                if obs.wall_s - self._mark_wall_s > cfg.hold_wait_s:
+                    modes = ", ".join(
+                        f"{s} {views[s].mode}" for s in cfg.sysids if views[s].mode != "HOLD"
+                    )
+                    self.fail(f"not every vehicle in HOLD at t = {t_s:g} s ({modes})", obs)
+                return []
+            if step == self.schedule.k1:
+                start_at = self.schedule.start_at_s
+            else:  # the world did not hold at k1: start soon after now (not deterministic)
+                self.gate_honoured = False
+                start_at = round(t_s + 10.0 * cfg.start_margin_s, 9)
+        else:
+            if not holding:
+                if obs.wall_s - self._mark_wall_s > cfg.takeoff_allowance_s + cfg.hold_wait_s:
+                    modes = ", ".join(
+                        f"{s} {views[s].mode}" for s in cfg.sysids if views[s].mode != "HOLD"
+                    )
+                    self.fail(f"not every vehicle in HOLD after take-off ({modes})", obs)
+                return []
+            start_at = round(obs.epoch_s + cfg.start_margin_s, 3)
+        self.start_at_s = start_at
+        self._enter(Phase.START, obs)
+        return self._ask(start_at_command(start_at))
+
+    def _mission(self, obs: Observation, waited_s: float) -> list[Command]:
+        cfg = self.config
+        views = obs.vehicles
+        leaders_done = all(views[s].mission_complete for s in cfg.leader_sysids)
+        if self.gate:
+            step = obs.clock_step if obs.clock_step is not None else 0
+            if step < self.schedule.k2:
+                if waited_s > cfg.gate_timeout_s:
+                    self.fail(
+                        f"the clock did not reach step {self.schedule.k2} within "
+                        f"{cfg.gate_timeout_s:g} s (at step {step})",
+                        obs,
+                    )
+                return []
+            if math.isnan(self._mark_wall_s):
+                self._mark_wall_s = obs.wall_s
+                if step > self.schedule.k2:
+                    self.gate_honoured = False  # the world did not hold the clock at k2
+            if not leaders_done:
+                if obs.wall_s - self._mark_wall_s > cfg.hold_wait_s:
+                    late = [s for s in cfg.leader_sysids if not views[s].mission_complete]
+                    self.fail(
+                        f"leaders {_ids(late)} did not complete the mission by "
+                        f"t = {obs.clock_t_s:g} s",
+                        obs,
+                    )
+                return []
+        else:
+            limit_s = cfg.start_margin_s + cfg.duration_s + cfg.hold_s + cfg.gate_timeout_s
+            if not leaders_done:
+                if waited_s > limit_s:
+                    late = [s for s in cfg.leader_sysids if not views[s].mission_complete]
+                    self.fail(f"leaders {_ids(late)} did not complete the mission", obs)
+                return []
+            if math.isnan(self._mark_wall_s):
+                self._mark_wall_s = obs.wall_s
+            if obs.wall_s - self._mark_wall_s < cfg.hold_s:
+                return []
+        self._enter(Phase.LAND, obs)
+        return [RECORD_FINAL, *self._ask(LAND)]
+
+    def on_result(self, command: Command, failures: Mapping[int, str]) -> list[Command]:
+        """The outcome of a blocking command; returns the next commands."""
+        if self._awaiting is None or command != self._awaiting:
+            return []
+        self._awaiting = None
+        obs = self._last
+        if obs is None or self.finished:
+            return []
+        if failures:
+            parts = [f"vehicle {s}: {r}" if s else r for s, r in sorted(failures.items())]
+            self.fail(f"{_REFUSED.get(command.name, command.name)}: {'; '.join(parts)}", obs)
+            return []
+        name = command.name
+        if name == "discover":
+            self._enter(Phase.UPLOAD, obs)
+            return self._ask(UPLOAD)
+        if name == "upload":
+            self._enter(Phase.VERIFY, obs)
+            return self._ask(VERIFY)
+        if name == "verify":
+            self._enter(Phase.ARM, obs)
+            return self._ask(ARM)
+        if name == "arm":
+            self._enter(Phase.TAKEOFF, obs)
+            return self._ask(takeoff_command(self.config.z_m))
+        if name == "takeoff":
+            self._enter(Phase.CLIMB, obs)
+            return [pause_command(self.schedule.k1), START]
+        if name == "start_at":
+            if self.gate and obs.clock_step is not None and obs.clock_step > self.schedule.k1:
+                self.gate_honoured = False  # the clock moved on while the command was sent
+            self._enter(Phase.MISSION, obs)
+            end = self.start_at_s + self.config.duration_s
+            cmds = [window_command(self.start_at_s, end)]
+            if self.gate:
+                k2 = self.schedule.k2
+                if not self.gate_honoured:
+                    k2 = max(k2, math.ceil((end + self.config.hold_s) / self.config.period_s))
+                self.schedule = GateSchedule(
+                    self.schedule.k1,
+                    self.schedule.t_k1_s,
+                    self.start_at_s,
+                    end,
+                    k2,
+                    step_time_s(k2, self.config.period_s),
+                )
+                cmds += [pause_command(k2), START]
+            return cmds
+        if name == "land":
+            if self.gate and obs.clock_step is not None and obs.clock_step > self.schedule.k2:
+                self.gate_honoured = False
+            self._enter(Phase.LANDING, obs)
+            return [START] if self.gate else []
+        return []
+
+
+def _ids(ids: Sequence[int]) -> str:
+    return ",".join(str(i) for i in ids) if ids else "none"
+
+
+# ---- the shell ------------------------------------------------------------------------------
+
+
+@dataclass
+class FlightRecord:
+    """What the shell measured besides the procedure's own state."""
+
+    upload_wall_time_s: float = math.nan
+    verify_wall_time_s: float = math.nan
+    discovery_wall_time_s: float = math.nan
+    final_position_error_m: float = math.nan
+    final_positions_enu_m: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    command_wall_s: dict[str, float] = field(default_factory=dict)
+
+
+def observe(link: FleetLink) -> Observation:
+    """A snapshot of the link's telemetry (takes the telemetry lock)."""
+    now = time.monotonic()
+    with link.changed:
+        state = link.state
+        views = {
+            s: VehicleView(
+                heard=v.heartbeat,
+                link_age_s=state.link_age_s(s, now),
+                mode=v.mode,
+                armed=v.armed,
+                landed=v.landed,
+                mission_complete=v.mission_complete,
+                wall_age_s=now - v.heard_wall_s if v.heartbeat else 0.0,
+            )
+            for s, v in state.vehicles.items()
+        }
+        clock = state.clock
+        return Observation(
+            wall_s=now,
+            epoch_s=time.time(),
+            clock_step=None if clock is None else clock.step,
+            clock_t_s=None if clock is None else clock.t_s,
+            vehicles=views,
+            clock_stopped=clock is not None and clock.stop,
+            simulated=state.simulated,
+        )
+
+
+def run_procedure(
+    link: FleetLink,
+    plan: FlightPlan,
+    procedure: Procedure,
+    *,
+    deadline_s: float,
+    on_tick: Callable[[Procedure, Observation], None] | None = None,
+    poll_s: float = 0.1,
+    min_interval_s: float = 0.02,
+) -> FlightRecord:
+    """Drive `procedure` on `link` until it ends or the wall-clock deadline (monotonic)."""
+    from ground_station.monitor import final_position_error_m
+
+    record = FlightRecord()
+
+    def execute(cmd: Command) -> list[Command]:
+        t0 = time.monotonic()
+        failures: dict[int, str] = {}
+        name = cmd.name
+        if name == "pause":
+            link.publish_pause(cmd.step)
+            return []
+        if name == "start":
+            link.publish_start()
+            return []
+        if name == "mission_window":
+            with link.changed:
+                if link.state.monitor is not None:
+                    link.state.monitor.set_mission_window(cmd.start_at_s, cmd.end_s)
+            return []
+        if name == "record_final":
+            with link.changed:
+                positions = {
+                    s: v.position_enu_m
+                    for s, v in link.state.vehicles.items()
+                    if v.position_enu_m is not None
+                }
+            record.final_positions_enu_m = dict(positions)
+            record.final_position_error_m = final_position_error_m(positions, plan.targets_enu_m)
+            return []
+        try:
+            if name == "discover":
+                record.discovery_wall_time_s = link.discover(procedure.config.discovery_timeout_s)
+                outcomes = []
+            elif name == "upload":
+                outcomes = link.upload_missions(plan.missions)
+                record.upload_wall_time_s = time.monotonic() - t0
+            elif name == "verify":
+                outcomes = link.verify_missions(plan.missions)
+                record.verify_wall_time_s = time.monotonic() - t0
+            elif name == "arm":
+                outcomes = link.arm()
+            elif name == "takeoff":
+                outcomes = link.takeoff(cmd.altitude_m)
+            elif name == "start_at":
+                outcomes = link.start_mission_at(cmd.start_at_s)
+            elif name == "land":
+                outcomes = link.land()
+            else:
+                outcomes = []
+        except Exception as exc:
+            failures[0] = " ".join(str(exc).split()) or type(exc).__name__
+            outcomes = []
+        for o in outcomes:
+            if not o.ok:
+                failures[o.sysid] = o.reason
+        record.command_wall_s[name] = round(time.monotonic() - t0, 3)
+        procedure.update(observe(link))  # the latest state before the result
+        return procedure.on_result(cmd, failures)
+
+    pending: list[Command] = []
+    while not procedure.finished:
+        if time.monotonic() > deadline_s:
+            procedure.fail(f"timed out in phase {procedure.phase.value} (--timeout-s)")
+            break
+        obs = observe(link)
+        pending += procedure.update(obs)
+        while pending:
+            pending = execute(pending[0]) + pending[1:]
+        if on_tick is not None:
+            on_tick(procedure, obs)
+        if not procedure.finished:
+            with link.changed:  # woken by new telemetry or a tick, at most poll_s later
+                link.changed.wait(poll_s)
+            pause_s = min_interval_s - (time.monotonic() - obs.wall_s)
+            if pause_s > 0.0:
+                with link.changed:
+                    link.changed.wait(pause_s)
+    if on_tick is not None:
+        on_tick(procedure, observe(link))
+    return record
+
+
+def abort_flight(link: FleetLink, procedure: Procedure) -> None:
+    """After a failure in the air: command every vehicle to land and let the clock run
+    (best effort; outcomes are not waited for beyond MAVSDK's own command timeout)."""
+    if procedure.gate is not False:
+        link.publish_start()
+    link.land()

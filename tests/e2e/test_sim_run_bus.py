@@ -1,0 +1,118 @@
+"""`python -m sim run` without --in-process: world, vehicle processes and the MAVSDK ground
+station on a real zenoh bus on loopback, in lockstep (issue 4, section 7)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.scenarios_small import small_scenario_toml
+
+pytestmark = pytest.mark.e2e
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIOS = REPO / "sim" / "scenarios"
+TIMEOUT_S = 900
+
+
+def _run(*args: str | Path, timeout_s: float = TIMEOUT_S) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "sim", "run", *map(str, args), "--no-figures", "--no-status"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _assert_within_bounds(summary: dict[str, object], vehicles: int) -> None:
+    assert summary["mode"] == "multi-process"
+    assert summary["mission_complete"] is True, summary.get("failure")
+    assert summary["vehicles"] == vehicles
+    assert summary["max_deviation_m"] <= summary["delta_m"]  # type: ignore[operator]
+    assert summary["min_separation_m"] >= summary["required_separation_m"]  # type: ignore[operator]
+    assert summary["nfz_violations"] == 0
+    assert summary["final_position_error_m"] <= summary["delta_m"]  # type: ignore[operator]
+    assert summary["incomplete_position_groups"] == 0
+
+
+def _small(tmp_path: Path) -> Path:
+    path = tmp_path / "small.toml"
+    path.write_text(small_scenario_toml())
+    return path
+
+
+def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> None:
+    scenario = _small(tmp_path)
+    summaries = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        proc = _run(scenario, "--log-dir", out)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        _assert_within_bounds(summary, summary["vehicles"])
+        pids = json.loads((out / "processes.json").read_text())
+        assert set(pids) >= {"world", "ground_station"}
+        assert not [name for name, pid in pids.items() if _alive(pid)]  # no orphans
+        summaries.append(summary)
+    # lockstep: the same scenario twice gives the same telemetry content
+    assert summaries[0]["telemetry_digest"] == summaries[1]["telemetry_digest"]
+    assert all(v["messages"] > 0 for v in summaries[0]["telemetry_digest"].values())
+
+
+def test_case1_flies_eighteen_uavs_in_lockstep(tmp_path: Path) -> None:
+    out = tmp_path / "case1"
+    proc = _run(SCENARIOS / "case1.toml", "--log-dir", out)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    _assert_within_bounds(summary, 18)
+    assert summary["upload_wall_time_s"] is not None
+
+
+def test_crashed_vehicle_process_ends_the_run_cleanly(tmp_path: Path) -> None:
+    scenario = _small(tmp_path)
+    out = tmp_path / "crash"
+    cmd = [sys.executable, "-m", "sim", "run", str(scenario), "--log-dir", str(out),
+           "--no-figures", "--no-status"]  # fmt: skip
+    launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        # the ground station is started once every vehicle's heartbeat was heard
+        deadline = time.monotonic() + 300
+        pids: dict[str, int] = {}
+        while "ground_station" not in pids:
+            assert launcher.poll() is None, launcher.communicate()
+            assert time.monotonic() < deadline, "the ground station never started"
+            try:
+                pids = json.loads((out / "processes.json").read_text())
+            except (OSError, json.JSONDecodeError):
+                pids = {}
+            time.sleep(0.2)  # polling a file another process writes; not a readiness wait
+        victim = next(name for name in pids if name.startswith("vehicles-"))
+        os.kill(pids[victim], signal.SIGKILL)
+        _, err = launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 1
+    assert victim in err.decode() and "during the run" in err.decode()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mission_complete"] is False
+    assert victim in summary["failure"]
+    assert not [name for name, pid in pids.items() if _alive(pid)]  # every child stopped
