@@ -69,24 +69,43 @@ class VehicleLink:
     digested: int = 0
 
 
-def _frames_of_interest(
-    buffer: bytearray, wanted: frozenset[int], link: VehicleLink | None = None
-) -> tuple[bytes, bytearray]:
-    """Split a byte stream into (frames to decode, unconsumed tail).
+_LAYOUTS = {
+    cls.id: (cls.unpacker, tuple(cls.ordered_fieldnames))
+    for cls in (
+        mav.MAVLink_heartbeat_message,
+        mav.MAVLink_local_position_ned_message,
+        mav.MAVLink_mission_current_message,
+        mav.MAVLink_command_long_message,
+        mav.MAVLink_command_int_message,
+    )
+}
+"""Wire layout (struct, field names in wire order) of the messages decoded here."""
 
-    MAVLink 2 frames are kept when their message id is wanted; other frames are skipped
-    without decoding; bytes that do not start a frame are dropped (resynchronisation).
-    A partial frame at the end stays in the tail for the next call. With a link, the
-    payloads of the digested messages (message id and payload, not the header: sequence
-    numbers count every frame, answers to a ground station's requests included) are
-    added to its digest.
+
+def _split_frames(
+    buffer: bytearray, wanted: frozenset[int], link: VehicleLink | None = None
+) -> tuple[list[tuple[int, dict[str, Any]]], bytearray]:
+    """Split a byte stream into (decoded wanted messages, unconsumed tail).
+
+    MAVLink 2 frames whose message id is wanted are unpacked straight from the payload
+    (zero-padded: MAVLink 2 trims trailing zeros), every other frame is skipped undecoded,
+    and bytes that do not start a frame are dropped (resynchronisation). A partial frame at
+    the end stays in the tail for the next call. The frames came over a reliable bus from
+    the fleet's own encoders, so the checksum is not recomputed here (the recorder keeps the
+    raw bytes for any tool that wants to). With a link, the payloads of the digested
+    messages (message id and payload, not the header: sequence numbers count every frame,
+    answers to a ground station's requests included) are added to its digest.
     """
-    keep = bytearray()
+    found: list[tuple[int, dict[str, Any]]] = []
     i = 0
     n = len(buffer)
     while i < n:
         if buffer[i] != _STX_V2:
-            i += 1
+            nxt = buffer.find(b"\xfd", i)
+            if nxt < 0:
+                i = n
+                break
+            i = nxt
             continue
         if n - i < 10:
             break
@@ -97,12 +116,16 @@ def _frames_of_interest(
             break
         msgid = buffer[i + 7] | (buffer[i + 8] << 8) | (buffer[i + 9] << 16)
         if msgid in wanted:
-            keep += buffer[i : i + size]
+            unpacker, names = _LAYOUTS[msgid]
+            payload = bytes(buffer[i + 10 : i + 10 + payload_len]).ljust(unpacker.size, b"\0")
+            found.append(
+                (msgid, dict(zip(names, unpacker.unpack(payload[: unpacker.size]), strict=True)))
+            )
         if link is not None and msgid in _DIGESTED:
             link.digest.update(bytes(buffer[i + 7 : i + 10 + payload_len]))
             link.digested += 1
         i += size
-    return bytes(keep), bytearray(buffer[i:])
+    return found, bytearray(buffer[i:])
 
 
 class FleetTelemetry:
@@ -113,7 +136,6 @@ class FleetTelemetry:
         self._index = {s: i for i, s in enumerate(sysids)}
         self.links = {s: VehicleLink() for s in sysids}
         self._buffers: dict[str, bytearray] = {}
-        self._parsers: dict[str, mav.MAVLink] = {}
         self._groups: dict[int, dict[int, tuple[float, float, float]]] = {}
         self._t_ms: list[int] = []
         self._positions: list[FloatArray] = []
@@ -130,50 +152,41 @@ class FleetTelemetry:
         buf += data
         wanted = _WANTED_OUT if direction == "out" else _WANTED_IN
         link = self.links.get(sysid) if direction == "out" else None
-        frames, tail = _frames_of_interest(buf, wanted, link)
-        self._buffers[key] = tail
-        if not frames:
-            return
-        parser = self._parsers.get(key)
-        if parser is None:
-            parser = self._parsers[key] = mav.MAVLink(None)
-            parser.robust_parsing = True
-        for message in parser.parse_buffer(frames) or []:
+        found, self._buffers[key] = _split_frames(buf, wanted, link)
+        for msgid, fields in found:
             self.frames_seen += 1
             if direction == "out":
-                self._on_vehicle_message(sysid, message)
+                self._on_vehicle_message(sysid, msgid, fields)
             else:
-                self._on_command(message)
+                self._on_command(fields)
 
-    def _on_vehicle_message(self, sysid: int, message: mav.MAVLink_message) -> None:
+    def _on_vehicle_message(self, sysid: int, msgid: int, m: dict[str, Any]) -> None:
         link = self.links.get(sysid)
         if link is None:
             return
-        kind = message.get_type()
-        if kind == "HEARTBEAT":
+        if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             link.heartbeats += 1
-            link.armed = bool(message.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-            link.custom_mode = int(message.custom_mode)
-            link.system_status = int(message.system_status)
+            link.armed = bool(m["base_mode"] & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            link.custom_mode = int(m["custom_mode"])
+            link.system_status = int(m["system_status"])
             link.ever_critical |= link.system_status == mav.MAV_STATE_CRITICAL
-        elif kind == "MISSION_CURRENT":
-            state = getattr(message, "mission_state", 0)
-            link.mission_complete = state == mav.MISSION_STATE_COMPLETE
-        elif kind == "LOCAL_POSITION_NED":
-            t_ms = int(message.time_boot_ms)
+        elif msgid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+            link.mission_complete = m["mission_state"] == mav.MISSION_STATE_COMPLETE
+        elif msgid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            t_ms = int(m["time_boot_ms"])
             link.last_t_s = t_ms / 1000.0
             group = self._groups.setdefault(t_ms, {})
-            group[sysid] = ned_to_enu(message.x, message.y, message.z)
+            group[sysid] = ned_to_enu(m["x"], m["y"], m["z"])
             if len(group) == len(self.sysids):
                 del self._groups[t_ms]
                 self._t_ms.append(t_ms)
                 self._positions.append(np.array([group[s] for s in self.sysids]))
 
-    def _on_command(self, message: mav.MAVLink_message) -> None:
-        if int(message.command) != CMD_START_MISSION_AT:
+    def _on_command(self, m: dict[str, Any]) -> None:
+        if int(m["command"]) != CMD_START_MISSION_AT:
             return
         try:
-            start = decode_start_at(message.param1, message.param2, message.param3)
+            start = decode_start_at(m["param1"], m["param2"], m["param3"])
         except ValueError:
             return
         if math.isnan(self.mission_start_s):
