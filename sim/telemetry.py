@@ -65,8 +65,8 @@ class VehicleLink:
     ever_critical: bool = False
     mission_complete: bool = False
     last_t_s: float = math.nan
-    digest: Any = field(default_factory=hashlib.sha256)
-    digested: int = 0
+    digested: list[tuple[int, bytes]] = field(default_factory=list)
+    disarmed_at_ms: int | None = None
 
 
 _LAYOUTS = {
@@ -122,8 +122,9 @@ def _split_frames(
                 (msgid, dict(zip(names, unpacker.unpack(payload[: unpacker.size]), strict=True)))
             )
         if link is not None and msgid in _DIGESTED:
-            link.digest.update(bytes(buffer[i + 7 : i + 10 + payload_len]))
-            link.digested += 1
+            body = bytes(buffer[i + 7 : i + 10 + payload_len])
+            t_ms = int.from_bytes(body[3:7].ljust(4, b"\0"), "little")  # time_boot_ms first
+            link.digested.append((t_ms, body))
         i += size
     return found, bytearray(buffer[i:])
 
@@ -166,7 +167,10 @@ class FleetTelemetry:
             return
         if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             link.heartbeats += 1
-            link.armed = bool(m["base_mode"] & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            armed = bool(m["base_mode"] & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            if link.armed and not armed and not math.isnan(link.last_t_s):
+                link.disarmed_at_ms = round(link.last_t_s * 1000.0)
+            link.armed = armed
             link.custom_mode = int(m["custom_mode"])
             link.system_status = int(m["system_status"])
             link.ever_critical |= link.system_status == mav.MAV_STATE_CRITICAL
@@ -195,12 +199,22 @@ class FleetTelemetry:
     def telemetry_digest(self) -> dict[str, Any]:
         """SHA-256 per vehicle of its periodic state messages (ids and payloads, in order).
 
-        Equal digests mean the same telemetry content: the determinism check of lockstep.
+        Only messages stamped up to the moment the last vehicle disarmed count: after that
+        the world keeps ticking until the launcher stops it, for as long as wall time
+        decides. Equal digests mean the same telemetry content (lockstep's determinism).
         """
-        return {
-            str(s): {"sha256": link.digest.hexdigest(), "messages": link.digested}
-            for s, link in self.links.items()
-        }
+        ends = [link.disarmed_at_ms for link in self.links.values()]
+        cut = max(e for e in ends if e is not None) if any(e is not None for e in ends) else None
+        out: dict[str, Any] = {}
+        for s, link in self.links.items():
+            h = hashlib.sha256()
+            n = 0
+            for t_ms, body in link.digested:
+                if cut is None or t_ms <= cut:
+                    h.update(body)
+                    n += 1
+            out[str(s)] = {"sha256": h.hexdigest(), "messages": n, "until_ms": cut}
+        return out
 
     @property
     def incomplete_groups(self) -> int:
