@@ -84,7 +84,9 @@ class BusLink:
         self._fleet = fleet
         self._config = config
         self._host = build_host(fleet, config.sysids)
-        self._queue: queue.Queue[tuple[str, Any, bytes]] = queue.Queue()
+        # SimpleQueue: its put() is reentrant, so the signal handler may call it while the
+        # main thread is inside get() (a queue.Queue could deadlock on its own lock).
+        self._queue: queue.SimpleQueue[tuple[str, Any, bytes]] = queue.SimpleQueue()
         self._stop = False
         self._step = 0
         self._t_s = 0.0
