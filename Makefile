@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(PY) -m sim run $(SCENARIO) --in-process --log-dir logs/$(RUN_ID)
+	$(PY) -m sim run $(SCENARIO) --log-dir logs/$(RUN_ID)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -1,15 +1,19 @@
 """Simulated time on the bus: the lockstep protocol and its messages.
 
 The world process owns the clock. Step k covers simulated time (t_{k-1}, t_k], with
-t_k = k * period_s (t_0 = 0, period_s = 0.02 s by default: the vehicles' guidance period).
+t_k = k * period_s (t_0 = 0, period_s = 0.1 s by default: the period at which vehicles
+exchange state, their 10 Hz POSITION_TARGET_LOCAL_NED broadcast). Inside a step every
+vehicle host advances its vehicles at their own guidance period (0.02 s, the fleet file's
+period_s), so a tick costs one bus round trip per 0.1 s of flight, not per 0.02 s.
 
 1. **Gate.** The clock sits at step 0 until a `StartRequest` arrives on `cdf/sim/start`
    (the ground station sends it once every mission is uploaded and every vehicle armed and
    commanded), so that how long MAVSDK took to get there in wall time never shows in the
    simulated flight: the same scenario gives the same flight.
 2. **Tick.** The world publishes `ClockTick(step=k, t_s=t_k)` on `cdf/sim/clock`.
-3. **Step.** Every participant (vehicle host) advances its vehicles from t_{k-1} to t_k,
-   publishes the frames they sent during the step on their `cdf/mav/<sysid>/out` keys, then
+3. **Step.** Every participant (vehicle host) advances its vehicles from t_{k-1} to t_k (in
+   substeps of its guidance period), publishes the frames they sent during the step on
+   their `cdf/mav/<sysid>/out` keys (one sample per vehicle per step), then
    `StepDone(step=k)` on `cdf/sim/done/<name>`. Frames it receives between ticks are handled
    at once (MAVLink commands and mission transfers are answered in wall time, stamped with
    the current simulated time), so MAVSDK's wall-time timeouts never wait for the clock.
@@ -44,8 +48,9 @@ from dataclasses import dataclass
 _TICK = struct.Struct("<QdB")
 _DONE = struct.Struct("<Q")
 
-DEFAULT_PERIOD_S = 0.02
-"""Lockstep period (s): the vehicles' guidance and autopilot period (50 Hz)."""
+DEFAULT_PERIOD_S = 0.1
+"""Lockstep period (s): one bus exchange per 0.1 s of flight (the 10 Hz broadcast rate);
+vehicle hosts substep at their guidance period inside it."""
 
 
 class ClockMessageError(ValueError):

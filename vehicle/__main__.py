@@ -1,11 +1,12 @@
 """`python -m vehicle`: simulated vehicles on the zenoh bus, stepped by the world's clock.
 
     python -m vehicle --config FLEET.json --sysids 1-18 [--name NAME]
-                      [--connect tcp/127.0.0.1:7447 ...]
+                      [--connect tcp/127.0.0.1:7447 ...] [--log-dir DIR]
 
 hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
-own MAVLink system, in one process (`vehicle.bus_link`). Exit status: 0 after a clock stop or
-SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
+own MAVLink system, in one process (`vehicle.bus_link`); with --log-dir each vehicle writes
+its onboard log DIR/vehicle-<sysid>.mcap (`vehicle.onboard_log`). Exit status: 0 after a clock
+stop or SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--name", help="lockstep participant name (default: vehicles-<ids>)")
     parser.add_argument("--connect", action="append", default=None,
                         help="zenoh router endpoint (default tcp/127.0.0.1:7447)")  # fmt: skip
+    parser.add_argument("--log-dir", help="write the onboard logs DIR/vehicle-<sysid>.mcap")
     return parser
 
 
@@ -47,6 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             name=name,
             sysids=sysids,
             connect=tuple(args.connect or [DEFAULT_ROUTER_ENDPOINT]),
+            log_dir=args.log_dir,
         )
     except (VehicleError, BusKeyError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)

@@ -7,8 +7,9 @@ main thread owns the host (`fleet_wire/clock.py` gives the protocol):
   the current simulated time, and its answers published on `cdf/mav/<sysid>/out`: MAVSDK's
   wall-time timeouts never wait for the clock;
 - frames of the leaders hosted elsewhere (`cdf/mav/<leader>/out`) reach the hosted followers;
-- on `ClockTick(k)` the host steps to t_k, publishes each vehicle's frames of the step (one
-  sample per vehicle per step), then `StepDone(k)`;
+- on `ClockTick(k)` the host steps to t_k in substeps of the fleet's guidance period,
+  publishes each vehicle's frames of the step (one sample per vehicle per step), then
+  `StepDone(k)`;
 - while the clock is paused (the gate), every vehicle sends a HEARTBEAT about once a wall
   second so that ground stations keep the link;
 - the ground-station link-loss failsafe counts wall time: as long as a GCS HEARTBEAT arrived
@@ -22,6 +23,7 @@ The process holds a liveliness token `cdf/sim/participant/<name>` and prints one
 from __future__ import annotations
 
 import json
+import math
 import queue
 import signal
 import sys
@@ -45,11 +47,13 @@ LINK_TIMEOUT_WALL_S = 5.0
 
 @dataclass(frozen=True)
 class BusLinkConfig:
-    """name: participant name; sysids: hosted vehicles; connect: zenoh endpoints."""
+    """name: participant name; sysids: hosted vehicles; connect: zenoh endpoints;
+    log_dir: folder of the onboard logs (`vehicle.onboard_log`; None: no onboard log)."""
 
     name: str
     sysids: tuple[int, ...]
     connect: tuple[str, ...] = (bus.DEFAULT_ROUTER_ENDPOINT,)
+    log_dir: str | None = None
 
 
 def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
@@ -92,6 +96,7 @@ class BusLink:
         self._t_s = 0.0
         self._last_gcs_wall_s: float | None = None
         self.steps_done = 0
+        self._onboard_log: Any = None  # vehicle.onboard_log.OnboardLog while running
 
     def request_stop(self, *_: object) -> None:
         self._stop = True
@@ -99,6 +104,21 @@ class BusLink:
 
     def run(self) -> int:
         """Serve until stopped; returns the exit status (0)."""
+        cfg = self._config
+        # onboard log (vehicle.onboard_log): opened before the session, closed after it
+        if cfg.log_dir is not None:
+            from pathlib import Path
+
+            from vehicle.onboard_log import OnboardLog, OnboardLogConfig
+
+            self._onboard_log = OnboardLog(OnboardLogConfig(Path(cfg.log_dir)), self._host)
+        try:
+            return self._run_session()
+        finally:
+            if self._onboard_log is not None:
+                self._onboard_log.close()
+
+    def _run_session(self) -> int:
         import zenoh
 
         cfg = self._config
@@ -139,9 +159,17 @@ class BusLink:
                     bus.CLOCK_KEY, zenoh.handlers.Callback(on_tick, indirect=False)
                 )
             )
-            publishers = {s: session.declare_publisher(bus.vehicle_out_key(s)) for s in cfg.sysids}
+
+            # Reliable, never dropped (BLOCK), and express like the world's ticks: a batched
+            # frame could otherwise be overtaken by an express tick on the router's way out.
+            def publisher(key: str) -> Any:
+                return session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                )
+
+            publishers = {s: publisher(bus.vehicle_out_key(s)) for s in cfg.sysids}
             declared.extend(publishers.values())
-            done_pub = session.declare_publisher(bus.done_key(cfg.name))
+            done_pub = publisher(bus.done_key(cfg.name))
             declared.append(done_pub)
             token = session.liveliness().declare_token(bus.participant_key(cfg.name))
             declared.append(token)
@@ -184,9 +212,8 @@ class BusLink:
                     break
                 if tick.step <= self._step:
                     continue  # a repeated tick (already stepped)
-                self._t_s = tick.t_s
                 self._refresh_link(now)
-                self._publish(publishers, host.step(tick.t_s))
+                self._publish(publishers, self._advance_to(tick.t_s))
                 self._step = tick.step
                 self.steps_done += 1
                 done_pub.put(StepDone(tick.step).encode())
@@ -194,6 +221,26 @@ class BusLink:
             if kind != "tick" and now - last_activity >= KEEPALIVE_WALL_S:
                 self._publish(publishers, host.keepalive())
                 last_activity = now
+
+    def _advance_to(self, t_end_s: float) -> dict[int, bytes]:
+        """Step the host at its guidance period up to t_end_s; each vehicle's bytes joined.
+
+        Substep times are t_prev + j * period (rounded like the clock's step times), the last
+        one exactly t_end_s, so any lockstep period works, a multiple of the guidance period
+        or not.
+        """
+        period = self._fleet.period_s
+        n = max(1, math.ceil((t_end_s - self._t_s) / period - 1e-9))
+        t0 = self._t_s
+        out: dict[int, bytearray] = {}
+        for j in range(1, n + 1):
+            t = t_end_s if j == n else round(t0 + j * period, 9)
+            for sysid, data in self._host.step(t).items():
+                out.setdefault(sysid, bytearray()).extend(data)
+            if self._onboard_log is not None:  # every control step (vehicle.onboard_log)
+                self._onboard_log.after_step(t)
+        self._t_s = t_end_s
+        return {sysid: bytes(data) for sysid, data in out.items()}
 
     def _refresh_link(self, now_wall_s: float) -> None:
         """Keep the autopilots' link clock in wall time (see the module docstring)."""

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 from fleet_wire.ids import VEHICLE_COMPONENT_ID
 from fleet_wire.mavlink import GeodeticHome, MavlinkCodec, MavlinkMessage
 from vehicle.airframe import AirframeParams, ControlGains
-from vehicle.autopilot import Autopilot, AutopilotConfig
+from vehicle.autopilot import Autopilot, AutopilotConfig, AutopilotEvent
 from vehicle.endpoint import EndpointConfig, StreamRates, VehicleEndpoint
 from vehicle.flight_core import (
     I_PHI,
@@ -117,6 +117,19 @@ class VehicleConfig:
             raise HostError(f"vehicle {self.sysid}: initial position is below the ground")
 
 
+class _LoggedAutopilot(Autopilot):
+    """An Autopilot whose drained events are also kept for the onboard log, once `tap` is a
+    list (the endpoint drains the queue to send STATUSTEXT; the log gets the same events)."""
+
+    tap: list[AutopilotEvent] | None = None
+
+    def drain_events(self) -> list[AutopilotEvent]:
+        events = super().drain_events()
+        if self.tap is not None:
+            self.tap.extend(events)
+        return events
+
+
 class _Hosted:
     """One hosted vehicle's parts (the row of the batch state array is its index)."""
 
@@ -174,7 +187,7 @@ class VehicleHost:
         self._peer_parsers: dict[Hashable, MavlinkCodec] = {}
         for index, cfg in enumerate(configs):
             self._states[index] = hover_state(cfg.initial_position_enu_m, cfg.initial_yaw_rad)
-            autopilot = Autopilot(cfg.sysid, cfg.takeoff_altitude_m, cfg.autopilot)
+            autopilot = _LoggedAutopilot(cfg.sysid, cfg.takeoff_altitude_m, cfg.autopilot)
             endpoint = VehicleEndpoint(
                 EndpointConfig(
                     system_id=cfg.sysid,
@@ -230,6 +243,40 @@ class VehicleHost:
     def states(self) -> NDArray[np.float64]:
         """A copy of the (k, 14) state array (row order of `sysids`)."""
         return self._states.copy()
+
+    # --- for the onboard log (vehicle.onboard_log) --------------------------------------------
+
+    def control_arrays(
+        self,
+    ) -> tuple[
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+    ]:
+        """(states (k, 14), pos_d, vel_d, acc_d (k, 3), yaw_d (k,), armed (k,)): the live
+        arrays (not copies; do not modify) after the last step: the states at t_s and the
+        setpoints the physics tracks over the next period (row order of `sysids`)."""
+        return self._states, self._pos_d, self._vel_d, self._acc_d, self._yaw_d, self._armed
+
+    def enable_event_log(self) -> None:
+        """From now on keep every autopilot event for `drain_logged_events`."""
+        for v in self._vehicles:
+            if isinstance(v.autopilot, _LoggedAutopilot) and v.autopilot.tap is None:
+                v.autopilot.tap = []
+
+    def drain_logged_events(self) -> list[tuple[int, AutopilotEvent]]:
+        """(sysid, event) of every autopilot event since the last call (after
+        `enable_event_log`), vehicle by vehicle, oldest first."""
+        out: list[tuple[int, AutopilotEvent]] = []
+        for v in self._vehicles:
+            tap = v.autopilot.tap if isinstance(v.autopilot, _LoggedAutopilot) else None
+            if tap:
+                out += [(v.config.sysid, e) for e in tap]
+                tap.clear()
+        return out
 
     def _get(self, sysid: int) -> _Hosted:
         hosted = self._by_sysid.get(sysid)

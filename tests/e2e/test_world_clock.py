@@ -174,7 +174,9 @@ def observer_factory() -> Iterator[list[Observer]]:
 
 
 def start_world(procs: list[Proc], endpoint: str, *extra: str) -> Proc:
-    world = Proc(["-m", "sim", "world", "--listen", endpoint, *extra])
+    """The world at these tests' period (PERIOD_S), unless extra sets one."""
+    period = [] if "--period-s" in extra else ["--period-s", str(PERIOD_S)]
+    world = Proc(["-m", "sim", "world", "--listen", endpoint, *period, *extra])
     procs.append(world)
     world.expect("world ready: listening on " + endpoint)
     return world
@@ -322,7 +324,7 @@ def test_world_state_carries_the_walking_person(
     obs.subs.append(sub)
     obs.start()
     got = [states.get(timeout=TIMEOUT_S) for _ in range(11)]
-    assert [s["t_s"] for s in got] == [step_time_s(5 * k) for k in range(11)]
+    assert [s["t_s"] for s in got] == [step_time_s(5 * k, PERIOD_S) for k in range(11)]
     people = [s["people"] for s in got]
     assert all(len(p) == 1 for p in people)
     first, last = people[0][0], people[-1][0]
