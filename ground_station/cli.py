@@ -95,9 +95,15 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def cmd_fly(args: argparse.Namespace) -> int:
     """Fly a plan (or a scenario, planned first) with the fleet on the bus (exit 0 / 1)."""
+    import signal
+
     from ground_station.fleet import fly
     from ground_station.fleet.errors import FlightFailedError
 
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # unwinds through fly()'s teardown (MAVSDK, then zenoh)
+
+    signal.signal(signal.SIGTERM, stop)
     try:
         return fly(
             args.plan,
@@ -109,6 +115,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("error: interrupted; the fleet was left as it was", file=sys.stderr)
+        return 130
 
 
 def _positive_seconds(text: str) -> float:
