@@ -6,6 +6,9 @@
     python -m sim world [--listen EP] [--participants A,B] [--period-s S] [--realtime]
                         [--speed X] [--max-sim-s T] [--scenario FILE]
     python -m sim bridge [--udp HOST:PORT] [--bind HOST:PORT] [--connect EP]
+    python -m sim view --plan PLAN.json [--connect EP] [--rerun spawn|connect [URL]|save FILE|off]
+    python -m sim replay RUN.mcap [--save FILE.rrd] [--export-tlog FILE.tlog]
+    python -m sim record --out FILE.mcap [--connect EP] [--plan PLAN.json] [--scenario S.toml]
 
 Exit status: 0 success (for `run`: the mission completed within every safety bound); 1 the
 mission flew but did not complete or broke a bound (see DIR/summary.json); 2 bad input (one
@@ -71,11 +74,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                      help="the ground station's live status (default: on a terminal)")  # fmt: skip
     from sim.bridge import add_bridge_arguments
+    from sim.replay import add_replay_arguments
+    from sim.view import add_view_arguments
     from sim.world import add_world_arguments
 
     add_world_arguments(sub.add_parser("world", help="the bus router and the lockstep clock"))
     add_bridge_arguments(
         sub.add_parser("bridge", help="forward the fleet's MAVLink frames to a UDP ground station")
+    )
+    add_view_arguments(sub.add_parser("view", help="stream the flying fleet into rerun"))
+    add_replay_arguments(
+        sub.add_parser("replay", help="rebuild a run's rerun recording from its MCAP")
+    )
+    from sim.record import add_record_arguments
+
+    add_record_arguments(
+        sub.add_parser("record", help="record every bus sample (raw and decoded) into an MCAP")
     )
     return parser
 
@@ -141,6 +155,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sim.bridge import cmd_bridge
 
         return cmd_bridge(args)
+    if args.command == "view":
+        from sim.view import cmd_view
+
+        return cmd_view(args)
+    if args.command == "replay":
+        from sim.replay import cmd_replay
+
+        return cmd_replay(args)
+    if args.command == "record":
+        from sim.record import cmd_record
+
+        return cmd_record(args)
     try:
         if args.command == "run":
             return _cmd_run(args)

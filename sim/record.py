@@ -1,0 +1,715 @@
+"""The recorder (`python -m sim record`): every bus sample into one MCAP, raw and decoded.
+
+    python -m sim record --connect EP --out FILE.mcap [--plan plan.json] [--scenario S.toml]
+
+It subscribes `cdf/**` on the fleet's router and writes
+
+- every sample **raw**, on a channel named by its key (`sim.topics`: MAVLink bytes unchanged,
+  clock ticks, world JSON; the lockstep control keys `cdf/sim/done/*`, start, pause, stop are
+  kept too, encoding `cdf.clock`), log_time = simulated time of the last clock tick seen
+  (ns), publish_time = wall time at arrival (ns since the Unix epoch);
+- the **decoded** channels of `sim.topics` (poses, attitudes, setpoints, STATUSTEXT events
+  from the vehicles' frames; with a plan also deviations, fleet safety, the scene and the
+  presence grid), computed here from the frames with the wire-layout decoder (the message id
+  read from the MAVLink 2 header, only the wanted payloads unpacked with `struct`): pymavlink's
+  Python parser per frame would not keep up with 18 vehicles at 10x real time;
+- attachments `plan.json` and `scenario.toml` (when given) and a metadata record `run`.
+
+While it runs the file is `FILE.mcap.part`, flushed in complete chunks at least once a wall
+second (`sim.mcap_io`; a killed recorder's `.part` file is read back by
+`sim.mcap_io.read_messages`); on SIGTERM/SIGINT it closes its subscriptions, drains what had
+arrived, writes the summary and renames the file to FILE.mcap (exit 0). It prints one
+`record ready: ...` line once subscribed and one line of counts at the end.
+
+`FlightRecorder` is the pure core (samples in, MCAP messages out; no sockets, no clock of its
+own); `run_recorder` is the shell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import math
+import os
+import queue
+import struct
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+from fleet_wire.clock import ClockMessageError, ClockTick
+from fleet_wire.frames import ned_to_enu
+from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at
+from sim import topics as tp
+from sim.mcap_io import RecordWriter, WriterConfig
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
+    from ground_station.monitor import FleetMonitor, MonitorConfig
+    from ground_station.scenario import Scenario
+    from ground_station.trajectory import LeaderTrajectory
+
+SUBSCRIBE_KEY = "cdf/**"
+SCENE_PERIOD_S = 0.1
+PRESENCE_PERIOD_S = 1.0
+MAX_GRID_CELLS_PER_SIDE = 100
+_STX_V2 = 0xFD
+_NS = 1_000_000_000
+
+# ---- wire layouts (MAVLink 2 payloads, little-endian, wire order) ---------------------------
+
+_ID_ATTITUDE = 30
+_ID_LOCAL_POSITION_NED = 32
+_ID_POSITION_TARGET_LOCAL_NED = 85
+_ID_STATUSTEXT = 253
+_ID_COMMAND_LONG = 76
+_ID_COMMAND_INT = 75
+_LAYOUT = {
+    _ID_ATTITUDE: struct.Struct("<Iffffff"),
+    _ID_LOCAL_POSITION_NED: struct.Struct("<Iffffff"),
+    _ID_POSITION_TARGET_LOCAL_NED: struct.Struct("<IfffffffffffHB"),
+    _ID_STATUSTEXT: struct.Struct("<B50sHB"),
+    _ID_COMMAND_LONG: struct.Struct("<fffffffHBBB"),  # param1..7, command, target, confirm
+    _ID_COMMAND_INT: struct.Struct("<ffffiifHBBBBB"),  # param1..4, x, y, z, command, ...
+}
+_WANTED_OUT = frozenset(
+    {_ID_ATTITUDE, _ID_LOCAL_POSITION_NED, _ID_POSITION_TARGET_LOCAL_NED, _ID_STATUSTEXT}
+)
+_WANTED_IN = frozenset({_ID_COMMAND_LONG, _ID_COMMAND_INT})
+_ID_GLOBAL_POSITION_INT = 33
+_TIME_STAMPED_ONLY = frozenset({_ID_GLOBAL_POSITION_INT})
+"""Streamed messages not decoded here whose payload starts with uint32 time_boot_ms: they only
+update the vehicle's last known time (what STATUSTEXT, which has none, is stamped with)."""
+_LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
+"""MAV_SEVERITY -> foxglove.Log level (EMERGENCY..CRITICAL: FATAL, ERROR, WARNING, NOTICE and
+INFO: INFO, DEBUG)."""
+
+
+class RecordError(Exception):
+    """A recorder set-up that cannot run (bad plan, unwritable output...)."""
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """What the recorder knows about the run besides the bus: the plan and its scenario.
+
+    monitor: the safety monitor's configuration (sysids leaders first, alphas, zones, bounds);
+    plan_json / scenario_toml: the files' bytes, attached verbatim.
+    """
+
+    scenario: Scenario
+    trajectory: LeaderTrajectory
+    monitor: MonitorConfig
+    plan_json: bytes
+    scenario_toml: bytes | None = None
+
+
+def load_context(plan_path: str | None, scenario_path: str | None) -> RunContext | None:
+    """The run context of a plan file (and the scenario TOML text, attached if given)."""
+    toml = None
+    if scenario_path is not None:
+        try:
+            toml = Path(scenario_path).read_bytes()
+        except OSError as exc:
+            raise RecordError(f"--scenario {scenario_path}: {exc.strerror or exc}") from exc
+    if plan_path is None:
+        if toml is not None:
+            raise RecordError(f"--scenario {scenario_path}: needs --plan (the plan it flies)")
+        return None
+    from ground_station.errors import GroundStationError
+    from ground_station.fleet.missions import monitor_config
+    from ground_station.plan_io import load_plan, plan_alphas
+
+    try:
+        scenario, trajectory, _ = load_plan(plan_path)
+        data = Path(plan_path).read_bytes()
+    except (GroundStationError, OSError) as exc:
+        raise RecordError(f"--plan {plan_path}: {' '.join(str(exc).split())}") from exc
+    return RunContext(
+        scenario=scenario,
+        trajectory=trajectory,
+        monitor=monitor_config(scenario, plan_alphas(scenario)),
+        plan_json=data,
+        scenario_toml=toml,
+    )
+
+
+# ---- the pure core -------------------------------------------------------------------------
+
+
+@dataclass
+class StreamStats:
+    """Frames of one (key, sysid, compid) stream and the sequence numbers it skipped."""
+
+    frames: int = 0
+    last_seq: int = -1
+    gaps: int = 0
+
+
+@dataclass
+class RecorderCounts:
+    samples: int = 0
+    bytes: int = 0
+    frames: int = 0
+    decoded: int = 0
+    sequence_gaps: int = 0
+    streams: dict[tuple[str, int, int], StreamStats] = field(default_factory=dict)
+
+    def line(self) -> str:
+        return (
+            f"{self.samples} samples ({self.bytes} bytes), {self.frames} MAVLink frames in "
+            f"{len(self.streams)} streams ({self.sequence_gaps} sequence gaps), "
+            f"{self.decoded} decoded messages"
+        )
+
+
+def _stamp(t_ms: int) -> dict[str, int]:
+    return {"sec": t_ms // 1000, "nsec": (t_ms % 1000) * 1_000_000}
+
+
+def _stamp_s(t_s: float) -> dict[str, int]:
+    ns = round(t_s * _NS)
+    return {"sec": ns // _NS, "nsec": ns % _NS}
+
+
+def _num(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _enu_yaw(yaw_ned_rad: float) -> float:
+    heading = math.pi / 2.0 - yaw_ned_rad
+    return math.atan2(math.sin(heading), math.cos(heading))
+
+
+def quaternion_xyzw(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, ...]:
+    """(x, y, z, w) of the rotation Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
+
+
+def _pose_json(t_ms: int, p: Sequence[float], q: Sequence[float]) -> bytes:
+    """foxglove.PoseInFrame JSON, formatted directly (the recorder's hottest path)."""
+    x, y, z = p
+    qx, qy, qz, qw = q
+    return (
+        f'{{"timestamp":{{"sec":{t_ms // 1000},"nsec":{(t_ms % 1000) * 1_000_000}}},'
+        f'"frame_id":"world","pose":{{"position":{{"x":{x!r},"y":{y!r},"z":{z!r}}},'
+        f'"orientation":{{"x":{qx!r},"y":{qy!r},"z":{qz!r},"w":{qw!r}}}}}}}'
+    ).encode()
+
+
+def _dumps(doc: Any) -> bytes:
+    return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _point(x: float, y: float, z: float) -> dict[str, float]:
+    return {"x": x, "y": y, "z": z}
+
+
+_IDENTITY_POSE = {
+    "position": _point(0.0, 0.0, 0.0),
+    "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+}
+
+
+class FlightRecorder:
+    """Bus samples in, raw and decoded MCAP messages out (see the module docstring).
+
+    `on_sample(key, data, wall_ns)` for every sample in arrival order; `idle(wall_ns)` when
+    nothing arrives (keeps the once-a-second flush); `finish()` at the end.
+    """
+
+    def __init__(self, writer: RecordWriter, context: RunContext | None = None) -> None:
+        self.writer = writer
+        self.context = context
+        self.counts = RecorderCounts()
+        self.t_ns = 0
+        self.t_s = 0.0
+        self._buffers: dict[str, bytearray] = {}
+        self._attitude: dict[int, tuple[float, float, float]] = {}
+        self._positions: dict[int, tuple[float, float, float]] = {}
+        self._people: list[tuple[float, float]] = []
+        self._vehicle_t_ms: dict[int, int] = {}
+        self._leader_groups: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self._scene_from_leaders = False
+        self._next_scene_s = 0.0
+        self._next_presence_s = 0.0
+        self._presence_done = False
+        self._mission_start_s = math.nan
+        self._monitor: FleetMonitor | None = None
+        self._leaders: tuple[int, ...] = (1, 2, 3)
+        self._bump_sizes_m: list[float] = []
+        if context is not None:
+            from ground_station.monitor import FleetMonitor
+
+            self._monitor = FleetMonitor(context.monitor, context.trajectory)
+            self._leaders = context.monitor.sysids[:3]
+            self._bump_sizes_m = [
+                2.0 * b.sigma_m for b in context.scenario.presence.bumps if b.moving
+            ]
+
+    # ---- set-up ----------------------------------------------------------------------------
+
+    def write_header(self, wall_ns: int) -> None:
+        """Attachments and the `run` metadata record (call once, first)."""
+        ctx = self.context
+        meta = {
+            "clock": "log_time: simulated ns since the run's start (last cdf/sim/clock tick); "
+            "publish_time: wall ns since the Unix epoch at arrival",
+            "frame": "world: x east, y north, z up (m from the fleet's home)",
+        }
+        if ctx is not None:
+            sc = ctx.scenario
+            self.writer.attach("plan.json", "application/json", ctx.plan_json, 0, wall_ns)
+            if ctx.scenario_toml is not None:
+                self.writer.attach(
+                    "scenario.toml", "application/toml", ctx.scenario_toml, 0, wall_ns
+                )
+            meta |= {
+                "scenario": sc.name,
+                "sysids": ",".join(str(s) for s in ctx.monitor.sysids),
+                "epsilon_m": repr(sc.epsilon_m),
+                "delta_m": repr(sc.delta_m),
+                "lambda_min": repr(ctx.monitor.lambda_min),
+                "z_m": repr(sc.z_m),
+            }
+        self.writer.metadata("run", meta)
+
+    def _emit(self, topic: str, data: bytes, wall_ns: int, log_time_ns: int | None = None) -> None:
+        w = self.writer
+        if not w.has_channel(topic):
+            w.declare(tp.decoded_channel(topic))
+        w.write(topic, self.t_ns if log_time_ns is None else log_time_ns, wall_ns, data)
+        self.counts.decoded += 1
+
+    # ---- samples ---------------------------------------------------------------------------
+
+    def idle(self, wall_ns: int) -> None:
+        self.writer.maybe_flush(wall_ns)
+
+    def on_sample(self, key: str, data: bytes, wall_ns: int) -> None:
+        """One bus sample (any key under cdf/), in arrival order."""
+        c = self.counts
+        c.samples += 1
+        c.bytes += len(data)
+        is_clock = key == tp.CLOCK_TOPIC
+        if is_clock:
+            try:
+                tick = ClockTick.decode(data)
+            except ClockMessageError:
+                tick = None
+            if tick is not None:
+                self.t_s = tick.t_s
+                self.t_ns = round(tick.t_s * _NS)
+        w = self.writer
+        if not w.has_channel(key):
+            spec = tp.raw_channel(key)
+            if spec.message_encoding == tp.RAW_ENCODING and not key.startswith("cdf/mav/"):
+                spec = tp.ChannelSpec(key, tp.CLOCK_ENCODING)
+            w.declare(spec)
+        w.write(key, self.t_ns, wall_ns, data)
+        if key.startswith("cdf/mav/"):
+            self._on_frames(key, data, wall_ns)
+        elif key == tp.WORLD_TOPIC:
+            self._on_world(data)
+        elif is_clock:
+            self._on_time(wall_ns)
+
+    def _on_world(self, data: bytes) -> None:
+        try:
+            doc = json.loads(data)
+            self._people = [(float(p["x_m"]), float(p["y_m"])) for p in doc["people"]]
+        except (ValueError, KeyError, TypeError):
+            return
+
+    def _on_frames(self, key: str, data: bytes, wall_ns: int) -> None:
+        parts = key.split("/")
+        if len(parts) != 4:
+            return
+        out = parts[3] == "out"
+        wanted = _WANTED_OUT if out else _WANTED_IN
+        buf = self._buffers.get(key)
+        if buf is None:
+            buf = self._buffers[key] = bytearray()
+        buf += data
+        counts = self.counts
+        streams = counts.streams
+        i, n = 0, len(buf)
+        while i < n:
+            if buf[i] != _STX_V2:
+                j = buf.find(b"\xfd", i)
+                i = n if j < 0 else j
+                continue
+            if n - i < 10:
+                break
+            plen = buf[i + 1]
+            size = 12 + plen + (13 if buf[i + 2] & 0x01 else 0)
+            if n - i < size:
+                break
+            seq, sysid, compid = buf[i + 4], buf[i + 5], buf[i + 6]
+            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+            skey = (key, sysid, compid)
+            st = streams.get(skey)
+            if st is None:
+                st = streams[skey] = StreamStats()
+            elif (seq - st.last_seq) & 0xFF != 1:
+                missed = (seq - st.last_seq - 1) & 0xFF
+                st.gaps += missed
+                counts.sequence_gaps += missed
+            st.last_seq = seq
+            st.frames += 1
+            counts.frames += 1
+            if msgid in wanted:
+                layout = _LAYOUT[msgid]
+                payload = bytes(buf[i + 10 : i + 10 + min(plen, layout.size)])
+                if len(payload) < layout.size:
+                    payload = payload.ljust(layout.size, b"\0")
+                fields = layout.unpack(payload)
+                if out:
+                    self._on_vehicle(sysid, msgid, fields, wall_ns)
+                else:
+                    self._on_command(msgid, fields)
+            elif out and msgid in _TIME_STAMPED_ONLY and plen >= 4:
+                self._vehicle_t_ms[sysid] = int.from_bytes(buf[i + 10 : i + 14], "little")
+            i += size
+        if i:
+            del buf[:i]
+
+    def _on_command(self, msgid: int, f: tuple[Any, ...]) -> None:
+        command = f[7]  # COMMAND_LONG and COMMAND_INT: the command follows 7 param slots
+        if command != CMD_START_MISSION_AT or not math.isnan(self._mission_start_s):
+            return
+        try:
+            start = decode_start_at(f[0], f[1], f[2])
+        except ValueError:
+            return
+        self._mission_start_s = start
+        if self._monitor is not None:
+            self._monitor.set_mission_window(start)
+
+    def _on_vehicle(self, sysid: int, msgid: int, f: tuple[Any, ...], wall_ns: int) -> None:
+        if msgid == _ID_LOCAL_POSITION_NED:
+            t_ms = self._vehicle_t_ms[sysid] = f[0]
+            p = ned_to_enu(f[1], f[2], f[3])
+            self._positions[sysid] = p
+            if sysid in self._leaders:
+                self._on_leader_position(sysid, t_ms, p, wall_ns)
+            roll, pitch, yaw = self._attitude.get(sysid, (0.0, 0.0, 0.0))
+            q = quaternion_xyzw(roll, pitch, yaw)
+            self._emit(tp.pose_topic(sysid), _pose_json(t_ms, p, q), wall_ns, t_ms * 1_000_000)
+            if self._monitor is not None:
+                self._on_position(sysid, t_ms / 1000.0, p, wall_ns)
+        elif msgid == _ID_ATTITUDE:
+            self._vehicle_t_ms[sysid] = f[0]
+            att = (f[1], f[2], _enu_yaw(f[3]))
+            self._attitude[sysid] = att
+            doc = {"timestamp": _stamp(f[0]), "roll_rad": att[0], "pitch_rad": att[1],
+                   "yaw_rad": att[2]}  # fmt: skip
+            self._emit(tp.attitude_topic(sysid), _dumps(doc), wall_ns, f[0] * 1_000_000)
+        elif msgid == _ID_POSITION_TARGET_LOCAL_NED:
+            t_ms = self._vehicle_t_ms[sysid] = f[0]
+            p = ned_to_enu(f[1], f[2], f[3])
+            v = ned_to_enu(f[4], f[5], f[6])
+            a = ned_to_enu(f[7], f[8], f[9])
+            yaw = _enu_yaw(f[10]) if math.isfinite(f[10]) else 0.0
+            if all(math.isfinite(x) for x in p):
+                q = quaternion_xyzw(0.0, 0.0, yaw)
+                self._emit(
+                    tp.setpoint_topic(sysid), _pose_json(t_ms, p, q), wall_ns, t_ms * 1_000_000
+                )
+            doc = {
+                "timestamp": _stamp(t_ms),
+                "position_m": dict(zip("xyz", map(_num, p), strict=True)),
+                "velocity_m_s": dict(zip("xyz", map(_num, v), strict=True)),
+                "accel_m_s2": dict(zip("xyz", map(_num, a), strict=True)),
+                "yaw_rad": yaw,
+            }
+            self._emit(tp.setpoint_full_topic(sysid), _dumps(doc), wall_ns, t_ms * 1_000_000)
+        elif msgid == _ID_STATUSTEXT:
+            text = f[1].split(b"\0", 1)[0].decode("utf-8", errors="replace")
+            # STATUSTEXT has no time: that of the vehicle's last time-stamped message before
+            # it on its key (same publisher, same key: the same in every run); before any,
+            # the last tick's (which may depend on arrival order, see sim.topics)
+            t_ms = self._vehicle_t_ms.get(sysid, round(self.t_s * 1000))
+            doc = {
+                "timestamp": _stamp(t_ms),
+                "level": _LOG_LEVEL.get(f[0], 0),
+                "message": text,
+                "name": str(sysid),
+                "file": "",
+                "line": 0,
+            }
+            self._emit(tp.EVENTS_TOPIC, _dumps(doc), wall_ns, t_ms * 1_000_000)
+
+    def _on_leader_position(
+        self, sysid: int, t_ms: int, p: tuple[float, float, float], wall_ns: int
+    ) -> None:
+        """The scene follows the leaders' reports: one per SCENE_PERIOD_S of their time stamps
+        (a complete triangle of one time stamp), so that it is the same in every run."""
+        groups = self._leader_groups
+        group = groups.setdefault(t_ms, {})
+        group[sysid] = p
+        if len(group) < len(self._leaders):
+            if len(groups) > 64:
+                del groups[min(groups)]
+            return
+        del groups[t_ms]
+        t_s = t_ms / 1000.0
+        self._scene_from_leaders = True
+        if t_s + 1e-9 >= self._next_scene_s:
+            self._next_scene_s = (math.floor(t_s / SCENE_PERIOD_S + 1e-6) + 1) * SCENE_PERIOD_S
+            triangle = [group[s] for s in self._leaders]
+            self._emit(tp.SCENE_TOPIC, _dumps(self.scene(t_s, triangle)), wall_ns, t_ms * 1_000_000)
+
+    def _on_position(
+        self, sysid: int, t_s: float, p: tuple[float, float, float], wall_ns: int
+    ) -> None:
+        monitor = self._monitor
+        assert monitor is not None and self.context is not None
+        if not monitor.add_position(sysid, t_s, p):
+            return
+        st = monitor.status
+        cfg = self.context.monitor
+        stamp = _stamp_s(t_s)
+        doc = {
+            "timestamp": stamp,
+            "min_separation_m": st.min_separation_m,
+            "required_separation_m": 2.0 * cfg.epsilon_m,
+            "lambda1": st.lambda1,
+            "lambda2": st.lambda2,
+            "lambda_min": cfg.lambda_min,
+            "nfz_clearance_m": _num(st.nfz_clearance_m),
+        }
+        t_ns = round(t_s * _NS)
+        self._emit(tp.SAFETY_TOPIC, _dumps(doc), wall_ns, t_ns)
+        if self._mission_start_s <= t_s:
+            for s, dev in st.deviation_m.items():
+                body = {"timestamp": stamp, "deviation_m": dev, "delta_m": cfg.delta_m}
+                self._emit(tp.deviation_topic(s), _dumps(body), wall_ns, t_ns)
+
+    # ---- time-driven channels ----------------------------------------------------------------
+
+    def _on_time(self, wall_ns: int) -> None:
+        t = self.t_s
+        if not self._scene_from_leaders and t + 1e-9 >= self._next_scene_s:
+            # no leader triangle heard yet: zones and people on the clock
+            self._next_scene_s = (math.floor(t / SCENE_PERIOD_S + 1e-6) + 1) * SCENE_PERIOD_S
+            self._emit(tp.SCENE_TOPIC, _dumps(self.scene(t, None)), wall_ns)
+        ctx = self.context
+        if ctx is None or t + 1e-9 < self._next_presence_s:
+            return
+        moving = ctx.scenario.presence.time_varying
+        if self._presence_done and not moving:
+            return
+        self._next_presence_s = (math.floor(t / PRESENCE_PERIOD_S + 1e-6) + 1) * PRESENCE_PERIOD_S
+        self._presence_done = True
+        self._emit(tp.PRESENCE_TOPIC, _dumps(presence_grid(ctx.scenario, t)), wall_ns)
+
+    def scene(
+        self, t_s: float, leaders: Sequence[tuple[float, float, float]] | None
+    ) -> dict[str, Any]:
+        """foxglove.SceneUpdate at t_s: the leading triangle (if given), no-fly zones, people.
+
+        People: with a plan, the scenario's moving presence bumps at t_s (what the world
+        publishes, computed here so that the scene is the same in every run); without one,
+        the last `cdf/sim/world` message."""
+        stamp = _stamp_s(t_s)
+        entities: list[dict[str, Any]] = []
+
+        def entity(eid: str, **prims: Any) -> dict[str, Any]:
+            base: dict[str, Any] = {
+                "timestamp": stamp, "frame_id": tp.WORLD_FRAME, "id": eid,
+                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
+                "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
+                "triangles": [], "texts": [], "models": [],
+            }  # fmt: skip
+            base.update(prims)
+            return base
+
+        def line(points: list[dict[str, float]], rgba: tuple[float, ...]) -> dict[str, Any]:
+            return {
+                "type": 1, "pose": _IDENTITY_POSE, "thickness": 0.1, "scale_invariant": False,
+                "points": points, "color": dict(zip("rgba", rgba, strict=True)), "colors": [],
+                "indices": [],
+            }  # fmt: skip
+
+        if leaders is not None:
+            pts = [_point(*p) for p in leaders]
+            entities.append(entity("leaders", lines=[line(pts, (0.1, 0.4, 1.0, 1.0))]))
+        if self.context is not None:
+            for k, zone in enumerate(self.context.scenario.no_fly_zones):
+                pts = [_point(float(x), float(y), 0.0) for x, y in zone]
+                tris = [
+                    {"pose": _IDENTITY_POSE, "points": [pts[0], pts[j], pts[j + 1]],
+                     "color": {"r": 1.0, "g": 0.1, "b": 0.1, "a": 0.3}, "colors": [],
+                     "indices": []}
+                    for j in range(1, len(pts) - 1)
+                ]  # fmt: skip
+                entities.append(
+                    entity(f"nfz/{k}", lines=[line(pts, (1.0, 0.1, 0.1, 1.0))], triangles=tris)
+                )
+        people = self._people
+        if self.context is not None and self._bump_sizes_m:
+            people = [b.centre_at(t_s) for b in self.context.scenario.presence.bumps if b.moving]
+        for k, (x, y) in enumerate(people):
+            size = self._bump_sizes_m[k] if k < len(self._bump_sizes_m) else 2.0
+            pose = {"position": _point(x, y, 0.0), "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}
+            sphere = {"pose": pose, "size": _point(size, size, size),
+                      "color": {"r": 1.0, "g": 0.8, "b": 0.0, "a": 0.8}}  # fmt: skip
+            entities.append(entity(f"person/{k}", spheres=[sphere]))
+        return {"deletions": [], "entities": entities}
+
+
+def presence_grid(scenario: Scenario, t_s: float) -> dict[str, Any]:
+    """foxglove.Grid of Pr(Human) over the scenario's bounds at t_s (float32 cells, rows along
+    y from y_min, columns along x from x_min, cell centres sampled)."""
+    import numpy as np
+
+    b = scenario.bounds
+    width, height = b.x_max_m - b.x_min_m, b.y_max_m - b.y_min_m
+    cell = max(scenario.dp_m, width / MAX_GRID_CELLS_PER_SIDE, height / MAX_GRID_CELLS_PER_SIDE)
+    cols, rows = max(1, math.ceil(width / cell)), max(1, math.ceil(height / cell))
+    xs = b.x_min_m + (np.arange(cols) + 0.5) * cell
+    ys = b.y_min_m + (np.arange(rows) + 0.5) * cell
+    gx, gy = np.meshgrid(xs, ys)
+    values: npt.NDArray[np.float64] = scenario.presence.evaluate(gx, gy, t_s)
+    data = np.ascontiguousarray(values, dtype="<f4").tobytes()
+    return {
+        "timestamp": _stamp_s(t_s),
+        "frame_id": tp.WORLD_FRAME,
+        "pose": {
+            "position": _point(b.x_min_m, b.y_min_m, 0.0),
+            "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+        },
+        "column_count": cols,
+        "cell_size": {"x": cell, "y": cell},
+        "row_stride": cols * 4,
+        "cell_stride": 4,
+        "fields": [{"name": "presence", "offset": 0, "type": 7}],
+        "data": base64.b64encode(data).decode(),
+    }
+
+
+# ---- the shell -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    """connect: router endpoints; out: the final file (written as out + '.part' first)."""
+
+    connect: tuple[str, ...]
+    out: Path
+    context: RunContext | None = None
+    writer: WriterConfig = field(default_factory=WriterConfig)
+
+
+def part_path(out: Path) -> Path:
+    return out.with_name(out.name + ".part")
+
+
+def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
+    """Record until SIGTERM/SIGINT; returns 0."""
+    from sim.bus_io import BusSession, install_stop_signals
+
+    part = part_path(config.out)
+    try:
+        config.out.parent.mkdir(parents=True, exist_ok=True)
+        stream = open(part, "wb")  # noqa: SIM115 (closed below, after the rename decision)
+    except OSError as exc:
+        raise RecordError(f"--out {config.out}: {exc.strerror or exc}") from exc
+    events: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+    try:
+        writer = RecordWriter(stream, config.writer)
+        core = FlightRecorder(writer, config.context)
+        core.write_header(time.time_ns())
+        writer.flush(time.time_ns())
+        restore = install_stop_signals(events, None)
+        bus = BusSession(mode="client", connect=config.connect)
+        try:
+            put = events.put
+            now = time.time_ns
+
+            def on_sample(sample: Any) -> None:
+                put((str(sample.key_expr), sample.payload.to_bytes(), now()))
+
+            bus.subscribe(SUBSCRIBE_KEY, on_sample)
+            print(
+                f"record ready: subscribed {SUBSCRIBE_KEY} on {', '.join(config.connect)}, "
+                f"writing {part}",
+                file=stdout,
+                flush=True,
+            )
+            while True:
+                try:
+                    item = events.get(timeout=0.25)
+                except queue.Empty:
+                    core.idle(time.time_ns())
+                    continue
+                if item is None:
+                    break
+                core.on_sample(*item)
+        finally:
+            bus.close()  # no callback runs after this: what arrived is in the queue
+            restore()
+        while True:  # drain
+            try:
+                item = events.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                core.on_sample(*item)
+        writer.finish()
+        stream.flush()
+        os.fsync(stream.fileno())
+    finally:
+        stream.close()
+    os.replace(part, config.out)
+    print(f"record stopped: {core.counts.line()}; wrote {config.out}", file=stdout, flush=True)
+    return 0
+
+
+def add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `python -m sim record`."""
+    from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
+
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
+    )
+    parser.add_argument("--out", required=True, help="the MCAP file to write")
+    parser.add_argument("--plan", help="plan.json of the run (decoded safety channels, attached)")
+    parser.add_argument("--scenario", help="scenario TOML (attached; needs --plan)")
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """`python -m sim record`: 0 after a clean stop, 2 for bad input."""
+    from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
+    from sim.bus_io import BusArgumentError, check_endpoint
+
+    try:
+        connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
+        for endpoint in connect:
+            check_endpoint("--connect", endpoint)
+        out = Path(args.out)
+        if out.suffix != ".mcap":
+            raise RecordError(f"--out: expected a file name ending in .mcap, got {args.out!r}")
+        context = load_context(args.plan, args.scenario)
+        return run_recorder(RecordConfig(connect=connect, out=out, context=context))
+    except (BusArgumentError, RecordError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2

@@ -1,0 +1,231 @@
+"""`python -m sim replay RUN.mcap [--save FILE.rrd] [--export-tlog FILE.tlog]`.
+
+A replay rebuilds the rerun recording (and its blueprint) of a run from its MCAP alone: the
+plan comes from the `plan.json` attachment, and the raw channels (`cdf/mav/<sysid>/out|in`,
+encoding "mavlink2"; `cdf/sim/clock`; `cdf/sim/world`) are fed, in log-time order, to the same
+`sim.rerun_view.RerunFleetView` the live view uses, with t_s = log time (simulated ns since
+the run start). The decoded Foxglove channels are not read: the raw bytes are the record.
+
+Without --save the recording goes to a spawned viewer. --export-tlog writes the MAVLink
+frames of the raw vehicle channels (both directions) as a telemetry log, the format of
+MAVProxy and QGroundControl that pymavlink's `mavutil.mavlink_connection` reads: per frame,
+an 8-byte big-endian time stamp (microseconds since the Unix epoch: the message's publish
+time, the wall clock of the recorder; its log time if there is none) and the frame's bytes.
+
+The file is read with the recorder's recovering reader (`sim.mcap_io.read_record`), so that a
+recording cut short (a run that was killed: no summary, a partial last chunk) still replays up
+to its last complete chunk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import struct
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, BusKeyError, parse_vehicle_key
+
+PLAN_ATTACHMENT = "plan.json"
+RAW_VEHICLE_ENCODING = "mavlink2"
+_TLOG_STAMP = struct.Struct(">Q")
+REPLAY_BATCH_SIM_S = 5.0
+"""Simulated seconds per batch sent to rerun by a replay."""
+
+
+class ReplayError(Exception):
+    """An MCAP that cannot be replayed (one line naming the file and what is wrong)."""
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One raw-channel message: the bus key, the sample bytes, log and publish time (ns)."""
+
+    topic: str
+    data: bytes
+    log_time_ns: int
+    publish_time_ns: int
+
+    @property
+    def t_s(self) -> float:
+        return self.log_time_ns / 1e9
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """What a replay reads from a run's MCAP: the plan document and the raw messages
+    (in log-time order, ties in file order), and whether the file ended early."""
+
+    plan_json: bytes
+    messages: tuple[RawMessage, ...]
+    truncated: bool
+
+
+def is_raw_channel(topic: str, message_encoding: str) -> bool:
+    """The channels that carry bus samples unchanged."""
+    if topic in (CLOCK_KEY, WORLD_KEY):
+        return True
+    try:
+        parse_vehicle_key(topic)
+    except BusKeyError:
+        return False
+    return message_encoding == RAW_VEHICLE_ENCODING
+
+
+def read_run(path: str | Path) -> RunRecord:
+    """The plan attachment and raw messages of an MCAP (ReplayError if unusable).
+
+    Uses the recorder's recovering reader (`sim.mcap_io.read_record`: every message up to the
+    last complete chunk of a file that was cut short); `_read_run_streaming` is the fallback
+    for a tree without it.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ReplayError(f"{p}: cannot read: no such file")
+    try:
+        from sim.mcap_io import McapFileError, read_record
+    except ImportError:  # pragma: no cover - the recorder's module is part of the tree
+        return _read_run_streaming(p)
+    try:
+        record = read_record(p)
+    except McapFileError as exc:
+        raise ReplayError(f"{p}: {exc}") from exc
+    except OSError as exc:
+        raise ReplayError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    plan = record.attachments.get(PLAN_ATTACHMENT)
+    if plan is None:
+        raise ReplayError(f"{p}: attachment {PLAN_ATTACHMENT!r} missing (the plan of the run)")
+    messages = [
+        RawMessage(m.topic, bytes(m.data), int(m.log_time_ns), int(m.publish_time_ns))
+        for m in record.messages
+        if is_raw_channel(m.topic, m.message_encoding)
+    ]
+    messages.sort(key=lambda m: m.log_time_ns)  # stable: file order within a time stamp
+    return RunRecord(bytes(plan), tuple(messages), not record.complete)
+
+
+def _read_run_streaming(p: Path) -> RunRecord:
+    """One pass of mcap's StreamReader, keeping what was read before a damaged tail."""
+    from mcap.exceptions import McapError
+    from mcap.records import Attachment, Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    channels: dict[int, bool] = {}
+    topics: dict[int, str] = {}
+    plan: bytes | None = None
+    messages: list[RawMessage] = []
+    truncated = False
+    try:
+        fh = p.open("rb")
+    except OSError as exc:
+        raise ReplayError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    with fh:
+        try:
+            for record in StreamReader(fh, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = is_raw_channel(record.topic, record.message_encoding)
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    if channels.get(record.channel_id):
+                        messages.append(
+                            RawMessage(
+                                topics[record.channel_id],
+                                bytes(record.data),
+                                int(record.log_time),
+                                int(record.publish_time),
+                            )
+                        )
+                elif isinstance(record, Attachment) and record.name == PLAN_ATTACHMENT:
+                    plan = bytes(record.data)
+        except (McapError, EOFError, struct.error, ValueError) as exc:
+            if not messages and plan is None:
+                raise ReplayError(f"{p}: not a readable MCAP file ({exc})") from exc
+            truncated = True
+    if plan is None:
+        raise ReplayError(f"{p}: attachment {PLAN_ATTACHMENT!r} missing (the plan of the run)")
+    messages.sort(key=lambda m: m.log_time_ns)
+    return RunRecord(plan, tuple(messages), truncated)
+
+
+def write_tlog(messages: Iterable[RawMessage], out: IO[bytes]) -> int:
+    """Write the vehicle channels' frames as a .tlog; returns the number of frames."""
+    from sim.rerun_view import FrameSplitter
+
+    splitter = FrameSplitter()
+    count = 0
+    for m in messages:
+        if m.topic in (CLOCK_KEY, WORLD_KEY):
+            continue
+        stamp = _TLOG_STAMP.pack((m.publish_time_ns or m.log_time_ns) // 1000)
+        for frame in splitter.feed(m.topic, m.data):
+            out.write(stamp)
+            out.write(frame)
+            count += 1
+    return count
+
+
+def replay(path: str | Path, save: str | None, tlog: str | None, out: IO[str] = sys.stdout) -> int:
+    """Rebuild the recording of RUN.mcap (to `save`, else a spawned viewer); 0 on success."""
+    from sim.rerun_view import (
+        RerunFleetView,
+        RerunSink,
+        ViewOptions,
+        close_recording,
+        open_recording,
+        view_plan_from_bytes,
+    )
+
+    run = read_run(path)
+    plan = view_plan_from_bytes(run.plan_json, f"{path}:{PLAN_ATTACHMENT}")
+    if tlog is not None:
+        tlog_path = Path(tlog)
+        tlog_path.parent.mkdir(parents=True, exist_ok=True)
+        with tlog_path.open("wb") as fh:
+            frames = write_tlog(run.messages, fh)
+        print(f"replay: wrote {frames} frames to {tlog_path}", file=out, flush=True)
+    sink = RerunSink("save", save) if save is not None else RerunSink("spawn")
+    if save is not None:
+        Path(save).parent.mkdir(parents=True, exist_ok=True)
+    rec = open_recording(sink)
+    try:
+        # offline: few large chunks (as the live view's wall-clock batches); same content
+        view = RerunFleetView(plan, rec, ViewOptions(batch_sim_s=REPLAY_BATCH_SIM_S))
+        for m in run.messages:
+            view.feed(m.topic, m.data, m.t_s)
+        view.close()
+    finally:
+        close_recording(rec)
+    st = view.stats
+    print(
+        f"replay: {len(run.messages)} raw messages{' (file truncated)' if run.truncated else ''}, "
+        f"{st.positions} positions, {st.fleet_samples} fleet samples, {st.events} events, "
+        f"sim_time {st.first_t_s:.2f}..{st.last_t_s:.2f} s -> {save or 'viewer'}",
+        file=out,
+        flush=True,
+    )
+    return 0
+
+
+def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mcap", help="the run's MCAP (DIR/run.mcap)")
+    parser.add_argument("--save", metavar="FILE.rrd", help="write the recording here "
+                        "(default: spawn a rerun viewer)")  # fmt: skip
+    parser.add_argument("--export-tlog", metavar="FILE.tlog",
+                        help="also write the MAVLink frames as a telemetry log")  # fmt: skip
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """`python -m sim replay`: 0 on success, 2 for a file that cannot be replayed."""
+    from ground_station.errors import PlanFileError
+
+    try:
+        return replay(args.mcap, args.save, args.export_tlog)
+    except (ReplayError, PlanFileError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: {exc.filename or args.mcap}: {exc.strerror or exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,171 @@
+"""`python -m sim view --connect EP --plan plan.json --rerun spawn|connect [URL]|save FILE|off`.
+
+A bus subscriber that streams the flying fleet into rerun: it subscribes to every vehicle's
+frames (`cdf/mav/*/out`, `cdf/mav/*/in`), the clock and the world, and feeds each sample to
+`sim.rerun_view.RerunFleetView` with t_s = the simulated time of the last clock tick (what
+the recorder writes as log time, so that `python -m sim replay` rebuilds the same recording).
+
+One concurrency model (`sim.bus_io`): zenoh's receive thread only pushes samples into a queue
+(callbacks with `indirect=False`: arrival order across keys is kept), signal handlers push a
+stop marker, and the main thread decodes and logs. Prints `view ready: ...` once subscribed;
+Batches go to rerun every `--flush-s` wall seconds (default 1 s: the viewer's latency, and
+what bounds the cost of logging whatever the simulation speed). SIGINT / SIGTERM (or the
+world's stop tick) end it cleanly: the last batch is sent, the
+recording flushed and its sink detached (a saved .rrd is then complete), the session closed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import queue
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, TextIO
+
+from fleet_wire.bus import (
+    CLOCK_KEY,
+    DEFAULT_ROUTER_ENDPOINT,
+    VEHICLE_IN_ALL,
+    VEHICLE_OUT_ALL,
+    WORLD_KEY,
+)
+from fleet_wire.clock import ClockMessageError, ClockTick
+from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
+
+
+class _Stop:
+    """Marker: a signal asked the view to stop."""
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    connect: tuple[str, ...]
+    plan_path: str
+    rerun: list[str]
+    exit_on_stop: bool = True
+    flush_wall_s: float = 1.0
+
+
+def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
+    """Stream the bus into rerun until a signal (or the stop tick); returns 0."""
+    from sim.rerun_view import (
+        RerunFleetView,
+        ViewOptions,
+        close_recording,
+        load_view_plan,
+        open_recording,
+        parse_rerun_sink,
+    )
+
+    sink = parse_rerun_sink(config.rerun)
+    plan = load_view_plan(config.plan_path)
+    events: queue.SimpleQueue[tuple[str, bytes] | _Stop] = queue.SimpleQueue()
+    restore = install_stop_signals(events, _Stop())
+    bus: BusSession | None = None
+    rec = None
+    view: RerunFleetView | None = None
+    cpu0 = time.process_time()
+    cpu_ready, wall_ready = cpu0, time.perf_counter()
+    try:
+        rec = open_recording(sink)
+        # batches are cut by wall time here (what a viewer's latency is about), not sim time
+        view = RerunFleetView(plan, rec, ViewOptions(batch_sim_s=math.inf))
+        bus = BusSession(mode="client", connect=config.connect)
+
+        def on_sample(sample: Any) -> None:
+            events.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        for key in (VEHICLE_OUT_ALL, VEHICLE_IN_ALL, CLOCK_KEY, WORLD_KEY):
+            bus.subscribe(key, on_sample)
+        target = f" {sink.target}" if sink.target else ""
+        print(
+            f"view ready: bus {', '.join(config.connect)}, rerun {sink.mode}{target}, "
+            f"{len(plan.sysids)} vehicles (pid {os.getpid()})",
+            file=out,
+            flush=True,
+        )
+        cpu_ready, wall_ready = time.process_time(), time.perf_counter()
+        t_s = 0.0
+        next_send = time.monotonic() + config.flush_wall_s
+        while True:
+            try:
+                event = events.get(timeout=max(0.0, next_send - time.monotonic()))
+            except queue.Empty:
+                event = None
+            if time.monotonic() >= next_send:
+                view.send()
+                next_send = time.monotonic() + config.flush_wall_s
+            if event is None:
+                continue
+            if isinstance(event, _Stop):
+                break
+            key, data = event
+            stop = False
+            if key == CLOCK_KEY:
+                try:
+                    tick = ClockTick.decode(data)
+                except ClockMessageError:
+                    tick = None
+                if tick is not None:
+                    t_s = max(t_s, tick.t_s)
+                    stop = tick.stop and config.exit_on_stop
+            view.feed(key, data, t_s)
+            if stop:
+                break
+    finally:
+        restore()
+        if bus is not None:
+            bus.close()
+        if view is not None:
+            view.close()
+        if rec is not None:
+            close_recording(rec)
+    st = view.stats
+    cpu_s = time.process_time() - cpu_ready
+    wall_s = time.perf_counter() - wall_ready
+    print(
+        f"view stopped: {st.samples} samples, {st.positions} positions, {st.fleet_samples} fleet "
+        f"samples, {st.events} events, {st.batches} batches, sim_time "
+        f"{st.first_t_s:.2f}..{st.last_t_s:.2f} s; cpu {cpu_s:.2f} s over {wall_s:.1f} s wall "
+        f"since ready ({100.0 * cpu_s / max(wall_s, 1e-9):.1f}% of a core; start-up "
+        f"{cpu_ready - cpu0:.2f} s cpu)",
+        file=out,
+        flush=True,
+    )
+    return 0
+
+
+def add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `python -m sim view`."""
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help=f"zenoh router endpoint, repeatable "
+                        f"(default {DEFAULT_ROUTER_ENDPOINT})")  # fmt: skip
+    parser.add_argument("--plan", required=True, help="the plan.json being flown")
+    parser.add_argument("--rerun", nargs="+", default=["spawn"], metavar="MODE",
+                        help="spawn (default), connect [URL], save FILE.rrd, or off")  # fmt: skip
+    parser.add_argument("--flush-s", type=float, default=1.0, metavar="S",
+                        help="wall seconds between batches sent to rerun (default 1)")  # fmt: skip
+    parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
+                        help="do not exit at the world's stop tick (only on a signal)")  # fmt: skip
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """`python -m sim view`: 0 after a stop, 2 for bad input."""
+    from ground_station.errors import PlanFileError
+    from sim.rerun_view import ViewInputError, parse_rerun_sink
+
+    try:
+        connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
+        for endpoint in connect:
+            check_endpoint("--connect", endpoint)
+        parse_rerun_sink(args.rerun)
+        if not 0.0 < args.flush_s < math.inf:
+            raise ViewInputError(f"--flush-s: must be a number > 0 (got {args.flush_s!r})")
+        config = ViewConfig(connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s)
+        return run_view(config)
+    except (BusArgumentError, ViewInputError, PlanFileError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
