@@ -173,7 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sim.bench import run_bench_planner
 
         return run_bench_planner(args.scenarios, args.runs)
-    except (GroundStationError, SimError, SimUsageError, VehicleError, OSError) as exc:
+    except (GroundStationError, SimError, SimUsageError, VehicleError, OSError, ValueError) as exc:
+        # ValueError: the argument checkers' errors (BusArgumentError, ...), one line each
         status = report_error(exc)
         return status
     except KeyboardInterrupt:

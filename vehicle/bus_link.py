@@ -38,6 +38,7 @@ from fleet_wire.clock import ClockMessageError, ClockTick, StepDone
 from vehicle.autopilot import AutopilotConfig
 from vehicle.fleet_config import FleetConfig
 from vehicle.host import VehicleConfig, VehicleHost
+from vehicle.mission_protocol import MissionProtocolConfig
 
 KEEPALIVE_WALL_S = 1.0
 """While no tick arrives for this long (wall s), every vehicle sends a HEARTBEAT."""
@@ -67,6 +68,12 @@ def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
         gcs_link_timeout_s=LINK_TIMEOUT_WALL_S,
     )
     leaders = frozenset(fleet.leader_sysids)
+    # The mission protocol's timeouts count the host's clock, simulated time, which runs
+    # 10-30x faster than the wall clock in lockstep (and stands still at the gate): a 5 s
+    # transfer timeout would cancel a ground station's upload after a fraction of a wall
+    # second. Ground stations retry on their own wall-time timeouts; the vehicle side only
+    # needs generous limits here.
+    protocol = MissionProtocolConfig(retry_timeout_s=5.0, transfer_timeout_s=300.0)
     configs = [
         VehicleConfig(
             sysid=s,
@@ -75,6 +82,7 @@ def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
             takeoff_altitude_m=fleet.takeoff_altitude_m,
             leader_sysids=leaders,
             autopilot=autopilot,
+            mission=protocol,
         )
         for s in sysids
     ]

@@ -180,6 +180,7 @@ def test_link_age_counts_clock_time_when_a_clock_ticks() -> None:
 
 
 def _config(**kw: float) -> ProcedureConfig:
+    kw.setdefault("period_s", 0.02)  # the tests below count steps of 0.02 s
     return ProcedureConfig(sysids=SYSIDS, leader_sysids=(1, 2, 3), z_m=10.0, duration_s=12.0, **kw)
 
 

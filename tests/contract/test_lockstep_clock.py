@@ -16,8 +16,14 @@ from sim.clock import (
 pytestmark = pytest.mark.contract
 
 
+def _cfg(**kwargs: object) -> ClockConfig:
+    """A clock configuration at the 0.02 s period these tests count in."""
+    kwargs.setdefault("period_s", 0.02)
+    return ClockConfig(**kwargs)  # type: ignore[arg-type]
+
+
 def _running(*names: str, **kwargs: object) -> LockstepClock:
-    clock = LockstepClock(ClockConfig(participants=names, **kwargs))  # type: ignore[arg-type]
+    clock = LockstepClock(_cfg(participants=names, **kwargs))  # type: ignore[arg-type]
     for name in names:
         clock.on_joined(name)
     clock.start(0.0)
@@ -25,18 +31,18 @@ def _running(*names: str, **kwargs: object) -> LockstepClock:
 
 
 def test_gate_stays_closed_until_start_and_every_participant_joined() -> None:
-    clock = LockstepClock(ClockConfig(participants=("a", "b")))
+    clock = LockstepClock(_cfg(participants=("a", "b")))
     assert clock.next_tick() is None
     clock.on_joined("a")
     clock.on_joined("b")
     assert clock.next_tick() is None  # no StartRequest yet
-    clock2 = LockstepClock(ClockConfig(participants=("a", "b")))
+    clock2 = LockstepClock(_cfg(participants=("a", "b")))
     clock2.start(0.0)
     clock2.on_joined("a")
     assert clock2.next_tick() is None  # b has not joined
     assert clock2.missing == ("b",)
     clock2.on_joined("b")
-    assert clock2.next_tick() == ClockTick(step=1, t_s=step_time_s(1))
+    assert clock2.next_tick() == ClockTick(step=1, t_s=step_time_s(1, 0.02))
 
 
 def test_duplicate_start_is_ignored() -> None:
@@ -49,7 +55,7 @@ def test_lockstep_ordering_waits_for_every_participant() -> None:
     clock = _running("a", "b", "c")
     for k in range(1, 51):
         tick = clock.next_tick()
-        assert tick == ClockTick(step=k, t_s=step_time_s(k))
+        assert tick == ClockTick(step=k, t_s=step_time_s(k, 0.02))
         assert clock.next_tick() is None  # nobody reported yet
         clock.on_done("a", k)
         clock.on_done("c", k)
@@ -89,7 +95,7 @@ def test_a_report_from_the_future_is_a_protocol_error() -> None:
     with pytest.raises(ClockProtocolError, match="step 2"):
         clock.on_done("a", 2)
     with pytest.raises(ClockProtocolError):
-        LockstepClock(ClockConfig(participants=("a",))).on_done("a", 1)
+        LockstepClock(_cfg(participants=("a",))).on_done("a", 1)
 
 
 def test_unknown_participant() -> None:
@@ -107,10 +113,10 @@ def test_unknown_participant() -> None:
 def test_stop_at_a_given_step_after_everyone_finished_it() -> None:
     clock = _running("a", stop_step=3)
     for k in (1, 2, 3):
-        assert clock.next_tick() == ClockTick(step=k, t_s=step_time_s(k))
+        assert clock.next_tick() == ClockTick(step=k, t_s=step_time_s(k, 0.02))
         assert clock.next_tick() is None
         clock.on_done("a", k)
-    assert clock.next_tick() == ClockTick(step=3, t_s=step_time_s(3), stop=True)
+    assert clock.next_tick() == ClockTick(step=3, t_s=step_time_s(3, 0.02), stop=True)
     assert clock.stopped
     assert clock.next_tick() is None  # never ticks again
 
@@ -122,16 +128,16 @@ def test_stop_request_waits_for_the_current_step() -> None:
     clock.on_done("a", 1)
     assert clock.next_tick() is None
     clock.on_done("b", 1)
-    assert clock.next_tick() == ClockTick(step=1, t_s=step_time_s(1), stop=True)
+    assert clock.next_tick() == ClockTick(step=1, t_s=step_time_s(1, 0.02), stop=True)
 
 
 def test_stop_before_start_and_forced_stop() -> None:
-    clock = LockstepClock(ClockConfig(participants=("a",)))
+    clock = LockstepClock(_cfg(participants=("a",)))
     clock.request_stop()
     assert clock.next_tick() == ClockTick(step=0, t_s=0.0, stop=True)
     clock = _running("a")
     clock.next_tick()
-    assert clock.force_stop() == ClockTick(step=1, t_s=step_time_s(1), stop=True)
+    assert clock.force_stop() == ClockTick(step=1, t_s=step_time_s(1, 0.02), stop=True)
     assert clock.next_tick() is None
 
 
@@ -165,7 +171,7 @@ def test_leaving_after_the_stop_is_not_a_failure() -> None:
 
 
 def test_realtime_pacing_with_injected_wall_time() -> None:
-    clock = LockstepClock(ClockConfig(participants=("a",), realtime=True, speed=2.0))
+    clock = LockstepClock(_cfg(participants=("a",), realtime=True, speed=2.0))
     clock.start(10.0)
     assert clock.wait_s(10.0) is None  # waiting for a to join, not for the wall clock
     clock.on_joined("a")
@@ -182,7 +188,7 @@ def test_realtime_pacing_with_injected_wall_time() -> None:
         clock.on_done("a", k)
     assert clock.next_tick(12.0) is None  # step 101 (t = 2.02 s) is due at 12.01
     assert clock.wait_s(12.0) == pytest.approx(0.01)
-    assert clock.next_tick(12.0101) == ClockTick(step=101, t_s=step_time_s(101))
+    assert clock.next_tick(12.0101) == ClockTick(step=101, t_s=step_time_s(101, 0.02))
 
 
 def test_lockstep_mode_ignores_the_wall_clock() -> None:
@@ -214,7 +220,7 @@ def test_bad_configuration_names_the_field(kwargs: dict[str, object], field: str
 
 
 def test_pause_closes_the_gate_after_the_step_and_start_reopens_it() -> None:
-    clock = LockstepClock(ClockConfig(participants=("a",)))
+    clock = LockstepClock(_cfg(participants=("a",)))
     clock.on_joined("a")
     clock.start(0.0)
     clock.request_pause(2)
@@ -235,7 +241,7 @@ def test_pause_closes_the_gate_after_the_step_and_start_reopens_it() -> None:
 
 
 def test_pause_waits_for_every_participant_before_the_notice() -> None:
-    clock = LockstepClock(ClockConfig(participants=("a", "b")))
+    clock = LockstepClock(_cfg(participants=("a", "b")))
     clock.on_joined("a")
     clock.on_joined("b")
     clock.start(0.0)

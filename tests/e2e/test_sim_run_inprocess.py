@@ -110,7 +110,8 @@ def test_flies_a_given_plan(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["sim/scenarios/case1.toml", "--log-dir", "X"], "--in-process"),
+        (["sim/scenarios/case1.toml", "--log-dir", "X", "--speed", "0"], "--speed"),
+        (["sim/scenarios/case1.toml", "--log-dir", "X", "--bus", "nonsense"], "--bus"),
         (["--in-process", "--log-dir", "X"], "scenario"),
         (["missing.toml", "--in-process", "--log-dir", "X"], "missing.toml"),
         (["--plan", "missing.json", "--in-process", "--log-dir", "X"], "missing.json"),
