@@ -71,6 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --realtime: simulated seconds per wall second")  # fmt: skip
     run.add_argument("--timeout-s", type=float, default=1800.0,
                      help="wall-time limit of the run (default 1800 s)")  # fmt: skip
+    run.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE",
+                     help="live rerun view: spawn | connect [URL] | save [FILE] | off "
+                     "(default: save DIR/run.rrd)")  # fmt: skip
+    run.add_argument("--no-record", dest="record", action="store_false",
+                     help="no DIR/run.mcap and onboard logs")  # fmt: skip
     run.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                      help="the ground station's live status (default: on a terminal)")  # fmt: skip
     from sim.bridge import add_bridge_arguments
@@ -123,6 +128,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 timeout_s=args.timeout_s,
                 figures=args.figures,
                 status=args.status,
+                rerun=tuple(args.rerun),
+                record=args.record,
             )
         )
     ok = (

@@ -77,6 +77,8 @@ class LaunchConfig:
     timeout_s: float = 1800.0
     figures: bool = True
     status: bool | None = None  # the ground station's live status (None: if a terminal)
+    rerun: tuple[str, ...] = ("save",)  # spawn | connect [URL] | save [FILE] | off
+    record: bool = True  # DIR/run.mcap and DIR/vehicle-<sysid>.mcap
 
 
 def free_tcp_endpoint() -> str:
@@ -290,10 +292,29 @@ def launch(config: LaunchConfig) -> FlightSummary:
             declared.append(
                 session.declare_subscriber(key, zenoh.handlers.Callback(cb, indirect=False))
             )
+        observers: list[str] = []
+        if config.record:
+            record_argv = [py, "-m", "sim", "record", "--connect", endpoint,
+                           "--out", str(out / "run.mcap"), "--plan", str(plan_path)]  # fmt: skip
+            if config.scenario_path is not None:
+                record_argv += ["--scenario", str(config.scenario_path)]
+            children.start("recorder", record_argv)
+            children.wait_line("recorder", lambda s: s.startswith("record ready"), READY_TIMEOUT_S)
+            observers.append("recorder")
+        rerun_mode = list(config.rerun)
+        if rerun_mode and rerun_mode[0] != "off":
+            if rerun_mode == ["save"]:
+                rerun_mode = ["save", str(out / "run.rrd")]
+            children.start("view", [py, "-m", "sim", "view", "--connect", endpoint,
+                                    "--plan", str(plan_path), "--rerun", *rerun_mode])  # fmt: skip
+            children.wait_line("view", lambda s: s.startswith("view ready"), READY_TIMEOUT_S)
+            observers.append("view")
         for name, (a, b) in zip(names, blocks, strict=True):
-            children.start(name, [py, "-m", "vehicle", "--config", str(fleet_path),
-                                  "--sysids", f"{a}-{b}", "--name", name,
-                                  "--connect", endpoint])  # fmt: skip
+            vehicle_argv = [py, "-m", "vehicle", "--config", str(fleet_path), "--sysids",
+                            f"{a}-{b}", "--name", name, "--connect", endpoint]  # fmt: skip
+            if config.record:
+                vehicle_argv += ["--log-dir", str(out)]
+            children.start(name, vehicle_argv)
         for name in names:
             children.wait_line(name, lambda s: s.startswith('{"ready"'), READY_TIMEOUT_S)
         write_json_atomic(
@@ -304,7 +325,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         deadline = time.monotonic() + READY_TIMEOUT_S
         while any(telemetry.links[s].heartbeats == 0 for s in sysids):
             _drain(samples, telemetry, 0.2)
-            _check(children, interrupted, [*names, "world"])
+            _check(children, interrupted, [*names, "world", *observers])
             if time.monotonic() > deadline:
                 missing = [s for s in sysids if telemetry.links[s].heartbeats == 0]
                 raise SimError(f"no HEARTBEAT from vehicles {missing} in {READY_TIMEOUT_S:g} s")
@@ -320,7 +341,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         deadline = time.monotonic() + config.timeout_s
         while gs.proc.poll() is None:
             _drain(samples, telemetry, 0.2)
-            _check(children, interrupted, [*names, "world"])
+            _check(children, interrupted, [*names, "world", *observers])
             if time.monotonic() > deadline:
                 raise SimError(f"the run took longer than {config.timeout_s:g} s")
         gs_status = gs.proc.returncode
@@ -335,6 +356,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
             except subprocess.TimeoutExpired:
                 break
         _drain(samples, telemetry, 0.0)
+        # the view ends at the world's stop tick; the recorder drains and closes on SIGTERM
+        children.stop(observers, grace_s=60.0)
+        for name in observers:
+            rc = children.children[name].proc.returncode
+            if rc != 0 and not failure:
+                failure = f"{name} exited with status {rc} ({children.last_words(name)})"
     except _InterruptedError:
         failure = "interrupted"
     except SimError as exc:
@@ -344,6 +371,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         children.stop(["ground_station"])
         children.stop(names)
         children.stop(["world"])
+        children.stop(["recorder", "view"], grace_s=60.0)
         for c in children.children.values():
             c.log.close()
         for d in reversed(declared):
