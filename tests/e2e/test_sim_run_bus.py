@@ -22,9 +22,21 @@ SCENARIOS = REPO / "sim" / "scenarios"
 TIMEOUT_S = 900
 
 
-def _run(*args: str | Path, timeout_s: float = TIMEOUT_S) -> subprocess.CompletedProcess[str]:
+def _run(
+    *args: str | Path, timeout_s: float = TIMEOUT_S, record: bool = False
+) -> subprocess.CompletedProcess[str]:
+    extra = [] if record else ["--rerun", "off", "--no-record"]
     return subprocess.run(
-        [sys.executable, "-m", "sim", "run", *map(str, args), "--no-figures", "--no-status"],
+        [
+            sys.executable,
+            "-m",
+            "sim",
+            "run",
+            *map(str, args),
+            "--no-figures",
+            "--no-status",
+            *extra,
+        ],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -58,12 +70,29 @@ def _small(tmp_path: Path) -> Path:
     return path
 
 
+DECODED_PREFIXES = ("cdf/uav/", "cdf/fleet/")
+
+
+def _decoded_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """Decoded channels of a run's MCAP: topic -> [(log_time_ns, data)] (no wall times)."""
+    from sim.mcap_io import read_messages
+
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    for m in read_messages(path):
+        if m.topic.startswith(DECODED_PREFIXES):
+            out.setdefault(m.topic, []).append((m.log_time_ns, m.data))
+    return out
+
+
 def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> None:
+    """Lockstep: the same scenario twice gives the same telemetry and the same decoded MCAP
+    channels; the run folder holds the record (run.mcap, run.rrd, one onboard log per UAV)."""
     scenario = _small(tmp_path)
     summaries = []
+    records = []
     for k in range(2):
         out = tmp_path / f"run{k}"
-        proc = _run(scenario, "--log-dir", out)
+        proc = _run(scenario, "--log-dir", out, record=True)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         summary = json.loads((out / "summary.json").read_text())
         _assert_within_bounds(summary, summary["vehicles"])
@@ -71,9 +100,22 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
         assert set(pids) >= {"world", "ground_station"}
         assert not [name for name, pid in pids.items() if _alive(pid)]  # no orphans
         summaries.append(summary)
+        n = summary["vehicles"]
+        assert {f"vehicle-{i}.mcap" for i in range(1, n + 1)} <= {p.name for p in out.iterdir()}
+        assert (out / "run.rrd").stat().st_size > 0
+        records.append(_decoded_messages(out / "run.mcap"))
     # lockstep: the same scenario twice gives the same telemetry content
     assert summaries[0]["telemetry_digest"] == summaries[1]["telemetry_digest"]
     assert all(v["messages"] > 0 for v in summaries[0]["telemetry_digest"].values())
+    # the MCAP's decoded channels are identical except for wall-time fields (publish_time),
+    # up to the last disarm (after it the world ticks on for as long as wall time decides)
+    cut_ns = summaries[0]["telemetry_digest"]["1"]["until_ms"] * 1_000_000
+    assert set(records[0]) == set(records[1])
+    assert any(t.endswith("/pose") for t in records[0])
+    for topic, msgs in records[0].items():
+        a = [m for m in msgs if m[0] <= cut_ns]
+        b = [m for m in records[1][topic] if m[0] <= cut_ns]
+        assert a == b, topic
 
 
 def test_case1_flies_eighteen_uavs_in_lockstep(tmp_path: Path) -> None:
