@@ -24,6 +24,7 @@ from the frames that crossed the bus (`sim.telemetry`), not from inside the vehi
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -356,7 +357,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
             except subprocess.TimeoutExpired:
                 break
         _drain(samples, telemetry, 0.0)
-        # the view ends at the world's stop tick; the recorder drains and closes on SIGTERM
+        # The view ends by itself at the world's stop tick (a SIGTERM racing its own exit
+        # would kill it mid-flush); the recorder drains and closes on SIGTERM.
+        if "view" in observers:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                children.children["view"].proc.wait(timeout=60.0)
         children.stop(observers, grace_s=60.0)
         for name in observers:
             rc = children.children[name].proc.returncode
