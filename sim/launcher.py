@@ -395,7 +395,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         vehicle_processes=len(names),
         ground_station_status=gs_status,
         failure=failure or None,
-        lockstep=not config.realtime,
+        clock=(f"lockstep paced at {config.speed:g}x real time" if config.realtime else "lockstep"),
         frames_decoded=telemetry.frames_seen,
         telemetry_digest=telemetry.telemetry_digest(),
         incomplete_position_groups=telemetry.incomplete_groups,

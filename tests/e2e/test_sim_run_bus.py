@@ -158,3 +158,15 @@ def test_crashed_vehicle_process_ends_the_run_cleanly(tmp_path: Path) -> None:
     assert summary["mission_complete"] is False
     assert victim in summary["failure"]
     assert not [name for name, pid in pids.items() if _alive(pid)]  # every child stopped
+
+
+def test_realtime_run_is_paced_to_the_wall_clock(tmp_path: Path) -> None:
+    """--realtime --speed X: the same flight, never faster than X times the wall clock."""
+    out = tmp_path / "realtime"
+    proc = _run(_small(tmp_path), "--log-dir", out, "--realtime", "--speed", "20")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    _assert_within_bounds(summary, summary["vehicles"])
+    assert summary["clock"] == "lockstep paced at 20x real time"
+    # pacing may lag (pauses for the ground station's commands), never lead
+    assert summary["real_time_factor"] <= 20.0 * 1.05
