@@ -137,8 +137,13 @@ class MavlinkCodec:
         self.bad_frames = 0
 
     def encode(self, message: MavlinkMessage) -> bytes:
-        """One MAVLink 2 frame carrying `message`, from this codec's system and component."""
+        """One MAVLink 2 frame carrying `message`, from this codec's system and component.
+
+        Each frame takes the next sequence number (0..255, wrapping), as a link's sender does
+        (pymavlink's pack() alone does not advance it; its send() would).
+        """
         frame: bytes = message.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
         return frame
 
     def encode_all(self, messages: list[MavlinkMessage]) -> list[bytes]:

@@ -236,3 +236,15 @@ def test_statustext_chunking() -> None:
     assert {c.id for c in chunks} == {7}
     exact = statustext_messages(mav.MAV_SEVERITY_INFO, "y" * 100, 8)
     assert len(exact) == 3 and exact[-1].text in (b"", "")
+
+
+def test_codec_numbers_its_frames_in_sequence() -> None:
+    """A sender's frames carry consecutive sequence numbers, wrapping at 256, so a recorder
+    can prove that no frame was lost."""
+    from fleet_wire.mavlink import MavlinkCodec, mav
+
+    codec = MavlinkCodec(7, 1)
+    reader = MavlinkCodec(0, 0)
+    frames = [codec.encode(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)) for _ in range(300)]
+    seqs = [m.get_seq() for m in reader.decode(b"".join(frames))]
+    assert seqs == [k % 256 for k in range(300)]

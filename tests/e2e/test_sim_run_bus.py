@@ -84,6 +84,27 @@ def _decoded_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
+def _vehicle_sequence_gaps(path: Path) -> dict[str, int]:
+    """Frames missing from each vehicle's out stream in the MCAP, by MAVLink sequence number."""
+    from pymavlink.dialects.v20 import common as mav
+
+    from sim.mcap_io import read_messages
+
+    parsers: dict[str, mav.MAVLink] = {}
+    last: dict[str, int] = {}
+    gaps: dict[str, int] = {}
+    for m in read_messages(path):
+        if not (m.topic.startswith("cdf/mav/") and m.topic.endswith("/out")):
+            continue
+        parser = parsers.setdefault(m.topic, mav.MAVLink(None))
+        for msg in parser.parse_buffer(m.data) or []:
+            seq = msg.get_seq()
+            if m.topic in last:
+                gaps[m.topic] = gaps.get(m.topic, 0) + (seq - last[m.topic] - 1) % 256
+            last[m.topic] = seq
+    return gaps
+
+
 def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> None:
     """Lockstep: the same scenario twice gives the same telemetry and the same decoded MCAP
     channels; the run folder holds the record (run.mcap, run.rrd, one onboard log per UAV)."""
@@ -104,6 +125,9 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
         assert {f"vehicle-{i}.mcap" for i in range(1, n + 1)} <= {p.name for p in out.iterdir()}
         assert (out / "run.rrd").stat().st_size > 0
         records.append(_decoded_messages(out / "run.mcap"))
+        # every frame a vehicle sent is in the record: sequence numbers without gaps
+        gaps = _vehicle_sequence_gaps(out / "run.mcap")
+        assert len(gaps) == n and not any(gaps.values()), gaps
     # lockstep: the same scenario twice gives the same telemetry content
     assert summaries[0]["telemetry_digest"] == summaries[1]["telemetry_digest"]
     assert all(v["messages"] > 0 for v in summaries[0]["telemetry_digest"].values())
