@@ -166,6 +166,27 @@ def _convexity_bound(
 
 
 @njit(cache=True)
+def _successors_need_zone_test(
+    pc: FloatArray,
+    zones_xy: FloatArray,
+    zone_offsets: IntArray,
+    zone_boxes: FloatArray,
+    clearance: float,
+    dp: float,
+) -> bool:  # pragma: no cover - compiled
+    """False when no successor of the triangle pc (3, 2) can come near a zone.
+
+    Every successor's swept hull lies within sqrt(2) dp of the current triangle (each
+    vertex moves at most one diagonal grid step and the hull of the six vertices is inside
+    triangle_c + disk(sqrt(2) dp)), so if the current triangle clears every zone by
+    clearance + sqrt(2) dp no successor needs the per-segment zone test.
+    """
+    if zone_offsets.shape[0] <= 1:
+        return False
+    return not _zones_clear(pc, zones_xy, zone_offsets, zone_boxes, clearance + np.sqrt(2.0) * dp)
+
+
+@njit(cache=True)
 def _q_cd(
     p: FloatArray, e0_inv: FloatArray
 ) -> tuple[float, float, float, float]:  # pragma: no cover
@@ -272,8 +293,8 @@ def validate_successors(
             six[l, 1] = pc[l, 1]
         qc00, qc01, qc10, qc11 = _q_cd(pc, e0_inv)
         lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
-        check_zones = zone_offsets.shape[0] > 1 and not _zones_clear(
-            pc, zones_xy, zone_offsets, zone_boxes, clearance + np.sqrt(2.0) * dp
+        check_zones = _successors_need_zone_test(
+            pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
         )
         for m in range(moves.shape[0]):
             inside = True
@@ -362,7 +383,6 @@ def astar_run(
     pn = np.empty((3, 2))
     rc = np.empty((n_uav, 2))
     six = np.empty((6, 2))
-    tri_c = np.empty((3, 2))
     absent = (np.inf, np.inf, np.int64(-1), False)  # node-table entry of an unseen key
     near_bump = np.zeros(n_bumps, dtype=np.bool_)
     step_len = np.array(
@@ -438,18 +458,9 @@ def astar_run(
             pr_c1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
             pr_c2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
 
-        # Every successor's swept hull lies within sqrt(2) dp of the current triangle (each
-        # vertex moves at most one diagonal grid step and the hull of the six vertices is
-        # inside triangle_c + disk(sqrt(2) dp)), so if the current triangle clears every
-        # zone by clearance + sqrt(2) dp no successor needs the per-segment zone test.
-        check_zones = False
-        if zone_offsets.shape[0] > 1:
-            for l in range(3):
-                tri_c[l, 0] = pc[l, 0]
-                tri_c[l, 1] = pc[l, 1]
-            check_zones = not _zones_clear(
-                tri_c, zones_xy, zone_offsets, zone_boxes, clearance + np.sqrt(2.0) * dp
-            )
+        check_zones = _successors_need_zone_test(
+            pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
+        )
 
         withheld = np.inf
         f_bound = f_pop + band
