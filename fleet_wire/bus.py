@@ -19,6 +19,7 @@ Keys (all under `cdf/`, one per vehicle and direction):
 | `cdf/sim/done/<participant>` | `fleet_wire.clock.StepDone` | vehicle host -> world |
 | `cdf/sim/start` | `fleet_wire.clock.StartRequest` | ground station -> world (opens the gate) |
 | `cdf/sim/pause` | `fleet_wire.clock.PauseRequest` | ground station -> world (gate after step k) |
+| `cdf/sim/stop` | anything | launcher / user -> world (stop at the end of the current step) |
 | `cdf/sim/world` | JSON `{"t_s", "people": [{"x_m", "y_m"}]}` | world -> anyone (walking person) |
 | `cdf/sim/participant/<name>` | liveliness token | every lockstep participant |
 
@@ -27,11 +28,21 @@ receivers run a stream parser per key (frames may be split or merged across samp
 addressed to a vehicle by a ground station that sees the fleet through one connection (MAVSDK
 with one `raw://` link) are routed to `cdf/mav/<target_system>/in`; broadcast frames
 (target 0, or messages without a target, e.g. the GCS HEARTBEAT) go to every vehicle.
+
+**Send time.** Every sample a vehicle host publishes on `cdf/mav/<sysid>/out` carries a zenoh
+attachment: the simulated time at which it was sent, int64 little-endian nanoseconds since the
+run's start (`encode_sent_time_ns` / `decode_sent_time_ns`). Zenoh does not order an express
+clock tick before the frames that another client published in reaction to the previous one on
+every subscriber, so a receiver that stamps frames with "the last tick it saw" is off by one
+step now and then; with the attachment, the recorder and the view stamp each sample exactly.
+Samples without one (a ground station's, which has no simulation clock) are stamped with the
+receiver's last tick.
 """
 
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -50,6 +61,8 @@ DONE_ALL = f"{PREFIX}/sim/done/*"
 START_KEY = f"{PREFIX}/sim/start"
 PAUSE_KEY = f"{PREFIX}/sim/pause"
 WORLD_KEY = f"{PREFIX}/sim/world"
+STOP_KEY = f"{PREFIX}/sim/stop"
+"""Key of a stop request for the world (any payload): stop at the end of the current step."""
 PARTICIPANT_ALL = f"{PREFIX}/sim/participant/*"
 
 
@@ -92,6 +105,22 @@ def parse_vehicle_key(key: str) -> tuple[int, str]:
 def participant_of(key: str) -> str:
     """The participant name at the end of a done or liveliness key."""
     return key.rsplit("/", 1)[-1]
+
+
+_SENT_TIME = struct.Struct("<q")
+
+
+def encode_sent_time_ns(t_ns: int) -> bytes:
+    """The send-time attachment of a vehicle sample: simulated ns since the run's start."""
+    return _SENT_TIME.pack(t_ns)
+
+
+def decode_sent_time_ns(attachment: bytes | None) -> int | None:
+    """The simulated send time (ns) of a sample's attachment; None without a valid one."""
+    if attachment is None or len(attachment) != _SENT_TIME.size:
+        return None
+    t_ns: int = _SENT_TIME.unpack(attachment)[0]
+    return t_ns if t_ns >= 0 else None
 
 
 def _sysid(sysid: int) -> int:

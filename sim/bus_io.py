@@ -22,9 +22,6 @@ from fleet_wire.bus import session_config
 if TYPE_CHECKING:
     import zenoh
 
-STOP_KEY = "cdf/sim/stop"
-"""Key of a stop request for the world (any payload): stop at the end of the current step."""
-
 _ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 

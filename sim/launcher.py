@@ -43,11 +43,11 @@ from typing import IO, Any
 import numpy as np
 
 from fleet_wire import bus
+from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
-from sim.bus_io import STOP_KEY
 from sim.inprocess import (
     HOLD_AFTER_S,
     FlightSummary,
@@ -294,18 +294,23 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 session.declare_subscriber(key, zenoh.handlers.Callback(cb, indirect=False))
             )
         observers: list[str] = []
+        rerun_mode = list(config.rerun)
+        if rerun_mode == ["save"]:
+            rerun_mode = ["save", str(out / "run.rrd")]
+        live_view = bool(rerun_mode) and rerun_mode[0] != "off"
         if config.record:
+            # One process reads every sample once, for the MCAP and the live view (reading
+            # the bus twice, in two processes, cost more than rerun itself).
             record_argv = [py, "-m", "sim", "record", "--connect", endpoint,
                            "--out", str(out / "run.mcap"), "--plan", str(plan_path)]  # fmt: skip
             if config.scenario_path is not None:
                 record_argv += ["--scenario", str(config.scenario_path)]
+            if live_view:
+                record_argv += ["--rerun", *rerun_mode]
             children.start("recorder", record_argv)
             children.wait_line("recorder", lambda s: s.startswith("record ready"), READY_TIMEOUT_S)
             observers.append("recorder")
-        rerun_mode = list(config.rerun)
-        if rerun_mode and rerun_mode[0] != "off":
-            if rerun_mode == ["save"]:
-                rerun_mode = ["save", str(out / "run.rrd")]
+        elif live_view:
             children.start("view", [py, "-m", "sim", "view", "--connect", endpoint,
                                     "--plan", str(plan_path), "--rerun", *rerun_mode])  # fmt: skip
             children.wait_line("view", lambda s: s.startswith("view ready"), READY_TIMEOUT_S)

@@ -6,8 +6,9 @@ It subscribes `cdf/**` on the fleet's router and writes
 
 - every sample **raw**, on a channel named by its key (`sim.topics`: MAVLink bytes unchanged,
   clock ticks, world JSON; the lockstep control keys `cdf/sim/done/*`, start, pause, stop are
-  kept too, encoding `cdf.clock`), log_time = simulated time of the last clock tick seen
-  (ns), publish_time = wall time at arrival (ns since the Unix epoch);
+  kept too, encoding `cdf.clock`), log_time = simulated time (ns) the vehicle attached to
+  its sample (`fleet_wire.bus`), or that of the last clock tick seen for samples without one,
+  publish_time = wall time at arrival (ns since the Unix epoch);
 - the **decoded** channels of `sim.topics` (poses, attitudes, setpoints, STATUSTEXT events
   from the vehicles' frames; with a plan also deviations, fleet safety, the scene and the
   presence grid), computed here from the frames with the wire-layout decoder (the message id
@@ -41,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+from fleet_wire.bus import decode_sent_time_ns
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at
@@ -145,7 +147,9 @@ def load_context(plan_path: str | None, scenario_path: str | None) -> RunContext
 
 @dataclass
 class StreamStats:
-    """Frames of one (key, sysid, compid) stream and the sequence numbers it skipped."""
+    """Frames of one MAVLink sender (direction, sysid, compid) and the sequence numbers it
+    skipped. A sender numbers its frames in one sequence whatever key they travel on (a ground
+    station's frames to 18 vehicles share one), so streams are keyed by sender, not by key."""
 
     frames: int = 0
     last_seq: int = -1
@@ -159,7 +163,8 @@ class RecorderCounts:
     frames: int = 0
     decoded: int = 0
     sequence_gaps: int = 0
-    streams: dict[tuple[str, int, int], StreamStats] = field(default_factory=dict)
+    streams: dict[tuple[bool, int, int], StreamStats] = field(default_factory=dict)
+    """(sent by a vehicle: out key, sysid, compid) -> stats."""
 
     def line(self) -> str:
         return (
@@ -267,7 +272,8 @@ class FlightRecorder:
         """Attachments and the `run` metadata record (call once, first)."""
         ctx = self.context
         meta = {
-            "clock": "log_time: simulated ns since the run's start (last cdf/sim/clock tick); "
+            "clock": "log_time: simulated ns since the run's start (a vehicle sample's "
+            "attached send time, else the last cdf/sim/clock tick); "
             "publish_time: wall ns since the Unix epoch at arrival",
             "frame": "world: x east, y north, z up (m from the fleet's home)",
         }
@@ -300,8 +306,13 @@ class FlightRecorder:
     def idle(self, wall_ns: int) -> None:
         self.writer.maybe_flush(wall_ns)
 
-    def on_sample(self, key: str, data: bytes, wall_ns: int) -> None:
-        """One bus sample (any key under cdf/), in arrival order."""
+    def on_sample(self, key: str, data: bytes, wall_ns: int, sent_t_ns: int | None = None) -> None:
+        """One bus sample (any key under cdf/), in arrival order.
+
+        sent_t_ns: the simulated time (ns) at which the sender sent it (a vehicle sample's
+        attachment, `fleet_wire.bus.decode_sent_time_ns`); the raw channel's log_time. Without
+        one (ground station, clock, world) the sample is stamped with the last tick's time.
+        """
         c = self.counts
         c.samples += 1
         c.bytes += len(data)
@@ -320,7 +331,7 @@ class FlightRecorder:
             if spec.message_encoding == tp.RAW_ENCODING and not key.startswith("cdf/mav/"):
                 spec = tp.ChannelSpec(key, tp.CLOCK_ENCODING)
             w.declare(spec)
-        w.write(key, self.t_ns, wall_ns, data)
+        w.write(key, self.t_ns if sent_t_ns is None else sent_t_ns, wall_ns, data)
         if key.startswith("cdf/mav/"):
             self._on_frames(key, data, wall_ns)
         elif key == tp.WORLD_TOPIC:
@@ -361,14 +372,15 @@ class FlightRecorder:
                 break
             seq, sysid, compid = buf[i + 4], buf[i + 5], buf[i + 6]
             msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-            skey = (key, sysid, compid)
+            skey = (out, sysid, compid)
             st = streams.get(skey)
             if st is None:
                 st = streams[skey] = StreamStats()
-            elif (seq - st.last_seq) & 0xFF != 1:
-                missed = (seq - st.last_seq - 1) & 0xFF
-                st.gaps += missed
-                counts.sequence_gaps += missed
+            elif (step := (seq - st.last_seq) & 0xFF) > 1:
+                # 0: the same frame again (a ground station's broadcast goes to every
+                # vehicle's in key), 1: the next one; more: frames the recorder never saw
+                st.gaps += step - 1
+                counts.sequence_gaps += step - 1
             st.last_seq = seq
             st.frames += 1
             counts.frames += 1
@@ -608,12 +620,74 @@ def presence_grid(scenario: Scenario, t_s: float) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class RecordConfig:
-    """connect: router endpoints; out: the final file (written as out + '.part' first)."""
+    """connect: router endpoints; out: the final file (written as out + '.part' first);
+    rerun: also stream the samples into rerun (`spawn`, `connect [URL]`, `save FILE`; None:
+    no live view; needs a context), batches sent every rerun_flush_wall_s wall seconds."""
 
     connect: tuple[str, ...]
     out: Path
     context: RunContext | None = None
     writer: WriterConfig = field(default_factory=WriterConfig)
+    rerun: tuple[str, ...] | None = None
+    rerun_flush_wall_s: float = 1.0
+
+
+class _LiveView:
+    """The live rerun view inside the recorder: the same samples, read once from the bus.
+
+    Every sample goes to `sim.rerun_view.RerunFleetView` with t_s = its raw log time (what
+    `python -m sim replay` feeds from the MCAP, so a replay rebuilds the same recording);
+    batches go to rerun every flush_wall_s of wall time (the viewer's latency, whatever the
+    simulation speed). `cpu_s` is the recorder thread's CPU time spent in the view (feeding,
+    batching, logging); rerun's own encoder and sink threads are not in it.
+    """
+
+    def __init__(self, context: RunContext, words: tuple[str, ...], flush_wall_s: float) -> None:
+        from sim.rerun_view import (
+            RerunFleetView,
+            ViewOptions,
+            open_recording,
+            parse_rerun_sink,
+            view_plan_from_bytes,
+        )
+
+        self.sink = parse_rerun_sink(list(words))
+        plan = view_plan_from_bytes(context.plan_json)
+        self.recording = open_recording(self.sink)
+        self.view = RerunFleetView(plan, self.recording, ViewOptions(batch_sim_s=math.inf))
+        self.flush_wall_s = flush_wall_s
+        self.cpu_s = 0.0
+        self._next_send = time.monotonic() + flush_wall_s
+
+    def feed(self, key: str, data: bytes, t_ns: int) -> None:
+        c0 = time.thread_time()
+        self.view.feed(key, data, t_ns / _NS)
+        self.cpu_s += time.thread_time() - c0
+
+    def tick(self) -> None:
+        """Send the buffered rows if a batch is due (call at least every 0.25 s)."""
+        if time.monotonic() >= self._next_send:
+            c0 = time.thread_time()
+            self.view.send()
+            self.cpu_s += time.thread_time() - c0
+            self._next_send = time.monotonic() + self.flush_wall_s
+
+    def close(self) -> None:
+        from sim.rerun_view import close_recording
+
+        c0 = time.thread_time()
+        self.view.close()
+        close_recording(self.recording)
+        self.cpu_s += time.thread_time() - c0
+
+    def line(self) -> str:
+        st = self.view.stats
+        target = f" {self.sink.target}" if self.sink.target else ""
+        return (
+            f"rerun {self.sink.mode}{target}: {st.positions} positions, {st.fleet_samples} "
+            f"fleet samples, {st.events} events in {st.batches} batches, "
+            f"{self.cpu_s:.2f} s cpu in the view"
+        )
 
 
 def part_path(out: Path) -> Path:
@@ -622,15 +696,26 @@ def part_path(out: Path) -> Path:
 
 def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     """Record until SIGTERM/SIGINT; returns 0."""
+    from ground_station.errors import GroundStationError
     from sim.bus_io import BusSession, install_stop_signals
 
+    live: _LiveView | None = None
+    if config.rerun is not None:  # before the MCAP is opened: a bad view leaves no file
+        if config.context is None:
+            raise RecordError("--rerun: needs --plan (the view draws the plan)")
+        try:
+            live = _LiveView(config.context, config.rerun, config.rerun_flush_wall_s)
+        except GroundStationError as exc:
+            raise RecordError(f"--plan: {' '.join(str(exc).split())}") from exc
     part = part_path(config.out)
     try:
         config.out.parent.mkdir(parents=True, exist_ok=True)
         stream = open(part, "wb")  # noqa: SIM115 (closed below, after the rename decision)
     except OSError as exc:
         raise RecordError(f"--out {config.out}: {exc.strerror or exc}") from exc
-    events: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+    events: queue.SimpleQueue[tuple[str, bytes, int, int | None] | None] = queue.SimpleQueue()
+    cpu0 = time.process_time()
+    wall0 = time.perf_counter()
     try:
         writer = RecordWriter(stream, config.writer)
         core = FlightRecorder(writer, config.context)
@@ -638,29 +723,45 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         writer.flush(time.time_ns())
         restore = install_stop_signals(events, None)
         bus = BusSession(mode="client", connect=config.connect)
+
+        def record(key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
+            core.on_sample(key, data, wall_ns, sent_t_ns)
+            if live is not None:
+                live.feed(key, data, core.t_ns if sent_t_ns is None else sent_t_ns)
+
         try:
             put = events.put
             now = time.time_ns
 
             def on_sample(sample: Any) -> None:
-                put((str(sample.key_expr), sample.payload.to_bytes(), now()))
+                att = sample.attachment
+                sent = None if att is None else decode_sent_time_ns(att.to_bytes())
+                put((str(sample.key_expr), sample.payload.to_bytes(), now(), sent))
 
             bus.subscribe(SUBSCRIBE_KEY, on_sample)
+            view = f", rerun {' '.join(config.rerun)}" if config.rerun is not None else ""
             print(
                 f"record ready: subscribed {SUBSCRIBE_KEY} on {', '.join(config.connect)}, "
-                f"writing {part}",
+                f"writing {part}{view} (pid {os.getpid()})",
                 file=stdout,
                 flush=True,
             )
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            n = 0
             while True:
                 try:
                     item = events.get(timeout=0.25)
                 except queue.Empty:
                     core.idle(time.time_ns())
+                    if live is not None:
+                        live.tick()
                     continue
                 if item is None:
                     break
-                core.on_sample(*item)
+                record(*item)
+                n += 1
+                if live is not None and not n & 63:
+                    live.tick()
         finally:
             bus.close()  # no callback runs after this: what arrived is in the queue
             restore()
@@ -670,14 +771,29 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
             except queue.Empty:
                 break
             if item is not None:
-                core.on_sample(*item)
+                record(*item)
+        if live is not None:
+            live.close()
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())
     finally:
         stream.close()
     os.replace(part, config.out)
-    print(f"record stopped: {core.counts.line()}; wrote {config.out}", file=stdout, flush=True)
+    cpu_s = time.process_time() - cpu0
+    wall_s = time.perf_counter() - wall0
+    print(
+        f"record stopped: {core.counts.line()}; wrote {config.out}; cpu {cpu_s:.2f} s over "
+        f"{wall_s:.1f} s wall since ready ({100.0 * cpu_s / max(wall_s, 1e-9):.1f}% of a core)",
+        file=stdout,
+        flush=True,
+    )
+    if live is not None:
+        print(
+            f"record view: {live.line()} ({100.0 * live.cpu_s / max(wall_s, 1e-9):.1f}% of a core)",
+            file=stdout,
+            flush=True,
+        )
     return 0
 
 
@@ -694,12 +810,16 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="the MCAP file to write")
     parser.add_argument("--plan", help="plan.json of the run (decoded safety channels, attached)")
     parser.add_argument("--scenario", help="scenario TOML (attached; needs --plan)")
+    parser.add_argument("--rerun", nargs="+", metavar="MODE",
+                        help="also stream into rerun: spawn, connect [URL], save FILE.rrd "
+                        "(or off, the default); needs --plan")  # fmt: skip
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     """`python -m sim record`: 0 after a clean stop, 2 for bad input."""
     from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
     from sim.bus_io import BusArgumentError, check_endpoint
+    from sim.rerun_view import ViewInputError, parse_rerun_sink
 
     try:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
@@ -709,7 +829,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         if out.suffix != ".mcap":
             raise RecordError(f"--out: expected a file name ending in .mcap, got {args.out!r}")
         context = load_context(args.plan, args.scenario)
-        return run_recorder(RecordConfig(connect=connect, out=out, context=context))
-    except (BusArgumentError, RecordError) as exc:
+        rerun: tuple[str, ...] | None = None
+        if args.rerun is not None and parse_rerun_sink(args.rerun).mode != "off":
+            rerun = tuple(args.rerun)
+            if context is None:
+                raise RecordError("--rerun: needs --plan (the view draws the plan)")
+        return run_recorder(RecordConfig(connect=connect, out=out, context=context, rerun=rerun))
+    except (BusArgumentError, RecordError, ViewInputError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

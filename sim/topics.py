@@ -3,9 +3,12 @@
 Topic names are the same strings as the zenoh keys they come from (raw channels) and as the
 rerun entity paths of the same data (decoded channels), so that one name finds the data in
 every tool. Every message's **log_time** is simulated time in nanoseconds since the run's
-start (the `t_s` of the last `cdf/sim/clock` tick the recorder had seen when the sample
-arrived: in lockstep a vehicle publishes the frames of step k after tick k and before tick
-k + 1, so they carry t_k); **publish_time** is wall time (ns since the Unix epoch) at arrival.
+start (t = 0 is the lockstep clock's first tick, the ground station's gate): for a vehicle's
+samples the send time the vehicle attached (`fleet_wire.bus`: in lockstep a vehicle publishes
+the frames of step k after tick k, stamped t_k), for the others (a ground station has no
+simulation clock; ticks, world) the `t_s` of the last `cdf/sim/clock` tick the recorder had
+seen when the sample arrived; **publish_time** is wall time (ns since the Unix epoch) at
+arrival.
 
 | topic | message_encoding | schema | content |
 |---|---|---|---|

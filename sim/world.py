@@ -42,6 +42,7 @@ from fleet_wire.bus import (
     PARTICIPANT_ALL,
     PAUSE_KEY,
     START_KEY,
+    STOP_KEY,
     WORLD_KEY,
     BusKeyError,
     participant_key,
@@ -55,7 +56,7 @@ from fleet_wire.clock import (
     StepDone,
     step_time_s,
 )
-from sim.bus_io import STOP_KEY, BusArgumentError, BusSession, check_endpoint, install_stop_signals
+from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
 from sim.clock import (
     ClockConfig,
     ClockProtocolError,

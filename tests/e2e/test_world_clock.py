@@ -20,9 +20,8 @@ from typing import Any
 
 import pytest
 
-from fleet_wire.bus import CLOCK_KEY, START_KEY, session_config
+from fleet_wire.bus import CLOCK_KEY, START_KEY, STOP_KEY, session_config
 from fleet_wire.clock import ClockTick, StartRequest, step_time_s
-from sim.bus_io import STOP_KEY
 
 pytestmark = pytest.mark.e2e
 
