@@ -35,6 +35,7 @@ from fleet_wire.bus import (
     DEFAULT_ROUTER_ENDPOINT,
     START_KEY,
     done_key,
+    encode_sent_time_ns,
     participant_key,
     vehicle_in_key,
     vehicle_out_key,
@@ -141,16 +142,17 @@ def publisher_main(argv: list[str] | None = None) -> int:
             slot = round(tick.t_s / SLOT_S)
             slots = range(last_slot + 1, slot + 1)
             last_slot = slot
+            sent_at = encode_sent_time_ns(round(tick.t_s * 1e9))  # as a vehicle host's
             for v in vehicles:
                 data = b"".join(v.frames(k, round(k * SLOT_S, 9)) for k in slots)
                 if not data:
                     continue
                 if v.sysid == vehicles[0].sysid and tick.step % 3 == 0:
-                    outs[v.sysid].put(data[:13])  # split in the middle of a frame
-                    outs[v.sysid].put(data[13:])
+                    outs[v.sysid].put(data[:13], attachment=sent_at)  # split inside a frame
+                    outs[v.sysid].put(data[13:], attachment=sent_at)
                     samples += 2
                 else:
-                    outs[v.sysid].put(data)
+                    outs[v.sysid].put(data, attachment=sent_at)
                     samples += 1
                 if any(k % 50 == 3 for k in slots):
                     ins[v.sysid].put(v.gcs_heartbeat())
@@ -234,7 +236,6 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
     assert pub.wait() == 0 and world.wait() == 0
     rec.popen.send_signal(signal.SIGTERM)
     assert rec.wait() == 0, rec.stderr()
-    assert rec.expect("record stopped").startswith("record stopped")
     assert clean.exists() and not clean.with_name("clean.mcap.part").exists()
 
     messages = read_messages(clean)
@@ -249,13 +250,18 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
     raw = [m for m in messages if m.topic.startswith("cdf/mav/")]
     assert all(m.message_encoding == "mavlink2" and m.schema_name == "" for m in raw)
     assert sum(1 for m in raw) == report["samples"]
-    # raw log_time is the simulated time of the last tick seen: never decreasing, and each
-    # clock message carries its own t_s
+    # raw log_time: a vehicle sample's attached send time (the tick it answers: a multiple
+    # of the 0.1 s step), the last tick seen for the others; each clock message its own t_s
     log_ns = [m.log_time_ns for m in messages if m.topic.startswith(("cdf/mav/", "cdf/sim/"))]
-    assert log_ns == sorted(log_ns) and log_ns[-1] >= 29_000_000_000
+    assert log_ns[-1] >= 29_000_000_000
+    timed = [m.log_time_ns for m in messages if m.topic.endswith("/out") or "clock" in m.topic]
+    assert timed == sorted(timed)  # a step's frames come after the tick before it
+    outs = [m for m in raw if m.topic.endswith("/out")]
+    assert all(m.log_time_ns % 100_000_000 == 0 and m.log_time_ns > 0 for m in outs)
     for m in messages:
         if m.topic == "cdf/sim/clock":
             assert m.log_time_ns == round(ClockTick.decode(m.data).t_s * 1e9)
+    assert "0 sequence gaps" in rec.expect("record stopped")
     # 2. decoded channels agree with the raw frames (pymavlink decodes them here)
     positions = [f for f in frames[2] if f.get_type() == "LOCAL_POSITION_NED"]
     poses = [json.loads(m.data) for m in messages if m.topic == "cdf/uav/2/pose"]
@@ -337,16 +343,17 @@ def _record_once(fleet: dict[str, Any], out: Path) -> list[Any]:
 
 
 def test_the_same_run_twice_gives_the_same_messages(fleet: dict[str, Any]) -> None:
-    """Per topic, the same data in the same order; decoded channels also the same log_time
-    (raw samples carry the last tick seen, which zenoh may deliver after the frames it caused:
-    see sim.topics); only publish_time (wall) differs."""
+    """Per topic, the same data in the same order and the same log_time (decoded channels:
+    the message's own time; vehicles' raw samples: their attached send time); the clock's
+    and the ground station's raw samples carry the last tick seen, which zenoh may deliver
+    after the frames it caused (see sim.topics). Only publish_time (wall) differs."""
     runs = [_record_once(fleet, fleet["dir"] / f"run{i}.mcap") for i in (1, 2)]
 
     def by_topic(messages: list[Any]) -> dict[str, list[Any]]:
         out: dict[str, list[Any]] = {}
         for m in messages:
-            decoded = not m.topic.startswith(("cdf/mav/", "cdf/sim/"))
-            out.setdefault(m.topic, []).append((m.data, m.log_time_ns if decoded else None))
+            exact = not m.topic.startswith(("cdf/mav/", "cdf/sim/")) or m.topic.endswith("/out")
+            out.setdefault(m.topic, []).append((m.data, m.log_time_ns if exact else None))
         return out
 
     first, second = (by_topic(r) for r in runs)

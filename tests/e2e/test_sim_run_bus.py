@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from tests.scenarios_small import small_scenario_toml
+from tests.unit.test_rerun_view import rrd_entity_times, rrd_has_blueprint
 
 pytestmark = pytest.mark.e2e
 
@@ -128,6 +129,18 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
         # every frame a vehicle sent is in the record: sequence numbers without gaps
         gaps = _vehicle_sequence_gaps(out / "run.mcap")
         assert len(gaps) == n and not any(gaps.values()), gaps
+        assert "(0 sequence gaps)" in (out / "recorder.log").read_text()
+    # the live recording (the recorder's view) is what a replay of the MCAP alone rebuilds
+    replayed = tmp_path / "replay.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim", "replay", tmp_path / "run0" / "run.mcap",
+         "--save", replayed],
+        capture_output=True, text=True, timeout=TIMEOUT_S, cwd=REPO,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    live = rrd_entity_times(tmp_path / "run0" / "run.rrd")
+    assert rrd_entity_times(replayed) == live
+    assert live["cdf/uav/1/pose"][2] > 100 and rrd_has_blueprint(tmp_path / "run0" / "run.rrd")
     # lockstep: the same scenario twice gives the same telemetry content
     assert summaries[0]["telemetry_digest"] == summaries[1]["telemetry_digest"]
     assert all(v["messages"] > 0 for v in summaries[0]["telemetry_digest"].values())

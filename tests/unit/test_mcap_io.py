@@ -207,3 +207,39 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     assert schemas["cdf/world/presence"] == "foxglove.Grid"
     assert schemas["cdf/events"] == "foxglove.Log"
     assert schemas["cdf/uav/2/setpoint"] == "foxglove.PoseInFrame"
+
+
+def test_recorder_stamps_raw_samples_and_counts_gaps_per_sender() -> None:
+    """A vehicle sample's attached send time is its raw log_time (the last tick otherwise);
+    sequence gaps are counted per MAVLink sender: a ground station's broadcast, the same
+    frame on every vehicle's in key, is not a gap, a frame the recorder never saw is."""
+    from fleet_wire.clock import ClockTick
+    from fleet_wire.mavlink import mav
+    from sim.record import FlightRecorder
+    from tests.e2e.test_recorder import _pack
+
+    buf = io.BytesIO()
+    core = FlightRecorder(RecordWriter(buf))
+    gcs = mav.MAVLink(None, srcSystem=245, srcComponent=190)
+    vehicle = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    core.on_sample("cdf/sim/clock", ClockTick(3, 0.3).encode(), _WALL0_NS)
+    broadcast = _pack(gcs, hb)
+    for key in ("cdf/mav/1/in", "cdf/mav/2/in", "cdf/mav/3/in"):
+        core.on_sample(key, broadcast, _WALL0_NS)
+    core.on_sample("cdf/mav/1/out", _pack(vehicle, hb), _WALL0_NS, sent_t_ns=400_000_000)
+    assert core.counts.sequence_gaps == 0
+    _pack(vehicle, hb)  # a frame that never reaches the bus
+    core.on_sample("cdf/mav/1/out", _pack(vehicle, hb), _WALL0_NS, sent_t_ns=500_000_000)
+    assert core.counts.sequence_gaps == 1
+    assert len(core.counts.streams) == 2  # the ground station and vehicle 1
+    core.writer.finish()
+    buf.seek(0)
+    stamps = [
+        (ch.topic, msg.log_time)
+        for _, ch, msg in make_reader(buf).iter_messages()
+        if ch.topic.startswith(("cdf/mav/", "cdf/sim/"))
+    ]
+    assert stamps == [("cdf/sim/clock", 300_000_000)] + [
+        (k, 300_000_000) for k in ("cdf/mav/1/in", "cdf/mav/2/in", "cdf/mav/3/in")
+    ] + [("cdf/mav/1/out", 400_000_000), ("cdf/mav/1/out", 500_000_000)]
