@@ -6,6 +6,9 @@ never fork: the launcher itself holds a zenoh session):
 
 1. the world (`python -m sim world`): the zenoh router and the lockstep clock, whose
    participants are the vehicle processes;
+   then the recorder (`python -m sim record`: run.mcap, and the live rerun view unless
+   `--rerun off`), or with `--no-record` the view alone (`python -m sim view`), each ready
+   once it has printed that it subscribed;
 2. the vehicle processes (`python -m vehicle`), `--vehicle-processes` of them, each hosting a
    contiguous block of system ids (leaders first);
 3. once every vehicle's HEARTBEAT has been seen on the bus (readiness by heartbeat, never by
