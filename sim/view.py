@@ -2,8 +2,9 @@
 
 A bus subscriber that streams the flying fleet into rerun: it subscribes to every vehicle's
 frames (`cdf/mav/*/out`, `cdf/mav/*/in`), the clock and the world, and feeds each sample to
-`sim.rerun_view.RerunFleetView` with t_s = the simulated time of the last clock tick (what
-the recorder writes as log time, so that `python -m sim replay` rebuilds the same recording).
+`sim.rerun_view.RerunFleetView` with t_s = the vehicle's attached send time, or for samples
+without one the simulated time of the last clock tick (what the recorder writes as log time,
+so that `python -m sim replay` rebuilds the same recording).
 
 One concurrency model (`sim.bus_io`): zenoh's receive thread only pushes samples into a queue
 (callbacks with `indirect=False`: arrival order across keys is kept), signal handlers push a
@@ -31,6 +32,7 @@ from fleet_wire.bus import (
     VEHICLE_IN_ALL,
     VEHICLE_OUT_ALL,
     WORLD_KEY,
+    decode_sent_time_ns,
 )
 from fleet_wire.clock import ClockMessageError, ClockTick
 from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
@@ -62,7 +64,7 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
 
     sink = parse_rerun_sink(config.rerun)
     plan = load_view_plan(config.plan_path)
-    events: queue.SimpleQueue[tuple[str, bytes] | _Stop] = queue.SimpleQueue()
+    events: queue.SimpleQueue[tuple[str, bytes, int | None] | _Stop] = queue.SimpleQueue()
     restore = install_stop_signals(events, _Stop())
     bus: BusSession | None = None
     rec = None
@@ -76,7 +78,9 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         bus = BusSession(mode="client", connect=config.connect)
 
         def on_sample(sample: Any) -> None:
-            events.put((str(sample.key_expr), sample.payload.to_bytes()))
+            att = sample.attachment
+            sent = None if att is None else decode_sent_time_ns(att.to_bytes())
+            events.put((str(sample.key_expr), sample.payload.to_bytes(), sent))
 
         for key in (VEHICLE_OUT_ALL, VEHICLE_IN_ALL, CLOCK_KEY, WORLD_KEY):
             bus.subscribe(key, on_sample)
@@ -102,7 +106,7 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
                 continue
             if isinstance(event, _Stop):
                 break
-            key, data = event
+            key, data, sent_t_ns = event
             stop = False
             if key == CLOCK_KEY:
                 try:
@@ -112,7 +116,7 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
                 if tick is not None:
                     t_s = max(t_s, tick.t_s)
                     stop = tick.stop and config.exit_on_stop
-            view.feed(key, data, t_s)
+            view.feed(key, data, t_s if sent_t_ns is None else sent_t_ns / 1e9)
             if stop:
                 break
     finally:
