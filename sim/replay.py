@@ -1,4 +1,4 @@
-"""`python -m sim replay RUN.mcap [--save FILE.rrd] [--export-tlog FILE.tlog]`.
+"""`python -m sim replay RUN.mcap [--save FILE.rrd] [--export-tlog F.tlog] [--onboard F...]`.
 
 A replay rebuilds the rerun recording (and its blueprint) of a run from its MCAP alone: the
 plan comes from the `plan.json` attachment, and the raw channels (`cdf/mav/<sysid>/out|in`,
@@ -6,11 +6,15 @@ encoding "mavlink2"; `cdf/sim/clock`; `cdf/sim/world`) are fed, in log-time orde
 `sim.rerun_view.RerunFleetView` the live view uses, with t_s = log time (simulated ns since
 the run start). The decoded Foxglove channels are not read: the raw bytes are the record.
 
-Without --save the recording goes to a spawned viewer. --export-tlog writes the MAVLink
-frames of the raw vehicle channels (both directions) as a telemetry log, the format of
-MAVProxy and QGroundControl that pymavlink's `mavutil.mavlink_connection` reads: per frame,
-an 8-byte big-endian time stamp (microseconds since the Unix epoch: the message's publish
-time, the wall clock of the recorder; its log time if there is none) and the frame's bytes.
+With --onboard the vehicles' onboard logs (DIR/vehicle-<sysid>.mcap) are merged in as well
+(`sim.onboard_view`: state, commands and autopilot events on the same timeline, in an
+"onboard" blueprint tab). Without --save the recording goes to a spawned viewer.
+
+--export-tlog writes the MAVLink frames of the raw vehicle channels (both directions) as a
+telemetry log, the format of MAVProxy and QGroundControl that pymavlink's
+`mavutil.mavlink_connection` reads: per frame, an 8-byte big-endian time stamp (microseconds
+since the Unix epoch: the message's publish time, the wall clock of the recorder; its log time
+if there is none) and the frame's bytes.
 
 The file is read with the recorder's recovering reader (`sim.mcap_io.read_record`), so that a
 recording cut short (a run that was killed: no summary, a partial last chunk) still replays up
@@ -22,7 +26,7 @@ from __future__ import annotations
 import argparse
 import struct
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -167,8 +171,18 @@ def write_tlog(messages: Iterable[RawMessage], out: IO[bytes]) -> int:
     return count
 
 
-def replay(path: str | Path, save: str | None, tlog: str | None, out: IO[str] = sys.stdout) -> int:
-    """Rebuild the recording of RUN.mcap (to `save`, else a spawned viewer); 0 on success."""
+def replay(
+    path: str | Path,
+    save: str | None,
+    tlog: str | None,
+    out: IO[str] = sys.stdout,
+    onboard: Sequence[str | Path] = (),
+) -> int:
+    """Rebuild the recording of RUN.mcap (to `save`, else a spawned viewer); 0 on success.
+
+    onboard: vehicles' onboard logs (vehicle-<sysid>.mcap) to merge in (`sim.onboard_view`).
+    """
+    from sim.onboard_view import log_onboard, merged_blueprint, read_onboard_log
     from sim.rerun_view import (
         RerunFleetView,
         RerunSink,
@@ -180,6 +194,10 @@ def replay(path: str | Path, save: str | None, tlog: str | None, out: IO[str] = 
 
     run = read_run(path)
     plan = view_plan_from_bytes(run.plan_json, f"{path}:{PLAN_ATTACHMENT}")
+    logs = [read_onboard_log(p) for p in onboard]  # every file checked before writing
+    unknown = sorted({log.sysid for log in logs} - set(plan.sysids))
+    if unknown:
+        raise ReplayError(f"--onboard: vehicles {unknown} are not in the plan of {path}")
     if tlog is not None:
         tlog_path = Path(tlog)
         tlog_path.parent.mkdir(parents=True, exist_ok=True)
@@ -196,13 +214,22 @@ def replay(path: str | Path, save: str | None, tlog: str | None, out: IO[str] = 
         for m in run.messages:
             view.feed(m.topic, m.data, m.t_s)
         view.close()
+        onboard_rows = log_onboard(rec, logs)
+        if logs:
+            rec.send_blueprint(merged_blueprint(plan, sorted(log.sysid for log in logs)))
     finally:
         close_recording(rec)
     st = view.stats
+    merged = (
+        f", {len(logs)} onboard logs ({onboard_rows} state rows"
+        f"{', some truncated' if any(log.truncated for log in logs) else ''})"
+        if logs
+        else ""
+    )
     print(
         f"replay: {len(run.messages)} raw messages{' (file truncated)' if run.truncated else ''}, "
         f"{st.positions} positions, {st.fleet_samples} fleet samples, {st.events} events, "
-        f"sim_time {st.first_t_s:.2f}..{st.last_t_s:.2f} s -> {save or 'viewer'}",
+        f"sim_time {st.first_t_s:.2f}..{st.last_t_s:.2f} s{merged} -> {save or 'viewer'}",
         file=out,
         flush=True,
     )
@@ -215,15 +242,19 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: spawn a rerun viewer)")  # fmt: skip
     parser.add_argument("--export-tlog", metavar="FILE.tlog",
                         help="also write the MAVLink frames as a telemetry log")  # fmt: skip
+    parser.add_argument("--onboard", nargs="+", default=[], metavar="VEHICLE.mcap",
+                        help="merge these onboard logs (DIR/vehicle-<sysid>.mcap) into the "
+                        "recording, in an 'onboard' blueprint tab")  # fmt: skip
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """`python -m sim replay`: 0 on success, 2 for a file that cannot be replayed."""
     from ground_station.errors import PlanFileError
+    from sim.onboard_view import OnboardLogError
 
     try:
-        return replay(args.mcap, args.save, args.export_tlog)
-    except (ReplayError, PlanFileError) as exc:
+        return replay(args.mcap, args.save, args.export_tlog, onboard=args.onboard)
+    except (ReplayError, PlanFileError, OnboardLogError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -176,6 +176,22 @@ def test_bad_input_is_one_line_exit_2(tmp_path: Path) -> None:
     assert len(bad.stderr.splitlines()) == 1 and "Traceback" not in bad.stderr
 
 
+def test_bad_onboard_logs_are_one_line_exit_2(run_mcap: Path, tmp_path: Path) -> None:
+    """A missing, misnamed or foreign onboard log: exit 2 naming it, and no .rrd written."""
+    foreign = tmp_path / "vehicle-99.mcap"
+    foreign.write_bytes(run_mcap.read_bytes())  # an MCAP, but not vehicle 99's onboard log
+    for onboard, expected in (
+        (tmp_path / "vehicle-3.mcap", "vehicle-3.mcap: cannot read"),
+        (run_mcap, "expected a file named vehicle-<sysid>.mcap"),
+        (foreign, "no cdf/uav/99/onboard/state messages"),
+    ):
+        rrd = tmp_path / "o.rrd"
+        proc = _run(sys.executable, "-m", "sim", "replay", run_mcap, "--save", rrd,
+                    "--onboard", onboard)  # fmt: skip
+        assert proc.returncode == 2 and expected in proc.stderr, proc.stderr
+        assert len(proc.stderr.splitlines()) == 1 and not rrd.exists()
+
+
 @pytest.mark.skipif(not RERUN.exists(), reason="rerun CLI not installed in the venv")
 def test_rerun_mcap_convert_reads_the_file(run_mcap: Path, tmp_path: Path) -> None:
     """rerun's own MCAP import works on the file: the raw channels become raw entities."""

@@ -141,6 +141,24 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
     live = rrd_entity_times(tmp_path / "run0" / "run.rrd")
     assert rrd_entity_times(replayed) == live
     assert live["cdf/uav/1/pose"][2] > 100 and rrd_has_blueprint(tmp_path / "run0" / "run.rrd")
+    # a replay merges the onboard logs in: every row at the 50 Hz control rate, every event
+    from sim.onboard_view import read_onboard_log
+
+    onboard = sorted((tmp_path / "run0").glob("vehicle-*.mcap"))
+    merged = tmp_path / "merged.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim", "replay", tmp_path / "run0" / "run.mcap",
+         "--save", merged, "--onboard", *onboard],
+        capture_output=True, text=True, timeout=TIMEOUT_S, cwd=REPO,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    times = rrd_entity_times(merged)
+    assert {k: v for k, v in times.items() if "/onboard/" not in k} == live
+    for path in onboard:
+        log = read_onboard_log(path)
+        _, last, rows = times[f"cdf/uav/{log.sysid}/onboard/roll_rad"]
+        assert rows == len(log.rows) > 50 * 20 and last == pytest.approx(log.rows[-1, 0])
+        assert times[f"cdf/uav/{log.sysid}/onboard/events"][2] == len(log.events) > 0
     # lockstep: the same scenario twice gives the same telemetry content
     assert summaries[0]["telemetry_digest"] == summaries[1]["telemetry_digest"]
     assert all(v["messages"] > 0 for v in summaries[0]["telemetry_digest"].values())
