@@ -9,6 +9,10 @@
   decodes it into its FlightMode, and DO_SET_MODE carries the same main/sub modes in param2/3.
 - The fleet's one custom command, `CMD_START_MISSION_AT` (MAV_CMD_USER_1): start the uploaded
   mission at a common time of the shared clock (see `encode_start_at` for the layout).
+- Framing: `split_frames` cuts a byte stream into whole MAVLink 1/2 frames by their headers
+  (no decoding, no checksum), `FrameStream` keeps one such stream per key (bus key, socket),
+  and the `frame_*` accessors read a frame's header fields and payload. Every reader of the
+  bus (ground station link, launcher telemetry, recorder, rerun view) frames with these.
 - Home and geodetic positions: `enu_to_geodetic` / `geodetic_to_enu` convert the paper frame
   (x east, y north, z up, metres from home) to latitude, longitude and altitude (WGS-84)
   exactly (through ECEF, no flat-earth approximation), for GLOBAL_POSITION_INT and
@@ -18,7 +22,9 @@
 from __future__ import annotations
 
 import math
+import re
 import struct
+from collections.abc import Hashable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +32,10 @@ from pymavlink.dialects.v20 import common as mav
 
 __all__ = [
     "CMD_START_MISSION_AT",
+    "MAVLINK1_HEADER",
+    "MAVLINK1_MAGIC",
+    "MAVLINK2_HEADER",
+    "MAVLINK2_MAGIC",
     "PX4_AUTO_LAND",
     "PX4_AUTO_LOITER",
     "PX4_AUTO_MISSION",
@@ -33,6 +43,8 @@ __all__ = [
     "PX4_AUTO_RTL",
     "PX4_AUTO_TAKEOFF",
     "PX4_MAIN_MODE_AUTO",
+    "TARGET_SYSTEM_OFFSETS",
+    "FrameStream",
     "GeodeticHome",
     "MavlinkCodec",
     "MavlinkMessage",
@@ -43,8 +55,15 @@ __all__ = [
     "encode_start_at",
     "enu_to_geodetic",
     "f32",
+    "frame_component_id",
+    "frame_message_id",
+    "frame_payload",
+    "frame_sequence",
+    "frame_system_id",
+    "frame_target_system",
     "geodetic_to_enu",
     "mav",
+    "split_frames",
     "statustext_messages",
 ]
 
@@ -160,6 +179,220 @@ class MavlinkCodec:
                 continue
             out.append(message)
         return out
+
+
+# --- framing: whole frames out of a byte stream ---------------------------------------------
+
+MAVLINK2_MAGIC = 0xFD
+"""First byte (STX) of a MAVLink 2 frame."""
+MAVLINK1_MAGIC = 0xFE
+"""First byte (STX) of a MAVLink 1 frame."""
+MAVLINK2_HEADER = struct.Struct("<BBBBBBBHB")
+"""The 10-byte MAVLink 2 header: magic, payload length (bytes), incompat flags, compat flags,
+seq, sysid, compid, msgid bits 0..15, msgid bits 16..23. `MAVLINK2_HEADER.unpack_from(buffer,
+start)` reads every field of the frame at `start` in one call, which a hot loop that needs
+several of them does faster than indexing the bytes one by one."""
+MAVLINK1_HEADER = struct.Struct("<BBBBBB")
+"""The 6-byte MAVLink 1 header: magic, payload length (bytes), seq, sysid, compid, msgid."""
+
+_MAGIC_BYTES = re.compile(b"[\xfd\xfe]")
+
+
+def split_frames(
+    buffer: bytes | bytearray, start: int = 0
+) -> tuple[list[tuple[int, int]], int, int]:
+    """The whole MAVLink 1 and 2 frames in buffer[start:]: (spans, tail, skipped).
+
+    `start` (0 <= start <= len(buffer)) is where the scan begins: a frame boundary, or any
+    byte to resynchronise from.
+
+    - spans: (first byte, one past the last byte) of every whole frame, in order; buffer[a:e]
+      is the frame exactly as sent, header to checksum (and signature).
+    - tail: index of the first byte not consumed. A partial frame at the end starts there:
+      keep buffer[tail:] and put it in front of the stream's next bytes (`FrameStream` does).
+      len(buffer) if nothing is left over.
+    - skipped: how many bytes of buffer[start:tail] belong to no frame.
+
+    Offsets and lengths are in bytes. Frames are delimited by their headers alone:
+    - MAVLink 2 (first byte 0xFD): 10-byte header whose byte 1 is the payload length, the
+      payload, a 2-byte checksum, and a 13-byte signature if incompat_flags (byte 2) has
+      bit 0 (MAVLINK_IFLAG_SIGNED) set. incompat_flags with any other bit set does not start a
+      frame (the spec has receivers drop such frames), which rejects most stray 0xFD bytes.
+    - MAVLink 1 (first byte 0xFE): 6-byte header whose byte 1 is the payload length, the
+      payload, a 2-byte checksum.
+    A byte that does not start a frame is skipped, and the scan resumes at the next 0xFD or
+    0xFE (resynchronisation). From a frame boundary the scan steps from frame to frame, so a
+    magic byte inside a payload never starts a frame there.
+
+    Checksums (CRC and signature) are not verified: the framer only delimits. The bytes go on
+    to receivers that check them (pymavlink's parser in the vehicles and in `MavlinkCodec`,
+    MAVSDK in the ground station), and the fleet's own readers of the bus (launcher,
+    recorder, view) get frames from the fleet's own encoders over a reliable transport,
+    cut only at frame boundaries or within frames, never corrupted. The price of not checking:
+    after garbage, a stray magic byte with a plausible header is taken for a frame of up to
+    280 bytes (and a partial one at the end waits for that many); scanning resumes after it.
+    """
+    # Hot path (every frame on the bus): literals instead of module constants, one bound
+    # append; 12 = header 10 + checksum 2 (MAVLink 2), 8 = 6 + 2 (MAVLink 1), 13 = signature.
+    # A header cut short at the end raises IndexError (cheaper than testing every frame's
+    # header length): the frame starting at i waits for the rest.
+    spans: list[tuple[int, int]] = []
+    append = spans.append
+    i = start
+    n = len(buffer)
+    skipped = 0
+    try:
+        while i < n:
+            magic = buffer[i]
+            if magic == 0xFD:
+                end = i + 12 + buffer[i + 1]
+                flags = buffer[i + 2]
+                if flags:
+                    if flags != 1:  # an incompat flag other than "signed": no frame start
+                        i += 1
+                        skipped += 1
+                        continue
+                    end += 13
+            elif magic == 0xFE:
+                end = i + 8 + buffer[i + 1]
+            else:
+                found = _MAGIC_BYTES.search(buffer, i)
+                j = n if found is None else found.start()
+                skipped += j - i
+                i = j
+                continue
+            if end > n:
+                break
+            append((i, end))
+            i = end
+    except IndexError:
+        pass
+    return spans, i, skipped
+
+
+def frame_message_id(frame: bytes | bytearray, start: int = 0) -> int:
+    """Message id of the MAVLink 1 or 2 frame at frame[start] (read from its header)."""
+    if frame[start] == MAVLINK2_MAGIC:
+        return frame[start + 7] | (frame[start + 8] << 8) | (frame[start + 9] << 16)
+    return frame[start + 5]
+
+
+def frame_sequence(frame: bytes | bytearray, start: int = 0) -> int:
+    """Sequence number (0..255) of the MAVLink 1 or 2 frame at frame[start]."""
+    return frame[start + 4] if frame[start] == MAVLINK2_MAGIC else frame[start + 2]
+
+
+def frame_system_id(frame: bytes | bytearray, start: int = 0) -> int:
+    """Sender system id of the MAVLink 1 or 2 frame at frame[start]."""
+    return frame[start + 5] if frame[start] == MAVLINK2_MAGIC else frame[start + 3]
+
+
+def frame_component_id(frame: bytes | bytearray, start: int = 0) -> int:
+    """Sender component id of the MAVLink 1 or 2 frame at frame[start]."""
+    return frame[start + 6] if frame[start] == MAVLINK2_MAGIC else frame[start + 4]
+
+
+def frame_payload(frame: bytes | bytearray, start: int = 0) -> bytes:
+    """Payload of the MAVLink 1 or 2 frame at frame[start], as sent.
+
+    MAVLink 2 trims trailing zero bytes off the payload: it may be shorter than the message's
+    wire size (pad it with zeros before unpacking: `payload.ljust(size, b"\\0")`).
+    """
+    a = start + (10 if frame[start] == MAVLINK2_MAGIC else 6)
+    return bytes(frame[a : a + frame[start + 1]])
+
+
+def _target_offsets() -> dict[int, int]:
+    """Byte offset of `target_system` in the payload, for every message id that has one.
+
+    Computed from pymavlink's wire-order struct format (fields sorted by size), so it is the
+    dialect's own layout.
+    """
+    out: dict[int, int] = {}
+    for msgid, cls in mav.mavlink_map.items():
+        names = list(cls.ordered_fieldnames)
+        if "target_system" not in names:
+            continue
+        tokens = re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format.lstrip("<"))
+        if len(tokens) != len(names):
+            continue
+        index = names.index("target_system")
+        out[int(msgid)] = struct.calcsize("<" + "".join(n + t for n, t in tokens[:index]))
+    return out
+
+
+TARGET_SYSTEM_OFFSETS: Mapping[int, int] = _target_offsets()
+"""Message id -> offset (bytes) of target_system in the payload, for the messages that
+address a system."""
+
+
+def frame_target_system(frame: bytes | bytearray, start: int = 0) -> int | None:
+    """target_system of the frame at frame[start], or None if its message has none.
+
+    MAVLink 2 trims trailing zero bytes of the payload: a target beyond the payload is 0.
+    """
+    offset = TARGET_SYSTEM_OFFSETS.get(frame_message_id(frame, start))
+    if offset is None:
+        return None
+    header = 10 if frame[start] == MAVLINK2_MAGIC else 6
+    return frame[start + header + offset] if offset < frame[start + 1] else 0
+
+
+class FrameStream:
+    """Whole frames out of byte streams that arrive in pieces, one stream per key.
+
+    A key names one stream (a bus key such as `cdf/mav/3/out`, a socket, ...); its pieces may
+    cut frames anywhere or carry several. `split(key, data)` puts the key's unconsumed tail
+    in front of `data`, frames the result with `split_frames` and keeps the new tail (a
+    partial frame) for the key's next piece; streams of different keys never mix.
+    Bytes that start no frame are skipped and counted per key in `skipped_by_key`.
+    """
+
+    def __init__(self) -> None:
+        self._tails: dict[Hashable, bytes] = {}
+        self.skipped_by_key: dict[Hashable, int] = {}
+
+    @property
+    def skipped_bytes(self) -> int:
+        """Bytes skipped so far (in no frame), every key together."""
+        return sum(self.skipped_by_key.values())
+
+    def pending_bytes(self, key: Hashable) -> int:
+        """Bytes of `key`'s partial frame, held for its next piece."""
+        return len(self._tails.get(key, b""))
+
+    def split(self, key: Hashable, data: bytes) -> tuple[bytes, list[tuple[int, int]]]:
+        """(buffer, spans): the key's tail and `data` joined, and its whole frames' spans.
+
+        buffer[a:e] for (a, e) in spans are the frames completed by `data`, in order (the
+        buffer is `data` itself when no tail was waiting: no copy on the common path).
+        """
+        tails = self._tails
+        if tails:
+            tail = tails.pop(key, None)
+            if tail:
+                data = tail + data
+        spans, rest, skipped = split_frames(data)
+        if rest < len(data):
+            tails[key] = data[rest:]
+        if skipped:
+            self.skipped_by_key[key] = self.skipped_by_key.get(key, 0) + skipped
+        return data, spans
+
+    def feed(self, key: Hashable, data: bytes) -> list[bytes]:
+        """The frames completed by `data` (and the key's earlier partial data), in order."""
+        # `split` inlined: one call less per piece
+        tails = self._tails
+        if tails:
+            tail = tails.pop(key, None)
+            if tail:
+                data = tail + data
+        spans, rest, skipped = split_frames(data)
+        if rest < len(data):
+            tails[key] = data[rest:]
+        if skipped:
+            self.skipped_by_key[key] = self.skipped_by_key.get(key, 0) + skipped
+        return [data[a:e] for a, e in spans]
 
 
 # --- geodetic positions (WGS-84) -------------------------------------------------------------

@@ -5,8 +5,9 @@ crossed the bus: live from a zenoh subscriber (`sim.view`), or from the raw chan
 MCAP (`sim.replay`, with t_s the message's log time). Because both shells feed the same
 pipeline the same bytes, a replay rebuilds the recording the live view streamed.
 
-What it decodes (only these; every other frame is skipped after reading its 10-byte MAVLink 2
-header, as `sim.telemetry` does):
+Samples are cut into whole frames per key by `fleet_wire.mavlink.FrameStream`. What it decodes
+(only these; every other frame is skipped after reading its 10-byte MAVLink 2 header, as
+`sim.telemetry` does):
 
 - `cdf/mav/<sysid>/out`: LOCAL_POSITION_NED (positions, stamped with the frame's own
   time_boot_ms: the fleet's simulated clock), HEARTBEAT (mode and arming changes become
@@ -58,7 +59,12 @@ from pymavlink.dialects.v20 import common as mav
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, BusKeyError, parse_vehicle_key
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.frames import ned_to_enu
-from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_px4_custom_mode, decode_start_at
+from fleet_wire.mavlink import (
+    CMD_START_MISSION_AT,
+    FrameStream,
+    decode_px4_custom_mode,
+    decode_start_at,
+)
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -84,9 +90,6 @@ LEADER_RGB = (230, 70, 60)
 FOLLOWER_RGB = (60, 120, 230)
 PERSON_RGB = (250, 190, 30)
 ZONE_RGB = (120, 120, 120)
-
-_STX_V2 = 0xFD
-_MIN_FRAME = 12  # header (10) + checksum (2)
 
 
 class ViewInputError(ValueError):
@@ -140,46 +143,9 @@ def view_plan_from_bytes(data: bytes, source: str = "plan.json") -> ViewPlan:
 
 # ---- MAVLink 2 frames from a byte stream ----------------------------------------------------
 
-
-def split_frames(buffer: bytes | bytearray) -> tuple[list[tuple[int, int]], int]:
-    """((start, end) of every whole MAVLink 2 frame, index of the unconsumed tail).
-
-    Bytes that do not start a frame are skipped (resynchronisation); a partial frame at the
-    end is left for the next sample. Checksums are not recomputed: the bytes come from the
-    fleet's own encoders over a reliable bus.
-    """
-    spans: list[tuple[int, int]] = []
-    i = 0
-    n = len(buffer)
-    while i < n:
-        if buffer[i] != _STX_V2:
-            nxt = buffer.find(b"\xfd", i)
-            if nxt < 0:
-                return spans, n
-            i = nxt
-            continue
-        if n - i < 10:
-            break
-        size = _MIN_FRAME + buffer[i + 1] + (13 if buffer[i + 2] & 0x01 else 0)
-        if n - i < size:
-            break
-        spans.append((i, i + size))
-        i += size
-    return spans, i
-
-
-class FrameSplitter:
-    """One stream parser per key: samples in, whole frames out (frames may span samples)."""
-
-    def __init__(self) -> None:
-        self._tails: dict[str, bytes] = {}
-
-    def feed(self, key: str, data: bytes) -> list[bytes]:
-        buf = self._tails.pop(key, b"") + data
-        spans, rest = split_frames(buf)
-        if rest < len(buf):
-            self._tails[key] = buf[rest:]
-        return [buf[a:b] for a, b in spans]
+FrameSplitter = FrameStream
+"""One stream per key: samples in, whole frames out (`fleet_wire.mavlink.FrameStream`; the
+name `sim.replay` uses for its .tlog export)."""
 
 
 _LAYOUTS: dict[int, tuple[struct.Struct, tuple[str, ...]]] = {
@@ -210,15 +176,24 @@ _WANTED_IN = frozenset({mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMM
 def decode_wanted(
     buffer: bytes, spans: list[tuple[int, int]], wanted: frozenset[int]
 ) -> Iterator[tuple[int, dict[str, Any]]]:
-    """(msgid, fields) of the frames whose id is wanted, unpacked from the wire layout
-    (payload zero-padded: MAVLink 2 trims trailing zeros)."""
+    """(msgid, fields) of the frames (`fleet_wire.mavlink.split_frames` spans) whose id is
+    wanted, unpacked from the wire layout (payload zero-padded: MAVLink 2 trims trailing
+    zeros). MAVLink 1 frames are stepped over: the fleet speaks MAVLink 2."""
     for a, _ in spans:
+        if buffer[a] != 0xFD:  # MAVLINK2_MAGIC (a literal: this loop sees every bus frame)
+            continue
         msgid = buffer[a + 7] | (buffer[a + 8] << 8) | (buffer[a + 9] << 16)
         if msgid not in wanted:
             continue
         unpacker, names = _LAYOUTS[msgid]
-        payload = buffer[a + 10 : a + 10 + buffer[a + 1]].ljust(unpacker.size, b"\0")
-        yield msgid, dict(zip(names, unpacker.unpack(payload[: unpacker.size]), strict=True))
+        payload_len = buffer[a + 1]
+        if payload_len >= unpacker.size:
+            values = unpacker.unpack_from(buffer, a + 10)
+        else:
+            values = unpacker.unpack(
+                buffer[a + 10 : a + 10 + payload_len].ljust(unpacker.size, b"\0")
+            )
+        yield msgid, dict(zip(names, values, strict=True))
 
 
 # ---- names for events -----------------------------------------------------------------------
@@ -375,7 +350,7 @@ class RerunFleetView:
         self._sysids = plan.sysids
         self._index = {s: i for i, s in enumerate(self._sysids)}
         self._leaders = set(self._sysids[:3])
-        self._tails: dict[str, bytes] = {}
+        self._stream = FrameStream()
         self._keys: dict[str, tuple[int, str] | None] = {}
         self._vehicles = {s: _VehicleState() for s in self._sysids}
         self._mission_start_s = math.nan
@@ -426,11 +401,7 @@ class RerunFleetView:
             if parsed is None:
                 return
             sysid, direction = parsed
-            tail = self._tails.pop(key, None)
-            buf = tail + data if tail else data
-            spans, rest = split_frames(buf)
-            if rest < len(buf):
-                self._tails[key] = buf[rest:]
+            buf, spans = self._stream.split(key, data)
             if spans:
                 if direction == "out":
                     for msgid, m in decode_wanted(buf, spans, _WANTED_OUT):

@@ -3,7 +3,8 @@
 The launcher's summary of a multi-process run is computed from the frames that crossed the
 bus, never from inside the vehicles: `FleetTelemetry.feed(key, data)` takes every sample of
 `cdf/mav/*/out` (vehicles' frames) and `cdf/mav/*/in` (what the ground station sent them),
-parses it with one MAVLink stream parser per key, and keeps
+cuts it into whole frames with one `fleet_wire.mavlink.FrameStream` (a stream per key), and
+keeps
 
 - the positions of LOCAL_POSITION_NED, converted to the paper frame and grouped by their
   time stamp (time_boot_ms: the vehicles share the simulated clock, so in lockstep all report
@@ -30,7 +31,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from fleet_wire.bus import BusKeyError, parse_vehicle_key
 from fleet_wire.frames import ned_to_enu
-from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at
+from fleet_wire.mavlink import CMD_START_MISSION_AT, FrameStream, decode_start_at
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -51,7 +52,7 @@ _WANTED_OUT = frozenset(
     }
 )
 _WANTED_IN = frozenset({mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT})
-_STX_V2 = 0xFD
+_UNSEEN: Any = object()
 
 
 @dataclass
@@ -82,51 +83,41 @@ _LAYOUTS = {
 """Wire layout (struct, field names in wire order) of the messages decoded here."""
 
 
-def _split_frames(
-    buffer: bytearray, wanted: frozenset[int], link: VehicleLink | None = None
-) -> tuple[list[tuple[int, dict[str, Any]]], bytearray]:
-    """Split a byte stream into (decoded wanted messages, unconsumed tail).
+def _decode_wanted(
+    buffer: bytes, spans: list[tuple[int, int]], wanted: frozenset[int], link: VehicleLink | None
+) -> list[tuple[int, dict[str, Any]]]:
+    """(msgid, fields) of the frames (`fleet_wire.mavlink.split_frames` spans) whose message
+    id is wanted, unpacked straight from the payload (zero-padded: MAVLink 2 trims trailing
+    zeros); every other frame is skipped undecoded. MAVLink 1 frames are stepped over (the
+    fleet speaks MAVLink 2; only an outside ground station on the bridge might send one).
 
-    MAVLink 2 frames whose message id is wanted are unpacked straight from the payload
-    (zero-padded: MAVLink 2 trims trailing zeros), every other frame is skipped undecoded,
-    and bytes that do not start a frame are dropped (resynchronisation). A partial frame at
-    the end stays in the tail for the next call. The frames came over a reliable bus from
-    the fleet's own encoders, so the checksum is not recomputed here (the recorder keeps the
-    raw bytes for any tool that wants to). With a link, the payloads of the digested
-    messages (message id and payload, not the header: sequence numbers count every frame,
-    answers to a ground station's requests included) are added to its digest.
+    The frames came over a reliable bus from the fleet's own encoders, so the checksum is not
+    recomputed here (the recorder keeps the raw bytes for any tool that wants to). With a
+    link, the payloads of the digested messages (message id and payload, not the header:
+    sequence numbers count every frame, answers to a ground station's requests included) are
+    added to its digest.
     """
     found: list[tuple[int, dict[str, Any]]] = []
-    i = 0
-    n = len(buffer)
-    while i < n:
-        if buffer[i] != _STX_V2:
-            nxt = buffer.find(b"\xfd", i)
-            if nxt < 0:
-                i = n
-                break
-            i = nxt
+    digested = link.digested if link is not None else None
+    for a, _ in spans:
+        if buffer[a] != 0xFD:  # MAVLINK2_MAGIC (a literal: this loop sees every bus frame)
             continue
-        if n - i < 10:
-            break
-        payload_len = buffer[i + 1]
-        signed = buffer[i + 2] & 0x01
-        size = 12 + payload_len + (13 if signed else 0)
-        if n - i < size:
-            break
-        msgid = buffer[i + 7] | (buffer[i + 8] << 8) | (buffer[i + 9] << 16)
+        msgid = buffer[a + 7] | (buffer[a + 8] << 8) | (buffer[a + 9] << 16)
         if msgid in wanted:
             unpacker, names = _LAYOUTS[msgid]
-            payload = bytes(buffer[i + 10 : i + 10 + payload_len]).ljust(unpacker.size, b"\0")
-            found.append(
-                (msgid, dict(zip(names, unpacker.unpack(payload[: unpacker.size]), strict=True)))
-            )
-        if link is not None and msgid in _DIGESTED:
-            body = bytes(buffer[i + 7 : i + 10 + payload_len])
+            payload_len = buffer[a + 1]
+            if payload_len >= unpacker.size:
+                values = unpacker.unpack_from(buffer, a + 10)
+            else:
+                values = unpacker.unpack(
+                    buffer[a + 10 : a + 10 + payload_len].ljust(unpacker.size, b"\0")
+                )
+            found.append((msgid, dict(zip(names, values, strict=True))))
+        if digested is not None and msgid in _DIGESTED:
+            body = bytes(buffer[a + 7 : a + 10 + buffer[a + 1]])
             t_ms = int.from_bytes(body[3:7].ljust(4, b"\0"), "little")  # time_boot_ms first
-            link.digested.append((t_ms, body))
-        i += size
-    return found, bytearray(buffer[i:])
+            digested.append((t_ms, body))
+    return found
 
 
 class FleetTelemetry:
@@ -136,7 +127,8 @@ class FleetTelemetry:
         self.sysids = sysids
         self._index = {s: i for i, s in enumerate(sysids)}
         self.links = {s: VehicleLink() for s in sysids}
-        self._buffers: dict[str, bytearray] = {}
+        self._stream = FrameStream()
+        self._keys: dict[str, tuple[int, bool, frozenset[int], VehicleLink | None] | None] = {}
         self._groups: dict[int, dict[int, tuple[float, float, float]]] = {}
         self._t_ms: list[int] = []
         self._positions: list[FloatArray] = []
@@ -145,21 +137,32 @@ class FleetTelemetry:
 
     def feed(self, key: str, data: bytes) -> None:
         """One bus sample (any split of frames) from key `cdf/mav/<sysid>/<in|out>`."""
-        try:
-            sysid, direction = parse_vehicle_key(key)
-        except BusKeyError:
+        route = self._keys.get(key, _UNSEEN)
+        if route is _UNSEEN:
+            route = self._keys[key] = self._route(key)
+        if route is None:
             return
-        buf = self._buffers.setdefault(key, bytearray())
-        buf += data
-        wanted = _WANTED_OUT if direction == "out" else _WANTED_IN
-        link = self.links.get(sysid) if direction == "out" else None
-        found, self._buffers[key] = _split_frames(buf, wanted, link)
-        for msgid, fields in found:
+        buf, spans = self._stream.split(key, data)
+        if not spans:
+            return
+        sysid, out, wanted, link = route
+        for msgid, fields in _decode_wanted(buf, spans, wanted, link):
             self.frames_seen += 1
-            if direction == "out":
+            if out:
                 self._on_vehicle_message(sysid, msgid, fields)
             else:
                 self._on_command(fields)
+
+    def _route(self, key: str) -> tuple[int, bool, frozenset[int], VehicleLink | None] | None:
+        """(sysid, vehicle's own frames?, wanted ids, link to digest into) of a bus key; None
+        for a key that is not a vehicle's."""
+        try:
+            sysid, direction = parse_vehicle_key(key)
+        except BusKeyError:
+            return None
+        if direction == "out":
+            return sysid, True, _WANTED_OUT, self.links.get(sysid)
+        return sysid, False, _WANTED_IN, None
 
     def _on_vehicle_message(self, sysid: int, msgid: int, m: dict[str, Any]) -> None:
         link = self.links.get(sysid)

@@ -14,7 +14,9 @@ main thread owns the host (`fleet_wire/clock.py` gives the protocol):
   second so that ground stations keep the link;
 - the ground-station link-loss failsafe counts wall time: as long as a GCS HEARTBEAT arrived
   in the last `link_timeout_wall_s`, every step refreshes the autopilots' link clock, so a
-  run at 40x real time does not time the link out after 1/40 of the timeout.
+  run at 40x real time does not time the link out after 1/40 of the timeout. A HEARTBEAT
+  counts when a hosted endpoint parsed it and took it for a ground station's (MAV_TYPE_GCS;
+  `VehicleHost.gcs_heartbeats` grows across `receive`), never from sniffing the raw bytes.
 
 The process holds a liveliness token `cdf/sim/participant/<name>` and prints one JSON line
 `{"ready": ...}` on stdout once its subscriptions are declared.
@@ -204,9 +206,10 @@ class BusLink:
                 kind, who, data = "idle", None, b""
             now = time.monotonic()
             if kind == "in":
-                if _has_gcs_heartbeat(data):
-                    self._last_gcs_wall_s = now
+                heard = host.gcs_heartbeats
                 reply = host.receive(who, data, self._t_s)
+                if host.gcs_heartbeats != heard:  # a ground station's HEARTBEAT, parsed
+                    self._last_gcs_wall_s = now
                 if reply:
                     publishers[who].put(reply)
             elif kind == "peer":
@@ -256,20 +259,6 @@ class BusLink:
         if last is not None and now_wall_s - last < LINK_TIMEOUT_WALL_S:
             for s in self._config.sysids:
                 self._host.autopilot(s).gcs_heartbeat(self._t_s)
-
-
-def _has_gcs_heartbeat(data: bytes) -> bool:
-    """Cheap test: a MAVLink 2 HEARTBEAT frame (msgid 0) in the bytes (from a GCS or not).
-
-    The endpoint still checks the sender's MAV_TYPE before it counts as a ground station; this
-    only feeds the shell's wall-time link clock, which only matters while one is heard at all.
-    """
-    i = data.find(b"\xfd")
-    while 0 <= i <= len(data) - 10:
-        if data[i + 7] == 0 and data[i + 8] == 0 and data[i + 9] == 0:
-            return True
-        i = data.find(b"\xfd", i + 1)
-    return False
 
 
 def install_signal_handlers(link: BusLink) -> None:

@@ -7,7 +7,9 @@ per step. There are no sockets and no clock: the I/O shell calls
 
 - `receive(sysid, data, t_s)` with bytes from the ground side for one vehicle (any split of
   the frames: each vehicle keeps its own parser); it returns that vehicle's immediate answer
-  (command acks, mission-protocol replies) as bytes to send back;
+  (command acks, mission-protocol replies) as bytes to send back. `gcs_heartbeats` counts
+  the ground stations' HEARTBEATs the endpoints have handled (a shell that keeps a wall-time
+  link clock compares it before and after);
 - `receive_peer(source, data, t_s)` with bytes broadcast by vehicles of other hosts (a bus);
   `source` names the sender's stream (one parser per source), e.g. its system id;
 - `step(t_s)` once per guidance period: the physics advances from the previous step's time to
@@ -185,6 +187,7 @@ class VehicleHost:
         self._vehicles: list[_Hosted] = []
         self._by_sysid: dict[int, _Hosted] = {}
         self._peer_parsers: dict[Hashable, MavlinkCodec] = {}
+        self._gcs_heartbeats = 0
         for index, cfg in enumerate(configs):
             self._states[index] = hover_state(cfg.initial_position_enu_m, cfg.initial_yaw_rad)
             autopilot = _LoggedAutopilot(cfg.sysid, cfg.takeoff_altitude_m, cfg.autopilot)
@@ -200,7 +203,7 @@ class VehicleHost:
                 ),
                 autopilot,
                 kinematic_state(self._states[index], self._t_s),
-                on_gcs_heartbeat=autopilot.gcs_heartbeat,
+                on_gcs_heartbeat=self._gcs_heartbeat_hook(autopilot),
                 on_leader_mission_complete=autopilot.leader_mission_complete,
             )
             hosted = _Hosted(index, cfg, autopilot, endpoint)
@@ -222,6 +225,13 @@ class VehicleHost:
     def sysids(self) -> tuple[int, ...]:
         """System ids of the hosted vehicles, in row order."""
         return tuple(v.config.sysid for v in self._vehicles)
+
+    @property
+    def gcs_heartbeats(self) -> int:
+        """HEARTBEATs from a ground station (MAV_TYPE_GCS) handled so far, every hosted vehicle
+        together: each one its endpoint took as a ground station's (which also refreshed that
+        vehicle's link-loss clock, `Autopilot.gcs_heartbeat`); `receive_peer` never adds."""
+        return self._gcs_heartbeats
 
     def autopilot(self, sysid: int) -> Autopilot:
         """The autopilot of a hosted vehicle."""
@@ -283,6 +293,15 @@ class VehicleHost:
         if hosted is None:
             raise HostError(f"vehicle {sysid} is not hosted here (hosted: {list(self._by_sysid)})")
         return hosted
+
+    def _gcs_heartbeat_hook(self, autopilot: Autopilot) -> Callable[[float], None]:
+        """The endpoint's on_gcs_heartbeat: count it, then refresh the autopilot's link clock."""
+
+        def on_gcs_heartbeat(t_s: float) -> None:
+            self._gcs_heartbeats += 1
+            autopilot.gcs_heartbeat(t_s)
+
+        return on_gcs_heartbeat
 
     # --- input -------------------------------------------------------------------------------
 

@@ -4,11 +4,11 @@ MAVSDK sees the whole fleet through a single `raw://` connection: the bytes it r
 passed in with `Mavsdk.pass_received_raw_bytes`, the bytes it sends come out of
 `subscribe_raw_bytes_to_be_sent`. zenoh carries them (`fleet_wire.bus`):
 
-- **uplink**: MAVSDK's outgoing bytes are cut into MAVLink frames (`FrameSplitter`; a call may
-  carry part of a frame or several) and routed by `OutgoingRouter`: a frame whose message has
-  a `target_system` in 1..255 goes to `cdf/mav/<target>/in`; a frame with target 0 or
-  without a target (HEARTBEAT, ...) goes to every vehicle of the plan. Frames travel
-  unchanged (the exact bytes of each frame).
+- **uplink**: MAVSDK's outgoing bytes are cut into MAVLink frames (`fleet_wire.mavlink`'s
+  `FrameStream`, MAVLink 1 and 2; a call may carry part of a frame or several) and routed by
+  `OutgoingRouter`: a frame whose message has a `target_system` in 1..255 goes to
+  `cdf/mav/<target>/in`; a frame with target 0 or without a target (HEARTBEAT, ...) goes to
+  every vehicle of the plan. Frames travel unchanged (the exact bytes of each frame).
 - **downlink**: the session subscribes `cdf/mav/*/out`, the clock `cdf/sim/clock` and the
   lockstep participants' liveliness tokens (a simulation is on the bus). zenoh's
   callbacks only put `(key, payload)` on a queue. One feeder thread, owned by the link, is
@@ -34,8 +34,6 @@ import contextlib
 import json
 import math
 import queue
-import re
-import struct
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -59,8 +57,10 @@ from fleet_wire.clock import ClockMessageError, ClockTick, PauseRequest, StartRe
 from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
+    FrameStream,
     decode_px4_custom_mode,
     encode_start_at,
+    frame_target_system,
     mav,
 )
 from fleet_wire.mission_items import MissionItemInt
@@ -71,111 +71,10 @@ from ground_station.monitor import FleetMonitor
 if TYPE_CHECKING:
     import zenoh
 
-# ---- MAVLink framing (pure) ----------------------------------------------------------------
+# ---- MAVLink framing: fleet_wire.mavlink (split_frames, FrameStream, frame_* accessors) ----
 
-_MAGIC_V2 = 0xFD
-_MAGIC_V1 = 0xFE
-_V2_HEADER = 10
-_V1_HEADER = 6
-_CRC_LEN = 2
-_SIGNATURE_LEN = 13
-_INCOMPAT_SIGNED = 0x01
-
-
-def _target_offsets() -> dict[int, int]:
-    """Byte offset of `target_system` in the payload, for every message id that has one.
-
-    Computed from pymavlink's wire-order struct format (fields sorted by size), so it is the
-    dialect's own layout.
-    """
-    out: dict[int, int] = {}
-    for msgid, cls in mav.mavlink_map.items():
-        names = list(cls.ordered_fieldnames)
-        if "target_system" not in names:
-            continue
-        tokens = re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format.lstrip("<"))
-        if len(tokens) != len(names):
-            continue
-        index = names.index("target_system")
-        out[int(msgid)] = struct.calcsize("<" + "".join(n + t for n, t in tokens[:index]))
-    return out
-
-
-TARGET_SYSTEM_OFFSETS: Mapping[int, int] = _target_offsets()
-"""Message id -> offset of target_system in the payload (messages that address a system)."""
-
-
-def frame_message_id(frame: bytes) -> int:
-    """Message id from a MAVLink 1 or 2 frame header."""
-    if frame[0] == _MAGIC_V2:
-        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
-    return frame[5]
-
-
-def frame_system_id(frame: bytes) -> int:
-    """Sender system id from a MAVLink 1 or 2 frame header."""
-    return frame[5] if frame[0] == _MAGIC_V2 else frame[3]
-
-
-def frame_target_system(frame: bytes) -> int | None:
-    """The frame's target_system, or None if its message has none.
-
-    MAVLink 2 trims trailing zero bytes of the payload: a target beyond the payload is 0.
-    """
-    offset = TARGET_SYSTEM_OFFSETS.get(frame_message_id(frame))
-    if offset is None:
-        return None
-    header = _V2_HEADER if frame[0] == _MAGIC_V2 else _V1_HEADER
-    length = frame[1]
-    return frame[header + offset] if offset < length else 0
-
-
-class FrameSplitter:
-    """Cuts a byte stream into whole MAVLink 1/2 frames (frames split or merged across calls).
-
-    Frames are delimited by their header's payload length (and the signature flag); the bytes
-    of each frame are returned unchanged and checked by their receivers (CRC). Bytes before a
-    start marker are skipped and counted in `skipped_bytes`.
-    """
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self.skipped_bytes = 0
-
-    @property
-    def pending_bytes(self) -> int:
-        """Bytes of an incomplete frame held for the next call."""
-        return len(self._buf)
-
-    def feed(self, data: bytes) -> list[bytes]:
-        """The frames completed by `data` (and earlier partial data), in order."""
-        buf = self._buf
-        buf += data
-        frames: list[bytes] = []
-        i = 0
-        n = len(buf)
-        while i < n:
-            magic = buf[i]
-            if magic == _MAGIC_V2:
-                if n - i < _V2_HEADER:
-                    break
-                size = _V2_HEADER + buf[i + 1] + _CRC_LEN
-                if buf[i + 2] & _INCOMPAT_SIGNED:
-                    size += _SIGNATURE_LEN
-            elif magic == _MAGIC_V1:
-                if n - i < _V1_HEADER:
-                    break
-                size = _V1_HEADER + buf[i + 1] + _CRC_LEN
-            else:
-                i += 1
-                self.skipped_bytes += 1
-                continue
-            if n - i < size:
-                break
-            frames.append(bytes(buf[i : i + size]))
-            i += size
-        del buf[:i]
-        return frames
+_UPLINK = "uplink"
+"""FrameStream key of MAVSDK's outgoing byte stream (one stream)."""
 
 
 class OutgoingRouter:
@@ -186,13 +85,16 @@ class OutgoingRouter:
 
     def __init__(self, sysids: Sequence[int]) -> None:
         self._broadcast = tuple(vehicle_in_key(s) for s in sysids)
-        self._splitter = FrameSplitter()
+        self.stream = FrameStream()
+        """The framer of the outgoing bytes (`skipped_bytes`: bytes in no frame)."""
 
     def feed(self, data: bytes) -> list[tuple[str, bytes]]:
         """(key, frame) for every frame completed by `data`, in order."""
         out: list[tuple[str, bytes]] = []
-        for frame in self._splitter.feed(data):
-            target = frame_target_system(frame)
+        buf, spans = self.stream.split(_UPLINK, data)
+        for a, e in spans:
+            frame = buf[a:e]
+            target = frame_target_system(buf, a)
             if target is None or target == 0:
                 out.extend((key, frame) for key in self._broadcast)
             else:
@@ -517,7 +419,8 @@ class FleetLink:
         self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
 
     def _feed_loop(self) -> None:
-        splitters: dict[str, FrameSplitter] = {}
+        stream = FrameStream()  # one stream per vehicle key: partial frames never interleave
+        vehicle_keys: set[str] = set()
         decoder = mav.MAVLink(None)
         mavsdk = self._mavsdk
         state = self.state
@@ -543,35 +446,46 @@ class FleetLink:
                         state.on_tick(tick, now)
                         self.changed.notify_all()
                     continue
-                splitter = splitters.get(key)
-                if splitter is None:
+                if key not in vehicle_keys:
                     parse_vehicle_key(key)
-                    splitter = splitters[key] = FrameSplitter()
-                frames = splitter.feed(payload)
-                if not frames:
+                    vehicle_keys.add(key)
+                buf, spans = stream.split(key, payload)
+                if not spans:
                     continue
-                mavsdk.pass_received_raw_bytes(b"".join(frames))
-                watched = [f for f in frames if frame_message_id(f) in WATCHED_IDS]
-                if not watched:
-                    with self.changed:
-                        state.frames_in += len(frames)
-                        for f in frames:
-                            self._touch(frame_system_id(f), now)
-                    continue
+                senders: set[int] = set()
+                watched: list[tuple[int, int, int]] = []
+                first = end = spans[0][0]
+                contiguous = True
+                for a, e in spans:
+                    contiguous = contiguous and a == end
+                    end = e
+                    # frame_system_id / frame_message_id inlined (every downlink frame)
+                    if buf[a] == 0xFD:  # MAVLink 2
+                        sysid = buf[a + 5]
+                        msgid = buf[a + 7] | (buf[a + 8] << 8) | (buf[a + 9] << 16)
+                    else:  # MAVLink 1
+                        sysid, msgid = buf[a + 3], buf[a + 5]
+                    senders.add(sysid)
+                    if msgid in WATCHED_IDS:
+                        watched.append((sysid, a, e))
+                # whole frames only (no skipped byte reaches MAVSDK's parser)
+                raw = buf[first:end] if contiguous else b"".join([buf[a:e] for a, e in spans])
+                mavsdk.pass_received_raw_bytes(raw)
                 decoded: list[tuple[int, Any]] = []
-                for f in watched:
+                for sysid, a, e in watched:
                     try:
-                        msg = decoder.decode(bytearray(f))
+                        msg = decoder.decode(bytearray(buf[a:e]))
                     except Exception:
                         continue
-                    decoded.append((frame_system_id(f), msg))
+                    decoded.append((sysid, msg))
                 with self.changed:
-                    state.frames_in += len(frames)
-                    for f in frames:
-                        self._touch(frame_system_id(f), now)
+                    state.frames_in += len(spans)
+                    for sysid in senders:
+                        self._touch(sysid, now)
                     for sysid, msg in decoded:
                         state.on_message(sysid, msg, now)
-                    self.changed.notify_all()
+                    if decoded:
+                        self.changed.notify_all()
             except (ClockMessageError, BusKeyError) as exc:
                 self.feeder_error = str(exc)  # a stray sample: ignored
             except Exception as exc:  # the feeder must outlive any one bad sample

@@ -14,14 +14,14 @@ from collections.abc import Mapping
 import pytest
 
 from fleet_wire.clock import ClockTick
-from fleet_wire.mavlink import encode_px4_custom_mode, mav
-from ground_station.fleet.link import (
-    FrameSplitter,
-    OutgoingRouter,
-    TelemetryState,
+from fleet_wire.mavlink import (
+    FrameStream,
+    encode_px4_custom_mode,
     frame_message_id,
     frame_target_system,
+    mav,
 )
+from ground_station.fleet.link import OutgoingRouter, TelemetryState
 from ground_station.fleet.procedure import (
     Command,
     Observation,
@@ -103,12 +103,12 @@ def test_frames_split_and_merged_across_calls(chunk: int) -> None:
 
 def test_splitter_keeps_partial_frames_and_skips_garbage() -> None:
     frames = [f for f, _ in _gcs_frames()]
-    splitter = FrameSplitter()
-    assert splitter.feed(b"\x00\x01garbage" + frames[0][:5]) == []
-    assert splitter.pending_bytes == 5
-    assert splitter.feed(frames[0][5:] + frames[1]) == frames[:2]
-    assert splitter.skipped_bytes == 9
-    assert splitter.pending_bytes == 0
+    stream = FrameStream()  # the framer of the link's uplink and downlink
+    assert stream.feed("k", b"\x00\x01garbage" + frames[0][:5]) == []
+    assert stream.pending_bytes("k") == 5
+    assert stream.feed("k", frames[0][5:] + frames[1]) == frames[:2]
+    assert stream.skipped_bytes == 9
+    assert stream.pending_bytes("k") == 0
 
 
 def test_signed_and_v1_frames_are_delimited() -> None:

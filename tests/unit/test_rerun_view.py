@@ -29,6 +29,7 @@ from fleet_wire.mavlink import (
     PX4_MAIN_MODE_AUTO,
     encode_px4_custom_mode,
     encode_start_at,
+    split_frames,
 )
 from sim.rerun_view import (
     RerunFleetView,
@@ -40,7 +41,6 @@ from sim.rerun_view import (
     load_view_plan,
     open_recording,
     parse_rerun_sink,
-    split_frames,
     view_plan_from_bytes,
 )
 
@@ -180,9 +180,10 @@ def test_split_frames_keeps_partial_tail() -> None:
     link = mav.MAVLink(None, srcSystem=3, srcComponent=1)
     frame = link.heartbeat_encode(2, 12, 0, 0, 4).pack(link)
     data = b"\x00junk" + frame + frame[:5]
-    spans, rest = split_frames(data)
+    spans, rest, skipped = split_frames(data)
     assert [data[a:b] for a, b in spans] == [frame]
     assert data[rest:] == frame[:5]
+    assert skipped == 5
 
 
 def test_rerun_sink_parsing() -> None:
