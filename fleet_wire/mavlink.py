@@ -541,3 +541,44 @@ class StatustextSource:
         if len(messages) > 1:
             self._next_chunk_id = self._next_chunk_id % 65535 + 1
         return messages
+
+
+class StatustextAssembler:
+    """The receiving side of STATUSTEXT chunking: whole texts from the chunks of any senders.
+
+    `feed(sender, text, chunk_id, chunk_seq)` takes one STATUSTEXT (its `text` field as sent:
+    up to 50 bytes, NUL-padded or trimmed) and returns the texts it completes (usually none
+    or one). A message with id 0 is a whole text. The chunks of one text share a non-zero id
+    per sender and count chunk_seq 0, 1, ...; the text is complete at the first chunk shorter
+    than 50 characters (a text of a multiple of 50 ends with an empty chunk). A chunk that is
+    not the next one expected (one was lost) ends the text collected so far with " [...]" and
+    starts a new one (beginning "[...] " unless at chunk 0). At most `max_pending` texts wait
+    for their next chunk; beyond that the oldest is dropped.
+    """
+
+    def __init__(self, max_pending: int = 256) -> None:
+        self.max_pending = max_pending
+        self._pending: dict[tuple[Hashable, int], tuple[int, list[str]]] = {}
+
+    def feed(self, sender: Hashable, text: bytes | str, chunk_id: int, chunk_seq: int) -> list[str]:
+        """The whole texts this message completes (see the class docstring)."""
+        raw = text.encode("utf-8", "replace") if isinstance(text, str) else bytes(text)
+        raw = raw.split(b"\0", 1)[0]
+        part = raw.decode("utf-8", "replace")
+        if chunk_id == 0:
+            return [part]
+        key = (sender, chunk_id)
+        done: list[str] = []
+        expected, parts = self._pending.pop(key, (0, []))
+        if chunk_seq != expected:
+            if parts:
+                done.append("".join(parts) + " [...]")
+            expected, parts = chunk_seq, ([] if chunk_seq == 0 else ["[...] "])
+        parts.append(part)
+        if len(raw) < STATUSTEXT_CHUNK_CHARS:
+            done.append("".join(parts))
+            return done
+        self._pending[key] = (expected + 1, parts)
+        while len(self._pending) > self.max_pending:
+            del self._pending[next(iter(self._pending))]
+        return done

@@ -45,7 +45,14 @@ from typing import IO, TYPE_CHECKING, Any
 from fleet_wire.bus import decode_sent_time_ns
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.frames import ned_to_enu
-from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at
+from fleet_wire.mavlink import (
+    CMD_START_MISSION_AT,
+    MAVLINK2_HEADER,
+    MAVLINK2_MAGIC,
+    StatustextAssembler,
+    decode_start_at,
+    split_frames,
+)
 from sim import topics as tp
 from sim.mcap_io import RecordWriter, WriterConfig
 
@@ -61,7 +68,7 @@ SUBSCRIBE_KEY = "cdf/**"
 SCENE_PERIOD_S = 0.1
 PRESENCE_PERIOD_S = 1.0
 MAX_GRID_CELLS_PER_SIDE = 100
-_STX_V2 = 0xFD
+_HEADER = MAVLINK2_HEADER
 _NS = 1_000_000_000
 
 # ---- wire layouts (MAVLink 2 payloads, little-endian, wire order) ---------------------------
@@ -243,7 +250,8 @@ class FlightRecorder:
         self.counts = RecorderCounts()
         self.t_ns = 0
         self.t_s = 0.0
-        self._buffers: dict[str, bytearray] = {}
+        self._tails: dict[str, bytes] = {}  # per key: a partial frame waiting for its rest
+        self._statustexts = StatustextAssembler()
         self._attitude: dict[int, tuple[float, float, float]] = {}
         self._positions: dict[int, tuple[float, float, float]] = {}
         self._people: list[tuple[float, float]] = []
@@ -352,26 +360,19 @@ class FlightRecorder:
             return
         out = parts[3] == "out"
         wanted = _WANTED_OUT if out else _WANTED_IN
-        buf = self._buffers.get(key)
-        if buf is None:
-            buf = self._buffers[key] = bytearray()
-        buf += data
+        tail = self._tails.pop(key, None)
+        buf = tail + data if tail else data
+        spans, rest, _ = split_frames(buf)
+        if rest < len(buf):
+            self._tails[key] = buf[rest:]
         counts = self.counts
         streams = counts.streams
-        i, n = 0, len(buf)
-        while i < n:
-            if buf[i] != _STX_V2:
-                j = buf.find(b"\xfd", i)
-                i = n if j < 0 else j
-                continue
-            if n - i < 10:
-                break
-            plen = buf[i + 1]
-            size = 12 + plen + (13 if buf[i + 2] & 0x01 else 0)
-            if n - i < size:
-                break
-            seq, sysid, compid = buf[i + 4], buf[i + 5], buf[i + 6]
-            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+        header = _HEADER.unpack_from
+        for i, _end in spans:
+            magic, plen, _, _, seq, sysid, compid, lo, hi = header(buf, i)
+            if magic != MAVLINK2_MAGIC:
+                continue  # MAVLink 1: kept raw, not decoded (the fleet speaks MAVLink 2)
+            msgid = lo | hi << 16
             skey = (out, sysid, compid)
             st = streams.get(skey)
             if st is None:
@@ -386,19 +387,18 @@ class FlightRecorder:
             counts.frames += 1
             if msgid in wanted:
                 layout = _LAYOUT[msgid]
-                payload = bytes(buf[i + 10 : i + 10 + min(plen, layout.size)])
-                if len(payload) < layout.size:
-                    payload = payload.ljust(layout.size, b"\0")
-                fields = layout.unpack(payload)
+                if plen >= layout.size:
+                    fields = layout.unpack_from(buf, i + 10)
+                else:  # MAVLink 2 trims the payload's trailing zeros
+                    fields = layout.unpack(
+                        bytes(buf[i + 10 : i + 10 + plen]).ljust(layout.size, b"\0")
+                    )
                 if out:
                     self._on_vehicle(sysid, msgid, fields, wall_ns)
                 else:
                     self._on_command(msgid, fields)
             elif out and msgid in _TIME_STAMPED_ONLY and plen >= 4:
                 self._vehicle_t_ms[sysid] = int.from_bytes(buf[i + 10 : i + 14], "little")
-            i += size
-        if i:
-            del buf[:i]
 
     def _on_command(self, msgid: int, f: tuple[Any, ...]) -> None:
         command = f[7]  # COMMAND_LONG and COMMAND_INT: the command follows 7 param slots
@@ -451,20 +451,20 @@ class FlightRecorder:
             }
             self._emit(tp.setpoint_full_topic(sysid), _dumps(doc), wall_ns, t_ms * 1_000_000)
         elif msgid == _ID_STATUSTEXT:
-            text = f[1].split(b"\0", 1)[0].decode("utf-8", errors="replace")
             # STATUSTEXT has no time: that of the vehicle's last time-stamped message before
             # it on its key (same publisher, same key: the same in every run); before any,
             # the last tick's (which may depend on arrival order, see sim.topics)
             t_ms = self._vehicle_t_ms.get(sysid, round(self.t_s * 1000))
-            doc = {
-                "timestamp": _stamp(t_ms),
-                "level": _LOG_LEVEL.get(f[0], 0),
-                "message": text,
-                "name": str(sysid),
-                "file": "",
-                "line": 0,
-            }
-            self._emit(tp.EVENTS_TOPIC, _dumps(doc), wall_ns, t_ms * 1_000_000)
+            for text in self._statustexts.feed(sysid, f[1], f[2], f[3]):  # chunks joined
+                doc = {
+                    "timestamp": _stamp(t_ms),
+                    "level": _LOG_LEVEL.get(f[0], 0),
+                    "message": text,
+                    "name": str(sysid),
+                    "file": "",
+                    "line": 0,
+                }
+                self._emit(tp.EVENTS_TOPIC, _dumps(doc), wall_ns, t_ms * 1_000_000)
 
     def _on_leader_position(
         self, sysid: int, t_ms: int, p: tuple[float, float, float], wall_ns: int

@@ -62,6 +62,7 @@ from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
     FrameStream,
+    StatustextAssembler,
     decode_px4_custom_mode,
     decode_start_at,
 )
@@ -353,6 +354,7 @@ class RerunFleetView:
         self._stream = FrameStream()
         self._keys: dict[str, tuple[int, str] | None] = {}
         self._vehicles = {s: _VehicleState() for s in self._sysids}
+        self._statustexts = StatustextAssembler()  # long texts come in 50-character chunks
         self._mission_start_s = math.nan
         self._mission_end_s = math.nan
         self._now_s = 0.0
@@ -432,8 +434,9 @@ class RerunFleetView:
         elif msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             self._on_heartbeat(sysid, v, m, t_s)
         elif msgid == mav.MAVLINK_MSG_ID_STATUSTEXT:
-            text = m["text"].split(b"\0", 1)[0].decode("utf-8", "replace")
-            self._event(t_s, f"uav {sysid}: {text}", _severity_level(int(m["severity"])))
+            level = _severity_level(int(m["severity"]))
+            for text in self._statustexts.feed(sysid, m["text"], m["id"], m["chunk_seq"]):
+                self._event(t_s, f"uav {sysid}: {text}", level)
         elif msgid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
             result = int(m["result"])
             if result not in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS):

@@ -192,9 +192,12 @@ class BusLink:
         return 0
 
     def _publish(self, publishers: dict[int, Any], out: dict[int, bytes]) -> None:
+        """Each vehicle's bytes on its out key, with the send-time attachment (the host's t_s:
+        a step's frames are sent at its end; `fleet_wire.bus`)."""
+        sent_at = bus.encode_sent_time_ns(round(self._t_s * 1e9))
         for sysid, data in out.items():
             if data:
-                publishers[sysid].put(data)
+                publishers[sysid].put(data, attachment=sent_at)
 
     def _serve(self, publishers: dict[int, Any], done_pub: Any) -> None:
         host = self._host
@@ -211,7 +214,7 @@ class BusLink:
                 if host.gcs_heartbeats != heard:  # a ground station's HEARTBEAT, parsed
                     self._last_gcs_wall_s = now
                 if reply:
-                    publishers[who].put(reply)
+                    self._publish(publishers, {who: reply})
             elif kind == "peer":
                 host.receive_peer(who, data, self._t_s)
             elif kind == "tick":

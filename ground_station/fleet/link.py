@@ -58,6 +58,7 @@ from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
     FrameStream,
+    StatustextAssembler,
     decode_px4_custom_mode,
     encode_start_at,
     frame_target_system,
@@ -184,6 +185,8 @@ class TelemetryState:
     events: list[dict[str, Any]] = field(default_factory=list)
     frames_in: int = 0
     participants: set[str] = field(default_factory=set)
+    statustexts: StatustextAssembler = field(default_factory=StatustextAssembler)
+    """Joins the 50-character chunks of long STATUSTEXTs into whole texts."""
 
     @property
     def simulated(self) -> bool:
@@ -229,19 +232,20 @@ class TelemetryState:
         elif kind == "EXTENDED_SYS_STATE":
             v.landed_state = int(message.landed_state)
         elif kind == "STATUSTEXT":
-            text = message.text
-            if isinstance(text, bytes):
-                text = text.decode("utf-8", "replace")
-            self.events.append(
-                {
-                    "t_s": None if self.clock is None else self.clock.t_s,
-                    "t_boot_s": None if math.isnan(v.t_boot_s) else v.t_boot_s,
-                    "wall_s": round(wall_s, 3),
-                    "sysid": sysid,
-                    "severity": int(message.severity),
-                    "text": str(text).rstrip("\x00"),
-                }
+            texts = self.statustexts.feed(
+                sysid, message.text, int(message.id), int(message.chunk_seq)
             )
+            for text in texts:
+                self.events.append(
+                    {
+                        "t_s": None if self.clock is None else self.clock.t_s,
+                        "t_boot_s": None if math.isnan(v.t_boot_s) else v.t_boot_s,
+                        "wall_s": round(wall_s, 3),
+                        "sysid": sysid,
+                        "severity": int(message.severity),
+                        "text": text,
+                    }
+                )
 
     def link_age_s(self, sysid: int, wall_s: float) -> float:
         """Time since vehicle `sysid` was last heard: simulated seconds when a clock ticks
