@@ -2,6 +2,7 @@
 
     python -m sim bench planner [--runs N] [SCENARIO ...]
     python -m sim run [SCENARIO] [--plan PLAN.json] --log-dir DIR [--in-process] [--no-figures]
+                      [--no-record]
                       [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
     python -m sim world [--listen EP] [--participants A,B] [--period-s S] [--realtime]
                         [--speed X] [--max-sim-s T] [--scenario FILE]
@@ -75,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="live rerun view: spawn | connect [URL] | save [FILE] | off "
                      "(default: save DIR/run.rrd)")  # fmt: skip
     run.add_argument("--no-record", dest="record", action="store_false",
-                     help="no DIR/run.mcap and onboard logs")  # fmt: skip
+                     help="no DIR/run.mcap and onboard logs (in-process too)")  # fmt: skip
     run.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                      help="the ground station's live status (default: on a terminal)")  # fmt: skip
     from sim.bridge import add_bridge_arguments
@@ -103,7 +104,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from sim.inprocess import run_in_process
 
     if args.in_process:
-        summary = run_in_process(args.scenario, args.plan, args.log_dir, figures=args.figures)
+        summary = run_in_process(
+            args.scenario, args.plan, args.log_dir, figures=args.figures, record=args.record
+        )
+        if summary.failure:
+            print(f"error: {summary.failure}", file=sys.stderr)
     else:
         from pathlib import Path
 

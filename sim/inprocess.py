@@ -1,65 +1,89 @@
-"""Formation flight of a whole plan in one process, without a bus (issue 3, section 2).
+"""Formation flight of a whole plan in one process, without a bus, recorded as if on one.
 
-Every UAV runs the vehicle's own flight software: its autopilot (`vehicle.autopilot`: modes,
-arming checks, take-off, mission, landing) and its closed loop (`vehicle.flight_core`: the
-14-state model of paper Section VII under the outer and inner loops of Section VIII). The
-missions are the ones the ground station would upload: each leader's timed waypoints and
-each follower's alpha-weights and leader ids, encoded as MISSION_ITEM_INT fields and decoded
-back by the vehicle's decoder (`fleet_wire.mission_items`, `vehicle.mission_protocol`), so
-the in-process flight exercises the same mission content as a flight over the bus.
+The vehicles are the bus run's own flight software: ONE `vehicle.host.VehicleHost` holds
+every UAV (built by `vehicle.bus_link.build_host` from the launcher's fleet file), each its
+own MAVLink system with its autopilot, endpoint and the batch closed loop, stepped at the
+guidance period PERIOD_S in lockstep steps of `fleet_wire.clock.DEFAULT_PERIOD_S` (0.1 s)
+exactly as the vehicle process steps it on the world's ticks. Followers in the one host hear
+their leaders' setpoints and mission completion directly (the host's docstring). The ground
+side is `sim.inprocess_gcs.InProcessGroundStation`, a pure MAVLink sequencer that follows the
+bus ground station's gated procedure (`ground_station.fleet.procedure.gate_schedule`): at
+t = 0 (the gate) mission upload and download check with the mission protocol, arm, take-off
+altitude and take-off; at t_k1 (25 s) CMD_START_MISSION_AT for t_k1 + START_MARGIN_S; at
+t_k2 (plan end + HOLD_AFTER_S) land; the run ends when every vehicle reports disarmed on the
+ground. A GCS HEARTBEAT goes out every simulated second. The mission items are the ground
+station's own (`ground_station.fleet.missions.fleet_missions`).
 
-Followers read their leaders' desired states (what a leader broadcasts in
-POSITION_TARGET_LOCAL_NED) from the leaders' autopilots in the same period, and combine them
-with their alpha-weights (paper Section VI-B), as they will from the bus.
+**What would have crossed the bus** is fed, in the order it would arrive, to the recorder's
+pure core (`sim.record.FlightRecorder`) and written to DIR/run.mcap through the recorder's
+writer (`sim.mcap_io.RecordWriter`, a `.part` file renamed at the end). The core runs in a
+recorder process fed through a pipe (`RecorderProcess`; it costs about as much CPU as the
+flight, and the bus run's recorder is its own process too); the flight is this process:
 
-Flight sequence, all in simulated time t_s (s from the start of the run), one guidance
-period PERIOD_S at a time: every UAV arms on the ground at its initial position and takes off
-to z; once all hold, the mission starts for all at one common time (START_MARGIN_S ahead);
-leaders fly their waypoints and report completion, and followers complete when all their
-leaders have; every UAV holds for HOLD_AFTER_S, then lands and disarms.
+- at t = 0: one HEARTBEAT per vehicle (`cdf/mav/<sysid>/out`; on the bus the vehicles send
+  them while the gate is closed), then the ground station's frames (`cdf/mav/<sysid>/in`),
+  each followed by the vehicle's immediate answer (`.../out`);
+- every lockstep step k: the world JSON (`cdf/sim/world`, `sim.world.world_state_json`, only
+  for scenarios with moving people, at the world's cadence: before the tick, step 0's just
+  before tick 1), the tick `ClockTick(k, t_k)` on `cdf/sim/clock`, then per vehicle (system
+  id order) the bytes it sent during the step's substeps as one sample, then the ground
+  station's frames at t_k and the answers to them.
 
-Measured against the plan (not against the vehicles' own guidance): the desired position of
-UAV i by the homogeneous transformation, r_i,HT(t) = sum_l alpha_il P_l(t - t_start) at z
-(paper eq. globdespos), from the planner's own `LeaderTrajectory`.
+Vehicle and ground samples carry their simulated send time (`sent_t_ns`: t_k, or t = 0 at
+the gate); publish times are wall ns. With `record`, each vehicle's onboard log
+(`vehicle.onboard_log`, DIR/vehicle-<sysid>.mcap) is written too, as the vehicle processes
+write it.
+
+Measured against the plan (not against the vehicles' own guidance), from the true states
+sampled every guidance period: the desired position of UAV i by the homogeneous
+transformation, r_i,HT(t) = sum_l alpha_il P_l(t - t_start) at z (paper eq. globdespos), from
+the planner's own `LeaderTrajectory`. The final position error is taken at t_k2 (the end of
+the post-mission hold, when the landing is commanded).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import numpy.typing as npt
 import shapely
 
+from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, vehicle_in_key, vehicle_out_key
+from fleet_wire.clock import DEFAULT_PERIOD_S as CLOCK_PERIOD_S
+from fleet_wire.clock import ClockTick, step_time_s
 from ground_station.plan_io import build_plan_document, load_plan, write_json_atomic
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
-from vehicle.airframe import AirframeParams, ControlGains
-from vehicle.autopilot import Autopilot, AutopilotConfig, FlightMode
-from vehicle.flight_core import advance, hover_state, kinematic_state, pack_setpoints
-from vehicle.mission import FollowerMission, LeaderMission, Mission, TimedWaypoint
-from vehicle.mission_protocol import items_from_mission, mission_from_items
-from vehicle.setpoint import Setpoint
+
+if TYPE_CHECKING:
+    from vehicle.autopilot import AutopilotEvent
+    from vehicle.host import VehicleHost
 
 FloatArray = npt.NDArray[np.float64]
 
 # Guidance / autopilot period (s): 50 Hz, as PX4's position controller; physics substeps
 # at the flight core's 200 Hz inside each period.
 PERIOD_S = 0.02
-# The common mission start is this far (s) after the last UAV reached its take-off altitude.
+# The common mission start is this far (s) after the take-off gate t_k1 (the ground
+# station's start margin, `ground_station.fleet.procedure.ProcedureConfig`).
 START_MARGIN_S = 1.0
-# Hold at the target this long (s) after the mission before landing; the final position
-# error is measured at the end of this hold.
+# Hold at the target this long (s) after the planned end of the mission before landing; the
+# final position error is measured at the end of this hold.
 HOLD_AFTER_S = 3.0
-# A run that has not landed this long (s) after the planned end of the mission is aborted.
+# A run that has not landed this long (s) after the landing gate t_k2 is aborted.
 TIMEOUT_MARGIN_S = 120.0
+MAX_EXCHANGE_ROUNDS = 100_000
+"""Ground-station polls at one simulated time before the exchange counts as stuck."""
 
 
 class SimError(Exception):
@@ -93,6 +117,8 @@ class FlightSummary:
     mission_start_s: float = math.nan
     mission_end_s: float = math.nan
     failsafes: int = 0
+    failure: str | None = None
+    """Why the flight did not complete as commanded (None: it did), one line."""
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -125,51 +151,6 @@ def resolve_plan(
     result = plan_deformation(scenario)
     trajectory = build_leader_trajectory(result, scenario)
     return scenario, trajectory, build_plan_document(scenario, result, trajectory)
-
-
-def build_missions(
-    scenario: Scenario, trajectory: LeaderTrajectory, alphas: FloatArray
-) -> list[Mission]:
-    """Each UAV's mission as it crosses the link (encoded to MISSION_ITEM_INT and decoded).
-
-    UAV i has system id i + 1; the first three are the leaders. Leader waypoint times are
-    relative to the mission start (the first waypoint, at t = 0, is the initial position).
-    """
-    t0 = float(trajectory.times_s[0])
-    leader_sysids = (1, 2, 3)
-    missions: list[Mission] = []
-    for i in range(scenario.n_uavs):
-        mission: Mission
-        if i < 3:
-            mission = LeaderMission(
-                waypoints=tuple(
-                    TimedWaypoint(
-                        float(t) - t0, (float(p[i, 0]), float(p[i, 1]), float(scenario.z_m))
-                    )
-                    for t, p in zip(trajectory.times_s, trajectory.waypoints_xy_m, strict=True)
-                )
-            )
-        else:
-            a = alphas[i]
-            mission = FollowerMission(
-                leader_sysids=leader_sysids, alphas=(float(a[0]), float(a[1]), float(a[2]))
-            )
-        missions.append(
-            mission_from_items(items_from_mission(mission), i + 1, frozenset(leader_sysids))
-        )
-    return missions
-
-
-def _vehicle_airframe(scenario: Scenario) -> AirframeParams:
-    af = scenario.airframe
-    return AirframeParams(
-        mass_kg=af.mass_kg,
-        max_thrust_n=af.max_thrust_n,
-        max_tilt_rad=af.max_tilt_rad,
-        max_speed_mps=af.max_speed_mps,
-        max_accel_mps2=af.max_accel_mps2,
-        max_climb_mps=af.max_climb_mps,
-    )
 
 
 class _Recorder:
@@ -219,118 +200,213 @@ def zone_distances_m(scenario: Scenario, positions_enu_m: FloatArray) -> FloatAr
     return np.asarray(best.reshape(positions_enu_m.shape[:2]), dtype=np.float64)
 
 
+SampleSink = Callable[[str, bytes, int, "int | None"], None]
+"""Where the samples that would have crossed the bus go: sink(key, data, wall_ns, sent_t_ns)
+in arrival order (`FlightRecorder.on_sample`'s arguments; sent_t_ns None for clock ticks and
+world documents, which the recorder stamps with the last tick, as on the bus)."""
+
+
+class _Wire:
+    """The bus as the in-process run would have used it: keys, send times, wall stamps."""
+
+    def __init__(self, sink: SampleSink, sysids: tuple[int, ...]) -> None:
+        self._sink = sink
+        self._out = {s: vehicle_out_key(s) for s in sysids}
+        self._in = {s: vehicle_in_key(s) for s in sysids}
+
+    def vehicle(self, sysid: int, data: bytes, t_s: float) -> None:
+        """Bytes vehicle `sysid` sent at simulated time t_s (cdf/mav/<sysid>/out)."""
+        self._sink(self._out[sysid], data, time.time_ns(), round(t_s * 1e9))
+
+    def ground(self, sysid: int, data: bytes, t_s: float) -> None:
+        """Bytes the ground station sent vehicle `sysid` at t_s (cdf/mav/<sysid>/in)."""
+        self._sink(self._in[sysid], data, time.time_ns(), round(t_s * 1e9))
+
+    def tick(self, step: int, t_s: float) -> None:
+        self._sink(CLOCK_KEY, ClockTick(step, t_s).encode(), time.time_ns(), None)
+
+    def world(self, data: bytes) -> None:
+        self._sink(WORLD_KEY, data, time.time_ns(), None)
+
+
+class _EventTee:
+    """The host as the onboard log sees it, keeping the autopilot events it drains for
+    events.jsonl too (both read `drain_logged_events`, which empties the host's queue)."""
+
+    def __init__(self, host: VehicleHost) -> None:
+        self._host = host
+        self.drained: list[tuple[int, AutopilotEvent]] = []
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(self._host, name)
+        if callable(value):  # bound methods once (the log calls some every step)
+            setattr(self, name, value)
+        return value
+
+    def drain_logged_events(self) -> list[tuple[int, AutopilotEvent]]:
+        events = self._host.drain_logged_events()
+        self.drained.extend(events)
+        return events
+
+
 def fly_in_process(
     scenario: Scenario,
     trajectory: LeaderTrajectory,
     alphas: FloatArray,
     *,
     on_event: Callable[[dict[str, Any]], None] | None = None,
+    sink: SampleSink | None = None,
+    onboard_log_dir: Path | None = None,
 ) -> FlightSummary:
-    """Fly every UAV of a plan in simulated time; returns the flight's summary."""
+    """Fly every UAV of a plan in simulated time (see the module docstring).
+
+    on_event: called with every autopilot event ({"t_s", "sysid", "kind", "text", "item"});
+    sink: gets every sample that would have crossed the bus, in arrival order (None: none);
+    onboard_log_dir: where the vehicles' onboard logs go (None: none).
+    """
+    from ground_station.fleet.missions import flight_plan
+    from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
+    from sim.inprocess_gcs import GcsPhase, InProcessGroundStation, gcs_config
+    from sim.launcher import fleet_file  # (the launcher imports this module)
+    from sim.world import WorldConfig, moving_people, world_every_steps, world_state_json
+    from vehicle.bus_link import build_host
+    from vehicle.fleet_config import fleet_config_from_mapping
+
     wall0 = time.perf_counter()
     n = scenario.n_uavs
-    missions = build_missions(scenario, trajectory, alphas)
-    airframe = _vehicle_airframe(scenario)
-    gains = ControlGains()
-    config = AutopilotConfig(
-        takeoff_altitude_m=scenario.z_m,
-        max_speed_mps=scenario.airframe.max_speed_mps,
-        max_climb_mps=scenario.airframe.max_climb_mps,
-        max_accel_mps2=scenario.airframe.max_accel_mps2,
-        gcs_link_timeout_s=None,  # no ground station link in one process
+    plan = flight_plan(scenario, trajectory, alphas)
+    fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S))
+    sysids = tuple(v.sysid for v in fleet.vehicles)
+    host = build_host(fleet, sysids)
+    host.enable_event_log()
+    schedule = gate_schedule(
+        ProcedureConfig(
+            sysids=plan.sysids,
+            leader_sysids=plan.leader_sysids,
+            z_m=plan.z_m,
+            duration_s=plan.duration_s,
+            period_s=CLOCK_PERIOD_S,
+            start_margin_s=START_MARGIN_S,
+            hold_s=HOLD_AFTER_S,
+        )
     )
-    pilots = [Autopilot(i + 1, scenario.z_m, config) for i in range(n)]
-    initial = scenario.everyone_initial
-    states = np.stack([hover_state((float(p[0]), float(p[1]), 0.0)) for p in initial])
-    record = _Recorder(n)
-    failsafes = 0
-    leaders_done: set[int] = set()
+    gcs = InProcessGroundStation(
+        gcs_config(plan.sysids, plan.leader_sysids, plan.missions, plan.z_m, schedule)
+    )
+    wire = _Wire(sink, sysids) if sink is not None else None
+    people = moving_people(scenario.presence.bumps)
+    world_period_s = next(f.default for f in fields(WorldConfig) if f.name == "world_period_s")
+    world_every = world_every_steps(float(cast(float, world_period_s)), CLOCK_PERIOD_S)
+    onboard: Any = None
+    tee = _EventTee(host)
+    if onboard_log_dir is not None:
+        from vehicle.onboard_log import OnboardLog, OnboardLogConfig
 
-    def emit(t_s: float, pilot: Autopilot) -> None:
+        onboard = OnboardLog(OnboardLogConfig(onboard_log_dir), cast("VehicleHost", tee))
+    record = _Recorder(n)
+    states = host.control_arrays()[0]  # live (k, 14) array, row order of sysids
+    failsafes = 0
+    leaders = set(plan.leader_sysids)
+    leaders_done: dict[int, float] = {}
+
+    def take_events() -> None:
         nonlocal failsafes
-        for ev in pilot.drain_events():
-            if ev.kind == "mode" and pilot.mode is FlightMode.FAILSAFE:
+        if onboard is None:
+            events = host.drain_logged_events()
+        else:
+            events, tee.drained = tee.drained, []
+        for sysid, ev in events:
+            if ev.kind == "mode" and "-> failsafe" in ev.text.split(":")[0]:
                 failsafes += 1
-            if ev.kind == "mission_complete" and pilot.sysid <= 3:
-                leaders_done.add(pilot.sysid)
+            if ev.kind == "mission_complete" and sysid in leaders:
+                leaders_done.setdefault(sysid, ev.t_s)
             if on_event is not None:
                 on_event(
-                    {"t_s": round(t_s, 6), "sysid": pilot.sysid, "kind": ev.kind,
+                    {"t_s": round(ev.t_s, 6), "sysid": sysid, "kind": ev.kind,
                      "text": ev.text, "item": ev.item}
                 )  # fmt: skip
 
+    def from_vehicle(sysid: int, data: bytes, t_s: float) -> None:
+        if wire is not None:
+            wire.vehicle(sysid, data, t_s)
+        gcs.receive(sysid, data, t_s)
+
+    def exchange(t_s: float, step: int) -> None:
+        """The ground station's frames at t_s, each answered at once by its vehicle."""
+        for _ in range(MAX_EXCHANGE_ROUNDS):
+            frames = gcs.poll(t_s, step)
+            if not frames:
+                break
+            for sysid, data in frames:
+                if wire is not None:
+                    wire.ground(sysid, data, t_s)
+                reply = host.receive(sysid, data, t_s)
+                if reply:
+                    from_vehicle(sysid, reply, t_s)
+        else:
+            gcs.fail(f"the ground station did not settle at t = {t_s:g} s")
+        gcs.settle(t_s)
+
+    # t = 0, the gate: every vehicle heard once, then the ground station's set-up
     t_s = 0.0
-    for pilot, mission, row in zip(pilots, missions, states, strict=True):
-        kin = kinematic_state(row, t_s)
-        for result in (
-            pilot.set_mission(mission, t_s),
-            pilot.arm(t_s, kin),
-            pilot.takeoff(t_s, kin, scenario.z_m),
-        ):
-            if not result.accepted:
-                raise SimError(f"UAV {pilot.sysid}: {result.reason}")
-        emit(t_s, pilot)
+    record.add(t_s, states[:, 0:3])
+    for sysid, data in host.keepalive().items():
+        from_vehicle(sysid, data, t_s)
+    exchange(t_s, 0)
+    take_events()
 
-    duration_s = trajectory.duration_s
-    deadline_s = duration_s + TIMEOUT_MARGIN_S + 60.0
-    mission_start_s = math.nan
-    mission_end_s = math.nan
-    hold_until_s = math.nan
+    deadline_s = schedule.t_k2_s + TIMEOUT_MARGIN_S
     final_error_m = math.nan
-    landing = False
-    armed = np.zeros(n, dtype=np.bool_)
-    zero = Setpoint(0.0, (0.0, 0.0, 0.0))
-    while t_s < deadline_s:
-        setpoints: list[Setpoint] = []
-        leader_sp: dict[int, Setpoint] = {}
-        for i, pilot in enumerate(pilots):
-            sp = pilot.update(t_s, kinematic_state(states[i], t_s), leader_sp)
-            if i < 3 and pilot.current_setpoint is not None:
-                leader_sp[pilot.sysid] = pilot.current_setpoint
-            armed[i] = pilot.armed and sp is not None
-            setpoints.append(sp if sp is not None else zero)
-            emit(t_s, pilot)
-        record.add(t_s, states[:, 0:3])
-
-        # Sequencing, as a ground station would command it.
-        if math.isnan(mission_start_s) and all(p.mode is FlightMode.HOLD for p in pilots):
-            mission_start_s = t_s + START_MARGIN_S
-            for i, pilot in enumerate(pilots):
-                result = pilot.start_mission(
-                    t_s, kinematic_state(states[i], t_s), start_at_s=mission_start_s
-                )
-                if not result.accepted:
-                    raise SimError(f"UAV {pilot.sysid}: {result.reason}")
-                emit(t_s, pilot)
-        if math.isnan(mission_end_s) and len(leaders_done) == 3:
-            mission_end_s = t_s
-            hold_until_s = t_s + HOLD_AFTER_S
-            for pilot in pilots[3:]:
-                for sysid in (1, 2, 3):
-                    pilot.leader_mission_complete(t_s, sysid)
-                emit(t_s, pilot)
-        if not landing and not math.isnan(hold_until_s) and t_s >= hold_until_s:
-            target = np.column_stack([scenario_targets(scenario, alphas), np.full(n, scenario.z_m)])
-            final_error_m = float(np.linalg.norm(states[:, 0:3] - target, axis=1).max())
-            landing = True
-            for i, pilot in enumerate(pilots):
-                pilot.land(t_s, kinematic_state(states[i], t_s))
-                emit(t_s, pilot)
-        if landing and all(p.mode is FlightMode.STANDBY and not p.armed for p in pilots):
+    step = 0
+    timed_out = False
+    target = np.column_stack([scenario_targets(scenario, alphas), np.full(n, scenario.z_m)])
+    while gcs.clock_open:
+        if t_s >= deadline_s:
+            timed_out = True
             break
-        if any(p.mode is FlightMode.FAILSAFE for p in pilots) and math.isnan(mission_end_s):
-            landing = True  # failsafe lands by itself; wait for touchdown, then stop
-        pos, vel, acc, yaw = pack_setpoints(setpoints)
-        states = advance(states, pos, vel, acc, yaw, armed, PERIOD_S, airframe, gains)
-        t_s = round(t_s + PERIOD_S, 9)
+        step += 1
+        t_end = step_time_s(step, CLOCK_PERIOD_S)
+        if wire is not None:
+            if people and step == 1:
+                wire.world(world_state_json(0.0, people))
+            if people and step % world_every == 0:
+                wire.world(world_state_json(t_end, people))
+            wire.tick(step, t_end)
+        # the vehicle process's substeps (vehicle.bus_link.BusLink._advance_to)
+        substeps = max(1, math.ceil((t_end - t_s) / PERIOD_S - 1e-9))
+        sent: dict[int, bytearray] = {}
+        for j in range(1, substeps + 1):
+            t = t_end if j == substeps else round(t_s + j * PERIOD_S, 9)
+            for sysid, data in host.step(t).items():
+                sent.setdefault(sysid, bytearray()).extend(data)
+            if onboard is not None:
+                onboard.after_step(t)
+            record.add(t, states[:, 0:3])
+            take_events()
+        t_s = t_end
+        for sysid, joined in sent.items():
+            from_vehicle(sysid, bytes(joined), t_s)
+        exchange(t_s, step)
+        take_events()
+        if math.isnan(final_error_m) and not math.isnan(gcs.final_t_s):
+            final_error_m = float(np.linalg.norm(states[:, 0:3] - target, axis=1).max())
+    if onboard is not None:
+        onboard.close()
+    take_events()
 
-    landed = landing and all(p.mode is FlightMode.STANDBY and not p.armed for p in pilots)
-    complete = bool(landed and len(leaders_done) == 3 and failsafes == 0)
-    t = record.t_s
-    positions = record.positions_enu_m
+    failure = gcs.failure
+    if timed_out and failure is None:
+        failure = f"the flight had not ended at t = {t_s:g} s (phase {gcs.phase.value})"
+    mission_start_s = gcs.start_at_s
+    mission_end_s = max(leaders_done.values()) if len(leaders_done) == len(leaders) else math.nan
+    complete = bool(
+        gcs.phase is GcsPhase.DONE and failure is None and len(leaders_done) == len(leaders)
+        and failsafes == 0
+    )  # fmt: skip
     metrics = flight_metrics(
-        scenario, trajectory, alphas, t, positions, mission_start_s, mission_end_s
-    )
+        scenario, trajectory, alphas, record.t_s, record.positions_enu_m, mission_start_s,
+        mission_end_s,
+    )  # fmt: skip
     wall = time.perf_counter() - wall0
     return FlightSummary(
         mission_complete=complete,
@@ -348,6 +424,7 @@ def fly_in_process(
         mission_start_s=mission_start_s,
         mission_end_s=mission_end_s,
         failsafes=failsafes,
+        failure=failure,
     )
 
 
@@ -410,17 +487,20 @@ def run_in_process(
     log_dir: str | Path,
     *,
     figures: bool = True,
+    record: bool = True,
 ) -> FlightSummary:
     """`sim run --in-process`: plan (or load the plan), fly, write the run folder.
 
     Writes LOG_DIR/plan.json, the plan's figures (unless figures=False), LOG_DIR/events.jsonl
-    (every autopilot event, one JSON object per line, in simulated time) and
+    (every autopilot event, one JSON object per line, in simulated time), with `record`
+    LOG_DIR/run.mcap (what would have crossed the bus, as the recorder writes it: plan.json
+    and the scenario file attached) and the onboard logs LOG_DIR/vehicle-<sysid>.mcap, and
     LOG_DIR/summary.json (atomically, last).
     """
     scenario, trajectory, doc = resolve_plan(scenario_path, plan_path)
     out = Path(log_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "plan.json", doc)
+    plan_file = write_json_atomic(out / "plan.json", doc)
     if figures:
         from ground_station.figures import write_figures
 
@@ -433,11 +513,165 @@ def run_in_process(
         def write_event(event: dict[str, Any]) -> None:
             events.write(json.dumps(event) + "\n")
 
-        summary = fly_in_process(scenario, trajectory, alphas, on_event=write_event)
+        if record:
+            summary = _fly_recorded(
+                scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event
+            )
+        else:
+            summary = fly_in_process(scenario, trajectory, alphas, on_event=write_event)
     tmp.replace(events_path)
-    record = summary.to_dict()
-    record["scenario"] = scenario.name
-    record["period_s"] = PERIOD_S
-    record["epsilon_m"] = scenario.epsilon_m
-    write_json_atomic(out / "summary.json", record)
+    doc_out = summary.to_dict()
+    doc_out["scenario"] = scenario.name
+    doc_out["period_s"] = PERIOD_S
+    doc_out["epsilon_m"] = scenario.epsilon_m
+    write_json_atomic(out / "summary.json", doc_out)
     return summary
+
+
+def _fly_recorded(
+    scenario: Scenario,
+    trajectory: LeaderTrajectory,
+    alphas: FloatArray,
+    out: Path,
+    plan_path: str,
+    scenario_path: str | None,
+    on_event: Callable[[dict[str, Any]], None],
+) -> FlightSummary:
+    """fly_in_process recording DIR/run.mcap (in a recorder process) and the onboard logs."""
+    recorder = RecorderProcess(out / "run.mcap", plan_path, scenario_path)
+    try:
+        summary = fly_in_process(
+            scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out
+        )
+    except BaseException:
+        recorder.abort()
+        raise
+    recorder.close()
+    return summary
+
+
+RECORDER_BATCH_SAMPLES = 256
+"""Samples per message to the recorder process (a lockstep step of 18 vehicles is ~20)."""
+RECORDER_CLOSE_TIMEOUT_S = 300.0
+"""Wall time (s) the recorder process may take to write what it was sent and finish."""
+
+
+class RecorderProcess:
+    """The recorder's core (`sim.record.FlightRecorder`, `sim.mcap_io.RecordWriter`) in a
+    child process, fed through a pipe: a `SampleSink`.
+
+    The flight stays in this process; the recording, which costs about as much CPU as the
+    flight (the decoded channels, the MCAP writer), runs on another core, as the recorder is
+    its own process in the bus run. Samples go in batches of RECORDER_BATCH_SAMPLES, in
+    order; a full pipe makes the flight wait (nothing is dropped). The child writes
+    MCAP_PATH.part (plan.json and the scenario file attached, `sim.record.load_context`) and
+    renames it to MCAP_PATH after `close()`; after `abort()` (an interrupted or failed
+    flight) the .part file stays, complete up to its last chunk, as a killed recorder's.
+    """
+
+    def __init__(self, mcap_path: Path, plan_path: str, scenario_path: str | None) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process with numba threads
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_recorder_main,
+            args=(child, str(mcap_path), plan_path, scenario_path),
+            name="recorder",
+            daemon=True,
+        )
+        self._proc.start()
+        child.close()
+        self._batch: list[tuple[str, bytes, int, int | None]] = []
+        self.counts = ""
+
+    def __call__(self, key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
+        self._batch.append((key, data, wall_ns, sent_t_ns))
+        if len(self._batch) >= RECORDER_BATCH_SAMPLES:
+            self._send(self._batch)
+            self._batch = []
+
+    def _send(self, item: object) -> None:
+        try:
+            self._conn.send(item)
+        except OSError:  # BrokenPipeError: the child is gone
+            raise SimError(f"recorder process failed: {self._child_error()}") from None
+
+    def _child_error(self) -> str:
+        try:
+            if self._conn.poll(5.0):
+                _, text = self._conn.recv()
+                return str(text)
+        except (EOFError, OSError):
+            pass
+        self._proc.join(5.0)
+        return f"it exited with status {self._proc.exitcode}"
+
+    def close(self) -> None:
+        """Send the rest, let the child finish the file; SimError if it could not."""
+        if self._batch:
+            self._send(self._batch)
+            self._batch = []
+        self._send(None)
+        try:
+            ready = self._conn.poll(RECORDER_CLOSE_TIMEOUT_S)
+            status, text = self._conn.recv() if ready else ("error", "no answer")
+        except (EOFError, OSError):
+            status, text = "error", f"it exited with status {self._proc.exitcode}"
+        self._proc.join(RECORDER_CLOSE_TIMEOUT_S)
+        self._conn.close()
+        if status != "ok":
+            self._proc.kill()
+            raise SimError(f"recorder process failed: {text}")
+        self.counts = str(text)
+
+    def abort(self) -> None:
+        """Stop without finishing: the child writes what it has and keeps the .part file."""
+        self._conn.close()
+        self._proc.join(30.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+
+
+def _recorder_main(conn: Any, mcap_path: str, plan_path: str, scenario_path: str | None) -> None:
+    """The recorder process: batches of samples in, DIR/run.mcap out (see RecorderProcess)."""
+    import signal
+
+    from sim.mcap_io import RecordWriter, WriterConfig
+    from sim.record import FlightRecorder, load_context, part_path
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent ends it (Ctrl-C reaches both)
+    try:
+        context = load_context(plan_path, scenario_path)
+        final = Path(mcap_path)
+        part = part_path(final)
+        complete = False
+        with part.open("wb") as stream:
+            writer = RecordWriter(stream, WriterConfig())
+            core = FlightRecorder(writer, context)
+            core.write_header(time.time_ns())
+            writer.flush(time.time_ns())
+            on_sample = core.on_sample
+            while True:
+                try:
+                    batch = conn.recv()
+                except EOFError:  # the parent gave up: keep what arrived, as a .part file
+                    break
+                if batch is None:
+                    complete = True
+                    break
+                for key, data, wall_ns, sent_t_ns in batch:
+                    on_sample(key, data, wall_ns, sent_t_ns=sent_t_ns)
+            if complete:
+                writer.finish()
+            else:
+                writer.flush(time.time_ns())
+            stream.flush()
+            os.fsync(stream.fileno())
+        if complete:
+            os.replace(part, final)
+        conn.send(("ok", core.counts.line()))
+    except Exception as exc:  # reported to the parent as one line
+        with contextlib.suppress(OSError):
+            conn.send(("error", f"{type(exc).__name__}: {' '.join(str(exc).split())}"))

@@ -1,12 +1,15 @@
 """`python -m sim run --in-process`: the whole formation of case 1 and case 2 flies within the
-bound that Theorem 1 assumes (issue 3, section 2), checked on summary.json."""
+bound that Theorem 1 assumes (issue 3, section 2), checked on summary.json; the run folder holds
+the record of what would have crossed the bus (issue 5): DIR/run.mcap and the onboard logs."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -29,6 +32,25 @@ SUMMARY_KEYS = {
     "min_nfz_clearance_m",
     "final_position_error_m",
 }
+MODES = [
+    "mode standby -> takeoff",
+    "mode takeoff -> hold",
+    "mode hold -> mission",
+    "mode mission -> hold",
+    "mode hold -> land",
+    "mode land -> standby",
+]
+WALKER = """
+[[presence.bumps]]
+name = "walker"
+peak = 1.0
+centre_xy_m = [15.0, 1.0]
+sigma_m = 1.0
+cutoff_sigmas = 3.0
+velocity_xy_mps = [-0.5, 0.0]
+t_start_s = 0.0
+t_end_s = 28.0
+"""
 
 
 def _run(*args: str | Path) -> subprocess.CompletedProcess[str]:
@@ -42,23 +64,109 @@ def _run(*args: str | Path) -> subprocess.CompletedProcess[str]:
     )
 
 
-def _assert_flight_within_bounds(summary: dict[str, object], vehicles: int) -> None:
+def _assert_flight_within_bounds(summary: dict[str, Any], vehicles: int) -> None:
     assert summary.keys() >= SUMMARY_KEYS
     assert summary["mission_complete"] is True
     assert summary["vehicles"] == vehicles
     assert summary["failsafes"] == 0
-    assert summary["max_deviation_m"] <= summary["delta_m"]  # type: ignore[operator]
-    assert summary["min_separation_m"] >= summary["required_separation_m"]  # type: ignore[operator]
+    assert summary["failure"] is None
+    assert summary["max_deviation_m"] <= summary["delta_m"]
+    assert summary["min_separation_m"] >= summary["required_separation_m"]
     assert summary["nfz_violations"] == 0
-    assert summary["min_nfz_clearance_m"] >= 0.0  # type: ignore[operator]
-    assert summary["final_position_error_m"] <= summary["delta_m"]  # type: ignore[operator]
-    assert summary["sim_time_s"] > 0.0  # type: ignore[operator]
+    assert summary["min_nfz_clearance_m"] >= 0.0
+    assert summary["final_position_error_m"] <= summary["delta_m"]
+    assert summary["sim_time_s"] > 0.0
+
+
+def _assert_events(out: Path, vehicles: int, waypoints: int) -> None:
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    # every leader reached every waypoint, in order
+    for sysid in (1, 2, 3):
+        items = [e["item"] for e in events if e["sysid"] == sysid and e["kind"] == "item_reached"]
+        assert items == list(range(waypoints))
+    # every UAV took off, flew the mission and landed (mode changes in this order)
+    for sysid in range(1, vehicles + 1):
+        modes = [
+            e["text"].split(":")[0] for e in events if e["sysid"] == sysid and e["kind"] == "mode"
+        ]
+        assert modes == MODES, modes
+
+
+def _frames(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """(seq, sysid, msgid) of every MAVLink 2 frame in whole-frame bytes."""
+    i, n = 0, len(data)
+    while i < n:
+        assert data[i] == 0xFD, f"not a MAVLink 2 frame start at byte {i}"
+        size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        assert i + size <= n, "a partial frame"
+        yield data[i + 4], data[i + 5], data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        i += size
+
+
+def _check_record(out: Path, vehicles: int, *, scenario_toml: bytes | None) -> dict[str, int]:
+    """The run's MCAP opens with mcap's seeking reader (indexed) and the project's reader;
+    raw channels of every vehicle with gapless sequence numbers, ticks every 0.1 s, the
+    decoded channels, the attachments. Returns the message count per topic."""
+    from mcap.reader import make_reader
+
+    from fleet_wire.clock import ClockTick
+    from sim.mcap_io import read_record
+
+    mcap = out / "run.mcap"
+    assert mcap.is_file() and not (out / "run.mcap.part").exists()
+    with mcap.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        counts = {
+            summary.channels[cid].topic: n
+            for cid, n in summary.statistics.channel_message_counts.items()
+        }
+        raw = [f"cdf/mav/{s}/out" for s in range(1, vehicles + 1)] + ["cdf/sim/clock"]
+        last_seq: dict[int, int] = {}
+        frames = 0
+        ticks: list[tuple[int, float]] = []
+        last_log_ns = 0
+        for _, channel, message in reader.iter_messages(topics=raw, log_time_order=False):
+            if channel.topic == "cdf/sim/clock":
+                tick = ClockTick.decode(message.data)
+                ticks.append((tick.step, tick.t_s))
+                assert message.log_time == round(tick.t_s * 1e9)
+                continue
+            # a vehicle's sample: stamped with the simulated time it was sent (a tick's)
+            assert message.log_time >= last_log_ns and message.log_time % 100_000_000 == 0
+            last_log_ns = message.log_time
+            sysid = int(channel.topic.split("/")[2])
+            for seq, src, _ in _frames(message.data):
+                assert src == sysid
+                if sysid in last_seq:
+                    assert (seq - last_seq[sysid]) % 256 == 1, (sysid, last_seq[sysid], seq)
+                last_seq[sysid] = seq
+                frames += 1
+        assert sorted(last_seq) == list(range(1, vehicles + 1))
+        assert frames > 100 * vehicles
+        # one tick per 0.1 s of simulated time, none skipped
+        assert [k for k, _ in ticks] == list(range(1, len(ticks) + 1))
+        assert all(t == pytest.approx(0.1 * k, abs=1e-9) for k, t in ticks)
+    record = read_record(mcap)
+    assert record.complete
+    assert len(record.messages) == sum(counts.values())
+    assert record.attachments["plan.json"] == (out / "plan.json").read_bytes()
+    assert record.attachments.get("scenario.toml") == scenario_toml
+    for s in range(1, vehicles + 1):
+        for topic in (f"cdf/mav/{s}/in", f"cdf/uav/{s}/pose", f"cdf/uav/{s}/setpoint",
+                      f"cdf/uav/{s}/attitude", f"cdf/uav/{s}/deviation"):  # fmt: skip
+            assert counts.get(topic, 0) > 0, topic
+    for topic in ("cdf/fleet/safety", "cdf/fleet/scene", "cdf/events", "cdf/world/presence"):
+        assert counts.get(topic, 0) > 0, topic
+    return counts
 
 
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_case_flies_within_theorem_bounds(case: str, tmp_path: Path) -> None:
+    """case1 recorded (with figures), case2 with --no-record (no MCAP, no onboard logs)."""
     out = tmp_path / case
-    extra = [] if case == "case1" else ["--no-figures"]  # figures drawn once
+    extra = [] if case == "case1" else ["--no-figures", "--no-record"]
     proc = _run(SCENARIOS / f"{case}.toml", "--in-process", "--log-dir", out, *extra)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -66,45 +174,167 @@ def test_case_flies_within_theorem_bounds(case: str, tmp_path: Path) -> None:
     plan = json.loads((out / "plan.json").read_text())
     figures = sorted(p.name for p in out.glob("fig*.png"))
     assert len(figures) == (4 if case == "case1" else 0), figures
-    # the mission lasted as planned: start to the leaders' completion is the plan's duration
+    # the ground station's gates: start at t_k1 + 1 s; the mission lasted as planned
+    assert summary["mission_start_s"] == 26.0
     flown = summary["mission_end_s"] - summary["mission_start_s"]
     assert flown == pytest.approx(plan["duration_s"], abs=0.05)
-    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
-    # every leader reached every waypoint, in order
-    for sysid in (1, 2, 3):
-        items = [e["item"] for e in events if e["sysid"] == sysid and e["kind"] == "item_reached"]
-        assert items == list(range(len(plan["leader_waypoints"])))
-    # every UAV took off, flew the mission and landed (mode changes in this order)
-    for sysid in range(1, 19):
-        modes = [
-            e["text"].split(":")[0] for e in events if e["sysid"] == sysid and e["kind"] == "mode"
-        ]
-        assert modes == [
-            "mode standby -> takeoff",
-            "mode takeoff -> hold",
-            "mode hold -> mission",
-            "mode mission -> hold",
-            "mode hold -> land",
-            "mode land -> standby",
-        ], modes
+    _assert_events(out, 18, len(plan["leader_waypoints"]))
+    if case == "case1":
+        counts = _check_record(out, 18, scenario_toml=(SCENARIOS / "case1.toml").read_bytes())
+        assert "cdf/sim/world" not in counts  # nobody walks in case 1
+        assert sorted(p.name for p in out.glob("vehicle-*.mcap")) == sorted(
+            f"vehicle-{s}.mcap" for s in range(1, 19)
+        )
+    else:
+        assert not list(out.glob("*.mcap*"))
+
+
+@pytest.fixture(scope="module")
+def small_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """The six-UAV scenario with a walking person, flown in-process twice: (scenario, a, b)."""
+    from tests.scenarios_small import small_scenario_toml
+
+    base = tmp_path_factory.mktemp("small")
+    toml = base / "small_walker.toml"
+    text = small_scenario_toml()
+    toml.write_text(text.replace("\n[airframe]", WALKER + "\n[airframe]"))
+    outs = []
+    for name in ("a", "b"):
+        out = base / name
+        proc = _run(toml, "--in-process", "--log-dir", out, "--no-figures")
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        outs.append(out)
+    return toml, outs[0], outs[1]
+
+
+def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Path]) -> None:
+    from fleet_wire.mavlink import CMD_START_MISSION_AT, MavlinkCodec, decode_start_at
+    from sim.mcap_io import read_messages
+    from vehicle.onboard_log import decode_rows, state_topic
+
+    toml, out, _ = small_runs
+    summary = json.loads((out / "summary.json").read_text())
+    _assert_flight_within_bounds(summary, 6)
+    plan = json.loads((out / "plan.json").read_text())
+    _assert_events(out, 6, len(plan["leader_waypoints"]))
+    counts = _check_record(out, 6, scenario_toml=toml.read_bytes())
+    messages = read_messages(out / "run.mcap")
+    # the walking person: one world document per tick (and step 0's), one person in each
+    world = [json.loads(m.data) for m in messages if m.topic == "cdf/sim/world"]
+    assert len(world) == counts["cdf/sim/clock"] + 1
+    assert all(len(doc["people"]) == 1 for doc in world)
+    assert world[0]["t_s"] == 0.0 and world[-1]["t_s"] == pytest.approx(summary["sim_time_s"])
+    # what the ground station sent: the common start at t_k1 = 25 s, for t = 26 s, to all
+    starts: dict[int, tuple[int, int, float]] = {}
+    for s in range(1, 7):
+        parser = MavlinkCodec(0, 0)
+        for m in messages:
+            if m.topic != f"cdf/mav/{s}/in":
+                continue
+            for msg in parser.decode(m.data):
+                if msg.get_type() == "COMMAND_LONG" and msg.command == CMD_START_MISSION_AT:
+                    at = decode_start_at(msg.param1, msg.param2, msg.param3)
+                    starts[s] = (msg.get_srcSystem(), m.log_time_ns, at)
+    assert starts == {s: (245, 25_000_000_000, 26.0) for s in range(1, 7)}
+    # the onboard logs: every control step of every vehicle
+    for s in range(1, 7):
+        rows = [decode_rows(m.data) for m in read_messages(out / f"vehicle-{s}.mcap")
+                if m.topic == state_topic(s)]  # fmt: skip
+        n = sum(len(r) for r in rows)
+        assert n == round(summary["sim_time_s"] / 0.02), (s, n)
+
+
+def test_two_in_process_runs_record_the_same_messages(
+    small_runs: tuple[Path, Path, Path],
+) -> None:
+    """Deterministic: every message (topic, log time, data) the same; only publish times
+    (wall clock) differ."""
+    from sim.mcap_io import read_messages
+
+    _, a, b = small_runs
+    ma = [(m.topic, m.log_time_ns, m.data) for m in read_messages(a / "run.mcap")]
+    mb = [(m.topic, m.log_time_ns, m.data) for m in read_messages(b / "run.mcap")]
+    assert len(ma) == len(mb) > 10_000
+    assert ma == mb
+    assert (a / "events.jsonl").read_bytes() == (b / "events.jsonl").read_bytes()
+
+
+def test_replay_of_the_in_process_record(
+    small_runs: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    from pymavlink import mavutil
+
+    from tests.unit.test_rerun_view import rrd_entity_times
+
+    _, out, _ = small_runs
+    summary = json.loads((out / "summary.json").read_text())
+    rrd, tlog = tmp_path / "replay.rrd", tmp_path / "run.tlog"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim", "replay", str(out / "run.mcap"), "--save", str(rrd),
+         "--export-tlog", str(tlog)],
+        cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    times = rrd_entity_times(rrd)
+    for s in range(1, 7):
+        first, last, rows = times[f"cdf/uav/{s}/pose"]
+        assert first < 1.0 and last == pytest.approx(summary["sim_time_s"], abs=0.2), (first, last)
+        assert rows > 100
+        assert f"cdf/uav/{s}/deviation" in times
+    for entity in ("cdf/fleet/safety/lambda1", "cdf/fleet/safety/min_separation",
+                   "cdf/fleet/scene/triangle", "cdf/fleet/scene/person", "cdf/events",
+                   "cdf/fleet/scene/no_fly_zones"):  # fmt: skip
+        assert entity in times, entity
+    conn = mavutil.mavlink_connection(str(tlog))
+    senders: set[int] = set()
+    commands = 0
+    while (msg := conn.recv_match()) is not None:
+        if msg.get_type() == "BAD_DATA":
+            continue
+        senders.add(msg.get_srcSystem())
+        commands += msg.get_type() == "COMMAND_LONG"
+    conn.close()
+    assert senders == {1, 2, 3, 4, 5, 6, 245}
+    assert commands == 6 * 4  # arm, take-off, start-at, land per vehicle
 
 
 def test_flies_a_given_plan(tmp_path: Path) -> None:
+    from sim.mcap_io import read_record
+    from tests.scenarios_small import small_scenario_toml
+
+    toml = tmp_path / "small.toml"
+    toml.write_text(small_scenario_toml())
     planned = tmp_path / "planned"
     proc = subprocess.run(
-        [sys.executable, "-m", "ground_station", "plan", SCENARIOS / "case1.toml",
-         "--out", planned, "--no-figures"],
+        [sys.executable, "-m", "ground_station", "plan", toml, "--out", planned, "--no-figures"],
         cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S, check=False,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "flown"
-    proc = _run("--plan", planned / "plan.json", "--in-process", "--log-dir", out)
+    proc = _run("--plan", planned / "plan.json", "--in-process", "--log-dir", out, "--no-figures")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    _assert_flight_within_bounds(json.loads((out / "summary.json").read_text()), 18)
-    # the plan flown is the plan given
+    _assert_flight_within_bounds(json.loads((out / "summary.json").read_text()), 6)
+    # the plan flown is the plan given, and the record says so (no scenario file given)
     given = json.loads((planned / "plan.json").read_text())
     flown = json.loads((out / "plan.json").read_text())
     assert flown["leader_waypoints"] == given["leader_waypoints"]
+    record = read_record(out / "run.mcap")
+    assert record.attachments["plan.json"] == (out / "plan.json").read_bytes()
+    assert "scenario.toml" not in record.attachments
+
+
+def test_unwritable_log_dir_is_one_line_exit_2(tmp_path: Path) -> None:
+    from tests.scenarios_small import small_scenario_toml
+
+    toml = tmp_path / "small.toml"
+    toml.write_text(small_scenario_toml())
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    proc = _run(toml, "--in-process", "--log-dir", blocker / "run", "--no-figures")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "file" in lines[0], lines
+    assert "Traceback" not in proc.stderr
 
 
 @pytest.mark.parametrize(
