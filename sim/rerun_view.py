@@ -798,7 +798,7 @@ def fleet_blueprint(plan: ViewPlan) -> rrb.Blueprint:
         origin="/",
         contents=contents,
         eye_controls=rrb.EyeControls3D(
-            position=(cx, cy - 0.01 * span, 1.6 * span), look_target=(cx, cy, 0.0),
+            position=(cx, cy - 0.01 * span, 1.05 * span), look_target=(cx, cy, 0.0),
             eye_up=(0.0, 0.0, 1.0),
         ),
     )  # fmt: skip
