@@ -108,6 +108,25 @@ def decode_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
+FLEET_MODE_NAMES: dict[tuple[int, int], str] = {
+    (PX4_MAIN_MODE_AUTO, PX4_AUTO_READY): "STANDBY",
+    (PX4_MAIN_MODE_AUTO, PX4_AUTO_TAKEOFF): "TAKEOFF",
+    (PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER): "HOLD",
+    (PX4_MAIN_MODE_AUTO, PX4_AUTO_MISSION): "MISSION",
+    (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND): "LAND",
+}
+"""The fleet's autopilot modes by their PX4 (main, sub) custom modes (fleet_wire/README.md)."""
+
+
+def fleet_mode_name(custom_mode: int, system_status: int) -> str:
+    """The autopilot mode a HEARTBEAT reports: FAILSAFE is LAND with MAV_STATE_CRITICAL."""
+    main, sub = decode_px4_custom_mode(custom_mode)
+    name = FLEET_MODE_NAMES.get((main, sub), f"PX4 {main}/{sub}")
+    if name == "LAND" and system_status == mav.MAV_STATE_CRITICAL:
+        return "FAILSAFE"
+    return name
+
+
 def encode_start_at(start_at_s: float) -> tuple[float, float, float]:
     """COMMAND params 1..3 of CMD_START_MISSION_AT for a start time on the shared clock.
 

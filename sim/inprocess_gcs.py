@@ -46,17 +46,11 @@ from dataclasses import dataclass, field
 from fleet_wire.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID, VEHICLE_COMPONENT_ID
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
-    PX4_AUTO_LAND,
-    PX4_AUTO_LOITER,
-    PX4_AUTO_MISSION,
-    PX4_AUTO_READY,
-    PX4_AUTO_TAKEOFF,
-    PX4_MAIN_MODE_AUTO,
     FrameStream,
     MavlinkCodec,
     MavlinkMessage,
-    decode_px4_custom_mode,
     encode_start_at,
+    fleet_mode_name,
     frame_message_id,
 )
 from fleet_wire.mavlink import mav as _mav
@@ -83,24 +77,6 @@ _WATCHED = frozenset(
 """Message ids the sequencer decodes (chosen from the frame header; the 10 Hz streams of
 positions, attitudes and setpoints are never parsed here)."""
 TAKEOFF_ALTITUDE_PARAM = "MIS_TAKEOFF_ALT"
-MODE_NAMES = {
-    (PX4_MAIN_MODE_AUTO, PX4_AUTO_READY): "STANDBY",
-    (PX4_MAIN_MODE_AUTO, PX4_AUTO_TAKEOFF): "TAKEOFF",
-    (PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER): "HOLD",
-    (PX4_MAIN_MODE_AUTO, PX4_AUTO_MISSION): "MISSION",
-    (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND): "LAND",
-}
-"""The vehicles' PX4 (main, sub) custom modes (fleet_wire/README.md), named as the bus run's
-ground station names them."""
-
-
-def mode_name(custom_mode: int, system_status: int) -> str:
-    """The vehicle mode of a HEARTBEAT: FAILSAFE is LAND with MAV_STATE_CRITICAL."""
-    main, sub = decode_px4_custom_mode(custom_mode)
-    name = MODE_NAMES.get((main, sub), f"PX4 {main}/{sub}")
-    if name == "LAND" and system_status == _mav.MAV_STATE_CRITICAL:
-        return "FAILSAFE"
-    return name
 
 
 class GcsError(Exception):
@@ -166,9 +142,9 @@ class GcsConfig:
 class VehicleView:
     """What the ground side knows of one vehicle, from its frames only (NaN/None unheard).
 
-    heard_t_s: simulated time of its last frame; mode: `mode_name` of its last HEARTBEAT;
-    landed_state: MAV_LANDED_STATE of its last EXTENDED_SYS_STATE; mission_state:
-    MISSION_CURRENT.mission_state; last_text: its last STATUSTEXT.
+    heard_t_s: simulated time of its last frame; mode: `fleet_wire.mavlink.fleet_mode_name`
+    of its last HEARTBEAT; landed_state: MAV_LANDED_STATE of its last EXTENDED_SYS_STATE;
+    mission_state: MISSION_CURRENT.mission_state; last_text: its last STATUSTEXT.
     """
 
     heard_t_s: float = _NAN
@@ -419,7 +395,7 @@ class InProcessGroundStation:
     def _on_message(self, sysid: int, view: VehicleView, m: MavlinkMessage) -> None:
         kind = m.get_type()
         if kind == "HEARTBEAT":
-            view.mode = mode_name(int(m.custom_mode), int(m.system_status))
+            view.mode = fleet_mode_name(int(m.custom_mode), int(m.system_status))
             view.armed = bool(int(m.base_mode) & _mav.MAV_MODE_FLAG_SAFETY_ARMED)
         elif kind == "EXTENDED_SYS_STATE":
             view.landed_state = int(m.landed_state)

@@ -59,8 +59,8 @@ from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
     FrameStream,
     StatustextAssembler,
-    decode_px4_custom_mode,
     encode_start_at,
+    fleet_mode_name,
     frame_target_system,
     mav,
 )
@@ -105,15 +105,6 @@ class OutgoingRouter:
 
 # ---- what the ground station watches (pure, guarded by one lock in the shell) -------------
 
-MODE_NAMES: Mapping[tuple[int, int], str] = {
-    (4, 1): "STANDBY",
-    (4, 2): "TAKEOFF",
-    (4, 3): "HOLD",
-    (4, 4): "MISSION",
-    (4, 6): "LAND",
-}
-"""PX4 (main, sub) custom modes of the fleet's vehicles (fleet_wire/README.md)."""
-
 WATCHED_IDS = frozenset(
     {
         mav.MAVLINK_MSG_ID_HEARTBEAT,
@@ -123,15 +114,6 @@ WATCHED_IDS = frozenset(
         mav.MAVLINK_MSG_ID_STATUSTEXT,
     }
 )
-
-
-def mode_name(custom_mode: int, system_status: int) -> str:
-    """The vehicle mode of a HEARTBEAT (FAILSAFE: LAND with MAV_STATE_CRITICAL)."""
-    main, sub = decode_px4_custom_mode(custom_mode)
-    name = MODE_NAMES.get((main, sub), f"PX4 {main}/{sub}")
-    if name == "LAND" and system_status == mav.MAV_STATE_CRITICAL:
-        return "FAILSAFE"
-    return name
 
 
 @dataclass
@@ -216,7 +198,7 @@ class TelemetryState:
         kind = message.get_type()
         if kind == "HEARTBEAT":
             v.heartbeat = True
-            v.mode = mode_name(int(message.custom_mode), int(message.system_status))
+            v.mode = fleet_mode_name(int(message.custom_mode), int(message.system_status))
             v.armed = bool(int(message.base_mode) & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         elif kind == "LOCAL_POSITION_NED":
             t_s = int(message.time_boot_ms) / 1000.0
