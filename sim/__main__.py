@@ -102,10 +102,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim.inprocess import run_in_process
+    from sim.rerun_view import parse_rerun_sink
 
+    if list(args.rerun) != ["save"]:  # `save` alone: DIR/run.rrd
+        parse_rerun_sink(list(args.rerun))  # ViewInputError (exit 2) before anything runs
     if args.in_process:
         summary = run_in_process(
-            args.scenario, args.plan, args.log_dir, figures=args.figures, record=args.record
+            args.scenario,
+            args.plan,
+            args.log_dir,
+            figures=args.figures,
+            record=args.record,
+            rerun=tuple(args.rerun),
         )
         if summary.failure:
             print(f"error: {summary.failure}", file=sys.stderr)

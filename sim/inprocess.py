@@ -48,7 +48,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -488,8 +488,12 @@ def run_in_process(
     *,
     figures: bool = True,
     record: bool = True,
+    rerun: Sequence[str] = ("save",),
 ) -> FlightSummary:
     """`sim run --in-process`: plan (or load the plan), fly, write the run folder.
+
+    rerun: the live view's sink, as `sim run --rerun` (`save` alone: LOG_DIR/run.rrd; `off`);
+    it runs inside the recorder process, so only with `record`.
 
     Writes LOG_DIR/plan.json, the plan's figures (unless figures=False), LOG_DIR/events.jsonl
     (every autopilot event, one JSON object per line, in simulated time), with `record`
@@ -514,9 +518,14 @@ def run_in_process(
             events.write(json.dumps(event) + "\n")
 
         if record:
+            words = list(rerun)
+            if words == ["save"]:
+                words = ["save", str(out / "run.rrd")]
+            view = None if not words or words[0] == "off" else tuple(words)
             summary = _fly_recorded(
-                scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event
-            )
+                scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event,
+                view,
+            )  # fmt: skip
         else:
             summary = fly_in_process(scenario, trajectory, alphas, on_event=write_event)
     tmp.replace(events_path)
@@ -536,9 +545,11 @@ def _fly_recorded(
     plan_path: str,
     scenario_path: str | None,
     on_event: Callable[[dict[str, Any]], None],
+    rerun: tuple[str, ...] | None = None,
 ) -> FlightSummary:
-    """fly_in_process recording DIR/run.mcap (in a recorder process) and the onboard logs."""
-    recorder = RecorderProcess(out / "run.mcap", plan_path, scenario_path)
+    """fly_in_process recording DIR/run.mcap (in a recorder process, with the live rerun view
+    if `rerun` names a sink) and the onboard logs."""
+    recorder = RecorderProcess(out / "run.mcap", plan_path, scenario_path, rerun)
     try:
         summary = fly_in_process(
             scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out
@@ -569,14 +580,20 @@ class RecorderProcess:
     flight) the .part file stays, complete up to its last chunk, as a killed recorder's.
     """
 
-    def __init__(self, mcap_path: Path, plan_path: str, scenario_path: str | None) -> None:
+    def __init__(
+        self,
+        mcap_path: Path,
+        plan_path: str,
+        scenario_path: str | None,
+        rerun: tuple[str, ...] | None = None,
+    ) -> None:
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")  # no fork of a process with numba threads
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_recorder_main,
-            args=(child, str(mcap_path), plan_path, scenario_path),
+            args=(child, str(mcap_path), plan_path, scenario_path, rerun),
             name="recorder",
             daemon=True,
         )
@@ -634,16 +651,26 @@ class RecorderProcess:
             self._proc.join()
 
 
-def _recorder_main(conn: Any, mcap_path: str, plan_path: str, scenario_path: str | None) -> None:
-    """The recorder process: batches of samples in, DIR/run.mcap out (see RecorderProcess)."""
+def _recorder_main(
+    conn: Any,
+    mcap_path: str,
+    plan_path: str,
+    scenario_path: str | None,
+    rerun: tuple[str, ...] | None,
+) -> None:
+    """The recorder process: batches of samples in, DIR/run.mcap out (see RecorderProcess);
+    with `rerun`, the same samples also stream into rerun (`sim.record.LiveView`)."""
     import signal
 
     from sim.mcap_io import RecordWriter, WriterConfig
-    from sim.record import FlightRecorder, load_context, part_path
+    from sim.record import FlightRecorder, LiveView, load_context, part_path
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent ends it (Ctrl-C reaches both)
+    live: LiveView | None = None
     try:
         context = load_context(plan_path, scenario_path)
+        if rerun is not None and context is not None:
+            live = LiveView(context, rerun, 1.0)
         final = Path(mcap_path)
         part = part_path(final)
         complete = False
@@ -663,6 +690,13 @@ def _recorder_main(conn: Any, mcap_path: str, plan_path: str, scenario_path: str
                     break
                 for key, data, wall_ns, sent_t_ns in batch:
                     on_sample(key, data, wall_ns, sent_t_ns=sent_t_ns)
+                    if live is not None:
+                        live.feed(key, data, core.t_ns if sent_t_ns is None else sent_t_ns)
+                if live is not None:
+                    live.tick()
+            if live is not None:
+                live.close()
+                live = None
             if complete:
                 writer.finish()
             else:
@@ -675,3 +709,7 @@ def _recorder_main(conn: Any, mcap_path: str, plan_path: str, scenario_path: str
     except Exception as exc:  # reported to the parent as one line
         with contextlib.suppress(OSError):
             conn.send(("error", f"{type(exc).__name__}: {' '.join(str(exc).split())}"))
+    finally:
+        if live is not None:  # a failed recording: still flush what the view has
+            with contextlib.suppress(Exception):
+                live.close()

@@ -632,8 +632,9 @@ class RecordConfig:
     rerun_flush_wall_s: float = 1.0
 
 
-class _LiveView:
-    """The live rerun view inside the recorder: the same samples, read once from the bus.
+class LiveView:
+    """The live rerun view inside a recorder: the same samples, read once (from the bus, or
+    from the in-process flight's pipe).
 
     Every sample goes to `sim.rerun_view.RerunFleetView` with t_s = its raw log time (what
     `python -m sim replay` feeds from the MCAP, so a replay rebuilds the same recording);
@@ -699,12 +700,12 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     from ground_station.errors import GroundStationError
     from sim.bus_io import BusSession, install_stop_signals
 
-    live: _LiveView | None = None
+    live: LiveView | None = None
     if config.rerun is not None:  # before the MCAP is opened: a bad view leaves no file
         if config.context is None:
             raise RecordError("--rerun: needs --plan (the view draws the plan)")
         try:
-            live = _LiveView(config.context, config.rerun, config.rerun_flush_wall_s)
+            live = LiveView(config.context, config.rerun, config.rerun_flush_wall_s)
         except GroundStationError as exc:
             raise RecordError(f"--plan: {' '.join(str(exc).split())}") from exc
     part = part_path(config.out)

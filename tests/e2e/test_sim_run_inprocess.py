@@ -285,6 +285,8 @@ def test_replay_of_the_in_process_record(
                    "cdf/fleet/scene/triangle", "cdf/fleet/scene/person", "cdf/events",
                    "cdf/fleet/scene/no_fly_zones"):  # fmt: skip
         assert entity in times, entity
+    # the run's own live recording (the recorder process's view) is what the replay rebuilds
+    assert rrd_entity_times(out / "run.rrd") == times
     conn = mavutil.mavlink_connection(str(tlog))
     senders: set[int] = set()
     commands = 0
