@@ -22,6 +22,7 @@ Keys (all under `cdf/`, one per vehicle and direction):
 | `cdf/sim/stop` | anything | launcher / user -> world (stop at the end of the current step) |
 | `cdf/sim/world` | JSON `{"t_s", "people": [{"x_m", "y_m"}]}` | world -> anyone (walking person) |
 | `cdf/sim/participant/<name>` | liveliness token | every lockstep participant |
+| `cdf/sim/observer/<name>` | liveliness token | recorder, view (the world waits for them) |
 
 MAVLink frames travel unchanged: a sample carries one or more whole or partial frames, and
 receivers run a stream parser per key (frames may be split or merged across samples). Frames
@@ -64,6 +65,11 @@ WORLD_KEY = f"{PREFIX}/sim/world"
 STOP_KEY = f"{PREFIX}/sim/stop"
 """Key of a stop request for the world (any payload): stop at the end of the current step."""
 PARTICIPANT_ALL = f"{PREFIX}/sim/participant/*"
+OBSERVER_ALL = f"{PREFIX}/sim/observer/*"
+"""Liveliness tokens of the processes that record or show the bus (not lockstep participants):
+after the stop tick the world, which is the router, waits for them to drop their token (they do
+once they have received everything) before it exits, so that nothing still queued for them on
+the router is lost."""
 
 
 class BusKeyError(ValueError):
@@ -100,6 +106,11 @@ def parse_vehicle_key(key: str) -> tuple[int, str]:
     except ValueError as exc:
         raise BusKeyError(f"not a vehicle key: {key!r}") from exc
     return _sysid(sysid), parts[3]
+
+
+def observer_key(observer: str) -> str:
+    """Liveliness key of an observer (recorder, view)."""
+    return f"{PREFIX}/sim/observer/{_name(observer)}"
 
 
 def participant_of(key: str) -> str:

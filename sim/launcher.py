@@ -365,11 +365,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
             except subprocess.TimeoutExpired:
                 break
         _drain(samples, telemetry, 0.0)
-        # The view ends by itself at the world's stop tick (a SIGTERM racing its own exit
-        # would kill it mid-flush); the recorder drains and closes on SIGTERM.
-        if "view" in observers:
+        # The recorder and the view end by themselves after the world's stop tick, once they
+        # have received everything (the world waits for their observer tokens); SIGTERM only
+        # if one does not.
+        for name in observers:
             with contextlib.suppress(subprocess.TimeoutExpired):
-                children.children["view"].proc.wait(timeout=60.0)
+                children.children[name].proc.wait(timeout=60.0)
         children.stop(observers, grace_s=60.0)
         for name in observers:
             rc = children.children[name].proc.returncode

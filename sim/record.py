@@ -18,9 +18,12 @@ It subscribes `cdf/**` on the fleet's router and writes
 
 While it runs the file is `FILE.mcap.part`, flushed in complete chunks at least once a wall
 second (`sim.mcap_io`; a killed recorder's `.part` file is read back by
-`sim.mcap_io.read_messages`); on SIGTERM/SIGINT it closes its subscriptions, drains what had
-arrived, writes the summary and renames the file to FILE.mcap (exit 0). It prints one
-`record ready: ...` line once subscribed and one line of counts at the end.
+`sim.mcap_io.read_messages`). It ends after the world's stop tick, once nothing has arrived
+for half a second (`--keep-running`: only on a signal), or on SIGTERM/SIGINT: it closes its
+subscriptions, drains what had arrived, writes the summary and renames the file to FILE.mcap
+(exit 0). Unless `--keep-running`, it holds an observer token on the bus while it runs: the
+world (the router) waits for it to leave, so that what is still queued for it is not lost.
+It prints one `record ready: ...` line once subscribed and one line of counts at the end.
 
 `FlightRecorder` is the pure core (samples in, MCAP messages out; no sockets, no clock of its
 own); `run_recorder` is the shell.
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import json
 import math
 import os
@@ -42,7 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from fleet_wire.bus import decode_sent_time_ns
+from fleet_wire.bus import decode_sent_time_ns, observer_key
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
@@ -622,7 +626,9 @@ def presence_grid(scenario: Scenario, t_s: float) -> dict[str, Any]:
 class RecordConfig:
     """connect: router endpoints; out: the final file (written as out + '.part' first);
     rerun: also stream the samples into rerun (`spawn`, `connect [URL]`, `save FILE`; None:
-    no live view; needs a context), batches sent every rerun_flush_wall_s wall seconds."""
+    no live view; needs a context), batches sent every rerun_flush_wall_s wall seconds;
+    exit_on_stop: end after the world's stop tick, once no sample has arrived for quiet_s
+    wall seconds (frames sent before the tick may arrive after it) or drain_cap_s after it."""
 
     connect: tuple[str, ...]
     out: Path
@@ -630,6 +636,9 @@ class RecordConfig:
     writer: WriterConfig = field(default_factory=WriterConfig)
     rerun: tuple[str, ...] | None = None
     rerun_flush_wall_s: float = 1.0
+    exit_on_stop: bool = True
+    quiet_s: float = 0.5
+    drain_cap_s: float = 10.0
 
 
 class LiveView:
@@ -696,7 +705,10 @@ def part_path(out: Path) -> Path:
 
 
 def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
-    """Record until SIGTERM/SIGINT; returns 0."""
+    """Record until the world's stop tick (and the quiet after it) or SIGTERM/SIGINT; 0.
+
+    While it runs it holds an observer token (`fleet_wire.bus.observer_key`): the world, which
+    is the router, does not exit before the recorder has received what was sent."""
     from ground_station.errors import GroundStationError
     from sim.bus_io import BusSession, install_stop_signals
 
@@ -747,12 +759,17 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
                 file=stdout,
                 flush=True,
             )
+            if config.exit_on_stop:  # the world waits for this token (not for --keep-running)
+                bus.token(observer_key(f"recorder-{os.getpid()}"))
             cpu0, wall0 = time.process_time(), time.perf_counter()
             n = 0
+            stopped_at: float | None = None  # wall time the world's stop tick was read
             while True:
                 try:
-                    item = events.get(timeout=0.25)
+                    item = events.get(timeout=0.25 if stopped_at is None else config.quiet_s)
                 except queue.Empty:
+                    if stopped_at is not None:
+                        break  # quiet after the stop tick: everything has arrived
                     core.idle(time.time_ns())
                     if live is not None:
                         live.tick()
@@ -763,9 +780,14 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
                 n += 1
                 if live is not None and not n & 63:
                     live.tick()
+                if stopped_at is None and config.exit_on_stop and item[0] == tp.CLOCK_TOPIC:
+                    with contextlib.suppress(ClockMessageError):
+                        if ClockTick.decode(item[1]).stop:
+                            stopped_at = time.monotonic()
+                if stopped_at is not None and time.monotonic() - stopped_at > config.drain_cap_s:
+                    break  # samples still coming long after the stop (a ground station's)
         finally:
-            bus.close()  # no callback runs after this: what arrived is in the queue
-            restore()
+            bus.close()  # drops the token; no callback runs after this
         while True:  # drain
             try:
                 item = events.get_nowait()
@@ -781,6 +803,7 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     finally:
         stream.close()
     os.replace(part, config.out)
+    restore()  # only now: a signal before the rename must not kill a recorder mid-write
     cpu_s = time.process_time() - cpu0
     wall_s = time.perf_counter() - wall0
     print(
@@ -814,6 +837,8 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rerun", nargs="+", metavar="MODE",
                         help="also stream into rerun: spawn, connect [URL], save FILE.rrd "
                         "(or off, the default); needs --plan")  # fmt: skip
+    parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
+                        help="do not end at the world's stop tick (only on a signal)")  # fmt: skip
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -835,7 +860,10 @@ def cmd_record(args: argparse.Namespace) -> int:
             rerun = tuple(args.rerun)
             if context is None:
                 raise RecordError("--rerun: needs --plan (the view draws the plan)")
-        return run_recorder(RecordConfig(connect=connect, out=out, context=context, rerun=rerun))
+        config = RecordConfig(
+            connect=connect, out=out, context=context, rerun=rerun, exit_on_stop=args.exit_on_stop
+        )
+        return run_recorder(config)
     except (BusArgumentError, RecordError, ViewInputError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

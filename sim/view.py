@@ -11,7 +11,7 @@ One concurrency model (`sim.bus_io`): zenoh's receive thread only pushes samples
 stop marker, and the main thread decodes and logs. Prints `view ready: ...` once subscribed;
 Batches go to rerun every `--flush-s` wall seconds (default 1 s: the viewer's latency, and
 what bounds the cost of logging whatever the simulation speed). SIGINT / SIGTERM (or the
-world's stop tick) end it cleanly: the last batch is sent, the
+world's stop tick, once nothing more arrives) end it cleanly: the last batch is sent, the
 recording flushed and its sink detached (a saved .rrd is then complete), the session closed.
 """
 
@@ -33,9 +33,16 @@ from fleet_wire.bus import (
     VEHICLE_OUT_ALL,
     WORLD_KEY,
     decode_sent_time_ns,
+    observer_key,
 )
 from fleet_wire.clock import ClockMessageError, ClockTick
 from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
+
+QUIET_S = 0.5
+"""After the world's stop tick, the view ends once nothing has arrived for this long (s):
+frames sent before the tick may arrive after it."""
+DRAIN_CAP_S = 10.0
+"""... or this long (s) after the stop tick, whatever still arrives."""
 
 
 class _Stop:
@@ -84,6 +91,8 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
 
         for key in (VEHICLE_OUT_ALL, VEHICLE_IN_ALL, CLOCK_KEY, WORLD_KEY):
             bus.subscribe(key, on_sample)
+        if config.exit_on_stop:  # the world waits for this token (not for --keep-running)
+            bus.token(observer_key(f"view-{os.getpid()}"))
         target = f" {sink.target}" if sink.target else ""
         print(
             f"view ready: bus {', '.join(config.connect)}, rerun {sink.mode}{target}, "
@@ -94,11 +103,15 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         cpu_ready, wall_ready = time.process_time(), time.perf_counter()
         t_s = 0.0
         next_send = time.monotonic() + config.flush_wall_s
+        stopped_at: float | None = None  # the stop tick was read: drain until quiet
         while True:
+            timeout = max(0.0, next_send - time.monotonic())
             try:
-                event = events.get(timeout=max(0.0, next_send - time.monotonic()))
+                event = events.get(timeout=timeout if stopped_at is None else QUIET_S)
             except queue.Empty:
                 event = None
+                if stopped_at is not None:
+                    break
             if time.monotonic() >= next_send:
                 view.send()
                 next_send = time.monotonic() + config.flush_wall_s
@@ -117,7 +130,9 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
                     t_s = max(t_s, tick.t_s)
                     stop = tick.stop and config.exit_on_stop
             view.feed(key, data, t_s if sent_t_ns is None else sent_t_ns / 1e9)
-            if stop:
+            if stop and stopped_at is None:
+                stopped_at = time.monotonic()
+            if stopped_at is not None and time.monotonic() - stopped_at > DRAIN_CAP_S:
                 break
     finally:
         restore()

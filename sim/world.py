@@ -14,9 +14,12 @@ It opens the fleet's one zenoh **router** session (see `fleet_wire.bus`), runs t
 - the run ends with the stop tick (ClockTick stop=True) at `--max-sim-s` (safety limit), on
   a stop request on `cdf/sim/stop` (at the end of the current step), or on SIGTERM/SIGINT (at
   once); the world then waits (at most `stop_grace_s`) for the participants to drop their
-  tokens, so that none is left waiting for a router that is gone, closes its session and
-  exits 0. A participant that loses its token before the stop, or breaks the protocol, ends
-  the run too: stop tick, one `error: ...` line on stderr, exit 1.
+  tokens, so that none is left waiting for a router that is gone, then (at most
+  `observer_grace_s`) for the observers' tokens (`cdf/sim/observer/*`: the recorder and the
+  view drop theirs once they have received everything, so that nothing still queued for
+  them on the router is lost), closes its session and exits 0. A participant that loses its
+  token before the stop, or breaks the protocol, ends the run too: stop tick, one
+  `error: ...` line on stderr, exit 1.
 
 stdout carries one readiness line (`world ready: listening on ...`) once every subscriber is
 declared, and one line of statistics at the end. The shell follows one concurrency model:
@@ -39,6 +42,7 @@ from fleet_wire.bus import (
     CLOCK_KEY,
     DEFAULT_ROUTER_ENDPOINT,
     DONE_ALL,
+    OBSERVER_ALL,
     PARTICIPANT_ALL,
     PAUSE_KEY,
     START_KEY,
@@ -84,7 +88,8 @@ class WorldConfig:
     listen: zenoh endpoints of the router; clock: the lockstep clock's configuration;
     people: the presence bumps whose centres are published as people (moving bumps);
     world_period_s: simulated seconds between world-state messages; stop_grace_s: wall
-    seconds to wait after the stop tick for the participants to leave.
+    seconds to wait after the stop tick for the participants to leave; observer_grace_s:
+    wall seconds to wait, after that, for the observers (recorder, view) to drain and leave.
     """
 
     listen: tuple[str, ...]
@@ -92,6 +97,7 @@ class WorldConfig:
     people: tuple[PresenceBump, ...] = ()
     world_period_s: float = 0.1
     stop_grace_s: float = 5.0
+    observer_grace_s: float = 60.0
 
 
 # ---- events (pushed by zenoh callbacks and signal handlers, consumed by the main thread) ----
@@ -130,7 +136,13 @@ class _BadMessage:
     text: str
 
 
-_Event = _Start | _Done | _Token | _Stop | _Pause | _BadMessage
+@dataclass(frozen=True)
+class _Observer:
+    name: str
+    present: bool
+
+
+_Event = _Start | _Done | _Token | _Stop | _Pause | _BadMessage | _Observer
 
 
 # ---- pure pieces -------------------------------------------------------------------------
@@ -198,6 +210,8 @@ class _World:
         bus.subscribe(STOP_KEY, self._on_stop_sample)
         bus.subscribe(PAUSE_KEY, self._on_pause_sample)
         bus.subscribe_liveliness(PARTICIPANT_ALL, self._on_token_sample)
+        self.observers: set[str] = set()
+        bus.subscribe_liveliness(OBSERVER_ALL, self._on_observer_sample)
 
     # zenoh threads: decode and push, nothing else.
     def _on_done_sample(self, sample: zenoh.Sample) -> None:
@@ -231,6 +245,10 @@ class _World:
     def _on_token_sample(self, sample: zenoh.Sample) -> None:
         present = sample.kind == self._put_kind
         self.events.put(_Token(participant_of(str(sample.key_expr)), present))
+
+    def _on_observer_sample(self, sample: zenoh.Sample) -> None:
+        present = sample.kind == self._put_kind
+        self.events.put(_Observer(participant_of(str(sample.key_expr)), present))
 
     # main thread
     def warn(self, text: str) -> None:
@@ -320,31 +338,46 @@ class _World:
             clock.request_stop()
         elif isinstance(event, _Pause):
             clock.request_pause(event.step)
+        elif isinstance(event, _Observer):
+            self._on_observer(event)
         else:
             self.warn(f"ignored a bad message: {event.text}")
         return None
 
+    def _on_observer(self, event: _Observer) -> None:
+        if event.present:
+            self.observers.add(event.name)
+        else:
+            self.observers.discard(event.name)
+
     def wait_for_leavers(self) -> None:
-        """After the stop tick: wait until every participant has dropped its token."""
-        deadline_s = time.monotonic() + self.config.stop_grace_s
-        while self.clock.joined:
-            remaining_s = deadline_s - time.monotonic()
-            if remaining_s <= 0.0:
-                self.warn(
-                    f"participants still on the bus after the stop: {', '.join(self.clock.joined)}"
-                )
-                return
-            try:
-                event = self.events.get(timeout=remaining_s)
-            except queue.Empty:
-                continue
-            if isinstance(event, _Token):
-                if event.present:
-                    self.clock.on_joined(event.participant)
-                else:
-                    self.clock.on_lost(event.participant)
-            elif isinstance(event, _Stop) and event.at_once:
-                return
+        """After the stop tick: wait until every participant has dropped its token, then until
+        every observer has (it has drained what the router still had for it)."""
+        for what, grace_s, waiting in (
+            ("participants", self.config.stop_grace_s, lambda: self.clock.joined),
+            ("observers", self.config.observer_grace_s, lambda: self.observers),
+        ):
+            deadline_s = time.monotonic() + grace_s
+            while waiting():
+                remaining_s = deadline_s - time.monotonic()
+                if remaining_s <= 0.0:
+                    self.warn(
+                        f"{what} still on the bus after the stop: {', '.join(sorted(waiting()))}"
+                    )
+                    break
+                try:
+                    event = self.events.get(timeout=remaining_s)
+                except queue.Empty:
+                    continue
+                if isinstance(event, _Token):
+                    if event.present:
+                        self.clock.on_joined(event.participant)
+                    else:
+                        self.clock.on_lost(event.participant)
+                elif isinstance(event, _Observer):
+                    self._on_observer(event)
+                elif isinstance(event, _Stop) and event.at_once:
+                    return
 
 
 def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> int:

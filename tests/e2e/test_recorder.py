@@ -218,7 +218,8 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
     world = start(["-m", "sim", "world", "--listen", ep, "--participants", PARTICIPANT,
                    "--realtime", "--speed", "10", "--max-sim-s", "30"])  # fmt: skip
     world.expect("world ready")
-    rec = start(["-m", "sim", "record", "--connect", ep, "--out", str(clean)])
+    # --keep-running: this one ends on SIGTERM (the other path: see _record_once)
+    rec = start(["-m", "sim", "record", "--connect", ep, "--out", str(clean), "--keep-running"])
     rec.expect("record ready")
     doomed = start(["-m", "sim", "record", "--connect", ep, "--out", str(killed)])
     doomed.expect("record ready")
@@ -336,9 +337,11 @@ def _record_once(fleet: dict[str, Any], out: Path) -> list[Any]:
     rec = start(["-m", "sim", "record", "--connect", ep, "--out", str(out)])
     rec.expect("record ready")
     pub = start(["-m", "tests.e2e.test_recorder", "--connect", ep, "--sysids", "1-3"])
-    assert pub.wait() == 0 and world.wait() == 0
-    rec.popen.send_signal(signal.SIGTERM)
+    # unpaced: the recorder may lag behind; it ends by itself after the stop tick once it has
+    # everything, and the world (the router) waits for it before exiting
     assert rec.wait() == 0, rec.stderr()
+    assert pub.wait() == 0 and world.wait() == 0
+    assert "0 sequence gaps" in rec.expect("record stopped")
     return read_messages(out)
 
 
@@ -358,4 +361,10 @@ def test_the_same_run_twice_gives_the_same_messages(fleet: dict[str, Any]) -> No
 
     first, second = (by_topic(r) for r in runs)
     assert first == second
+    # every frame each synthetic vehicle sent: 40 frames/s for the 10 s of the run
+    for s in (1, 2, 3):
+        parser = mav.MAVLink(None)
+        frames = [f for m in runs[0] if m.topic == f"cdf/mav/{s}/out"
+                  for f in parser.parse_buffer(m.data) or []]  # fmt: skip
+        assert len(frames) == 400, (s, len(frames))
     assert len(first["cdf/uav/1/pose"]) == 100
