@@ -7,10 +7,14 @@ at 10 Hz, GLOBAL_POSITION_INT at 5 Hz, HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE
 MISSION_CURRENT and a STATUSTEXT at 1 Hz: 40 frames/s per vehicle), one sample per vehicle
 and step with frames, some split in the middle of a frame, plus a ground station's HEARTBEAT
 on every `in` key once a second; then StepDone. It prints one JSON line with what it sent.
-It is also the recorder's bench (see `bench` in the report):
+It is also the recorder's bench: 18 vehicles, 60 s of simulated time, paced at 10x real time
+(7,200 frames/s: 10x the telemetry rate) or unpaced (as fast as the publisher goes), with or
+without the live view; the recorder ends by itself after the stop tick and prints its frame,
+gap and CPU counts (compare the frames with the publisher's JSON line):
 
     python -m sim world --listen EP --participants pub --max-sim-s 60 [--realtime --speed 10]
-    python -m sim record --connect EP --out /tmp/bench.mcap
+    python -m sim record --connect EP --out /tmp/bench.mcap [--plan DIR/plan.json \
+        --rerun save /tmp/bench.rrd]   # an 18-vehicle plan, e.g. case1's
     python -m tests.e2e.test_recorder --connect EP --sysids 1-18
 """
 
