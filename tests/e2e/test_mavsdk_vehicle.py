@@ -332,9 +332,13 @@ def run_client(port: int) -> dict[str, Any]:
         report["mission_progress"] = {str(s): watch.progress.get(s, []) for s in sysids}
         for sid in sysids:
             act[sid].land()
+        # armed and flight mode come from one HEARTBEAT but through two MAVSDK callbacks,
+        # which may run in either order: wait for both
         watch.wait(
-            "disarmed after landing",
-            lambda: all(watch.armed[s][-1] is False for s in sysids),
+            "disarmed and ready after landing",
+            lambda: all(
+                watch.armed[s][-1] is False and watch.last(watch.modes, s) == READY for s in sysids
+            ),
             40.0,
         )
         with watch.lock:
