@@ -269,9 +269,12 @@ def run_client(port: int) -> dict[str, Any]:
                 report.setdefault("download_diff", {})[str(sid)] = [str(g) for g in got]
         report["download_equal"] = downloaded
 
-        watch.wait(
-            "flight mode Ready from every vehicle",
-            lambda: all(watch.last(watch.modes, s) == READY for s in sysids),
+        watch.wait(  # both callbacks heard (they may come in either order), before arming
+            "flight mode Ready and disarmed from every vehicle",
+            lambda: all(
+                watch.last(watch.modes, s) == READY and watch.last(watch.armed, s) is False
+                for s in sysids
+            ),
             10.0,
         )
         for sid in sysids:
