@@ -135,13 +135,13 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
             if stopped_at is not None and time.monotonic() - stopped_at > DRAIN_CAP_S:
                 break
     finally:
-        restore()
         if bus is not None:
             bus.close()
         if view is not None:
             view.close()
         if rec is not None:
             close_recording(rec)
+        restore()  # only now: a SIGTERM while flushing must not kill the view mid-write
     st = view.stats
     cpu_s = time.process_time() - cpu_ready
     wall_s = time.perf_counter() - wall_ready

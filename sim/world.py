@@ -34,7 +34,7 @@ import math
 import queue
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, TextIO
 
@@ -383,18 +383,18 @@ class _World:
 def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> int:
     """Run the world until the stop; returns the exit status (0, or 1 if the run failed)."""
     bus = BusSession(mode="router", listen=config.listen, connect=())
+    restore: Callable[[], None] | None = None
     try:
         world = _World(config, bus, err)
         restore = install_stop_signals(world.events, _Stop("signal", at_once=True))
-        try:
-            print(f"world ready: listening on {', '.join(config.listen)}", file=out, flush=True)
-            status, stats = world.run()
-        finally:
-            restore()
+        print(f"world ready: listening on {', '.join(config.listen)}", file=out, flush=True)
+        status, stats = world.run()
         print(stats.line(), file=out, flush=True)
         return status
     finally:
         bus.close()
+        if restore is not None:  # only now: a SIGTERM while closing must not kill the world
+            restore()
 
 
 # ---- command line ------------------------------------------------------------------------
