@@ -100,12 +100,14 @@ class BusLink:
         self._host = build_host(fleet, config.sysids)
         # SimpleQueue: its put() is reentrant, so the signal handler may call it while the
         # main thread is inside get() (a queue.Queue could deadlock on its own lock).
-        self._queue: queue.SimpleQueue[tuple[str, Any, bytes]] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[str, Any, bytes]] = queue.SimpleQueue()  # kind, who
         self._stop = False
         self._step = 0
         self._t_s = 0.0
         self._last_gcs_wall_s: float | None = None
+        self._early_peers: list[tuple[int, int, bytes]] = []  # (sysid, sent ns, bytes)
         self.steps_done = 0
+        self.early_peer_samples = 0  # peers' samples that arrived before the step they follow
         self._onboard_log: Any = None  # vehicle.onboard_log.OnboardLog while running
 
     def request_stop(self, *_: object) -> None:
@@ -148,10 +150,12 @@ class BusLink:
                 )
 
             def peer(sysid: int) -> Any:
-                return zenoh.handlers.Callback(
-                    lambda sample: q.put(("peer", sysid, sample.payload.to_bytes())),
-                    indirect=False,
-                )
+                def on_peer(sample: zenoh.Sample) -> None:
+                    att = sample.attachment
+                    sent = None if att is None else bus.decode_sent_time_ns(att.to_bytes())
+                    q.put(("peer", (sysid, sent), sample.payload.to_bytes()))
+
+                return zenoh.handlers.Callback(on_peer, indirect=False)
 
             for s in cfg.sysids:
                 declared.append(session.declare_subscriber(bus.vehicle_in_key(s), inbound(s)))
@@ -216,7 +220,15 @@ class BusLink:
                 if reply:
                     self._publish(publishers, {who: reply})
             elif kind == "peer":
-                host.receive_peer(who, data, self._t_s)
+                source, sent_ns = who
+                if sent_ns is not None and sent_ns > round(self._t_s * 1e9):
+                    # sent at a step this host has not made yet (it got there first, which
+                    # the router's queues allow under load): hand it over after that step,
+                    # as if it had come in its usual order, so that lockstep stays exact
+                    self._early_peers.append((source, sent_ns, data))
+                    self.early_peer_samples += 1
+                else:
+                    host.receive_peer(source, data, self._t_s)
             elif kind == "tick":
                 try:
                     tick = ClockTick.decode(data)
@@ -228,6 +240,7 @@ class BusLink:
                     continue  # a repeated tick (already stepped)
                 self._refresh_link(now)
                 self._publish(publishers, self._advance_to(tick.t_s))
+                self._deliver_early_peers()
                 self._step = tick.step
                 self.steps_done += 1
                 done_pub.put(StepDone(tick.step).encode())
@@ -256,6 +269,19 @@ class BusLink:
         self._t_s = t_end_s
         return {sysid: bytes(data) for sysid, data in out.items()}
 
+    def _deliver_early_peers(self) -> None:
+        """Hand the host the peers' samples sent at or before its new time, in arrival order."""
+        if not self._early_peers:
+            return
+        now_ns = round(self._t_s * 1e9)
+        waiting = []
+        for source, sent_ns, data in self._early_peers:
+            if sent_ns <= now_ns:
+                self._host.receive_peer(source, data, self._t_s)
+            else:
+                waiting.append((source, sent_ns, data))
+        self._early_peers = waiting
+
     def _refresh_link(self, now_wall_s: float) -> None:
         """Keep the autopilots' link clock in wall time (see the module docstring)."""
         last = self._last_gcs_wall_s
@@ -276,6 +302,15 @@ def main_loop(fleet: FleetConfig, config: BusLinkConfig) -> int:
     link = BusLink(fleet, config)
     install_signal_handlers(link)
     status = link.run()
-    print(json.dumps({"stopped": config.name, "steps": link.steps_done}), flush=True)
+    print(
+        json.dumps(
+            {
+                "stopped": config.name,
+                "steps": link.steps_done,
+                "early_peer_samples": link.early_peer_samples,
+            }
+        ),
+        flush=True,
+    )
     sys.stdout.flush()
     return status

@@ -627,12 +627,22 @@ class VehicleEndpoint:
         if not math.isfinite(interval_us) or (interval_us < 0.0 and interval_us != -1.0):
             return self._denied(command, f"interval {interval_us!r} us is invalid")
         if interval_us == -1.0:
-            stream.interval_s = 0.0
+            interval_s = 0.0
         elif interval_us == 0.0:
-            stream.interval_s = stream.default_interval_s
+            interval_s = stream.default_interval_s
         else:
-            stream.interval_s = interval_us * 1e-6
-        stream.next_due_t_s = t_s
+            interval_s = interval_us * 1e-6
+        if interval_s != stream.interval_s or stream.next_due_t_s < t_s:
+            # On the grid of the new interval from boot, not from the request: a ground
+            # station's request arrives at a wall-time-dependent moment, and the stream's
+            # phase must not depend on it (lockstep runs stay identical); the same interval
+            # again leaves the schedule alone.
+            stream.interval_s = interval_s
+            if interval_s > 0.0:
+                k = math.ceil((t_s - self._boot_t_s) / interval_s - 1e-9)
+                stream.next_due_t_s = self._boot_t_s + k * interval_s
+            else:
+                stream.next_due_t_s = t_s
         return [self._ack(command, mav.MAV_RESULT_ACCEPTED)]
 
     def _get_message_interval(self, command: _Command) -> list[MavlinkMessage]:
@@ -694,7 +704,9 @@ class VehicleEndpoint:
         out += self._change_heartbeat(t_s)
         out += self.missions.tick(t_s)
         for message_id, stream in self._streams.items():
-            if stream.interval_s <= 0.0 or t_s < stream.next_due_t_s:
+            # (1e-9 s: next_due_t_s is a running sum of intervals, which drifts off the exact
+            # step times in floating point, and a due message must not slip to the next step)
+            if stream.interval_s <= 0.0 or t_s < stream.next_due_t_s - 1e-9:
                 continue
             stream.next_due_t_s += stream.interval_s
             if stream.next_due_t_s <= t_s:  # fell behind (a pause): do not burst

@@ -108,6 +108,30 @@ def test_set_message_interval_changes_the_rate() -> None:
     assert acks_of(tick_for(rig, 9.1, 0.04))[0][1] == mav.MAV_RESULT_DENIED
 
 
+def test_stream_phase_does_not_depend_on_when_a_request_arrives() -> None:
+    """A ground station's SET_MESSAGE_INTERVAL arrives at a wall-time-dependent moment: the
+    same interval again leaves the schedule alone, a new one starts on its grid from boot."""
+    msg_id = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+    def emission_ms(requests: list[tuple[float, float]]) -> list[int]:
+        endpoint, _ = make_endpoint()
+        rig = Rig(endpoint)
+        out: list[MavlinkMessage] = []
+        for k in range(1, 151):  # 3 s at 50 Hz
+            t = round(k * 0.02, 6)
+            for at_s, interval_us in requests:
+                if abs(at_s - t) < 1e-9:
+                    rig.send(command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us))
+            out += rig.step(t)
+        return [m.time_boot_ms for m in of_type(out, "LOCAL_POSITION_NED")]
+
+    plain = emission_ms([])
+    assert emission_ms([(0.34, 100000.0)]) == plain  # the default 10 Hz again, off the grid
+    faster = emission_ms([(1.02, 40000.0)])
+    assert faster[: plain.index(1000) + 1] == plain[: plain.index(1000) + 1]
+    assert [t for t in faster if t > 1000][:4] == [1040, 1080, 1120, 1160]  # on the 40 ms grid
+
+
 def test_mavsdk_connection_sequence() -> None:
     """What MAVSDK sends when it discovers a PX4 system (see the report for sources)."""
     endpoint, _ = make_endpoint()
