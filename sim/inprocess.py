@@ -265,8 +265,8 @@ def fly_in_process(
     onboard_log_dir: where the vehicles' onboard logs go (None: none).
     """
     from ground_station.fleet.missions import flight_plan
-    from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
-    from sim.inprocess_gcs import GcsPhase, InProcessGroundStation, gcs_config
+    from ground_station.fleet.procedure import Phase, ProcedureConfig, gate_schedule
+    from sim.inprocess_gcs import InProcessGroundStation, gcs_config
     from sim.launcher import fleet_file  # (the launcher imports this module)
     from sim.world import WorldConfig, moving_people, world_every_steps, world_state_json
     from vehicle.bus_link import build_host
@@ -400,7 +400,7 @@ def fly_in_process(
     mission_start_s = gcs.start_at_s
     mission_end_s = max(leaders_done.values()) if len(leaders_done) == len(leaders) else math.nan
     complete = bool(
-        gcs.phase is GcsPhase.DONE and failure is None and len(leaders_done) == len(leaders)
+        gcs.phase is Phase.DONE and failure is None and len(leaders_done) == len(leaders)
         and failsafes == 0
     )  # fmt: skip
     metrics = flight_metrics(

@@ -38,7 +38,6 @@ whether the simulated clock may advance (False at the gate before take-off).
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -56,7 +55,7 @@ from fleet_wire.mavlink import (
 from fleet_wire.mavlink import mav as _mav
 from fleet_wire.mission_items import R_ACCEPTED, MissionItemInt
 from ground_station.fleet.missions import mission_differences
-from ground_station.fleet.procedure import GateSchedule
+from ground_station.fleet.procedure import FLYING_PHASES, GateSchedule, Phase
 
 _NAN = math.nan
 _WATCHED = frozenset(
@@ -81,25 +80,6 @@ TAKEOFF_ALTITUDE_PARAM = "MIS_TAKEOFF_ALT"
 
 class GcsError(Exception):
     """A ground-station configuration that cannot be flown (base error of this module)."""
-
-
-class GcsPhase(enum.Enum):
-    UPLOAD = "upload"
-    VERIFY = "verify"
-    ARM = "arm"
-    TAKEOFF = "takeoff"
-    CLIMB = "climb"
-    START = "start"
-    MISSION = "mission"
-    LAND = "land"
-    LANDING = "landing"
-    DONE = "done"
-    FAILED = "failed"
-
-
-_FLYING = frozenset(
-    {GcsPhase.CLIMB, GcsPhase.START, GcsPhase.MISSION, GcsPhase.LAND, GcsPhase.LANDING}
-)
 
 
 @dataclass(frozen=True)
@@ -189,7 +169,7 @@ class InProcessGroundStation:
 
     def __init__(self, config: GcsConfig) -> None:
         self.config = config
-        self.phase = GcsPhase.UPLOAD
+        self.phase = Phase.UPLOAD  # the bus ground station's phases; nothing to discover here
         self.failure: str | None = None
         self.views = {s: VehicleView() for s in config.sysids}
         self.start_at_s = _NAN
@@ -215,9 +195,9 @@ class InProcessGroundStation:
     @property
     def finished(self) -> bool:
         """The sequence is over: DONE, or FAILED with the fleet on the ground (or never up)."""
-        if self.phase is GcsPhase.DONE:
+        if self.phase is Phase.DONE:
             return True
-        return self.phase is GcsPhase.FAILED and (not self._flying or self._all_down())
+        return self.phase is Phase.FAILED and (not self._flying or self._all_down())
 
     @property
     def clock_open(self) -> bool:
@@ -230,10 +210,10 @@ class InProcessGroundStation:
 
     def fail(self, reason: str) -> None:
         """End in FAILED with a one-line reason (the first failure wins); land if flying."""
-        if self.phase in (GcsPhase.DONE, GcsPhase.FAILED):
+        if self.phase in (Phase.DONE, Phase.FAILED):
             return
         self.failure = " ".join(reason.split())
-        self.phase = GcsPhase.FAILED
+        self.phase = Phase.FAILED
         self._awaiting.clear()
         if self._flying and not self._aborting:
             self._aborting = True
@@ -301,10 +281,10 @@ class InProcessGroundStation:
         if not self._started:
             self._started = True
             self._ask_all("upload")
-        if self.phase in _FLYING:
+        if self.phase in FLYING_PHASES:
             self._watch(t_s)
         phase = self.phase
-        if phase is GcsPhase.CLIMB and step >= cfg.schedule.k1:
+        if phase is Phase.CLIMB and step >= cfg.schedule.k1:
             not_holding = [f"{s} {v.mode}" for s, v in self.views.items() if v.mode != "HOLD"]
             if not_holding:
                 self.fail(f"not every vehicle in HOLD at t = {t_s:g} s ({', '.join(not_holding)})")
@@ -313,9 +293,9 @@ class InProcessGroundStation:
                 if step > cfg.schedule.k1:  # polled late: start soon after now, as the bus run
                     margin_s = cfg.schedule.start_at_s - cfg.schedule.t_k1_s
                     self.start_at_s = round(t_s + 10.0 * margin_s, 9)
-                self.phase = GcsPhase.START
+                self.phase = Phase.START
                 self._ask_all("start_at")
-        elif phase is GcsPhase.MISSION and step >= cfg.schedule.k2:
+        elif phase is Phase.MISSION and step >= cfg.schedule.k2:
             late = [s for s in cfg.leader_sysids if not self.views[s].mission_complete]
             if late:
                 self.fail(
@@ -325,17 +305,17 @@ class InProcessGroundStation:
             else:
                 self.final_t_s = t_s
                 self._land_t_s = t_s
-                self.phase = GcsPhase.LAND
+                self.phase = Phase.LAND
                 self._ask_all("land")
-        elif phase in (GcsPhase.LANDING, GcsPhase.FAILED) and self._flying:
+        elif phase in (Phase.LANDING, Phase.FAILED) and self._flying:
             if self._all_down():
-                if phase is GcsPhase.LANDING:
-                    self.phase = GcsPhase.DONE
+                if phase is Phase.LANDING:
+                    self.phase = Phase.DONE
                 self.done_t_s = t_s
             elif (
                 self.landing_commanded
                 and t_s - self._land_t_s > cfg.land_timeout_s
-                and phase is GcsPhase.LANDING
+                and phase is Phase.LANDING
             ):
                 up = [s for s, v in self.views.items() if v.armed or not v.landed]
                 self.fail(
@@ -347,7 +327,7 @@ class InProcessGroundStation:
 
     def settle(self, t_s: float) -> None:
         """Nothing more arrives at t_s: a request still unanswered is a failure."""
-        if self._awaiting and self.phase is not GcsPhase.FAILED:
+        if self._awaiting and self.phase is not Phase.FAILED:
             waiting: dict[str, list[int]] = {}
             for s, what in self._awaiting.items():
                 waiting.setdefault(what, []).append(s)
@@ -362,7 +342,7 @@ class InProcessGroundStation:
 
     def _watch(self, t_s: float) -> None:
         """Lost links and FAILSAFE while flying (before the landing)."""
-        if self.phase in (GcsPhase.LANDING, GcsPhase.FAILED):
+        if self.phase in (Phase.LANDING, Phase.FAILED):
             return
         for s, v in self.views.items():
             age_s = t_s - v.heard_t_s if not math.isnan(v.heard_t_s) else math.inf
@@ -479,20 +459,20 @@ class InProcessGroundStation:
         if self._awaiting:
             return
         nxt = {
-            GcsPhase.UPLOAD: (GcsPhase.VERIFY, "verify"),
-            GcsPhase.VERIFY: (GcsPhase.ARM, "arm"),
-            GcsPhase.ARM: (GcsPhase.TAKEOFF, "altitude"),
+            Phase.UPLOAD: (Phase.VERIFY, "verify"),
+            Phase.VERIFY: (Phase.ARM, "arm"),
+            Phase.ARM: (Phase.TAKEOFF, "altitude"),
         }.get(self.phase)
         if nxt is not None:
             self.phase = nxt[0]
             self._ask_all(nxt[1])
-        elif self.phase is GcsPhase.TAKEOFF:
-            self.phase = GcsPhase.CLIMB
+        elif self.phase is Phase.TAKEOFF:
+            self.phase = Phase.CLIMB
             self._flying = True
-        elif self.phase is GcsPhase.START:
-            self.phase = GcsPhase.MISSION
-        elif self.phase is GcsPhase.LAND:
-            self.phase = GcsPhase.LANDING
+        elif self.phase is Phase.START:
+            self.phase = Phase.MISSION
+        elif self.phase is Phase.LAND:
+            self.phase = Phase.LANDING
 
 
 def _is_for_us(m: MavlinkMessage) -> bool:

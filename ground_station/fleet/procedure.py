@@ -197,7 +197,8 @@ _REFUSED = {
     "start_at": "start-at command refused",
     "land": "land refused",
 }
-_FLYING = (Phase.CLIMB, Phase.START, Phase.MISSION, Phase.LAND, Phase.LANDING)
+FLYING_PHASES = frozenset({Phase.CLIMB, Phase.START, Phase.MISSION, Phase.LAND, Phase.LANDING})
+"""The phases in which the fleet is in the air (after the take-off was acknowledged)."""
 
 
 @dataclass
@@ -236,7 +237,9 @@ class Procedure:
     @property
     def flying(self) -> bool:
         """True once take-off was commanded and until the fleet is down (for a safe abort)."""
-        return self.phase in _FLYING or (self.phase is Phase.TAKEOFF and self._awaiting is None)
+        return self.phase in FLYING_PHASES or (
+            self.phase is Phase.TAKEOFF and self._awaiting is None
+        )
 
     # -- transitions ------------------------------------------------------------------------
 

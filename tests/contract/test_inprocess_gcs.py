@@ -18,8 +18,8 @@ import pytest
 from fleet_wire.clock import step_time_s
 from fleet_wire.mavlink import MavlinkCodec, MavlinkMessage, mav
 from fleet_wire.mission_items import MissionItemInt
-from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
-from sim.inprocess_gcs import GcsConfig, GcsError, GcsPhase, InProcessGroundStation
+from ground_station.fleet.procedure import Phase, ProcedureConfig, gate_schedule
+from sim.inprocess_gcs import GcsConfig, GcsError, InProcessGroundStation
 from tests.contract.test_vehicle_host import LEADERS, SHIFTS_M, make_host, missions
 from vehicle.autopilot import FlightMode
 from vehicle.host import VehicleHost
@@ -97,7 +97,7 @@ def test_the_gated_sequence_flies_and_lands_the_fleet() -> None:
     gcs = gcs_for()
     schedule = gcs.config.schedule
     flight = fly(host, gcs)
-    assert gcs.phase is GcsPhase.DONE and gcs.failure is None and gcs.finished
+    assert gcs.phase is Phase.DONE and gcs.failure is None and gcs.finished
     assert gcs.start_at_s == schedule.start_at_s == 26.0
     assert gcs.final_t_s == schedule.t_k2_s
     for s in SYSIDS:
@@ -129,7 +129,7 @@ def test_a_refused_upload_fails_before_anything_flies() -> None:
     config = dataclasses.replace(gcs.config, missions={**gcs.config.missions, 4: (bad,)})
     gcs = InProcessGroundStation(config)
     flight = fly(host, gcs)
-    assert gcs.phase is GcsPhase.FAILED and gcs.finished and not gcs.clock_open
+    assert gcs.phase is Phase.FAILED and gcs.finished and not gcs.clock_open
     assert gcs.failure is not None
     assert gcs.failure.startswith("mission upload refused: vehicle 4: MAV_MISSION_RESULT"), (
         gcs.failure
@@ -142,7 +142,7 @@ def test_a_vehicle_not_in_hold_at_the_gate_fails_and_the_fleet_lands() -> None:
     host = make_host()
     gcs = gcs_for(takeoff_allowance_s=1.0)  # still climbing at t_k1 = 1 s
     flight = fly(host, gcs)
-    assert gcs.phase is GcsPhase.FAILED and gcs.finished
+    assert gcs.phase is Phase.FAILED and gcs.finished
     assert gcs.failure is not None and gcs.failure.startswith(
         "not every vehicle in HOLD at t = 1 s (1 TAKEOFF, 2 TAKEOFF, 3 TAKEOFF, 4 TAKEOFF)"
     ), gcs.failure
@@ -155,7 +155,7 @@ def test_an_unanswered_request_is_a_failure() -> None:
     host = make_host()
     gcs = gcs_for()
     flight = fly(host, gcs, deliver=lambda sysid, data: sysid != 3)
-    assert gcs.phase is GcsPhase.FAILED and gcs.finished
+    assert gcs.phase is Phase.FAILED and gcs.finished
     assert gcs.failure == "no answer to the mission upload from vehicles 3 at t = 0 s"
     assert flight.steps == 0
 
@@ -171,7 +171,7 @@ def test_a_silent_vehicle_is_lost() -> None:
 
     gcs.receive = receive  # type: ignore[method-assign]
     fly(host, gcs, max_t_s=60.0)
-    assert gcs.phase is GcsPhase.FAILED
+    assert gcs.phase is Phase.FAILED
     assert gcs.failure is not None and gcs.failure.startswith("vehicle 2 lost: no frame for 3."), (
         gcs.failure
     )
