@@ -400,18 +400,8 @@ class FrameStream:
 
     def feed(self, key: Hashable, data: bytes) -> list[bytes]:
         """The frames completed by `data` (and the key's earlier partial data), in order."""
-        # `split` inlined: one call less per piece
-        tails = self._tails
-        if tails:
-            tail = tails.pop(key, None)
-            if tail:
-                data = tail + data
-        spans, rest, skipped = split_frames(data)
-        if rest < len(data):
-            tails[key] = data[rest:]
-        if skipped:
-            self.skipped_by_key[key] = self.skipped_by_key.get(key, 0) + skipped
-        return [data[a:e] for a, e in spans]
+        buffer, spans = self.split(key, data)
+        return [buffer[a:e] for a, e in spans]
 
 
 # --- geodetic positions (WGS-84) -------------------------------------------------------------
