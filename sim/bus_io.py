@@ -13,7 +13,9 @@ from __future__ import annotations
 import contextlib
 import queue
 import signal
+import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
@@ -128,3 +130,34 @@ def install_stop_signals(events: queue.SimpleQueue[Any], event: object) -> Calla
             signal.signal(sig, old)
 
     return restore
+
+
+@dataclass
+class StopDrain:
+    """An observer's end of a run (recorder, view): after the world's stop tick it keeps
+    reading until nothing has arrived for `quiet_s` wall seconds (frames sent before the tick
+    may arrive after it), or for at most `cap_s` after the tick, whatever still arrives.
+
+    The loop waits `timeout_s(its own timeout)`; an empty wait once `stopped` ends it, and so
+    does `expired()`.
+    """
+
+    quiet_s: float = 0.5
+    cap_s: float = 10.0
+    stopped_at: float | None = None  # monotonic wall time the stop tick was read
+
+    @property
+    def stopped(self) -> bool:
+        return self.stopped_at is not None
+
+    def stop(self) -> None:
+        """The stop tick was read (idempotent)."""
+        if self.stopped_at is None:
+            self.stopped_at = time.monotonic()
+
+    def timeout_s(self, running_s: float) -> float:
+        """How long the loop's next wait may be: its own while running, quiet_s after."""
+        return running_s if self.stopped_at is None else self.quiet_s
+
+    def expired(self) -> bool:
+        return self.stopped_at is not None and time.monotonic() - self.stopped_at > self.cap_s

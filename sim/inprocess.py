@@ -689,9 +689,9 @@ def _recorder_main(
                     complete = True
                     break
                 for key, data, wall_ns, sent_t_ns in batch:
-                    on_sample(key, data, wall_ns, sent_t_ns=sent_t_ns)
+                    log_ns = on_sample(key, data, wall_ns, sent_t_ns=sent_t_ns)
                     if live is not None:
-                        live.feed(key, data, core.t_ns if sent_t_ns is None else sent_t_ns)
+                        live.feed(key, data, log_ns)
                 if live is not None:
                     live.tick()
             if live is not None:

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import base64
-import contextlib
 import json
 import math
 import os
@@ -58,6 +57,7 @@ from fleet_wire.mavlink import (
     split_frames,
 )
 from sim import topics as tp
+from sim.bus_io import StopDrain
 from sim.mcap_io import RecordWriter, WriterConfig
 
 if TYPE_CHECKING:
@@ -254,6 +254,7 @@ class FlightRecorder:
         self.counts = RecorderCounts()
         self.t_ns = 0
         self.t_s = 0.0
+        self.stop_seen = False
         self._tails: dict[str, bytes] = {}  # per key: a partial frame waiting for its rest
         self._statustexts = StatustextAssembler()
         self._attitude: dict[int, tuple[float, float, float]] = {}
@@ -318,12 +319,13 @@ class FlightRecorder:
     def idle(self, wall_ns: int) -> None:
         self.writer.maybe_flush(wall_ns)
 
-    def on_sample(self, key: str, data: bytes, wall_ns: int, sent_t_ns: int | None = None) -> None:
-        """One bus sample (any key under cdf/), in arrival order.
+    def on_sample(self, key: str, data: bytes, wall_ns: int, sent_t_ns: int | None = None) -> int:
+        """One bus sample (any key under cdf/), in arrival order; returns its log_time (ns).
 
         sent_t_ns: the simulated time (ns) at which the sender sent it (a vehicle sample's
         attachment, `fleet_wire.bus.decode_sent_time_ns`); the raw channel's log_time. Without
         one (ground station, clock, world) the sample is stamped with the last tick's time.
+        `stop_seen` turns True with the world's stop tick.
         """
         c = self.counts
         c.samples += 1
@@ -337,19 +339,22 @@ class FlightRecorder:
             if tick is not None:
                 self.t_s = tick.t_s
                 self.t_ns = round(tick.t_s * _NS)
+                self.stop_seen = self.stop_seen or tick.stop
         w = self.writer
         if not w.has_channel(key):
             spec = tp.raw_channel(key)
             if spec.message_encoding == tp.RAW_ENCODING and not key.startswith("cdf/mav/"):
                 spec = tp.ChannelSpec(key, tp.CLOCK_ENCODING)
             w.declare(spec)
-        w.write(key, self.t_ns if sent_t_ns is None else sent_t_ns, wall_ns, data)
+        log_ns = self.t_ns if sent_t_ns is None else sent_t_ns
+        w.write(key, log_ns, wall_ns, data)
         if key.startswith("cdf/mav/"):
             self._on_frames(key, data, wall_ns)
         elif key == tp.WORLD_TOPIC:
             self._on_world(data)
         elif is_clock:
             self._on_time(wall_ns)
+        return log_ns
 
     def _on_world(self, data: bytes) -> None:
         try:
@@ -637,8 +642,8 @@ class RecordConfig:
     rerun: tuple[str, ...] | None = None
     rerun_flush_wall_s: float = 1.0
     exit_on_stop: bool = True
-    quiet_s: float = 0.5
-    drain_cap_s: float = 10.0
+    quiet_s: float = StopDrain.quiet_s
+    drain_cap_s: float = StopDrain.cap_s
 
 
 class LiveView:
@@ -738,9 +743,9 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         bus = BusSession(mode="client", connect=config.connect)
 
         def record(key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
-            core.on_sample(key, data, wall_ns, sent_t_ns)
+            log_ns = core.on_sample(key, data, wall_ns, sent_t_ns)
             if live is not None:
-                live.feed(key, data, core.t_ns if sent_t_ns is None else sent_t_ns)
+                live.feed(key, data, log_ns)
 
         try:
             put = events.put
@@ -763,12 +768,12 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
                 bus.token(observer_key(f"recorder-{os.getpid()}"))
             cpu0, wall0 = time.process_time(), time.perf_counter()
             n = 0
-            stopped_at: float | None = None  # wall time the world's stop tick was read
+            drain = StopDrain(config.quiet_s, config.drain_cap_s)
             while True:
                 try:
-                    item = events.get(timeout=0.25 if stopped_at is None else config.quiet_s)
+                    item = events.get(timeout=drain.timeout_s(0.25))
                 except queue.Empty:
-                    if stopped_at is not None:
+                    if drain.stopped:
                         break  # quiet after the stop tick: everything has arrived
                     core.idle(time.time_ns())
                     if live is not None:
@@ -780,11 +785,9 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
                 n += 1
                 if live is not None and not n & 63:
                     live.tick()
-                if stopped_at is None and config.exit_on_stop and item[0] == tp.CLOCK_TOPIC:
-                    with contextlib.suppress(ClockMessageError):
-                        if ClockTick.decode(item[1]).stop:
-                            stopped_at = time.monotonic()
-                if stopped_at is not None and time.monotonic() - stopped_at > config.drain_cap_s:
+                if core.stop_seen and config.exit_on_stop:
+                    drain.stop()
+                if drain.expired():
                     break  # samples still coming long after the stop (a ground station's)
         finally:
             bus.close()  # drops the token; no callback runs after this

@@ -36,13 +36,13 @@ from fleet_wire.bus import (
     observer_key,
 )
 from fleet_wire.clock import ClockMessageError, ClockTick
-from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
-
-QUIET_S = 0.5
-"""After the world's stop tick, the view ends once nothing has arrived for this long (s):
-frames sent before the tick may arrive after it."""
-DRAIN_CAP_S = 10.0
-"""... or this long (s) after the stop tick, whatever still arrives."""
+from sim.bus_io import (
+    BusArgumentError,
+    BusSession,
+    StopDrain,
+    check_endpoint,
+    install_stop_signals,
+)
 
 
 class _Stop:
@@ -103,14 +103,14 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         cpu_ready, wall_ready = time.process_time(), time.perf_counter()
         t_s = 0.0
         next_send = time.monotonic() + config.flush_wall_s
-        stopped_at: float | None = None  # the stop tick was read: drain until quiet
+        drain = StopDrain()  # after the world's stop tick: read until the bus is quiet
         while True:
             timeout = max(0.0, next_send - time.monotonic())
             try:
-                event = events.get(timeout=timeout if stopped_at is None else QUIET_S)
+                event = events.get(timeout=drain.timeout_s(timeout))
             except queue.Empty:
                 event = None
-                if stopped_at is not None:
+                if drain.stopped:
                     break
             if time.monotonic() >= next_send:
                 view.send()
@@ -130,9 +130,9 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
                     t_s = max(t_s, tick.t_s)
                     stop = tick.stop and config.exit_on_stop
             view.feed(key, data, t_s if sent_t_ns is None else sent_t_ns / 1e9)
-            if stop and stopped_at is None:
-                stopped_at = time.monotonic()
-            if stopped_at is not None and time.monotonic() - stopped_at > DRAIN_CAP_S:
+            if stop:
+                drain.stop()
+            if drain.expired():
                 break
     finally:
         if bus is not None:
