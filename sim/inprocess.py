@@ -414,12 +414,7 @@ def fly_in_process(
         sim_time_s=float(t_s),
         wall_time_s=wall,
         real_time_factor=float(t_s) / wall if wall > 0 else math.inf,
-        min_separation_m=metrics.min_separation_m,
-        required_separation_m=2.0 * scenario.epsilon_m,
-        max_deviation_m=metrics.max_deviation_m,
-        delta_m=scenario.delta_m,
-        nfz_violations=metrics.nfz_violations,
-        min_nfz_clearance_m=metrics.min_nfz_clearance_m,
+        **metrics.summary_fields(scenario),
         final_position_error_m=final_error_m,
         mission_start_s=mission_start_s,
         mission_end_s=mission_end_s,
@@ -436,6 +431,17 @@ class FlightMetrics:
     max_deviation_m: float
     nfz_violations: int
     min_nfz_clearance_m: float
+
+    def summary_fields(self, scenario: Scenario) -> dict[str, Any]:
+        """The FlightSummary fields these figures fill, with the bounds they are judged by."""
+        return {
+            "min_separation_m": self.min_separation_m,
+            "required_separation_m": 2.0 * scenario.epsilon_m,
+            "max_deviation_m": self.max_deviation_m,
+            "delta_m": scenario.delta_m,
+            "nfz_violations": self.nfz_violations,
+            "min_nfz_clearance_m": self.min_nfz_clearance_m,
+        }
 
 
 def flight_metrics(
