@@ -524,10 +524,9 @@ def run_in_process(
             events.write(json.dumps(event) + "\n")
 
         if record:
-            words = list(rerun)
-            if words == ["save"]:
-                words = ["save", str(out / "run.rrd")]
-            view = None if not words or words[0] == "off" else tuple(words)
+            from sim.rerun_view import run_folder_sink
+
+            view = run_folder_sink(rerun, out)
             summary = _fly_recorded(
                 scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event,
                 view,

@@ -59,6 +59,7 @@ from sim.inprocess import (
     resolve_plan,
     scenario_targets,
 )
+from sim.rerun_view import run_folder_sink
 from sim.telemetry import FleetTelemetry
 
 READY_TIMEOUT_S = 120.0
@@ -297,10 +298,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 session.declare_subscriber(key, zenoh.handlers.Callback(cb, indirect=False))
             )
         observers: list[str] = []
-        rerun_mode = list(config.rerun)
-        if rerun_mode == ["save"]:
-            rerun_mode = ["save", str(out / "run.rrd")]
-        live_view = bool(rerun_mode) and rerun_mode[0] != "off"
+        rerun_mode = run_folder_sink(config.rerun, out)
         if config.record:
             # One process reads every sample once, for the MCAP and the live view (reading
             # the bus twice, in two processes, cost more than rerun itself).
@@ -308,12 +306,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
                            "--out", str(out / "run.mcap"), "--plan", str(plan_path)]  # fmt: skip
             if config.scenario_path is not None:
                 record_argv += ["--scenario", str(config.scenario_path)]
-            if live_view:
+            if rerun_mode is not None:
                 record_argv += ["--rerun", *rerun_mode]
             children.start("recorder", record_argv)
             children.wait_line("recorder", lambda s: s.startswith("record ready"), READY_TIMEOUT_S)
             observers.append("recorder")
-        elif live_view:
+        elif rerun_mode is not None:
             children.start("view", [py, "-m", "sim", "view", "--connect", endpoint,
                                     "--plan", str(plan_path), "--rerun", *rerun_mode])  # fmt: skip
             children.wait_line("view", lambda s: s.startswith("view ready"), READY_TIMEOUT_S)

@@ -47,7 +47,7 @@ import math
 import struct
 import tempfile
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -862,6 +862,17 @@ def parse_rerun_sink(words: list[str], option: str = "--rerun") -> RerunSink:
     raise ViewInputError(
         f"{option}: expected spawn, connect [URL], save FILE or off (got {' '.join(words)!r})"
     )
+
+
+def run_folder_sink(words: Sequence[str], run_dir: Path) -> tuple[str, ...] | None:
+    """`sim run --rerun` words for a run folder: `save` alone saves run_dir/run.rrd, `off` (or
+    nothing) is None, anything else is passed on as given."""
+    resolved = list(words)
+    if resolved == ["save"]:
+        resolved = ["save", str(run_dir / "run.rrd")]
+    if not resolved or resolved[0] == "off":
+        return None
+    return tuple(resolved)
 
 
 def open_recording(sink: RerunSink, recording_id: str | None = None) -> rr.RecordingStream:
