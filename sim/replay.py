@@ -156,9 +156,9 @@ def _read_run_streaming(p: Path) -> RunRecord:
 
 def write_tlog(messages: Iterable[RawMessage], out: IO[bytes]) -> int:
     """Write the vehicle channels' frames as a .tlog; returns the number of frames."""
-    from sim.rerun_view import FrameSplitter
+    from fleet_wire.mavlink import FrameStream
 
-    splitter = FrameSplitter()
+    splitter = FrameStream()
     count = 0
     for m in messages:
         if m.topic in (CLOCK_KEY, WORLD_KEY):

@@ -142,13 +142,6 @@ def view_plan_from_bytes(data: bytes, source: str = "plan.json") -> ViewPlan:
         return load_view_plan(path)
 
 
-# ---- MAVLink 2 frames from a byte stream ----------------------------------------------------
-
-FrameSplitter = FrameStream
-"""One stream per key: samples in, whole frames out (`fleet_wire.mavlink.FrameStream`; the
-name `sim.replay` uses for its .tlog export)."""
-
-
 _LAYOUTS: dict[int, tuple[struct.Struct, tuple[str, ...]]] = {
     cls.id: (cls.unpacker, tuple(cls.ordered_fieldnames))
     for cls in (
