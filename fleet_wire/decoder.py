@@ -248,6 +248,8 @@ class WireDecoder:
         v2 = _V2_HEADER.unpack_from
         v1 = _V1_HEADER.unpack_from
         found: list[DecodedFrame] = []
+        append = found.append
+        new = tuple.__new__  # a NamedTuple without its Python-level __new__ (3x faster)
         n = len(buf)
         i = 0
         skipped = 0
@@ -312,9 +314,10 @@ class WireDecoder:
                     fields = tuple(
                         flat[s] if e == s + 1 else flat[s:e] for s, e in layout.array_slices
                     )
-            found.append(
-                DecodedFrame(
-                    i, end, 2 if header == 10 else 1, seq, sysid, compid, msgid, signed, fields
+            append(
+                new(
+                    DecodedFrame,
+                    (i, end, 2 if header == 10 else 1, seq, sysid, compid, msgid, signed, fields),
                 )
             )
             if probe:

@@ -1,6 +1,7 @@
 """`python -m sim ...`: simulation tools.
 
     python -m sim bench planner [--runs N] [SCENARIO ...]
+    python -m sim bench decoder [--runs N]
     python -m sim run [SCENARIO] [--plan PLAN.json] --log-dir DIR [--in-process] [--no-figures]
                       [--no-record]
                       [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
@@ -54,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     planner = what.add_parser("planner", help="A* planning time per scenario (JSON lines)")
     planner.add_argument("--runs", type=_positive_int, default=5, help="timed runs per scenario")
     planner.add_argument("scenarios", nargs="*", help="scenario TOML files (default: case1, case2)")
+    decoder = what.add_parser("decoder", help="bus decoder frames/s against pymavlink's parser")
+    decoder.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
     run = sub.add_parser("run", help="plan (or load a plan) and fly it; writes a run folder")
     run.add_argument("scenario", nargs="?", help="scenario TOML file (planned first)")
     run.add_argument("--plan", help="fly this plan.json instead of planning")
@@ -190,8 +193,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _cmd_run(args)
-        from sim.bench import run_bench_planner
+        from sim.bench import run_bench_decoder, run_bench_planner
 
+        if args.target == "decoder":
+            return run_bench_decoder(args.runs)
         return run_bench_planner(args.scenarios, args.runs)
     except (GroundStationError, SimError, SimUsageError, VehicleError, OSError, ValueError) as exc:
         # ValueError: the argument checkers' errors (BusArgumentError, ...), one line each

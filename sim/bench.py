@@ -80,3 +80,134 @@ def run_bench_planner(scenarios: Sequence[str | Path], runs: int) -> int:
     for path in scenarios or DEFAULT_SCENARIOS:
         print(json.dumps(bench_planner(path, runs)), flush=True)
     return 0
+
+
+# ---- the bus decoder -------------------------------------------------------------------------
+
+DECODER_FRAMES_PER_SAMPLE = 4
+"""Frames per bus sample in the decoder benchmark (a vehicle's step publishes a few)."""
+
+
+def decoder_samples(n_frames: int) -> list[tuple[str, bytes]]:
+    """(key, data) bus samples of 18 vehicles' telemetry as the fleet's encoders send it:
+    HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE, POSITION_TARGET_LOCAL_NED, GLOBAL_POSITION_INT
+    and an occasional STATUSTEXT, MAVLink 2 trimmed, a few frames per sample."""
+    from fleet_wire.mavlink import mav
+
+    links = {s: mav.MAVLink(None, srcSystem=s, srcComponent=1) for s in range(1, 19)}
+    samples: list[tuple[str, bytes]] = []
+    pending: dict[int, list[bytes]] = {s: [] for s in links}
+    for k in range(n_frames):
+        sysid = 1 + k % 18
+        t_ms = 100 * (k // 18)
+        kind = (k // 18) % 6
+        x = 0.01 * k
+        if kind == 0:
+            msg = mav.MAVLink_heartbeat_message(2, 12, 157, 4 << 16 | 4 << 24, 4, 3)
+        elif kind == 1:
+            msg = mav.MAVLink_local_position_ned_message(t_ms, x, -x, -10.0, 1.0, 0.5, 0.0)
+        elif kind == 2:
+            msg = mav.MAVLink_attitude_message(t_ms, 0.01, -0.02, 1.2, 0.0, 0.0, 0.1)
+        elif kind == 3:
+            msg = mav.MAVLink_position_target_local_ned_message(
+                t_ms, 1, 0, x, -x, -10.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 1.2, 0.0
+            )
+        elif kind == 4:
+            msg = mav.MAVLink_global_position_int_message(
+                t_ms, 473977418, 85455939, 498000, 10000, 0, 0, 0, 0
+            )
+        else:
+            msg = mav.MAVLink_statustext_message(6, b"Reached waypoint 3", 0, 0)
+        pending[sysid].append(msg.pack(links[sysid]))
+        if len(pending[sysid]) == DECODER_FRAMES_PER_SAMPLE:
+            samples.append((f"cdf/mav/{sysid}/out", b"".join(pending[sysid])))
+            pending[sysid] = []
+    samples.extend((f"cdf/mav/{s}/out", b"".join(f)) for s, f in pending.items() if f)
+    return samples
+
+
+def bench_decoder(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
+    """Frames per second of `fleet_wire.decoder.WireDecoder` (validating: CRC, flags, ids;
+    the recorder's four decoded messages unpacked), against pymavlink's own parser
+    (`parse_buffer`, every frame decoded into a message object) and the framing-only path
+    (`split_frames`, no checksum), all on the same samples in the same run; medians of `runs`.
+    """
+    from fleet_wire.decoder import WireDecoder
+    from fleet_wire.mavlink import mav, split_frames
+
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1 (got {runs})")
+    samples = decoder_samples(n_frames)
+    wanted = frozenset({30, 32, 85, 253})
+
+    def ours() -> int:
+        decoder = WireDecoder()
+        n = 0
+        for key, data in samples:
+            n += len(decoder.frames(key, data, wanted)[1])
+        return n
+
+    def pymavlink() -> int:
+        parsers: dict[str, Any] = {}
+        n = 0
+        for key, data in samples:
+            parser = parsers.get(key)
+            if parser is None:
+                parser = parsers[key] = mav.MAVLink(None)
+                parser.robust_parsing = True
+            n += len(parser.parse_buffer(data) or [])
+        return n
+
+    def framing_only() -> int:
+        return sum(len(split_frames(data)[0]) for _, data in samples)
+
+    layouts = {mid: mav.mavlink_map[mid].unpacker for mid in wanted}
+
+    def unvalidated() -> int:
+        """The readers' path before the decoder: framing, then the wanted payloads unpacked
+        by their struct, no checksum (what the recorder did)."""
+        n = 0
+        for _, data in samples:
+            spans = split_frames(data)[0]
+            for a, _ in spans:
+                n += 1
+                msgid = data[a + 7] | data[a + 8] << 8 | data[a + 9] << 16
+                unpacker = layouts.get(msgid)
+                if unpacker is not None:
+                    plen = data[a + 1]
+                    if plen >= unpacker.size:
+                        unpacker.unpack_from(data, a + 10)
+                    else:
+                        unpacker.unpack(data[a + 10 : a + 10 + plen].ljust(unpacker.size, b"\0"))
+        return n
+
+    def rate(fn: Any) -> float:
+        t0 = time.perf_counter()
+        n = fn()
+        if n != n_frames:
+            raise AssertionError(f"{fn.__name__} decoded {n} of {n_frames} frames")
+        return n / (time.perf_counter() - t0)
+
+    ours_rates, pymav_rates, split_rates, unvalidated_rates = [], [], [], []
+    for _ in range(runs):
+        ours_rates.append(rate(ours))
+        pymav_rates.append(rate(pymavlink))
+        split_rates.append(rate(framing_only))
+        unvalidated_rates.append(rate(unvalidated))
+    ours_fps = statistics.median(ours_rates)
+    pymav_fps = statistics.median(pymav_rates)
+    return {
+        "benchmark": "decoder",
+        "runs": runs,
+        "frames": n_frames,
+        "wire_decoder_frames_per_s": round(ours_fps),
+        "pymavlink_parse_buffer_frames_per_s": round(pymav_fps),
+        "split_frames_only_frames_per_s": round(statistics.median(split_rates)),
+        "unvalidated_unpack_frames_per_s": round(statistics.median(unvalidated_rates)),
+        "speedup_over_pymavlink": round(ours_fps / pymav_fps, 2),
+    }
+
+
+def run_bench_decoder(runs: int) -> int:
+    print(json.dumps(bench_decoder(runs)), flush=True)
+    return 0

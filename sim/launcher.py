@@ -406,6 +406,9 @@ def launch(config: LaunchConfig) -> FlightSummary:
         frames_decoded=telemetry.frames_seen,
         telemetry_digest=telemetry.telemetry_digest(),
         incomplete_position_groups=telemetry.incomplete_groups,
+        dropped_inputs={
+            "launcher": {**telemetry.wire.as_dict(), "invalid_values": telemetry.invalid_values}
+        },
     )
     gs_json = out / "ground_station.json"
     if gs_json.exists():

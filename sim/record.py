@@ -37,9 +37,9 @@ import json
 import math
 import os
 import queue
-import struct
 import sys
 import time
+import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,15 +47,9 @@ from typing import IO, TYPE_CHECKING, Any
 
 from fleet_wire.bus import decode_sent_time_ns, observer_key
 from fleet_wire.clock import ClockMessageError, ClockTick
+from fleet_wire.decoder import DecodeCounts, WireDecoder
 from fleet_wire.frames import ned_to_enu
-from fleet_wire.mavlink import (
-    CMD_START_MISSION_AT,
-    MAVLINK2_HEADER,
-    MAVLINK2_MAGIC,
-    StatustextAssembler,
-    decode_start_at,
-    split_frames,
-)
+from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode_start_at
 from sim import topics as tp
 from sim.bus_io import StopDrain
 from sim.mcap_io import RecordWriter, WriterConfig
@@ -72,33 +66,32 @@ SUBSCRIBE_KEY = "cdf/**"
 SCENE_PERIOD_S = 0.1
 PRESENCE_PERIOD_S = 1.0
 MAX_GRID_CELLS_PER_SIDE = 100
-_HEADER = MAVLINK2_HEADER
 _NS = 1_000_000_000
 
-# ---- wire layouts (MAVLink 2 payloads, little-endian, wire order) ---------------------------
+# ---- decoded messages (fleet_wire.decoder: the dialect's wire layouts, fields in wire order) ---
 
 _ID_ATTITUDE = 30
 _ID_LOCAL_POSITION_NED = 32
+_ID_GLOBAL_POSITION_INT = 33
 _ID_POSITION_TARGET_LOCAL_NED = 85
 _ID_STATUSTEXT = 253
 _ID_COMMAND_LONG = 76
 _ID_COMMAND_INT = 75
-_LAYOUT = {
-    _ID_ATTITUDE: struct.Struct("<Iffffff"),
-    _ID_LOCAL_POSITION_NED: struct.Struct("<Iffffff"),
-    _ID_POSITION_TARGET_LOCAL_NED: struct.Struct("<IfffffffffffHB"),
-    _ID_STATUSTEXT: struct.Struct("<B50sHB"),
-    _ID_COMMAND_LONG: struct.Struct("<fffffffHBBB"),  # param1..7, command, target, confirm
-    _ID_COMMAND_INT: struct.Struct("<ffffiifHBBBBB"),  # param1..4, x, y, z, command, ...
-}
 _WANTED_OUT = frozenset(
-    {_ID_ATTITUDE, _ID_LOCAL_POSITION_NED, _ID_POSITION_TARGET_LOCAL_NED, _ID_STATUSTEXT}
+    {
+        _ID_ATTITUDE,
+        _ID_LOCAL_POSITION_NED,
+        _ID_POSITION_TARGET_LOCAL_NED,
+        _ID_STATUSTEXT,
+        _ID_GLOBAL_POSITION_INT,
+    }
 )
+"""GLOBAL_POSITION_INT is not decoded into a channel: its time_boot_ms only updates the
+vehicle's last known time (what STATUSTEXT, which has none, is stamped with)."""
 _WANTED_IN = frozenset({_ID_COMMAND_LONG, _ID_COMMAND_INT})
-_ID_GLOBAL_POSITION_INT = 33
-_TIME_STAMPED_ONLY = frozenset({_ID_GLOBAL_POSITION_INT})
-"""Streamed messages not decoded here whose payload starts with uint32 time_boot_ms: they only
-update the vehicle's last known time (what STATUSTEXT, which has none, is stamped with)."""
+MAX_POSITION_M = 1.0e6
+"""A reported position farther than this from home (any axis, m) is not a position: dropped
+and counted, like a non-finite one."""
 _LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 """MAV_SEVERITY -> foxglove.Log level (EMERGENCY..CRITICAL: FATAL, ERROR, WARNING, NOTICE and
 INFO: INFO, DEBUG)."""
@@ -174,15 +167,38 @@ class RecorderCounts:
     frames: int = 0
     decoded: int = 0
     sequence_gaps: int = 0
+    invalid_fields: int = 0
+    """Valid frames whose values were not (a non-finite or far-off position or attitude):
+    kept raw, not decoded."""
     streams: dict[tuple[bool, int, int], StreamStats] = field(default_factory=dict)
     """(sent by a vehicle: out key, sysid, compid) -> stats."""
+
+    wire: DecodeCounts = field(default_factory=DecodeCounts)
+    """The decoder's counts (valid frames, invalid candidates by cause, skipped bytes)."""
+    invalid_ticks: int = 0
+    """Samples on the clock key that are not a valid tick."""
+    internal_errors: int = 0
+    """Samples whose processing raised (a bug: the first traceback is printed)."""
+
+    @property
+    def dropped(self) -> int:
+        """Inputs dropped as invalid, every cause: bad frames, bad values, bad ticks."""
+        return self.wire.invalid + self.invalid_fields + self.invalid_ticks
 
     def line(self) -> str:
         return (
             f"{self.samples} samples ({self.bytes} bytes), {self.frames} MAVLink frames in "
             f"{len(self.streams)} streams ({self.sequence_gaps} sequence gaps), "
-            f"{self.decoded} decoded messages"
+            f"{self.decoded} decoded messages; dropped {self.dropped} invalid inputs "
+            f"({self.wire.invalid} frames, {self.wire.skipped_bytes} bytes skipped, "
+            f"{self.invalid_fields} values, {self.invalid_ticks} ticks), "
+            f"{self.internal_errors} internal errors"
         )
+
+
+def _plausible_position(x_m: float, y_m: float, z_m: float) -> bool:
+    """Whether a reported position is finite and within MAX_POSITION_M of home on every axis."""
+    return abs(x_m) <= MAX_POSITION_M and abs(y_m) <= MAX_POSITION_M and abs(z_m) <= MAX_POSITION_M
 
 
 def _stamp(t_ms: int) -> dict[str, int]:
@@ -255,7 +271,8 @@ class FlightRecorder:
         self.t_ns = 0
         self.t_s = 0.0
         self.stop_seen = False
-        self._tails: dict[str, bytes] = {}  # per key: a partial frame waiting for its rest
+        self._decoder = WireDecoder()  # per key: validated frames, partial ones held
+        self.counts.wire = self._decoder.counts
         self._statustexts = StatustextAssembler()
         self._attitude: dict[int, tuple[float, float, float]] = {}
         self._positions: dict[int, tuple[float, float, float]] = {}
@@ -336,6 +353,7 @@ class FlightRecorder:
                 tick = ClockTick.decode(data)
             except ClockMessageError:
                 tick = None
+                c.invalid_ticks += 1
             if tick is not None:
                 self.t_s = tick.t_s
                 self.t_ns = round(tick.t_s * _NS)
@@ -359,9 +377,14 @@ class FlightRecorder:
     def _on_world(self, data: bytes) -> None:
         try:
             doc = json.loads(data)
-            self._people = [(float(p["x_m"]), float(p["y_m"])) for p in doc["people"]]
-        except (ValueError, KeyError, TypeError):
+            people = [(float(p["x_m"]), float(p["y_m"])) for p in doc["people"]]
+        except (ValueError, KeyError, TypeError, RecursionError):
+            self.counts.invalid_fields += 1
             return
+        if not all(_plausible_position(x, y, 0.0) for x, y in people):
+            self.counts.invalid_fields += 1
+            return
+        self._people = people
 
     def _on_frames(self, key: str, data: bytes, wall_ns: int) -> None:
         parts = key.split("/")
@@ -369,20 +392,13 @@ class FlightRecorder:
             return
         out = parts[3] == "out"
         wanted = _WANTED_OUT if out else _WANTED_IN
-        tail = self._tails.pop(key, None)
-        buf = tail + data if tail else data
-        spans, rest, _ = split_frames(buf)
-        if rest < len(buf):
-            self._tails[key] = buf[rest:]
+        _, frames = self._decoder.frames(key, data, wanted)
         counts = self.counts
         streams = counts.streams
-        header = _HEADER.unpack_from
-        for i, _end in spans:
-            magic, plen, _, _, seq, sysid, compid, lo, hi = header(buf, i)
-            if magic != MAVLINK2_MAGIC:
-                continue  # MAVLink 1: kept raw, not decoded (the fleet speaks MAVLink 2)
-            msgid = lo | hi << 16
-            skey = (out, sysid, compid)
+        for f in frames:
+            sysid = f.system_id
+            skey = (out, sysid, f.component_id)
+            seq = f.seq
             st = streams.get(skey)
             if st is None:
                 st = streams[skey] = StreamStats()
@@ -394,20 +410,13 @@ class FlightRecorder:
             st.last_seq = seq
             st.frames += 1
             counts.frames += 1
-            if msgid in wanted:
-                layout = _LAYOUT[msgid]
-                if plen >= layout.size:
-                    fields = layout.unpack_from(buf, i + 10)
-                else:  # MAVLink 2 trims the payload's trailing zeros
-                    fields = layout.unpack(
-                        bytes(buf[i + 10 : i + 10 + plen]).ljust(layout.size, b"\0")
-                    )
-                if out:
-                    self._on_vehicle(sysid, msgid, fields, wall_ns)
-                else:
-                    self._on_command(msgid, fields)
-            elif out and msgid in _TIME_STAMPED_ONLY and plen >= 4:
-                self._vehicle_t_ms[sysid] = int.from_bytes(buf[i + 10 : i + 14], "little")
+            fields = f.fields
+            if fields is None:
+                continue
+            if out:
+                self._on_vehicle(sysid, f.message_id, fields, wall_ns)
+            else:
+                self._on_command(f.message_id, fields)
 
     def _on_command(self, msgid: int, f: tuple[Any, ...]) -> None:
         command = f[7]  # COMMAND_LONG and COMMAND_INT: the command follows 7 param slots
@@ -423,6 +432,9 @@ class FlightRecorder:
 
     def _on_vehicle(self, sysid: int, msgid: int, f: tuple[Any, ...], wall_ns: int) -> None:
         if msgid == _ID_LOCAL_POSITION_NED:
+            if not _plausible_position(f[1], f[2], f[3]):
+                self.counts.invalid_fields += 1
+                return
             t_ms = self._vehicle_t_ms[sysid] = f[0]
             p = ned_to_enu(f[1], f[2], f[3])
             self._positions[sysid] = p
@@ -433,7 +445,12 @@ class FlightRecorder:
             self._emit(tp.pose_topic(sysid), _pose_json(t_ms, p, q), wall_ns, t_ms * 1_000_000)
             if self._monitor is not None:
                 self._on_position(sysid, t_ms / 1000.0, p, wall_ns)
+        elif msgid == _ID_GLOBAL_POSITION_INT:
+            self._vehicle_t_ms[sysid] = f[0]
         elif msgid == _ID_ATTITUDE:
+            if not (math.isfinite(f[1]) and math.isfinite(f[2]) and math.isfinite(f[3])):
+                self.counts.invalid_fields += 1
+                return
             self._vehicle_t_ms[sysid] = f[0]
             att = (f[1], f[2], _enu_yaw(f[3]))
             self._attitude[sysid] = att
@@ -743,9 +760,20 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         bus = BusSession(mode="client", connect=config.connect)
 
         def record(key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
-            log_ns = core.on_sample(key, data, wall_ns, sent_t_ns)
-            if live is not None:
-                live.feed(key, data, log_ns)
+            # Last line of defence: the core drops and counts invalid input itself (the fuzz
+            # tests call it without this guard); should a sample still raise, it is counted
+            # and the first traceback printed, and the flight's record goes on. An OSError
+            # is the record's own output failing: that ends the recorder.
+            try:
+                log_ns = core.on_sample(key, data, wall_ns, sent_t_ns)
+                if live is not None:
+                    live.feed(key, data, log_ns)
+            except OSError:
+                raise
+            except Exception:
+                core.counts.internal_errors += 1
+                if core.counts.internal_errors == 1:
+                    traceback.print_exc(file=sys.stderr)
 
         try:
             put = events.put

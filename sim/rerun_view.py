@@ -5,9 +5,9 @@ crossed the bus: live from a zenoh subscriber (`sim.view`), or from the raw chan
 MCAP (`sim.replay`, with t_s the message's log time). Because both shells feed the same
 pipeline the same bytes, a replay rebuilds the recording the live view streamed.
 
-Samples are cut into whole frames per key by `fleet_wire.mavlink.FrameStream`. What it decodes
-(only these; every other frame is skipped after reading its 10-byte MAVLink 2 header, as
-`sim.telemetry` does):
+Samples are cut into validated frames per key by `fleet_wire.decoder.WireDecoder` (bad
+checksums, unknown ids and garbage are skipped and counted in `ViewStats.wire`). What it
+decodes (only these; every other valid frame is stepped over undecoded):
 
 - `cdf/mav/<sysid>/out`: LOCAL_POSITION_NED (positions, stamped with the frame's own
   time_boot_ms: the fleet's simulated clock), HEARTBEAT (mode and arming changes become
@@ -44,11 +44,10 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 import tempfile
 from collections import deque
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -58,10 +57,10 @@ from pymavlink.dialects.v20 import common as mav
 
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, BusKeyError, parse_vehicle_key
 from fleet_wire.clock import ClockMessageError, ClockTick
+from fleet_wire.decoder import LAYOUTS, DecodeCounts, WireDecoder, fields_dict
 from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
-    FrameStream,
     StatustextAssembler,
     decode_px4_custom_mode,
     decode_start_at,
@@ -142,19 +141,6 @@ def view_plan_from_bytes(data: bytes, source: str = "plan.json") -> ViewPlan:
         return load_view_plan(path)
 
 
-_LAYOUTS: dict[int, tuple[struct.Struct, tuple[str, ...]]] = {
-    cls.id: (cls.unpacker, tuple(cls.ordered_fieldnames))
-    for cls in (
-        mav.MAVLink_heartbeat_message,
-        mav.MAVLink_local_position_ned_message,
-        mav.MAVLink_statustext_message,
-        mav.MAVLink_command_ack_message,
-        mav.MAVLink_mission_ack_message,
-        mav.MAVLink_command_long_message,
-        mav.MAVLink_command_int_message,
-    )
-}
-"""Wire layout (struct, field names in wire order) of the messages the view decodes."""
 _WANTED_OUT = frozenset(
     {
         mav.MAVLINK_MSG_ID_HEARTBEAT,
@@ -165,29 +151,6 @@ _WANTED_OUT = frozenset(
     }
 )
 _WANTED_IN = frozenset({mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT})
-
-
-def decode_wanted(
-    buffer: bytes, spans: list[tuple[int, int]], wanted: frozenset[int]
-) -> Iterator[tuple[int, dict[str, Any]]]:
-    """(msgid, fields) of the frames (`fleet_wire.mavlink.split_frames` spans) whose id is
-    wanted, unpacked from the wire layout (payload zero-padded: MAVLink 2 trims trailing
-    zeros). MAVLink 1 frames are stepped over: the fleet speaks MAVLink 2."""
-    for a, _ in spans:
-        if buffer[a] != 0xFD:  # MAVLINK2_MAGIC (a literal: this loop sees every bus frame)
-            continue
-        msgid = buffer[a + 7] | (buffer[a + 8] << 8) | (buffer[a + 9] << 16)
-        if msgid not in wanted:
-            continue
-        unpacker, names = _LAYOUTS[msgid]
-        payload_len = buffer[a + 1]
-        if payload_len >= unpacker.size:
-            values = unpacker.unpack_from(buffer, a + 10)
-        else:
-            values = unpacker.unpack(
-                buffer[a + 10 : a + 10 + payload_len].ljust(unpacker.size, b"\0")
-            )
-        yield msgid, dict(zip(names, values, strict=True))
 
 
 # ---- names for events -----------------------------------------------------------------------
@@ -263,8 +226,15 @@ class ViewStats:
     rows_sent: int = 0
     first_t_s: float = math.nan
     last_t_s: float = math.nan
+    invalid_values: int = 0
+    """Valid frames with values that are not (a non-finite or far-off position, a bad world
+    message): dropped and counted."""
+    wire: DecodeCounts = field(default_factory=DecodeCounts)
+    """The decoder's counts (valid frames, invalid ones by cause, skipped bytes)."""
 
 
+MAX_POSITION_M = 1.0e6
+"""A reported position farther than this from home on any axis (m) is dropped, like NaN."""
 MAX_PENDING_GROUPS = 64
 """Time stamps kept while waiting for every vehicle's position (older ones are dropped)."""
 
@@ -344,7 +314,8 @@ class RerunFleetView:
         self._sysids = plan.sysids
         self._index = {s: i for i, s in enumerate(self._sysids)}
         self._leaders = set(self._sysids[:3])
-        self._stream = FrameStream()
+        self._decoder = WireDecoder()  # validated frames per key
+        self.stats.wire = self._decoder.counts
         self._keys: dict[str, tuple[int, str] | None] = {}
         self._vehicles = {s: _VehicleState() for s in self._sysids}
         self._statustexts = StatustextAssembler()  # long texts come in 50-character chunks
@@ -396,14 +367,16 @@ class RerunFleetView:
             if parsed is None:
                 return
             sysid, direction = parsed
-            buf, spans = self._stream.split(key, data)
-            if spans:
-                if direction == "out":
-                    for msgid, m in decode_wanted(buf, spans, _WANTED_OUT):
-                        self._on_vehicle(sysid, msgid, m, t_s)
+            out = direction == "out"
+            _, frames = self._decoder.frames(key, data, _WANTED_OUT if out else _WANTED_IN)
+            for f in frames:
+                if f.fields is None:
+                    continue
+                m = fields_dict(LAYOUTS[f.message_id], f.fields)
+                if out:
+                    self._on_vehicle(sysid, f.message_id, m, t_s)
                 else:
-                    for _, m in decode_wanted(buf, spans, _WANTED_IN):
-                        self._on_command(sysid, m, t_s)
+                    self._on_command(sysid, m, t_s)
         if (
             self._now_s - self._last_send_s >= self.options.batch_sim_s
             or self._pending_rows >= self.options.batch_rows
@@ -447,8 +420,12 @@ class RerunFleetView:
             )
 
     def _on_position(self, sysid: int, m: dict[str, Any]) -> None:
+        x, y, z = m["x"], m["y"], m["z"]
+        if not (abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M and abs(z) <= MAX_POSITION_M):
+            self.stats.invalid_values += 1  # non-finite or far off: not a position
+            return
         t_ms = int(m["time_boot_ms"])
-        p = ned_to_enu(m["x"], m["y"], m["z"])
+        p = ned_to_enu(x, y, z)
         self.stats.positions += 1
         self._pose[sysid].extend((t_ms / 1000.0, *p))
         self._pending_rows += 1
@@ -526,7 +503,12 @@ class RerunFleetView:
             doc = json.loads(data)
             t = float(doc["t_s"])
             people = [(float(p["x_m"]), float(p["y_m"]), 0.9) for p in doc.get("people", [])]
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError):
+            self.stats.invalid_values += 1
+            return
+        if not (math.isfinite(t) and all(abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M
+                                         for x, y, _ in people)):  # fmt: skip
+            self.stats.invalid_values += 1
             return
         self._person_t.append(t)
         self._person.append(people)

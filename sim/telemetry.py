@@ -3,8 +3,8 @@
 The launcher's summary of a multi-process run is computed from the frames that crossed the
 bus, never from inside the vehicles: `FleetTelemetry.feed(key, data)` takes every sample of
 `cdf/mav/*/out` (vehicles' frames) and `cdf/mav/*/in` (what the ground station sent them),
-cuts it into whole frames with one `fleet_wire.mavlink.FrameStream` (a stream per key), and
-keeps
+cuts it into validated frames with one `fleet_wire.decoder.WireDecoder` (a stream per key;
+garbage, bad checksums and unknown ids are skipped and counted in `wire`), and keeps
 
 - the positions of LOCAL_POSITION_NED, converted to the paper frame and grouped by their
   time stamp (time_boot_ms: the vehicles share the simulated clock, so in lockstep all report
@@ -15,7 +15,8 @@ keeps
 - the common mission start time, read from the CMD_START_MISSION_AT commands the ground
   station sent.
 
-Only those message ids are decoded (the id is read from the MAVLink 2 header first).
+Only those message ids are decoded; a position that is not finite or lies far off is dropped
+and counted (`invalid_values`).
 """
 
 from __future__ import annotations
@@ -27,11 +28,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from pymavlink.dialects.v20 import common as mav
 
 from fleet_wire.bus import BusKeyError, parse_vehicle_key
+from fleet_wire.decoder import LAYOUTS, WireDecoder, fields_dict
 from fleet_wire.frames import ned_to_enu
-from fleet_wire.mavlink import CMD_START_MISSION_AT, FrameStream, decode_start_at
+from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at, mav
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -70,54 +71,12 @@ class VehicleLink:
     disarmed_at_ms: int | None = None
 
 
-_LAYOUTS = {
-    cls.id: (cls.unpacker, tuple(cls.ordered_fieldnames))
-    for cls in (
-        mav.MAVLink_heartbeat_message,
-        mav.MAVLink_local_position_ned_message,
-        mav.MAVLink_mission_current_message,
-        mav.MAVLink_command_long_message,
-        mav.MAVLink_command_int_message,
-    )
-}
-"""Wire layout (struct, field names in wire order) of the messages decoded here."""
-
-
-def _decode_wanted(
-    buffer: bytes, spans: list[tuple[int, int]], wanted: frozenset[int], link: VehicleLink | None
-) -> list[tuple[int, dict[str, Any]]]:
-    """(msgid, fields) of the frames (`fleet_wire.mavlink.split_frames` spans) whose message
-    id is wanted, unpacked straight from the payload (zero-padded: MAVLink 2 trims trailing
-    zeros); every other frame is skipped undecoded. MAVLink 1 frames are stepped over (the
-    fleet speaks MAVLink 2; only an outside ground station on the bridge might send one).
-
-    The frames came over a reliable bus from the fleet's own encoders, so the checksum is not
-    recomputed here (the recorder keeps the raw bytes for any tool that wants to). With a
-    link, the payloads of the digested messages (message id and payload, not the header:
-    sequence numbers count every frame, answers to a ground station's requests included) are
-    added to its digest.
-    """
-    found: list[tuple[int, dict[str, Any]]] = []
-    digested = link.digested if link is not None else None
-    for a, _ in spans:
-        if buffer[a] != 0xFD:  # MAVLINK2_MAGIC (a literal: this loop sees every bus frame)
-            continue
-        msgid = buffer[a + 7] | (buffer[a + 8] << 8) | (buffer[a + 9] << 16)
-        if msgid in wanted:
-            unpacker, names = _LAYOUTS[msgid]
-            payload_len = buffer[a + 1]
-            if payload_len >= unpacker.size:
-                values = unpacker.unpack_from(buffer, a + 10)
-            else:
-                values = unpacker.unpack(
-                    buffer[a + 10 : a + 10 + payload_len].ljust(unpacker.size, b"\0")
-                )
-            found.append((msgid, dict(zip(names, values, strict=True))))
-        if digested is not None and msgid in _DIGESTED:
-            body = bytes(buffer[a + 7 : a + 10 + buffer[a + 1]])
-            t_ms = int.from_bytes(body[3:7].ljust(4, b"\0"), "little")  # time_boot_ms first
-            digested.append((t_ms, body))
-    return found
+MAX_POSITION_M = 1.0e6
+"""A reported position farther than this from home on any axis (m) is dropped, like NaN."""
+MAX_PENDING_GROUPS = 4096
+"""Time stamps kept while waiting for every vehicle's position (400 s of 10 Hz telemetry);
+beyond that the oldest incomplete group is dropped (counted in `incomplete_groups`), so that
+positions stamped with ever new times (a fault, a forgery) cannot grow memory without end."""
 
 
 class FleetTelemetry:
@@ -127,7 +86,11 @@ class FleetTelemetry:
         self.sysids = sysids
         self._index = {s: i for i, s in enumerate(sysids)}
         self.links = {s: VehicleLink() for s in sysids}
-        self._stream = FrameStream()
+        self._decoder = WireDecoder()  # validated frames per key
+        self.wire = self._decoder.counts
+        self.invalid_values = 0
+        """Valid frames with values that are not (a non-finite or far-off position)."""
+        self._evicted_groups = 0
         self._keys: dict[str, tuple[int, bool, frozenset[int], VehicleLink | None] | None] = {}
         self._groups: dict[int, dict[int, tuple[float, float, float]]] = {}
         self._t_ms: list[int] = []
@@ -142,16 +105,25 @@ class FleetTelemetry:
             route = self._keys[key] = self._route(key)
         if route is None:
             return
-        buf, spans = self._stream.split(key, data)
-        if not spans:
-            return
         sysid, out, wanted, link = route
-        for msgid, fields in _decode_wanted(buf, spans, wanted, link):
+        buf, frames = self._decoder.frames(key, data, wanted)
+        digested = link.digested if link is not None else None
+        for f in frames:
+            msgid = f.message_id
+            if digested is not None and msgid in _DIGESTED and f.version == 2:
+                # message id and payload, not the header: sequence numbers count every
+                # frame, answers to a ground station's requests included
+                body = bytes(buf[f.start + 7 : f.start + 10 + buf[f.start + 1]])
+                t_ms = int.from_bytes(body[3:7].ljust(4, b"\0"), "little")  # time_boot_ms
+                digested.append((t_ms, body))
+            if f.fields is None:
+                continue
+            m = fields_dict(LAYOUTS[msgid], f.fields)
             self.frames_seen += 1
             if out:
-                self._on_vehicle_message(sysid, msgid, fields)
+                self._on_vehicle_message(sysid, msgid, m)
             else:
-                self._on_command(fields)
+                self._on_command(m)
 
     def _route(self, key: str) -> tuple[int, bool, frozenset[int], VehicleLink | None] | None:
         """(sysid, vehicle's own frames?, wanted ids, link to digest into) of a bus key; None
@@ -180,10 +152,21 @@ class FleetTelemetry:
         elif msgid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             link.mission_complete = m["mission_state"] == mav.MISSION_STATE_COMPLETE
         elif msgid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            x, y, z = m["x"], m["y"], m["z"]
+            if not (
+                abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M and abs(z) <= MAX_POSITION_M
+            ):
+                self.invalid_values += 1
+                return
             t_ms = int(m["time_boot_ms"])
             link.last_t_s = t_ms / 1000.0
-            group = self._groups.setdefault(t_ms, {})
-            group[sysid] = ned_to_enu(m["x"], m["y"], m["z"])
+            group = self._groups.get(t_ms)
+            if group is None:
+                group = self._groups[t_ms] = {}
+                if len(self._groups) > MAX_PENDING_GROUPS:
+                    del self._groups[min(self._groups)]
+                    self._evicted_groups += 1
+            group[sysid] = ned_to_enu(x, y, z)
             if len(group) == len(self.sysids):
                 del self._groups[t_ms]
                 self._t_ms.append(t_ms)
@@ -222,7 +205,7 @@ class FleetTelemetry:
     @property
     def incomplete_groups(self) -> int:
         """Time stamps at which some vehicle's position never arrived."""
-        return len(self._groups)
+        return len(self._groups) + self._evicted_groups
 
     def fleet_samples(self) -> tuple[FloatArray, FloatArray]:
         """(t_s (T,), positions_enu_m (T, N, 3)) of every complete fleet sample, in time order."""
