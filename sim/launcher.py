@@ -415,6 +415,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         try:
             gs_doc = json.loads(gs_json.read_text())
             record["upload_wall_time_s"] = gs_doc.get("upload_wall_time_s")
+            record["dropped_inputs"]["ground_station"] = gs_doc.get("dropped_inputs")
         except (OSError, json.JSONDecodeError):
             pass
     write_json_atomic(out / "summary.json", record)

@@ -209,6 +209,7 @@ def fly(
             "events": events,
             "frames_in": frames_in,
             "frames_out": link.frames_out,
+            "dropped_inputs": link.wire_decoder.counts.as_dict(),
             "clock_ticks": ticks,
         }
         if log_dir is not None:

@@ -54,6 +54,7 @@ from fleet_wire.bus import (
     vehicle_in_key,
 )
 from fleet_wire.clock import ClockMessageError, ClockTick, PauseRequest, StartRequest
+from fleet_wire.decoder import WireDecoder
 from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
@@ -294,6 +295,9 @@ class FleetLink:
         self.direct: dict[int, Any] = {}
         self.frames_out = 0
         self.feeder_error: str | None = None
+        self.wire_decoder = WireDecoder()
+        """The downlink's validating decoder (fed by the feeder thread only); its `counts`
+        are the invalid frames and bytes the vehicles' keys carried."""
         self._logging = False
         self._quiet = False
 
@@ -405,7 +409,7 @@ class FleetLink:
         self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
 
     def _feed_loop(self) -> None:
-        stream = FrameStream()  # one stream per vehicle key: partial frames never interleave
+        wire = self.wire_decoder  # one stream per vehicle key: partial frames never interleave
         vehicle_keys: set[str] = set()
         decoder = mav.MAVLink(None)
         mavsdk = self._mavsdk
@@ -435,27 +439,26 @@ class FleetLink:
                 if key not in vehicle_keys:
                     parse_vehicle_key(key)
                     vehicle_keys.add(key)
-                buf, spans = stream.split(key, payload)
-                if not spans:
+                buf, frames = wire.frames(key, payload)
+                if not frames:
                     continue
                 senders: set[int] = set()
                 watched: list[tuple[int, int, int]] = []
-                first = end = spans[0][0]
+                first = end = frames[0].start
                 contiguous = True
-                for a, e in spans:
-                    contiguous = contiguous and a == end
-                    end = e
-                    # frame_system_id / frame_message_id inlined (every downlink frame)
-                    if buf[a] == 0xFD:  # MAVLink 2
-                        sysid = buf[a + 5]
-                        msgid = buf[a + 7] | (buf[a + 8] << 8) | (buf[a + 9] << 16)
-                    else:  # MAVLink 1
-                        sysid, msgid = buf[a + 3], buf[a + 5]
-                    senders.add(sysid)
-                    if msgid in WATCHED_IDS:
-                        watched.append((sysid, a, e))
-                # whole frames only (no skipped byte reaches MAVSDK's parser)
-                raw = buf[first:end] if contiguous else b"".join([buf[a:e] for a, e in spans])
+                for f in frames:
+                    contiguous = contiguous and f.start == end
+                    end = f.end
+                    senders.add(f.system_id)
+                    if f.message_id in WATCHED_IDS:
+                        watched.append((f.system_id, f.start, f.end))
+                # valid whole frames only: no garbage, bad checksum or unknown id reaches
+                # MAVSDK's parser (it logs every one it meets)
+                raw = (
+                    buf[first:end]
+                    if contiguous
+                    else b"".join([buf[f.start : f.end] for f in frames])
+                )
                 mavsdk.pass_received_raw_bytes(raw)
                 decoded: list[tuple[int, Any]] = []
                 for sysid, a, e in watched:
@@ -465,7 +468,7 @@ class FleetLink:
                         continue
                     decoded.append((sysid, msg))
                 with self.changed:
-                    state.frames_in += len(spans)
+                    state.frames_in += len(frames)
                     for sysid in senders:
                         self._touch(sysid, now)
                     for sysid, msg in decoded:
