@@ -2,6 +2,7 @@
 
     python -m sim bench planner [--runs N] [SCENARIO ...]
     python -m sim bench decoder [--runs N]
+    python -m sim fuzz [--inputs N] [--seed S] [--plan plan.json] [--targets a,b,...]
     python -m sim run [SCENARIO] [--plan PLAN.json] --log-dir DIR [--in-process] [--no-figures]
                       [--no-record]
                       [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
@@ -47,6 +48,9 @@ def _positive_int(text: str) -> int:
     return value
 
 
+_FUZZ_TARGETS = ("decoder", "recorder", "telemetry", "view", "ground_station")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m sim", description="simulation tools")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -57,6 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("scenarios", nargs="*", help="scenario TOML files (default: case1, case2)")
     decoder = what.add_parser("decoder", help="bus decoder frames/s against pymavlink's parser")
     decoder.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
+    fuzz = sub.add_parser("fuzz", help="fuzz the bus readers' receive paths (one JSON line)")
+    fuzz.add_argument("--inputs", type=_positive_int, default=100_000, help="bus samples fed")
+    fuzz.add_argument("--seed", type=int, default=1, help="seed of the sample generator")
+    fuzz.add_argument("--plan", help="plan.json: the recorder's safety channels and the view")
+    fuzz.add_argument("--targets", default=",".join(_FUZZ_TARGETS),
+                      help=f"comma-separated, of {','.join(_FUZZ_TARGETS)}")  # fmt: skip
     run = sub.add_parser("run", help="plan (or load a plan) and fly it; writes a run folder")
     run.add_argument("scenario", nargs="?", help="scenario TOML file (planned first)")
     run.add_argument("--plan", help="fly this plan.json instead of planning")
@@ -186,6 +196,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sim.replay import cmd_replay
 
         return cmd_replay(args)
+    if args.command == "fuzz":
+        from sim.fuzz import cmd_fuzz
+
+        names = tuple(n.strip() for n in args.targets.split(",") if n.strip())
+        unknown = [n for n in names if n not in _FUZZ_TARGETS]
+        if unknown or not names:
+            print(f"error: --targets: unknown target {unknown or args.targets!r}", file=sys.stderr)
+            return 2
+        return cmd_fuzz(args.inputs, args.seed, names, args.plan)
     if args.command == "record":
         from sim.record import cmd_record
 

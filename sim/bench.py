@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -181,7 +181,7 @@ def bench_decoder(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
                         unpacker.unpack(data[a + 10 : a + 10 + plen].ljust(unpacker.size, b"\0"))
         return n
 
-    def rate(fn: Any) -> float:
+    def rate(fn: Callable[[], int]) -> float:
         t0 = time.perf_counter()
         n = fn()
         if n != n_frames:

@@ -89,6 +89,9 @@ _WANTED_OUT = frozenset(
 """GLOBAL_POSITION_INT is not decoded into a channel: its time_boot_ms only updates the
 vehicle's last known time (what STATUSTEXT, which has none, is stamped with)."""
 _WANTED_IN = frozenset({_ID_COMMAND_LONG, _ID_COMMAND_INT})
+MAX_LOG_TIME_S = 1.0e9
+"""The latest simulated time (s, 31 years) a tick may carry to stamp the record (MCAP log
+times are uint64 ns); later, NaN or negative ticks are dropped and counted."""
 MAX_POSITION_M = 1.0e6
 """A reported position farther than this from home (any axis, m) is not a position: dropped
 and counted, like a non-finite one."""
@@ -353,8 +356,11 @@ class FlightRecorder:
                 tick = ClockTick.decode(data)
             except ClockMessageError:
                 tick = None
+            if tick is not None and not 0.0 <= tick.t_s <= MAX_LOG_TIME_S:
+                tick = None  # NaN, negative or beyond what an MCAP log time holds
+            if tick is None:
                 c.invalid_ticks += 1
-            if tick is not None:
+            else:
                 self.t_s = tick.t_s
                 self.t_ns = round(tick.t_s * _NS)
                 self.stop_seen = self.stop_seen or tick.stop

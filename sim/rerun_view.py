@@ -233,6 +233,8 @@ class ViewStats:
     """The decoder's counts (valid frames, invalid ones by cause, skipped bytes)."""
 
 
+MAX_TIME_S = 1.0e9
+"""The latest simulated time (s) a tick may carry (the timeline is int64 ns)."""
 MAX_POSITION_M = 1.0e6
 """A reported position farther than this from home on any axis (m) is dropped, like NaN."""
 MAX_PENDING_GROUPS = 64
@@ -518,6 +520,10 @@ class RerunFleetView:
         try:
             tick = ClockTick.decode(data)
         except ClockMessageError:
+            self.stats.invalid_values += 1
+            return
+        if not 0.0 <= tick.t_s <= MAX_TIME_S:  # NaN, negative, beyond the timeline
+            self.stats.invalid_values += 1
             return
         if tick.stop:
             self._event(tick.t_s, f"simulation stopped at step {tick.step}", "INFO")
