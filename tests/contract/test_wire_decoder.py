@@ -35,7 +35,9 @@ def _same(ours: Any, theirs: Any) -> bool:
     if isinstance(ours, bytes):  # char arrays: pymavlink cuts at the first NUL, ASCII
         return ours.split(b"\0", 1)[0].decode("ascii", errors="replace") == theirs
     if isinstance(ours, tuple):
-        return len(ours) == len(theirs) and all(_same(a, b) for a, b in zip(ours, theirs))
+        return len(ours) == len(theirs) and all(
+            _same(a, b) for a, b in zip(ours, theirs, strict=True)
+        )
     if isinstance(ours, float):
         return (math.isnan(ours) and math.isnan(theirs)) or ours == theirs
     return bool(ours == theirs)
