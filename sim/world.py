@@ -12,18 +12,29 @@ It opens the fleet's one zenoh **router** session (see `fleet_wire.bus`), runs t
   scenario's moving presence bumps (the walking person of case study 2), every
   `world_period_s` of simulated time (step 0 included, just before tick 1);
 - the run ends with the stop tick (ClockTick stop=True) at `--max-sim-s` (safety limit), on
-  a stop request on `cdf/sim/stop` (at the end of the current step), or on SIGTERM/SIGINT (at
-  once); the world then waits (at most `stop_grace_s`) for the participants to drop their
-  tokens, so that none is left waiting for a router that is gone, then (at most
-  `observer_grace_s`) for the observers' tokens (`cdf/sim/observer/*`: the recorder and the
-  view drop theirs once they have received everything, so that nothing still queued for
-  them on the router is lost), closes its session and exits 0. A participant that loses its
-  token before the stop, or breaks the protocol, ends the run too: stop tick, one
-  `error: ...` line on stderr, exit 1.
+  a stop request (`StopRequest`) on `cdf/sim/stop` (at the end of the current step), or on
+  SIGTERM/SIGINT (at once); the world then waits (at most `stop_grace_s`) for the
+  participants to drop their tokens, so that none is left waiting for a router that is gone,
+  then (at most `observer_grace_s`) for the observers' tokens (`cdf/sim/observer/*`: the
+  recorder and the view drop theirs once they have received everything, so that nothing
+  still queued for them on the router is lost), closes its session and exits 0.
+
+A participant that loses its token before the stop, or misses the step deadline
+(`--step-deadline-s` wall seconds after a tick without its StepDone), is dropped from the
+lockstep (`sim.clock`): one `error: ...` line on stderr at once, and the clock ticks on for
+the others, so that the rest of the fleet flies on (its failsafes run) instead of time
+freezing. Such a run ends as any other (a stop request, the safety limit, or every
+participant gone) and exits 1, the drops in its statistics line.
+
+Every input is validated before it acts (`fleet_wire.clock`): a payload that is not a valid
+message on its key, a StepDone for a step other than the current one or from a name not in
+`--participants`, a pause beyond the run's end, are dropped and counted (one warning per
+kind on stderr); the counts are in the statistics line. Callbacks never raise.
 
 stdout carries one readiness line (`world ready: listening on ...`) once every subscriber is
-declared, and one line of statistics at the end. The shell follows one concurrency model:
-zenoh callbacks and signal handlers push events into a queue; the main thread owns the clock.
+declared, and one line of statistics at the end (`WorldStats.line`). The shell follows one
+concurrency model: zenoh callbacks and signal handlers push events into a queue; the main
+thread owns the clock.
 """
 
 from __future__ import annotations
@@ -58,14 +69,15 @@ from fleet_wire.clock import (
     PauseRequest,
     StartRequest,
     StepDone,
+    StopRequest,
     step_time_s,
 )
 from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
 from sim.clock import (
+    DEFAULT_STEP_DEADLINE_S,
     ClockConfig,
-    ClockProtocolError,
     LockstepClock,
-    UnknownParticipantError,
+    ParticipantDropped,
     stop_step_for,
 )
 
@@ -133,6 +145,9 @@ class _Pause:
 
 @dataclass(frozen=True)
 class _BadMessage:
+    """A sample that is not a valid message: `kind` names the class (for the counts)."""
+
+    kind: str
     text: str
 
 
@@ -167,23 +182,37 @@ def world_every_steps(world_period_s: float, period_s: float) -> int:
 
 @dataclass(frozen=True)
 class WorldStats:
-    """What a run did: steps ticked, simulated and wall time (from the first tick)."""
+    """What a run did: steps ticked, simulated and wall time (from the first tick), the
+    inputs dropped by kind (`rejected`: bad payloads per key, ignored reports per reason)
+    and the participants dropped from the lockstep."""
 
     steps: int
     sim_time_s: float
     wall_time_s: float
     reason: str
+    rejected: tuple[tuple[str, int], ...] = ()
+    dropped: tuple[ParticipantDropped, ...] = ()
 
     @property
     def ticks_per_s(self) -> float:
         return self.steps / self.wall_time_s if self.wall_time_s > 0.0 else 0.0
 
+    @property
+    def rejected_total(self) -> int:
+        return sum(n for _, n in self.rejected)
+
     def line(self) -> str:
-        return (
+        text = (
             f"world stopped ({self.reason}): {self.steps} steps, "
             f"{self.sim_time_s:.3f} s simulated in {self.wall_time_s:.3f} s wall, "
-            f"{self.ticks_per_s:.0f} ticks/s"
+            f"{self.ticks_per_s:.0f} ticks/s; rejected {self.rejected_total} inputs"
         )
+        if self.rejected:
+            text += " (" + ", ".join(f"{kind} {n}" for kind, n in self.rejected) + ")"
+        text += f"; dropped {len(self.dropped)} participants"
+        if self.dropped:
+            text += ": " + "; ".join(str(d) for d in self.dropped)
+        return text
 
 
 # ---- the shell ---------------------------------------------------------------------------
@@ -205,6 +234,9 @@ class _World:
         self.clock_pub = bus.publisher(CLOCK_KEY, express=True)
         self.world_pub = bus.publisher(WORLD_KEY)
         self.warned: set[str] = set()
+        self.bad_messages: dict[str, int] = {}
+        """Samples that were not valid messages, by key kind (done, start, pause, stop)."""
+        self.reported_drops = 0
         bus.subscribe(DONE_ALL, self._on_done_sample)
         bus.subscribe(START_KEY, self._on_start_sample)
         bus.subscribe(STOP_KEY, self._on_stop_sample)
@@ -213,42 +245,50 @@ class _World:
         self.observers: set[str] = set()
         bus.subscribe_liveliness(OBSERVER_ALL, self._on_observer_sample)
 
-    # zenoh threads: decode and push, nothing else.
-    def _on_done_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
+    # zenoh threads: decode and push, nothing else; never raise (a bad sample is an event).
+    def _guarded(self, kind: str, sample: zenoh.Sample, make: Callable[[bytes], _Event]) -> None:
         try:
-            step = StepDone.decode(sample.payload.to_bytes()).step
-        except ClockMessageError as exc:
-            self.events.put(_BadMessage(f"{key}: {exc}"))
+            event = make(sample.payload.to_bytes())
+        except Exception as exc:  # ClockMessageError, or anything a strange sample causes
+            text = exc if isinstance(exc, ClockMessageError) else f"{type(exc).__name__}: {exc}"
+            self.events.put(_BadMessage(kind, f"{kind}: {text}"))
             return
-        self.events.put(_Done(participant_of(key), step))
+        self.events.put(event)
+
+    def _on_done_sample(self, sample: zenoh.Sample) -> None:
+        name = participant_of(str(sample.key_expr))
+        self._guarded("done", sample, lambda data: _Done(name, StepDone.decode(data).step))
 
     def _on_start_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            StartRequest.decode(sample.payload.to_bytes())
-        except ClockMessageError as exc:
-            self.events.put(_BadMessage(f"{START_KEY}: {exc}"))
-            return
-        self.events.put(_Start())
+        def make(data: bytes) -> _Event:
+            StartRequest.decode(data)
+            return _Start()
+
+        self._guarded("start", sample, make)
 
     def _on_pause_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            step = PauseRequest.decode(sample.payload.to_bytes()).step
-        except ClockMessageError as exc:
-            self.events.put(_BadMessage(f"{PAUSE_KEY}: {exc}"))
-            return
-        self.events.put(_Pause(step))
+        self._guarded("pause", sample, lambda data: _Pause(PauseRequest.decode(data).step))
 
     def _on_stop_sample(self, sample: zenoh.Sample) -> None:
-        self.events.put(_Stop(f"stop request on {STOP_KEY}", at_once=False))
+        def make(data: bytes) -> _Event:
+            StopRequest.decode(data)
+            return _Stop(f"stop request on {STOP_KEY}", at_once=False)
+
+        self._guarded("stop", sample, make)
 
     def _on_token_sample(self, sample: zenoh.Sample) -> None:
-        present = sample.kind == self._put_kind
-        self.events.put(_Token(participant_of(str(sample.key_expr)), present))
+        try:
+            present = sample.kind == self._put_kind
+            self.events.put(_Token(participant_of(str(sample.key_expr)), present))
+        except Exception as exc:
+            self.events.put(_BadMessage("participant", f"participant token: {exc}"))
 
     def _on_observer_sample(self, sample: zenoh.Sample) -> None:
-        present = sample.kind == self._put_kind
-        self.events.put(_Observer(participant_of(str(sample.key_expr)), present))
+        try:
+            present = sample.kind == self._put_kind
+            self.events.put(_Observer(participant_of(str(sample.key_expr)), present))
+        except Exception as exc:
+            self.events.put(_BadMessage("observer", f"observer token: {exc}"))
 
     # main thread
     def warn(self, text: str) -> None:
@@ -268,10 +308,13 @@ class _World:
         while True:
             now_s = time.monotonic()
             tick = clock.next_tick(now_s)
+            self.report_drops()
             if tick is not None:
                 if tick.stop:
                     self.clock_pub.put(tick.encode())
                     stop_step = clock.config.stop_step
+                    if clock.config.participants and not clock.active:
+                        reason = reason or "every participant dropped"
                     reason = reason or (
                         f"max sim time reached at step {stop_step}"
                         if tick.step == stop_step
@@ -288,23 +331,17 @@ class _World:
                     self.publish_world(tick.step)
                 self.clock_pub.put(tick.encode())
                 continue
-            if clock.failure is not None:
-                status, reason = EXIT_RUN_FAILED, str(clock.failure)
-                print(f"error: {reason}; ending the run", file=self.err, flush=True)
-                self.clock_pub.put(clock.force_stop().encode())
-                break
             wait_s = clock.wait_s(now_s)
             timeout_s = _MAX_WAIT_S if not wait_s else min(wait_s, _MAX_WAIT_S)
+            deadline_s = clock.deadline_in_s(now_s)
+            if deadline_s is not None:
+                timeout_s = min(timeout_s, deadline_s + 1e-3)
             try:
                 event = self.events.get(timeout=timeout_s)
             except queue.Empty:
                 continue
-            problem = self.handle(event)
-            if problem is not None:
-                status, reason = EXIT_RUN_FAILED, problem
-                print(f"error: {problem}; ending the run", file=self.err, flush=True)
-                self.clock_pub.put(clock.force_stop().encode())
-                break
+            self.handle(event)
+            self.report_drops()
             if isinstance(event, _Stop):
                 reason = event.reason
                 if event.at_once:
@@ -312,37 +349,61 @@ class _World:
                     break
         end_wall_s = time.monotonic()
         self.wait_for_leavers()
+        if clock.dropped:
+            status = EXIT_RUN_FAILED
+            reason = f"{reason}; {clock.failure}" if reason else str(clock.failure)
         wall_s = end_wall_s - first_tick_wall_s if first_tick_wall_s is not None else 0.0
-        return status, WorldStats(clock.step, clock.t_s, wall_s, reason)
+        return status, WorldStats(
+            clock.step, clock.t_s, wall_s, reason, self.rejected(), clock.dropped
+        )
 
-    def handle(self, event: _Event) -> str | None:
-        """Apply one event to the clock; a message if it ends the run."""
+    def rejected(self) -> tuple[tuple[str, int], ...]:
+        """Every input dropped so far, by kind: bad payloads per key, ignored reports."""
+        counts = {f"bad {k}": n for k, n in self.bad_messages.items()}
+        counts.update(self.clock.rejected)
+        return tuple(sorted(counts.items()))
+
+    def report_drops(self) -> None:
+        """One error line on stderr for each participant dropped since the last call."""
+        dropped = self.clock.dropped
+        for drop in dropped[self.reported_drops :]:
+            left = ", ".join(self.clock.active) or "none"
+            print(
+                f"error: {drop}; the run goes on without it (in the lockstep: {left})",
+                file=self.err,
+                flush=True,
+            )
+        self.reported_drops = len(dropped)
+
+    def handle(self, event: _Event) -> None:
+        """Apply one event to the clock (nothing an event carries can raise here)."""
         clock = self.clock
         if isinstance(event, _Done):
-            try:
-                clock.on_done(event.participant, event.step)
-            except UnknownParticipantError as exc:
-                self.warn(f"{exc}; its reports are ignored")
-            except ClockProtocolError as exc:
-                return str(exc)
+            counted = clock.on_done(event.participant, event.step)
+            if not counted and event.participant not in clock.config.participants:
+                self.warn(f"reports from {event.participant!r}, not expected, are ignored")
         elif isinstance(event, _Token):
             if event.present:
                 clock.on_joined(event.participant)
                 if event.participant not in clock.config.participants:
                     self.warn(f"participant {event.participant!r} joined but is not expected")
+                elif event.participant not in clock.active:
+                    self.warn(f"participant {event.participant!r} is back, but was dropped")
             else:
-                clock.on_lost(event.participant)
+                clock.on_lost(event.participant, time.monotonic())
         elif isinstance(event, _Start):
             clock.start(time.monotonic())
         elif isinstance(event, _Stop):
             clock.request_stop()
         elif isinstance(event, _Pause):
-            clock.request_pause(event.step)
+            if not clock.request_pause(event.step):
+                self.warn(f"pause requests beyond the last step ({clock.config.stop_step}) ignored")
         elif isinstance(event, _Observer):
             self._on_observer(event)
         else:
-            self.warn(f"ignored a bad message: {event.text}")
-        return None
+            self.bad_messages[event.kind] = self.bad_messages.get(event.kind, 0) + 1
+            if self.bad_messages[event.kind] == 1:  # one line per kind; the rest are counted
+                self.warn(f"ignored a bad message (more are counted, not shown): {event.text}")
 
     def _on_observer(self, event: _Observer) -> None:
         if event.present:
@@ -373,7 +434,7 @@ class _World:
                     if event.present:
                         self.clock.on_joined(event.participant)
                     else:
-                        self.clock.on_lost(event.participant)
+                        self.clock.on_lost(event.participant, time.monotonic())
                 elif isinstance(event, _Observer):
                     self._on_observer(event)
                 elif isinstance(event, _Stop) and event.at_once:
@@ -459,6 +520,13 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
         default=3600.0,
         help="safety stop after this much simulated time (default 3600 s)",
     )
+    parser.add_argument(
+        "--step-deadline-s",
+        type=_positive_float,
+        default=DEFAULT_STEP_DEADLINE_S,
+        help="wall seconds a participant may take for one step before it is dropped from "
+        f"the lockstep, and the run goes on without it (default {DEFAULT_STEP_DEADLINE_S:g})",
+    )
     parser.add_argument("--scenario", help="scenario TOML: its moving presence bumps are people")
 
 
@@ -478,6 +546,7 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
         realtime=args.realtime,
         speed=args.speed,
         stop_step=stop_step_for(args.max_sim_s, args.period_s),
+        step_deadline_s=args.step_deadline_s,
     )
     return WorldConfig(listen=listen, clock=clock, people=people)
 

@@ -9,17 +9,33 @@ main thread owns the host (`fleet_wire/clock.py` gives the protocol):
 - frames of the leaders hosted elsewhere (`cdf/mav/<leader>/out`) reach the hosted followers;
 - on `ClockTick(k)` the host steps to t_k in substeps of the fleet's guidance period,
   publishes each vehicle's frames of the step (one sample per vehicle per step), then
-  `StepDone(k)`;
+  `StepDone(k)`. Only the tick that follows the one it has counts (`ClockFollower`: step
+  k + 1 at t = step_time_s(k + 1, period_s)); a malformed, repeated, backward or far-future
+  tick (t = NaN, t = 1e6, step 10^9) is dropped and counted, and so is a stop tick or pause
+  notice for another step: no input makes the host step to a time it should not;
 - while the clock is paused (the gate), every vehicle sends a HEARTBEAT about once a wall
   second so that ground stations keep the link;
-- the ground-station link-loss failsafe counts wall time: as long as a GCS HEARTBEAT arrived
-  in the last `link_timeout_wall_s`, every step refreshes the autopilots' link clock, so a
-  run at 40x real time does not time the link out after 1/40 of the timeout. A HEARTBEAT
-  counts when a hosted endpoint parsed it and took it for a ground station's (MAV_TYPE_GCS;
+- the ground-station link-loss failsafe: the autopilots judge it in simulated time (their
+  `gcs_link_timeout_s`, 5 s), and every step refreshes their link clock as long as a GCS
+  HEARTBEAT arrived in the last `gcs_link_wall_s` wall seconds. Why wall time at all: a
+  ground station's HEARTBEATs come once a wall second (MAVSDK), i.e. once per 10-30
+  simulated seconds in lockstep, and it is not in the lockstep, so its silence in simulated
+  time means nothing. Why that long (60 s by default): it is a stall guard only, so that a
+  loaded machine (a ground station held up for tens of seconds, e.g. while numba compiles)
+  never lands the fleet; the link is lost once the ground station has been silent for
+  gcs_link_wall_s wall seconds and then 5 simulated seconds more. A HEARTBEAT counts when a
+  hosted endpoint parsed it and took it for a ground station's (MAV_TYPE_GCS;
   `VehicleHost.gcs_heartbeats` grows across `receive`), never from sniffing the raw bytes.
 
+Invalid input never ends the process: zenoh callbacks only queue bytes and cannot raise; a
+frame the host cannot handle (an exception out of `receive` / `receive_peer`) is dropped and
+counted; a peer sample whose send-time attachment is beyond the next step (no leader is
+ever more than one step ahead) is dropped and counted instead of waiting for ever. The
+counts are in the stopped line, with the first of each kind on stderr.
+
 The process holds a liveliness token `cdf/sim/participant/<name>` and prints one JSON line
-`{"ready": ...}` on stdout once its subscriptions are declared.
+`{"ready": ...}` on stdout once its subscriptions are declared, and one JSON line
+`{"stopped": ...}` at the end (`BusLink.stats`).
 """
 
 from __future__ import annotations
@@ -36,7 +52,7 @@ from types import FrameType
 from typing import Any
 
 from fleet_wire import bus
-from fleet_wire.clock import ClockMessageError, ClockTick, StepDone
+from fleet_wire.clock import DEFAULT_PERIOD_S, ClockFollower, StepDone, step_time_s
 from vehicle.autopilot import AutopilotConfig
 from vehicle.fleet_config import FleetConfig
 from vehicle.host import VehicleConfig, VehicleHost
@@ -44,19 +60,33 @@ from vehicle.mission_protocol import MissionProtocolConfig
 
 KEEPALIVE_WALL_S = 1.0
 """While no tick arrives for this long (wall s), every vehicle sends a HEARTBEAT."""
-LINK_TIMEOUT_WALL_S = 5.0
-"""Ground-station link loss (wall s) that sends the vehicles to FAILSAFE."""
+GCS_LINK_TIMEOUT_S = 5.0
+"""Ground-station link loss (simulated s, the autopilots' timer) that sends the vehicles to
+FAILSAFE, counted once the ground station has been silent for the wall stall guard."""
+GCS_LINK_WALL_S = 60.0
+"""Ground-station stall guard (wall s): the autopilots' link clock is refreshed every step
+while a GCS HEARTBEAT arrived within this long (see the module docstring)."""
 
 
 @dataclass(frozen=True)
 class BusLinkConfig:
     """name: participant name; sysids: hosted vehicles; connect: zenoh endpoints;
-    log_dir: folder of the onboard logs (`vehicle.onboard_log`; None: no onboard log)."""
+    log_dir: folder of the onboard logs (`vehicle.onboard_log`; None: no onboard log);
+    period_s: the world's lockstep period (simulated s per step: ticks at other times are
+    dropped); gcs_link_wall_s: the ground-station stall guard (wall s, module docstring)."""
 
     name: str
     sysids: tuple[int, ...]
     connect: tuple[str, ...] = (bus.DEFAULT_ROUTER_ENDPOINT,)
     log_dir: str | None = None
+    period_s: float = DEFAULT_PERIOD_S
+    gcs_link_wall_s: float = GCS_LINK_WALL_S
+
+    def __post_init__(self) -> None:
+        for name in ("period_s", "gcs_link_wall_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name}: must be a positive number of seconds, got {value}")
 
 
 def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
@@ -67,7 +97,7 @@ def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
         max_speed_mps=af.max_speed_mps,
         max_climb_mps=af.max_climb_mps,
         max_accel_mps2=af.max_accel_mps2,
-        gcs_link_timeout_s=LINK_TIMEOUT_WALL_S,
+        gcs_link_timeout_s=GCS_LINK_TIMEOUT_S,
     )
     leaders = frozenset(fleet.leader_sysids)
     # The mission protocol's timeouts count the host's clock, simulated time, which runs
@@ -102,13 +132,38 @@ class BusLink:
         # main thread is inside get() (a queue.Queue could deadlock on its own lock).
         self._queue: queue.SimpleQueue[tuple[str, Any, bytes]] = queue.SimpleQueue()  # kind, who
         self._stop = False
-        self._step = 0
+        self._clock = ClockFollower(period_s=config.period_s)
         self._t_s = 0.0
         self._last_gcs_wall_s: float | None = None
         self._early_peers: list[tuple[int, int, bytes]] = []  # (sysid, sent ns, bytes)
         self.steps_done = 0
         self.early_peer_samples = 0  # peers' samples that arrived before the step they follow
+        self.dropped: dict[str, int] = {}
+        """Inputs dropped by kind, besides the clock's (`input_error`: receive raised;
+        `peer_far_future`: a peer's send time beyond the next step; `callback_error`)."""
+        self._warned: set[str] = set()
         self._onboard_log: Any = None  # vehicle.onboard_log.OnboardLog while running
+
+    @property
+    def clock_rejected(self) -> dict[str, int]:
+        """Ticks dropped by reason (`fleet_wire.clock.ClockFollower.rejected`)."""
+        return dict(self._clock.rejected)
+
+    def stats(self) -> dict[str, Any]:
+        """The stopped line's figures: steps made, early peer samples, inputs dropped."""
+        return {
+            "steps": self.steps_done,
+            "early_peer_samples": self.early_peer_samples,
+            "clock_rejected": self.clock_rejected,
+            "dropped": dict(self.dropped),
+        }
+
+    def _count(self, kind: str, text: str) -> None:
+        """Count one dropped input; its first occurrence of each kind goes to stderr."""
+        self.dropped[kind] = self.dropped.get(kind, 0) + 1
+        if kind not in self._warned:
+            self._warned.add(kind)
+            print(f"warning: {self._config.name}: dropped ({kind}): {text}", file=sys.stderr)
 
     def request_stop(self, *_: object) -> None:
         self._stop = True
@@ -143,17 +198,24 @@ class BusLink:
             # indirect=False: callbacks run in zenoh's receive thread in arrival order, so a
             # leader's frames of step k are queued before tick k + 1 (with the default, each
             # subscriber has its own thread and that order is lost).
+            # Callbacks never raise: whatever a sample holds, it is queued or counted.
             def inbound(sysid: int) -> Any:
-                return zenoh.handlers.Callback(
-                    lambda sample: q.put(("in", sysid, sample.payload.to_bytes())),
-                    indirect=False,
-                )
+                def on_in(sample: zenoh.Sample) -> None:
+                    try:
+                        q.put(("in", sysid, sample.payload.to_bytes()))
+                    except Exception as exc:
+                        q.put(("bad", f"{type(exc).__name__}: {exc}", b""))
+
+                return zenoh.handlers.Callback(on_in, indirect=False)
 
             def peer(sysid: int) -> Any:
                 def on_peer(sample: zenoh.Sample) -> None:
-                    att = sample.attachment
-                    sent = None if att is None else bus.decode_sent_time_ns(att.to_bytes())
-                    q.put(("peer", (sysid, sent), sample.payload.to_bytes()))
+                    try:
+                        att = sample.attachment
+                        sent = None if att is None else bus.decode_sent_time_ns(att.to_bytes())
+                        q.put(("peer", (sysid, sent), sample.payload.to_bytes()))
+                    except Exception as exc:
+                        q.put(("bad", f"{type(exc).__name__}: {exc}", b""))
 
                 return zenoh.handlers.Callback(on_peer, indirect=False)
 
@@ -166,7 +228,10 @@ class BusLink:
                     )
 
             def on_tick(sample: zenoh.Sample) -> None:
-                q.put(("tick", None, sample.payload.to_bytes()))
+                try:
+                    q.put(("tick", None, sample.payload.to_bytes()))
+                except Exception as exc:
+                    q.put(("bad", f"{type(exc).__name__}: {exc}", b""))
 
             declared.append(
                 session.declare_subscriber(
@@ -214,37 +279,46 @@ class BusLink:
             now = time.monotonic()
             if kind == "in":
                 heard = host.gcs_heartbeats
-                reply = host.receive(who, data, self._t_s)
+                try:
+                    reply = host.receive(who, data, self._t_s)
+                except Exception as exc:  # the host must outlive any one bad frame
+                    self._count("input_error", f"vehicle {who}: {type(exc).__name__}: {exc}")
+                    reply = b""
                 if host.gcs_heartbeats != heard:  # a ground station's HEARTBEAT, parsed
                     self._last_gcs_wall_s = now
                 if reply:
                     self._publish(publishers, {who: reply})
             elif kind == "peer":
                 source, sent_ns = who
-                if sent_ns is not None and sent_ns > round(self._t_s * 1e9):
+                next_ns = round(step_time_s(self._clock.step + 1, self._clock.period_s) * 1e9)
+                if sent_ns is not None and sent_ns > next_ns:
+                    # no leader is ever more than one step ahead of this host: a lie
+                    self._count("peer_far_future", f"leader {source} sample sent at {sent_ns} ns")
+                elif sent_ns is not None and sent_ns > round(self._t_s * 1e9):
                     # sent at a step this host has not made yet (it got there first, which
                     # the router's queues allow under load): hand it over after that step,
                     # as if it had come in its usual order, so that lockstep stays exact
                     self._early_peers.append((source, sent_ns, data))
                     self.early_peer_samples += 1
                 else:
-                    host.receive_peer(source, data, self._t_s)
+                    self._receive_peer(source, data)
             elif kind == "tick":
-                try:
-                    tick = ClockTick.decode(data)
-                except ClockMessageError:
+                tick = self._clock.feed(data)
+                if tick is None:  # not the tick that follows: dropped, counted
+                    self._warn_tick()
                     continue
                 if tick.stop:
                     break
-                if tick.step <= self._step:
-                    continue  # a repeated tick (already stepped)
+                if tick.paused:
+                    continue  # a notice for the step already made
                 self._refresh_link(now)
                 self._publish(publishers, self._advance_to(tick.t_s))
                 self._deliver_early_peers()
-                self._step = tick.step
                 self.steps_done += 1
                 done_pub.put(StepDone(tick.step).encode())
                 last_activity = now
+            elif kind == "bad":
+                self._count("callback_error", str(who))
             if kind != "tick" and now - last_activity >= KEEPALIVE_WALL_S:
                 self._publish(publishers, host.keepalive())
                 last_activity = now
@@ -277,15 +351,34 @@ class BusLink:
         waiting = []
         for source, sent_ns, data in self._early_peers:
             if sent_ns <= now_ns:
-                self._host.receive_peer(source, data, self._t_s)
+                self._receive_peer(source, data)
             else:
                 waiting.append((source, sent_ns, data))
         self._early_peers = waiting
 
+    def _receive_peer(self, source: int, data: bytes) -> None:
+        try:
+            self._host.receive_peer(source, data, self._t_s)
+        except Exception as exc:  # the host must outlive any one bad frame
+            self._count("input_error", f"leader {source}: {type(exc).__name__}: {exc}")
+
+    def _warn_tick(self) -> None:
+        """The first dropped tick of each reason goes to stderr (all are counted)."""
+        for reason in self._clock.rejected:
+            key = f"tick {reason}"
+            if key not in self._warned:
+                self._warned.add(key)
+                print(
+                    f"warning: {self._config.name}: dropped a clock tick ({reason}): "
+                    f"{self._clock.last_rejection}",
+                    file=sys.stderr,
+                )
+
     def _refresh_link(self, now_wall_s: float) -> None:
-        """Keep the autopilots' link clock in wall time (see the module docstring)."""
+        """Refresh the autopilots' link clock while the ground station was heard within the
+        wall stall guard (see the module docstring)."""
         last = self._last_gcs_wall_s
-        if last is not None and now_wall_s - last < LINK_TIMEOUT_WALL_S:
+        if last is not None and now_wall_s - last < self._config.gcs_link_wall_s:
             for s in self._config.sysids:
                 self._host.autopilot(s).gcs_heartbeat(self._t_s)
 
@@ -302,15 +395,6 @@ def main_loop(fleet: FleetConfig, config: BusLinkConfig) -> int:
     link = BusLink(fleet, config)
     install_signal_handlers(link)
     status = link.run()
-    print(
-        json.dumps(
-            {
-                "stopped": config.name,
-                "steps": link.steps_done,
-                "early_peer_samples": link.early_peer_samples,
-            }
-        ),
-        flush=True,
-    )
+    print(json.dumps({"stopped": config.name, **link.stats()}), flush=True)
     sys.stdout.flush()
     return status

@@ -6,10 +6,10 @@ import pytest
 
 from fleet_wire.clock import ClockTick, step_time_s
 from sim.clock import (
+    REJECT_FUTURE,
+    REJECT_UNKNOWN,
     ClockConfig,
-    ClockProtocolError,
     LockstepClock,
-    UnknownParticipantError,
     stop_step_for,
 )
 
@@ -89,20 +89,21 @@ def test_duplicate_and_stale_reports_are_ignored() -> None:
     assert clock.last_done("a") == 1
 
 
-def test_a_report_from_the_future_is_a_protocol_error() -> None:
+def test_a_report_from_the_future_is_ignored_and_counted() -> None:
     clock = _running("a")
     clock.next_tick()
-    with pytest.raises(ClockProtocolError, match="step 2"):
-        clock.on_done("a", 2)
-    with pytest.raises(ClockProtocolError):
-        LockstepClock(_cfg(participants=("a",))).on_done("a", 1)
+    assert clock.on_done("a", 2) is False
+    assert clock.rejected == {REJECT_FUTURE: 1}
+    fresh = LockstepClock(_cfg(participants=("a",)))
+    assert fresh.on_done("a", 1) is False
+    assert fresh.rejected == {REJECT_FUTURE: 1}
 
 
 def test_unknown_participant() -> None:
     clock = _running("a")
     clock.next_tick()
-    with pytest.raises(UnknownParticipantError, match="'x'"):
-        clock.on_done("x", 1)
+    assert clock.on_done("x", 1) is False
+    assert clock.rejected == {REJECT_UNKNOWN: 1}
     clock.on_joined("x")  # a stray token does not count towards the gate, nor block it
     clock.on_lost("x")
     assert clock.failure is None
@@ -147,7 +148,7 @@ def test_stop_step_for_max_sim_time() -> None:
     assert stop_step_for(0.06, 0.02) == 3  # 0.06 / 0.02 = 2.9999999999999996
 
 
-def test_lost_participant_fails_the_run_and_stops_ticking() -> None:
+def test_lost_participant_fails_the_run_and_is_dropped_from_the_lockstep() -> None:
     clock = _running("a", "b")
     clock.next_tick()
     clock.on_done("a", 1)
@@ -156,7 +157,9 @@ def test_lost_participant_fails_the_run_and_stops_ticking() -> None:
     assert clock.failure.participant == "b"
     assert clock.failure.step == 1
     assert "'b'" in str(clock.failure)
-    assert clock.next_tick() is None
+    assert clock.active == ("a",)
+    tick = clock.next_tick()  # the others fly on
+    assert tick is not None and tick.step == 2
     assert clock.force_stop().stop
 
 

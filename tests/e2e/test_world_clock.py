@@ -264,10 +264,10 @@ def test_sigterm_stops_the_world_and_its_participants(
     world.expect("world stopped (signal)")
 
 
-def test_a_killed_participant_ends_the_run_with_an_error(
+def test_a_killed_participant_is_dropped_and_the_run_fails_at_its_end(
     procs: list[Proc], endpoint: str, observer_factory: list[Observer], tmp_path: Path
 ) -> None:
-    world = start_world(procs, endpoint, "--participants", "a,b")
+    world = start_world(procs, endpoint, "--participants", "a,b", "--realtime", "--speed", "5")
     survivor = start_participant(procs, endpoint, "a", tmp_path / "a.jsonl")
     victim = start_participant(procs, endpoint, "b", tmp_path / "b.jsonl")
     obs = Observer(endpoint)
@@ -276,12 +276,15 @@ def test_a_killed_participant_ends_the_run_with_an_error(
     obs.wait_tick(30)
     victim.popen.kill()
     assert victim.wait() != 0
+    obs.wait_tick(60)  # the world ticks on for the survivor (a dead process freezes no one)
+    obs.stop()
     assert world.wait() == 1
     err = world.stderr()
-    assert "error: participant 'b' left the bus" in err, err
+    assert "error: participant 'b' dropped at step" in err and "left the bus" in err, err
     assert "Traceback" not in err
     assert survivor.wait() == 0, survivor.stderr()
     assert read_log(tmp_path / "a.jsonl")[-1]["stop"] is True
+    assert "dropped 1 participants" in world.expect("world stopped")
 
 
 @pytest.mark.parametrize(
