@@ -567,6 +567,16 @@ class Autopilot:
         self._enter_landing(t_s, state, FlightMode.LAND, "commanded")
         return CommandResult(True)
 
+    def fail_safe(self, t_s: float, state: KinematicState, why: str) -> None:
+        """Enter FAILSAFE (land in place from the measured state) because of `why`, as the
+        link- and leader-loss failsafes do; for the host when a vehicle's own guidance fails
+        (a non-finite setpoint). Nothing happens on the ground (STANDBY) or when already
+        landing or in failsafe."""
+        if self._mode in LINK_LOSS_MODES:
+            self._transfer = None
+            self._takeoff = None
+            self._failsafe(t_s, state, why)
+
     def gcs_heartbeat(self, t_s: float) -> None:
         """Record a heartbeat from the ground station (for the link-loss failsafe)."""
         self._last_gcs_heartbeat_s = t_s

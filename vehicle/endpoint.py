@@ -36,12 +36,25 @@ What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle
   `on_leader_mission_complete(t_s, sysid)` once (pass `Autopilot.leader_mission_complete`).
   This vehicle's MISSION_CURRENT says COMPLETED after its autopilot reports the mission
   complete, until the mission runs again or is replaced.
+
+Invalid input is dropped and counted, never raised (`rejected_inputs`, by cause): a leader
+setpoint that is non-finite or beyond `EndpointConfig.limits` (a position farther than
+max_position_m from home, a speed or acceleration the airframe cannot fly, with
+PEER_SETPOINT_TOLERANCE of slack) is not stored, so the follower keeps the last valid one and
+its leader-loss failsafe takes over if no valid one follows; a command with invalid params is
+MAV_RESULT_DENIED, an unknown one UNSUPPORTED, one whose handling failed FAILED; a mission
+whose waypoints the airframe cannot fly (`vehicle.mission_protocol.check_waypoint_motion`) is
+refused with its MAV_MISSION_RESULT and a STATUSTEXT naming the item; a PARAM_SET with a
+non-finite or out-of-range value answers the unchanged value. `handle` never raises: an
+unexpected error in a handler is logged and counted ("handler_error") and the message dropped.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
+from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Protocol
@@ -66,6 +79,7 @@ from fleet_wire.mavlink import (
 )
 from fleet_wire.mission_items import R_ACCEPTED, R_DENIED, MissionItemError, MissionItemInt
 from vehicle.autopilot import AutopilotEvent, CommandResult, FlightMode
+from vehicle.guidance import MotionLimits
 from vehicle.mission import Mission
 from vehicle.mission_protocol import (
     MissionProtocol,
@@ -88,6 +102,30 @@ MODE_TO_PX4: dict[FlightMode, tuple[int, int]] = {
     FlightMode.FAILSAFE: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND),
 }
 """PX4 (main mode, sub mode) shown in HEARTBEAT.custom_mode for each flight mode."""
+
+_LOG = logging.getLogger(__name__)
+
+PEER_SETPOINT_TOLERANCE = 0.1
+"""Relative slack (10 %) above the airframe's speed and acceleration limits that a leader's
+setpoint may have before it is dropped: every setpoint a leader of this fleet flies is within
+the limits by construction (missions are checked at upload, take-off, landing and transfers
+are sized by them), so this only absorbs a leader configured slightly differently; anything
+faster is no trajectory this airframe could follow."""
+
+MAX_STREAM_INTERVAL_US = 3.6e9
+"""Longest SET_MESSAGE_INTERVAL interval accepted (us): one hour. Shorter than 1 us is refused
+too (the vehicle sends at most once per guidance step anyway)."""
+
+MAX_HEARTBEAT_INTERVAL_US = 1e6
+"""HEARTBEAT can be sped up but neither slowed below 1 Hz nor turned off: it is the link's
+liveness, which ground stations time out after a few seconds (and the fleet's supervision
+watches)."""
+
+MAX_MESSAGE_ID = 0xFFFFFF
+"""Largest MAVLink 2 message id (24 bits)."""
+
+RECENT_COMMANDS_KEPT = 64
+"""Commands remembered for retransmission detection (the oldest are forgotten first)."""
 
 _MSG = mav
 _ID_HEARTBEAT: int = _MSG.MAVLINK_MSG_ID_HEARTBEAT
@@ -227,6 +265,10 @@ class EndpointConfig:
     uid: int = 0
     command_replay_window_s: float = 3.0
     """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    """What received motion is checked against: leaders' setpoints (with
+    PEER_SETPOINT_TOLERANCE) and uploaded waypoints (the airframe's limits:
+    `MotionLimits.from_airframe`)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255:
@@ -292,6 +334,13 @@ class VehicleEndpoint:
             "MAV_TYPE": (float(VEHICLE_MAV_TYPE), mav.MAV_PARAM_TYPE_INT32),
         }
         self._recent_commands: dict[tuple[int, int, int], tuple[float, _Command, int]] = {}
+        self._rejected: Counter[str] = Counter()
+        limits = config.limits
+        slack = 1.0 + PEER_SETPOINT_TOLERANCE
+        self._peer_max_position_m = limits.max_position_m
+        self._peer_max_speed_mps = limits.max_speed_mps * slack
+        self._peer_max_climb_mps = limits.max_climb_mps * slack
+        self._peer_max_accel_mps2 = limits.max_accel_mps2 * slack
         self._last_mode: FlightMode = autopilot.mode
         self._last_armed: bool = autopilot.armed
         self.missions = MissionProtocol(
@@ -301,6 +350,7 @@ class VehicleEndpoint:
             clear=self._clear_mission,
             config=config.mission,
             notify=self._statustext,
+            count=self._reject,
         )
 
     # --- state read by the shell -------------------------------------------------------------
@@ -323,6 +373,18 @@ class VehicleEndpoint:
         """The accepted mission's items, as uploaded."""
         return self.missions.items
 
+    @property
+    def rejected_inputs(self) -> dict[str, int]:
+        """How many inputs this endpoint refused, by cause (a copy; causes never refused are
+        absent). Causes: "bad_time" (a non-finite t_s), "peer_setpoint_non_finite",
+        "peer_setpoint_out_of_range", "command_denied", "command_unsupported",
+        "command_failed" (the MAV_RESULT sent), "mission_rejected" (an error MISSION_ACK
+        sent), "param_invalid", "param_unknown", "handler_error" (a bug: logged)."""
+        return dict(self._rejected)
+
+    def _reject(self, cause: str) -> None:
+        self._rejected[cause] += 1
+
     def message_interval_s(self, message_id: int) -> float | None:
         """Current streaming interval of a message (0: off; None: not a streamed message)."""
         stream = self._streams.get(message_id)
@@ -331,7 +393,24 @@ class VehicleEndpoint:
     # --- incoming ----------------------------------------------------------------------------
 
     def handle(self, message: MavlinkMessage, t_s: float) -> list[MavlinkMessage]:
-        """The messages to send in answer to one decoded incoming message at t_s."""
+        """The messages to send in answer to one decoded incoming message at t_s.
+
+        Never raises: invalid input is answered as the protocol says (or dropped) and counted
+        in `rejected_inputs`.
+        """
+        if not math.isfinite(t_s):
+            self._reject("bad_time")
+            return []
+        try:
+            return self._handle(message, t_s)
+        except Exception:  # defence in depth: one bad message must not stop the vehicle
+            self._reject("handler_error")
+            _LOG.exception(
+                "vehicle %d: dropped %s after an error", self.config.system_id, _describe(message)
+            )
+            return []
+
+    def _handle(self, message: MavlinkMessage, t_s: float) -> list[MavlinkMessage]:
         kind = message.get_type()
         if kind == "HEARTBEAT":
             self._on_heartbeat(message, t_s)
@@ -385,15 +464,32 @@ class VehicleEndpoint:
         mask = int(message.type_mask)
         if mask & (_TYPEMASK_POSITION | _TYPEMASK_VELOCITY | _TYPEMASK_ACCEL):
             return  # followers need all three (paper Section VI-B)
-        yaw_rad = (
-            0.0 if mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE else _ned_yaw(float(message.yaw))
-        )
+        ignore_yaw = bool(mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+        x, y, z = float(message.x), float(message.y), float(message.z)
+        vx, vy, vz = float(message.vx), float(message.vy), float(message.vz)
+        ax, ay, az = float(message.afx), float(message.afy), float(message.afz)
+        yaw = 0.0 if ignore_yaw else float(message.yaw)
+        # (a sum is finite only if every term is: one test for the ten values)
+        if not math.isfinite(x + y + z + vx + vy + vz + ax + ay + az + yaw):
+            self._reject("peer_setpoint_non_finite")
+            return
+        bound_m = self._peer_max_position_m
+        if (
+            abs(x) > bound_m
+            or abs(y) > bound_m
+            or abs(z) > bound_m
+            or math.hypot(vx, vy) > self._peer_max_speed_mps
+            or abs(vz) > self._peer_max_climb_mps
+            or math.sqrt(ax * ax + ay * ay + az * az) > self._peer_max_accel_mps2
+        ):
+            self._reject("peer_setpoint_out_of_range")
+            return
         self._leader_setpoints[sysid] = Setpoint(
             t_s=t_s,
-            position_enu_m=ned_to_enu(float(message.x), float(message.y), float(message.z)),
-            velocity_enu_m_s=ned_to_enu(float(message.vx), float(message.vy), float(message.vz)),
-            accel_enu_m_s2=ned_to_enu(float(message.afx), float(message.afy), float(message.afz)),
-            yaw_rad=yaw_rad,
+            position_enu_m=ned_to_enu(x, y, z),
+            velocity_enu_m_s=ned_to_enu(vx, vy, vz),
+            accel_enu_m_s2=ned_to_enu(ax, ay, az),
+            yaw_rad=0.0 if ignore_yaw else _ned_yaw(yaw),
         )
 
     def _on_other_mission_current(self, message: MavlinkMessage, t_s: float) -> None:
@@ -445,21 +541,26 @@ class VehicleEndpoint:
         name = str(message.param_id).rstrip("\x00")
         if index >= 0:
             if index >= len(order):
+                self._reject("param_unknown")
                 return []
             name = order[index]
         if name not in self._params:
+            self._reject("param_unknown")
             return []  # unknown parameter: no answer, as PX4
         return self._param_values(message, [name])
 
     def _on_param_set(self, message: MavlinkMessage) -> list[MavlinkMessage]:
         name = str(message.param_id).rstrip("\x00")
         if name not in self._params:
-            return self._statustext(mav.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
+            self._reject("param_unknown")
+            return self._statustext(mav.MAV_SEVERITY_WARNING, f"Unknown parameter {name!r}")
         if name != "MIS_TAKEOFF_ALT":
             # read-only here; answer with the unchanged value, as PX4 does for a refused set
+            self._reject("param_invalid")
             return self._param_values(message, [name])
         value = float(message.param_value)
         if not (math.isfinite(value) and value > 0.0):
+            self._reject("param_invalid")
             return self._param_values(message, [name]) + self._statustext(
                 mav.MAV_SEVERITY_WARNING, f"MIS_TAKEOFF_ALT must be > 0 m, got {value!r}"
             )
@@ -508,10 +609,28 @@ class VehicleEndpoint:
             and _same_params(previous[1], command)
         ):
             return [self._ack(command, previous[2])]  # a retransmission: do not act twice
-        out = self._execute(command, t_s)
+        try:
+            out = self._execute(command, t_s)
+        except Exception:  # defence in depth: answer FAILED rather than nothing
+            _LOG.exception("vehicle %d: command %d failed", self.config.system_id, command.command)
+            out = [self._ack(command, mav.MAV_RESULT_FAILED)]
         result = int(out[0].result) if out and out[0].get_type() == "COMMAND_ACK" else -1
-        self._recent_commands[key] = (t_s, command, result)
+        cause = _COMMAND_REJECTIONS.get(result)
+        if cause is not None:
+            self._reject(cause)
+        self._remember_command(key, (t_s, command, result))
         return out + self._event_messages() + self._change_heartbeat(t_s)
+
+    def _remember_command(
+        self, key: tuple[int, int, int], entry: tuple[float, _Command, int]
+    ) -> None:
+        """Keep `entry` for retransmission detection, forgetting the oldest beyond
+        RECENT_COMMANDS_KEPT (a flood of distinct commands must not grow memory)."""
+        recent = self._recent_commands
+        recent.pop(key, None)
+        recent[key] = entry  # dicts keep insertion order: the first key is the oldest
+        while len(recent) > RECENT_COMMANDS_KEPT:
+            del recent[next(iter(recent))]
 
     def _execute(self, command: _Command, t_s: float) -> list[MavlinkMessage]:
         c = command.command
@@ -549,7 +668,7 @@ class VehicleEndpoint:
         if c == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
             return self._get_message_interval(command)
         if c == mav.MAV_CMD_REQUEST_MESSAGE:
-            return self._request_message(command, int(p[0]) if math.isfinite(p[0]) else -1)
+            return self._request_message(command, _message_id(p[0]))
         if c == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return [self._ack(command, mav.MAV_RESULT_ACCEPTED), self._autopilot_version()]
         return [self._ack(command, mav.MAV_RESULT_UNSUPPORTED)]
@@ -619,13 +738,23 @@ class VehicleEndpoint:
         return self._denied(command, f"PX4 mode {main}/{sub} is not supported")
 
     def _set_message_interval(self, command: _Command, t_s: float) -> list[MavlinkMessage]:
-        message_id = int(command.params[0]) if math.isfinite(command.params[0]) else -1
+        message_id = _message_id(command.params[0])
         interval_us = command.params[1]
         stream = self._streams.get(message_id)
         if stream is None:
-            return self._denied(command, f"message {message_id} cannot be streamed")
-        if not math.isfinite(interval_us) or (interval_us < 0.0 and interval_us != -1.0):
-            return self._denied(command, f"interval {interval_us!r} us is invalid")
+            return self._denied(command, f"message {command.params[0]!r} cannot be streamed")
+        longest_us = (
+            MAX_HEARTBEAT_INTERVAL_US if message_id == _ID_HEARTBEAT else MAX_STREAM_INTERVAL_US
+        )
+        if not (
+            interval_us == 0.0
+            or (interval_us == -1.0 and message_id != _ID_HEARTBEAT)
+            or 1.0 <= interval_us <= longest_us
+        ):  # (NaN fails every comparison)
+            return self._denied(
+                command,
+                f"interval {interval_us!r} us is invalid for message {message_id}",
+            )
         if interval_us == -1.0:
             interval_s = 0.0
         elif interval_us == 0.0:
@@ -646,7 +775,9 @@ class VehicleEndpoint:
         return [self._ack(command, mav.MAV_RESULT_ACCEPTED)]
 
     def _get_message_interval(self, command: _Command) -> list[MavlinkMessage]:
-        message_id = int(command.params[0]) if math.isfinite(command.params[0]) else -1
+        message_id = _message_id(command.params[0])
+        if not 0 <= message_id <= 0xFFFF:  # MESSAGE_INTERVAL.message_id is a uint16
+            return self._denied(command, f"{command.params[0]!r} is not a message id")
         stream = self._streams.get(message_id)
         if stream is None:
             interval_us = 0  # not available
@@ -656,7 +787,7 @@ class VehicleEndpoint:
             interval_us = round(stream.interval_s * 1e6)
         return [
             self._ack(command, mav.MAV_RESULT_ACCEPTED),
-            mav.MAVLink_message_interval_message(max(0, message_id), interval_us),
+            mav.MAVLink_message_interval_message(message_id, interval_us),
         ]
 
     def _request_message(self, command: _Command, message_id: int) -> list[MavlinkMessage]:
@@ -667,13 +798,15 @@ class VehicleEndpoint:
             if built is None:
                 return self._denied(command, f"message {message_id} is not available now")
             return [self._ack(command, mav.MAV_RESULT_ACCEPTED), built]
-        return self._denied(command, f"message {message_id} cannot be requested")
+        return self._denied(command, f"message {command.params[0]!r} cannot be requested")
 
     # --- missions ----------------------------------------------------------------------------
 
     def _decide_items(self, items: tuple[MissionItemInt, ...], t_s: float) -> MissionVerdict:
         try:
-            mission = mission_from_items(items, self.config.system_id, self.config.leader_sysids)
+            mission = mission_from_items(
+                items, self.config.system_id, self.config.leader_sysids, self.config.limits
+            )
         except MissionItemError as exc:
             return MissionVerdict(exc.result, str(exc))
         result = self.autopilot.set_mission(mission, t_s)
@@ -919,6 +1052,29 @@ class VehicleEndpoint:
             self.config.uid,
             [0] * 18,
         )
+
+
+_COMMAND_REJECTIONS: dict[int, str] = {
+    mav.MAV_RESULT_DENIED: "command_denied",
+    mav.MAV_RESULT_UNSUPPORTED: "command_unsupported",
+    mav.MAV_RESULT_FAILED: "command_failed",
+}
+"""The `rejected_inputs` cause of each COMMAND_ACK result that refuses a command's input."""
+
+
+def _message_id(value: float) -> int:
+    """A command param as a MAVLink message id (0..MAX_MESSAGE_ID), -1 if it is none."""
+    if not (0.0 <= value <= MAX_MESSAGE_ID) or value != math.floor(value):  # NaN fails
+        return -1
+    return int(value)
+
+
+def _describe(message: MavlinkMessage) -> str:
+    """A message's type and sender for a log line (never raises)."""
+    try:
+        return f"{message.get_type()} from {message.get_srcSystem()}/{message.get_srcComponent()}"
+    except Exception:
+        return repr(type(message))
 
 
 def _ned_yaw(yaw_enu_rad: float) -> float:

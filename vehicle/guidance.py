@@ -30,6 +30,7 @@ from bisect import bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from vehicle.airframe import AirframeParams
 from vehicle.errors import VehicleConfigError
 from vehicle.mission import LeaderMission
 from vehicle.setpoint import ZERO3, Setpoint, Vec3
@@ -78,6 +79,75 @@ class GuidanceLimits:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise VehicleConfigError(name, value, "must be a finite number > 0")
+
+
+DEFAULT_MAX_POSITION_M = 1e5
+"""Largest |x|, |y| or |z| (m from home) a received position may have (`MotionLimits`): 100 km,
+far beyond any motion space of the fleet, well inside what float32 carries to the millimetre
+scale the controllers work at."""
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """What a vehicle checks received motion against: its airframe's limits and a plausible
+    distance from home (the receive paths use it, `vehicle.endpoint` and
+    `vehicle.mission_protocol`).
+
+    max_speed_mps: horizontal speed (m/s); max_climb_mps: vertical speed, up or down (m/s);
+    max_accel_mps2: acceleration magnitude (m/s^2), as `GuidanceLimits` (the airframe's
+    max_speed_mps, max_climb_mps and max_accel_mps2: `from_airframe`).
+    max_position_m: largest |x|, |y| or |z| of a position (m from home).
+    All strictly positive and finite.
+    """
+
+    max_speed_mps: float = 5.0
+    max_climb_mps: float = 2.0
+    max_accel_mps2: float = 3.0
+    max_position_m: float = DEFAULT_MAX_POSITION_M
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed_mps", "max_climb_mps", "max_accel_mps2", "max_position_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise VehicleConfigError(name, value, "must be a finite number > 0")
+
+    @classmethod
+    def from_airframe(
+        cls, airframe: AirframeParams, max_position_m: float = DEFAULT_MAX_POSITION_M
+    ) -> MotionLimits:
+        """The airframe's speed, climb and acceleration limits, and max_position_m (m)."""
+        return cls(
+            airframe.max_speed_mps,
+            airframe.max_climb_mps,
+            airframe.max_accel_mps2,
+            max_position_m,
+        )
+
+
+def min_jerk_peaks(
+    start_enu_m: Vec3, end_enu_m: Vec3, duration_s: float
+) -> tuple[float, float, float]:
+    """Peak (horizontal speed m/s, vertical speed m/s, |acceleration| m/s^2) of the
+    minimum-jerk move from start_enu_m to end_enu_m (m) in duration_s (s, > 0).
+
+    The quintic law of leader segments and transfers: 1.875 L_xy / T, 1.875 |L_z| / T and
+    5.7735 L / T^2 for a move of horizontal length L_xy, vertical |L_z| and length L.
+    A non-positive or non-finite duration gives infinite peaks (unless the move is empty).
+    """
+    dx = end_enu_m[0] - start_enu_m[0]
+    dy = end_enu_m[1] - start_enu_m[1]
+    dz = end_enu_m[2] - start_enu_m[2]
+    horizontal_m = math.hypot(dx, dy)
+    length_m = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if length_m == 0.0:
+        return 0.0, 0.0, 0.0
+    if not (math.isfinite(duration_s) and duration_s > 0.0):
+        return math.inf, math.inf, math.inf
+    return (
+        MIN_JERK_PEAK_SPEED * horizontal_m / duration_s,
+        MIN_JERK_PEAK_SPEED * abs(dz) / duration_s,
+        MIN_JERK_PEAK_ACCEL * length_m / (duration_s * duration_s),
+    )
 
 
 def hold_setpoint(t_s: float, position_enu_m: Vec3, yaw_rad: float = 0.0) -> Setpoint:

@@ -29,6 +29,16 @@ without parsing 17 setpoints per broadcast in an 18-vehicle host. (A follower st
 its leaders when its mission is accepted; they broadcast at 10 Hz, well within the leader
 timeout, so the setpoints are fresh when the mission starts.)
 
+Invalid input never raises out of `receive`, `receive_peer` or `step`: it is dropped and
+counted by cause, and `rejected_inputs` is the host's summary (its own counts and those of every
+hosted endpoint, `VehicleEndpoint.rejected_inputs`). Frames pymavlink cannot decode (garbage,
+bad CRC, unknown ids) are "bad_frame"; a leader setpoint that is non-finite or out of range is
+dropped by the follower's endpoint, which keeps the last valid one. Defence in depth for what
+the vehicles themselves compute: a vehicle whose autopilot yields a non-finite setpoint, or
+raises, is put in FAILSAFE (lands in place) and counted, the others fly on; `advance` never
+sees a non-finite setpoint. Only misuse by the shell raises HostError (an unknown sysid, a step
+back in time or to a non-finite time).
+
 Times are the fleet's shared clock t_s (s): sim time in lockstep, or a wall-derived clock in
 the real-time shell (`vehicle.udp_link`). Positions are in the paper frame (x east, y north,
 z up, m from the fleet's home); every vehicle of a fleet shares one home, so that leader
@@ -37,7 +47,9 @@ setpoints (LOCAL_NED from home) combine directly into follower setpoints.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections import Counter
 from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -66,6 +78,7 @@ from vehicle.flight_core import (
     hover_state,
     kinematic_state,
 )
+from vehicle.guidance import MotionLimits
 from vehicle.mission import FollowerMission
 from vehicle.mission_protocol import MissionProtocolConfig
 from vehicle.setpoint import ZERO3, KinematicState, Setpoint, Vec3
@@ -78,6 +91,8 @@ PEER_MESSAGE_TYPES = frozenset({"POSITION_TARGET_LOCAL_NED", "MISSION_CURRENT"})
 
 DEFAULT_PERIOD_S = 0.02
 """Guidance period (s): autopilots update and the physics batch advances at 50 Hz."""
+
+_LOG = logging.getLogger(__name__)
 
 
 class HostError(ValueError):
@@ -188,6 +203,8 @@ class VehicleHost:
         self._by_sysid: dict[int, _Hosted] = {}
         self._peer_parsers: dict[Hashable, MavlinkCodec] = {}
         self._gcs_heartbeats = 0
+        self._rejected: Counter[str] = Counter()
+        limits = MotionLimits.from_airframe(self.airframe)
         for index, cfg in enumerate(configs):
             self._states[index] = hover_state(cfg.initial_position_enu_m, cfg.initial_yaw_rad)
             autopilot = _LoggedAutopilot(cfg.sysid, cfg.takeoff_altitude_m, cfg.autopilot)
@@ -200,6 +217,7 @@ class VehicleHost:
                     takeoff_altitude_m=cfg.takeoff_altitude_m,
                     mission=cfg.mission,
                     uid=cfg.sysid,
+                    limits=limits,
                 ),
                 autopilot,
                 kinematic_state(self._states[index], self._t_s),
@@ -232,6 +250,24 @@ class VehicleHost:
         together: each one its endpoint took as a ground station's (which also refreshed that
         vehicle's link-loss clock, `Autopilot.gcs_heartbeat`); `receive_peer` never adds."""
         return self._gcs_heartbeats
+
+    @property
+    def rejected_inputs(self) -> dict[str, int]:
+        """Inputs dropped or refused so far, by cause, every hosted vehicle together: a new
+        dict (a snapshot, sorted by cause; causes that never happened are absent).
+
+        The host's own causes: "bad_frame" (bytes pymavlink could not decode: garbage, bad
+        CRC, unknown message ids, impossible lengths), "bad_time" (a receive at a non-finite
+        t_s), "non_finite_setpoint" (a vehicle's autopilot produced one: that vehicle was put
+        in FAILSAFE), "vehicle_fault" (a vehicle's autopilot or endpoint raised: logged, the
+        vehicle put in FAILSAFE), "encode_error" (an outgoing message that could not be
+        packed: logged and not sent). The endpoints' causes are listed in
+        `VehicleEndpoint.rejected_inputs` (peer setpoints, commands, missions, parameters).
+        """
+        total: Counter[str] = Counter(self._rejected)
+        for v in self._vehicles:
+            total.update(v.endpoint.rejected_inputs)
+        return {cause: total[cause] for cause in sorted(total)}
 
     def autopilot(self, sysid: int) -> Autopilot:
         """The autopilot of a hosted vehicle."""
@@ -312,10 +348,13 @@ class VehicleHost:
         the endpoint. t_s should not be earlier than the last step's t_s.
         """
         hosted = self._get(sysid)
+        if not math.isfinite(t_s):
+            self._rejected["bad_time"] += 1
+            return b""
         out: list[MavlinkMessage] = []
         endpoint = hosted.endpoint
-        for message in hosted.parser.decode(data):
-            out += endpoint.handle(message, t_s)
+        for message in self._decode(hosted.parser, data):
+            out += endpoint.handle(message, t_s)  # never raises
         return self._send(hosted, out, t_s)
 
     def receive_peer(self, source: Hashable, data: bytes, t_s: float) -> None:
@@ -323,12 +362,29 @@ class VehicleHost:
 
         The hosted followers of the sender hear its messages of `PEER_MESSAGE_TYPES`.
         """
+        if not math.isfinite(t_s):
+            self._rejected["bad_time"] += 1
+            return
         parser = self._peer_parsers.get(source)
         if parser is None:
             parser = self._peer_parsers[source] = MavlinkCodec(0, 0)
-        for message in parser.decode(data):
+        for message in self._decode(parser, data):
             if message.get_type() in PEER_MESSAGE_TYPES:
                 self._deliver_to_peers(int(message.get_srcSystem()), message, t_s)
+
+    def _decode(self, parser: MavlinkCodec, data: bytes) -> list[MavlinkMessage]:
+        """The messages of `data` (and earlier partial frames); undecodable frames counted."""
+        bad_before = parser.bad_frames
+        try:
+            messages = parser.decode(data)
+        except Exception:  # pymavlink is robust_parsing; this is defence in depth
+            _LOG.exception("a MAVLink parser failed on %d bytes; they are dropped", len(data))
+            self._rejected["bad_frame"] += 1
+            return []
+        bad = parser.bad_frames - bad_before
+        if bad > 0:
+            self._rejected["bad_frame"] += bad
+        return messages
 
     def _deliver_to_peers(self, sender: int, message: MavlinkMessage, t_s: float) -> None:
         for other in self._vehicles:
@@ -344,24 +400,18 @@ class VehicleHost:
         Physics: one batch `advance` from the previous t_s to t_s under the setpoints of the
         previous step (a vehicle without a setpoint has its motors off). Then, per vehicle, in
         row order: autopilot.update(t_s, state, leader setpoints heard so far), endpoint.tick.
-        A t_s equal to the current one only updates (no physics); an earlier one raises.
+        A t_s equal to the current one only updates (no physics); an earlier or a non-finite
+        one raises HostError. Nothing a vehicle computes makes it raise: a vehicle whose
+        autopilot fails (a non-finite setpoint, an exception) is put in FAILSAFE and counted
+        (`rejected_inputs`), and the others fly on.
         """
+        if not math.isfinite(t_s):
+            raise HostError(f"step to a non-finite time t = {t_s!r} s")
         dt_s = t_s - self._t_s
         if dt_s < -1e-9:
             raise HostError(f"step to t = {t_s} s is before the host's t = {self._t_s} s")
         if dt_s > 1e-9:
-            advance(
-                self._states,
-                self._pos_d,
-                self._vel_d,
-                self._acc_d,
-                self._yaw_d,
-                self._armed,
-                dt_s,
-                self.airframe,
-                self.gains,
-                out=self._states,
-            )
+            self._advance(dt_s)
         self._t_s = t_s
         out: dict[int, bytes] = {}
         rows = self._states.tolist()  # one conversion for all vehicles (hot path)
@@ -379,7 +429,7 @@ class VehicleHost:
                 r[I_PSI],
                 r[I_Z] <= ON_GROUND_HEIGHT_M,
             )
-            sp = hosted.autopilot.update(t_s, state, hosted.endpoint.leader_setpoints)
+            sp = self._update_vehicle(hosted, t_s, state)
             hosted.setpoint = sp
             if sp is None:  # motors off; the setpoint rows are not used
                 self._armed[hosted.index] = False
@@ -393,7 +443,7 @@ class VehicleHost:
                 vel_d.append(sp.velocity_enu_m_s)
                 acc_d.append(sp.accel_enu_m_s2)
                 yaw_d.append(sp.yaw_rad)
-            data = self._send(hosted, hosted.endpoint.tick(t_s, state, sp), t_s)
+            data = self._send(hosted, self._tick_vehicle(hosted, t_s, state, sp), t_s)
             if data:
                 out[hosted.config.sysid] = data
         self._pos_d[:] = pos_d
@@ -401,6 +451,75 @@ class VehicleHost:
         self._acc_d[:] = acc_d
         self._yaw_d[:] = yaw_d
         return out
+
+    def _advance(self, dt_s: float) -> None:
+        """The batch physics over dt_s (s). The setpoint rows are finite by construction
+        (`_update_vehicle`); should one not be, its vehicle holds its measured position for
+        this period instead (counted), rather than the whole host stopping."""
+        args = (self._pos_d, self._vel_d, self._acc_d, self._yaw_d, self._armed, dt_s)
+        try:
+            advance(self._states, *args, self.airframe, self.gains, out=self._states)
+        except ValueError:
+            bad = ~(
+                np.isfinite(self._pos_d).all(axis=1)
+                & np.isfinite(self._vel_d).all(axis=1)
+                & np.isfinite(self._acc_d).all(axis=1)
+                & np.isfinite(self._yaw_d)
+            )
+            if not bad.any():
+                raise  # not a setpoint problem: a bug of the host, not of an input
+            self._rejected["non_finite_setpoint"] += int(bad.sum())
+            _LOG.error("vehicles %s: non-finite setpoint rows replaced by a hold", bad.nonzero())
+            self._pos_d[bad] = self._states[bad][:, IX_POS]
+            self._vel_d[bad] = 0.0
+            self._acc_d[bad] = 0.0
+            self._yaw_d[bad] = self._states[bad, I_PSI]
+            advance(self._states, *args, self.airframe, self.gains, out=self._states)
+
+    def _update_vehicle(
+        self, hosted: _Hosted, t_s: float, state: KinematicState
+    ) -> Setpoint | None:
+        """The vehicle's autopilot update, never raising and never non-finite.
+
+        A non-finite setpoint, or an exception, puts that vehicle in FAILSAFE (counted
+        "non_finite_setpoint" or "vehicle_fault"); if even the failsafe's landing setpoint is
+        unusable (a non-finite state), the vehicle holds its measured position, or has its
+        motors off when that is not finite either.
+        """
+        autopilot = hosted.autopilot
+        leaders = hosted.endpoint.leader_setpoints
+        try:
+            sp = autopilot.update(t_s, state, leaders)
+            if sp is None or _finite_setpoint(sp):
+                return sp
+            cause, why = "non_finite_setpoint", "non-finite setpoint"
+        except Exception:
+            _LOG.exception("vehicle %d: autopilot update failed", hosted.config.sysid)
+            cause, why = "vehicle_fault", "autopilot error"
+        self._rejected[cause] += 1
+        _LOG.warning("vehicle %d: %s at t = %.3f s: failsafe", hosted.config.sysid, why, t_s)
+        try:
+            autopilot.fail_safe(t_s, state, why)
+            sp = autopilot.update(t_s, state, leaders)
+            if sp is None or _finite_setpoint(sp):
+                return sp
+        except Exception:
+            _LOG.exception("vehicle %d: failsafe update failed", hosted.config.sysid)
+        if all(math.isfinite(c) for c in state.position_enu_m) and math.isfinite(state.yaw_rad):
+            return Setpoint(t_s, state.position_enu_m, ZERO3, ZERO3, state.yaw_rad)
+        return None
+
+    def _tick_vehicle(
+        self, hosted: _Hosted, t_s: float, state: KinematicState, sp: Setpoint | None
+    ) -> list[MavlinkMessage]:
+        """The endpoint's telemetry at t_s; an error there is logged and counted, and the
+        vehicle sends nothing this step (it keeps flying)."""
+        try:
+            return hosted.endpoint.tick(t_s, state, sp)
+        except Exception:
+            self._rejected["vehicle_fault"] += 1
+            _LOG.exception("vehicle %d: telemetry failed at t = %.3f s", hosted.config.sysid, t_s)
+            return []
 
     def run(
         self,
@@ -431,7 +550,19 @@ class VehicleHost:
         if not messages:
             return b""
         encode = hosted.codec.encode
-        frames = [encode(m) for m in messages]  # sets each message's source header
+        try:
+            frames = [encode(m) for m in messages]  # sets each message's source header
+        except Exception:  # a field out of its wire range: send the others
+            frames = []
+            sent: list[MavlinkMessage] = []
+            for m in messages:
+                try:
+                    frames.append(encode(m))
+                    sent.append(m)
+                except Exception:
+                    self._rejected["encode_error"] += 1
+                    _LOG.exception("vehicle %d: cannot pack %s", hosted.config.sysid, m)
+            messages = sent
         sender = hosted.config.sysid
         if len(self._vehicles) > 1:
             for m in messages:
@@ -441,3 +572,9 @@ class VehicleHost:
         if self.on_peer_bytes is not None:
             self.on_peer_bytes(sender, data)
         return data
+
+
+def _finite_setpoint(sp: Setpoint) -> bool:
+    """Every value of the setpoint is finite (a sum is finite only if every term is)."""
+    p, v, a = sp.position_enu_m, sp.velocity_enu_m_s, sp.accel_enu_m_s2
+    return math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + a[0] + a[1] + a[2] + sp.yaw_rad)

@@ -39,6 +39,7 @@ from fleet_wire.mission_items import (
     R_ACCEPTED,
     R_ERROR,
     R_INVALID,
+    R_INVALID_PARAM1,
     R_INVALID_PARAM5_X,
     R_INVALID_PARAM6_Y,
     R_INVALID_PARAM7,
@@ -54,6 +55,7 @@ from fleet_wire.mission_items import (
     encode_mission,
 )
 from vehicle.errors import MissionError
+from vehicle.guidance import MotionLimits, min_jerk_peaks
 from vehicle.mission import FollowerMission, LeaderMission, Mission, TimedWaypoint
 
 MISSION_TYPE_MISSION: int = mav.MAV_MISSION_TYPE_MISSION
@@ -94,6 +96,12 @@ ClearMission = Callable[[float], MissionVerdict]
 """Clear the mission in the autopilot (MISSION_CLEAR_ALL or MISSION_COUNT 0)."""
 Notify = Callable[[int, str], list[MavlinkMessage]]
 """Build STATUSTEXT messages for (severity, text)."""
+CountRejection = Callable[[str], None]
+"""Count one refused input by cause (the endpoint's `rejected_inputs` counter)."""
+
+REJECTED_MISSION = "mission_rejected"
+"""Cause counted for every MISSION_ACK this vehicle sends with an error result (an upload
+refused, cancelled or out of sequence, a download aborted)."""
 
 
 class _State(enum.Enum):
@@ -130,6 +138,7 @@ class MissionProtocol:
         clear: ClearMission,
         config: MissionProtocolConfig | None = None,
         notify: Notify | None = None,
+        count: CountRejection | None = None,
     ) -> None:
         self.system_id = system_id
         self.component_id = component_id
@@ -137,6 +146,7 @@ class MissionProtocol:
         self._decide = decide
         self._clear = clear
         self._notify: Notify = notify or StatustextSource()
+        self._count = count
         self._items: tuple[MissionItemInt, ...] = ()
         self._state = _State.IDLE
         self._transfer: _Transfer | None = None
@@ -386,6 +396,8 @@ class MissionProtocol:
     def _ack(
         self, partner: tuple[int, int], result: int, mission_type: int
     ) -> list[MavlinkMessage]:
+        if result != R_ACCEPTED and self._count is not None:
+            self._count(REJECTED_MISSION)
         return [mav.MAVLink_mission_ack_message(partner[0], partner[1], result, mission_type)]
 
     def _verdict_messages(
@@ -435,18 +447,78 @@ def _item_from_float_message(message: MavlinkMessage) -> MissionItemInt:
 # --- items <-> the autopilot's mission --------------------------------------------------------
 
 
+MISSION_LIMIT_TOLERANCE = 1e-3
+"""Relative slack of the airframe-limit check of timed waypoints. Not a margin of the airframe:
+the wire carries times as float32 (7 significant digits) and positions to 0.1 mm, which moves
+the peaks of a segment planned exactly at a limit by about 1e-6 of their value."""
+
+
+def check_waypoint_motion(
+    waypoints: Sequence[TimedWaypointSpec],
+    limits: MotionLimits,
+    tolerance: float = MISSION_LIMIT_TOLERANCE,
+) -> None:
+    """Raise MissionItemError unless every timed waypoint is flyable by this airframe.
+
+    Each position must be within limits.max_position_m of home on every axis (north:
+    MAV_MISSION_INVALID_PARAM5_X, east: PARAM6_Y, up: PARAM7). Between waypoints k - 1 and k
+    the vehicle flies the minimum-jerk law of `vehicle.guidance.LeaderGuidance`, whose peak
+    horizontal speed, vertical speed and acceleration (`min_jerk_peaks`) must not exceed
+    limits.max_speed_mps, max_climb_mps and max_accel_mps2 by more than the relative
+    `tolerance`; otherwise item k is refused with MAV_MISSION_INVALID_PARAM1 (its arrival
+    time is too early for the distance), the reason naming the peak, the limit and the
+    earliest time that would fit.
+    """
+    bound_m = limits.max_position_m
+    axes = ((1, "north", R_INVALID_PARAM5_X), (0, "east", R_INVALID_PARAM6_Y))
+    for k, wp in enumerate(waypoints):
+        for axis, name, result in (*axes, (2, "altitude", R_INVALID_PARAM7)):
+            value_m = wp.position_enu_m[axis]
+            if not abs(value_m) <= bound_m:
+                raise MissionItemError(
+                    result,
+                    k,
+                    f"{name} {value_m:.6g} m is beyond {bound_m:g} m from home",
+                )
+    slack = 1.0 + tolerance
+    for k in range(1, len(waypoints)):
+        a, b = waypoints[k - 1], waypoints[k]
+        duration_s = b.t_s - a.t_s
+        speed, climb, accel = min_jerk_peaks(a.position_enu_m, b.position_enu_m, duration_s)
+        checks = (
+            ("horizontal speed", speed, limits.max_speed_mps, "m/s", 1.0),
+            ("vertical speed", climb, limits.max_climb_mps, "m/s", 1.0),
+            ("acceleration", accel, limits.max_accel_mps2, "m/s^2", 2.0),
+        )
+        for what, peak, limit, unit, power in checks:
+            if peak > limit * slack:
+                # peak scales as duration^-power: the shortest duration that fits the limit
+                needed_s = duration_s * (peak / limit) ** (1.0 / power)
+                raise MissionItemError(
+                    R_INVALID_PARAM1,
+                    k,
+                    f"{math.dist(a.position_enu_m, b.position_enu_m):.6g} m from waypoint "
+                    f"{k - 1} in {duration_s:.6g} s needs a peak {what} of {peak:.4g} {unit}, "
+                    f"above the airframe's {limit:g} {unit} (needs >= {needed_s:.4g} s)",
+                )
+
+
 def mission_from_items(
     items: Sequence[MissionItemInt],
     own_sysid: int,
     leader_sysids: frozenset[int] | None = None,
+    limits: MotionLimits | None = None,
 ) -> Mission:
     """The validated mission carried by a complete item list; raises MissionItemError.
 
     `leader_sysids` are the system ids a follower may follow (None: any id but its own).
     Field checks are `fleet_wire.mission_items.decode_mission`'s; the mission-level checks of
-    `vehicle.mission` are applied on top (a failure there is MAV_MISSION_INVALID).
+    `vehicle.mission` are applied on top (a failure there is MAV_MISSION_INVALID). With
+    `limits`, a leader's waypoints must also be flyable (`check_waypoint_motion`).
     """
     spec = decode_mission(items)
+    if limits is not None and not isinstance(spec, FormationSpec):
+        check_waypoint_motion(spec, limits)
     try:
         if isinstance(spec, FormationSpec):
             id_results = (R_INVALID_PARAM5_X, R_INVALID_PARAM6_Y, R_INVALID_PARAM7)
