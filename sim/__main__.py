@@ -48,7 +48,7 @@ def _positive_int(text: str) -> int:
     return value
 
 
-_FUZZ_TARGETS = ("decoder", "recorder", "telemetry", "view", "ground_station")
+_FUZZ_TARGETS = ("decoder", "recorder", "telemetry", "view", "ground_station", "bridge")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,9 +14,9 @@ whole fleet:
   frame goes to `cdf/mav/<target_system>/in` if the message has a target system (MANUAL_CONTROL
   calls it `target`), or to every known vehicle if the target is 0 or the message has none
   (e.g. the GCS's HEARTBEAT). Known vehicles are the system ids seen on `cdf/mav/*/out`.
-- Frames are forwarded unchanged: the exact bytes of each frame (`msg.get_msgbuf()`, the
-  signature block included); frames that fail to parse (bad CRC, garbage) are dropped and
-  counted.
+- Frames are forwarded unchanged: the exact bytes of each frame (the signature block
+  included), as `fleet_wire.decoder.WireDecoder` validates them; what fails (bad CRC, unknown
+  id, garbage) is dropped and counted (`BridgeStats.bad_frames`, the decoders' `counts`).
 
 `BridgeCore` is the pure part (no sockets, wall time passed in); the shell runs one zenoh
 client session and one UDP socket. Concurrency: zenoh callbacks, the UDP reader thread and
@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from fleet_wire.bus import (
     DEFAULT_ROUTER_ENDPOINT,
@@ -43,6 +43,7 @@ from fleet_wire.bus import (
     parse_vehicle_key,
     vehicle_in_key,
 )
+from fleet_wire.decoder import LAYOUTS, DecodedFrame, MessageLayout, WireDecoder
 from sim.bus_io import (
     BusArgumentError,
     BusSession,
@@ -60,20 +61,26 @@ DEFAULT_GCS_UDP = "127.0.0.1:14550"
 """Where a ground station listens by default (QGroundControl, MAVProxy, MAVSDK udpin)."""
 
 
-def _stream_parser() -> Any:
-    from fleet_wire.mavlink import mav
+def _target_index(layout: MessageLayout) -> int | None:
+    """Position of the addressed system's field among a message's wire-order fields."""
+    names = layout.field_names
+    if "target_system" in names:
+        return names.index("target_system")
+    if layout.name == "MANUAL_CONTROL":  # the one message that calls it `target`
+        return names.index("target")
+    return None
 
-    parser = mav.MAVLink(None)
-    parser.robust_parsing = True
-    return parser
+
+_TARGET_INDEX = {mid: _target_index(layout) for mid, layout in LAYOUTS.items()}
+_WITH_TARGET = frozenset(mid for mid, index in _TARGET_INDEX.items() if index is not None)
 
 
-def target_system_of(message: Any) -> int:
-    """The system a message is addressed to; 0 (everyone) when it has no target."""
-    target = getattr(message, "target_system", None)
-    if target is None and message.get_type() == "MANUAL_CONTROL":
-        target = message.target
-    return int(target) if target is not None else 0
+def target_system_of(frame: DecodedFrame) -> int:
+    """The system a decoded frame is addressed to; 0 (everyone) when it has no target."""
+    index = _TARGET_INDEX.get(frame.message_id)
+    if index is None or frame.fields is None:
+        return 0
+    return int(frame.fields[index])
 
 
 @dataclass
@@ -99,8 +106,10 @@ class BridgeCore:
     peer_timeout_s: float = 30.0
     stats: BridgeStats = field(default_factory=BridgeStats)
     _vehicles: set[int] = field(default_factory=set)
-    _bus_parsers: dict[str, Any] = field(default_factory=dict)
-    _udp_parsers: dict[Hashable, Any] = field(default_factory=dict)
+    bus_decoder: WireDecoder = field(default_factory=WireDecoder)
+    """Validated frames per bus key; `counts` are what the vehicles' keys carried invalid."""
+    udp_decoder: WireDecoder = field(default_factory=WireDecoder)
+    """Validated frames per UDP source address."""
     _learned_peers: dict[Address, float] = field(default_factory=dict)
 
     @property
@@ -117,31 +126,24 @@ class BridgeCore:
         if direction != "out":
             return b""
         self._vehicles.add(sysid)
-        parser = self._bus_parsers.get(key)
-        if parser is None:
-            parser = self._bus_parsers[key] = _stream_parser()
-        out = bytearray()
-        for message in parser.parse_buffer(data) or ():
-            if message.get_type() == "BAD_DATA":
-                self.stats.bad_frames += 1
-                continue
-            out += message.get_msgbuf()
-            self.stats.frames_to_udp += 1
-        return bytes(out)
+        decoder = self.bus_decoder
+        before = decoder.counts.invalid
+        buf, frames = decoder.frames(key, data)
+        self.stats.bad_frames += decoder.counts.invalid - before
+        self.stats.frames_to_udp += len(frames)
+        return b"".join(buf[f.start : f.end] for f in frames)
 
     def from_udp(self, source: Hashable, data: bytes) -> list[tuple[str, bytes]]:
         """A datagram from `source`: (key, bytes) to publish, frames merged per key in order."""
-        parser = self._udp_parsers.get(source)
-        if parser is None:
-            parser = self._udp_parsers[source] = _stream_parser()
+        decoder = self.udp_decoder
+        before = decoder.counts.invalid
+        buf, frames = decoder.frames(source, data, _WITH_TARGET)
+        self.stats.bad_frames += decoder.counts.invalid - before
         routed: dict[str, bytearray] = {}
-        for message in parser.parse_buffer(data) or ():
-            if message.get_type() == "BAD_DATA":
-                self.stats.bad_frames += 1
-                continue
-            target = target_system_of(message)
+        for f in frames:
+            target = target_system_of(f)
             targets: Iterable[int] = (target,) if target != 0 else self.vehicles
-            frame = message.get_msgbuf()
+            frame = buf[f.start : f.end]
             sent = False
             for sysid in targets:
                 routed.setdefault(vehicle_in_key(sysid), bytearray()).extend(frame)

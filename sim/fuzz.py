@@ -17,8 +17,9 @@ Targets (pure cores, in this process, each fed every input): the validating deco
 /dev/null), the launcher's telemetry (`sim.telemetry.FleetTelemetry`), the rerun view
 pipeline (`sim.rerun_view.RerunFleetView`, rows sent to a recording saved to /dev/null), and
 the ground station's downlink path (the decoder, pymavlink's decode of the watched ids and
-`TelemetryState.on_message`, as the link's feeder runs them). No exception may escape a
-target: the campaign counts crashes per target (0 required) and prints the first traceback;
+`TelemetryState.on_message`, as the link's feeder runs them), and the UDP bridge's core
+(`sim.bridge.BridgeCore`, each sample both from the bus and as a datagram). No exception
+may escape a target: the campaign counts crashes per target (0 required) and prints the first traceback;
 memory is sampled (RSS) after the first and the last tenth of the inputs.
 
 One JSON line is printed at the end: inputs, seconds, inputs per second, crashes per target,
@@ -286,6 +287,29 @@ def view_target(plan_path: str) -> Target:
     return Target("view", feed, counts, close)
 
 
+def bridge_target() -> Target:
+    """The UDP bridge's core, both ways: a sample on a bus key goes to UDP, and the same bytes
+    as a datagram from one of a few sources go to the bus."""
+    from sim.bridge import BridgeCore
+
+    core = BridgeCore()
+    sources = [("10.0.0.1", 14550 + k) for k in range(4)]
+    k = [0]
+
+    def feed(key: str, data: bytes) -> None:
+        core.from_bus(key, data)
+        k[0] += 1
+        core.from_udp(sources[k[0] % len(sources)], data)
+
+    def counts() -> dict[str, int]:
+        st = core.stats
+        return {"frames_to_udp": st.frames_to_udp, "frames_to_bus": st.frames_to_bus,
+                "bad_frames": st.bad_frames, **{f"udp_{n}": v for n, v in
+                core.udp_decoder.counts.as_dict().items()}}  # fmt: skip
+
+    return Target("bridge", feed, counts)
+
+
 def ground_station_target() -> Target:
     """The ground station's downlink as its feeder thread runs it, without MAVSDK."""
     from fleet_wire.bus import BusKeyError, parse_vehicle_key
@@ -392,7 +416,7 @@ def run_campaign(inputs: int, seed: int, targets: list[Target]) -> CampaignResul
     )
 
 
-TARGET_NAMES = ("decoder", "recorder", "telemetry", "view", "ground_station")
+TARGET_NAMES = ("decoder", "recorder", "telemetry", "view", "ground_station", "bridge")
 """Every target (`python -m sim fuzz --targets` takes these names)."""
 
 
@@ -411,6 +435,8 @@ def build_targets(names: tuple[str, ...], plan_path: str | None) -> list[Target]
             out.append(view_target(plan_path))
         elif name == "ground_station":
             out.append(ground_station_target())
+        elif name == "bridge":
+            out.append(bridge_target())
     return out
 
 
