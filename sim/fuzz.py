@@ -19,8 +19,8 @@ pipeline (`sim.rerun_view.RerunFleetView`, rows sent to a recording saved to /de
 the ground station's downlink path (the decoder, pymavlink's decode of the watched ids and
 `TelemetryState.on_message`, as the link's feeder runs them), and the UDP bridge's core
 (`sim.bridge.BridgeCore`, each sample both from the bus and as a datagram). No exception
-may escape a target: the campaign counts crashes per target (0 required) and prints the first traceback;
-memory is sampled (RSS) after the first and the last tenth of the inputs.
+may escape a target: the campaign counts crashes per target (0 required) and prints the
+first traceback; memory is sampled (RSS) after the first and the last tenth of the inputs.
 
 One JSON line is printed at the end: inputs, seconds, inputs per second, crashes per target,
 the targets' dropped-input counts, and the RSS growth. Exit 0 if no target raised, 1 if one
