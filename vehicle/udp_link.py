@@ -19,8 +19,9 @@ The host steps every `--period` s of t_s. The link's own timeouts (ground-statio
 mission-protocol retries) are wall-time properties, so the shell scales them by the speed.
 
 On start the shell prints one JSON line on stdout, {"ready": true, "vehicles": [{"sysid",
-"port"}...], ...}; it exits with 0 on SIGTERM or SIGINT, 2 on bad arguments (one line on
-stderr).
+"port"}...], ...}; it exits with 0 on SIGTERM or SIGINT, after one line on stderr with the
+inputs the vehicles dropped or refused by cause (`VehicleHost.rejected_inputs`), and with 2 on
+bad arguments (one line on stderr).
 
     python -m vehicle.udp_link --count 4 --gcs-port 14540 --speed 2 \
         --position 0,0 --position 8,0 --position 4,6 --position 4,3 --leaders 1,2,3
@@ -263,6 +264,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         link.run()
     finally:
         link.close()
+    # one line on stderr, as the errors: what the vehicles dropped or refused, by cause
+    rejected = json.dumps(link.host.rejected_inputs, sort_keys=True)
+    print(
+        f"udp_link: stopped at t = {link.host.t_s:.2f} s; rejected inputs {rejected}",
+        file=sys.stderr,
+    )
     return 0
 
 
