@@ -18,7 +18,17 @@ passed in with `Mavsdk.pass_received_raw_bytes`, the bytes it sends come out of
   the message id in the frame header before any decoding: HEARTBEAT (link age, PX4 mode,
   armed), LOCAL_POSITION_NED (with its time_boot_ms, into the `FleetMonitor`),
   MISSION_CURRENT (item, mission state), EXTENDED_SYS_STATE (landed), STATUSTEXT (events).
-  Clock ticks update the simulated time the link knows (`TelemetryState`).
+  Clock ticks update the simulated time the link knows (`TelemetryState`): only the tick
+  that follows the one it has (`fleet_wire.clock.ClockFollower`); a malformed, repeated,
+  backward or far-future tick, or a stop tick for another step, is dropped and counted
+  (`TelemetryState.ticks_rejected`), so that no stray tick fails the flight.
+
+**Liveness** (`TelemetryState.link_age_s`): with a simulation on the bus (a clock ticked, or
+lockstep participants hold their tokens) a vehicle's link age is simulated time since it
+was last heard: it does not grow while the clock is held (the gate at t = 0 included), nor
+while a loaded machine slows the whole run down, so CPU load alone never makes a vehicle
+"lost". Wall time (`wall_age_s`) then serves only as a long stall guard (the procedure's
+`stall_guard_wall_s`). Without a simulation (real vehicles) the age is wall time.
 
 Teardown (`close`), in an order that is clean at exit with MAVSDK 4.1: zenoh subscribers
 undeclared, the feeder thread stopped and joined (no more `pass_received_raw_bytes`),
@@ -53,7 +63,14 @@ from fleet_wire.bus import (
     session_config,
     vehicle_in_key,
 )
-from fleet_wire.clock import ClockMessageError, ClockTick, PauseRequest, StartRequest
+from fleet_wire.clock import (
+    DEFAULT_PERIOD_S,
+    ClockFollower,
+    ClockMessageError,
+    ClockTick,
+    PauseRequest,
+    StartRequest,
+)
 from fleet_wire.decoder import WireDecoder
 from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
@@ -158,7 +175,11 @@ class ClockState:
 
 @dataclass
 class TelemetryState:
-    """The link's view of the fleet: per-vehicle telemetry, the clock, the events."""
+    """The link's view of the fleet: per-vehicle telemetry, the clock, the events.
+
+    period_s: the world's lockstep period (simulated s per step): ticks at other times are
+    dropped (`clock_follower`, `ticks_rejected`).
+    """
 
     sysids: tuple[int, ...]
     monitor: FleetMonitor | None = None
@@ -170,6 +191,9 @@ class TelemetryState:
     participants: set[str] = field(default_factory=set)
     statustexts: StatustextAssembler = field(default_factory=StatustextAssembler)
     """Joins the 50-character chunks of long STATUSTEXTs into whole texts."""
+    period_s: float = DEFAULT_PERIOD_S
+    clock_follower: ClockFollower = field(init=False)
+    """Which ticks count: only the one that follows (`fleet_wire.clock.ClockFollower`)."""
 
     @property
     def simulated(self) -> bool:
@@ -179,15 +203,34 @@ class TelemetryState:
     def __post_init__(self) -> None:
         for s in self.sysids:
             self.vehicles.setdefault(s, VehicleTelemetry(s))
+        self.clock_follower = ClockFollower(period_s=self.period_s)
+
+    @property
+    def ticks_rejected(self) -> dict[str, int]:
+        """Clock ticks dropped, by reason (`fleet_wire.clock.REJECT_*`)."""
+        return dict(self.clock_follower.rejected)
 
     @property
     def clock_s(self) -> float:
         """Simulated time (s) of the last tick (NaN before the first)."""
         return self.clock.t_s if self.clock is not None else math.nan
 
-    def on_tick(self, tick: ClockTick, wall_s: float) -> None:
+    def on_tick(self, tick: ClockTick, wall_s: float) -> bool:
+        """A tick heard at wall time wall_s: True if it counts (the one that follows)."""
+        if self.clock_follower.accept(tick) is None:
+            return False
         self.clock = ClockState(tick.step, tick.t_s, tick.stop, wall_s)
         self.ticks += 1
+        return True
+
+    def on_tick_payload(self, payload: bytes, wall_s: float) -> bool:
+        """A `cdf/sim/clock` sample: True if it is the tick that follows (else counted)."""
+        tick = self.clock_follower.feed(payload)
+        if tick is None:
+            return False
+        self.clock = ClockState(tick.step, tick.t_s, tick.stop, wall_s)
+        self.ticks += 1
+        return True
 
     def on_message(self, sysid: int, message: Any, wall_s: float) -> None:
         """One decoded message from vehicle `sysid` (any message refreshes its link age)."""
@@ -231,13 +274,23 @@ class TelemetryState:
                 )
 
     def link_age_s(self, sysid: int, wall_s: float) -> float:
-        """Time since vehicle `sysid` was last heard: simulated seconds when a clock ticks
-        (it does not grow while the clock is held), wall seconds otherwise; inf if never."""
+        """Time since vehicle `sysid` was last heard; inf if never. With a simulation on
+        the bus (`simulated`): simulated seconds, which do not pass while the clock is held
+        (before the first tick the clock stands at t = 0, so the age is 0); without one:
+        wall seconds."""
         v = self.vehicles[sysid]
         if math.isnan(v.heard_wall_s):
             return math.inf
-        if self.clock is not None:
-            return max(0.0, self.clock.t_s - v.heard_clock_s)
+        if self.simulated:
+            now_s = self.clock.t_s if self.clock is not None else 0.0
+            return max(0.0, now_s - v.heard_clock_s)
+        return max(0.0, wall_s - v.heard_wall_s)
+
+    def wall_age_s(self, sysid: int, wall_s: float) -> float:
+        """Wall seconds since vehicle `sysid` was last heard; inf if never (the stall guard)."""
+        v = self.vehicles[sysid]
+        if math.isnan(v.heard_wall_s):
+            return math.inf
         return max(0.0, wall_s - v.heard_wall_s)
 
 
@@ -431,10 +484,9 @@ class FleetLink:
                         self.changed.notify_all()
                     continue
                 if key == CLOCK_KEY:
-                    tick = ClockTick.decode(payload)
                     with self.changed:
-                        state.on_tick(tick, now)
-                        self.changed.notify_all()
+                        if state.on_tick_payload(payload, now):
+                            self.changed.notify_all()
                     continue
                 if key not in vehicle_keys:
                     parse_vehicle_key(key)

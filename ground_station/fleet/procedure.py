@@ -32,6 +32,16 @@ lost (no frame for `link_timeout_s` of the clock's time: simulated seconds, whic
 while the clock is held; wall seconds without a simulation), in FAILSAFE, a refused command or
 upload, a mission that does not complete, a phase over its time limit.
 
+**Timeouts that mean something.** With a simulation, whatever waits for simulated progress
+is judged in simulated time: a vehicle is lost after `link_timeout_s` simulated seconds of
+silence, the landing must end within `land_timeout_s` simulated seconds. Wall time is only
+a stall guard, long enough that CPU load alone never fails a run (numba compiling for 27 s
+in the first step of a loaded machine, a run at a fraction of real time): a vehicle silent
+for `stall_guard_wall_s` wall seconds (120 s; vehicles send a HEARTBEAT about every wall
+second even while the clock is held), or a clock that has not moved for `gate_timeout_s`
+wall seconds while the procedure waits for it. Without a simulation the wall-time limits
+are as they were (`wall_link_timeout_s`, the phase limits).
+
 The core (`Procedure`) reads `Observation`s and returns `Command`s; the shell
 (`run_procedure`) executes them on a `FleetLink` and feeds the outcomes back.
 """
@@ -73,11 +83,16 @@ class ProcedureConfig:
 
     takeoff_allowance_s: simulated time from the first start to the mission gate (t_k1);
     start_margin_s: mission start after t_k1; hold_s: hold after the plan's end before the
-    landing gate; *_timeout_s: wall-time limits of the phases; clock_detect_s: wall time
-    after the first StartRequest without a tick before flying without the gate;
-    link_timeout_s: a vehicle not heard this long (clock time) is lost;
-    wall_link_timeout_s: ... or this long in wall time (vehicles send a HEARTBEAT about every
-    wall second while the clock is held, so this only fires when a process is gone).
+    landing gate; *_timeout_s: wall-time limits of the phases (with the clock gate,
+    gate_timeout_s is how long the clock may stand still, in wall seconds, while the
+    procedure waits for a gate step, and land_timeout_s is in simulated seconds);
+    clock_detect_s: wall time after the first StartRequest without a tick before flying
+    without the gate; link_timeout_s: a vehicle not heard this long (clock time) is lost;
+    wall_link_timeout_s: ... or, without a simulation, this long in wall time;
+    stall_guard_wall_s: ... or, with a simulation, this long in wall time (a stall guard
+    only: vehicles send a HEARTBEAT about every wall second while the clock is held, and the
+    world drops a hung vehicle process after its step deadline, 60 s, so this only fires
+    when a process is gone and the clock is held).
     """
 
     sysids: tuple[int, ...]
@@ -95,6 +110,7 @@ class ProcedureConfig:
     clock_detect_s: float = 3.0
     link_timeout_s: float = 3.0
     wall_link_timeout_s: float = 10.0
+    stall_guard_wall_s: float = 120.0
     land_timeout_s: float = 120.0
 
 
@@ -135,12 +151,14 @@ class VehicleView:
     landed: bool
     mission_complete: bool
     wall_age_s: float = 0.0
+    """Wall seconds since it was last heard (0 until its first HEARTBEAT)."""
 
 
 @dataclass(frozen=True)
 class Observation:
     """A snapshot of the fleet: wall time (monotonic), epoch time, the clock (None before a
-    tick) and every vehicle."""
+    tick) and every vehicle. clock_wall_age_s: wall seconds since the last tick counted
+    (NaN before the first); simulated: a simulation is on the bus."""
 
     wall_s: float
     epoch_s: float
@@ -149,6 +167,7 @@ class Observation:
     vehicles: Mapping[int, VehicleView]
     clock_stopped: bool = False
     simulated: bool = False
+    clock_wall_age_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -223,6 +242,7 @@ class Procedure:
     mission_complete: bool = False
     _awaiting: Command | None = None
     _phase_wall_s: float = math.nan
+    _phase_t_s: float | None = None
     _wall0_s: float = math.nan
     _mark_wall_s: float = math.nan
     _last: Observation | None = None
@@ -246,6 +266,7 @@ class Procedure:
     def _enter(self, phase: Phase, obs: Observation) -> None:
         self.phase = phase
         self._phase_wall_s = obs.wall_s
+        self._phase_t_s = obs.clock_t_s
         self._mark_wall_s = math.nan
         self.timeline.append(
             {
@@ -281,6 +302,8 @@ class Procedure:
         cfg = self.config
         waited_s = obs.wall_s - self._phase_wall_s
         views = obs.vehicles
+        simulated = obs.simulated or obs.clock_step is not None
+        wall_limit_s = cfg.stall_guard_wall_s if simulated else cfg.wall_link_timeout_s
         if self.phase is not Phase.DISCOVER:
             for sid in cfg.sysids:
                 v = views[sid]
@@ -288,7 +311,7 @@ class Procedure:
                     age = "ever" if math.isinf(v.link_age_s) else f"{v.link_age_s:.1f} s"
                     self.fail(f"vehicle {sid} lost: no frame for {age}", obs)
                     return []
-                if v.wall_age_s > cfg.wall_link_timeout_s:
+                if v.wall_age_s > wall_limit_s:
                     self.fail(
                         f"vehicle {sid} lost: no frame for {v.wall_age_s:.1f} s of wall time", obs
                     )
@@ -318,13 +341,42 @@ class Procedure:
             if all(not views[s].armed and views[s].landed for s in cfg.sysids):
                 self._enter(Phase.DONE, obs)
                 self.mission_complete = True
-            elif waited_s > cfg.land_timeout_s:
-                up = [s for s in cfg.sysids if views[s].armed or not views[s].landed]
+                return []
+            up = [s for s in cfg.sysids if views[s].armed or not views[s].landed]
+            if not self.gate:
+                if waited_s > cfg.land_timeout_s:
+                    self.fail(
+                        f"vehicles {_ids(up)} not landed and disarmed within "
+                        f"{cfg.land_timeout_s:g} s",
+                        obs,
+                    )
+            elif self._landing_sim_s(obs) > cfg.land_timeout_s:
                 self.fail(
-                    f"vehicles {_ids(up)} not landed and disarmed within {cfg.land_timeout_s:g} s",
+                    f"vehicles {_ids(up)} not landed and disarmed within "
+                    f"{cfg.land_timeout_s:g} s of simulated time",
+                    obs,
+                )
+            elif self._clock_stall_s(obs, waited_s) > cfg.gate_timeout_s:
+                self.fail(
+                    f"vehicles {_ids(up)} not landed and disarmed: the clock stood still at "
+                    f"t = {obs.clock_t_s:g} s for {cfg.gate_timeout_s:g} s of wall time",
                     obs,
                 )
         return []
+
+    def _landing_sim_s(self, obs: Observation) -> float:
+        """Simulated seconds since the landing began (0 without a clock)."""
+        if obs.clock_t_s is None:
+            return 0.0
+        return obs.clock_t_s - (self._phase_t_s if self._phase_t_s is not None else 0.0)
+
+    @staticmethod
+    def _clock_stall_s(obs: Observation, waited_s: float) -> float:
+        """Wall seconds the clock has stood still while this phase waited for it: since the
+        last tick, or since the phase began if that was later (or no tick came yet)."""
+        if math.isnan(obs.clock_wall_age_s):
+            return waited_s
+        return min(waited_s, obs.clock_wall_age_s)
 
     def _climb(self, obs: Observation, waited_s: float) -> list[Command]:
         cfg = self.config
@@ -342,10 +394,10 @@ class Procedure:
             step = obs.clock_step if obs.clock_step is not None else 0
             t_s = obs.clock_t_s if obs.clock_t_s is not None else 0.0
             if step < self.schedule.k1:
-                if waited_s > cfg.gate_timeout_s:
+                if self._clock_stall_s(obs, waited_s) > cfg.gate_timeout_s:
                     self.fail(
-                        f"the clock did not reach step {self.schedule.k1} within "
-                        f"{cfg.gate_timeout_s:g} s (at step {step})",
+                        f"the clock did not reach step {self.schedule.k1}: it stood still "
+                        f"at step {step} for {cfg.gate_timeout_s:g} s of wall time",
                         obs,
                     )
                 return []
@@ -383,10 +435,10 @@ class Procedure:
         if self.gate:
             step = obs.clock_step if obs.clock_step is not None else 0
             if step < self.schedule.k2:
-                if waited_s > cfg.gate_timeout_s:
+                if self._clock_stall_s(obs, waited_s) > cfg.gate_timeout_s:
                     self.fail(
-                        f"the clock did not reach step {self.schedule.k2} within "
-                        f"{cfg.gate_timeout_s:g} s (at step {step})",
+                        f"the clock did not reach step {self.schedule.k2}: it stood still "
+                        f"at step {step} for {cfg.gate_timeout_s:g} s of wall time",
                         obs,
                     )
                 return []
@@ -505,7 +557,7 @@ def observe(link: FleetLink) -> Observation:
                 armed=v.armed,
                 landed=v.landed,
                 mission_complete=v.mission_complete,
-                wall_age_s=now - v.heard_wall_s if v.heartbeat else 0.0,
+                wall_age_s=state.wall_age_s(s, now) if v.heartbeat else 0.0,
             )
             for s, v in state.vehicles.items()
         }
@@ -518,6 +570,7 @@ def observe(link: FleetLink) -> Observation:
             vehicles=views,
             clock_stopped=clock is not None and clock.stop,
             simulated=state.simulated,
+            clock_wall_age_s=math.nan if clock is None else max(0.0, now - clock.wall_s),
         )
 
 

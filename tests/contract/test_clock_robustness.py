@@ -258,3 +258,151 @@ def test_the_step_deadline_is_validated() -> None:
     with pytest.raises(ValueError, match="step_deadline_s"):
         ClockConfig(participants=(), step_deadline_s=0.0)
     assert ClockConfig(participants=(), step_deadline_s=None).step_deadline_s is None
+
+
+# ---- liveness in simulated time: the ground station (issue point 7) ------------------------
+
+
+def _heartbeat() -> object:
+    from fleet_wire.mavlink import mav
+
+    v = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    return mav.MAVLink(None).decode(bytearray(v.heartbeat_encode(2, 12, 0, 0, 3).pack(v)))
+
+
+def test_the_ground_station_drops_stray_ticks_and_its_link_ages_do_not_jump() -> None:
+    from ground_station.fleet.link import TelemetryState
+
+    state = TelemetryState((1,), period_s=P)
+    state.participants.add("vehicles-1-1")  # a simulation is on the bus
+    state.on_message(1, _heartbeat(), wall_s=0.0)
+    assert state.on_tick_payload(ClockTick(1, 0.1).encode(), wall_s=1.0)
+    for payload in (
+        raw_tick(2, math.nan),
+        raw_tick(2, 1e6),  # made every vehicle 'lost' at once
+        raw_tick(10**7, step_time_s(10**7, P)),
+        raw_tick(0, 0.0, 1),  # a stray stop tick for a step already passed
+        raw_tick(5, 0.5, 1),  # ... or ahead: 'the simulation stopped' ended the flight
+        b"\x00" * 3,
+    ):
+        assert not state.on_tick_payload(payload, wall_s=2.0)
+    assert state.clock is not None and (state.clock.step, state.clock.stop) == (1, False)
+    assert state.link_age_s(1, 2.0) == pytest.approx(0.1)
+    assert sum(state.ticks_rejected.values()) == 6 and state.ticks == 1
+
+
+def test_before_the_first_tick_a_simulation_holds_the_link_age_at_zero() -> None:
+    from ground_station.fleet.link import TelemetryState
+
+    state = TelemetryState((1,))
+    state.on_message(1, _heartbeat(), wall_s=0.0)
+    assert state.link_age_s(1, 30.0) == 30.0  # no simulation (real vehicles): wall time
+    state.participants.add("vehicles-1-1")
+    assert state.link_age_s(1, 30.0) == 0.0  # the gate at t = 0: simulated time stands
+    assert state.wall_age_s(1, 30.0) == 30.0
+
+
+class _Clocked:
+    """Drives a Procedure through a gated flight, the clock and the wall clock by hand."""
+
+    def __init__(self, **config: float) -> None:
+        from ground_station.fleet.procedure import Procedure, ProcedureConfig
+
+        config.setdefault("period_s", 0.02)
+        self.proc = Procedure(
+            ProcedureConfig(sysids=(1, 2), leader_sysids=(1,), z_m=10.0, duration_s=12.0, **config)
+        )
+        self.wall_s = 0.0
+        self.step: int | None = None
+        self.moved_wall_s = math.nan  # when the clock last advanced
+        self.simulated = True
+        self.view = dict(heard=True, link_age_s=0.0, mode="STANDBY", armed=False, landed=True,
+                         mission_complete=False, wall_age_s=0.0)  # fmt: skip
+
+    def obs(self) -> object:
+        from ground_station.fleet.procedure import Observation, VehicleView
+
+        t_s = None if self.step is None else round(self.step * 0.02, 9)
+        views = {s: VehicleView(**self.view) for s in (1, 2)}  # type: ignore[arg-type]
+        age = self.wall_s - self.moved_wall_s
+        return Observation(self.wall_s, 0.0, self.step, t_s, views, simulated=self.simulated,
+                           clock_wall_age_s=age)  # fmt: skip
+
+    def run(self, wall_dt_s: float = 0.1, step: int | None = None, **view: object) -> None:
+        self.wall_s += wall_dt_s
+        if step is not None and step != self.step:
+            self.step, self.moved_wall_s = step, self.wall_s
+        self.view.update(view)
+        pending = self.proc.update(self.obs())  # type: ignore[arg-type]
+        while pending:
+            cmd, pending = pending[0], pending[1:]
+            if cmd.blocking:
+                pending = self.proc.on_result(cmd, {}) + pending
+
+
+def test_cpu_load_alone_never_fails_a_lockstep_flight() -> None:
+    from ground_station.fleet.procedure import Phase
+
+    c = _Clocked()
+    c.run()  # discover .. take-off, then CLIMB with the gate
+    assert c.proc.phase is Phase.CLIMB
+    # numba compiling in the first step of a loaded machine: the clock holds at step 1 and
+    # no vehicle is heard for 27 s of wall time; simulated time did not pass
+    c.run(step=1, armed=True, landed=False, mode="TAKEOFF")
+    c.run(27.0, wall_age_s=27.0)
+    assert c.proc.failure is None
+    # then the run crawls at 1/20 of real time for 400 s of wall time (once over the old
+    # 300 s phase limit); the clock moves, and so does every vehicle's telemetry
+    for k in range(2, 401):
+        c.run(1.0, step=k * 3, wall_age_s=0.5)
+    assert c.proc.failure is None and c.proc.phase is Phase.CLIMB
+    c.run(step=1250, mode="HOLD")
+    assert c.proc.phase is Phase.MISSION
+    c.run(step=2050, mission_complete=True)
+    assert c.proc.phase is Phase.LANDING
+    for k in range(1, 200):  # 200 s of wall time to land, 100 s of simulated time
+        c.run(1.0, step=2050 + 25 * k, mode="LAND")
+    assert c.proc.failure is None
+    c.run(step=8000, mode="STANDBY", armed=False, landed=True)
+    assert c.proc.phase is Phase.DONE and c.proc.failure is None
+
+
+def test_the_wall_clock_still_guards_against_a_stall() -> None:
+    c = _Clocked()
+    c.run()
+    c.run(step=1, armed=True, landed=False, mode="TAKEOFF")
+    c.run(300.5)  # the clock stood still at step 1 for gate_timeout_s
+    assert c.proc.failure == (
+        "the clock did not reach step 1250: it stood still at step 1 for 300 s of wall time"
+    )
+    c = _Clocked()
+    c.run()
+    c.run(step=1, armed=True, landed=False, mode="TAKEOFF")
+    c.run(10.0, step=2, wall_age_s=121.0)  # a vehicle silent for the stall guard
+    assert c.proc.failure == "vehicle 1 lost: no frame for 121.0 s of wall time"
+
+
+def test_the_landing_is_timed_in_simulated_time_in_lockstep() -> None:
+    from ground_station.fleet.procedure import Phase
+
+    c = _Clocked()
+    c.run()
+    c.run(step=1250, armed=True, landed=False, mode="HOLD")
+    c.run(step=2050, mission_complete=True)
+    assert c.proc.phase is Phase.LANDING
+    c.run(1.0, step=2050 + 6001, mode="LAND")  # 120.02 s of simulated time
+    assert c.proc.failure is not None
+    assert c.proc.failure.endswith("not landed and disarmed within 120 s of simulated time")
+
+
+def test_without_a_simulation_the_wall_time_limits_are_unchanged() -> None:
+    from ground_station.fleet.procedure import Phase
+
+    c = _Clocked()
+    c.simulated = False  # real vehicles: no clock, no participants
+    c.run()
+    assert c.proc.phase is Phase.CLIMB
+    c.run(9.9, armed=True, landed=False, mode="TAKEOFF", wall_age_s=9.9)
+    assert c.proc.failure is None
+    c.run(0.6, wall_age_s=10.5)
+    assert c.proc.failure == "vehicle 1 lost: no frame for 10.5 s of wall time"

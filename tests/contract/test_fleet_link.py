@@ -163,16 +163,18 @@ def test_telemetry_state_reads_mode_armed_mission_and_events() -> None:
 
 
 def test_link_age_counts_clock_time_when_a_clock_ticks() -> None:
-    state = TelemetryState(SYSIDS)
+    state = TelemetryState(SYSIDS, period_s=0.02)
     assert math.isinf(state.link_age_s(1, 0.0))
     v = _vehicle(1)
     hb = _decode(bytes(v.heartbeat_encode(2, 12, 0, 0, 3).pack(v)))
     state.on_message(1, hb, wall_s=0.0)
     assert state.link_age_s(1, 10.0) == pytest.approx(10.0)  # no clock: wall seconds
-    state.on_tick(ClockTick(1, 0.02), wall_s=10.0)
+    assert state.on_tick(ClockTick(1, 0.02), wall_s=10.0)
     state.on_message(1, hb, wall_s=10.0)
     assert state.link_age_s(1, 99.0) == 0.0  # clock held: no age however long the wall
-    state.on_tick(ClockTick(200, 4.0), wall_s=11.0)
+    assert state.wall_age_s(1, 99.0) == pytest.approx(89.0)  # the stall guard's measure
+    for k in range(2, 201):
+        assert state.on_tick(ClockTick(k, round(k * 0.02, 9)), wall_s=11.0)
     assert state.link_age_s(1, 11.0) == pytest.approx(3.98)
 
 
@@ -384,7 +386,10 @@ def test_a_stopped_simulation_or_a_silent_process_fails_the_flight() -> None:
     s.run()
     s.views[2] = _view(**{**s.views[2].__dict__, "wall_age_s": 12.0})
     s.run()
-    assert proc.failure == "vehicle 2 lost: no frame for 12.0 s of wall time"
+    assert proc.failure is None  # in a simulation 12 s of wall time is CPU load, not loss
+    s.views[2] = _view(**{**s.views[2].__dict__, "wall_age_s": 121.0})
+    s.run()
+    assert proc.failure == "vehicle 2 lost: no frame for 121.0 s of wall time"
     proc = Procedure(_config())
     s = Script(proc)
     s.run()
