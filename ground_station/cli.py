@@ -3,9 +3,16 @@
     python -m ground_station plan SCENARIO --out DIR [--no-figures] [--progress | --no-progress]
     python -m ground_station fly SCENARIO_OR_PLAN [--connect tcp/HOST:PORT] [--log-dir DIR]
                                  [--status | --no-status] [--timeout-s T]
+    python -m ground_station verify PLAN
 
-loads and validates a scenario file, plans the leaders' deformation (A*), builds the leaders'
-trajectory, writes DIR/plan.json (atomically) and the paper's figures, and prints a summary.
+`plan` loads and validates a scenario file, plans the leaders' deformation (A*), builds the
+leaders' trajectory, verifies it (ground_station.plan_verify), writes DIR/plan.json
+(atomically) and the paper's figures, and prints a summary.
+
+`verify` runs every check of ground_station.plan_verify on a plan.json and prints each one
+(worst value, bound, where, time); exit 0 if the plan may fly, 2 if it is refused. Every
+command that loads a plan (`fly`, and `sim run --plan`, `sim record --plan`) runs the same
+checks and refuses a failing plan with exit 2 before anything is sent.
 
 `fly` flies a plan with the fleet on the bus (see ground_station.fleet.procedure) and
 writes DIR/ground_station.json; it exits 1 when the flight failed or broke a bound (one line
@@ -27,6 +34,8 @@ from ground_station.errors import GroundStationError, NoValidDeformationError
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 EXIT_NO_DEFORMATION = 3
+# The checks of ground_station.plan_verify (CHECK_NAMES), named here so that --help stays fast.
+CHECKS = ("alphas", "triangle", "theorem1", "separation", "bounds", "nfz", "speed", "accel")
 
 
 def _one_line(message: object) -> str:
@@ -55,7 +64,8 @@ def _fmt(value: object, spec: str = ".4g") -> str:
 def cmd_plan(args: argparse.Namespace) -> int:
     """Plan one scenario and write plan.json (and figures) into args.out."""
     # Imported here so that argument errors and --help stay fast (no numba import).
-    from ground_station.plan_io import build_plan_document, write_json_atomic
+    from ground_station.plan_io import build_plan_document, plan_alphas, write_json_atomic
+    from ground_station.plan_verify import verify_plan
     from ground_station.planner.astar import plan_deformation
     from ground_station.scenario import load_scenario
     from ground_station.trajectory import build_leader_trajectory
@@ -63,6 +73,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     result = plan_deformation(scenario, progress=args.progress)
     trajectory = build_leader_trajectory(result, scenario)
+    # The planner's own plan passes the checks every loaded plan must pass; a plan that did not
+    # would be a planner bug, and is not written.
+    verification = verify_plan(scenario, trajectory, plan_alphas(scenario))
+    verification.raise_if_refused(f"{args.scenario}: planned")
     doc = build_plan_document(scenario, result, trajectory)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -85,11 +99,37 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"planning time {result.planning_time_s:.3f} s",
         f"lambda_min    {_fmt(safety['lambda_min'], '.4f')}, "
         f"min lambda_1 along plan {_fmt(safety['min_lambda1_along_plan'], '.4f')}",
-        f"clearance     min {_fmt(safety['min_nfz_clearance_m'], '.3f')} m "
+        f"clearance     min {_fmt(safety['min_nfz_clearance_m'], '.3f')} m swept triangle "
+        f"(per grid step), {_fmt(safety['min_uav_nfz_clearance_m'], '.3f')} m UAVs "
         f"(required {safety['required_clearance_m']:.3f} m)",
+        f"verified      {len(verification.checks)} checks in "
+        f"{verification.wall_time_s * 1e3:.1f} ms ({', '.join(CHECKS)})",
     ]
     lines += [f"wrote         {p}" for p in written]
     print("\n".join(lines))
+    return EXIT_OK
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    """Verify a plan.json (every check printed); exit 0 if it may fly, 2 if refused."""
+    import numpy as np
+
+    from ground_station.plan_io import load_plan
+    from ground_station.plan_verify import verify_plan
+
+    scenario, trajectory, doc = load_plan(args.plan, verify=False)
+    verification = verify_plan(scenario, trajectory, np.asarray(doc["alphas"], dtype=np.float64))
+    lines = [
+        f"{c.name:<10} {'ok  ' if c.passed else 'FAIL'} {c.wall_time_s * 1e3:6.2f} ms  {c.detail}"
+        for c in verification.checks
+    ]
+    verdict = "plan may fly" if verification.ok else "plan refused"
+    lines.append(
+        f"verified   {len(verification.checks)} checks in "
+        f"{verification.wall_time_s * 1e3:.1f} ms: {verdict}"
+    )
+    print("\n".join(lines))
+    verification.raise_if_refused(str(args.plan))  # error line on stderr, exit 2
     return EXIT_OK
 
 
@@ -158,6 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--timeout-s", type=_positive_seconds, default=600.0,
                      help="wall-time limit of the whole flight (default 600 s)")  # fmt: skip
     fly.set_defaults(func=cmd_fly)
+    verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")
+    verify.add_argument("plan", help="plan.json")
+    verify.set_defaults(func=cmd_verify)
     return parser
 
 

@@ -54,3 +54,30 @@ class NoValidDeformationError(PlanningError):
 
 class PlanFileError(GroundStationError):
     """A plan.json that is missing, unreadable or malformed."""
+
+
+class PlanVerificationError(PlanFileError):
+    """A well-formed plan that must not fly: one of `plan_verify`'s checks failed.
+
+    The message is one line, "<source>: plan refused (<check>): <where and the value>"; the
+    fields repeat it for programs: check (the first failing check's name), where (its segment
+    and/or UAV), value and bound (in the check's unit), failing (every failing check's name).
+    A PlanFileError, so every entry point that loads a plan exits 2 on it.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        check: str,
+        where: str,
+        value: float,
+        bound: float,
+        failing: tuple[str, ...],
+    ) -> None:
+        super().__init__(message)
+        self.check = check
+        self.where = where
+        self.value = value
+        self.bound = bound
+        self.failing = failing

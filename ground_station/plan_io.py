@@ -9,7 +9,9 @@ names (m, s); frame x east, y north.
 
 Files are written atomically (temporary file in the same folder, fsync, os.replace): a reader
 sees the old file or the new one, never half of one. `load_plan` checks the structure and
-raises `PlanFileError` with one line naming the first bad field.
+raises `PlanFileError` with one line naming the first bad field, then verifies what the plan
+would fly (`ground_station.plan_verify`) and raises `PlanVerificationError` (a PlanFileError)
+naming the first failing check, where, and the value.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from ground_station.deformation import (
     segment_min_lambda1,
 )
 from ground_station.errors import PlanFileError, ScenarioError
-from ground_station.geometry import segment_clearance_m
+from ground_station.plan_verify import formation_clearance_m, uav_zone_clearance_m, verify_plan
 from ground_station.planner.result import SearchResult
 from ground_station.scenario import Scenario, scenario_from_dict, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory
@@ -59,9 +61,14 @@ def plan_alphas(scenario: Scenario) -> FloatArray:
 def plan_safety(scenario: Scenario, trajectory: LeaderTrajectory) -> dict[str, float | None]:
     """Safety certificate of a trajectory: Theorem 1 bounds and what the plan achieves.
 
-    min_lambda1_along_plan is exact over every segment (PAPER_NOTES 3); min_nfz_clearance_m is
-    the smallest distance (m) of the swept formation's hull to a zone (PAPER_NOTES 4), None
-    without zones; required_clearance_m = epsilon + delta.
+    min_lambda1_along_plan is exact over every segment (PAPER_NOTES 3). min_nfz_clearance_m
+    is the swept leading triangle's distance (m) to the zones, step by step: the hull of each
+    grid step's two triangles (PAPER_NOTES 4, `plan_verify.formation_clearance_m`; not the
+    hull of a merged segment's end triangles, which is far larger than the area swept and
+    cuts building corners). min_uav_nfz_clearance_m is the exact distance (m) of every UAV's
+    desired path, followers included, to the zones (condition con3,
+    `plan_verify.uav_zone_clearance_m`); it is >= min_nfz_clearance_m. Both are None without
+    zones; required_clearance_m = epsilon + delta.
     """
     bounds = safety_bounds(
         scenario.leaders_initial, scenario.followers_initial, scenario.epsilon_m, scenario.delta_m
@@ -73,14 +80,10 @@ def plan_safety(scenario: Scenario, trajectory: LeaderTrajectory) -> dict[str, f
     else:
         min_l1 = min(segment_min_lambda1(q[i], q[i + 1])[0] for i in range(trajectory.n_segments))
     clearance: float | None = None
-    zones = scenario.zones
-    if zones:
-        if trajectory.n_segments == 0:
-            clearance = segment_clearance_m(wp[0], wp[0], zones)
-        else:
-            clearance = min(
-                segment_clearance_m(wp[i], wp[i + 1], zones) for i in range(trajectory.n_segments)
-            )
+    uav_clearance: float | None = None
+    if scenario.zones:
+        clearance = formation_clearance_m(scenario, trajectory)[0]
+        uav_clearance = uav_zone_clearance_m(scenario, trajectory, plan_alphas(scenario))[0]
     return {
         "d_s_m": _finite_or_none(bounds.d_s_m),
         "d_b_m": _finite_or_none(bounds.d_b_m),
@@ -88,6 +91,9 @@ def plan_safety(scenario: Scenario, trajectory: LeaderTrajectory) -> dict[str, f
         "lambda_min": _finite_or_none(bounds.lambda_min),
         "min_lambda1_along_plan": float(min_l1),
         "min_nfz_clearance_m": None if clearance is None else _finite_or_none(clearance),
+        "min_uav_nfz_clearance_m": None
+        if uav_clearance is None
+        else _finite_or_none(uav_clearance),
         "required_clearance_m": scenario.epsilon_m + scenario.delta_m,
     }
 
@@ -215,11 +221,19 @@ def _waypoints(source: str, doc: Mapping[str, Any]) -> tuple[FloatArray, FloatAr
     return np.asarray(tris), np.asarray(times)
 
 
-def load_plan(path: str | Path) -> tuple[Scenario, LeaderTrajectory, dict[str, Any]]:
+def load_plan(
+    path: str | Path, *, verify: bool = True
+) -> tuple[Scenario, LeaderTrajectory, dict[str, Any]]:
     """Read a plan.json: (resolved scenario, leaders' trajectory, the whole document).
 
     Raises PlanFileError (one line naming the field) if the file is missing, unreadable, not
-    JSON, of another format, or has missing or malformed content.
+    JSON, of another format, or has missing or malformed content. Then, unless verify is
+    False, verifies what the plan would fly (`plan_verify.verify_plan`: alphas, triangles,
+    Theorem 1, separation, motion space, every UAV's no-fly-zone clearance, speed and
+    acceleration) and raises PlanVerificationError, a PlanFileError, with one line
+    "<path>: plan refused (<check>): <where and the value>" if any check fails. Every entry
+    point that flies a plan loads it here, so none can fly an unverified one; verify=False is
+    for tools that only show a recorded plan.
     """
     p = Path(path)
     source = str(p)
@@ -270,4 +284,9 @@ def load_plan(path: str | Path) -> tuple[Scenario, LeaderTrajectory, dict[str, A
         raise _fail(
             source, f"leader_waypoints[{len(ts) - 1}]", "does not match the scenario's target"
         )
-    return scenario, LeaderTrajectory(waypoints_xy_m=wp, times_s=ts, merged=merged), doc
+    trajectory = LeaderTrajectory(waypoints_xy_m=wp, times_s=ts, merged=merged)
+    if verify:
+        verify_plan(scenario, trajectory, np.asarray(alphas, dtype=np.float64)).raise_if_refused(
+            source
+        )
+    return scenario, trajectory, doc
