@@ -172,3 +172,30 @@ def test_garbage_on_the_stop_key_does_not_end_the_run(
     assert part.wait() == 0
     stats = world.expect("world stopped")
     assert "max sim time reached" in stats and "bad stop 4" in stats, stats
+
+
+def test_a_killed_vehicle_process_does_not_freeze_the_others(
+    procs: list[Proc], endpoint: str, observer_factory: list[Observer], fleet_file: Path
+) -> None:
+    world = start_world(procs, endpoint, "--participants", "v1,v2", "--period-s", str(P),
+                        "--realtime", "--speed", "10")  # fmt: skip
+    hosts = {}
+    for name, sysid in (("v1", "1"), ("v2", "2")):
+        hosts[name] = Proc(["-m", "vehicle", "--config", str(fleet_file), "--sysids", sysid,
+                            "--name", name, "--connect", endpoint])  # fmt: skip
+        procs.append(hosts[name])
+    for host in hosts.values():
+        host.expect('{"ready"', timeout_s=60.0)
+    obs = FollowingObserver(endpoint)
+    observer_factory.append(obs)
+    obs.start()
+    obs.wait_tick(10, timeout_s=120.0)  # the first step compiles the vehicles' kernels
+    hosts["v2"].popen.kill()
+    assert hosts["v2"].wait() != 0
+    obs.wait_tick(40)  # time goes on for v1
+    obs.stop()
+    assert world.wait() == 1, world.stderr()
+    assert hosts["v1"].wait() == 0, hosts["v1"].stderr()
+    assert "error: participant 'v2' dropped at step" in world.stderr()
+    assert "dropped 1 participants" in world.expect("world stopped")
+    assert json.loads(hosts["v1"].expect('{"stopped"'))["steps"] >= 40
