@@ -469,7 +469,8 @@ class VehicleEndpoint:
         vx, vy, vz = float(message.vx), float(message.vy), float(message.vz)
         ax, ay, az = float(message.afx), float(message.afy), float(message.afz)
         yaw = 0.0 if ignore_yaw else float(message.yaw)
-        # (a sum is finite only if every term is: one test for the ten values)
+        # one test for the ten values: a finite sum means finite terms (a sum that overflows
+        # is dropped too, which only values far out of range can do)
         if not math.isfinite(x + y + z + vx + vy + vz + ax + ay + az + yaw):
             self._reject("peer_setpoint_non_finite")
             return

@@ -469,7 +469,8 @@ class VehicleHost:
             if not bad.any():
                 raise  # not a setpoint problem: a bug of the host, not of an input
             self._rejected["non_finite_setpoint"] += int(bad.sum())
-            _LOG.error("vehicles %s: non-finite setpoint rows replaced by a hold", bad.nonzero())
+            sysids = [self._vehicles[i].config.sysid for i in np.flatnonzero(bad)]
+            _LOG.error("vehicles %s: non-finite setpoints replaced by a hold", sysids)
             self._pos_d[bad] = self._states[bad][:, IX_POS]
             self._vel_d[bad] = 0.0
             self._acc_d[bad] = 0.0
@@ -575,6 +576,7 @@ class VehicleHost:
 
 
 def _finite_setpoint(sp: Setpoint) -> bool:
-    """Every value of the setpoint is finite (a sum is finite only if every term is)."""
+    """Every value of the setpoint is finite (one test: a finite sum means finite terms; a sum
+    that overflows is refused too, which only values far beyond any motion can do)."""
     p, v, a = sp.position_enu_m, sp.velocity_enu_m_s, sp.accel_enu_m_s2
     return math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + a[0] + a[1] + a[2] + sp.yaw_rad)
