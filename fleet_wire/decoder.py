@@ -18,7 +18,8 @@ What makes a frame valid (the MAVLink 2 and 1 serialisation rules, as pymavlink 
   zero-padded to the message's wire size before unpacking.
 - MAVLink 1: magic 0xFE, a 6-byte header (length, seq, sysid, compid, 8-bit message id), the
   payload, the CRC as above.
-- The message id must be one of the dialect's (`fleet_wire.mavlink.mav`): without its
+- The message id must be one of the dialect's (`fleet_wire.mavlink.mav`, imported here from
+  pymavlink directly: `fleet_wire.mavlink` builds its codec on this module): without its
   CRC_EXTRA the checksum cannot be checked, so an unknown id is not taken for a frame.
 
 Resynchronisation: a candidate frame that fails any rule costs one byte: the scan resumes at
@@ -43,8 +44,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import fastcrc
-
-from fleet_wire.mavlink import mav
+from pymavlink.dialects.v20 import common as mav  # the dialect `fleet_wire.mavlink` exports
 
 __all__ = [
     "LAYOUTS",

@@ -30,6 +30,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
+from fleet_wire.decoder import WireDecoder
+
 __all__ = [
     "CMD_START_MISSION_AT",
     "MAVLINK1_HEADER",
@@ -164,7 +166,7 @@ class MavlinkCodec:
 
     `encode` packs a decoded message into a frame (assigning this sender's sequence numbers);
     `decode` parses any number of frames, possibly split across calls, and drops frames with a
-    bad checksum (pymavlink counts them in `bad_frames`).
+    bad checksum, unknown ids and garbage (counted in `bad_frames`).
     """
 
     def __init__(self, system_id: int, component_id: int) -> None:
@@ -173,6 +175,7 @@ class MavlinkCodec:
         self._mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self.bad_frames = 0
+        self._wire = WireDecoder()
 
     def encode(self, message: MavlinkMessage) -> bytes:
         """One MAVLink 2 frame carrying `message`, from this codec's system and component.
@@ -189,14 +192,25 @@ class MavlinkCodec:
         return [self.encode(m) for m in messages]
 
     def decode(self, data: bytes) -> list[MavlinkMessage]:
-        """Decoded messages of the complete frames in `data` (and earlier partial data)."""
+        """Decoded messages of the valid frames in `data` (and earlier partial data).
+
+        Framing and validation are `fleet_wire.decoder.WireDecoder`'s (checksum, flags, known
+        ids; garbage or a bad frame costs one byte of resynchronisation, never the valid frames
+        after it: pymavlink's own stream parser, fed a stray magic byte with a long length,
+        swallowed the frames behind it); each valid frame is then decoded by pymavlink.
+        Invalid candidates (and frames pymavlink cannot decode) are counted in `bad_frames`.
+        """
+        wire = self._wire
+        before = wire.counts.invalid
+        buffer, frames = wire.frames(None, data)
+        self.bad_frames += wire.counts.invalid - before
         out: list[MavlinkMessage] = []
-        parsed = self._mav.parse_buffer(data)
-        for message in parsed or []:
-            if message.get_type() == "BAD_DATA":
+        decode = self._mav.decode
+        for f in frames:
+            try:
+                out.append(decode(bytearray(buffer[f.start : f.end])))
+            except Exception:  # pymavlink's MAVError on a frame that passed the checks
                 self.bad_frames += 1
-                continue
-            out.append(message)
         return out
 
 

@@ -21,6 +21,7 @@ line "error: <message>" on stderr, no traceback); 3 no valid deformation exists.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
@@ -65,6 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
     fuzz.add_argument("--inputs", type=_positive_int, default=100_000, help="bus samples fed")
     fuzz.add_argument("--seed", type=int, default=1, help="seed of the sample generator")
     fuzz.add_argument("--plan", help="plan.json: the recorder's safety channels and the view")
+    fuzz.add_argument("--connect", help="publish the samples on this running bus instead "
+                      "(zenoh endpoint, e.g. tcp/127.0.0.1:7447)")  # fmt: skip
+    fuzz.add_argument("--rate", type=float, default=2000.0,
+                      help="with --connect: samples per wall second (default 2000)")  # fmt: skip
+    fuzz.add_argument("--valid-frames", action="store_true",
+                      help="with --connect: valid frames too (random commands)")  # fmt: skip
     fuzz.add_argument("--targets", default=",".join(_FUZZ_TARGETS),
                       help=f"comma-separated, of {','.join(_FUZZ_TARGETS)}")  # fmt: skip
     run = sub.add_parser("run", help="plan (or load a plan) and fly it; writes a run folder")
@@ -204,6 +211,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         if unknown or not names:
             print(f"error: --targets: unknown target {unknown or args.targets!r}", file=sys.stderr)
             return 2
+        if args.connect is not None:
+            import json
+
+            from sim.bus_io import BusArgumentError, check_endpoint
+            from sim.fuzz import publish_campaign
+
+            try:
+                check_endpoint("--connect", args.connect)
+            except BusArgumentError as exc:
+                return report_error(exc)
+            if not (args.rate > 0 and math.isfinite(args.rate)):
+                print(
+                    f"error: --rate: expected a positive number, got {args.rate}", file=sys.stderr
+                )
+                return 2
+            result = publish_campaign(
+                args.connect, args.inputs, args.seed, args.rate, not args.valid_frames
+            )
+            print(json.dumps(result), flush=True)
+            return 0
         return cmd_fuzz(args.inputs, args.seed, names, args.plan)
     if args.command == "record":
         from sim.record import cmd_record

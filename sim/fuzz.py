@@ -86,17 +86,40 @@ _FLOATS = (math.nan, math.inf, -math.inf, 1e38, -1e38, 3.4e38, 0.0, -0.0, 1e-45,
 class SampleFuzzer:
     """A seeded, endless source of hostile bus samples (see the module docstring)."""
 
-    def __init__(self, seed: int, sysids: tuple[int, ...] = SYSIDS) -> None:
+    def __init__(
+        self, seed: int, sysids: tuple[int, ...] = SYSIDS, *, invalid_only: bool = False
+    ) -> None:
         self.rng = random.Random(seed)
         self.sysids = sysids
+        self.invalid_only = invalid_only
+        """Never a valid frame, tick or world message (every frame's checksum is broken, ticks
+        are non-finite, cut or out of sequence): what a running flight must shrug off whoever
+        sends it. Valid frames with random fields would be commands (a MISSION_CLEAR_ALL with
+        a random target): those are the authentication issue's, not this one's."""
         self._seqs: dict[int, int] = {}
         self._clock_step = 0
         self._carry: dict[str, bytes] = {}
+        self._checker = WireDecoder()  # invalid_only: what the receivers' framers will see
 
     def __iter__(self) -> Iterator[tuple[str, bytes]]:
         return self
 
     def __next__(self) -> tuple[str, bytes]:
+        if not self.invalid_only:
+            return self._draw()
+        while True:
+            # random bytes do form a valid frame now and then (a 16-bit checksum matches one
+            # candidate in 65,536): such a sample is drawn again, and the checker's held
+            # bytes for the key are put back as the receivers still hold them
+            key, data = self._draw()
+            held = self._checker._tails.get(key)
+            if not self._checker.frames(key, data)[1]:
+                return key, data
+            self._checker._tails.pop(key, None)
+            if held:
+                self._checker._tails[key] = held
+
+    def _draw(self) -> tuple[str, bytes]:
         rng = self.rng
         kind = rng.random()
         if kind < 0.08:
@@ -147,6 +170,8 @@ class SampleFuzzer:
             build_frame(mid, bytes(payload[:255]), version=version, seq=seq, system_id=sysid,
                         component_id=rng.choice((1, 1, 190, 0)), signature=signature)
         )  # fmt: skip
+        if self.invalid_only:  # the checksum broken before any mutation (none can mend it)
+            frame[-1 if signature is None else -14] ^= 0x5A
         mutation = rng.random()
         if mutation < 0.15:  # flip bytes (checksum now wrong, or the header lies)
             for _ in range(rng.randrange(1, 4)):
@@ -164,12 +189,13 @@ class SampleFuzzer:
         r = rng.random()
         self._clock_step += 1
         step, t_s = self._clock_step, self._clock_step * 0.02
-        if r < 0.5:
+        if r < 0.5 and not self.invalid_only:
             return ClockTick(step, round(t_s, 9)).encode()
         if r < 0.6:
             return rng.randbytes(rng.randrange(0, 24))
         bad_t = rng.choice((math.nan, math.inf, -math.inf, -1.0, 1e6, 1e300, t_s - 50.0))
-        bad_step = rng.choice((step, 10**9, 2**63, 0, step - 100))
+        bad_step = rng.choice((10**9, 2**63, 0, step - 100) if self.invalid_only
+                              else (step, 10**9, 2**63, 0, step - 100))  # fmt: skip
         flags = rng.randrange(256)
         try:
             return struct.pack("<QdB", max(bad_step, 0) % 2**64, bad_t, flags)
@@ -183,8 +209,10 @@ class SampleFuzzer:
             return rng.randbytes(rng.randrange(0, 64))
         if r < 0.4:
             return b"[" * 5000 + b"]" * 5000
-        value: Any = rng.choice((1.0, math.nan, math.inf, 1e308, "x", None, [], {}))
-        doc: Any = {"t_s": rng.choice((1.0, value)), "people": [{"x_m": value, "y_m": 2.0}]}
+        value: Any = rng.choice((math.nan, math.inf, 1e308, "x", None, [], {}))
+        if not self.invalid_only and rng.random() < 0.2:
+            value = 1.0
+        doc: Any = {"t_s": 1.0, "people": [{"x_m": value, "y_m": 2.0}]}
         if r < 0.5:
             doc = {"people": value}
         try:
@@ -450,3 +478,37 @@ def cmd_fuzz(inputs: int, seed: int, names: tuple[str, ...], plan_path: str | No
         print(f"fuzz: {name} raised; first traceback:\n{error}", file=sys.stderr)
     print(json.dumps({"benchmark": "fuzz", "seed": seed, **result.to_dict()}), flush=True)
     return 0 if result.total_crashes == 0 else 1
+
+
+def publish_campaign(
+    connect: str, inputs: int, seed: int, rate_hz: float, invalid_only: bool
+) -> dict[str, Any]:
+    """Publish `inputs` fuzzed samples on a running bus (a zenoh client of `connect`), at most
+    `rate_hz` a wall second; returns what was sent. The session is closed before returning."""
+    from sim.bus_io import BusSession
+
+    fuzzer = SampleFuzzer(seed, invalid_only=invalid_only)
+    bus = BusSession(mode="client", connect=(connect,))
+    sent_bytes = 0
+    t0 = time.monotonic()
+    try:
+        put = bus.session.put
+        for k in range(inputs):
+            key, data = next(fuzzer)
+            put(key, data)
+            sent_bytes += len(data)
+            ahead_s = (k + 1) / rate_hz - (time.monotonic() - t0)
+            if ahead_s > 0:
+                time.sleep(ahead_s)  # pacing the fuzzer's own output, not waiting for readiness
+    finally:
+        bus.close()
+    seconds = time.monotonic() - t0
+    return {
+        "benchmark": "fuzz-bus",
+        "connect": connect,
+        "seed": seed,
+        "inputs": inputs,
+        "bytes": sent_bytes,
+        "seconds": round(seconds, 2),
+        "invalid_only": invalid_only,
+    }
