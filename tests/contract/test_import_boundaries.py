@@ -47,7 +47,8 @@ def test_forbidden_imports(package: str, forbidden: set[str]) -> None:
 
 
 def test_fleet_wire_only_stdlib_pymavlink_zenoh() -> None:
-    allowed = STDLIB | {"fleet_wire", "pymavlink", "zenoh", "__future__"}
+    # fastcrc: the CRC-16 of the bus decoder (pymavlink's own fast path uses it too)
+    allowed = STDLIB | {"fleet_wire", "pymavlink", "zenoh", "fastcrc", "__future__"}
     bad = {str(f.relative_to(ROOT)): _imports(f) - allowed for f in _files("fleet_wire")}
     assert not {k: v for k, v in bad.items() if v}
 
