@@ -65,6 +65,10 @@ WORLD_KEY = f"{PREFIX}/sim/world"
 STOP_KEY = f"{PREFIX}/sim/stop"
 """Key of a stop request for the world (any payload): stop at the end of the current step."""
 PARTICIPANT_ALL = f"{PREFIX}/sim/participant/*"
+GROUND_STATION_TOKEN_KEY = f"{PREFIX}/gcs/link"
+"""Liveliness token a ground station holds while its link is open. The vehicles take its
+disappearance (the process ended or was killed: zenoh drops the token with its session) for
+the loss of the ground-station link at once, whatever the wall-time stall guard says."""
 OBSERVER_ALL = f"{PREFIX}/sim/observer/*"
 """Liveliness tokens of the processes that record or show the bus (not lockstep participants):
 after the stop tick the world, which is the router, waits for them to drop their token (they do

@@ -2,6 +2,7 @@
 
     python -m vehicle --config FLEET.json --sysids 1-18 [--name NAME]
                       [--connect tcp/127.0.0.1:7447 ...] [--log-dir DIR]
+                      [--period-s S] [--gcs-link-wall-s S]
 
 hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
 own MAVLink system, in one process (`vehicle.bus_link`); with --log-dir each vehicle writes
@@ -31,13 +32,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--connect", action="append", default=None,
                         help="zenoh router endpoint (default tcp/127.0.0.1:7447)")  # fmt: skip
     parser.add_argument("--log-dir", help="write the onboard logs DIR/vehicle-<sysid>.mcap")
+    parser.add_argument("--period-s", type=float, default=None,
+                        help="lockstep period (simulated s per step; default 0.1)")  # fmt: skip
+    parser.add_argument("--gcs-link-wall-s", type=float, default=None,
+                        help="ground-station stall guard (wall s; default 20)")  # fmt: skip
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(argv) if argv is not None else None)
     from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT, BusKeyError, participant_key
-    from vehicle.bus_link import BusLinkConfig, main_loop
+    from fleet_wire.clock import DEFAULT_PERIOD_S
+    from vehicle.bus_link import GCS_LINK_WALL_S, BusLinkConfig, main_loop
     from vehicle.fleet_config import load_fleet_config, parse_sysids
 
     try:
@@ -50,8 +56,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             sysids=sysids,
             connect=tuple(args.connect or [DEFAULT_ROUTER_ENDPOINT]),
             log_dir=args.log_dir,
+            period_s=DEFAULT_PERIOD_S if args.period_s is None else args.period_s,
+            gcs_link_wall_s=GCS_LINK_WALL_S
+            if args.gcs_link_wall_s is None
+            else args.gcs_link_wall_s,
         )
-    except (VehicleError, BusKeyError) as exc:
+    except (VehicleError, BusKeyError, ValueError) as exc:
+        # ValueError: BusLinkConfig's checks of --period-s / --gcs-link-wall-s
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     return main_loop(fleet, config)

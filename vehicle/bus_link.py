@@ -20,10 +20,13 @@ main thread owns the host (`fleet_wire/clock.py` gives the protocol):
   HEARTBEAT arrived in the last `gcs_link_wall_s` wall seconds. Why wall time at all: a
   ground station's HEARTBEATs come once a wall second (MAVSDK), i.e. once per 10-30
   simulated seconds in lockstep, and it is not in the lockstep, so its silence in simulated
-  time means nothing. Why that long (60 s by default): it is a stall guard only, so that a
-  loaded machine (a ground station held up for tens of seconds, e.g. while numba compiles)
-  never lands the fleet; the link is lost once the ground station has been silent for
-  gcs_link_wall_s wall seconds and then 5 simulated seconds more. A HEARTBEAT counts when a
+  time means nothing. Why that long (20 s by default): it is a stall guard only, so that a
+  loaded machine (a ground station held up for seconds) never lands the fleet; the link is
+  lost once the ground station has been silent for gcs_link_wall_s wall seconds and then 5
+  simulated seconds more. A ground station whose process ends (killed or not) is seen at
+  once: it holds the liveliness token `fleet_wire.bus.GROUND_STATION_TOKEN_KEY`, and when
+  the token goes the link clock is no longer refreshed, so the failsafe starts 5 simulated
+  seconds later. A HEARTBEAT counts when a
   hosted endpoint parsed it and took it for a ground station's (MAV_TYPE_GCS;
   `VehicleHost.gcs_heartbeats` grows across `receive`), never from sniffing the raw bytes.
 
@@ -63,7 +66,7 @@ KEEPALIVE_WALL_S = 1.0
 GCS_LINK_TIMEOUT_S = 5.0
 """Ground-station link loss (simulated s, the autopilots' timer) that sends the vehicles to
 FAILSAFE, counted once the ground station has been silent for the wall stall guard."""
-GCS_LINK_WALL_S = 60.0
+GCS_LINK_WALL_S = 20.0
 """Ground-station stall guard (wall s): the autopilots' link clock is refreshed every step
 while a GCS HEARTBEAT arrived within this long (see the module docstring)."""
 
@@ -135,6 +138,8 @@ class BusLink:
         self._clock = ClockFollower(period_s=config.period_s)
         self._t_s = 0.0
         self._last_gcs_wall_s: float | None = None
+        self.gcs_token_losses = 0
+        """Times the ground station's liveliness token went away (its process ended)."""
         self._early_peers: list[tuple[int, int, bytes]] = []  # (sysid, sent ns, bytes)
         self.steps_done = 0
         self.early_peer_samples = 0  # peers' samples that arrived before the step they follow
@@ -150,12 +155,16 @@ class BusLink:
         return dict(self._clock.rejected)
 
     def stats(self) -> dict[str, Any]:
-        """The stopped line's figures: steps made, early peer samples, inputs dropped."""
+        """The stopped line's figures: steps made, early peer samples, inputs dropped by the
+        shell (`dropped`) and by the vehicles (`rejected_inputs`, `VehicleHost`), ground
+        station departures seen."""
         return {
             "steps": self.steps_done,
             "early_peer_samples": self.early_peer_samples,
             "clock_rejected": self.clock_rejected,
             "dropped": dict(self.dropped),
+            "rejected_inputs": self._host.rejected_inputs,
+            "gcs_token_losses": self.gcs_token_losses,
         }
 
     def _count(self, kind: str, text: str) -> None:
@@ -227,6 +236,19 @@ class BusLink:
                         session.declare_subscriber(bus.vehicle_out_key(leader), peer(leader))
                     )
 
+            put_kind = zenoh.SampleKind.PUT
+
+            def on_gcs_token(sample: zenoh.Sample) -> None:
+                q.put(("gcs_token", sample.kind == put_kind, b""))
+
+            declared.append(
+                session.liveliness().declare_subscriber(
+                    bus.GROUND_STATION_TOKEN_KEY,
+                    zenoh.handlers.Callback(on_gcs_token, indirect=False),
+                    history=True,
+                )
+            )
+
             def on_tick(sample: zenoh.Sample) -> None:
                 try:
                     q.put(("tick", None, sample.payload.to_bytes()))
@@ -270,6 +292,7 @@ class BusLink:
 
     def _serve(self, publishers: dict[int, Any], done_pub: Any) -> None:
         host = self._host
+        cfg_name = self._config.name
         last_activity = time.monotonic()
         while not self._stop:
             try:
@@ -317,6 +340,14 @@ class BusLink:
                 self.steps_done += 1
                 done_pub.put(StepDone(tick.step).encode())
                 last_activity = now
+            elif kind == "gcs_token":
+                if who is False and self._last_gcs_wall_s is not None:
+                    # the ground station's process is gone: stop refreshing the link clock
+                    # now; the autopilots' failsafe follows gcs_link_timeout_s later
+                    self._last_gcs_wall_s = None
+                    self.gcs_token_losses += 1
+                    print(f"warning: {cfg_name}: the ground station left the bus "
+                          f"(t = {self._t_s:.3f} s)", file=sys.stderr, flush=True)  # fmt: skip
             elif kind == "bad":
                 self._count("callback_error", str(who))
             if kind != "tick" and now - last_activity >= KEEPALIVE_WALL_S:

@@ -53,6 +53,7 @@ from typing import TYPE_CHECKING, Any
 
 from fleet_wire.bus import (
     CLOCK_KEY,
+    GROUND_STATION_TOKEN_KEY,
     PARTICIPANT_ALL,
     PAUSE_KEY,
     START_KEY,
@@ -411,6 +412,8 @@ class FleetLink:
             self._publishers[key] = session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
+        # held while the link is open: the vehicles see the ground station go at once
+        self._subscribers.append(session.liveliness().declare_token(GROUND_STATION_TOKEN_KEY))
 
     def close(self) -> None:
         """Tear down in the clean order; idempotent."""
