@@ -20,6 +20,9 @@ Decoding checks every field it can check without knowing the fleet (the vehicle 
 the leader ids against the fleet and the mission as a whole) and raises `MissionItemError`
 with the MAV_MISSION_RESULT to send back and a one-line reason for STATUSTEXT.
 
+A fence (mission_type FENCE) is polygon vertex items: `FenceSpec` of `FencePolygon`s,
+`encode_fence` / `decode_fence` (bottom of this module, table in fleet_wire/README.md).
+
 Nothing here imports the vehicle: missions are plain `TimedWaypointSpec` / `FormationSpec`.
 """
 
@@ -173,8 +176,8 @@ class MissionItemInt:
 
 
 def _to_local_int(value_m: float, what: str) -> int:
-    scaled = round(value_m * LOCAL_XY_SCALE)
-    if not (math.isfinite(value_m) and _INT32_MIN <= scaled <= _INT32_MAX):
+    scaled = round(value_m * LOCAL_XY_SCALE) if math.isfinite(value_m) else _INT32_MAX + 1
+    if not _INT32_MIN <= scaled <= _INT32_MAX:
         raise ValueError(f"{what} {value_m!r} m does not fit MISSION_ITEM_INT (|v| < 214 km)")
     return int(scaled)
 
@@ -341,3 +344,178 @@ def decode_mission(items: Sequence[MissionItemInt]) -> MissionSpec:
                 f"(previous {waypoints[k - 1].t_s:g} s)",
             )
     return waypoints
+
+
+# --- Fences (mission_type FENCE) ---------------------------------------------------------------
+
+FENCE_MISSION_TYPE: int = mav.MAV_MISSION_TYPE_FENCE
+FENCE_FRAME: int = mav.MAV_FRAME_LOCAL_NED
+FENCE_INCLUSION_COMMAND: int = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+FENCE_EXCLUSION_COMMAND: int = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+FENCE_INCLUSION_GROUP = 0
+"""The one inclusion group the fleet uses (param2 of every inclusion vertex)."""
+FENCE_MIN_VERTICES = 3
+
+
+@dataclass(frozen=True)
+class FencePolygon:
+    """One fence polygon: its vertices in order, (x east, y north) metres from home.
+
+    `inclusion` True: the vehicle must stay inside (the motion-space bounds); False: an
+    exclusion zone (a no-fly zone) the vehicle must stay out of. Fences are horizontal only
+    (the polygon is a prism over every altitude).
+    """
+
+    vertices_enu_m: tuple[tuple[float, float], ...]
+    inclusion: bool
+
+
+@dataclass(frozen=True)
+class FenceSpec:
+    """A vehicle's whole fence: inside every inclusion polygon, outside every exclusion one.
+
+    No polygons (the empty fence) is no restriction.
+    """
+
+    polygons: tuple[FencePolygon, ...]
+
+    @property
+    def inclusions(self) -> tuple[FencePolygon, ...]:
+        """The inclusion polygons (the vehicle must be inside all of them)."""
+        return tuple(p for p in self.polygons if p.inclusion)
+
+    @property
+    def exclusions(self) -> tuple[FencePolygon, ...]:
+        """The exclusion polygons (the vehicle must be outside every one)."""
+        return tuple(p for p in self.polygons if not p.inclusion)
+
+
+def encode_fence(spec: FenceSpec) -> list[MissionItemInt]:
+    """MISSION_ITEM_INT fields (mission_type FENCE) for a fence, seq 0..N-1 across polygons.
+
+    Each polygon is consecutive vertex items (inclusion 5001 or exclusion 5002), frame
+    LOCAL_NED, param1 = the polygon's vertex count, param2 = inclusion group 0 (0 for
+    exclusion vertices too), param3 = param4 = 0, x = north_m * 1e4, y = east_m * 1e4, z = 0;
+    current = 0, autocontinue = 0. Raises ValueError for a polygon of fewer than 3 vertices
+    or a vertex that is not finite or beyond +-214 km.
+    """
+    items: list[MissionItemInt] = []
+    for k, polygon in enumerate(spec.polygons):
+        count = len(polygon.vertices_enu_m)
+        if count < FENCE_MIN_VERTICES:
+            raise ValueError(f"fence polygon {k} has {count} vertices (at least 3)")
+        command = FENCE_INCLUSION_COMMAND if polygon.inclusion else FENCE_EXCLUSION_COMMAND
+        for v, (east_m, north_m) in enumerate(polygon.vertices_enu_m):
+            items.append(
+                MissionItemInt(
+                    seq=len(items),
+                    frame=FENCE_FRAME,
+                    command=command,
+                    current=0,
+                    autocontinue=0,
+                    param1=float(count),
+                    param2=float(FENCE_INCLUSION_GROUP),
+                    param3=0.0,
+                    param4=0.0,
+                    x=_to_local_int(north_m, f"fence polygon {k} vertex {v} north"),
+                    y=_to_local_int(east_m, f"fence polygon {k} vertex {v} east"),
+                    z=0.0,
+                    mission_type=FENCE_MISSION_TYPE,
+                )
+            )
+    return items
+
+
+def _check_fence_item(item: MissionItemInt) -> None:
+    seq = item.seq
+    if item.mission_type != FENCE_MISSION_TYPE:
+        raise MissionItemError(
+            R_INVALID,
+            seq,
+            f"mission_type {item.mission_type} in a fence (use {FENCE_MISSION_TYPE})",
+        )
+    if item.command not in (FENCE_INCLUSION_COMMAND, FENCE_EXCLUSION_COMMAND):
+        raise MissionItemError(
+            R_UNSUPPORTED,
+            seq,
+            f"fence command {item.command} is not supported (polygon vertices 5001/5002 only)",
+        )
+    if item.frame != FENCE_FRAME:
+        raise MissionItemError(
+            R_UNSUPPORTED_FRAME,
+            seq,
+            f"fence frame {item.frame} is not supported (use frame {FENCE_FRAME})",
+        )
+    count = item.param1
+    if not (math.isfinite(count) and count == math.floor(count) and count >= FENCE_MIN_VERTICES):
+        raise MissionItemError(
+            R_INVALID_PARAM1, seq, f"fence vertex count {count!r} is not an integer >= 3"
+        )
+    for value, result, name in (
+        (item.param2, R_INVALID_PARAM2, "param2"),
+        (item.param3, R_INVALID_PARAM3, "param3"),
+        (item.param4, R_INVALID_PARAM4, "param4"),
+        (item.z, R_INVALID_PARAM7, "z"),
+    ):
+        if not math.isfinite(value):
+            raise MissionItemError(result, seq, f"fence {name} {value!r} is not finite")
+    if item.command == FENCE_INCLUSION_COMMAND and item.param2 != FENCE_INCLUSION_GROUP:
+        raise MissionItemError(
+            R_INVALID_PARAM2,
+            seq,
+            f"inclusion group {item.param2:g} unsupported (use {FENCE_INCLUSION_GROUP})",
+        )
+
+
+def decode_fence(items: Sequence[MissionItemInt]) -> FenceSpec:
+    """The fence carried by a complete, ordered FENCE item list; raises MissionItemError.
+
+    Checks: seq numbers 0..n-1 (INVALID_SEQUENCE), every item of mission_type FENCE (INVALID),
+    polygon vertex commands only (UNSUPPORTED), frame LOCAL_NED (UNSUPPORTED_FRAME), vertex
+    count an integer >= 3 and equal on every item of a polygon, with exactly that many
+    consecutive items of one command (INVALID_PARAM1), finite params and z (INVALID_PARAM2/3/4,
+    PARAM7), inclusion group 0 (INVALID_PARAM2). The empty list is the empty fence.
+    """
+    for k, item in enumerate(items):
+        if item.seq != k:
+            raise MissionItemError(
+                R_INVALID_SEQUENCE, item.seq, f"fence item at position {k} has seq {item.seq}"
+            )
+        _check_fence_item(item)
+    polygons: list[FencePolygon] = []
+    k = 0
+    while k < len(items):
+        first = items[k]
+        count = int(first.param1)
+        if k + count > len(items):
+            raise MissionItemError(
+                R_INVALID_PARAM1,
+                first.seq,
+                f"fence polygon of {count} vertices starting at item {first.seq} "
+                f"has only {len(items) - k}",
+            )
+        vertices: list[tuple[float, float]] = []
+        for item in items[k : k + count]:
+            if item.command != first.command:
+                raise MissionItemError(
+                    R_INVALID_PARAM1,
+                    item.seq,
+                    f"fence polygon of {count} vertices starting at item {first.seq} "
+                    f"changes command at item {item.seq} ({first.command} -> {item.command})",
+                )
+            if item.param1 != first.param1:
+                raise MissionItemError(
+                    R_INVALID_PARAM1,
+                    item.seq,
+                    f"fence vertex count {item.param1:g} differs from its polygon's "
+                    f"{first.param1:g} (item {first.seq})",
+                )
+            vertices.append((item.y / LOCAL_XY_SCALE, item.x / LOCAL_XY_SCALE))
+        polygons.append(
+            FencePolygon(
+                vertices_enu_m=tuple(vertices),
+                inclusion=first.command == FENCE_INCLUSION_COMMAND,
+            )
+        )
+        k += count
+    return FenceSpec(polygons=tuple(polygons))
