@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --realtime: simulated seconds per wall second")  # fmt: skip
     run.add_argument("--timeout-s", type=float, default=1800.0,
                      help="wall-time limit of the run (default 1800 s)")  # fmt: skip
+    run.add_argument("--step-deadline-s", type=float, default=None,
+                     help="wall s a vehicle process may take for one lockstep step before "
+                     "the world drops it and flies on (default 60)")  # fmt: skip
     run.add_argument("--rerun", nargs="+", default=["save"], metavar="MODE",
                      help="live rerun view: spawn | connect [URL] | save [FILE] | off "
                      "(default: save DIR/run.rrd)")  # fmt: skip
@@ -149,6 +152,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise SimUsageError(f"--speed: must be a number > 0 (got {args.speed!r})")
         if not args.timeout_s > 0:
             raise SimUsageError(f"--timeout-s: must be > 0 (got {args.timeout_s!r})")
+        deadline = args.step_deadline_s
+        if deadline is not None and not (math.isfinite(deadline) and deadline > 0):
+            raise SimUsageError(f"--step-deadline-s: must be > 0 (got {deadline!r})")
         summary = launch(
             LaunchConfig(
                 scenario_path=args.scenario,
@@ -163,6 +169,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 status=args.status,
                 rerun=tuple(args.rerun),
                 record=args.record,
+                step_deadline_s=args.step_deadline_s,
             )
         )
     ok = (

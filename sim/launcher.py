@@ -15,10 +15,19 @@ never fork: the launcher itself holds a zenoh session):
    sleeping), the ground station (`python -m ground_station fly`), which drives the fleet
    through MAVSDK and ends the mission.
 
-Supervision: a child that exits before the ground station has finished is reported (name,
-exit status, last line of its log) and ends the run: every other child is stopped (SIGTERM,
-then SIGKILL after a grace period), nothing is left running. Ctrl-C (SIGINT) or SIGTERM does
-the same. Every child's output goes to DIR/<name>.log (the ground station's live status
+Supervision (fault isolation, `_Supervisor`): before the flight, a child that exits ends the
+run. During it, only the world's exit does (it is the router and the clock). A vehicle
+process that exits is reported (name, exit status, last line of its log) and the rest of the
+fleet flies on: the world drops it from the lockstep (`--step-deadline-s`), the others'
+failsafes run, the ground station sees the vehicles lost and lands the fleet; the run then
+ends with exit 1 and the reason. The recorder (or view) that dies is restarted into a new
+record segment (DIR/run-2.mcap, ...; a `segment` metadata record says why; summary.json
+lists the segments). If the ground station itself exits with an error (killed, or refusing
+to go on), the run waits for every vehicle still running to be down (their link-loss
+failsafe lands them, or the landing it commanded), at most LANDING_WAIT_S, then ends with
+exit 1. At the end every child is stopped (SIGTERM, then SIGKILL after a grace period),
+nothing is left running. Ctrl-C (SIGINT) or SIGTERM stops everything at once.
+Every child's output goes to DIR/<name>.log (the ground station's live status
 goes to the terminal).
 
 DIR/summary.json (written atomically, last) has the keys of the in-process summary, computed
@@ -47,7 +56,7 @@ import numpy as np
 
 from fleet_wire import bus
 from fleet_wire.bus import STOP_KEY
-from fleet_wire.clock import ClockMessageError, ClockTick
+from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
@@ -66,6 +75,12 @@ READY_TIMEOUT_S = 120.0
 """Wall time (s) a child may take to report ready (first runs compile numba kernels)."""
 STOP_GRACE_S = 10.0
 """Wall time (s) a child gets to exit after SIGTERM before SIGKILL."""
+LANDING_WAIT_S = 180.0
+"""Wall time (s) the run goes on after the ground station has failed, for the fleet to land
+on its own (its link-loss failsafe) or as the ground station last commanded."""
+MAX_RECORD_SEGMENTS = 4
+"""A recorder (or view) that dies is restarted into a new segment at most this many times
+in all; after that the run goes on unrecorded (and reports it)."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +99,7 @@ class LaunchConfig:
     status: bool | None = None  # the ground station's live status (None: if a terminal)
     rerun: tuple[str, ...] = ("save",)  # spawn | connect [URL] | save [FILE] | off
     record: bool = True  # DIR/run.mcap and DIR/vehicle-<sysid>.mcap
+    step_deadline_s: float | None = None  # the world's --step-deadline-s (None: its default)
 
 
 def free_tcp_endpoint() -> str:
@@ -248,6 +264,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
     sysids = tuple(range(1, scenario.n_uavs + 1))
 
     interrupted: list[int] = []
+    segments: list[str] = []  # the recorder (or view) processes, one per record segment
 
     def on_signal(signum: int, _frame: object) -> None:
         interrupted.append(signum)
@@ -273,6 +290,8 @@ def launch(config: LaunchConfig) -> FlightSummary:
             world_argv = world_argv[:-2]
         if config.realtime:
             world_argv += ["--realtime", "--speed", f"{config.speed:g}"]
+        if config.step_deadline_s is not None:
+            world_argv += ["--step-deadline-s", f"{config.step_deadline_s:g}"]
         children.start("world", world_argv)
         children.wait_line("world", lambda s: s.startswith("world ready"), READY_TIMEOUT_S)
         # A client session blocks until its router exists: open it once the world is up.
@@ -299,23 +318,16 @@ def launch(config: LaunchConfig) -> FlightSummary:
             )
         observers: list[str] = []
         rerun_mode = run_folder_sink(config.rerun, out)
-        if config.record:
+        observer_argv = _observer_argv_builder(config, py, endpoint, plan_path, rerun_mode)
+        observer_kind = "recorder" if config.record else "view" if rerun_mode else None
+        if observer_kind is not None:
             # One process reads every sample once, for the MCAP and the live view (reading
             # the bus twice, in two processes, cost more than rerun itself).
-            record_argv = [py, "-m", "sim", "record", "--connect", endpoint,
-                           "--out", str(out / "run.mcap"), "--plan", str(plan_path)]  # fmt: skip
-            if config.scenario_path is not None:
-                record_argv += ["--scenario", str(config.scenario_path)]
-            if rerun_mode is not None:
-                record_argv += ["--rerun", *rerun_mode]
-            children.start("recorder", record_argv)
-            children.wait_line("recorder", lambda s: s.startswith("record ready"), READY_TIMEOUT_S)
-            observers.append("recorder")
-        elif rerun_mode is not None:
-            children.start("view", [py, "-m", "sim", "view", "--connect", endpoint,
-                                    "--plan", str(plan_path), "--rerun", *rerun_mode])  # fmt: skip
-            children.wait_line("view", lambda s: s.startswith("view ready"), READY_TIMEOUT_S)
-            observers.append("view")
+            children.start(observer_kind, observer_argv(1, None))
+            ready = "record ready" if config.record else "view ready"
+            children.wait_line(observer_kind, lambda s: s.startswith(ready), READY_TIMEOUT_S)
+            observers.append(observer_kind)
+            segments.append(observer_kind)
         for name, (a, b) in zip(names, blocks, strict=True):
             vehicle_argv = [py, "-m", "vehicle", "--config", str(fleet_path), "--sysids",
                             f"{a}-{b}", "--name", name, "--connect", endpoint]  # fmt: skip
@@ -346,18 +358,34 @@ def launch(config: LaunchConfig) -> FlightSummary:
             {name: c.proc.pid for name, c in children.children.items()},
         )
         deadline = time.monotonic() + config.timeout_s
+        supervisor = _Supervisor(children, names, observers, segments, observer_argv)
         while gs.proc.poll() is None:
             _drain(samples, telemetry, 0.2)
-            _check(children, interrupted, [*names, "world", *observers])
+            if interrupted:
+                raise _InterruptedError
+            supervisor.check()
             if time.monotonic() > deadline:
                 raise SimError(f"the run took longer than {config.timeout_s:g} s")
         gs_status = gs.proc.returncode
-        run_wall_s = tick_wall[1] - tick_wall[0]
-        _drain(samples, telemetry, 0.3)
         if gs_status != 0:
             failure = f"ground station exited with status {gs_status}"
-        session.put(STOP_KEY, b"stop")
+            # The fleet is on its own now (its link-loss failsafe, or the landing the ground
+            # station commanded): the run goes on until every vehicle still running is down.
+            landing_deadline = time.monotonic() + LANDING_WAIT_S
+            while not _fleet_down(telemetry, supervisor.lost_sysids(blocks)):
+                _drain(samples, telemetry, 0.2)
+                if interrupted:
+                    raise _InterruptedError
+                supervisor.check()
+                if time.monotonic() > landing_deadline:
+                    failure += f"; the fleet was not down {LANDING_WAIT_S:g} s later"
+                    break
+        run_wall_s = tick_wall[1] - tick_wall[0]
+        _drain(samples, telemetry, 0.3)
+        session.put(STOP_KEY, StopRequest().encode())
         for name in ["world", *names]:
+            if children.children[name].proc.poll() is not None:
+                continue
             try:
                 children.children[name].proc.wait(timeout=STOP_GRACE_S)
             except subprocess.TimeoutExpired:
@@ -374,6 +402,8 @@ def launch(config: LaunchConfig) -> FlightSummary:
             rc = children.children[name].proc.returncode
             if rc != 0 and not failure:
                 failure = f"{name} exited with status {rc} ({children.last_words(name)})"
+        if supervisor.failures:
+            failure = "; ".join([*supervisor.failures, *([failure] if failure else [])])
     except _InterruptedError:
         failure = "interrupted"
     except SimError as exc:
@@ -383,7 +413,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         children.stop(["ground_station"])
         children.stop(names)
         children.stop(["world"])
-        children.stop(["recorder", "view"], grace_s=60.0)
+        children.stop(list(segments), grace_s=60.0)
         for c in children.children.values():
             c.log.close()
         for d in reversed(declared):
@@ -406,6 +436,9 @@ def launch(config: LaunchConfig) -> FlightSummary:
         frames_decoded=telemetry.frames_seen,
         telemetry_digest=telemetry.telemetry_digest(),
         incomplete_position_groups=telemetry.incomplete_groups,
+        record_segments=[_segment_file(out, k + 1) for k in range(len(segments))]
+        if config.record
+        else [],
         dropped_inputs={
             "launcher": {**telemetry.wire.as_dict(), "invalid_values": telemetry.invalid_values}
         },
@@ -424,6 +457,114 @@ def launch(config: LaunchConfig) -> FlightSummary:
     if interrupted:
         raise KeyboardInterrupt
     return summary
+
+
+def _segment_file(out: Path, k: int, suffix: str = ".mcap") -> str:
+    """File name of record segment k (1: run.mcap, then run-2.mcap, ...)."""
+    return f"run{suffix}" if k == 1 else f"run-{k}{suffix}"
+
+
+def _observer_argv_builder(
+    config: LaunchConfig, py: str, endpoint: str, plan_path: Path, rerun_mode: Any
+) -> Any:
+    """argv(k, note) of record segment k: the recorder (or, without a record, the view)."""
+    out = config.log_dir
+
+    def argv(k: int, note: str | None) -> list[str]:
+        mode = list(rerun_mode) if rerun_mode is not None else None
+        if mode is not None and k > 1 and mode[0] == "save" and len(mode) > 1:
+            mode = ["save", str(out / _segment_file(out, k, ".rrd"))]
+        if not config.record:
+            return [py, "-m", "sim", "view", "--connect", endpoint, "--plan", str(plan_path),
+                    "--rerun", *(mode or ["off"])]  # fmt: skip
+        cmd = [py, "-m", "sim", "record", "--connect", endpoint,
+               "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path)]  # fmt: skip
+        if config.scenario_path is not None:
+            cmd += ["--scenario", str(config.scenario_path)]
+        if mode is not None:
+            cmd += ["--rerun", *mode]
+        if note is not None:
+            cmd += ["--segment-note", note]
+        return cmd
+
+    return argv
+
+
+class _Supervisor:
+    """What the launcher does when a child exits during the flight (fault isolation).
+
+    - the world (router and clock): the run cannot go on: SimError;
+    - a vehicle process: noted (a failure of the run, exit 1), not fatal: the world drops it
+      from the lockstep, the others fly on, their failsafes run and the ground station
+      lands the fleet;
+    - the recorder (or view): restarted into a new segment (run-2.mcap, ...; its `segment`
+      metadata says why), up to MAX_RECORD_SEGMENTS in all; the flight never stops for it.
+    """
+
+    def __init__(
+        self,
+        children: Children,
+        vehicle_names: Sequence[str],
+        observers: list[str],
+        segments: list[str],
+        observer_argv: Any,
+    ) -> None:
+        self.children = children
+        self.vehicle_names = tuple(vehicle_names)
+        self.observers = observers
+        self.segments = segments
+        self.observer_argv = observer_argv
+        self.failures: list[str] = []
+        self._seen: set[str] = set()
+
+    def lost_sysids(self, blocks: Sequence[tuple[int, int]]) -> set[int]:
+        """System ids hosted by vehicle processes that have exited."""
+        lost: set[int] = set()
+        for name, (a, b) in zip(self.vehicle_names, blocks, strict=True):
+            if self.children.children[name].proc.poll() is not None:
+                lost.update(range(a, b + 1))
+        return lost
+
+    def check(self) -> None:
+        children = self.children
+        for c in children.exited():
+            if c.name in self._seen:
+                continue
+            self._seen.add(c.name)
+            what = f"{c.name} exited with status {c.proc.returncode} during the run"
+            words = children.last_words(c.name)
+            if c.name == "world":
+                raise SimError(f"{what} ({words})")
+            if c.name in self.vehicle_names:
+                self.failures.append(f"{what} ({words})")
+                print(f"error: {what}; the others fly on ({words})", file=sys.stderr, flush=True)
+            elif c.name in self.observers:
+                self._restart(c.name, what)
+
+    def _restart(self, name: str, what: str) -> None:
+        self.observers.remove(name)
+        k = len(self.segments) + 1
+        if k > MAX_RECORD_SEGMENTS:
+            self.failures.append(f"{what}; not restarted (segment {k} > {MAX_RECORD_SEGMENTS})")
+            return
+        kind = "recorder" if name.startswith("recorder") else "view"
+        new = f"{kind}-{k}"
+        note = f"segment {k}: {what}; samples before this record's start are not in it"
+        print(f"warning: {what}; restarting it as {new}", file=sys.stderr, flush=True)
+        self.children.start(new, self.observer_argv(k, note))
+        ready = "record ready" if kind == "recorder" else "view ready"
+        self.children.wait_line(new, lambda s: s.startswith(ready), READY_TIMEOUT_S)
+        self.observers.append(new)
+        self.segments.append(new)
+
+
+def _fleet_down(telemetry: FleetTelemetry, lost: set[int]) -> bool:
+    """Every vehicle still running has reported disarmed (landed)."""
+    return all(
+        link.heartbeats > 0 and not link.armed
+        for s, link in telemetry.links.items()
+        if s not in lost
+    )
 
 
 def _drain(

@@ -667,6 +667,9 @@ class RecordConfig:
     exit_on_stop: bool = True
     quiet_s: float = StopDrain.quiet_s
     drain_cap_s: float = StopDrain.cap_s
+    segment_note: str | None = None
+    """Why this record is a further segment of a run (e.g. the previous recorder died): a
+    `segment` metadata record, so that a reader knows the record has a gap before it."""
 
 
 class LiveView:
@@ -761,6 +764,8 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         writer = RecordWriter(stream, config.writer)
         core = FlightRecorder(writer, config.context)
         core.write_header(time.time_ns())
+        if config.segment_note is not None:
+            writer.metadata("segment", {"note": config.segment_note})
         writer.flush(time.time_ns())
         restore = install_stop_signals(events, None)
         bus = BusSession(mode="client", connect=config.connect)
@@ -876,6 +881,8 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
                         "(or off, the default); needs --plan")  # fmt: skip
     parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
                         help="do not end at the world's stop tick (only on a signal)")  # fmt: skip
+    parser.add_argument("--segment-note", help="this record continues a run after a gap: why "
+                        "(a `segment` metadata record)")  # fmt: skip
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -898,7 +905,12 @@ def cmd_record(args: argparse.Namespace) -> int:
             if context is None:
                 raise RecordError("--rerun: needs --plan (the view draws the plan)")
         config = RecordConfig(
-            connect=connect, out=out, context=context, rerun=rerun, exit_on_stop=args.exit_on_stop
+            connect=connect,
+            out=out,
+            context=context,
+            rerun=rerun,
+            exit_on_stop=args.exit_on_stop,
+            segment_note=args.segment_note,
         )
         return run_recorder(config)
     except (BusArgumentError, RecordError, ViewInputError) as exc:

@@ -1,0 +1,68 @@
+"""Fault isolation on the bus (issue 10, point 3): a dying recorder does not stop the flight.
+
+The small scenario flies as separate processes with the record on; once the ground station
+is up, the recorder is killed (SIGKILL). The launcher restarts it into a second segment
+(run-2.mcap, whose `segment` metadata says why), the mission completes within its bounds
+(exit 0), and the killed recorder's file is still readable (run.mcap.part).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.e2e.test_sim_run_bus import REPO, _alive, _assert_within_bounds, _small
+
+pytestmark = pytest.mark.e2e
+
+
+def _wait_for(out: Path, launcher: subprocess.Popen[str], name: str) -> dict[str, int]:
+    deadline = time.monotonic() + 300
+    pids: dict[str, int] = {}
+    while name not in pids:
+        assert launcher.poll() is None, launcher.communicate()
+        assert time.monotonic() < deadline, f"{name} never started"
+        try:
+            pids = json.loads((out / "processes.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            pids = {}
+        time.sleep(0.2)  # polling a file another process writes; not a readiness wait
+    return pids
+
+
+def test_killed_recorder_is_restarted_and_the_flight_goes_on(tmp_path: Path) -> None:
+    from sim.mcap_io import read_record
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "sim", "run", str(_small(tmp_path)), "--log-dir", str(out),
+           "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
+    launcher = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        errors="backslashreplace",
+    )  # fmt: skip
+    try:
+        pids = _wait_for(out, launcher, "ground_station")
+        os.kill(pids["recorder"], signal.SIGKILL)
+        stdout, stderr = launcher.communicate(timeout=600)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, stdout + stderr
+    assert "restarting it as recorder-2" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    _assert_within_bounds(summary, summary["vehicles"])
+    assert summary["record_segments"] == ["run.mcap", "run-2.mcap"]
+    second = read_record(out / "run-2.mcap")
+    assert "recorder exited with status -9" in second.metadata["segment"]["note"]
+    assert any(m.topic.endswith("/pose") for m in second.messages)
+    first = read_record(out / "run.mcap.part")  # what the killed recorder had flushed
+    assert first.metadata["run"]["scenario"] == "small"
+    assert not [name for name, pid in pids.items() if _alive(pid)]
