@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.e2e.test_sim_run_bus import REPO, _alive, _assert_within_bounds, _small
+from tests.e2e.test_sim_run_bus import REPO, SCENARIOS, _alive, _assert_within_bounds, _small
 
 pytestmark = pytest.mark.e2e
 
@@ -66,3 +66,46 @@ def test_killed_recorder_is_restarted_and_the_flight_goes_on(tmp_path: Path) -> 
     first = read_record(out / "run.mcap.part")  # what the killed recorder had flushed
     assert first.metadata["run"]["scenario"] == "small"
     assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_a_stalled_subscriber_cannot_stall_the_fleet(tmp_path: Path) -> None:
+    """A client subscribed to cdf/** that takes one sample per wall second, for the whole
+    case1 flight (18 UAVs: the small scenario's traffic fits in the socket buffers): the
+    mission completes within its bounds, no vehicle goes to failsafe. Before (issue 10) 18 of
+    18 vehicles went to failsafe in 2 of 2 runs ("vehicle 11 lost: no frame for 10.0 s of
+    wall time", reproduced on the code before the change)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "sim", "run", str(SCENARIOS / "case1.toml"), "--log-dir",
+           str(out), "--bus", endpoint, "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
+    launcher = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        errors="backslashreplace",
+    )  # fmt: skip
+    slow: subprocess.Popen[str] | None = None
+    try:
+        _wait_for(out, launcher, "world")
+        slow = subprocess.Popen(
+            [sys.executable, "-m", "tests.e2e.slow_subscriber", "--connect", endpoint],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert slow.stdout is not None
+        assert slow.stdout.readline().startswith("slow subscriber ready")
+        stdout, stderr = launcher.communicate(timeout=600)
+    finally:
+        for proc in (launcher, slow):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+    assert launcher.returncode == 0, stdout + stderr
+    summary = json.loads((out / "summary.json").read_text())
+    _assert_within_bounds(summary, summary["vehicles"])
+    assert summary["failsafes"] == 0
