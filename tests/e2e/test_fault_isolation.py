@@ -81,7 +81,8 @@ def test_a_stalled_subscriber_cannot_stall_the_fleet(tmp_path: Path) -> None:
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sim", "run", str(SCENARIOS / "case1.toml"), "--log-dir",
-           str(out), "--bus", endpoint, "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
+           str(out), "--bus", endpoint, "--no-figures", "--no-status",
+           "--rerun", "off"]  # fmt: skip
     launcher = subprocess.Popen(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         errors="backslashreplace",
