@@ -123,10 +123,13 @@ class ViewPlan:
 
 
 def load_view_plan(path: str | Path) -> ViewPlan:
-    """A plan.json on disk (ground_station.plan_io.load_plan; PlanFileError if bad)."""
+    """A plan.json on disk (ground_station.plan_io.load_plan; PlanFileError if bad).
+
+    The view only draws the plan (live or from a recording, maybe of a plan that was refused
+    or of an older version): its pre-flight verification is not run here."""
     from ground_station.plan_io import load_plan
 
-    scenario, trajectory, doc = load_plan(path)
+    scenario, trajectory, doc = load_plan(path, verify=False)
     return ViewPlan(scenario, trajectory, np.asarray(doc["alphas"], dtype=np.float64), doc)
 
 
