@@ -49,7 +49,15 @@ def _positive_int(text: str) -> int:
     return value
 
 
-_FUZZ_TARGETS = ("decoder", "recorder", "telemetry", "view", "ground_station", "bridge")
+_FUZZ_TARGETS = (
+    "decoder",
+    "recorder",
+    "telemetry",
+    "view",
+    "ground_station",
+    "bridge",
+    "vehicle",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

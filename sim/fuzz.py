@@ -338,6 +338,54 @@ def bridge_target() -> Target:
     return Target("bridge", feed, counts)
 
 
+def vehicle_target(plan_path: str) -> Target:
+    """The vehicles' receive paths: one `VehicleHost` of the plan's whole fleet (as the
+    vehicle processes build it), fed each sample on an in key through `receive` and on an
+    out key through `receive_peer` (a leader's frames reaching a follower's host), stepped
+    every 20 inputs by one guidance period; its HEARTBEATs are counted (the host must keep
+    sending them, one per vehicle per simulated second, whatever it is fed)."""
+    from fleet_wire.bus import BusKeyError, parse_vehicle_key
+    from ground_station.plan_io import load_plan
+    from sim.launcher import fleet_file
+    from vehicle.bus_link import build_host
+    from vehicle.fleet_config import fleet_config_from_mapping
+
+    scenario, _, _ = load_plan(plan_path, verify=False)
+    fleet = fleet_config_from_mapping(fleet_file(scenario))
+    sysids = tuple(v.sysid for v in fleet.vehicles)
+    host = build_host(fleet, sysids)
+    hosted = set(sysids)
+    clock = {"t_s": 0.0}
+    tally = {"inputs": 0, "steps": 0, "heartbeats": 0}
+    period_s = fleet.period_s
+    out_decoder = WireDecoder()  # what the host sends: its HEARTBEATs are counted
+
+    def feed(key: str, data: bytes) -> None:
+        try:
+            sysid, direction = parse_vehicle_key(key)
+        except BusKeyError:
+            sysid, direction = 0, ""
+        t_s = clock["t_s"]
+        if direction == "in" and sysid in hosted:
+            host.receive(sysid, data, t_s)
+        elif direction == "out":
+            host.receive_peer(sysid, data, t_s)
+        tally["inputs"] += 1
+        if tally["inputs"] % 20 == 0:
+            clock["t_s"] = round(t_s + period_s, 9)
+            tally["steps"] += 1
+            for s, frames in host.step(clock["t_s"]).items():
+                _, sent = out_decoder.frames(s, frames)
+                tally["heartbeats"] += sum(1 for f in sent if f.message_id == 0)
+
+    def counts() -> dict[str, int]:
+        return {**host.rejected_inputs, "steps": tally["steps"],
+                "heartbeats_sent": tally["heartbeats"],
+                "simulated_ms": round(clock["t_s"] * 1000)}  # fmt: skip
+
+    return Target("vehicle", feed, counts)
+
+
 def ground_station_target() -> Target:
     """The ground station's downlink as its feeder thread runs it, without MAVSDK."""
     from fleet_wire.bus import BusKeyError, parse_vehicle_key
@@ -444,13 +492,21 @@ def run_campaign(inputs: int, seed: int, targets: list[Target]) -> CampaignResul
     )
 
 
-TARGET_NAMES = ("decoder", "recorder", "telemetry", "view", "ground_station", "bridge")
+TARGET_NAMES = (
+    "decoder",
+    "recorder",
+    "telemetry",
+    "view",
+    "ground_station",
+    "bridge",
+    "vehicle",
+)
 """Every target (`python -m sim fuzz --targets` takes these names)."""
 
 
 def build_targets(names: tuple[str, ...], plan_path: str | None) -> list[Target]:
     """The named targets; the recorder is given the plan (its safety channels) if any, the
-    view needs one (it is skipped without)."""
+    view and the vehicles need one (they are skipped without)."""
     out: list[Target] = []
     for name in names:
         if name == "decoder":
@@ -465,6 +521,8 @@ def build_targets(names: tuple[str, ...], plan_path: str | None) -> list[Target]
             out.append(ground_station_target())
         elif name == "bridge":
             out.append(bridge_target())
+        elif name == "vehicle" and plan_path is not None:
+            out.append(vehicle_target(plan_path))
     return out
 
 

@@ -112,7 +112,7 @@ def test_fuzzer_is_deterministic_and_mixes_every_kind() -> None:
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
 def test_short_campaign_every_reader_survives(small_plan: Path) -> None:
     """20,000 hostile samples into each reader (decoder, recorder, launcher telemetry, view,
-    ground-station downlink, UDP bridge): no exception (nor a numpy or rerun warning: an overflow or a
+    ground-station downlink, UDP bridge, vehicle host): no exception (nor a numpy or rerun warning: an overflow or a
     malformed chunk is data silently lost); frames decoded and invalid input counted; RSS
     grows by less than 64 MiB between the first tenth and the end."""
     targets = build_targets(TARGET_NAMES, str(small_plan))
@@ -127,6 +127,10 @@ def test_short_campaign_every_reader_survives(small_plan: Path) -> None:
     assert result.counts["recorder"]["invalid_ticks"] > 100
     assert result.counts["bridge"]["frames_to_udp"] > 1000
     assert result.counts["bridge"]["bad_frames"] > 100
+    vehicle = result.counts["vehicle"]
+    assert vehicle.get("bad_frame", 0) > 100
+    # the hosted vehicles kept their 1 Hz HEARTBEAT through it all (6 UAVs)
+    assert vehicle["heartbeats_sent"] >= 6 * (vehicle["simulated_ms"] // 1000)
     assert result.rss_last_mib - result.rss_first_mib < 64.0
 
 
