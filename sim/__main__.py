@@ -3,6 +3,8 @@
     python -m sim bench planner [--runs N] [SCENARIO ...]
     python -m sim bench decoder [--runs N]
     python -m sim fuzz [--inputs N] [--seed S] [--plan plan.json] [--targets a,b,...]
+                       [--connect EP [--rate HZ] [--valid-frames]]
+    python -m sim reliability [--quick] [--parts fuzz,faults,loss,load] [--out FILE.json]
     python -m sim run [SCENARIO] [--plan PLAN.json] --log-dir DIR [--in-process] [--no-figures]
                       [--no-record]
                       [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
@@ -82,6 +84,11 @@ def build_parser() -> argparse.ArgumentParser:
                       help="with --connect: valid frames too (random commands)")  # fmt: skip
     fuzz.add_argument("--targets", default=",".join(_FUZZ_TARGETS),
                       help=f"comma-separated, of {','.join(_FUZZ_TARGETS)}")  # fmt: skip
+    rel = sub.add_parser("reliability", help="the README's reliability figures, regenerated")
+    rel.add_argument("--quick", action="store_true", help="a short version of every part")
+    rel.add_argument("--parts", default="fuzz,faults,loss,load",
+                     help="comma-separated, of fuzz,faults,loss,load")  # fmt: skip
+    rel.add_argument("--out", help="also write the raw figures to this JSON file")
     run = sub.add_parser("run", help="plan (or load a plan) and fly it; writes a run folder")
     run.add_argument("scenario", nargs="?", help="scenario TOML file (planned first)")
     run.add_argument("--plan", help="fly this plan.json instead of planning")
@@ -100,6 +107,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --realtime: simulated seconds per wall second")  # fmt: skip
     run.add_argument("--timeout-s", type=float, default=1800.0,
                      help="wall-time limit of the run (default 1800 s)")  # fmt: skip
+    run.add_argument("--link-loss", type=float, default=0.0, metavar="P",
+                     help="drop each MAVLink frame between the ground station and the fleet "
+                     "with probability P, each way, below MAVSDK (default 0)")  # fmt: skip
+    run.add_argument("--link-duplicate", type=float, default=0.0, metavar="P",
+                     help="with a lossy link: duplicate a frame with probability P")  # fmt: skip
+    run.add_argument("--link-reorder", type=float, default=0.0, metavar="P",
+                     help="with a lossy link: hold a frame back past the next one")  # fmt: skip
+    run.add_argument("--link-seed", type=int, default=0, help="seed of the lossy link")
     run.add_argument("--step-deadline-s", type=float, default=None,
                      help="wall s a vehicle process may take for one lockstep step before "
                      "the world drops it and flies on (default 60)")  # fmt: skip
@@ -138,6 +153,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if list(args.rerun) != ["save"]:  # `save` alone: DIR/run.rrd
         parse_rerun_sink(list(args.rerun))  # ViewInputError (exit 2) before anything runs
     if args.in_process:
+        if (args.link_loss, args.link_duplicate, args.link_reorder) != (0.0, 0.0, 0.0):
+            raise SimUsageError("--link-loss: only on the bus (the in-process run has no link)")
         summary = run_in_process(
             args.scenario,
             args.plan,
@@ -160,6 +177,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise SimUsageError(f"--speed: must be a number > 0 (got {args.speed!r})")
         if not args.timeout_s > 0:
             raise SimUsageError(f"--timeout-s: must be > 0 (got {args.timeout_s!r})")
+        from ground_station.fleet.link_loss import LinkLossConfig, LinkLossError
+
+        try:
+            link_loss = LinkLossConfig(
+                args.link_loss, args.link_duplicate, args.link_reorder, args.link_seed
+            )
+        except LinkLossError as exc:
+            raise SimUsageError(f"--{exc}".replace("--link ", "--link-", 1)) from exc
         deadline = args.step_deadline_s
         if deadline is not None and not (math.isfinite(deadline) and deadline > 0):
             raise SimUsageError(f"--step-deadline-s: must be > 0 (got {deadline!r})")
@@ -178,6 +203,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 rerun=tuple(args.rerun),
                 record=args.record,
                 step_deadline_s=args.step_deadline_s,
+                link_loss=link_loss if link_loss.active else None,
             )
         )
     ok = (
@@ -218,6 +244,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sim.replay import cmd_replay
 
         return cmd_replay(args)
+    if args.command == "reliability":
+        from pathlib import Path
+
+        from sim.reliability import run_campaign
+
+        parts = tuple(p.strip() for p in args.parts.split(",") if p.strip())
+        bad = [p for p in parts if p not in ("fuzz", "faults", "loss", "load")]
+        if bad or not parts:
+            print(f"error: --parts: unknown part {bad or args.parts!r}", file=sys.stderr)
+            return 2
+        return run_campaign(args.quick, parts, Path(args.out) if args.out else None)
     if args.command == "fuzz":
         from sim.fuzz import cmd_fuzz
 

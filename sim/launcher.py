@@ -57,6 +57,7 @@ import numpy as np
 from fleet_wire import bus
 from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
+from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
@@ -100,6 +101,7 @@ class LaunchConfig:
     rerun: tuple[str, ...] = ("save",)  # spawn | connect [URL] | save [FILE] | off
     record: bool = True  # DIR/run.mcap and DIR/vehicle-<sysid>.mcap
     step_deadline_s: float | None = None  # the world's --step-deadline-s (None: its default)
+    link_loss: LinkLossConfig | None = None  # a lossy ground-station link (the fly options)
 
 
 def free_tcp_endpoint() -> str:
@@ -352,6 +354,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
                    "--log-dir", str(out)]  # fmt: skip
         if config.status is not None:
             gs_argv.append("--status" if config.status else "--no-status")
+        if config.link_loss is not None:
+            ll = config.link_loss
+            gs_argv += ["--link-loss", repr(ll.loss), "--link-duplicate", repr(ll.duplicate),
+                        "--link-reorder", repr(ll.reorder),
+                        "--link-seed", str(ll.seed)]  # fmt: skip
         gs = children.start("ground_station", gs_argv, capture=False)
         write_json_atomic(
             out / "processes.json",
@@ -449,6 +456,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
             gs_doc = json.loads(gs_json.read_text())
             record["upload_wall_time_s"] = gs_doc.get("upload_wall_time_s")
             record["dropped_inputs"]["ground_station"] = gs_doc.get("dropped_inputs")
+            record["link_loss"] = gs_doc.get("link_loss")
         except (OSError, json.JSONDecodeError):
             pass
     write_json_atomic(out / "summary.json", record)
