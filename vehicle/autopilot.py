@@ -12,8 +12,9 @@ Modes (as PX4, armed is a separate flag):
     STANDBY --arm--> STANDBY(armed) --takeoff--> TAKEOFF --(altitude reached)--> HOLD
     HOLD --start_mission--> MISSION --(last waypoint time)--> HOLD
     TAKEOFF / HOLD / MISSION --land--> LAND --(touchdown)--> STANDBY (disarmed)
-    TAKEOFF / HOLD / MISSION --(GCS link lost, leader lost)--> FAILSAFE (lands in place)
-    FAILSAFE --land--> LAND;  FAILSAFE --(touchdown)--> STANDBY (disarmed)
+    TAKEOFF / HOLD / MISSION --(GCS link lost, leader lost, fence breach)--> FAILSAFE
+    FAILSAFE: brake and hold --(failsafe_land_timeout_s)--> land in place --> STANDBY
+    FAILSAFE --land--> LAND;  FAILSAFE --hold--> HOLD (the operator takes over)
     TAKEOFF / MISSION / LAND --hold--> HOLD
 
 Design choices (see also AutopilotConfig):
@@ -28,7 +29,8 @@ Design choices (see also AutopilotConfig):
   the start), "mission_complete" after the last, and then HOLD at the last waypoint.
 - Followers: formation follow (paper Section VI-B) from the leader setpoints given to
   update(); a leader setpoint missing or older than leader_timeout_s once the mission clock
-  runs sends the follower to FAILSAFE. A follower's mission is complete when the endpoint
+  runs sends the follower to FAILSAFE (leader lost, below). A follower's mission is complete
+  when the endpoint
   has reported all three leaders complete through leader_mission_complete(); without those
   reports it keeps following its (holding) leaders until commanded.
 - Yaw: take-off, hold and land keep the yaw the vehicle had when the mode was entered; in
@@ -40,9 +42,36 @@ Design choices (see also AutopilotConfig):
   for a leader, the first waypoint within max_first_waypoint_distance_m horizontally. Disarm
   is refused in the air unless forced; landing and failsafe disarm on touchdown; an armed
   vehicle that does not take off within preflight_disarm_timeout_s disarms.
-- Link loss: once a first gcs_heartbeat() has been received, more than gcs_link_timeout_s
-  without one in TAKEOFF, HOLD or MISSION gives FAILSAFE (lands in place). In FAILSAFE only
-  land (-> LAND, same descent) and disarm are accepted; it ends in STANDBY on touchdown.
+- FAILSAFE keeps the formation safe: the vehicle first brakes smoothly and holds, and lands
+  in place only failsafe_land_timeout_s after the failsafe began (None: holds until
+  commanded). In FAILSAFE only hold (-> HOLD at the current desired position: the operator
+  takes over), land (-> LAND) and disarm are accepted; nothing resumes the mission by itself.
+  Every failsafe entry is an event of kind "failsafe" (STATUSTEXT CRITICAL) naming the cause.
+  The causes:
+  - Ground-station link lost: once a first gcs_heartbeat() has been received, more than
+    gcs_link_timeout_s without one in TAKEOFF, HOLD or MISSION. Every vehicle of the fleet
+    hears the same heartbeats, so all of them brake together: a leader stops ON its
+    trajectory (`TimeScaledStop`: its mission clock slows to a standstill over
+    failsafe_brake_s, so it passes only through planned positions and its setpoint has no
+    step), a take-off stops on its climb the same way, a vehicle in HOLD holds, and a
+    follower keeps flying its alpha combination of its leaders' setpoints (which now stop),
+    so the formation keeps its planned geometry. A heartbeat after the loss is reported
+    (event "warning", once) and changes nothing else.
+  - Leader lost (a follower in MISSION or following in FAILSAFE): the follower brakes from
+    its last desired state (the alpha combination of the leaders' last setpoints,
+    `BrakeToRest` over failsafe_brake_s) and holds; the other followers of those leaders
+    see the same setpoints age and stop the same way, together.
+  - Fence breach (`set_fence`), checked every update in TAKEOFF, HOLD, MISSION and while a
+    follower follows in FAILSAFE: the desired position predicted fence_horizon_s ahead
+    (p + v h + a h^2 / 2) inside an exclusion polygon or outside the inclusion polygon, or
+    the measured position breaching it (fence_inclusion_tolerance_m of slack outside the
+    inclusion polygon): HOLD at the current desired position (a velocity step the
+    controller absorbs; braking further could enter the zone).
+  - The host's fail_safe() (a vehicle whose own guidance failed): lands in place at once.
+- Fence: set_fence() stores it; a leader mission whose straight segments between waypoints
+  enter an exclusion polygon or leave the inclusion polygon is refused (set_mission), and so
+  is a fence that the stored leader mission would violate (set_fence); followers' paths
+  depend on their leaders, so a follower checks only its own desired position in flight.
 """
 
 from __future__ import annotations
@@ -54,12 +83,16 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from fleet_wire.mission_items import FenceSpec
 from vehicle.errors import VehicleConfigError
+from vehicle.geofence import Geofence
 from vehicle.guidance import (
+    BrakeToRest,
     GuidanceLimits,
     LandingProfile,
     LeaderGuidance,
     MinJerkMove,
+    TimeScaledStop,
     formation_setpoint,
     hold_setpoint,
     takeoff_move,
@@ -76,11 +109,34 @@ class FlightMode(enum.Enum):
     HOLD = "hold"  # holding the current (or last commanded) position
     MISSION = "mission"  # flying the uploaded mission (leader waypoints or formation follow)
     LAND = "land"  # descending at the current horizontal position, disarms on touchdown
-    FAILSAFE = "failsafe"  # link or leader lost: lands in place; only disarm/land accepted
+    FAILSAFE = "failsafe"  # link/leader lost, fence: brakes, holds, lands after a timeout
 
 
-# Modes that the GCS link-loss failsafe interrupts (a landing already lands).
+# Modes that the GCS link-loss failsafe (and the fence check) interrupt (a landing lands).
 LINK_LOSS_MODES = frozenset({FlightMode.TAKEOFF, FlightMode.HOLD, FlightMode.MISSION})
+
+
+class FailsafeAction(enum.Enum):
+    """What a vehicle in FAILSAFE does now (`Autopilot.failsafe_action`)."""
+
+    FOLLOW = "follow"  # a follower keeps flying its alpha combination of its leaders
+    STOP = "stop"  # a smooth stop (or a hold) at a fixed end position, then holds there
+    LAND = "land"  # lands in place (after the hold timeout, or at once for a guidance fault)
+
+
+class _Hold:
+    """A stop that is already at rest: holds position_enu_m."""
+
+    __slots__ = ("end_enu_m",)
+
+    def __init__(self, position_enu_m: Vec3) -> None:
+        self.end_enu_m = position_enu_m
+
+    def setpoint(self, t_s: float, yaw_rad: float = 0.0) -> Setpoint:
+        return hold_setpoint(t_s, self.end_enu_m, yaw_rad)
+
+
+_Stop = TimeScaledStop | BrakeToRest | _Hold
 
 
 @dataclass(frozen=True)
@@ -94,7 +150,9 @@ class CommandResult:
 @dataclass(frozen=True)
 class AutopilotEvent:
     """Something the link reports: kind in {"mode", "item_reached", "rejected", "info",
-    "mission_complete"}, a human text, and the mission item index where relevant."""
+    "warning", "failsafe", "mission_complete"}, a human text, and the mission item index
+    where relevant ("failsafe": a failsafe began or changed action, sent as STATUSTEXT
+    CRITICAL; "warning": e.g. the ground-station link regained, STATUSTEXT WARNING)."""
 
     t_s: float
     kind: str
@@ -130,6 +188,17 @@ class AutopilotConfig:
         than this (s); younger setpoints are extrapolated to now.
     gcs_link_timeout_s: failsafe after this long (s) without gcs_heartbeat(), once one has been
         received; None disables the link-loss failsafe.
+    failsafe_brake_s: duration (s) of the smooth stop a failsafe begins with (leaders on
+        their trajectory, followers from their last desired state); the peak deceleration
+        is about 1.875 |v| / failsafe_brake_s, the stop ends about |v| failsafe_brake_s / 2
+        further on.
+    failsafe_land_timeout_s: a vehicle in FAILSAFE holds this long (s, from the failsafe's
+        start) before it lands in place; None: holds until commanded.
+    fence_horizon_s: the fence check tests the desired position predicted this far ahead
+        (s; 0: the current one).
+    fence_inclusion_tolerance_m: the measured position may be this far (m) outside an
+        inclusion polygon before it is a breach (the motion space bounds desired
+        positions; tracking deviates from them by up to the plan's delta).
     preflight_disarm_timeout_s: an armed vehicle that does not take off within this time (s)
         disarms (PX4 COM_DISARM_PRFLT); None disables.
     max_late_start_s: start_mission refuses a start_at_s more than this far in the past (s):
@@ -153,6 +222,10 @@ class AutopilotConfig:
     touchdown_dwell_s: float = 0.5
     leader_timeout_s: float = 1.0
     gcs_link_timeout_s: float | None = 5.0
+    failsafe_brake_s: float = 2.0
+    failsafe_land_timeout_s: float | None = 30.0
+    fence_horizon_s: float = 1.0
+    fence_inclusion_tolerance_m: float = 0.5
     preflight_disarm_timeout_s: float | None = 60.0
     max_late_start_s: float = 0.5
     mission_yaw_rad: float = 0.0
@@ -172,13 +245,19 @@ class AutopilotConfig:
             "touchdown_altitude_m",
             "touchdown_speed_mps",
             "leader_timeout_s",
+            "failsafe_brake_s",
         ):
             _positive(name, getattr(self, name))
-        for name in ("touchdown_dwell_s", "max_late_start_s"):
+        for name in (
+            "touchdown_dwell_s",
+            "max_late_start_s",
+            "fence_horizon_s",
+            "fence_inclusion_tolerance_m",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise VehicleConfigError(name, value, "must be a finite number >= 0")
-        for name in ("gcs_link_timeout_s", "preflight_disarm_timeout_s"):
+        for name in ("gcs_link_timeout_s", "preflight_disarm_timeout_s", "failsafe_land_timeout_s"):
             value = getattr(self, name)
             if value is not None:
                 _positive(name, value)
@@ -209,6 +288,10 @@ class AutopilotConfig:
 
 def _finite3(v: Vec3) -> bool:
     return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+def _fmt3(v: Vec3) -> str:
+    return f"({v[0]:.2f}, {v[1]:.2f}, {v[2]:.2f})"
 
 
 def _distance_m(a: Vec3, b: Vec3) -> float:
@@ -257,6 +340,14 @@ class Autopilot:
         self._mission_current = 0
         self._leaders_complete: set[int] = set()
         self._last_gcs_heartbeat_s: float | None = None
+        self._link_lost = False  # the link-loss timeout passed since the last heartbeat
+        # Fence and failsafe state.
+        self._fence: Geofence | None = None
+        self._fence_horizon_s = self._config.fence_horizon_s
+        self._fs_action = FailsafeAction.LAND
+        self._fs_stop: _Stop | None = None
+        self._fs_land_at_s: float | None = None
+        self._fs_yaw_rad = 0.0
 
     # ----------------------------------------------------------------------------------------
     # Read-only state
@@ -298,6 +389,16 @@ class Autopilot:
         return self._mission_start_s if self._mode is FlightMode.MISSION else None
 
     @property
+    def fence(self) -> Geofence | None:
+        """The stored fence (None: no fence)."""
+        return self._fence
+
+    @property
+    def failsafe_action(self) -> FailsafeAction | None:
+        """What the vehicle does in FAILSAFE (None in any other mode)."""
+        return self._fs_action if self._mode is FlightMode.FAILSAFE else None
+
+    @property
     def current_setpoint(self) -> Setpoint | None:
         """The vehicle's own desired setpoint from the last update() (what a leader broadcasts
         in POSITION_TARGET_LOCAL_NED); None when idle on the ground."""
@@ -336,7 +437,7 @@ class Autopilot:
         )
 
     def _failsafe_refusal(self, t_s: float) -> CommandResult:
-        return self._refuse(t_s, "In failsafe: only land or disarm accepted")
+        return self._refuse(t_s, "In failsafe: only hold, land or disarm accepted")
 
     def _desired_or_measured(self, state: KinematicState) -> Vec3:
         sp = self._current_setpoint
@@ -365,8 +466,141 @@ class Autopilot:
         self._emit(t_s, "info", f"Disarmed: {why}")
 
     def _failsafe(self, t_s: float, state: KinematicState, why: str) -> None:
-        self._emit(t_s, "info", f"Failsafe: {why}; landing in place")
+        """FAILSAFE landing in place at once (the host's guidance-fault failsafe)."""
+        self._emit(t_s, "failsafe", f"Failsafe: {why}; landing in place")
+        self._fs_action = FailsafeAction.LAND
+        self._fs_stop = None
         self._enter_landing(t_s, state, FlightMode.FAILSAFE, why)
+
+    def _failsafe_stop(self, t_s: float, stop: _Stop, yaw_rad: float, why: str) -> Setpoint:
+        """FAILSAFE with a stop (then a hold, then landing after the timeout); the stop's
+        setpoint at t_s."""
+        self._fs_stop = stop
+        self._fs_action = FailsafeAction.STOP
+        self._fs_yaw_rad = yaw_rad
+        self._begin_failsafe(t_s, why, f"stopping at {_fmt3(stop.end_enu_m)}")
+        return stop.setpoint(t_s, yaw_rad)
+
+    def _begin_failsafe(self, t_s: float, why: str, action: str) -> None:
+        """The failsafe event, the land timer (kept from a failsafe already running) and
+        the mode change."""
+        timeout = self._config.failsafe_land_timeout_s
+        if self._mode is not FlightMode.FAILSAFE:
+            self._fs_land_at_s = None if timeout is None else t_s + timeout
+        self._transfer = None
+        self._takeoff = None
+        self._landing = None
+        then = (
+            ""
+            if self._fs_land_at_s is None
+            else (f", landing at t = {self._fs_land_at_s:.1f} s unless commanded")
+        )
+        self._emit(t_s, "failsafe", f"Failsafe: {why}; {action}{then}")
+        self._set_mode(t_s, FlightMode.FAILSAFE, why)
+
+    def _link_loss(self, t_s: float, state: KinematicState, silent_s: float) -> None:
+        """The link-loss failsafe from TAKEOFF, HOLD or MISSION: every vehicle brakes
+        together (a leader on its trajectory, a follower keeps its alpha combination)."""
+        why = f"ground station link lost for {silent_s:.1f} s"
+        mode = self._mode
+        brake_s = self._config.failsafe_brake_s
+        if mode is FlightMode.MISSION:
+            yaw = self._mission_yaw_rad
+            if self._leader_guidance is not None:
+                stop: _Stop = TimeScaledStop(t_s, self._leader_trajectory, brake_s)
+                self._failsafe_stop(t_s, stop, yaw, why)
+                return
+            if t_s >= self._mission_start_s:
+                self._fs_action = FailsafeAction.FOLLOW
+                self._fs_stop = None
+                self._fs_yaw_rad = yaw
+                self._begin_failsafe(t_s, why, "keeping formation with the leaders")
+                return
+            self._failsafe_stop(t_s, _Hold(self._hold_position_enu_m), yaw, why)
+            return
+        if mode is FlightMode.TAKEOFF and self._takeoff is not None:
+            stop = TimeScaledStop(t_s, self._takeoff.evaluate, brake_s)
+            self._failsafe_stop(t_s, stop, self._yaw_hold_rad, why)
+            return
+        here = (
+            self._hold_position_enu_m
+            if mode is FlightMode.HOLD
+            else (self._desired_or_measured(state))
+        )
+        self._failsafe_stop(t_s, _Hold(here), self._yaw_hold_rad, why)
+
+    def _leader_trajectory(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+        """A leader's mission trajectory at vehicle time t_s (the transfer before the start)."""
+        guidance = self._leader_guidance
+        assert guidance is not None
+        t_mission_s = t_s - self._mission_start_s
+        if t_mission_s < 0.0 and self._transfer is not None:
+            return self._transfer.evaluate(t_s)
+        return guidance.evaluate(t_mission_s)
+
+    def _leader_loss(self, t_s: float, state: KinematicState, why: str) -> Setpoint:
+        """A follower's leader-loss failsafe: brake from the last desired state, hold."""
+        last = self._current_setpoint
+        yaw = self._mission_yaw_rad
+        stop: _Stop
+        if last is None:
+            stop = _Hold(state.position_enu_m)
+        else:
+            stop = BrakeToRest(t_s, last, self._config.failsafe_brake_s)
+        return self._failsafe_stop(t_s, stop, yaw, why)
+
+    def _update_failsafe(
+        self, t_s: float, state: KinematicState, leader_setpoints: Mapping[int, Setpoint]
+    ) -> Setpoint | None:
+        land_at = self._fs_land_at_s
+        if land_at is not None and t_s >= land_at and self._fs_action is not FailsafeAction.LAND:
+            self._fs_action = FailsafeAction.LAND
+            self._fs_stop = None
+            self._emit(
+                t_s,
+                "failsafe",
+                f"Failsafe: held {self._config.failsafe_land_timeout_s:g} s without a "
+                "command; landing in place",
+            )
+            self._enter_landing(t_s, state, FlightMode.FAILSAFE, "failsafe hold timeout")
+        action = self._fs_action
+        if action is FailsafeAction.FOLLOW:
+            mission = self._mission
+            assert isinstance(mission, FollowerMission)
+            sp = self._formation(t_s, mission, leader_setpoints)
+            if sp is not None:
+                return sp
+            return self._leader_loss(
+                t_s, state, self._leader_problem(t_s, mission, leader_setpoints)
+            )
+        if action is FailsafeAction.STOP:
+            stop = self._fs_stop
+            assert stop is not None
+            return stop.setpoint(t_s, self._fs_yaw_rad)
+        return self._update_landing(t_s, state)
+
+    def _fence_breach(
+        self, t_s: float, state: KinematicState, sp: Setpoint, fence: Geofence
+    ) -> Setpoint:
+        """The fence check of one update (hot): sp, or the failsafe hold on a breach."""
+        h = self._fence_horizon_s
+        p, v, a = sp.position_enu_m, sp.velocity_enu_m_s, sp.accel_enu_m_s2
+        k = 0.5 * h * h
+        px = p[0] + v[0] * h + a[0] * k
+        py = p[1] + v[1] * h + a[1] * k
+        here = state.position_enu_m
+        hit = fence.breach(px, py, here[0], here[1])
+        if hit < 0:
+            return sp
+        if fence.desired_breach(px, py) == hit:
+            why = (
+                f"fence {fence.describe(hit)} breach predicted: desired position "
+                f"({px:.2f}, {py:.2f}) in {h:g} s"
+            )
+        else:
+            why = f"fence {fence.describe(hit)} breached at ({here[0]:.2f}, {here[1]:.2f})"
+        yaw = sp.yaw_rad
+        return self._failsafe_stop(t_s, _Hold(p), yaw, why)
 
     # ----------------------------------------------------------------------------------------
     # Commands
@@ -391,6 +625,15 @@ class Autopilot:
                         t_s,
                         f"Waypoint {k} altitude {z:g} m outside "
                         f"[{cfg.min_altitude_m:g}, {cfg.max_altitude_m:g}] m",
+                    )
+            fence = self._fence
+            if fence is not None:
+                violation = fence.path_violation(
+                    [(w.position_enu_m[0], w.position_enu_m[1]) for w in mission.waypoints]
+                )
+                if violation is not None:
+                    return self._refuse(
+                        t_s, f"Mission item {violation.segment}: {violation.reason}"
                     )
             self._leader_guidance = LeaderGuidance(mission)
             text = (
@@ -537,9 +780,11 @@ class Autopilot:
         return CommandResult(True)
 
     def hold(self, t_s: float, state: KinematicState) -> CommandResult:
-        """Hold the current desired position (or the measured one), airborne only."""
-        if self._mode is FlightMode.FAILSAFE:
-            return self._failsafe_refusal(t_s)
+        """Hold the current desired position (or the measured one), airborne only.
+
+        Accepted in FAILSAFE too: the operator takes over (the vehicle holds where its
+        failsafe stop or descent has brought its setpoint; the land timer is cancelled).
+        """
         if self._mode is FlightMode.STANDBY:
             return self._refuse(t_s, "Hold refused: not flying")
         if self._mode is FlightMode.HOLD:
@@ -555,8 +800,12 @@ class Autopilot:
         if self._mode is FlightMode.LAND:
             return CommandResult(True, "Already landing")
         if self._mode is FlightMode.FAILSAFE:
-            # Keep the failsafe's descent profile; only the mode name changes.
-            self._set_mode(t_s, FlightMode.LAND, "commanded during failsafe")
+            if self._fs_action is FailsafeAction.LAND and self._landing is not None:
+                # Keep the failsafe's descent profile; only the mode name changes.
+                self._set_mode(t_s, FlightMode.LAND, "commanded during failsafe")
+                return CommandResult(True)
+            self._fs_stop = None
+            self._enter_landing(t_s, state, FlightMode.LAND, "commanded during failsafe")
             return CommandResult(True)
         if self._mode is FlightMode.STANDBY:
             if self._armed:
@@ -568,17 +817,64 @@ class Autopilot:
         return CommandResult(True)
 
     def fail_safe(self, t_s: float, state: KinematicState, why: str) -> None:
-        """Enter FAILSAFE (land in place from the measured state) because of `why`, as the
-        link- and leader-loss failsafes do; for the host when a vehicle's own guidance fails
-        (a non-finite setpoint). Nothing happens on the ground (STANDBY) or when already
-        landing or in failsafe."""
-        if self._mode in LINK_LOSS_MODES:
+        """Enter FAILSAFE and land in place at once (from the measured state) because of
+        `why`: for the host when a vehicle's own guidance fails (a non-finite setpoint), so
+        no desired position can be trusted to hold. Nothing happens on the ground (STANDBY)
+        or when already landing; a failsafe that holds (or follows) turns into landing."""
+        if self._mode in LINK_LOSS_MODES or (
+            self._mode is FlightMode.FAILSAFE and self._fs_action is not FailsafeAction.LAND
+        ):
             self._transfer = None
             self._takeoff = None
             self._failsafe(t_s, state, why)
 
+    def set_fence(self, fence: FenceSpec | None, t_s: float) -> CommandResult:
+        """Replace the fence (None or no polygons clears it).
+
+        Refused when a polygon encloses no area, or when the stored leader mission would
+        violate the new fence (the reason names the waypoint, the polygon and the point).
+        """
+        if fence is None or not fence.polygons:
+            if self._fence is not None:
+                self._emit(t_s, "info", "Fence cleared")
+            self._fence = None
+            return CommandResult(True)
+        try:
+            geofence = Geofence(fence, self._config.fence_inclusion_tolerance_m)
+        except VehicleConfigError as exc:
+            return self._refuse(t_s, f"Fence refused: {exc}")
+        if self._leader_guidance is not None:
+            violation = geofence.path_violation(
+                [(p[0], p[1]) for p in self._leader_guidance.positions_enu_m]
+            )
+            if violation is not None:
+                return self._refuse(
+                    t_s,
+                    f"Fence refused: the stored mission's item {violation.segment} "
+                    f"violates it ({violation.reason})",
+                )
+        self._fence = geofence
+        n_in = len(fence.inclusions)
+        self._emit(
+            t_s,
+            "info",
+            f"Fence accepted: {n_in} inclusion, {len(fence.polygons) - n_in} exclusion polygons",
+        )
+        return CommandResult(True)
+
     def gcs_heartbeat(self, t_s: float) -> None:
-        """Record a heartbeat from the ground station (for the link-loss failsafe)."""
+        """Record a heartbeat from the ground station (for the link-loss failsafe); the
+        first one after a loss is reported (nothing else changes: a failsafe stays)."""
+        if self._link_lost:
+            self._link_lost = False
+            last = self._last_gcs_heartbeat_s
+            silent = "" if last is None else f" after {t_s - last:.1f} s"
+            then = (
+                "; still in failsafe (command hold or land)"
+                if self._mode is FlightMode.FAILSAFE
+                else f"; mode {self._mode.value}"
+            )
+            self._emit(t_s, "warning", f"Ground station link regained{silent}{then}")
         self._last_gcs_heartbeat_s = t_s
 
     def leader_mission_complete(self, t_s: float, leader_sysid: int) -> None:
@@ -612,22 +908,31 @@ class Autopilot:
             return None
         last = self._last_gcs_heartbeat_s
         link_timeout = self._link_timeout_s
-        if (
-            last is not None
-            and link_timeout is not None
-            and t_s - last > link_timeout
-            and mode in LINK_LOSS_MODES
-        ):
-            self._failsafe(t_s, state, f"ground station link lost for {t_s - last:.1f} s")
-            mode = self._mode
+        if last is not None and link_timeout is not None and t_s - last > link_timeout:
+            if mode in LINK_LOSS_MODES:
+                self._link_lost = True
+                self._link_loss(t_s, state, t_s - last)
+                mode = self._mode
+            elif not self._link_lost:  # landing or in another failsafe: reported once
+                self._link_lost = True
+                self._emit(t_s, "warning", f"Ground station link lost for {t_s - last:.1f} s")
         if mode is FlightMode.MISSION:
             sp = self._update_mission(t_s, state, leader_setpoints)
         elif mode is FlightMode.HOLD:
             sp = hold_setpoint(t_s, self._hold_position_enu_m, self._yaw_hold_rad)
         elif mode is FlightMode.TAKEOFF:
             sp = self._update_takeoff(t_s, state)
-        else:  # LAND, FAILSAFE
+        elif mode is FlightMode.FAILSAFE:
+            sp = self._update_failsafe(t_s, state, leader_setpoints)
+        else:  # LAND
             sp = self._update_landing(t_s, state)
+        fence = self._fence
+        if fence is not None and sp is not None:
+            mode = self._mode
+            if mode in LINK_LOSS_MODES or (
+                mode is FlightMode.FAILSAFE and self._fs_action is FailsafeAction.FOLLOW
+            ):
+                sp = self._fence_breach(t_s, state, sp, fence)
         self._current_setpoint = sp
         return sp
 
@@ -687,7 +992,18 @@ class Autopilot:
             return hold_setpoint(t_s, here, yaw)
         if t_mission_s < 0.0:
             return hold_setpoint(t_s, self._hold_position_enu_m, yaw)
-        # Paper Section VI-B: r_i = sum_l alpha_i,l r_l, from the leaders' latest broadcasts.
+        sp = self._formation(t_s, mission, leader_setpoints)
+        if sp is not None:
+            return sp
+        return self._leader_loss(t_s, state, self._leader_problem(t_s, mission, leader_setpoints))
+
+    def _formation(
+        self, t_s: float, mission: FollowerMission, leader_setpoints: Mapping[int, Setpoint]
+    ) -> Setpoint | None:
+        """The formation setpoint (None when a leader's setpoint is missing or stale).
+
+        Paper Section VI-B: r_i = sum_l alpha_i,l r_l, from the leaders' latest broadcasts.
+        """
         timeout = self._leader_timeout_s
         get = leader_setpoints.get
         id1, id2, id3 = mission.leader_sysids
@@ -700,9 +1016,8 @@ class Autopilot:
             or not -timeout <= t_s - sp2.t_s <= timeout
             or not -timeout <= t_s - sp3.t_s <= timeout
         ):
-            self._failsafe(t_s, state, self._leader_problem(t_s, mission, leader_setpoints))
-            return self._update_landing(t_s, state)
-        return formation_setpoint(t_s, (sp1, sp2, sp3), mission.alphas, yaw)
+            return None
+        return formation_setpoint(t_s, (sp1, sp2, sp3), mission.alphas, self._mission_yaw_rad)
 
     def _leader_items_reached(
         self, t_s: float, t_mission_s: float, guidance: LeaderGuidance

@@ -16,8 +16,14 @@ What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle
   GLOBAL_POSITION_INT (exact geodetic conversion from the configured home),
   POSITION_TARGET_LOCAL_NED (the autopilot's setpoint: position, velocity and acceleration;
   followers read it from their leaders), MISSION_CURRENT, HOME_POSITION.
-- events: STATUSTEXT for every mode change, rejection and notice of the autopilot, and
+- events: STATUSTEXT for every mode change, rejection and notice of the autopilot (severity
+  CRITICAL for a failsafe, WARNING for a rejection or a link notice, INFO otherwise), and
   MISSION_ITEM_REACHED for reached items.
+- fences: when the autopilot has `set_fence` (`vehicle.autopilot.Autopilot`), the mission
+  protocol also carries mission_type FENCE (upload, download, clear;
+  `fleet_wire.mission_items.decode_fence`); a fence the autopilot refuses (the stored
+  mission would violate it) is MAV_MISSION_DENIED with a STATUSTEXT, the previous fence
+  kept.
 - commands (COMMAND_LONG and COMMAND_INT, answered by COMMAND_ACK addressed to the sender):
   COMPONENT_ARM_DISARM (param2 21196 forces), NAV_TAKEOFF, NAV_LAND, MISSION_START,
   DO_SET_MODE (PX4 main/sub modes), the fleet's CMD_START_MISSION_AT (MAV_CMD_USER_1: start at
@@ -77,7 +83,14 @@ from fleet_wire.mavlink import (
     enu_to_geodetic,
     mav,
 )
-from fleet_wire.mission_items import R_ACCEPTED, R_DENIED, MissionItemError, MissionItemInt
+from fleet_wire.mission_items import (
+    R_ACCEPTED,
+    R_DENIED,
+    FenceSpec,
+    MissionItemError,
+    MissionItemInt,
+    decode_fence,
+)
 from vehicle.autopilot import AutopilotEvent, CommandResult, FlightMode
 from vehicle.guidance import MotionLimits
 from vehicle.mission import Mission
@@ -343,6 +356,11 @@ class VehicleEndpoint:
         self._peer_max_accel_mps2 = limits.max_accel_mps2 * slack
         self._last_mode: FlightMode = autopilot.mode
         self._last_armed: bool = autopilot.armed
+        # Fences need an autopilot that stores them (test fakes may not).
+        self._set_fence: Callable[[FenceSpec | None, float], CommandResult] | None = getattr(
+            autopilot, "set_fence", None
+        )
+        fences = self._set_fence is not None
         self.missions = MissionProtocol(
             config.system_id,
             config.component_id,
@@ -351,6 +369,8 @@ class VehicleEndpoint:
             config=config.mission,
             notify=self._statustext,
             count=self._reject,
+            decide_fence=self._decide_fence if fences else None,
+            clear_fence=self._clear_fence if fences else None,
         )
 
     # --- state read by the shell -------------------------------------------------------------
@@ -372,6 +392,11 @@ class VehicleEndpoint:
     def mission_items(self) -> tuple[MissionItemInt, ...]:
         """The accepted mission's items, as uploaded."""
         return self.missions.items
+
+    @property
+    def fence_items(self) -> tuple[MissionItemInt, ...]:
+        """The accepted fence's items, as uploaded (mission_type FENCE)."""
+        return self.missions.fence_items
 
     @property
     def rejected_inputs(self) -> dict[str, int]:
@@ -822,6 +847,26 @@ class VehicleEndpoint:
             return MissionVerdict(R_DENIED, result.reason or "the autopilot refused to clear")
         return MissionVerdict(R_ACCEPTED)
 
+    def _decide_fence(self, items: tuple[MissionItemInt, ...], t_s: float) -> MissionVerdict:
+        set_fence = self._set_fence
+        assert set_fence is not None  # only given to the protocol with it
+        try:
+            spec = decode_fence(items)
+        except MissionItemError as exc:
+            return MissionVerdict(exc.result, str(exc))
+        result = set_fence(spec, t_s)
+        if not result.accepted:
+            return MissionVerdict(R_DENIED, result.reason or "the autopilot refused the fence")
+        return MissionVerdict(R_ACCEPTED)
+
+    def _clear_fence(self, t_s: float) -> MissionVerdict:
+        set_fence = self._set_fence
+        assert set_fence is not None
+        result = set_fence(None, t_s)
+        if not result.accepted:  # pragma: no cover - clearing a fence is always accepted
+            return MissionVerdict(R_DENIED, result.reason or "the autopilot refused to clear")
+        return MissionVerdict(R_ACCEPTED)
+
     # --- periodic ----------------------------------------------------------------------------
 
     def tick(
@@ -863,8 +908,10 @@ class VehicleEndpoint:
                 out.append(mav.MAVLink_mission_item_reached_message(max(0, event.item)))
                 if event.text:
                     out += self._statustext(mav.MAV_SEVERITY_INFO, event.text)
-            elif event.kind == "rejected":
+            elif event.kind in ("rejected", "warning"):
                 out += self._statustext(mav.MAV_SEVERITY_WARNING, event.text)
+            elif event.kind == "failsafe":
+                out += self._statustext(mav.MAV_SEVERITY_CRITICAL, event.text)
             elif event.kind == "mission_complete":
                 self._mission_completed = True
                 out += self._statustext(mav.MAV_SEVERITY_INFO, event.text or "Mission finished")

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from vehicle.airframe import AirframeParams
@@ -453,3 +453,130 @@ class LandingProfile:
         x, y, _ = move.end_enu_m
         v = self.touchdown_speed_mps
         return Setpoint(t_s, (x, y, -v * tail_s), (0.0, 0.0, -v), ZERO3, yaw_rad)
+
+
+class TimeScaledStop:
+    """A smooth stop ON a trajectory: its clock slows from full speed to a standstill.
+
+    The trajectory's own time tau runs at the rate s(t) = 1 - beta(u), u = (t - start_t_s) /
+    duration_s, with the minimum-jerk step beta (s goes 1 -> 0 with zero slope at both ends),
+    so tau = start_t_s + (t - start_t_s) - duration_s * B(u), B(u) = 2.5 u^4 - 3 u^5 + u^6 the
+    integral of beta. The setpoint is the trajectory's at tau, its velocity scaled by s and
+    its acceleration a(tau) s^2 + v(tau) ds/dt: position, velocity and acceleration are
+    continuous at the start (no step for the controller) and the vehicle comes to rest at
+    the trajectory's point tau = start_t_s + duration_s / 2, having passed only through the
+    trajectory's own positions. The peak deceleration is about 1.875 |v| / duration_s on top
+    of the trajectory's own acceleration. Every vehicle of a formation that stops this way at
+    the same time with the same duration passes through the formation's planned
+    configurations only (each at the same tau), so a formation's geometry is kept.
+
+    trajectory(t) -> (position m, velocity m/s, acceleration m/s^2) at trajectory time t (s).
+    """
+
+    __slots__ = ("_trajectory", "duration_s", "end_enu_m", "start_t_s")
+
+    def __init__(
+        self,
+        start_t_s: float,
+        trajectory: Callable[[float], tuple[Vec3, Vec3, Vec3]],
+        duration_s: float,
+    ) -> None:
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"stop duration must be finite and > 0 s, got {duration_s}")
+        self.start_t_s = float(start_t_s)
+        self.duration_s = float(duration_s)
+        self._trajectory = trajectory
+        self.end_enu_m: Vec3 = trajectory(self.start_t_s + 0.5 * self.duration_s)[0]
+
+    def evaluate(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+        """Position (m), velocity (m/s), acceleration (m/s^2) at t_s."""
+        dur = self.duration_s
+        u = (t_s - self.start_t_s) / dur
+        if u >= 1.0:
+            return self.end_enu_m, ZERO3, ZERO3
+        if u <= 0.0:
+            return self._trajectory(t_s)
+        u2 = u * u
+        u4 = u2 * u2
+        beta, dbeta, _ = min_jerk(u)
+        s = 1.0 - beta
+        ds_dt = -dbeta / dur
+        tau = t_s - dur * (2.5 * u4 - 3.0 * u4 * u + u4 * u2)
+        p, v, a = self._trajectory(tau)
+        s2 = s * s
+        return (
+            p,
+            (v[0] * s, v[1] * s, v[2] * s),
+            (a[0] * s2 + v[0] * ds_dt, a[1] * s2 + v[1] * ds_dt, a[2] * s2 + v[2] * ds_dt),
+        )
+
+    def setpoint(self, t_s: float, yaw_rad: float = 0.0) -> Setpoint:
+        """The stop's Setpoint at t_s with yaw yaw_rad (rad)."""
+        pos, vel, acc = self.evaluate(t_s)
+        return Setpoint(t_s, pos, vel, acc, yaw_rad)
+
+
+class BrakeToRest:
+    """A smooth stop from a desired state (p0, v0, a0) with no trajectory to stop on.
+
+    The minimum-jerk motion with a free end position that reaches zero velocity and zero
+    acceleration after duration_s T: per axis the quartic
+    p(t) = p0 + v0 t + a0 t^2 / 2 + c3 t^3 + c4 t^4, c4 = (v0 + a0 T / 2) / (2 T^3),
+    c3 = -v0 / T^2 - 2 a0 / (3 T) (the free end makes the quintic term vanish). It comes to
+    rest at p0 + v0 T / 2 + a0 T^2 / 12, along the direction of v0 and a0; position,
+    velocity and acceleration are continuous at the start. Linear in (p0, v0, a0): followers
+    that all brake this way at the same time, each from its alpha combination of the same
+    leader states, stay the alpha combinations of the leaders braked the same way.
+    """
+
+    __slots__ = ("_a0", "_c3", "_c4", "_p0", "_v0", "duration_s", "end_enu_m", "start_t_s")
+
+    def __init__(self, start_t_s: float, setpoint: Setpoint, duration_s: float) -> None:
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"brake duration must be finite and > 0 s, got {duration_s}")
+        T = float(duration_s)
+        self.start_t_s = float(start_t_s)
+        self.duration_s = T
+        p0, v0, a0 = extrapolate(setpoint, start_t_s)
+        self._p0, self._v0, self._a0 = p0, v0, a0
+        self._c3: Vec3 = (
+            -v0[0] / T**2 - 2.0 * a0[0] / (3.0 * T),
+            -v0[1] / T**2 - 2.0 * a0[1] / (3.0 * T),
+            -v0[2] / T**2 - 2.0 * a0[2] / (3.0 * T),
+        )
+        self._c4: Vec3 = (
+            (v0[0] + 0.5 * a0[0] * T) / (2.0 * T**3),
+            (v0[1] + 0.5 * a0[1] * T) / (2.0 * T**3),
+            (v0[2] + 0.5 * a0[2] * T) / (2.0 * T**3),
+        )
+        self.end_enu_m: Vec3 = (
+            p0[0] + 0.5 * v0[0] * T + a0[0] * T * T / 12.0,
+            p0[1] + 0.5 * v0[1] * T + a0[1] * T * T / 12.0,
+            p0[2] + 0.5 * v0[2] * T + a0[2] * T * T / 12.0,
+        )
+
+    def evaluate(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+        """Position (m), velocity (m/s), acceleration (m/s^2) at t_s."""
+        t = t_s - self.start_t_s
+        if t >= self.duration_s:
+            return self.end_enu_m, ZERO3, ZERO3
+        if t < 0.0:
+            t = 0.0
+        p0, v0, a0, c3, c4 = self._p0, self._v0, self._a0, self._c3, self._c4
+        t2 = t * t
+        t3 = t2 * t
+        pos = tuple(
+            p0[i] + v0[i] * t + 0.5 * a0[i] * t2 + c3[i] * t3 + c4[i] * t3 * t for i in range(3)
+        )
+        vel = tuple(v0[i] + a0[i] * t + 3.0 * c3[i] * t2 + 4.0 * c4[i] * t3 for i in range(3))
+        acc = tuple(a0[i] + 6.0 * c3[i] * t + 12.0 * c4[i] * t2 for i in range(3))
+        return (
+            (pos[0], pos[1], pos[2]),
+            (vel[0], vel[1], vel[2]),
+            (acc[0], acc[1], acc[2]),
+        )
+
+    def setpoint(self, t_s: float, yaw_rad: float = 0.0) -> Setpoint:
+        """The brake's Setpoint at t_s with yaw yaw_rad (rad)."""
+        pos, vel, acc = self.evaluate(t_s)
+        return Setpoint(t_s, pos, vel, acc, yaw_rad)

@@ -19,8 +19,13 @@ up stalled transfers. There is no wall clock: every time is the caller's t_s.
   -> MISSION_ITEM_INT(seq) ... -> MISSION_ACK from the ground station. Items come back exactly
   as they were accepted.
 - MISSION_CLEAR_ALL (mission or all types) clears the mission.
-- Mission types: only MAV_MISSION_TYPE_MISSION is stored. Fence and rally uploads are refused
-  with MAV_MISSION_UNSUPPORTED; their downloads return an empty list (MISSION_COUNT 0, which is
+- Mission types: MAV_MISSION_TYPE_MISSION, and MAV_MISSION_TYPE_FENCE when the vehicle gives
+  `decide_fence` / `clear_fence` callbacks: the same upload, download and clear (every
+  message carrying mission_type 1, as PX4 and MAVSDK's MissionRaw.upload_geofence do), the
+  fence items stored apart from the mission's (`fence_items`); MISSION_CLEAR_ALL with
+  mission_type FENCE clears the fence, with ALL the mission and then the fence. Rally
+  uploads (and fence uploads without the callbacks) are refused with
+  MAV_MISSION_UNSUPPORTED; their downloads return an empty list (MISSION_COUNT 0, which is
   what PX4 answers when it has no fence/rally points); clearing them is accepted.
 - One transfer at a time: a second ground station gets MAV_MISSION_ERROR ("busy") while one
   transfer is running, as in PX4.
@@ -128,7 +133,11 @@ class _LastUpload:
 
 
 class MissionProtocol:
-    """Mission upload/download for one vehicle (system id, component id)."""
+    """Mission (and fence) upload/download for one vehicle (system id, component id).
+
+    decide / clear: the mission's callbacks; decide_fence / clear_fence: the fence's (None:
+    fence transfers are refused as unsupported).
+    """
 
     def __init__(
         self,
@@ -139,6 +148,8 @@ class MissionProtocol:
         config: MissionProtocolConfig | None = None,
         notify: Notify | None = None,
         count: CountRejection | None = None,
+        decide_fence: DecideItems | None = None,
+        clear_fence: ClearMission | None = None,
     ) -> None:
         self.system_id = system_id
         self.component_id = component_id
@@ -147,7 +158,10 @@ class MissionProtocol:
         self._clear = clear
         self._notify: Notify = notify or StatustextSource()
         self._count = count
+        self._decide_fence = decide_fence
+        self._clear_fence = clear_fence
         self._items: tuple[MissionItemInt, ...] = ()
+        self._fence_items: tuple[MissionItemInt, ...] = ()
         self._state = _State.IDLE
         self._transfer: _Transfer | None = None
         self._received: list[MissionItemInt] = []
@@ -160,6 +174,16 @@ class MissionProtocol:
     def items(self) -> tuple[MissionItemInt, ...]:
         """The accepted mission's items, exactly as received (empty when there is none)."""
         return self._items
+
+    @property
+    def fence_items(self) -> tuple[MissionItemInt, ...]:
+        """The accepted fence's items, exactly as received (empty when there is none)."""
+        return self._fence_items
+
+    @property
+    def fences_supported(self) -> bool:
+        """Whether fence transfers are accepted (the vehicle gave the fence callbacks)."""
+        return self._decide_fence is not None and self._clear_fence is not None
 
     @property
     def busy(self) -> bool:
@@ -203,10 +227,11 @@ class MissionProtocol:
             if not was_receiving:
                 return []
             out = self._ack(transfer.partner, R_OPERATION_CANCELLED, transfer.mission_type)
+            what = _what(transfer.mission_type)
             return out + self._notify(
                 _SEVERITY_WARNING,
-                f"Mission upload timed out at item {transfer.expected_seq} of "
-                f"{transfer.count}; previous mission kept",
+                f"{what.capitalize()} upload timed out at item {transfer.expected_seq} of "
+                f"{transfer.count}; previous {what} kept",
             )
         if (
             self._state is _State.RECEIVING
@@ -237,21 +262,20 @@ class MissionProtocol:
             transfer.last_request_t_s = t_s
             return [self._request(transfer)]
         self._to_idle()
-        if mission_type != MISSION_TYPE_MISSION:
+        fence = mission_type == MISSION_TYPE_FENCE and self.fences_supported
+        if mission_type != MISSION_TYPE_MISSION and not fence:
             return self._ack(partner, R_UNSUPPORTED, mission_type) + self._notify(
                 _SEVERITY_WARNING,
                 f"Mission upload refused: mission type {mission_type} is not supported",
             )
+        what = _what(mission_type).capitalize()
         if count > self.config.max_items:
             return self._ack(partner, R_NO_SPACE, mission_type) + self._notify(
                 _SEVERITY_WARNING,
-                f"Mission rejected: {count} items, at most {self.config.max_items}",
+                f"{what} rejected: {count} items, at most {self.config.max_items}",
             )
         if count == 0:
-            verdict = self._clear(t_s)
-            if verdict.accepted:
-                self._items = ()
-            return self._verdict_messages(partner, verdict, mission_type, "Mission clear")
+            return self._clear_type(partner, mission_type, t_s)
         self._transfer = _Transfer(
             partner=partner,
             mission_type=mission_type,
@@ -276,19 +300,20 @@ class MissionProtocol:
             return []
         if partner != transfer.partner:
             return self._ack(partner, R_ERROR, item.mission_type)
+        what = _what(transfer.mission_type)
         if item.mission_type != transfer.mission_type:
             self._to_idle()
             return self._ack(partner, R_ERROR, transfer.mission_type) + self._notify(
                 _SEVERITY_WARNING,
-                f"Mission rejected: item {item.seq} has mission type {item.mission_type}, "
-                f"expected {transfer.mission_type}; previous mission kept",
+                f"{what.capitalize()} rejected: item {item.seq} has mission type "
+                f"{item.mission_type}, expected {transfer.mission_type}; previous {what} kept",
             )
         if item.seq >= transfer.count:
             self._to_idle()
             return self._ack(partner, R_INVALID_SEQUENCE, transfer.mission_type) + self._notify(
                 _SEVERITY_WARNING,
-                f"Mission rejected: item seq {item.seq} beyond count {transfer.count}; "
-                "previous mission kept",
+                f"{what.capitalize()} rejected: item seq {item.seq} beyond count "
+                f"{transfer.count}; previous {what} kept",
             )
         if item.seq != transfer.expected_seq:
             if item.seq == transfer.expected_seq - 1:
@@ -303,11 +328,18 @@ class MissionProtocol:
             return [self._request(transfer)]
         items = tuple(self._received)
         self._to_idle()
-        verdict = self._decide(items, t_s)
-        if verdict.accepted:
-            self._items = items
+        if transfer.mission_type == MISSION_TYPE_FENCE and self._decide_fence is not None:
+            verdict = self._decide_fence(items, t_s)
+            if verdict.accepted:
+                self._fence_items = items
+        else:
+            verdict = self._decide(items, t_s)
+            if verdict.accepted:
+                self._items = items
         self._last_upload = _LastUpload(partner=partner, final_item=item, verdict=verdict)
-        return self._verdict_messages(partner, verdict, transfer.mission_type, "Mission")
+        return self._verdict_messages(
+            partner, verdict, transfer.mission_type, _what(transfer.mission_type).capitalize()
+        )
 
     # --- download ----------------------------------------------------------------------------
 
@@ -320,7 +352,12 @@ class MissionProtocol:
                 _SEVERITY_INFO, "Mission download request ignored, transfer in progress"
             )
         self._to_idle()
-        items = self._items if mission_type == MISSION_TYPE_MISSION else ()
+        if mission_type == MISSION_TYPE_MISSION:
+            items = self._items
+        elif mission_type == MISSION_TYPE_FENCE:
+            items = self._fence_items
+        else:
+            items = ()
         if items:
             self._transfer = _Transfer(
                 partner=partner,
@@ -373,8 +410,30 @@ class MissionProtocol:
                 _SEVERITY_WARNING, "Mission clear refused: another transfer is in progress"
             )
         self._to_idle()
+        if mission_type == MISSION_TYPE_FENCE and self.fences_supported:
+            return self._clear_type(partner, mission_type, t_s)
         if mission_type not in (MISSION_TYPE_MISSION, MISSION_TYPE_ALL):
-            return self._ack(partner, R_ACCEPTED, mission_type)  # no fence/rally is stored
+            return self._ack(partner, R_ACCEPTED, mission_type)  # no rally point is stored
+        verdict = self._clear(t_s)
+        if verdict.accepted:
+            self._items = ()
+            if (
+                mission_type == MISSION_TYPE_ALL
+                and self._clear_fence is not None
+                and self._clear_fence(t_s).accepted
+            ):
+                self._fence_items = ()
+        return self._verdict_messages(partner, verdict, mission_type, "Mission clear")
+
+    def _clear_type(
+        self, partner: tuple[int, int], mission_type: int, t_s: float
+    ) -> list[MavlinkMessage]:
+        """Clear the mission or the fence (MISSION_COUNT 0 or MISSION_CLEAR_ALL)."""
+        if mission_type == MISSION_TYPE_FENCE and self._clear_fence is not None:
+            verdict = self._clear_fence(t_s)
+            if verdict.accepted:
+                self._fence_items = ()
+            return self._verdict_messages(partner, verdict, mission_type, "Fence clear")
         verdict = self._clear(t_s)
         if verdict.accepted:
             self._items = ()
@@ -407,8 +466,14 @@ class MissionProtocol:
         if verdict.accepted:
             return out
         return out + self._notify(
-            _SEVERITY_WARNING, f"{what} rejected: {verdict.reason}; previous mission kept"
+            _SEVERITY_WARNING,
+            f"{what} rejected: {verdict.reason}; previous {_what(mission_type)} kept",
         )
+
+
+def _what(mission_type: int) -> str:
+    """'fence' for a fence transfer, else 'mission' (for STATUSTEXT)."""
+    return "fence" if mission_type == MISSION_TYPE_FENCE else "mission"
 
 
 def _float_to_int32(value: float, scale: float) -> int:

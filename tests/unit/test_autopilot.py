@@ -272,7 +272,7 @@ TRANSITIONS = [
     ("failsafe", "disarm_force", True, S, False),
     ("failsafe", "takeoff", False, F, True),
     ("failsafe", "start_mission", False, F, True),
-    ("failsafe", "hold", False, F, True),
+    ("failsafe", "hold", True, H, True),  # the operator takes over (issue 10, point 6)
     ("failsafe", "land", True, L, True),
     ("failsafe", "set_mission", False, F, True),
 ]
@@ -672,21 +672,39 @@ def test_follower_holds_until_common_start_and_extrapolates_delayed_setpoints() 
     assert math.dist(naive, want) > 0.2
 
 
-def test_follower_leader_timeout_fails_safe_and_lands() -> None:
-    fleet = Fleet()
+def test_follower_leader_timeout_holds_then_lands_after_the_failsafe_timeout() -> None:
+    config = AutopilotConfig(failsafe_land_timeout_s=10.0, failsafe_brake_s=2.0)
+    fleet = Fleet(config)
     fleet.airborne(start_at_s=None)
     fleet.run(3.0)
     fleet.follower.ap.drain_events()
     fleet.muted.add(2)
     fleet.run(0.98)
     assert fleet.follower.ap.mode is FlightMode.MISSION
+    last = fleet.follower.ap.current_setpoint
     fleet.run(0.1)
     assert fleet.follower.ap.mode is FlightMode.FAILSAFE
     events = fleet.follower.ap.drain_events()
-    assert kinds(events) == ["info", "mode"]
-    assert "leader 2" in events[0].text
+    assert kinds(events) == ["failsafe", "mode"]
+    t_failsafe = events[0].t_s
+    assert "leader 2" in events[0].text and "landing at" in events[0].text
+    # It brakes smoothly from its last desired state (no step), then holds; no landing yet.
+    assert last is not None
+    steps = [sp for _, sp, _ in fleet.follower.log[-10:] if sp is not None]
+    for a, b in itertools.pairwise(steps):
+        dv = math.dist(a.velocity_enu_m_s, b.velocity_enu_m_s)
+        assert dv < 0.1, f"setpoint velocity step {dv:.3f} m/s"
+    fleet.run(5.0)
+    held = fleet.follower.ap.current_setpoint
+    assert held is not None and held.velocity_enu_m_s == (0.0, 0.0, 0.0)
+    assert fleet.follower.ap.mode is FlightMode.FAILSAFE
+    assert fleet.follower.state.position_enu_m[2] == pytest.approx(Z_HT_M)
     xy = fleet.follower.state.position_enu_m[:2]
+    fleet.run(10.0 - 5.0 - 0.1)
+    assert fleet.follower.state.position_enu_m[:2] == pytest.approx(xy, abs=1e-9)
     fleet.follower.run_until_mode(FlightMode.STANDBY, limit_s=60.0)
+    landing = [e for e in fleet.follower.ap.drain_events() if e.kind == "failsafe"]
+    assert landing and landing[0].t_s == pytest.approx(t_failsafe + 10.0, abs=DT_S)
     assert not fleet.follower.ap.armed
     assert fleet.follower.state.position_enu_m[:2] == pytest.approx(xy, abs=0.1)
     assert fleet.follower.state.position_enu_m[2] == 0.0
@@ -721,8 +739,12 @@ def test_link_loss_fails_safe_only_after_a_first_heartbeat() -> None:
     rig.run(2.1)
     assert rig.ap.mode is FlightMode.FAILSAFE
     assert "link lost" in rig.ap.drain_events()[0].text
-    rig.ap.gcs_heartbeat(rig.t_s)  # the link returns: still failsafe, only land/disarm
-    assert not rig.ap.hold(rig.t_s, rig.state).accepted
+    rig.run(5.0)
+    rig.ap.gcs_heartbeat(rig.t_s)  # the link returns: reported, still failsafe (holding)
+    events = rig.ap.drain_events()
+    assert kinds(events) == ["warning"] and "regained" in events[0].text
+    rig.run(5.0)
+    assert rig.ap.mode is FlightMode.FAILSAFE  # no resumption without a command
     assert rig.ap.land(rig.t_s, rig.state).accepted
     rig.run_until_mode(FlightMode.STANDBY)
     assert not rig.ap.armed
