@@ -3,6 +3,7 @@
     python -m ground_station plan SCENARIO --out DIR [--no-figures] [--progress | --no-progress]
     python -m ground_station fly SCENARIO_OR_PLAN [--connect tcp/HOST:PORT] [--log-dir DIR]
                                  [--status | --no-status] [--timeout-s T]
+                                 [--fault-hold-s T]
     python -m ground_station verify PLAN
 
 `plan` loads and validates a scenario file, plans the leaders' deformation (A*), builds the
@@ -16,7 +17,11 @@ checks and refuses a failing plan with exit 2 before anything is sent.
 
 `fly` flies a plan with the fleet on the bus (see ground_station.fleet.procedure) and
 writes DIR/ground_station.json; it exits 1 when the flight failed or broke a bound (one line
-"error: <reason>" on stderr).
+"error: <reason>" on stderr). The mission is supervised live: a vehicle that disarms, leaves
+the mission, stops reporting or deviates beyond delta is detected within a second of clock
+time; the ground station holds the whole formation, lands it together --fault-hold-s later
+(simulated seconds with a simulation on the bus), and exits 1 naming the vehicle and the
+cause.
 
 Exit status: 0 success; 2 bad input (scenario or plan file, missing file, bad arguments), with
 one line "error: <message>" on stderr and no traceback; 3 no valid deformation exists.
@@ -151,6 +156,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             log_dir=args.log_dir,
             status=args.status,
             timeout_s=args.timeout_s,
+            fault_hold_s=args.fault_hold_s,
         )
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
@@ -197,6 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="live status on stderr (default: only on a terminal)")  # fmt: skip
     fly.add_argument("--timeout-s", type=_positive_seconds, default=600.0,
                      help="wall-time limit of the whole flight (default 600 s)")  # fmt: skip
+    fly.add_argument("--fault-hold-s", type=_positive_seconds, default=5.0,
+                     help="after a fault: how long the held formation hovers before it "
+                          "lands together (clock s; default 5)")  # fmt: skip
     fly.set_defaults(func=cmd_fly)
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")
     verify.add_argument("plan", help="plan.json")

@@ -69,6 +69,8 @@ class FleetStatus:
     lambda2: float = math.nan
     nfz_clearance_m: float = math.inf
     deviation_m: dict[int, float] = field(default_factory=dict)
+    deviation_t_s: float = math.nan
+    """Time stamp (s) of the fleet sample the deviations are from (NaN: none yet)."""
     # extrema over the run
     run_min_separation_m: float = math.inf
     run_min_lambda1: float = math.inf
@@ -148,13 +150,28 @@ class FleetMonitor:
             st.run_min_nfz_clearance_m = min(st.run_min_nfz_clearance_m, st.nfz_clearance_m)
         # deviation from the plan during the mission window
         if self._mission_start_s <= t_s <= self._mission_end_s:
-            t_plan = t_s - self._mission_start_s + float(self._trajectory.times_s[0])
-            pos_l, _, _ = self._trajectory.sample(np.array([t_plan]))
-            desired_xy = cfg.alphas @ pos_l[0]
-            desired = np.column_stack([desired_xy, np.full(self._n, cfg.z_m)])
+            desired, _ = self._desired_at(t_s)
             dev = np.linalg.norm(positions - desired, axis=1)
             st.deviation_m = {s: float(dev[i]) for i, s in enumerate(cfg.sysids)}
+            st.deviation_t_s = t_s
             st.run_max_deviation_m = max(st.run_max_deviation_m, float(dev.max()))
+
+    def _desired_at(self, t_s: float) -> tuple[FloatArray, FloatArray]:
+        cfg = self._config
+        t_plan = t_s - self._mission_start_s + float(self._trajectory.times_s[0])
+        pos_l, vel_l, _ = self._trajectory.sample(np.array([t_plan]))
+        zeros = np.zeros(self._n)
+        desired = np.column_stack([cfg.alphas @ pos_l[0], np.full(self._n, cfg.z_m)])
+        velocity = np.column_stack([cfg.alphas @ vel_l[0], zeros])
+        return desired, velocity
+
+    def desired_state(self, t_s: float) -> tuple[FloatArray, FloatArray] | None:
+        """Every vehicle's desired position (m, ENU) and velocity (m/s) by the plan at the
+        vehicles' time stamp t_s (s), rows in `config.sysids` order; None outside the
+        mission window (or before it is set) and for a non-finite t_s."""
+        if not (math.isfinite(t_s) and self._mission_start_s <= t_s <= self._mission_end_s):
+            return None
+        return self._desired_at(t_s)
 
     def summary(self) -> dict[str, float | int | None]:
         """The run's extrema under the summary.json keys (None where never measured)."""

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import sys
@@ -21,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ground_station.fleet.errors import FleetInputError, FlightFailedError
+from ground_station.fleet.supervision import Supervisor, fleet_desired
 
 if TYPE_CHECKING:
     from ground_station.fleet.missions import FlightPlan
@@ -43,9 +45,12 @@ def check_connect(endpoint: str) -> str:
 
 
 def load_flight_plan(source: str | Path) -> FlightPlan:
-    """The FlightPlan of a scenario .toml (planned now, A*) or of a plan.json."""
+    """The FlightPlan of a scenario .toml (planned now, A*, then verified as every loaded
+    plan is: `ground_station.plan_verify`) or of a plan.json (verified by `load_plan`).
+    A refused plan raises PlanVerificationError (exit 2) before anything is sent."""
     from ground_station.fleet.missions import flight_plan
     from ground_station.plan_io import load_plan, plan_alphas
+    from ground_station.plan_verify import verify_plan
 
     path = Path(source)
     if path.suffix.lower() == ".toml":
@@ -56,7 +61,9 @@ def load_flight_plan(source: str | Path) -> FlightPlan:
         scenario = load_scenario(path)
         result = plan_deformation(scenario, progress=False)
         trajectory = build_leader_trajectory(result, scenario)
-        return flight_plan(scenario, trajectory, plan_alphas(scenario))
+        alphas = plan_alphas(scenario)
+        verify_plan(scenario, trajectory, alphas).raise_if_refused(str(path))
+        return flight_plan(scenario, trajectory, alphas)
     scenario, trajectory, doc = load_plan(path)
     return flight_plan(scenario, trajectory, np.asarray(doc["alphas"], dtype=np.float64))
 
@@ -106,8 +113,14 @@ def fly(
     log_dir: str | None = None,
     status: bool | None = None,
     timeout_s: float = 600.0,
+    fault_hold_s: float = 5.0,
 ) -> int:
     """Fly a plan (or a scenario, planned first); returns the exit status (0 or 1).
+
+    The mission is supervised live (`ground_station.fleet.supervision`): a vehicle that
+    disarms, leaves the mission, stops reporting or deviates beyond delta makes the ground
+    station hold the whole formation, land it together fault_hold_s (clock s) later and exit
+    1 with the vehicle and the cause (a line on stderr at once, `fault` in the report).
 
     Raises FleetInputError / PlanFileError / ScenarioError (exit 2) and
     NoValidDeformationError (exit 3) before anything is sent.
@@ -126,6 +139,8 @@ def fly(
     check_connect(connect)
     if not (math.isfinite(timeout_s) and timeout_s > 0):
         raise FleetInputError(f"--timeout-s: expected a positive number, got {timeout_s!r}")
+    if not (math.isfinite(fault_hold_s) and fault_hold_s > 0):
+        raise FleetInputError(f"--fault-hold-s: expected a positive number, got {fault_hold_s!r}")
     wall0 = time.monotonic()
     plan = load_flight_plan(source)
     monitor = FleetMonitor(plan.monitor, plan.trajectory)
@@ -135,14 +150,32 @@ def fly(
         z_m=plan.z_m,
         duration_s=plan.duration_s,
         discovery_timeout_s=min(60.0, timeout_s),
+        fault_hold_s=fault_hold_s,
     )
     procedure = Procedure(config)
     printer = StatusPrinter(
         StatusConfig(2.0 * plan.scenario.epsilon_m, plan.monitor.lambda_min), enabled=status
     )
     link = FleetLink(plan.sysids, connect, monitor, open_timeout_s=min(30.0, timeout_s))
+    supervisor = Supervisor(
+        plan.sysids,
+        plan.scenario.delta_m,
+        config.supervision,
+        fleet_desired(plan.monitor.sysids, monitor.desired_state),
+    )
+    link.state.supervisor = supervisor
+    reported: list[Any] = []
 
     def on_tick(proc: Procedure, obs: Any) -> None:
+        if proc.fault is not None and not reported:
+            reported.append(proc.fault)
+            f = proc.fault.fault
+            print(
+                f"fly: FAULT {f.reason}; holding the formation, landing it in "
+                f"{config.fault_hold_s:g} s",
+                file=sys.stderr,
+                flush=True,
+            )
         with link.changed:
             printer.update(proc, obs, link.state, monitor.status)
 
@@ -156,7 +189,7 @@ def fly(
             record = run_procedure(
                 link, plan, procedure, deadline_s=wall0 + timeout_s, on_tick=on_tick
             )
-            if procedure.failure and procedure.flying:
+            if procedure.failure and procedure.failed_airborne:
                 abort_flight(link, procedure)
         with link.changed:
             summary = monitor.summary()
@@ -175,6 +208,9 @@ def fly(
             events = list(state.events)
             frames_in = state.frames_in
             ticks = state.ticks
+            ticks_rejected = state.ticks_rejected
+            faults = [f.as_dict() for f in supervisor.faults]
+            supervision_dropped = supervisor.dropped + state.dropped_messages
         ok, reason = verdict(procedure.mission_complete, procedure.failure, summary)
         sched = procedure.schedule
         doc: dict[str, Any] = {
@@ -211,6 +247,19 @@ def fly(
             "frames_out": link.frames_out,
             "dropped_inputs": link.wire_decoder.counts.as_dict(),
             "clock_ticks": ticks,
+            "clock_ticks_rejected": ticks_rejected,
+            "fault": None if procedure.fault is None else procedure.fault.as_dict(),
+            "faults": faults,
+            "supervision": {
+                "enabled": config.supervise,
+                "fault_hold_s": config.fault_hold_s,
+                **dataclasses.asdict(config.supervision),
+                "dropped_reports": supervision_dropped,
+                "pacing_pauses": link.pacing_pauses,
+                "max_lag_steps": link.max_lag_steps,
+                "max_lag_seen_steps": link.max_lag_seen_steps,
+                "world_step_at_fault_pause": link.fault_world_step,
+            },
         }
         if log_dir is not None:
             write_json_atomic(Path(log_dir) / "ground_station.json", _clean(doc))

@@ -30,6 +30,13 @@ while a loaded machine slows the whole run down, so CPU load alone never makes a
 "lost". Wall time (`wall_age_s`) then serves only as a long stall guard (the procedure's
 `stall_guard_wall_s`). Without a simulation (real vehicles) the age is wall time.
 
+**Supervision** (`TelemetryState.supervisor`): every watched message and tick is also fed to
+the live supervision; a confirmed fault closes the clock's gate from the feeder at once, and
+while the mission is supervised the link paces the world (`FleetLink._pace`) so that what it
+reads is never more than `max_lag_steps` behind the clock. The setpoint stream
+(POSITION_TARGET_LOCAL_NED) is only timed from its frame headers, decoded only for a vehicle
+whose status is in question.
+
 Teardown (`close`), in an order that is clean at exit with MAVSDK 4.1: zenoh subscribers
 undeclared, the feeder thread stopped and joined (no more `pass_received_raw_bytes`),
 plugins destroyed in reverse order of creation, systems destroyed, the raw-bytes
@@ -72,7 +79,7 @@ from fleet_wire.clock import (
     PauseRequest,
     StartRequest,
 )
-from fleet_wire.decoder import WireDecoder
+from fleet_wire.decoder import DecodedFrame, WireDecoder
 from fleet_wire.frames import ned_to_enu
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
@@ -85,7 +92,9 @@ from fleet_wire.mavlink import (
 )
 from fleet_wire.mission_items import MissionItemInt
 from ground_station.fleet.errors import LinkError
+from ground_station.fleet.link_loss import LinkLossConfig, LossyChannel
 from ground_station.fleet.missions import from_mavsdk_items, mission_differences, to_mavsdk_items
+from ground_station.fleet.supervision import Fault, Supervisor
 from ground_station.monitor import FleetMonitor
 
 if TYPE_CHECKING:
@@ -133,6 +142,10 @@ WATCHED_IDS = frozenset(
         mav.MAVLINK_MSG_ID_STATUSTEXT,
     }
 )
+SETPOINT_ID = mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+"""The setpoint stream (10 Hz per vehicle): while the mission is supervised its arrival is
+noted from the frame header alone (`TelemetryState.on_setpoint_seen`), and it is decoded
+only for a vehicle whose status is in question (`Supervisor.wants_setpoint`)."""
 
 
 @dataclass
@@ -151,6 +164,12 @@ class VehicleTelemetry:
     mission_state: int = 0
     t_boot_s: float = math.nan
     position_enu_m: tuple[float, float, float] | None = None
+    system_status: int = 0
+    """HEARTBEAT system_status (MAV_STATE_*)."""
+    down_speed_mps: float = math.nan
+    """LOCAL_POSITION_NED vz (m/s, positive down)."""
+    setpoint_enu_m: tuple[float, float, float] | None = None
+    """The autopilot's last POSITION_TARGET_LOCAL_NED position (None: none heard)."""
 
     @property
     def landed(self) -> bool:
@@ -166,12 +185,15 @@ class VehicleTelemetry:
 
 @dataclass(frozen=True)
 class ClockState:
-    """The simulation clock as last heard: step, t_s, and whether a stop tick came."""
+    """The simulation clock as last heard: step, t_s, whether a stop tick came, and
+    whether the gate is closed after this step (a pause notice: commands sent now take
+    effect at t_s)."""
 
     step: int
     t_s: float
     stop: bool
     wall_s: float
+    paused: bool = False
 
 
 @dataclass
@@ -195,6 +217,17 @@ class TelemetryState:
     period_s: float = DEFAULT_PERIOD_S
     clock_follower: ClockFollower = field(init=False)
     """Which ticks count: only the one that follows (`fleet_wire.clock.ClockFollower`)."""
+    supervisor: Supervisor | None = None
+    """The live supervision (`ground_station.fleet.supervision`), fed with every watched
+    message and tick; None: nothing is supervised."""
+    pause_on_fault: bool = False
+    """Close the clock's gate as soon as a fault is confirmed (the link's feeder does it:
+    `fault_pause_due`), so that the fleet is held within a step or two of the detection."""
+    fault_pause_due: bool = False
+    gate_pause_step: int | None = None
+    """The step of the gate's next pause (the landing gate k2) while supervised."""
+    dropped_messages: int = 0
+    """Watched messages with non-finite fields (dropped, never raised)."""
 
     @property
     def simulated(self) -> bool:
@@ -216,12 +249,18 @@ class TelemetryState:
         """Simulated time (s) of the last tick (NaN before the first)."""
         return self.clock.t_s if self.clock is not None else math.nan
 
+    def now_s(self, wall_s: float) -> float:
+        """The clock time the supervision uses: the last tick's t_s, 0 while a simulation
+        is on the bus but has not ticked yet, else (real vehicles) wall_s."""
+        if self.clock is not None:
+            return self.clock.t_s
+        return 0.0 if self.simulated else wall_s
+
     def on_tick(self, tick: ClockTick, wall_s: float) -> bool:
         """A tick heard at wall time wall_s: True if it counts (the one that follows)."""
         if self.clock_follower.accept(tick) is None:
             return False
-        self.clock = ClockState(tick.step, tick.t_s, tick.stop, wall_s)
-        self.ticks += 1
+        self._take_tick(tick, wall_s)
         return True
 
     def on_tick_payload(self, payload: bytes, wall_s: float) -> bool:
@@ -229,9 +268,39 @@ class TelemetryState:
         tick = self.clock_follower.feed(payload)
         if tick is None:
             return False
-        self.clock = ClockState(tick.step, tick.t_s, tick.stop, wall_s)
-        self.ticks += 1
+        self._take_tick(tick, wall_s)
         return True
+
+    def _take_tick(self, tick: ClockTick, wall_s: float) -> None:
+        self.clock = ClockState(tick.step, tick.t_s, tick.stop, wall_s, tick.paused)
+        self.ticks += 1
+        self.supervise(wall_s)
+
+    def supervise(self, wall_s: float) -> None:
+        """The supervision's clock check (silence, setpoint gaps) at the current time."""
+        if self.supervisor is not None:
+            self._faults(self.supervisor.on_clock(self.now_s(wall_s)))
+
+    def on_setpoint_seen(self, sysid: int, wall_s: float) -> None:
+        """A setpoint frame of vehicle `sysid` arrived (not decoded): its stream is alive."""
+        if self.supervisor is not None:
+            self.supervisor.on_setpoint_seen(sysid, self.now_s(wall_s))
+
+    def _faults(self, faults: list[Fault]) -> None:
+        for f in faults:
+            self.events.append(
+                {
+                    "t_s": f.detected_t_s,
+                    "t_boot_s": None,
+                    "wall_s": None,
+                    "sysid": f.sysid,
+                    "severity": int(mav.MAV_SEVERITY_CRITICAL),
+                    "text": f"ground station: fault {f.cause}: {f.detail}",
+                    "fault": f.as_dict(),
+                }
+            )
+        if faults and self.pause_on_fault:
+            self.fault_pause_due = True
 
     def on_message(self, sysid: int, message: Any, wall_s: float) -> None:
         """One decoded message from vehicle `sysid` (any message refreshes its link age)."""
@@ -241,23 +310,50 @@ class TelemetryState:
         v.heard_wall_s = wall_s
         v.heard_clock_s = self.clock_s if self.clock is not None else 0.0
         kind = message.get_type()
+        sup = self.supervisor
+        now_s = self.now_s(wall_s)
         if kind == "HEARTBEAT":
             v.heartbeat = True
-            v.mode = fleet_mode_name(int(message.custom_mode), int(message.system_status))
+            v.system_status = int(message.system_status)
+            v.mode = fleet_mode_name(int(message.custom_mode), v.system_status)
             v.armed = bool(int(message.base_mode) & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            if sup is not None:
+                critical = v.system_status == mav.MAV_STATE_CRITICAL
+                self._faults(
+                    sup.on_heartbeat(sysid, now_s, v.mode, v.armed, critical, v.mission_complete)
+                )
         elif kind == "LOCAL_POSITION_NED":
             t_s = int(message.time_boot_ms) / 1000.0
-            enu = ned_to_enu(float(message.x), float(message.y), float(message.z))
+            x, y, z = float(message.x), float(message.y), float(message.z)
+            if not all(math.isfinite(c) for c in (x, y, z)):
+                self.dropped_messages += 1
+                return
+            enu = ned_to_enu(x, y, z)
             v.t_boot_s = t_s
             v.position_enu_m = enu
-            if self.monitor is not None:
-                self.monitor.add_position(sysid, t_s, enu)
+            v.down_speed_mps = float(message.vz)
+            if sup is not None:
+                self._faults(sup.on_position(sysid, now_s, v.down_speed_mps))
+            if self.monitor is not None and self.monitor.add_position(sysid, t_s, enu):
+                st = self.monitor.status
+                if sup is not None and st.deviation_t_s == t_s:
+                    self._faults(sup.on_deviation(now_s, st.deviation_m))
+        elif kind == "POSITION_TARGET_LOCAL_NED":
+            sp = ned_to_enu(float(message.x), float(message.y), float(message.z))
+            v.setpoint_enu_m = sp
+            if sup is not None:
+                vel = ned_to_enu(float(message.vx), float(message.vy), float(message.vz))
+                stamp_s = int(message.time_boot_ms) / 1000.0
+                self._faults(sup.on_setpoint(sysid, now_s, stamp_s, sp, vel))
         elif kind == "MISSION_CURRENT":
             v.mission_seq = int(message.seq)
             v.mission_total = int(getattr(message, "total", -1))
             v.mission_state = int(getattr(message, "mission_state", 0))
         elif kind == "EXTENDED_SYS_STATE":
             v.landed_state = int(message.landed_state)
+            if sup is not None:
+                on_ground = v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+                self._faults(sup.on_landed_state(sysid, now_s, on_ground))
         elif kind == "STATUSTEXT":
             texts = self.statustexts.feed(
                 sysid, message.text, int(message.id), int(message.chunk_seq)
@@ -326,10 +422,16 @@ class FleetLink:
         monitor: FleetMonitor | None = None,
         *,
         open_timeout_s: float = 30.0,
+        link_loss: LinkLossConfig | None = None,
     ) -> None:
         self.sysids = tuple(sysids)
         self.connect = connect
         self.open_timeout_s = open_timeout_s
+        loss = link_loss or LinkLossConfig()
+        self.downlink_loss: LossyChannel[DecodedFrame] = LossyChannel(loss, stream=1)
+        """Vehicles -> MAVSDK: frames lost below MAVSDK (`link_loss`; nothing by default)."""
+        self.uplink_loss: LossyChannel[tuple[str, bytes]] = LossyChannel(loss, stream=2)
+        """MAVSDK -> vehicles, per (vehicle key, frame)."""
         self.changed = threading.Condition()
         self.state = TelemetryState(self.sysids, monitor)
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -349,6 +451,18 @@ class FleetLink:
         self.direct: dict[int, Any] = {}
         self.frames_out = 0
         self.feeder_error: str | None = None
+        self.max_lag_steps = 3
+        """Pacing (see `_pace`): while the mission is supervised with the clock gate, the
+        world may run at most this many steps ahead of the telemetry the link has read."""
+        self.pacing_pauses = 0
+        """How many times the link held the clock to catch up with the fleet's telemetry."""
+        self.max_lag_seen_steps = 0
+        """The largest lag (steps) of the telemetry read behind the world's clock, while
+        supervised."""
+        self.fault_world_step: int | None = None
+        """The world's step (as last heard by zenoh) when a fault closed the gate."""
+        self._world_step = 0
+        self._throttled = False
         self.wire_decoder = WireDecoder()
         """The downlink's validating decoder (fed by the feeder thread only); its `counts`
         are the invalid frames and bytes the vehicles' keys carried."""
@@ -462,7 +576,14 @@ class FleetLink:
     # -- threads: zenoh callbacks, the feeder, MAVSDK's sender ----------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        if key == CLOCK_KEY:  # the world's step now, ahead of what the feeder has read
+            with contextlib.suppress(ClockMessageError):
+                tick = ClockTick.decode(payload, self.state.period_s)
+                if not tick.stop:
+                    self._world_step = max(self._world_step, tick.step)
+        self._queue.put((key, payload))
 
     def _feed_loop(self) -> None:
         wire = self.wire_decoder  # one stream per vehicle key: partial frames never interleave
@@ -489,16 +610,22 @@ class FleetLink:
                 if key == CLOCK_KEY:
                     with self.changed:
                         if state.on_tick_payload(payload, now):
+                            self._pause_if_due()
+                            self._pace()
                             self.changed.notify_all()
                     continue
                 if key not in vehicle_keys:
                     parse_vehicle_key(key)
                     vehicle_keys.add(key)
                 buf, frames = wire.frames(key, payload)
+                frames = self.downlink_loss.pass_frames(frames)  # a lossy radio, if set
                 if not frames:
                     continue
                 senders: set[int] = set()
                 watched: list[tuple[int, int, int]] = []
+                seen_setpoints: list[int] = []
+                sup = state.supervisor if state.supervisor is not None else None
+                supervising = sup is not None and sup.active
                 first = end = frames[0].start
                 contiguous = True
                 for f in frames:
@@ -507,6 +634,12 @@ class FleetLink:
                     senders.add(f.system_id)
                     if f.message_id in WATCHED_IDS:
                         watched.append((f.system_id, f.start, f.end))
+                    elif f.message_id == SETPOINT_ID and supervising:
+                        assert sup is not None
+                        if sup.wants_setpoint(f.system_id):
+                            watched.append((f.system_id, f.start, f.end))
+                        else:
+                            seen_setpoints.append(f.system_id)
                 # valid whole frames only: no garbage, bad checksum or unknown id reaches
                 # MAVSDK's parser (it logs every one it meets)
                 raw = (
@@ -526,14 +659,60 @@ class FleetLink:
                     state.frames_in += len(frames)
                     for sysid in senders:
                         self._touch(sysid, now)
+                    for sysid in seen_setpoints:
+                        state.on_setpoint_seen(sysid, now)
                     for sysid, msg in decoded:
                         state.on_message(sysid, msg, now)
                     if decoded:
+                        self._pause_if_due()
                         self.changed.notify_all()
             except (ClockMessageError, BusKeyError) as exc:
                 self.feeder_error = str(exc)  # a stray sample: ignored
             except Exception as exc:  # the feeder must outlive any one bad sample
                 self.feeder_error = f"{type(exc).__name__}: {exc}"
+
+    def _pause_if_due(self) -> None:
+        """A fault was just confirmed (`TelemetryState.fault_pause_due`): close the gate
+        after the step the clock is at, at once (the feeder thread; holding `changed`)."""
+        state = self.state
+        if not state.fault_pause_due:
+            return
+        state.fault_pause_due = False
+        if state.clock is not None and PAUSE_KEY in self._publishers:
+            self.fault_world_step = self._world_step
+            self.publish_pause(state.clock.step)
+
+    def _pace(self) -> None:
+        """Keep the world at most `max_lag_steps` ahead of the telemetry read, while the
+        mission is supervised with the gate (feeder thread, holding `changed`).
+
+        The world does not wait for the ground station (it is not a lockstep participant):
+        ticking as fast as it can, it may run seconds of simulated time ahead of what the
+        feeder has read, and a fault read late is acted on late. So when the lag grows
+        beyond `max_lag_steps`, the link closes the gate at the world's step; once it has
+        read up to the pause notice it reopens it with the gate's next pause
+        (`TelemetryState.gate_pause_step`, the landing gate) and a start. Pauses change no
+        simulated telemetry (commands are sent only at the procedure's own gates)."""
+        state = self.state
+        sup = state.supervisor
+        clock = state.clock
+        if sup is None or not sup.active or not state.pause_on_fault or clock is None:
+            self._throttled = False  # the procedure has the gate now (a fault, the landing)
+            return
+        lag = self._world_step - clock.step
+        self.max_lag_seen_steps = max(self.max_lag_seen_steps, lag)
+        resume_at = state.gate_pause_step
+        if self._throttled:
+            if clock.paused:  # caught up with the pause: reopen, keeping the next gate
+                self._throttled = False
+                if resume_at is not None:
+                    self.publish_pause(resume_at)
+                self.publish_start()
+            return
+        if lag > self.max_lag_steps and (resume_at is None or self._world_step < resume_at - 1):
+            self._throttled = True
+            self.pacing_pauses += 1
+            self.publish_pause(self._world_step)
 
     def _touch(self, sysid: int, now: float) -> None:
         v = self.state.vehicles.get(sysid)
@@ -547,7 +726,7 @@ class FleetLink:
             session = self._session
             if session is None:
                 return
-            for key, frame in self._router.feed(data):
+            for key, frame in self.uplink_loss.pass_frames(self._router.feed(data)):
                 pub = self._publishers.get(key)
                 if pub is None:
                     import zenoh
@@ -682,6 +861,11 @@ class FleetLink:
 
     def land(self) -> list[CommandOutcome]:
         return self.for_each(lambda sid: self.action[sid].land())
+
+    def hold(self) -> list[CommandOutcome]:
+        """Action.hold (DO_SET_MODE AUTO.LOITER) for every vehicle at once: each holds its
+        current desired position, so the formation keeps its validated geometry."""
+        return self.for_each(lambda sid: self.action[sid].hold())
 
     def start_mission_at(self, start_at_s: float) -> list[CommandOutcome]:
         """CMD_START_MISSION_AT through MavlinkDirect.send_command; accepted acks only."""

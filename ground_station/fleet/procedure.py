@@ -27,6 +27,18 @@ skipped and the same order runs on wall-time waits: start when every vehicle hol
 time + start margin (the fleet clock of real vehicles); land `hold_s` after every leader
 reported its mission complete.
 
+**Live supervision** (`ground_station.fleet.supervision`, fed by the link): from the accepted
+common start until the ground station commands the landing, a vehicle that disarms, leaves
+the mission, stops reporting or deviates beyond delta is a fault, confirmed by the vehicle's
+own telemetry (a status message alone is not). On the first fault the procedure holds the
+formation: the gate closes at once (the link already asked for it when it confirmed the
+fault), HOLD (Action.hold: DO_SET_MODE AUTO.LOITER) goes to every vehicle while the clock is
+held, the clock runs `fault_hold_s` simulated seconds, then LAND goes to every vehicle; once
+every vehicle still heard is down, the procedure ends FAILED with the vehicle and the cause.
+Refusals of the hold or the landing (the faulty vehicle cannot hold) are recorded, not fatal.
+Before the mission, a HEARTBEAT saying FAILSAFE counts only with the descent that a real
+failsafe landing shows (`SupervisionConfig.descent_mps`).
+
 Any failure ends the procedure in FAILED with a one-line reason: a vehicle not discovered,
 lost (no frame for `link_timeout_s` of the clock's time: simulated seconds, which do not pass
 while the clock is held; wall seconds without a simulation), in FAILSAFE, a refused command or
@@ -56,6 +68,12 @@ from enum import Enum
 from typing import TYPE_CHECKING, Any
 
 from fleet_wire.clock import DEFAULT_PERIOD_S, step_time_s
+from ground_station.fleet.supervision import (
+    Fault,
+    FaultLog,
+    SupervisionConfig,
+    SupervisionWindow,
+)
 
 if TYPE_CHECKING:
     from ground_station.fleet.link import FleetLink
@@ -71,6 +89,7 @@ class Phase(Enum):
     CLIMB = "climb"
     START = "start"
     MISSION = "mission"
+    HOLD = "hold"
     LAND = "land"
     LANDING = "landing"
     DONE = "done"
@@ -112,6 +131,11 @@ class ProcedureConfig:
     wall_link_timeout_s: float = 10.0
     stall_guard_wall_s: float = 120.0
     land_timeout_s: float = 120.0
+    supervise: bool = True
+    supervision: SupervisionConfig = field(default_factory=SupervisionConfig)
+    fault_hold_s: float = 5.0
+    """After a fault: how long the held fleet hovers before it lands together (clock s:
+    simulated with the gate, wall without)."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +176,8 @@ class VehicleView:
     mission_complete: bool
     wall_age_s: float = 0.0
     """Wall seconds since it was last heard (0 until its first HEARTBEAT)."""
+    down_speed_mps: float = math.nan
+    """Its last reported down speed (m/s, LOCAL_POSITION_NED vz; NaN: none yet)."""
 
 
 @dataclass(frozen=True)
@@ -168,6 +194,10 @@ class Observation:
     clock_stopped: bool = False
     simulated: bool = False
     clock_wall_age_s: float = math.nan
+    clock_paused: bool = False
+    """The world announced that the gate is closed after clock_step (a pause notice)."""
+    faults: tuple[Fault, ...] = ()
+    """Every fault the live supervision confirmed so far, in order."""
 
 
 @dataclass(frozen=True)
@@ -189,6 +219,7 @@ ARM = Command("arm")
 LAND = Command("land")
 START = Command("start", blocking=False)
 RECORD_FINAL = Command("record_final", blocking=False)
+HOLD_ALL = Command("hold")
 
 
 def takeoff_command(altitude_m: float) -> Command:
@@ -215,8 +246,11 @@ _REFUSED = {
     "takeoff": "take-off refused",
     "start_at": "start-at command refused",
     "land": "land refused",
+    "hold": "hold refused",
 }
-FLYING_PHASES = frozenset({Phase.CLIMB, Phase.START, Phase.MISSION, Phase.LAND, Phase.LANDING})
+FLYING_PHASES = frozenset(
+    {Phase.CLIMB, Phase.START, Phase.MISSION, Phase.HOLD, Phase.LAND, Phase.LANDING}
+)
 """The phases in which the fleet is in the air (after the take-off was acknowledged)."""
 
 
@@ -240,7 +274,13 @@ class Procedure:
     timeline: list[dict[str, Any]] = field(default_factory=list)
     start_at_s: float = math.nan
     mission_complete: bool = False
+    fault: FaultLog | None = None
+    """The first fault the supervision confirmed and what was done about it (None: none)."""
+    failed_airborne: bool = False
+    """The procedure failed while the fleet was in the air (it must be landed)."""
     _awaiting: Command | None = None
+    _held: bool = False
+    _k_land: int = -1
     _phase_wall_s: float = math.nan
     _phase_t_s: float | None = None
     _wall0_s: float = math.nan
@@ -256,10 +296,15 @@ class Procedure:
 
     @property
     def flying(self) -> bool:
-        """True once take-off was commanded and until the fleet is down (for a safe abort)."""
+        """True once take-off was commanded and until the fleet is down."""
         return self.phase in FLYING_PHASES or (
             self.phase is Phase.TAKEOFF and self._awaiting is None
         )
+
+    @property
+    def supervised(self) -> bool:
+        """The mission is supervised now (faults make the ground station act)."""
+        return self.config.supervise and self.phase is Phase.MISSION and self.fault is None
 
     # -- transitions ------------------------------------------------------------------------
 
@@ -280,6 +325,7 @@ class Procedure:
         """End in FAILED with a one-line reason (the first failure wins)."""
         if self.finished:
             return
+        self.failed_airborne = self.flying and self.phase is not Phase.LANDING
         self.failure = " ".join(reason.split())
         where = obs if obs is not None else self._last
         if where is not None:
@@ -304,6 +350,10 @@ class Procedure:
         views = obs.vehicles
         simulated = obs.simulated or obs.clock_step is not None
         wall_limit_s = cfg.stall_guard_wall_s if simulated else cfg.wall_link_timeout_s
+        if self.supervised and obs.faults:
+            return self._begin_fault(obs.faults[0], obs)
+        if self.fault is not None:
+            return self._fault_flow(obs, waited_s)
         if self.phase is not Phase.DISCOVER:
             for sid in cfg.sysids:
                 v = views[sid]
@@ -316,7 +366,14 @@ class Procedure:
                         f"vehicle {sid} lost: no frame for {v.wall_age_s:.1f} s of wall time", obs
                     )
                     return []
-                if v.mode == "FAILSAFE" and self.phase is not Phase.LANDING:
+                # A HEARTBEAT alone is a claim (anyone can send one in its name): in the
+                # supervised mission the supervision confirms it; before, its descent does.
+                if (
+                    v.mode == "FAILSAFE"
+                    and self.phase is not Phase.LANDING
+                    and not self.supervised
+                    and v.down_speed_mps >= cfg.supervision.descent_mps
+                ):
                     self.fail(f"vehicle {sid} in FAILSAFE during {self.phase.value}", obs)
                     return []
         if obs.clock_stopped:
@@ -362,6 +419,98 @@ class Procedure:
                     f"t = {obs.clock_t_s:g} s for {cfg.gate_timeout_s:g} s of wall time",
                     obs,
                 )
+        return []
+
+    # -- after a fault: hold the formation, then land it together -----------------------------
+
+    def _begin_fault(self, fault: Fault, obs: Observation) -> list[Command]:
+        """The supervision confirmed `fault`: stop measuring the mission, close the gate
+        now (with the clock) and hold every vehicle once it is closed."""
+        self.fault = FaultLog(fault)
+        self._held = False
+        self._enter(Phase.HOLD, obs)
+        cmds = [window_command(self.start_at_s, fault.detected_t_s)]
+        if self.gate:
+            step = obs.clock_step if obs.clock_step is not None else 0
+            return [*cmds, pause_command(step)]
+        return [*cmds, *self._ask(HOLD_ALL)]
+
+    def _down(self, obs: Observation) -> tuple[list[int], list[int]]:
+        """(vehicles still up, vehicles lost) while the fleet lands after a fault: a lost
+        (silent) vehicle cannot report its landing and is not waited for."""
+        cfg = self.config
+        up: list[int] = []
+        lost: list[int] = []
+        for s in cfg.sysids:
+            v = obs.vehicles[s]
+            if v.link_age_s > cfg.link_timeout_s or v.wall_age_s > cfg.stall_guard_wall_s:
+                lost.append(s)
+            elif v.armed or not v.landed:
+                up.append(s)
+        return up, lost
+
+    def _fault_flow(self, obs: Observation, waited_s: float) -> list[Command]:
+        cfg = self.config
+        log = self.fault
+        assert log is not None
+        if obs.clock_stopped:
+            self.fail(f"{log.fault.reason}; the simulation stopped at t = {obs.clock_t_s:g} s")
+            return []
+        t_s = obs.clock_t_s if obs.clock_t_s is not None else obs.wall_s
+        if self.phase is Phase.HOLD:
+            if not self._held:  # waiting for the gate to close (gate mode only)
+                if obs.clock_paused:
+                    return self._ask(HOLD_ALL)
+                if self._clock_stall_s(obs, waited_s) > cfg.gate_timeout_s:
+                    self.fail(f"{log.fault.reason}; the clock never held for the hold", obs)
+                return []
+            if self.gate:
+                step = obs.clock_step if obs.clock_step is not None else 0
+                if step < self._k_land:
+                    if self._clock_stall_s(obs, waited_s) > cfg.gate_timeout_s:
+                        self.fail(f"{log.fault.reason}; the clock stood still in the hold", obs)
+                    return []
+            elif obs.wall_s - self._mark_wall_s < cfg.fault_hold_s:
+                return []
+            log.land_t_s = t_s
+            self._enter(Phase.LAND, obs)
+            return self._ask(LAND)
+        if self.phase is Phase.LANDING:
+            up, lost = self._down(obs)
+            if not up:
+                note = f"; vehicles {_ids(lost)} lost" if lost else ""
+                self.fail(f"{log.fault.reason}; fleet held and landed{note}", obs)
+                return []
+            if (self._landing_sim_s(obs) if self.gate else waited_s) > cfg.land_timeout_s:
+                self.fail(
+                    f"{log.fault.reason}; vehicles {_ids(up)} not landed and disarmed within "
+                    f"{cfg.land_timeout_s:g} s",
+                    obs,
+                )
+        return []
+
+    def _fault_result(self, command: Command, failures: Mapping[int, str]) -> list[Command]:
+        """The outcome of the hold or the landing after a fault: refusals are recorded (a
+        disarmed or silent vehicle cannot hold), never a reason to stop landing the rest."""
+        log = self.fault
+        obs = self._last
+        assert log is not None and obs is not None
+        if failures:
+            log.refused[command.name] = {int(s): r for s, r in failures.items()}
+        t_s = obs.clock_t_s if obs.clock_t_s is not None else obs.wall_s
+        if command.name == "hold":
+            self._held = True
+            log.hold_t_s = t_s
+            self._mark_wall_s = obs.wall_s
+            if self.gate:
+                step = obs.clock_step if obs.clock_step is not None else 0
+                p = self.config.period_s
+                self._k_land = step + max(1, math.ceil(self.config.fault_hold_s / p - 1e-9))
+                return [pause_command(self._k_land), START]
+            return []
+        if command.name == "land":
+            self._enter(Phase.LANDING, obs)
+            return [START] if self.gate else []
         return []
 
     def _landing_sim_s(self, obs: Observation) -> float:
@@ -477,6 +626,8 @@ class Procedure:
         obs = self._last
         if obs is None or self.finished:
             return []
+        if self.fault is not None:
+            return self._fault_result(command, failures)
         if failures:
             parts = [f"vehicle {s}: {r}" if s else r for s, r in sorted(failures.items())]
             self.fail(f"{_REFUSED.get(command.name, command.name)}: {'; '.join(parts)}", obs)
@@ -549,6 +700,8 @@ def observe(link: FleetLink) -> Observation:
     now = time.monotonic()
     with link.changed:
         state = link.state
+        if not state.simulated:
+            state.supervise(now)  # with a clock, every tick runs the supervision's check
         views = {
             s: VehicleView(
                 heard=v.heartbeat,
@@ -558,6 +711,7 @@ def observe(link: FleetLink) -> Observation:
                 landed=v.landed,
                 mission_complete=v.mission_complete,
                 wall_age_s=state.wall_age_s(s, now) if v.heartbeat else 0.0,
+                down_speed_mps=v.down_speed_mps,
             )
             for s, v in state.vehicles.items()
         }
@@ -571,6 +725,8 @@ def observe(link: FleetLink) -> Observation:
             clock_stopped=clock is not None and clock.stop,
             simulated=state.simulated,
             clock_wall_age_s=math.nan if clock is None else max(0.0, now - clock.wall_s),
+            clock_paused=clock is not None and clock.paused,
+            faults=() if state.supervisor is None else tuple(state.supervisor.faults),
         )
 
 
@@ -604,6 +760,7 @@ def run_procedure(
                 if link.state.monitor is not None:
                     link.state.monitor.set_mission_window(cmd.start_at_s, cmd.end_s)
             return []
+
         if name == "record_final":
             with link.changed:
                 positions = {
@@ -632,6 +789,8 @@ def run_procedure(
                 outcomes = link.start_mission_at(cmd.start_at_s)
             elif name == "land":
                 outcomes = link.land()
+            elif name == "hold":
+                outcomes = link.hold()
             else:
                 outcomes = []
         except Exception as exc:
@@ -642,7 +801,9 @@ def run_procedure(
                 failures[o.sysid] = o.reason
         record.command_wall_s[name] = round(time.monotonic() - t0, 3)
         procedure.update(observe(link))  # the latest state before the result
-        return procedure.on_result(cmd, failures)
+        follow = procedure.on_result(cmd, failures)
+        sync_supervision(link, procedure)
+        return follow
 
     pending: list[Command] = []
     while not procedure.finished:
@@ -653,6 +814,7 @@ def run_procedure(
         pending += procedure.update(obs)
         while pending:
             pending = execute(pending[0]) + pending[1:]
+        sync_supervision(link, procedure)
         if on_tick is not None:
             on_tick(procedure, obs)
         if not procedure.finished:
@@ -665,6 +827,30 @@ def run_procedure(
     if on_tick is not None:
         on_tick(procedure, observe(link))
     return record
+
+
+def sync_supervision(link: FleetLink, procedure: Procedure) -> None:
+    """Make the link's supervision follow the procedure: active exactly while the mission
+    is supervised (`Procedure.supervised`: from the accepted common start until the ground
+    station commands the landing or a hold), closing the gate at once on a fault when the
+    clock gate is in use."""
+    with link.changed:
+        state = link.state
+        sup = state.supervisor
+        if sup is None:
+            return
+        if procedure.supervised and not sup.active:
+            now = time.monotonic()
+            start_s = procedure.start_at_s
+            if not procedure.gate:  # start_at_s is epoch time; the supervision's is monotonic
+                start_s += now - time.time()
+            end_s = start_s + procedure.config.duration_s
+            sup.start(SupervisionWindow(start_s, end_s), state.now_s(now))
+            state.pause_on_fault = bool(procedure.gate)
+            state.gate_pause_step = procedure.schedule.k2 if procedure.gate else None
+        elif not procedure.supervised and sup.active:
+            sup.stop()
+            state.pause_on_fault = False
 
 
 def abort_flight(link: FleetLink, procedure: Procedure) -> None:

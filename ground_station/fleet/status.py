@@ -72,6 +72,8 @@ def status_lines(
             f"{sid:3d}  {_num(age, '.1f', 's'):<6}  {v.mode:<8}  {item:<7} "
             f"{_num(deviations.get(sid, math.nan))}"
         )
+    if procedure.fault is not None and not procedure.failure:
+        lines.append(f"FAULT: {procedure.fault.fault.reason}")
     if procedure.failure:
         lines.append(f"FAILED: {procedure.failure}")
     return lines

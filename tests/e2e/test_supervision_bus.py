@@ -1,0 +1,143 @@
+"""Live supervision on the bus (issue 10, point 5): a follower force-disarmed mid-mission.
+
+The small scenario flies as separate processes (world, vehicle processes, ground station) on
+a fixed loopback port. Once the mission runs (the clock past the common start + 6 s), a
+stranger on the bus (a plain zenoh client with pymavlink, using the ground station's ids
+245/190: the vehicles do not authenticate yet) sends COMMAND_LONG COMPONENT_ARM_DISARM
+(param1 = 0, param2 = 21196: forced) to one follower's `cdf/mav/<sysid>/in`. The ground
+station must detect it within 1 s of simulated time, hold every vehicle, land the others
+together after the hold, exit 1 naming the vehicle and the cause, and the fleet must keep
+2 epsilon of separation throughout (summary.json, from the frames that crossed the bus).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.e2e.test_sim_run_bus import REPO, _alive, _small
+
+pytestmark = pytest.mark.e2e
+
+VICTIM = 5
+"""A follower of the small scenario (sysids 4..6 are its followers)."""
+DISARM_AFTER_START_S = 6.0
+"""Simulated seconds into the mission when the disarm is sent (the formation is moving)."""
+FORCE_MAGIC = 21196.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_for_gs(out: Path, launcher: subprocess.Popen[str]) -> dict[str, int]:
+    deadline = time.monotonic() + 300
+    pids: dict[str, int] = {}
+    while "ground_station" not in pids:
+        assert launcher.poll() is None, launcher.communicate()
+        assert time.monotonic() < deadline, "the ground station never started"
+        try:
+            pids = json.loads((out / "processes.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            pids = {}
+        time.sleep(0.2)  # polling a file another process writes; not a readiness wait
+    return pids
+
+
+def _disarm_when_flying(endpoint: str, start_at_s: float, sent: dict[str, Any]) -> None:
+    """Wait on the clock until start_at_s + DISARM_AFTER_START_S, then send the disarm."""
+    import zenoh
+
+    from fleet_wire.bus import CLOCK_KEY, session_config, vehicle_in_key
+    from fleet_wire.clock import ClockMessageError, ClockTick
+    from fleet_wire.mavlink import mav
+
+    due = threading.Event()
+    clock: dict[str, float] = {}
+
+    def on_tick(sample: zenoh.Sample) -> None:
+        try:
+            tick = ClockTick.decode(sample.payload.to_bytes())
+        except ClockMessageError:
+            return
+        clock["t_s"] = tick.t_s
+        if tick.t_s >= start_at_s + DISARM_AFTER_START_S:
+            due.set()
+
+    session = zenoh.open(session_config(mode="client", connect=(endpoint,)))
+    try:
+        sub = session.declare_subscriber(CLOCK_KEY, on_tick)
+        if not due.wait(timeout=300):
+            sent["error"] = "the clock never reached the disarm time"
+            return
+        m = mav.MAVLink(None, srcSystem=245, srcComponent=190)
+        frame = m.command_long_encode(
+            VICTIM, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, FORCE_MAGIC, 0, 0, 0, 0, 0
+        ).pack(m)
+        session.put(vehicle_in_key(VICTIM), bytes(frame))
+        sent["clock_t_s"] = clock["t_s"]
+        sub.undeclare()
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+
+
+def test_a_follower_disarmed_mid_mission_is_detected_held_and_landed(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "sim", "run", str(_small(tmp_path)), "--log-dir", str(out),
+           "--bus", endpoint, "--no-figures", "--no-status", "--rerun", "off",
+           "--no-record"]  # fmt: skip
+    launcher = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        errors="backslashreplace",
+    )  # fmt: skip
+    sent: dict[str, Any] = {}
+    try:
+        pids = _wait_for_gs(out, launcher)
+        start_at_s = 26.0  # gate_schedule: t_k1 = 25 s + 1 s start margin
+        _disarm_when_flying(endpoint, start_at_s, sent)
+        stdout, stderr = launcher.communicate(timeout=600)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert "error" not in sent, sent
+    assert launcher.returncode == 1, stdout + stderr
+    gs = json.loads((out / "ground_station.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    fault = gs["fault"]
+    assert fault is not None, gs["failure"]
+    assert (fault["sysid"], fault["cause"]) == (VICTIM, "disarmed"), fault
+    # detected within 1 s of simulated time of the disarm: from the vehicle's own heartbeat
+    # (onset) and from the moment the command was sent on the clock
+    assert fault["latency_s"] <= 1.0, fault
+    assert fault["detected_t_s"] - sent["clock_t_s"] <= 1.0, (fault, sent)
+    # ... and the world had not run on: the ground station paces it while it supervises
+    world_t_s = gs["supervision"]["world_step_at_fault_pause"] * 0.1
+    assert world_t_s - sent["clock_t_s"] <= 1.0, (gs["supervision"], sent)
+    # the whole formation was held, then landed together after the hold
+    assert fault["hold_t_s"] is not None and fault["land_t_s"] is not None, fault
+    assert fault["land_t_s"] - fault["hold_t_s"] >= gs["supervision"]["fault_hold_s"] - 1e-6
+    assert fault["hold_t_s"] - fault["detected_t_s"] <= 1.0, (fault, gs["supervision"])
+    assert [p["phase"] for p in gs["phases"]][-4:] == ["hold", "land", "landing", "failed"]
+    assert gs["ok"] is False and f"vehicle {VICTIM} disarmed" in gs["failure"]
+    assert f"vehicle {VICTIM} disarmed" in stderr  # the terminal line, and the exit reason
+    assert any(e.get("fault", {}).get("sysid") == VICTIM for e in gs["events"])
+    for sysid, final in gs["final"].items():
+        assert final["armed"] is False and final["landed"] is True, (sysid, final)
+    # separation held throughout (from the frames on the bus)
+    assert summary["min_separation_m"] >= summary["required_separation_m"], summary
+    assert summary["mission_complete"] is False
+    print(json.dumps({"fault": fault, "sent": sent, "min_separation_m":
+                      summary["min_separation_m"]}))  # fmt: skip
+    assert not [name for name, pid in pids.items() if _alive(pid)]  # every child ended
