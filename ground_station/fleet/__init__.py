@@ -227,6 +227,9 @@ def fly(
             "final_position_error_m": None if record is None else record.final_position_error_m,
             "upload_wall_time_s": None if record is None else record.upload_wall_time_s,
             "verify_wall_time_s": None if record is None else record.verify_wall_time_s,
+            "fence_upload_wall_time_s": None if record is None else record.fence_upload_wall_time_s,
+            "fence_verify_wall_time_s": None if record is None else record.fence_verify_wall_time_s,
+            "fence_items": len(plan.fence),
             "discovery_wall_time_s": None if record is None else record.discovery_wall_time_s,
             "command_wall_s": {} if record is None else record.command_wall_s,
             "gate": {

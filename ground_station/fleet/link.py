@@ -847,6 +847,56 @@ class FleetLink:
 
         return self.for_each(work)
 
+    def upload_fences(self, fence: Sequence[MissionItemInt]) -> list[CommandOutcome]:
+        """mission_raw upload_geofence (mission_type FENCE) of the same fence to every
+        vehicle, in parallel. A vehicle that refuses fails with MAVSDK's result and the
+        reason the vehicle gave (its STATUSTEXT warning, e.g. the item and polygon)."""
+
+        def work(sid: int) -> None:
+            with self.changed:
+                heard = len(self.state.events)
+            try:
+                self.mission[sid].upload_geofence(to_mavsdk_items(fence))
+            except Exception as exc:
+                raise LinkError(
+                    f"fence refused ({_reason(exc)}){self._vehicle_says(sid, heard)}"
+                ) from exc
+
+        return self.for_each(work)
+
+    def verify_fences(self, fence: Sequence[MissionItemInt]) -> list[CommandOutcome]:
+        """mission_raw download_geofence of every vehicle, compared item by item with the
+        fence sent (as the missions are)."""
+
+        def work(sid: int) -> None:
+            got = from_mavsdk_items(self.mission[sid].download_geofence())
+            diff = mission_differences(list(fence), got)
+            if diff:
+                raise LinkError(f"downloaded fence differs: {'; '.join(diff[:3])}")
+
+        return self.for_each(work)
+
+    def _vehicle_says(self, sid: int, since: int, wait_s: float = 0.5) -> str:
+        """': <text>' of the first warning (or worse) STATUSTEXT vehicle `sid` sent after
+        event `since` (waiting up to wait_s wall seconds for it to arrive), else ''."""
+
+        def warning() -> str | None:
+            for e in self.state.events[since:]:
+                if e.get("sysid") == sid and int(e.get("severity", 7)) <= mav.MAV_SEVERITY_WARNING:
+                    return str(e["text"])
+            return None
+
+        found: list[str] = []
+
+        def heard() -> bool:
+            text = warning()
+            if text is not None:
+                found.append(text)
+            return text is not None
+
+        self.wait(heard, wait_s)
+        return f": {found[0]}" if found else ""
+
     def arm(self) -> list[CommandOutcome]:
         return self.for_each(lambda sid: self.action[sid].arm())
 

@@ -23,9 +23,12 @@ import numpy.typing as npt
 
 from fleet_wire.ids import vehicle_sysid
 from fleet_wire.mission_items import (
+    FencePolygon,
+    FenceSpec,
     FormationSpec,
     MissionItemInt,
     TimedWaypointSpec,
+    encode_fence,
     encode_follower_mission,
     encode_leader_mission,
 )
@@ -50,7 +53,8 @@ class FlightPlan:
     sysids: every vehicle's system id, leaders first; missions: each vehicle's item list;
     duration_s: the leaders' mission duration (last waypoint time); z_m: formation altitude;
     monitor: the safety monitor's configuration; targets_enu_m: every vehicle's final
-    position (the alpha-weights applied to the leaders' targets, at z).
+    position (the alpha-weights applied to the leaders' targets, at z); fence: the fence
+    items every vehicle is sent (mission_type FENCE, `fleet_fence`).
     """
 
     scenario: Scenario
@@ -62,6 +66,7 @@ class FlightPlan:
     z_m: float
     monitor: MonitorConfig
     targets_enu_m: Mapping[int, Vec3]
+    fence: tuple[MissionItemInt, ...] = ()
 
     @property
     def leader_sysids(self) -> tuple[int, ...]:
@@ -100,6 +105,27 @@ def fleet_missions(
             items = encode_follower_mission(FormationSpec(LEADER_SYSIDS, row))
         out[sysid] = tuple(items)
     return out
+
+
+def fleet_fence(scenario: Scenario) -> FenceSpec:
+    """The fence of every vehicle: inside the motion space (the scenario's grid rectangle,
+    one inclusion polygon, counter-clockwise) and outside every no-fly zone (one exclusion
+    polygon each, its vertices as the scenario gives them), in the paper frame (m)."""
+    b = scenario.bounds
+    motion_space = FencePolygon(
+        (
+            (float(b.x_min_m), float(b.y_min_m)),
+            (float(b.x_max_m), float(b.y_min_m)),
+            (float(b.x_max_m), float(b.y_max_m)),
+            (float(b.x_min_m), float(b.y_max_m)),
+        ),
+        inclusion=True,
+    )
+    zones = tuple(
+        FencePolygon(tuple((float(x), float(y)) for x, y in zone), inclusion=False)
+        for zone in scenario.no_fly_zones
+    )
+    return FenceSpec((motion_space, *zones))
 
 
 def monitor_config(scenario: Scenario, alphas: FloatArray) -> MonitorConfig:
@@ -145,6 +171,7 @@ def flight_plan(scenario: Scenario, trajectory: LeaderTrajectory, alphas: FloatA
         z_m=float(scenario.z_m),
         monitor=config,
         targets_enu_m=targets_enu_m(config, scenario.leaders_target.tolist()),
+        fence=tuple(encode_fence(fleet_fence(scenario))),
     )
 
 

@@ -240,8 +240,8 @@ def window_command(start_s: float, end_s: float) -> Command:
 
 _REFUSED = {
     "discover": "discovery failed",
-    "upload": "mission upload refused",
-    "verify": "mission download check failed",
+    "upload": "mission or fence upload refused",
+    "verify": "mission or fence download check failed",
     "arm": "arm refused",
     "takeoff": "take-off refused",
     "start_at": "start-at command refused",
@@ -689,6 +689,8 @@ class FlightRecord:
 
     upload_wall_time_s: float = math.nan
     verify_wall_time_s: float = math.nan
+    fence_upload_wall_time_s: float = math.nan
+    fence_verify_wall_time_s: float = math.nan
     discovery_wall_time_s: float = math.nan
     final_position_error_m: float = math.nan
     final_positions_enu_m: dict[int, tuple[float, float, float]] = field(default_factory=dict)
@@ -775,12 +777,20 @@ def run_procedure(
             if name == "discover":
                 record.discovery_wall_time_s = link.discover(procedure.config.discovery_timeout_s)
                 outcomes = []
-            elif name == "upload":
+            elif name == "upload":  # the missions, then (if they all went) the fences
                 outcomes = link.upload_missions(plan.missions)
                 record.upload_wall_time_s = time.monotonic() - t0
+                if plan.fence and all(o.ok for o in outcomes):
+                    t1 = time.monotonic()
+                    outcomes = link.upload_fences(plan.fence)
+                    record.fence_upload_wall_time_s = time.monotonic() - t1
             elif name == "verify":
                 outcomes = link.verify_missions(plan.missions)
                 record.verify_wall_time_s = time.monotonic() - t0
+                if plan.fence and all(o.ok for o in outcomes):
+                    t1 = time.monotonic()
+                    outcomes = link.verify_fences(plan.fence)
+                    record.fence_verify_wall_time_s = time.monotonic() - t1
             elif name == "arm":
                 outcomes = link.arm()
             elif name == "takeoff":
