@@ -30,6 +30,7 @@ one line "error: <message>" on stderr and no traceback; 3 no valid deformation e
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -144,6 +145,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     from ground_station.fleet import fly
     from ground_station.fleet.errors import FlightFailedError
+    from ground_station.fleet.link_loss import LinkLossConfig
 
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt  # unwinds through fly()'s teardown (MAVSDK, then zenoh)
@@ -157,6 +159,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
             status=args.status,
             timeout_s=args.timeout_s,
             fault_hold_s=args.fault_hold_s,
+            link_loss=LinkLossConfig(
+                args.link_loss, args.link_duplicate, args.link_reorder, args.link_seed
+            ),
         )
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
@@ -164,6 +169,16 @@ def cmd_fly(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("error: interrupted; the fleet was left as it was", file=sys.stderr)
         return 130
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0.0 <= value < 1.0):
+        raise argparse.ArgumentTypeError(f"expected a probability 0 <= p < 1 (got {text!r})")
+    return value
 
 
 def _positive_seconds(text: str) -> float:
@@ -206,6 +221,14 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--fault-hold-s", type=_positive_seconds, default=5.0,
                      help="after a fault: how long the held formation hovers before it "
                           "lands together (clock s; default 5)")  # fmt: skip
+    fly.add_argument("--link-loss", type=_probability, default=0.0, metavar="P",
+                     help="drop each MAVLink frame to and from the fleet with probability P, "
+                     "each way, below MAVSDK (testing MAVLink's retries; default 0)")  # fmt: skip
+    fly.add_argument("--link-duplicate", type=_probability, default=0.0, metavar="P",
+                     help="with a lossy link: duplicate a frame with probability P")  # fmt: skip
+    fly.add_argument("--link-reorder", type=_probability, default=0.0, metavar="P",
+                     help="with a lossy link: hold a frame back past the next one")  # fmt: skip
+    fly.add_argument("--link-seed", type=int, default=0, help="seed of the lossy link")
     fly.set_defaults(func=cmd_fly)
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")
     verify.add_argument("plan", help="plan.json")

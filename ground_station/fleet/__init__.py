@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ground_station.fleet.errors import FleetInputError, FlightFailedError
+from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.fleet.supervision import Supervisor, fleet_desired
 
 if TYPE_CHECKING:
@@ -114,6 +115,7 @@ def fly(
     status: bool | None = None,
     timeout_s: float = 600.0,
     fault_hold_s: float = 5.0,
+    link_loss: LinkLossConfig | None = None,
 ) -> int:
     """Fly a plan (or a scenario, planned first); returns the exit status (0 or 1).
 
@@ -156,7 +158,9 @@ def fly(
     printer = StatusPrinter(
         StatusConfig(2.0 * plan.scenario.epsilon_m, plan.monitor.lambda_min), enabled=status
     )
-    link = FleetLink(plan.sysids, connect, monitor, open_timeout_s=min(30.0, timeout_s))
+    link = FleetLink(
+        plan.sysids, connect, monitor, open_timeout_s=min(30.0, timeout_s), link_loss=link_loss
+    )
     supervisor = Supervisor(
         plan.sysids,
         plan.scenario.delta_m,
@@ -249,6 +253,13 @@ def fly(
             "frames_in": frames_in,
             "frames_out": link.frames_out,
             "dropped_inputs": link.wire_decoder.counts.as_dict(),
+            "link_loss": None
+            if link_loss is None or not link_loss.active
+            else {
+                **link_loss.__dict__,
+                "uplink": link.uplink_loss.counts.as_dict(),
+                "downlink": link.downlink_loss.counts.as_dict(),
+            },
             "clock_ticks": ticks,
             "clock_ticks_rejected": ticks_rejected,
             "fault": None if procedure.fault is None else procedure.fault.as_dict(),
