@@ -224,6 +224,21 @@ class LockstepClock:
                 # keep pacing from now: simulated time did not pass while paused
                 self._anchor_wall_s = float(wall_s) - self.t_s / self.config.speed
 
+    def release(self, wall_s: float = 0.0) -> bool:
+        """The party that pauses the clock (the ground station) is gone: drop any pause, in
+        force or pending, and go on (a started clock only: the gate at t = 0 stays closed).
+        True if a pause was dropped. Nobody else would ever reopen the gate: without this a
+        ground station killed while the clock was held froze simulated time, and with it the
+        fleet's own failsafes (they count simulated time)."""
+        if self._start_wall_s is None or self._pause_after is None:
+            return False
+        was_paused = self.paused
+        self._pause_after = None
+        self._paused_notice_due = False
+        if was_paused and self.config.realtime and self._anchor_wall_s is not None:
+            self._anchor_wall_s = float(wall_s) - self.t_s / self.config.speed
+        return True
+
     def request_pause(self, step: int) -> bool:
         """Close the gate once step `step` is done (now, if it is already past); False (and
         counted) for a step after the run's last one, which could never hold the gate."""

@@ -53,6 +53,7 @@ from fleet_wire.bus import (
     CLOCK_KEY,
     DEFAULT_ROUTER_ENDPOINT,
     DONE_ALL,
+    GROUND_STATION_TOKEN_KEY,
     OBSERVER_ALL,
     PARTICIPANT_ALL,
     PAUSE_KEY,
@@ -121,6 +122,11 @@ class _Start:
 
 
 @dataclass(frozen=True)
+class _GroundStation:
+    present: bool
+
+
+@dataclass(frozen=True)
 class _Done:
     participant: str
     step: int
@@ -157,7 +163,7 @@ class _Observer:
     present: bool
 
 
-_Event = _Start | _Done | _Token | _Stop | _Pause | _BadMessage | _Observer
+_Event = _Start | _Done | _Token | _Stop | _Pause | _BadMessage | _Observer | _GroundStation
 
 
 # ---- pure pieces -------------------------------------------------------------------------
@@ -244,6 +250,7 @@ class _World:
         bus.subscribe_liveliness(PARTICIPANT_ALL, self._on_token_sample)
         self.observers: set[str] = set()
         bus.subscribe_liveliness(OBSERVER_ALL, self._on_observer_sample)
+        bus.subscribe_liveliness(GROUND_STATION_TOKEN_KEY, self._on_ground_station_sample)
 
     # zenoh threads: decode and push, nothing else; never raise (a bad sample is an event).
     def _guarded(self, kind: str, sample: zenoh.Sample, make: Callable[[bytes], _Event]) -> None:
@@ -282,6 +289,12 @@ class _World:
             self.events.put(_Token(participant_of(str(sample.key_expr)), present))
         except Exception as exc:
             self.events.put(_BadMessage("participant", f"participant token: {exc}"))
+
+    def _on_ground_station_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.put(_GroundStation(sample.kind == self._put_kind))
+        except Exception as exc:
+            self.events.put(_BadMessage("ground station", f"ground station token: {exc}"))
 
     def _on_observer_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -393,6 +406,12 @@ class _World:
                 clock.on_lost(event.participant, time.monotonic())
         elif isinstance(event, _Start):
             clock.start(time.monotonic())
+        elif isinstance(event, _GroundStation):
+            if not event.present and clock.release(time.monotonic()):
+                self.warn(
+                    f"the ground station left with the clock held (step {clock.step}): "
+                    "time goes on, the fleet's own failsafes take over"
+                )
         elif isinstance(event, _Stop):
             clock.request_stop()
         elif isinstance(event, _Pause):

@@ -406,3 +406,24 @@ def test_without_a_simulation_the_wall_time_limits_are_unchanged() -> None:
     assert c.proc.failure is None
     c.run(0.6, wall_age_s=10.5)
     assert c.proc.failure == "vehicle 1 lost: no frame for 10.5 s of wall time"
+
+
+def test_release_drops_the_pause_of_a_ground_station_that_is_gone() -> None:
+    """A ground station killed while it held the clock: the world releases the pause (in
+    force or pending) so that simulated time, and the fleet's failsafes, go on; the gate at
+    t = 0 (never started) stays closed."""
+    from sim.clock import ClockConfig, LockstepClock
+
+    clock = LockstepClock(ClockConfig(participants=()))
+    assert clock.release(0.0) is False  # not started: the gate stays
+    clock.start(0.0)
+    clock.request_pause(3)
+    ticks = [clock.next_tick(0.0) for _ in range(6)]
+    steps = [t.step for t in ticks if t is not None and not t.paused]
+    assert steps == [1, 2, 3] and clock.paused
+    assert clock.release(0.0) is True and not clock.paused
+    after = [clock.next_tick(0.0) for _ in range(2)]
+    assert [t.step for t in after if t is not None] == [4, 5]
+    clock.request_pause(10)  # pending, not yet in force
+    assert clock.release(0.0) is True
+    assert clock.release(0.0) is False
