@@ -9,9 +9,9 @@ each as its own processes, exactly what a user would run:
   two busy-loop processes keep both cores busy; how many complete within their bounds;
 - **loss**: case1 flights with `--link-loss P` (and duplication, reordering) over S seeds;
   success rate and the mission-upload wall time (median, max);
-- **faults**: the fault-injection end-to-end tests (`tests/e2e/test_fault_isolation.py`,
-  `tests/e2e/test_fuzz_during_flight.py`, `tests/e2e/test_clock_robustness.py`) through
-  pytest: how many passed.
+- **faults**: the fault-injection end-to-end tests (`FAULT_TESTS`: recorder, vehicle process,
+  leader process and ground station killed, a follower disarmed, a stalled subscriber, fuzz
+  during a flight, bad clock input) through pytest: how many passed.
 
 It prints one markdown table (the README's) and writes the raw figures as JSON. `--quick`
 runs a short version of each (for a check that the campaign itself works: minutes, not
@@ -135,6 +135,8 @@ FAULT_TESTS = (
     "tests/e2e/test_fault_isolation.py",
     "tests/e2e/test_fuzz_during_flight.py",
     "tests/e2e/test_clock_robustness.py",
+    "tests/e2e/test_failsafes_bus.py",
+    "tests/e2e/test_supervision_bus.py",
 )
 
 
@@ -160,8 +162,9 @@ def table(results: dict[str, Any]) -> str:
         r = results["faults"]
         rows.append(
             f"| a fault in one process does not take down the rest | {r['pytest']} "
-            f"(recorder killed, vehicle process killed or stopped, stalled subscriber, "
-            f"fuzz during a flight, bad clock input) | `pytest {' '.join(r['tests'])}` |"
+            f"(recorder killed, vehicle or leader process killed or stopped, ground station "
+            f"killed, follower disarmed, stalled subscriber, fuzz during a flight, bad clock "
+            f"input) | `pytest {' '.join(r['tests'])}` |"
         )
     if "loss" in results:
         r = results["loss"]
