@@ -61,8 +61,9 @@ Design choices (see also AutopilotConfig):
     its last desired state (the alpha combination of the leaders' last setpoints,
     `BrakeToRest` over failsafe_brake_s) and holds; the other followers of those leaders
     see the same setpoints age and stop the same way, together.
-  - Fence breach (`set_fence`), checked every update in TAKEOFF, HOLD, MISSION and while a
-    follower follows in FAILSAFE: the desired position predicted fence_horizon_s ahead
+  - Fence breach (`set_fence`), checked every fence_check_period_s (0.1 s) in TAKEOFF,
+    HOLD, MISSION and while a follower follows in FAILSAFE: the desired position predicted
+    fence_horizon_s ahead
     (p + v h + a h^2 / 2) inside an exclusion polygon or outside the inclusion polygon, or
     the measured position breaching it (fence_inclusion_tolerance_m of slack outside the
     inclusion polygon): HOLD at the current desired position (a velocity step the
@@ -199,6 +200,10 @@ class AutopilotConfig:
     fence_inclusion_tolerance_m: the measured position may be this far (m) outside an
         inclusion polygon before it is a breach (the motion space bounds desired
         positions; tracking deviates from them by up to the plan's delta).
+    fence_check_period_s: the fence is checked at most once per this period (s; 0: every
+        update). 0.1 s (every 5th guidance period) keeps the check's cost in the hot loop
+        at a fifth while detecting a predicted breach fence_horizon_s - 0.1 s ahead at
+        the latest.
     preflight_disarm_timeout_s: an armed vehicle that does not take off within this time (s)
         disarms (PX4 COM_DISARM_PRFLT); None disables.
     max_late_start_s: start_mission refuses a start_at_s more than this far in the past (s):
@@ -226,6 +231,7 @@ class AutopilotConfig:
     failsafe_land_timeout_s: float | None = 30.0
     fence_horizon_s: float = 1.0
     fence_inclusion_tolerance_m: float = 0.5
+    fence_check_period_s: float = 0.1
     preflight_disarm_timeout_s: float | None = 60.0
     max_late_start_s: float = 0.5
     mission_yaw_rad: float = 0.0
@@ -253,6 +259,7 @@ class AutopilotConfig:
             "max_late_start_s",
             "fence_horizon_s",
             "fence_inclusion_tolerance_m",
+            "fence_check_period_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -344,6 +351,8 @@ class Autopilot:
         # Fence and failsafe state.
         self._fence: Geofence | None = None
         self._fence_horizon_s = self._config.fence_horizon_s
+        self._fence_period_s = self._config.fence_check_period_s
+        self._fence_next_s = -math.inf  # vehicle time of the next fence check (s)
         self._fs_action = FailsafeAction.LAND
         self._fs_stop: _Stop | None = None
         self._fs_land_at_s: float | None = None
@@ -854,6 +863,7 @@ class Autopilot:
                     f"violates it ({violation.reason})",
                 )
         self._fence = geofence
+        self._fence_next_s = -math.inf
         n_in = len(fence.inclusions)
         self._emit(
             t_s,
@@ -927,11 +937,16 @@ class Autopilot:
         else:  # LAND
             sp = self._update_landing(t_s, state)
         fence = self._fence
-        if fence is not None and sp is not None:
-            mode = self._mode
-            if mode in LINK_LOSS_MODES or (
-                mode is FlightMode.FAILSAFE and self._fs_action is FailsafeAction.FOLLOW
+        if fence is not None and sp is not None and t_s >= self._fence_next_s:
+            mode = self._mode  # (identity tests: hashing an enum for `in` is slower)
+            if (
+                mode is FlightMode.MISSION
+                or mode is FlightMode.HOLD
+                or mode is FlightMode.TAKEOFF
+                or (mode is FlightMode.FAILSAFE and self._fs_action is FailsafeAction.FOLLOW)
             ):
+                # (1e-9 s: update times are sums of periods, a hair off the exact grid)
+                self._fence_next_s = t_s + self._fence_period_s - 1e-9
                 sp = self._fence_breach(t_s, state, sp, fence)
         self._current_setpoint = sp
         return sp

@@ -28,12 +28,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-
-import shapely
-from shapely.geometry import LineString, Point, Polygon
+from typing import TYPE_CHECKING
 
 from fleet_wire.mission_items import FencePolygon, FenceSpec
 from vehicle.errors import VehicleConfigError
+
+if TYPE_CHECKING:  # shapely is imported when a fence is built (vehicle start-up stays lean)
+    import shapely
 
 Xy = tuple[float, float]
 
@@ -76,13 +77,25 @@ class _FastPolygon:
         """Even-odd point-in-polygon (inside the bounding box first)."""
         if not (self.xmin <= x <= self.xmax and self.ymin <= y <= self.ymax):
             return False
-        if self.is_rectangle:
-            return True
-        inside = False
-        for x1, y1, x2, y2 in self.edges:
-            if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-                inside = not inside
-        return inside
+        return self.is_rectangle or _crossing(self.edges, x, y)
+
+    def check_row(self, index: int, inclusion: bool) -> _Check:
+        """The polygon's row of the hot test's table."""
+        edges = None if self.is_rectangle else self.edges
+        return (index, inclusion, self.xmin, self.xmax, self.ymin, self.ymax, edges)
+
+
+_Edges = tuple[tuple[float, float, float, float], ...]
+_Check = tuple[int, bool, float, float, float, float, _Edges | None]
+
+
+def _crossing(edges: _Edges, x: float, y: float) -> bool:
+    """Even-odd crossing test of (x, y) against a closed ring of edges (x1, y1, x2, y2)."""
+    inside = False
+    for x1, y1, x2, y2 in edges:
+        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
 
 
 def _axis_aligned_rectangle(vertices: Sequence[Xy]) -> bool:
@@ -117,9 +130,12 @@ class Geofence:
             raise VehicleConfigError(
                 "fence_inclusion_tolerance_m", inclusion_tolerance_m, "must be finite and >= 0"
             )
+        import shapely
+        from shapely.geometry import Polygon
+
         self.spec = spec
         self.inclusion_tolerance_m = float(inclusion_tolerance_m)
-        self._shapes: list[Polygon] = []
+        self._shapes: list[shapely.Geometry] = []
         for k, polygon in enumerate(spec.polygons):
             shape = Polygon(polygon.vertices_enu_m)
             if not shape.is_valid:
@@ -129,16 +145,20 @@ class Geofence:
                     f"fence polygon {k}", polygon.vertices_enu_m, "encloses no area"
                 )
             self._shapes.append(shape)
-        self._desired: list[tuple[int, bool, _FastPolygon]] = []
-        self._actual: list[tuple[int, bool, _FastPolygon]] = []
+        # The hot test's tables, one row per polygon: (index, inclusion, xmin, xmax, ymin,
+        # ymax, edges or None for an axis-aligned rectangle, where the box is the test).
+        desired: list[_Check] = []
+        actual: list[_Check] = []
         for k, polygon in enumerate(spec.polygons):
             fast = _FastPolygon(polygon.vertices_enu_m)
-            self._desired.append((k, polygon.inclusion, fast))
+            desired.append(fast.check_row(k, polygon.inclusion))
             if polygon.inclusion and self.inclusion_tolerance_m > 0.0:
                 grown = _grown(self._shapes[k], polygon, self.inclusion_tolerance_m)
-                self._actual.append((k, True, grown))
+                actual.append(grown.check_row(k, True))
             else:
-                self._actual.append((k, polygon.inclusion, fast))
+                actual.append(fast.check_row(k, polygon.inclusion))
+        self._desired: tuple[_Check, ...] = tuple(desired)
+        self._actual: tuple[_Check, ...] = tuple(actual)
 
     @property
     def polygons(self) -> tuple[FencePolygon, ...]:
@@ -156,20 +176,32 @@ class Geofence:
         """Index of the first polygon the desired or the actual point violates, else -1.
 
         The desired point is tested exactly; the actual point with the inclusion tolerance.
-        The desired point's violation is reported first (`actual_breach` tells which).
+        The desired point's violation is reported first (`desired_breach` tells which).
+        Inline bounding-box tests (hot path: about 1 us for a few polygons).
         """
-        for k, inclusion, fast in self._desired:
-            if fast.contains(x_desired, y_desired) is not inclusion:
+        x, y = x_desired, y_desired
+        for k, inclusion, xmin, xmax, ymin, ymax, edges in self._desired:
+            if xmin <= x <= xmax and ymin <= y <= ymax:
+                if (edges is None or _crossing(edges, x, y)) is not inclusion:
+                    return k
+            elif inclusion:
                 return k
-        for k, inclusion, fast in self._actual:
-            if fast.contains(x_actual, y_actual) is not inclusion:
+        x, y = x_actual, y_actual
+        for k, inclusion, xmin, xmax, ymin, ymax, edges in self._actual:
+            if xmin <= x <= xmax and ymin <= y <= ymax:
+                if (edges is None or _crossing(edges, x, y)) is not inclusion:
+                    return k
+            elif inclusion:
                 return k
         return -1
 
     def desired_breach(self, x: float, y: float) -> int:
         """Index of the first polygon a desired point violates, else -1 (exact)."""
-        for k, inclusion, fast in self._desired:
-            if fast.contains(x, y) is not inclusion:
+        for k, inclusion, xmin, xmax, ymin, ymax, edges in self._desired:
+            inside = xmin <= x <= xmax and ymin <= y <= ymax
+            if inside and edges is not None:
+                inside = _crossing(edges, x, y)
+            if inside is not inclusion:
                 return k
         return -1
 
@@ -181,6 +213,8 @@ class Geofence:
         Point 0 itself is tested first, then segment k (from point k - 1 to point k) for
         k = 1, 2, ...; within a segment, the violating point nearest its start is reported.
         """
+        from shapely.geometry import LineString, Point
+
         for k in range(len(points)):
             a = points[k - 1] if k > 0 else points[0]
             b = points[k]
@@ -214,9 +248,11 @@ class Geofence:
         return None
 
 
-def _grown(shape: Polygon, polygon: FencePolygon, margin_m: float) -> _FastPolygon:
+def _grown(shape: shapely.Geometry, polygon: FencePolygon, margin_m: float) -> _FastPolygon:
     """The inclusion polygon grown outwards by margin_m (mitred corners: a rectangle stays a
     rectangle), as a hot-path polygon."""
+    from shapely.geometry import Polygon
+
     grown = shape.buffer(margin_m, join_style="mitre", mitre_limit=10.0)
     if not isinstance(grown, Polygon):  # pragma: no cover - growing a valid area stays one
         grown = grown.convex_hull
@@ -226,6 +262,8 @@ def _grown(shape: Polygon, polygon: FencePolygon, margin_m: float) -> _FastPolyg
 
 def _nearest_point(geometry: shapely.Geometry, origin: Xy) -> Xy:
     """The coordinate of `geometry` nearest `origin` (where a segment first violates)."""
+    import shapely
+
     coords = shapely.get_coordinates(geometry)
     if len(coords) == 0:  # pragma: no cover - only called on a non-empty violation
         return origin
