@@ -450,6 +450,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
             "launcher": {**telemetry.wire.as_dict(), "invalid_values": telemetry.invalid_values}
         },
     )
+    for name in names:  # each vehicle process's own counts: its JSON stopped line
+        stopped = _stopped_line(out / f"{name}.log")
+        if stopped is not None:
+            record["dropped_inputs"][name] = {
+                k: stopped.get(k) for k in ("dropped", "rejected_inputs", "clock_rejected")
+            }
     gs_json = out / "ground_station.json"
     if gs_json.exists():
         try:
@@ -564,6 +570,23 @@ class _Supervisor:
         self.children.wait_line(new, lambda s: s.startswith(ready), READY_TIMEOUT_S)
         self.observers.append(new)
         self.segments.append(new)
+
+
+def _stopped_line(log: Path) -> dict[str, Any] | None:
+    """The `{"stopped": ...}` JSON line a vehicle process prints last (None if it has none:
+    killed, or still running)."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if line.startswith('{"stopped"'):
+            try:
+                doc = json.loads(line)
+            except json.JSONDecodeError:
+                return None
+            return doc if isinstance(doc, dict) else None
+    return None
 
 
 def _fleet_down(telemetry: FleetTelemetry, lost: set[int]) -> bool:

@@ -76,6 +76,9 @@ def test_flight_completes_while_its_keys_are_fuzzed(tmp_path: Path) -> None:
     dropped = summary["dropped_inputs"]
     assert dropped["launcher"]["bad_crc"] + dropped["launcher"]["unknown_message"] > 100
     assert dropped["ground_station"]["bad_crc"] > 100
+    vehicle_counts = [v for k, v in dropped.items() if k.startswith("vehicles-")]
+    assert len(vehicle_counts) == 2, dropped  # both vehicle processes' stopped lines
+    assert sum(v["rejected_inputs"].get("bad_frame", 0) for v in vehicle_counts) > 100
     recorder = (out / "recorder.log").read_text()
     assert "0 internal errors" in recorder, recorder
     line = next(x for x in recorder.splitlines() if x.startswith("record stopped"))
