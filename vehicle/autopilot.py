@@ -66,8 +66,10 @@ Design choices (see also AutopilotConfig):
     fence_horizon_s ahead
     (p + v h + a h^2 / 2) inside an exclusion polygon or outside the inclusion polygon, or
     the measured position breaching it (fence_inclusion_tolerance_m of slack outside the
-    inclusion polygon): HOLD at the current desired position (a velocity step the
-    controller absorbs; braking further could enter the zone).
+    inclusion polygon): the vehicle brakes from its desired state (`BrakeToRest` over
+    min(failsafe_brake_s, fence_horizon_s): it comes to rest within half the horizon's
+    travel, before the predicted breach; an instant hold at speed v would overshoot by
+    about 0.5 v s) and holds there; with fence_horizon_s = 0 it holds at once.
   - The host's fail_safe() (a vehicle whose own guidance failed): lands in place at once.
 - Fence: set_fence() stores it; a leader mission whose straight segments between waypoints
   enter an exclusion polygon or leave the inclusion polygon is refused (set_mission), and so
@@ -608,8 +610,11 @@ class Autopilot:
             )
         else:
             why = f"fence {fence.describe(hit)} breached at ({here[0]:.2f}, {here[1]:.2f})"
-        yaw = sp.yaw_rad
-        return self._failsafe_stop(t_s, _Hold(p), yaw, why)
+        # Stop within half the horizon (before the predicted breach), smoothly: an instant
+        # hold at speed v overshoots by about 0.5 v s, beyond the plan's delta at 1-2 m/s.
+        brake_s = min(self._config.failsafe_brake_s, h)
+        stop: _Stop = _Hold(p) if brake_s <= 0.0 else BrakeToRest(t_s, sp, brake_s)
+        return self._failsafe_stop(t_s, stop, sp.yaw_rad, why)
 
     # ----------------------------------------------------------------------------------------
     # Commands

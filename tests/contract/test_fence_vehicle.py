@@ -191,8 +191,6 @@ def test_a_predicted_breach_holds_before_the_zone_and_reports_it() -> None:
     assert breached == [5]  # follower 5 (x 5 -> 17 at y = 1.5) reaches the zone first
     autopilot = host.autopilot(5)
     assert autopilot.failsafe_action is FailsafeAction.STOP
-    desired = autopilot.current_setpoint
-    assert desired is not None and desired.velocity_enu_m_s == (0.0, 0.0, 0.0)
     ground.run(0.1)
     critical = ground.texts(5, mav.MAV_SEVERITY_CRITICAL)
     assert any(
@@ -201,9 +199,11 @@ def test_a_predicted_breach_holds_before_the_zone_and_reports_it() -> None:
     assert sorted(held) == [s for s in sysids if s != 5]
     ground.run(5.0)
     assert ground.mode(5) is FlightMode.FAILSAFE
-    # Held at the desired position of the moment: about one horizon of travel before the zone.
+    desired = autopilot.current_setpoint
+    assert desired is not None and desired.velocity_enu_m_s == (0.0, 0.0, 0.0)
+    # Braked to rest within half the horizon's travel, before the zone.
     x_hold = desired.position_enu_m[0]
-    assert 9.5 - 1.875 * 1.0 - 0.05 < x_hold < 9.5  # peak speed 1.875 m/s, horizon 1 s
+    assert 9.5 - 1.875 * 1.0 < x_hold < 9.5 - 0.3  # peak speed 1.875 m/s, horizon 1 s
     assert math.dist(ground.position(5), desired.position_enu_m) < 0.1
     assert worst_inside_m < -0.3  # never closer than 0.3 m to the zone
     assert ground.min_separation_m >= 2.0 * EPSILON_M

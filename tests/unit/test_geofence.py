@@ -223,12 +223,20 @@ def _follower_stops_at(horizon_s: float) -> tuple[float, str]:
         here = sp.position_enu_m
         assert t - t0 < 10.0, "no fence failsafe"
     assert ap.failsafe_action is FailsafeAction.STOP
-    return here[0], ap.drain_events()[0].text
+    text = ap.drain_events()[0].text
+    for _ in range(100):  # 2 s: the stop ends, then it holds
+        t += 0.02
+        sp = ap.update(t, _state(t, here), {})
+        assert sp is not None
+        here = sp.position_enu_m
+    assert sp.velocity_enu_m_s == (0.0, 0.0, 0.0)
+    return here[0], text
 
 
 def test_a_predicted_breach_holds_one_horizon_before_the_motion_space_edge() -> None:
     x_hold, text = _follower_stops_at(1.0)
-    assert 8.98 < x_hold < 9.1  # checked every 0.1 s (fence_check_period_s) at 1 m/s
+    # detected at x in [9.0, 9.1] (checked every 0.1 s at 1 m/s), braked to rest over 1 s
+    assert 9.48 < x_hold < 9.62
     assert "fence inclusion polygon 0 breach predicted" in text and "in 1 s" in text
     x_hold, text = _follower_stops_at(0.0)  # no horizon: at the edge
     assert 9.98 < x_hold < 10.1
