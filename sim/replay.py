@@ -155,16 +155,17 @@ def _read_run_streaming(p: Path) -> RunRecord:
 
 
 def write_tlog(messages: Iterable[RawMessage], out: IO[bytes]) -> int:
-    """Write the vehicle channels' frames as a .tlog; returns the number of frames."""
-    from fleet_wire.mavlink import FrameStream
+    """Write the vehicle channels' valid frames as a .tlog; returns the number of frames (what
+    was invalid on the bus, e.g. a stranger's garbage, stays in the MCAP, not in the tlog)."""
+    from fleet_wire.decoder import WireDecoder
 
-    splitter = FrameStream()
+    splitter = WireDecoder()
     count = 0
     for m in messages:
         if m.topic in (CLOCK_KEY, WORLD_KEY):
             continue
         stamp = _TLOG_STAMP.pack((m.publish_time_ns or m.log_time_ns) // 1000)
-        for frame in splitter.feed(m.topic, m.data):
+        for frame in splitter.frame_bytes(m.topic, m.data):
             out.write(stamp)
             out.write(frame)
             count += 1
