@@ -34,8 +34,12 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ground_station.errors import GroundStationError, NoValidDeformationError
+
+if TYPE_CHECKING:
+    from ground_station.fleet.link_loss import LinkLossConfig
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -145,7 +149,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     from ground_station.fleet import fly
     from ground_station.fleet.errors import FlightFailedError
-    from ground_station.fleet.link_loss import LinkLossConfig
 
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt  # unwinds through fly()'s teardown (MAVSDK, then zenoh)
@@ -159,9 +162,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             status=args.status,
             timeout_s=args.timeout_s,
             fault_hold_s=args.fault_hold_s,
-            link_loss=LinkLossConfig(
-                args.link_loss, args.link_duplicate, args.link_reorder, args.link_seed
-            ),
+            link_loss=link_loss_from_args(args),
         )
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
@@ -169,6 +170,25 @@ def cmd_fly(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("error: interrupted; the fleet was left as it was", file=sys.stderr)
         return 130
+
+
+def add_link_loss_arguments(parser: argparse.ArgumentParser) -> None:
+    """The lossy-link options (`ground_station.fleet.link_loss`), of `fly` and `sim run`."""
+    parser.add_argument("--link-loss", type=_probability, default=0.0, metavar="P",
+                        help="drop each MAVLink frame to and from the fleet with probability "
+                        "P, each way, below MAVSDK (default 0)")  # fmt: skip
+    parser.add_argument("--link-duplicate", type=_probability, default=0.0, metavar="P",
+                        help="with a lossy link: duplicate a frame with probability P")  # fmt: skip
+    parser.add_argument("--link-reorder", type=_probability, default=0.0, metavar="P",
+                        help="with a lossy link: hold a frame back past the next one")  # fmt: skip
+    parser.add_argument("--link-seed", type=int, default=0, help="seed of the lossy link")
+
+
+def link_loss_from_args(args: argparse.Namespace) -> LinkLossConfig:
+    """The LinkLossConfig of parsed `add_link_loss_arguments` options."""
+    from ground_station.fleet.link_loss import LinkLossConfig
+
+    return LinkLossConfig(args.link_loss, args.link_duplicate, args.link_reorder, args.link_seed)
 
 
 def _probability(text: str) -> float:
@@ -221,14 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--fault-hold-s", type=_positive_seconds, default=5.0,
                      help="after a fault: how long the held formation hovers before it "
                           "lands together (clock s; default 5)")  # fmt: skip
-    fly.add_argument("--link-loss", type=_probability, default=0.0, metavar="P",
-                     help="drop each MAVLink frame to and from the fleet with probability P, "
-                     "each way, below MAVSDK (testing MAVLink's retries; default 0)")  # fmt: skip
-    fly.add_argument("--link-duplicate", type=_probability, default=0.0, metavar="P",
-                     help="with a lossy link: duplicate a frame with probability P")  # fmt: skip
-    fly.add_argument("--link-reorder", type=_probability, default=0.0, metavar="P",
-                     help="with a lossy link: hold a frame back past the next one")  # fmt: skip
-    fly.add_argument("--link-seed", type=int, default=0, help="seed of the lossy link")
+    add_link_loss_arguments(fly)
     fly.set_defaults(func=cmd_fly)
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")
     verify.add_argument("plan", help="plan.json")

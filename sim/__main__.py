@@ -27,8 +27,9 @@ import math
 import sys
 from collections.abc import Sequence
 
-from ground_station.cli import report_error
+from ground_station.cli import add_link_loss_arguments, link_loss_from_args, report_error
 from ground_station.errors import GroundStationError
+from sim.fuzz import TARGET_NAMES as FUZZ_TARGETS
 from vehicle.errors import VehicleError
 
 
@@ -51,17 +52,6 @@ def _positive_int(text: str) -> int:
     return value
 
 
-_FUZZ_TARGETS = (
-    "decoder",
-    "recorder",
-    "telemetry",
-    "view",
-    "ground_station",
-    "bridge",
-    "vehicle",
-)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m sim", description="simulation tools")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -82,8 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="with --connect: samples per wall second (default 2000)")  # fmt: skip
     fuzz.add_argument("--valid-frames", action="store_true",
                       help="with --connect: valid frames too (random commands)")  # fmt: skip
-    fuzz.add_argument("--targets", default=",".join(_FUZZ_TARGETS),
-                      help=f"comma-separated, of {','.join(_FUZZ_TARGETS)}")  # fmt: skip
+    fuzz.add_argument("--targets", default=",".join(FUZZ_TARGETS),
+                      help=f"comma-separated, of {','.join(FUZZ_TARGETS)}")  # fmt: skip
     rel = sub.add_parser("reliability", help="the README's reliability figures, regenerated")
     rel.add_argument("--quick", action="store_true", help="a short version of every part")
     rel.add_argument("--parts", default="fuzz,faults,loss,load",
@@ -107,14 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --realtime: simulated seconds per wall second")  # fmt: skip
     run.add_argument("--timeout-s", type=float, default=1800.0,
                      help="wall-time limit of the run (default 1800 s)")  # fmt: skip
-    run.add_argument("--link-loss", type=float, default=0.0, metavar="P",
-                     help="drop each MAVLink frame between the ground station and the fleet "
-                     "with probability P, each way, below MAVSDK (default 0)")  # fmt: skip
-    run.add_argument("--link-duplicate", type=float, default=0.0, metavar="P",
-                     help="with a lossy link: duplicate a frame with probability P")  # fmt: skip
-    run.add_argument("--link-reorder", type=float, default=0.0, metavar="P",
-                     help="with a lossy link: hold a frame back past the next one")  # fmt: skip
-    run.add_argument("--link-seed", type=int, default=0, help="seed of the lossy link")
+    add_link_loss_arguments(run)  # the ground station's, passed on to it (bus runs)
     run.add_argument("--step-deadline-s", type=float, default=None,
                      help="wall s a vehicle process may take for one lockstep step before "
                      "the world drops it and flies on (default 60)")  # fmt: skip
@@ -177,14 +160,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise SimUsageError(f"--speed: must be a number > 0 (got {args.speed!r})")
         if not args.timeout_s > 0:
             raise SimUsageError(f"--timeout-s: must be > 0 (got {args.timeout_s!r})")
-        from ground_station.fleet.link_loss import LinkLossConfig, LinkLossError
-
-        try:
-            link_loss = LinkLossConfig(
-                args.link_loss, args.link_duplicate, args.link_reorder, args.link_seed
-            )
-        except LinkLossError as exc:
-            raise SimUsageError(f"--{exc}".replace("--link ", "--link-", 1)) from exc
+        link_loss = link_loss_from_args(args)
         deadline = args.step_deadline_s
         if deadline is not None and not (math.isfinite(deadline) and deadline > 0):
             raise SimUsageError(f"--step-deadline-s: must be > 0 (got {deadline!r})")
@@ -259,7 +235,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from sim.fuzz import cmd_fuzz
 
         names = tuple(n.strip() for n in args.targets.split(",") if n.strip())
-        unknown = [n for n in names if n not in _FUZZ_TARGETS]
+        unknown = [n for n in names if n not in FUZZ_TARGETS]
         if unknown or not names:
             print(f"error: --targets: unknown target {unknown or args.targets!r}", file=sys.stderr)
             return 2
