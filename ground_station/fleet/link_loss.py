@@ -84,10 +84,12 @@ class LossyChannel(Generic[T]):
 
     def pass_frames(self, items: list[T]) -> list[T]:
         config = self.config
+        counts = self.counts
         if not config.active:
+            counts.offered += len(items)
+            counts.delivered += len(items)
             return items
         rng = self._rng
-        counts = self.counts
         out: list[T] = []
         pending = self._held  # held back: out after the next frame that passes
         stale = len(pending)  # held since the last call: out by the end of this one
