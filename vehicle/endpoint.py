@@ -1,4 +1,5 @@
-"""The vehicle's MAVLink endpoint: a pure message-in / message-out core (no sockets, no clock).
+"""The vehicle's MAVLink endpoint: a pure message-in / message-out core (no sockets, no clock
+but one: an upload's item re-request is also timed in wall time, `MissionProtocol.poll`).
 
 `VehicleEndpoint.handle(message, t_s)` answers one decoded incoming message (commands, mission
 protocol, parameters, pings, heartbeats of the ground station and of other vehicles) with the
@@ -427,7 +428,9 @@ class VehicleEndpoint:
             self._reject("bad_time")
             return []
         try:
-            return self._handle(message, t_s)
+            # then an upload's item re-request, if one is due in wall time: while the clock
+            # stands still (the lockstep gate) `tick` cannot time a lost item out
+            return self._handle(message, t_s) + self.missions.poll()
         except Exception:  # defence in depth: one bad message must not stop the vehicle
             self._reject("handler_error")
             _LOG.exception(

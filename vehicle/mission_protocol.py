@@ -13,8 +13,18 @@ up stalled transfers. There is no wall clock: every time is the caller's t_s.
   list is decided by the `decide` callback (decoding, validation and the autopilot's
   consent); only when it is accepted does it replace the current mission. Otherwise the
   MISSION_ACK carries the error and a STATUSTEXT says why; the previous mission stays.
-  MISSION_COUNT 0 clears the mission (as PX4 does). A repeated final item after the ACK (the
+  MISSION_COUNT 0 clears the mission (as PX4 does). A MISSION_COUNT repeated before any item
+  came asks again for item 0; after items came it starts the upload over (the ground station
+  gave up its transfer and begins a new one). A repeated final item after the ACK (the
   ACK was lost) gets the same ACK again.
+- Item timeout in wall time too (`retry_wall_s`, the spec's 250 ms for mission items): the
+  caller's clock may stand still during an upload (the lockstep gate holds simulated time at
+  t = 0 while the ground station uploads), and a lost MISSION_REQUEST_INT or MISSION_ITEM_INT
+  is recovered only by the vehicle's re-request (MAVSDK re-sends an item only when it is
+  requested again). `poll()` re-requests the expected item once `retry_wall_s` wall seconds
+  have passed since the last request; the endpoint calls it after every message it handles.
+  This is the one wall-clock element (`wall_clock`, time.monotonic by default); it changes
+  only when a request is repeated, never what is stored.
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT / MISSION_REQUEST(seq)
   -> MISSION_ITEM_INT(seq) ... -> MISSION_ACK from the ground station. Items come back exactly
   as they were accepted.
@@ -35,6 +45,7 @@ from __future__ import annotations
 
 import enum
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -81,6 +92,9 @@ class MissionProtocolConfig:
     """Re-request the expected item after this long without it."""
     transfer_timeout_s: float = 5.0
     """Give up a transfer after this long without progress (PX4's protocol timeout)."""
+    retry_wall_s: float = 0.25
+    """Re-request the expected item after this many wall seconds without it (`poll`; the
+    MAVLink mission protocol's item timeout), whatever the caller's clock does."""
 
 
 @dataclass(frozen=True)
@@ -123,6 +137,8 @@ class _Transfer:
     expected_seq: int = 0
     last_progress_t_s: float = 0.0
     last_request_t_s: float = 0.0
+    last_request_wall_s: float = -math.inf
+    """Wall time (s, `wall_clock`) of the last MISSION_REQUEST_INT sent."""
 
 
 @dataclass(frozen=True)
@@ -150,6 +166,7 @@ class MissionProtocol:
         count: CountRejection | None = None,
         decide_fence: DecideItems | None = None,
         clear_fence: ClearMission | None = None,
+        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.system_id = system_id
         self.component_id = component_id
@@ -160,6 +177,7 @@ class MissionProtocol:
         self._count = count
         self._decide_fence = decide_fence
         self._clear_fence = clear_fence
+        self._wall_clock = wall_clock
         self._items: tuple[MissionItemInt, ...] = ()
         self._fence_items: tuple[MissionItemInt, ...] = ()
         self._state = _State.IDLE
@@ -241,6 +259,17 @@ class MissionProtocol:
             return [self._request(transfer)]
         return []
 
+    def poll(self) -> list[MavlinkMessage]:
+        """Re-request the expected item of an upload when `retry_wall_s` wall seconds have
+        passed since the last request (the request or the item was lost while the caller's
+        clock stood still); [] otherwise."""
+        transfer = self._transfer
+        if self._state is not _State.RECEIVING or transfer is None:
+            return []
+        if self._wall_clock() - transfer.last_request_wall_s < self.config.retry_wall_s:
+            return []
+        return [self._request(transfer)]
+
     # --- upload ------------------------------------------------------------------------------
 
     def _on_count(
@@ -256,9 +285,14 @@ class MissionProtocol:
             and transfer is not None
             and transfer.count == count
             and transfer.mission_type == mission_type
+            and transfer.expected_seq == 0
         ):
-            # A repeated MISSION_COUNT (our request was lost, or the frame was duplicated):
-            # keep the transfer, ask again for what we expect.
+            # A repeated MISSION_COUNT before any item came (our request was lost, or the
+            # frame was duplicated): keep the transfer, ask again for what we expect. Once
+            # items have come, a MISSION_COUNT starts the upload over: the ground station
+            # gave up its transfer (MAVSDK, which re-sends the count only until the first
+            # request reaches it, would ignore a request for a later item); a stale copy
+            # of the first count costs one item sent again.
             transfer.last_request_t_s = t_s
             return [self._request(transfer)]
         self._to_idle()
@@ -448,6 +482,7 @@ class MissionProtocol:
         self._sending = ()
 
     def _request(self, transfer: _Transfer) -> MavlinkMessage:
+        transfer.last_request_wall_s = self._wall_clock()
         return mav.MAVLink_mission_request_int_message(
             transfer.partner[0], transfer.partner[1], transfer.expected_seq, transfer.mission_type
         )

@@ -23,7 +23,7 @@ import numpy as np
 
 from ground_station.fleet.errors import FleetInputError, FlightFailedError
 from ground_station.fleet.link_loss import LinkLossConfig
-from ground_station.fleet.supervision import Supervisor, fleet_desired
+from ground_station.fleet.supervision import SupervisionConfig, Supervisor, fleet_desired
 
 if TYPE_CHECKING:
     from ground_station.fleet.missions import FlightPlan
@@ -153,6 +153,7 @@ def fly(
         duration_s=plan.duration_s,
         discovery_timeout_s=min(60.0, timeout_s),
         fault_hold_s=fault_hold_s,
+        supervision=SupervisionConfig.for_link_loss(0.0 if link_loss is None else link_loss.loss),
     )
     procedure = Procedure(config)
     printer = StatusPrinter(
@@ -259,6 +260,11 @@ def fly(
                 **link_loss.__dict__,
                 "uplink": link.uplink_loss.counts.as_dict(),
                 "downlink": link.downlink_loss.counts.as_dict(),
+            },
+            "retries": {
+                "policy": dataclasses.asdict(link.retry),
+                "asked_again": dict(link.retries),
+                "done_by_telemetry": dict(link.retried_as_done),
             },
             "clock_ticks": ticks,
             "clock_ticks_rejected": ticks_rejected,

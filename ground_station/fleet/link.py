@@ -48,6 +48,7 @@ subscription: it decodes the telemetry it watches itself.)
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import math
 import queue
@@ -94,6 +95,7 @@ from fleet_wire.mission_items import MissionItemInt
 from ground_station.fleet.errors import LinkError
 from ground_station.fleet.link_loss import LinkLossConfig, LossyChannel
 from ground_station.fleet.missions import from_mavsdk_items, mission_differences, to_mavsdk_items
+from ground_station.fleet.retry import MAVSDK_DEFAULT_TIMEOUT_S, RetryPolicy, is_timeout
 from ground_station.fleet.supervision import Fault, Supervisor
 from ground_station.monitor import FleetMonitor
 
@@ -423,12 +425,21 @@ class FleetLink:
         *,
         open_timeout_s: float = 30.0,
         link_loss: LinkLossConfig | None = None,
+        retry: RetryPolicy | None = None,
     ) -> None:
         self.sysids = tuple(sysids)
+        self.retry = retry if retry is not None else RetryPolicy.for_link(link_loss)
+        """How requests that MAVLink's own retries did not deliver are asked again
+        (`ground_station.fleet.retry`)."""
+        self.retries: dict[str, int] = {}
+        """Requests asked again, by name (upload_mission, arm, ...), all vehicles."""
+        self.retried_as_done: dict[str, int] = {}
+        """Requests that failed but whose effect the vehicle showed (taken as done)."""
+        self._retry_lock = threading.Lock()
         self.connect = connect
         self.open_timeout_s = open_timeout_s
         loss = link_loss or LinkLossConfig()
-        self.downlink_loss: LossyChannel[DecodedFrame] = LossyChannel(loss, stream=1)
+        self.downlink_loss: LossyChannel[tuple[DecodedFrame, bytes]] = LossyChannel(loss, stream=1)
         """Vehicles -> MAVSDK: frames lost below MAVSDK (`link_loss`; nothing by default)."""
         self.uplink_loss: LossyChannel[tuple[str, bytes]] = LossyChannel(loss, stream=2)
         """MAVSDK -> vehicles, per (vehicle key, frame)."""
@@ -618,7 +629,8 @@ class FleetLink:
                     parse_vehicle_key(key)
                     vehicle_keys.add(key)
                 buf, frames = wire.frames(key, payload)
-                frames = self.downlink_loss.pass_frames(frames)  # a lossy radio, if set
+                if self.downlink_loss.config.active:  # a lossy radio
+                    buf, frames = self._lossy_downlink(buf, frames)
                 if not frames:
                     continue
                 senders: set[int] = set()
@@ -670,6 +682,21 @@ class FleetLink:
                 self.feeder_error = str(exc)  # a stray sample: ignored
             except Exception as exc:  # the feeder must outlive any one bad sample
                 self.feeder_error = f"{type(exc).__name__}: {exc}"
+
+    def _lossy_downlink(
+        self, buf: bytes | bytearray | memoryview, frames: list[DecodedFrame]
+    ) -> tuple[bytes, list[DecodedFrame]]:
+        """The frames of one sample through the downlink's `LossyChannel`, as one new buffer
+        (feeder thread). Each frame travels with its own bytes: a frame held back for
+        reordering comes out with another sample (another vehicle's key), whose buffer
+        does not hold it."""
+        passed = self.downlink_loss.pass_frames([(f, bytes(buf[f.start : f.end])) for f in frames])
+        out: list[DecodedFrame] = []
+        at = 0
+        for f, data in passed:
+            out.append(f._replace(start=at, end=at + len(data)))
+            at += len(data)
+        return b"".join(data for _, data in passed), out
 
     def _pause_if_due(self) -> None:
         """A fault was just confirmed (`TelemetryState.fault_pause_due`): close the gate
@@ -824,15 +851,95 @@ class FleetLink:
         with ThreadPoolExecutor(max_workers=max(1, len(ids))) as pool:
             return list(pool.map(one, ids))
 
+    # -- requests, asked again when MAVLink's own retries ran out (`fleet.retry`) ------------
+
+    def _count(self, table: dict[str, int], what: str) -> None:
+        with self._retry_lock:
+            table[what] = table.get(what, 0) + 1
+
+    def _retried(
+        self,
+        what: str,
+        attempt: Callable[[], None],
+        done: Callable[[], bool] | None = None,
+        *,
+        done_if_refused: bool = False,
+        also: frozenset[str] = frozenset(),
+    ) -> None:
+        """attempt() until it succeeds, asking again after a TIMEOUT (`RetryPolicy`).
+
+        done(): whether the vehicle already shows the request's effect; after a TIMEOUT it
+        is asked at once, and (done_if_refused) after a refusal too, waiting up to
+        effect_wait_s for the telemetry. also: MAVSDK results asked again besides TIMEOUT.
+        Raises the last failure."""
+        policy = self.retry
+        t0 = time.monotonic()
+        for k in range(1, policy.attempts + 1):
+            try:
+                attempt()
+                return
+            except Exception as exc:
+                timeout = is_timeout(exc, also)
+                if done is not None and (timeout or done_if_refused):
+                    wait_s = 0.0 if timeout else policy.effect_wait_s
+                    if self.wait(done, wait_s) if wait_s > 0.0 else done():
+                        self._count(self.retried_as_done, what)
+                        return
+                if (
+                    not timeout
+                    or k == policy.attempts
+                    or time.monotonic() - t0 > policy.budget_wall_s
+                ):
+                    raise
+                self._count(self.retries, what)
+
+    def _vehicle_shows(self, sid: int, test: Callable[[VehicleTelemetry], bool]) -> bool:
+        with self.changed:
+            return bool(test(self.state.vehicles[sid]))
+
+    def _holds(self, download: Callable[[], Any], sent: Sequence[MissionItemInt]) -> bool:
+        """Whether the vehicle holds exactly `sent` (one download; any failure: False)."""
+        try:
+            return not mission_differences(list(sent), from_mavsdk_items(download()))
+        except Exception:
+            return False
+
+    def _download(self, what: str, download: Callable[[], Any]) -> list[MissionItemInt]:
+        got: list[list[MissionItemInt]] = []
+        self._retried(what, lambda: got.append(from_mavsdk_items(download())))
+        return got[-1]
+
+    @contextlib.contextmanager
+    def _upload_timeout(self) -> Any:
+        """MAVSDK's timeout set to the policy's `upload_timeout_s` while uploads run (all of
+        them in parallel: the phases never overlap), MAVSDK's default again after."""
+        timeout_s = self.retry.upload_timeout_s
+        if timeout_s is None or self._mavsdk is None:
+            yield
+            return
+        _set_mavsdk_timeout_s(self._mavsdk, timeout_s)
+        try:
+            yield
+        finally:
+            _set_mavsdk_timeout_s(self._mavsdk, MAVSDK_DEFAULT_TIMEOUT_S)
+
     def upload_missions(
         self, missions: Mapping[int, Sequence[MissionItemInt]]
     ) -> list[CommandOutcome]:
-        """mission_raw upload of every vehicle's items, in parallel."""
+        """mission_raw upload of every vehicle's items, in parallel (again after a TIMEOUT,
+        unless the vehicle turns out to hold them: its MISSION_ACK was lost)."""
 
         def work(sid: int) -> None:
-            self.mission[sid].upload_mission(to_mavsdk_items(missions[sid]))
+            items = to_mavsdk_items(missions[sid])
+            plugin = self.mission[sid]
+            self._retried(
+                "upload_mission",
+                lambda: plugin.upload_mission(items),
+                lambda: self._holds(plugin.download_mission, missions[sid]),
+            )
 
-        return self.for_each(work)
+        with self._upload_timeout():
+            return self.for_each(work)
 
     def verify_missions(
         self, missions: Mapping[int, Sequence[MissionItemInt]]
@@ -840,7 +947,7 @@ class FleetLink:
         """mission_raw download of every vehicle's mission, compared with what was sent."""
 
         def work(sid: int) -> None:
-            got = from_mavsdk_items(self.mission[sid].download_mission())
+            got = self._download("download_mission", self.mission[sid].download_mission)
             diff = mission_differences(list(missions[sid]), got)
             if diff:
                 raise LinkError(f"downloaded mission differs: {'; '.join(diff[:3])}")
@@ -855,21 +962,28 @@ class FleetLink:
         def work(sid: int) -> None:
             with self.changed:
                 heard = len(self.state.events)
+            plugin = self.mission[sid]
+            items = to_mavsdk_items(fence)
             try:
-                self.mission[sid].upload_geofence(to_mavsdk_items(fence))
+                self._retried(
+                    "upload_geofence",
+                    lambda: plugin.upload_geofence(items),
+                    lambda: self._holds(plugin.download_geofence, fence),
+                )
             except Exception as exc:
                 raise LinkError(
                     f"fence refused ({_reason(exc)}){self._vehicle_says(sid, heard)}"
                 ) from exc
 
-        return self.for_each(work)
+        with self._upload_timeout():
+            return self.for_each(work)
 
     def verify_fences(self, fence: Sequence[MissionItemInt]) -> list[CommandOutcome]:
         """mission_raw download_geofence of every vehicle, compared item by item with the
         fence sent (as the missions are)."""
 
         def work(sid: int) -> None:
-            got = from_mavsdk_items(self.mission[sid].download_geofence())
+            got = self._download("download_geofence", self.mission[sid].download_geofence)
             diff = mission_differences(list(fence), got)
             if diff:
                 raise LinkError(f"downloaded fence differs: {'; '.join(diff[:3])}")
@@ -898,27 +1012,70 @@ class FleetLink:
         return f": {found[0]}" if found else ""
 
     def arm(self) -> list[CommandOutcome]:
-        return self.for_each(lambda sid: self.action[sid].arm())
-
-    def takeoff(self, altitude_m: float) -> list[CommandOutcome]:
-        """Action.set_takeoff_altitude (MIS_TAKEOFF_ALT) then Action.takeoff, per vehicle."""
+        """Action.arm (a repeated arm is accepted: "already armed")."""
 
         def work(sid: int) -> None:
-            self.action[sid].set_takeoff_altitude(float(altitude_m))
-            self.action[sid].takeoff()
+            self._retried(
+                "arm",
+                self.action[sid].arm,
+                lambda: self._vehicle_shows(sid, lambda v: v.armed),
+            )
 
         return self.for_each(work)
 
+    def takeoff(self, altitude_m: float) -> list[CommandOutcome]:
+        """Action.set_takeoff_altitude (MIS_TAKEOFF_ALT) then Action.takeoff, per vehicle; a
+        take-off refused because the vehicle is already taking off (its HEARTBEAT says
+        TAKEOFF or HOLD, armed) is done."""
+
+        def work(sid: int) -> None:
+            action = self.action[sid]
+            self._retried(
+                "set_takeoff_altitude",
+                lambda: action.set_takeoff_altitude(altitude),
+                also=frozenset({"PARAMETER_ERROR"}),
+            )
+            self._retried(
+                "takeoff",
+                action.takeoff,
+                lambda: self._vehicle_shows(
+                    sid, lambda v: v.armed and v.mode in ("TAKEOFF", "HOLD")
+                ),
+                done_if_refused=True,
+            )
+
+        altitude = float(altitude_m)
+        return self.for_each(work)
+
     def land(self) -> list[CommandOutcome]:
-        return self.for_each(lambda sid: self.action[sid].land())
+        """Action.land (a repeated land is accepted: "already landing")."""
+
+        def work(sid: int) -> None:
+            self._retried(
+                "land",
+                self.action[sid].land,
+                lambda: self._vehicle_shows(sid, lambda v: v.mode == "LAND"),
+            )
+
+        return self.for_each(work)
 
     def hold(self) -> list[CommandOutcome]:
         """Action.hold (DO_SET_MODE AUTO.LOITER) for every vehicle at once: each holds its
         current desired position, so the formation keeps its validated geometry."""
-        return self.for_each(lambda sid: self.action[sid].hold())
+
+        def work(sid: int) -> None:
+            self._retried(
+                "hold",
+                self.action[sid].hold,
+                lambda: self._vehicle_shows(sid, lambda v: v.mode == "HOLD"),
+            )
+
+        return self.for_each(work)
 
     def start_mission_at(self, start_at_s: float) -> list[CommandOutcome]:
-        """CMD_START_MISSION_AT through MavlinkDirect.send_command; accepted acks only."""
+        """CMD_START_MISSION_AT through MavlinkDirect.send_command; accepted acks only. The
+        same start time is sent again after a TIMEOUT; a refusal while the vehicle's
+        HEARTBEAT already says MISSION (it got an earlier try) is done."""
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
         p1, p2, p3 = encode_start_at(start_at_s)
@@ -937,14 +1094,33 @@ class FleetLink:
                 "param6": 0.0,
                 "param7": 0.0,
             }
-            ack = self.direct[sid].send_command(
-                MavlinkMessage("COMMAND_LONG", 0, 0, sid, 1, json.dumps(fields))
+
+            def attempt() -> None:
+                ack = self.direct[sid].send_command(
+                    MavlinkMessage("COMMAND_LONG", 0, 0, sid, 1, json.dumps(fields))
+                )
+                result = int(json.loads(ack.fields_json)["result"])
+                if result != mav.MAV_RESULT_ACCEPTED:
+                    raise LinkError(f"start-at command refused (MAV_RESULT {_result_name(result)})")
+
+            self._retried(
+                "start_at",
+                attempt,
+                lambda: self._vehicle_shows(sid, lambda v: v.mode == "MISSION"),
+                done_if_refused=True,
             )
-            result = int(json.loads(ack.fields_json)["result"])
-            if result != mav.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"start-at command refused (MAV_RESULT {_result_name(result)})")
 
         return self.for_each(work)
+
+
+def _set_mavsdk_timeout_s(mavsdk: Any, timeout_s: float) -> None:
+    """Mavsdk::set_timeout_s: the time MAVSDK waits for an answer before it sends a command
+    or a mission-protocol message again (and, after its last try, reports TIMEOUT). The C
+    library has it (`mavsdk_set_timeout_s`); the Python binding does not wrap it."""
+    fn = mavsdk._lib.mavsdk_set_timeout_s
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_double]
+    fn.restype = None
+    fn(mavsdk._handle, float(timeout_s))
 
 
 def _ids(ids: Sequence[int]) -> str:
@@ -952,7 +1128,9 @@ def _ids(ids: Sequence[int]) -> str:
 
 
 def _reason(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
+    """One line: MAVSDK's result and origin, without the request's parameters (object
+    reprs of every mission item)."""
+    text = " ".join(str(exc).split("; params: ", 1)[0].split())
     return text or type(exc).__name__
 
 

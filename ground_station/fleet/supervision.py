@@ -67,6 +67,11 @@ DesiredState = Callable[[float], tuple[Mapping[int, Vec3], Mapping[int, Vec3]] |
 vehicles' time stamp t_s (s), or None outside the mission window."""
 
 
+FALSE_SILENCE = 1e-7
+"""The chance per report that a lossy link's losses alone make a vehicle look silent
+(`SupervisionConfig.for_link_loss`)."""
+
+
 def _positive(name: str, value: float) -> None:
     if not (math.isfinite(value) and value > 0.0):
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
@@ -104,6 +109,30 @@ class SupervisionConfig:
             _positive(name, float(getattr(self, name)))
         if self.deviation_reports < 1:
             raise ValueError(f"deviation_reports must be >= 1, got {self.deviation_reports}")
+
+    @classmethod
+    def for_link_loss(
+        cls, loss: float, report_period_s: float = 0.1, false_alarm: float = FALSE_SILENCE
+    ) -> SupervisionConfig:
+        """The thresholds for a link that loses a fraction `loss` of the frames (0..1):
+        lost telemetry must not look like a silent vehicle. A silence fault needs n
+        consecutive reports of a stream (`report_period_s` apart, 10 Hz) lost, which a
+        lossy link does by chance with probability loss**n per report; n is the smallest
+        with loss**n <= false_alarm (1e-7: at 30% loss n = 14, 1.4 s; about one false
+        silence in 10^7 reports, a case1 flight has 5 x 10^4). The setpoint silence that
+        confirms a claim is raised alike. A clean link (loss 0) keeps the defaults."""
+        base = cls()
+        if not (math.isfinite(loss) and 0.0 < loss < 1.0):
+            return base
+        n = math.ceil(math.log(false_alarm) / math.log(loss) - 1e-9)
+        return cls(
+            silence_s=max(base.silence_s, round(n * report_period_s, 9)),
+            descent_mps=base.descent_mps,
+            setpoint_silence_s=max(base.setpoint_silence_s, round(n * report_period_s, 9)),
+            setpoint_tolerance_m=base.setpoint_tolerance_m,
+            setpoint_speed_tolerance_mps=base.setpoint_speed_tolerance_mps,
+            deviation_reports=base.deviation_reports,
+        )
 
 
 @dataclass(frozen=True)

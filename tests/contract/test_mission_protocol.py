@@ -523,8 +523,13 @@ def test_out_of_order_duplicate_and_out_of_range_items() -> None:
     assert rig.step(0.02) == []
     rig.send(items[2].to_message(1, 1))  # ahead: re-request the expected one
     assert [m.seq for m in rig.step(0.03) if m.get_type() == "MISSION_REQUEST_INT"] == [1]
-    rig.send(mav.MAVLink_mission_count_message(1, 1, 4, 0))  # repeated count: same request
-    assert [m.seq for m in rig.step(0.04) if m.get_type() == "MISSION_REQUEST_INT"] == [1]
+    # a count again once items came: the ground station starts over (its transfer gave up)
+    rig.send(mav.MAVLink_mission_count_message(1, 1, 4, 0))
+    assert [m.seq for m in rig.step(0.04) if m.get_type() == "MISSION_REQUEST_INT"] == [0]
+    rig.send(mav.MAVLink_mission_count_message(1, 1, 4, 0))  # before any item: same request
+    assert [m.seq for m in rig.step(0.045) if m.get_type() == "MISSION_REQUEST_INT"] == [0]
+    rig.send(items[0].to_message(1, 1))
+    assert [m.seq for m in rig.step(0.046) if m.get_type() == "MISSION_REQUEST_INT"] == [1]
     rig.send(dataclasses.replace(items[1], seq=9).to_message(1, 1))
     out = rig.step(0.05)
     assert acks(out) == [R_INVALID_SEQUENCE]
