@@ -111,12 +111,36 @@ def load_part(size: CampaignSize, work: Path) -> dict[str, Any]:
     return {"runs": runs, "complete": complete, "ok": complete == len(runs)}
 
 
+def _ground_station_figures(folder: Path) -> dict[str, Any]:
+    """The fence upload time and the requests asked again, from a run's ground_station.json
+    (empty when there is none)."""
+    try:
+        doc = json.loads((folder / "ground_station.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return {
+        "fence_upload_wall_time_s": doc.get("fence_upload_wall_time_s"),
+        "verify_wall_time_s": doc.get("verify_wall_time_s"),
+        "fence_verify_wall_time_s": doc.get("fence_verify_wall_time_s"),
+        "retries": doc.get("retries"),
+    }
+
+
 def loss_part(size: CampaignSize, work: Path) -> dict[str, Any]:
+    """case1 over seeds 1..loss_seeds at the size's loss, duplication and reordering (each
+    way): each run's result (summary.json, and from ground_station.json the fence upload
+    and verification times and what was asked again), the success rate and the mission
+    upload wall time (median, max; `upload_wall_time_s`, missions only, as summary.json)."""
     runs = []
     for seed in range(1, size.loss_seeds + 1):
         extra = ["--link-loss", f"{size.loss:g}", "--link-duplicate", f"{size.duplicate:g}",
                  "--link-reorder", f"{size.reorder:g}", "--link-seed", str(seed)]  # fmt: skip
-        runs.append({"seed": seed, **_flight(work / f"loss-{seed}", extra)})
+        folder = work / f"loss-{seed}"
+        run = {"seed": seed, **_flight(folder, extra), **_ground_station_figures(folder)}
+        runs.append(run)
+        print(f"loss seed {seed}: complete {run['mission_complete']}, upload "
+              f"{run['upload_wall_time_s']} s, failure {run['failure']}",
+              file=sys.stderr, flush=True)  # fmt: skip
     uploads = [r["upload_wall_time_s"] for r in runs if r["upload_wall_time_s"] is not None]
     complete = sum(r["mission_complete"] for r in runs)
     return {
