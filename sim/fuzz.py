@@ -542,30 +542,54 @@ def publish_campaign(
     connect: str, inputs: int, seed: int, rate_hz: float, invalid_only: bool
 ) -> dict[str, Any]:
     """Publish `inputs` fuzzed samples on a running bus (a zenoh client of `connect`), at most
-    `rate_hz` a wall second; returns what was sent. The session is closed before returning."""
+    `rate_hz` a wall second, or until SIGTERM/SIGINT; returns what was sent (`stopped_by`:
+    why it stopped early). The session is closed before returning."""
+    import signal
+
+    import zenoh
+
     from sim.bus_io import BusSession
 
     fuzzer = SampleFuzzer(seed, invalid_only=invalid_only)
+    stop: list[int] = []  # SIGTERM / SIGINT: stop publishing, report what was sent
+    previous = {
+        sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
+        for sig in (signal.SIGTERM, signal.SIGINT)
+    }
     bus = BusSession(mode="client", connect=(connect,))
     sent_bytes = 0
+    sent = 0
+    stopped_by = None
     t0 = time.monotonic()
     try:
         put = bus.session.put
         for k in range(inputs):
+            if stop:
+                stopped_by = f"signal {stop[0]}"
+                break
             key, data = next(fuzzer)
-            put(key, data)
+            try:
+                put(key, data)
+            except zenoh.ZError as exc:  # the run ended and its router with it
+                stopped_by = f"{type(exc).__name__}: {exc}"
+                break
+            sent += 1
             sent_bytes += len(data)
             ahead_s = (k + 1) / rate_hz - (time.monotonic() - t0)
             if ahead_s > 0:
                 time.sleep(ahead_s)  # pacing the fuzzer's own output, not waiting for readiness
     finally:
         bus.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     seconds = time.monotonic() - t0
     return {
         "benchmark": "fuzz-bus",
         "connect": connect,
         "seed": seed,
-        "inputs": inputs,
+        "inputs": sent,
+        "requested": inputs,
+        "stopped_by": stopped_by,
         "bytes": sent_bytes,
         "seconds": round(seconds, 2),
         "invalid_only": invalid_only,

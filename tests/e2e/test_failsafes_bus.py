@@ -20,16 +20,13 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 
+from tests.e2e.bus_runs import free_endpoint, wait_clock, wait_for_child
 from tests.e2e.test_sim_run_bus import REPO, _alive, _small
 
 pytestmark = pytest.mark.e2e
@@ -37,12 +34,6 @@ pytestmark = pytest.mark.e2e
 START_AT_S = 26.0
 """The common mission start of a bus run (gate t_k1 = 25 s + 1 s margin)."""
 FAULT_AFTER_START_S = 6.0
-
-
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def _launch(tmp_path: Path, endpoint: str, *extra: str) -> tuple[subprocess.Popen[str], Path]:
@@ -54,50 +45,6 @@ def _launch(tmp_path: Path, endpoint: str, *extra: str) -> tuple[subprocess.Pope
         errors="backslashreplace",
     )  # fmt: skip
     return launcher, out
-
-
-def _pids_once(out: Path, launcher: subprocess.Popen[str], name: str) -> dict[str, int]:
-    deadline = time.monotonic() + 300
-    pids: dict[str, int] = {}
-    while name not in pids:
-        assert launcher.poll() is None, launcher.communicate()
-        assert time.monotonic() < deadline, f"{name} never started"
-        try:
-            pids = json.loads((out / "processes.json").read_text())
-        except (OSError, json.JSONDecodeError):
-            pids = {}
-        time.sleep(0.2)  # polling a file another process writes; not a readiness wait
-    return pids
-
-
-def _wait_clock(endpoint: str, t_s: float) -> float:
-    """Block until the world's clock reaches t_s (a zenoh subscriber of the ticks); the
-    tick's time."""
-    import zenoh
-
-    from fleet_wire.bus import CLOCK_KEY, session_config
-    from fleet_wire.clock import ClockMessageError, ClockTick
-
-    due = threading.Event()
-    seen: dict[str, float] = {}
-
-    def on_tick(sample: Any) -> None:
-        try:
-            tick = ClockTick.decode(sample.payload.to_bytes())
-        except ClockMessageError:
-            return
-        if tick.t_s >= t_s and not due.is_set():
-            seen["t_s"] = tick.t_s
-            due.set()
-
-    session = zenoh.open(session_config(mode="client", connect=(endpoint,)))
-    try:
-        sub = session.declare_subscriber(CLOCK_KEY, on_tick)
-        assert due.wait(timeout=300), "the clock never reached the fault time"
-        sub.undeclare()
-    finally:
-        session.close()  # type: ignore[no-untyped-call]
-    return seen["t_s"]
 
 
 def _events(out: Path) -> list[tuple[float, str]]:
@@ -123,11 +70,11 @@ def _finish(launcher: subprocess.Popen[str]) -> tuple[str, str]:
 
 
 def test_ground_station_killed_mid_mission_the_fleet_holds_then_lands(tmp_path: Path) -> None:
-    endpoint = _free_endpoint()
+    endpoint = free_endpoint()
     launcher, out = _launch(tmp_path, endpoint)
     try:
-        pids = _pids_once(out, launcher, "ground_station")
-        killed_t_s = _wait_clock(endpoint, START_AT_S + FAULT_AFTER_START_S)
+        pids = wait_for_child(out, launcher, "ground_station")
+        killed_t_s = wait_clock(endpoint, START_AT_S + FAULT_AFTER_START_S)
         os.kill(pids["ground_station"], signal.SIGKILL)
     except BaseException:
         launcher.kill()
@@ -158,11 +105,11 @@ def test_ground_station_killed_mid_mission_the_fleet_holds_then_lands(tmp_path: 
 
 
 def test_a_leader_process_killed_mid_mission_the_rest_hold_and_land(tmp_path: Path) -> None:
-    endpoint = _free_endpoint()
+    endpoint = free_endpoint()
     launcher, out = _launch(tmp_path, endpoint, "--vehicle-processes", "6")
     try:
-        pids = _pids_once(out, launcher, "ground_station")
-        _wait_clock(endpoint, START_AT_S + FAULT_AFTER_START_S)
+        pids = wait_for_child(out, launcher, "ground_station")
+        wait_clock(endpoint, START_AT_S + FAULT_AFTER_START_S)
         os.kill(pids["vehicles-1-1"], signal.SIGKILL)
     except BaseException:
         launcher.kill()

@@ -13,28 +13,14 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.e2e.bus_runs import free_endpoint, wait_for_child
 from tests.e2e.test_sim_run_bus import REPO, SCENARIOS, _alive, _assert_within_bounds, _small
 
 pytestmark = pytest.mark.e2e
-
-
-def _wait_for(out: Path, launcher: subprocess.Popen[str], name: str) -> dict[str, int]:
-    deadline = time.monotonic() + 300
-    pids: dict[str, int] = {}
-    while name not in pids:
-        assert launcher.poll() is None, launcher.communicate()
-        assert time.monotonic() < deadline, f"{name} never started"
-        try:
-            pids = json.loads((out / "processes.json").read_text())
-        except (OSError, json.JSONDecodeError):
-            pids = {}
-        time.sleep(0.2)  # polling a file another process writes; not a readiness wait
-    return pids
 
 
 def test_killed_recorder_is_restarted_and_the_flight_goes_on(tmp_path: Path) -> None:
@@ -48,7 +34,7 @@ def test_killed_recorder_is_restarted_and_the_flight_goes_on(tmp_path: Path) -> 
         errors="backslashreplace",
     )  # fmt: skip
     try:
-        pids = _wait_for(out, launcher, "ground_station")
+        pids = wait_for_child(out, launcher, "ground_station")
         os.kill(pids["recorder"], signal.SIGKILL)
         stdout, stderr = launcher.communicate(timeout=600)
     finally:
@@ -74,11 +60,7 @@ def test_a_stalled_subscriber_cannot_stall_the_fleet(tmp_path: Path) -> None:
     mission completes within its bounds, no vehicle goes to failsafe. Before (issue 10) 18 of
     18 vehicles went to failsafe in 2 of 2 runs ("vehicle 11 lost: no frame for 10.0 s of
     wall time", reproduced on the code before the change)."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    endpoint = free_endpoint()
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sim", "run", str(SCENARIOS / "case1.toml"), "--log-dir",
            str(out), "--bus", endpoint, "--no-figures", "--no-status",
@@ -89,7 +71,7 @@ def test_a_stalled_subscriber_cannot_stall_the_fleet(tmp_path: Path) -> None:
     )  # fmt: skip
     slow: subprocess.Popen[str] | None = None
     try:
-        _wait_for(out, launcher, "world")
+        wait_for_child(out, launcher, "world")
         slow = subprocess.Popen(
             [sys.executable, "-m", "tests.e2e.slow_subscriber", "--connect", endpoint],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

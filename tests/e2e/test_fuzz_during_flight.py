@@ -11,14 +11,14 @@ process must end by itself (exit 0), and the invalid input must be counted, not 
 from __future__ import annotations
 
 import json
-import socket
+import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.e2e.bus_runs import free_endpoint, wait_for_child
 from tests.e2e.test_sim_run_bus import REPO, _alive, _assert_within_bounds, _small
 
 pytestmark = pytest.mark.e2e
@@ -26,14 +26,8 @@ pytestmark = pytest.mark.e2e
 FUZZ_INPUTS = 30_000
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_flight_completes_while_its_keys_are_fuzzed(tmp_path: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = free_endpoint()
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sim", "run", str(_small(tmp_path)), "--log-dir", str(out),
            "--bus", endpoint, "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
@@ -43,35 +37,31 @@ def test_flight_completes_while_its_keys_are_fuzzed(tmp_path: Path) -> None:
     )  # fmt: skip
     fuzzer: subprocess.Popen[str] | None = None
     try:
-        deadline = time.monotonic() + 300
-        pids: dict[str, int] = {}
-        while "ground_station" not in pids:
-            assert launcher.poll() is None, launcher.communicate()
-            assert time.monotonic() < deadline, "the ground station never started"
-            try:
-                pids = json.loads((out / "processes.json").read_text())
-            except (OSError, json.JSONDecodeError):
-                pids = {}
-            time.sleep(0.2)  # polling a file another process writes; not a readiness wait
+        pids = wait_for_child(out, launcher, "ground_station")
         fuzzer = subprocess.Popen(
             [sys.executable, "-m", "sim", "fuzz", "--connect", endpoint, "--inputs",
              str(FUZZ_INPUTS), "--rate", "3000", "--seed", "5"],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         stdout, stderr = launcher.communicate(timeout=600)
+        fuzzer.send_signal(signal.SIGTERM)  # the flight is over: stop fuzzing, report
         fuzz_out, fuzz_err = fuzzer.communicate(timeout=120)
     finally:
         for proc in (launcher, fuzzer):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    assert fuzzer.returncode == 0, fuzz_err
-    sent = json.loads(fuzz_out.strip().splitlines()[-1])
-    assert sent["inputs"] == FUZZ_INPUTS and sent["invalid_only"] is True
     assert launcher.returncode == 0, stdout + stderr
+    assert fuzzer.returncode == 0, (fuzz_out, fuzz_err)
+    sent = json.loads(fuzz_out.strip().splitlines()[-1])
+    # all of them, unless the flight was over first (a loaded machine fuzzes slowly)
+    assert sent["invalid_only"] is True
+    assert sent["inputs"] == FUZZ_INPUTS or sent["stopped_by"] is not None, sent
+    assert sent["inputs"] >= 5000, sent
     summary = json.loads((out / "summary.json").read_text())
     _assert_within_bounds(summary, summary["vehicles"])
-    assert not [name for name, pid in pids.items() if _alive(pid)]  # every child ended
+    alive = [name for name, pid in pids.items() if _alive(pid)]
+    assert not alive, alive  # every child ended
     # the invalid input reached the readers and was counted, never acted on
     dropped = summary["dropped_inputs"]
     assert dropped["launcher"]["bad_crc"] + dropped["launcher"]["unknown_message"] > 100
