@@ -61,6 +61,7 @@ from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
+from sim.bus_io import StopDrain
 from sim.inprocess import (
     HOLD_AFTER_S,
     FlightSummary,
@@ -277,6 +278,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
     samples: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     last_tick = [0.0]
     tick_wall = [math.nan, math.nan]  # wall time (perf_counter) of the first and last tick
+    stop_seen = threading.Event()  # the world's stop tick has been read
     failure = ""
     gs_status: int | None = None
     run_wall_s = math.nan
@@ -304,9 +306,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
 
         def on_tick(sample: Any) -> None:
             try:
-                last_tick[0] = ClockTick.decode(sample.payload.to_bytes()).t_s
+                tick = ClockTick.decode(sample.payload.to_bytes())
             except ClockMessageError:
                 return
+            last_tick[0] = tick.t_s
+            if tick.stop:
+                stop_seen.set()
             now = time.perf_counter()
             if math.isnan(tick_wall[0]):
                 tick_wall[0] = now
@@ -318,6 +323,13 @@ def launch(config: LaunchConfig) -> FlightSummary:
             declared.append(
                 session.declare_subscriber(key, zenoh.handlers.Callback(cb, indirect=False))
             )
+        # An observer like the recorder: the world (the router) waits for this token to go
+        # before it exits, and it goes only once the launcher has read the run to its end
+        # (on a loaded machine the launcher reads seconds behind: it lost the tail of the
+        # telemetry, and with it the landing, in 2 of 16 runs under load).
+        observer_token = session.liveliness().declare_token(
+            bus.observer_key(f"launcher-{os.getpid()}")
+        )
         observers: list[str] = []
         rerun_mode = run_folder_sink(config.rerun, out)
         observer_argv = _observer_argv_builder(config, py, endpoint, plan_path, rerun_mode)
@@ -388,8 +400,9 @@ def launch(config: LaunchConfig) -> FlightSummary:
                     failure += f"; the fleet was not down {LANDING_WAIT_S:g} s later"
                     break
         run_wall_s = tick_wall[1] - tick_wall[0]
-        _drain(samples, telemetry, 0.3)
         session.put(STOP_KEY, StopRequest().encode())
+        _drain_to_the_end(samples, telemetry, stop_seen)
+        observer_token.undeclare()
         for name in ["world", *names]:
             if children.children[name].proc.poll() is not None:
                 continue
@@ -596,6 +609,26 @@ def _fleet_down(telemetry: FleetTelemetry, lost: set[int]) -> bool:
         for s, link in telemetry.links.items()
         if s not in lost
     )
+
+
+def _drain_to_the_end(
+    samples: queue.SimpleQueue[tuple[str, bytes]],
+    telemetry: FleetTelemetry,
+    stop_seen: threading.Event,
+    quiet_s: float = StopDrain.quiet_s,
+    cap_s: float = 60.0,
+) -> None:
+    """Read the bus until the world's stop tick has come and nothing more has arrived for
+    quiet_s wall seconds (frames sent before the tick may arrive after it), at most cap_s."""
+    deadline = time.monotonic() + cap_s
+    while time.monotonic() < deadline:
+        try:
+            key, data = samples.get(timeout=quiet_s)
+        except queue.Empty:
+            if stop_seen.is_set():
+                return
+            continue
+        telemetry.feed(key, data)
 
 
 def _drain(
