@@ -62,6 +62,10 @@ from vehicle.host import VehicleConfig, VehicleHost
 from vehicle.mission_protocol import MissionProtocolConfig
 
 KEEPALIVE_WALL_S = 1.0
+MISSION_POLL_WALL_S = 0.25
+"""How often (wall s, at least) the shell asks the hosted vehicles for mission-protocol
+re-requests that are due (the spec's item timeout): without it a lost request or item was
+asked again only when the next frame from the ground station arrived, about once a second."""
 """While no tick arrives for this long (wall s), every vehicle sends a HEARTBEAT."""
 GCS_LINK_TIMEOUT_S = 5.0
 """Ground-station link loss (simulated s, the autopilots' timer) that sends the vehicles to
@@ -296,7 +300,7 @@ class BusLink:
         last_activity = time.monotonic()
         while not self._stop:
             try:
-                kind, who, data = self._queue.get(timeout=KEEPALIVE_WALL_S / 2)
+                kind, who, data = self._queue.get(timeout=MISSION_POLL_WALL_S)
             except queue.Empty:
                 kind, who, data = "idle", None, b""
             now = time.monotonic()
@@ -350,6 +354,10 @@ class BusLink:
                           f"(t = {self._t_s:.3f} s)", file=sys.stderr, flush=True)  # fmt: skip
             elif kind == "bad":
                 self._count("callback_error", str(who))
+            if kind != "tick":
+                polled = host.poll_missions()  # an upload's lost request or item, asked again
+                if polled:
+                    self._publish(publishers, polled)
             if kind != "tick" and now - last_activity >= KEEPALIVE_WALL_S:
                 self._publish(publishers, host.keepalive())
                 last_activity = now

@@ -547,6 +547,18 @@ class VehicleHost:
             for h in self._vehicles
         }
 
+    def poll_missions(self) -> dict[int, bytes]:
+        """Mission-protocol re-requests due in wall time (`MissionProtocol.poll`: an upload
+        whose request or item was lost while the clock stood still, as it does at the gate),
+        bytes by sysid, only for the vehicles that have one. The shell calls this at least
+        every MISSION_POLL_WALL_S wall seconds."""
+        out: dict[int, bytes] = {}
+        for h in self._vehicles:
+            messages = h.endpoint.missions.poll()
+            if messages:
+                out[h.config.sysid] = self._send(h, messages, self._t_s)
+        return out
+
     def _send(self, hosted: _Hosted, messages: list[MavlinkMessage], t_s: float) -> bytes:
         if not messages:
             return b""
