@@ -551,12 +551,13 @@ def publish_campaign(
     from sim.bus_io import BusSession
 
     fuzzer = SampleFuzzer(seed, invalid_only=invalid_only)
+    bus = BusSession(mode="client", connect=(connect,))
     stop: list[int] = []  # SIGTERM / SIGINT: stop publishing, report what was sent
-    previous = {
+    previous = {  # after the session is open (zenoh's start-up may install its own)
         sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
         for sig in (signal.SIGTERM, signal.SIGINT)
     }
-    bus = BusSession(mode="client", connect=(connect,))
+    print(f"fuzz ready: publishing on {connect}", flush=True)
     sent_bytes = 0
     sent = 0
     stopped_by = None

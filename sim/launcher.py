@@ -463,8 +463,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
             "launcher": {**telemetry.wire.as_dict(), "invalid_values": telemetry.invalid_values}
         },
     )
+    for name in segments:  # each record segment's recorder: its JSON counts line
+        counts = _json_line(out / f"{name}.log", "record_counts")
+        if counts is not None:
+            record["dropped_inputs"][name] = counts.get("record_counts")
     for name in names:  # each vehicle process's own counts: its JSON stopped line
-        stopped = _stopped_line(out / f"{name}.log")
+        stopped = _json_line(out / f"{name}.log", "stopped")
         if stopped is not None:
             record["dropped_inputs"][name] = {
                 k: stopped.get(k) for k in ("dropped", "rejected_inputs", "clock_rejected")
@@ -585,15 +589,15 @@ class _Supervisor:
         self.segments.append(new)
 
 
-def _stopped_line(log: Path) -> dict[str, Any] | None:
-    """The `{"stopped": ...}` JSON line a vehicle process prints last (None if it has none:
-    killed, or still running)."""
+def _json_line(log: Path, first_key: str) -> dict[str, Any] | None:
+    """The last JSON line `{"<first_key>": ...}` of a child's log (a vehicle process's
+    stopped line, a recorder's counts); None if it has none (killed, or still running)."""
     try:
         lines = log.read_text(errors="replace").splitlines()
     except OSError:
         return None
     for line in reversed(lines):
-        if line.startswith('{"stopped"'):
+        if line.startswith(f'{{"{first_key}"'):
             try:
                 doc = json.loads(line)
             except json.JSONDecodeError:

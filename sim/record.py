@@ -854,6 +854,10 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         file=stdout,
         flush=True,
     )
+    c = core.counts
+    dropped = {**c.wire.as_dict(), "invalid_fields": c.invalid_fields,
+               "invalid_ticks": c.invalid_ticks, "internal_errors": c.internal_errors}  # fmt: skip
+    print(json.dumps({"record_counts": dropped}), file=stdout, flush=True)
     if live is not None:
         print(
             f"record view: {live.line()} ({100.0 * live.cpu_s / max(wall_s, 1e-9):.1f}% of a core)",
