@@ -112,9 +112,10 @@ def test_fuzzer_is_deterministic_and_mixes_every_kind() -> None:
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
 def test_short_campaign_every_reader_survives(small_plan: Path) -> None:
     """20,000 hostile samples into each reader (decoder, recorder, launcher telemetry, view,
-    ground-station downlink, UDP bridge, vehicle host): no exception (nor a numpy or rerun warning: an overflow or a
-    malformed chunk is data silently lost); frames decoded and invalid input counted; RSS
-    grows by less than 64 MiB between the first tenth and the end."""
+    ground-station downlink, UDP bridge, vehicle host): no exception (nor a numpy or rerun
+    warning: an overflow or a malformed chunk is data silently lost); frames decoded and
+    invalid input counted; RSS grows by less than 64 MiB between the first tenth and the
+    end."""
     targets = build_targets(TARGET_NAMES, str(small_plan))
     assert [t.name for t in targets] == list(TARGET_NAMES)
     result = run_campaign(20_000, seed=11, targets=targets)
