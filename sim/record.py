@@ -48,7 +48,7 @@ from typing import IO, TYPE_CHECKING, Any
 from fleet_wire.bus import decode_sent_time_ns, observer_key
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.decoder import DecodeCounts, WireDecoder
-from fleet_wire.frames import ned_to_enu
+from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
 from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode_start_at
 from sim import topics as tp
 from sim.bus_io import StopDrain
@@ -89,12 +89,6 @@ _WANTED_OUT = frozenset(
 """GLOBAL_POSITION_INT is not decoded into a channel: its time_boot_ms only updates the
 vehicle's last known time (what STATUSTEXT, which has none, is stamped with)."""
 _WANTED_IN = frozenset({_ID_COMMAND_LONG, _ID_COMMAND_INT})
-MAX_LOG_TIME_S = 1.0e9
-"""The latest simulated time (s, 31 years) a tick may carry to stamp the record (MCAP log
-times are uint64 ns); later, NaN or negative ticks are dropped and counted."""
-MAX_POSITION_M = 1.0e6
-"""A reported position farther than this from home (any axis, m) is not a position: dropped
-and counted, like a non-finite one."""
 _LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 """MAV_SEVERITY -> foxglove.Log level (EMERGENCY..CRITICAL: FATAL, ERROR, WARNING, NOTICE and
 INFO: INFO, DEBUG)."""
@@ -197,11 +191,6 @@ class RecorderCounts:
             f"{self.invalid_fields} values, {self.invalid_ticks} ticks), "
             f"{self.internal_errors} internal errors"
         )
-
-
-def _plausible_position(x_m: float, y_m: float, z_m: float) -> bool:
-    """Whether a reported position is finite and within MAX_POSITION_M of home on every axis."""
-    return abs(x_m) <= MAX_POSITION_M and abs(y_m) <= MAX_POSITION_M and abs(z_m) <= MAX_POSITION_M
 
 
 def _stamp(t_ms: int) -> dict[str, int]:
@@ -356,7 +345,7 @@ class FlightRecorder:
                 tick = ClockTick.decode(data)
             except ClockMessageError:
                 tick = None
-            if tick is not None and not 0.0 <= tick.t_s <= MAX_LOG_TIME_S:
+            if tick is not None and not plausible_time_s(tick.t_s):
                 tick = None  # NaN, negative or beyond what an MCAP log time holds
             if tick is None:
                 c.invalid_ticks += 1
@@ -387,7 +376,7 @@ class FlightRecorder:
         except (ValueError, KeyError, TypeError, RecursionError):
             self.counts.invalid_fields += 1
             return
-        if not all(_plausible_position(x, y, 0.0) for x, y in people):
+        if not all(plausible_position_m(x, y, 0.0) for x, y in people):
             self.counts.invalid_fields += 1
             return
         self._people = people
@@ -438,7 +427,7 @@ class FlightRecorder:
 
     def _on_vehicle(self, sysid: int, msgid: int, f: tuple[Any, ...], wall_ns: int) -> None:
         if msgid == _ID_LOCAL_POSITION_NED:
-            if not _plausible_position(f[1], f[2], f[3]):
+            if not plausible_position_m(f[1], f[2], f[3]):
                 self.counts.invalid_fields += 1
                 return
             t_ms = self._vehicle_t_ms[sysid] = f[0]

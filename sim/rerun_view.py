@@ -58,7 +58,7 @@ from pymavlink.dialects.v20 import common as mav
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, BusKeyError, parse_vehicle_key
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.decoder import LAYOUTS, DecodeCounts, WireDecoder, fields_dict
-from fleet_wire.frames import ned_to_enu
+from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
     StatustextAssembler,
@@ -236,10 +236,6 @@ class ViewStats:
     """The decoder's counts (valid frames, invalid ones by cause, skipped bytes)."""
 
 
-MAX_TIME_S = 1.0e9
-"""The latest simulated time (s) a tick may carry (the timeline is int64 ns)."""
-MAX_POSITION_M = 1.0e6
-"""A reported position farther than this from home on any axis (m) is dropped, like NaN."""
 MAX_PENDING_GROUPS = 64
 """Time stamps kept while waiting for every vehicle's position (older ones are dropped)."""
 
@@ -426,7 +422,7 @@ class RerunFleetView:
 
     def _on_position(self, sysid: int, m: dict[str, Any]) -> None:
         x, y, z = m["x"], m["y"], m["z"]
-        if not (abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M and abs(z) <= MAX_POSITION_M):
+        if not plausible_position_m(x, y, z):
             self.stats.invalid_values += 1  # non-finite or far off: not a position
             return
         t_ms = int(m["time_boot_ms"])
@@ -511,8 +507,7 @@ class RerunFleetView:
         except (ValueError, KeyError, TypeError, AttributeError, RecursionError):
             self.stats.invalid_values += 1
             return
-        if not (math.isfinite(t) and all(abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M
-                                         for x, y, _ in people)):  # fmt: skip
+        if not (math.isfinite(t) and all(plausible_position_m(x, y, 0.0) for x, y, _ in people)):
             self.stats.invalid_values += 1
             return
         self._person_t.append(t)
@@ -525,7 +520,7 @@ class RerunFleetView:
         except ClockMessageError:
             self.stats.invalid_values += 1
             return
-        if not 0.0 <= tick.t_s <= MAX_TIME_S:  # NaN, negative, beyond the timeline
+        if not plausible_time_s(tick.t_s):  # NaN, negative, beyond the timeline
             self.stats.invalid_values += 1
             return
         if tick.stop:

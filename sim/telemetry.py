@@ -31,7 +31,7 @@ import numpy.typing as npt
 
 from fleet_wire.bus import BusKeyError, parse_vehicle_key
 from fleet_wire.decoder import LAYOUTS, WireDecoder, fields_dict
-from fleet_wire.frames import ned_to_enu
+from fleet_wire.frames import ned_to_enu, plausible_position_m
 from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at, mav
 
 FloatArray = npt.NDArray[np.float64]
@@ -71,8 +71,6 @@ class VehicleLink:
     disarmed_at_ms: int | None = None
 
 
-MAX_POSITION_M = 1.0e6
-"""A reported position farther than this from home on any axis (m) is dropped, like NaN."""
 MAX_PENDING_GROUPS = 4096
 """Time stamps kept while waiting for every vehicle's position (400 s of 10 Hz telemetry);
 beyond that the oldest incomplete group is dropped (counted in `incomplete_groups`), so that
@@ -153,9 +151,7 @@ class FleetTelemetry:
             link.mission_complete = m["mission_state"] == mav.MISSION_STATE_COMPLETE
         elif msgid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             x, y, z = m["x"], m["y"], m["z"]
-            if not (
-                abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M and abs(z) <= MAX_POSITION_M
-            ):
+            if not plausible_position_m(x, y, z):
                 self.invalid_values += 1
                 return
             t_ms = int(m["time_boot_ms"])
