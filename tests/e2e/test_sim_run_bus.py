@@ -8,11 +8,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.e2e.bus_runs import wait_for_child
 from tests.scenarios_small import small_scenario_toml
 from tests.unit.test_rerun_view import rrd_entity_times, rrd_has_blueprint
 
@@ -190,16 +190,7 @@ def test_crashed_vehicle_process_ends_the_run_cleanly(tmp_path: Path) -> None:
     launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         # the ground station is started once every vehicle's heartbeat was heard
-        deadline = time.monotonic() + 300
-        pids: dict[str, int] = {}
-        while "ground_station" not in pids:
-            assert launcher.poll() is None, launcher.communicate()
-            assert time.monotonic() < deadline, "the ground station never started"
-            try:
-                pids = json.loads((out / "processes.json").read_text())
-            except (OSError, json.JSONDecodeError):
-                pids = {}
-            time.sleep(0.2)  # polling a file another process writes; not a readiness wait
+        pids = wait_for_child(out, launcher, "ground_station")
         victim = next(name for name in pids if name.startswith("vehicles-"))
         os.kill(pids[victim], signal.SIGKILL)
         _, err = launcher.communicate(timeout=120)

@@ -13,16 +13,15 @@ together after the hold, exit 1 naming the vehicle and the cause, and the fleet 
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from tests.e2e.bus_runs import free_endpoint, wait_for_child
 from tests.e2e.test_sim_run_bus import REPO, _alive, _small
 
 pytestmark = pytest.mark.e2e
@@ -32,26 +31,6 @@ VICTIM = 5
 DISARM_AFTER_START_S = 6.0
 """Simulated seconds into the mission when the disarm is sent (the formation is moving)."""
 FORCE_MAGIC = 21196.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_for_gs(out: Path, launcher: subprocess.Popen[str]) -> dict[str, int]:
-    deadline = time.monotonic() + 300
-    pids: dict[str, int] = {}
-    while "ground_station" not in pids:
-        assert launcher.poll() is None, launcher.communicate()
-        assert time.monotonic() < deadline, "the ground station never started"
-        try:
-            pids = json.loads((out / "processes.json").read_text())
-        except (OSError, json.JSONDecodeError):
-            pids = {}
-        time.sleep(0.2)  # polling a file another process writes; not a readiness wait
-    return pids
 
 
 def _disarm_when_flying(endpoint: str, start_at_s: float, sent: dict[str, Any]) -> None:
@@ -92,7 +71,7 @@ def _disarm_when_flying(endpoint: str, start_at_s: float, sent: dict[str, Any]) 
 
 
 def test_a_follower_disarmed_mid_mission_is_detected_held_and_landed(tmp_path: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = free_endpoint()
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sim", "run", str(_small(tmp_path)), "--log-dir", str(out),
            "--bus", endpoint, "--no-figures", "--no-status", "--rerun", "off",
@@ -103,7 +82,7 @@ def test_a_follower_disarmed_mid_mission_is_detected_held_and_landed(tmp_path: P
     )  # fmt: skip
     sent: dict[str, Any] = {}
     try:
-        pids = _wait_for_gs(out, launcher)
+        pids = wait_for_child(out, launcher, "ground_station")
         start_at_s = 26.0  # gate_schedule: t_k1 = 25 s + 1 s start margin
         _disarm_when_flying(endpoint, start_at_s, sent)
         stdout, stderr = launcher.communicate(timeout=600)
