@@ -297,7 +297,7 @@ class BusLink:
     def _serve(self, publishers: dict[int, Any], done_pub: Any) -> None:
         host = self._host
         cfg_name = self._config.name
-        last_activity = time.monotonic()
+        last_activity = last_poll = time.monotonic()
         while not self._stop:
             try:
                 kind, who, data = self._queue.get(timeout=MISSION_POLL_WALL_S)
@@ -354,7 +354,8 @@ class BusLink:
                           f"(t = {self._t_s:.3f} s)", file=sys.stderr, flush=True)  # fmt: skip
             elif kind == "bad":
                 self._count("callback_error", str(who))
-            if kind != "tick":
+            if kind != "tick" and now - last_poll >= MISSION_POLL_WALL_S:
+                last_poll = now  # not at every sample: the re-requests are due in 0.25 s steps
                 polled = host.poll_missions()  # an upload's lost request or item, asked again
                 if polled:
                     self._publish(publishers, polled)
