@@ -29,7 +29,6 @@ from collections.abc import Sequence
 
 from ground_station.cli import add_link_loss_arguments, link_loss_from_args, report_error
 from ground_station.errors import GroundStationError
-from sim.fuzz import TARGET_NAMES as FUZZ_TARGETS
 from vehicle.errors import VehicleError
 
 
@@ -72,8 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="with --connect: samples per wall second (default 2000)")  # fmt: skip
     fuzz.add_argument("--valid-frames", action="store_true",
                       help="with --connect: valid frames too (random commands)")  # fmt: skip
-    fuzz.add_argument("--targets", default=",".join(FUZZ_TARGETS),
-                      help=f"comma-separated, of {','.join(FUZZ_TARGETS)}")  # fmt: skip
+    fuzz.add_argument("--targets", default=None,
+                      help="comma-separated receive paths (default: all of them)")  # fmt: skip
     rel = sub.add_parser("reliability", help="the README's reliability figures, regenerated")
     rel.add_argument("--quick", action="store_true", help="a short version of every part")
     rel.add_argument("--parts", default="fuzz,faults,loss,load",
@@ -232,10 +231,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         return run_campaign(args.quick, parts, Path(args.out) if args.out else None)
     if args.command == "fuzz":
-        from sim.fuzz import cmd_fuzz
+        from sim.fuzz import TARGET_NAMES, cmd_fuzz  # not at start-up: it loads the dialect
 
-        names = tuple(n.strip() for n in args.targets.split(",") if n.strip())
-        unknown = [n for n in names if n not in FUZZ_TARGETS]
+        text = ",".join(TARGET_NAMES) if args.targets is None else args.targets
+        names = tuple(n.strip() for n in text.split(",") if n.strip())
+        unknown = [n for n in names if n not in TARGET_NAMES]
         if unknown or not names:
             print(f"error: --targets: unknown target {unknown or args.targets!r}", file=sys.stderr)
             return 2
