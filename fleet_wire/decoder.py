@@ -40,7 +40,7 @@ from __future__ import annotations
 import re
 import struct
 from collections.abc import Container, Hashable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import fastcrc
@@ -168,8 +168,6 @@ class DecodeCounts:
     """MAVLink 2 candidates with an incompat flag other than 'signed'."""
     skipped_bytes: int = 0
     """Bytes that belong to no valid frame (garbage, failed candidates)."""
-    by_key: dict[Hashable, int] = field(default_factory=dict)
-    """Skipped bytes per stream key."""
 
     @property
     def invalid(self) -> int:
@@ -222,7 +220,7 @@ class WireDecoder:
             tail = tails.pop(key, None)
             if tail:
                 data = tail + data
-        found, rest = self._scan(data, wanted, key, probe=False)
+        found, rest = self._scan(data, wanted, probe=False)
         if rest < len(data):
             tails[key] = data[rest:]
         return data, found
@@ -235,7 +233,7 @@ class WireDecoder:
     # The scan is the hot path of every bus reader: locals for globals, literals for header
     # sizes (MAVLink 2: header 10 + CRC 2 (+ signature 13); MAVLink 1: header 6 + CRC 2).
     def _scan(
-        self, buf: bytes, wanted: Container[int], key: Hashable, probe: bool
+        self, buf: bytes, wanted: Container[int], probe: bool
     ) -> tuple[list[DecodedFrame], int]:
         """(valid frames, index of the first byte not consumed) of buf.
 
@@ -325,9 +323,7 @@ class WireDecoder:
             i = end
         if probe:
             return found, i
-        if skipped:
-            counts.skipped_bytes += skipped
-            counts.by_key[key] = counts.by_key.get(key, 0) + skipped
+        counts.skipped_bytes += skipped
         counts.frames += len(found)
         return found, i
 
@@ -335,7 +331,7 @@ class WireDecoder:
     def _valid_frame_within(buf: bytes, start: int, n: int) -> bool:
         """Whether a complete, valid frame starts in buf[start:n] (looked for only behind a
         candidate cut off at the end, so at most MAX_FRAME_BYTES bytes are searched)."""
-        found, _ = WireDecoder()._scan(buf[start:n], (), None, probe=True)
+        found, _ = WireDecoder()._scan(buf[start:n], (), probe=True)
         return bool(found)
 
 
