@@ -16,6 +16,11 @@ holds every vehicle is a *fleet sample*, on which the fleet-wide quantities are 
   desired position by the homogeneous transformation (paper eq. globdespos) at the mission
   time t_s - t_start, at the formation altitude z.
 
+A vehicle's deviation needs only its own report and the plan, so `vehicle_deviation_m` gives
+it for every single report too: on a lossy link (`--link-loss`) a complete fleet sample is
+rare (at 30% loss all 18 reports of one instant arrive 0.2% of the time), and the live
+supervision must not depend on one.
+
 The monitor keeps the latest value of each (the live status line) and the extrema over the
 run (the summary written at the end, with the same keys as the in-process summary).
 """
@@ -38,6 +43,8 @@ Vec3 = tuple[float, float, float]
 
 # Groups of time stamps kept while waiting for every vehicle (older ones are dropped).
 MAX_PENDING_GROUPS = 64
+# Desired fleet positions kept per time stamp (every vehicle reports at the same instants).
+MAX_DESIRED_CACHE = 8
 
 
 @dataclass(frozen=True)
@@ -94,6 +101,7 @@ class FleetMonitor:
         self._zones = [shapely.Polygon(z) for z in config.zones_xy_m]
         self._mission_start_s = math.nan
         self._mission_end_s = math.nan
+        self._desired_cache: dict[float, FloatArray] = {}
         self.status = FleetStatus()
 
     @property
@@ -105,6 +113,7 @@ class FleetMonitor:
         """Deviation is measured from start_s (the common mission start) to end_s."""
         self._mission_start_s = float(start_s)
         self._mission_end_s = math.inf if end_s is None else float(end_s)
+        self._desired_cache.clear()
 
     def add_position(self, sysid: int, t_s: float, position_enu_m: Vec3) -> bool:
         """One position report; returns True when it completed a fleet sample."""
@@ -150,11 +159,36 @@ class FleetMonitor:
             st.run_min_nfz_clearance_m = min(st.run_min_nfz_clearance_m, st.nfz_clearance_m)
         # deviation from the plan during the mission window
         if self._mission_start_s <= t_s <= self._mission_end_s:
-            desired, _ = self._desired_at(t_s)
+            desired = self._desired_positions(t_s)
             dev = np.linalg.norm(positions - desired, axis=1)
             st.deviation_m = {s: float(dev[i]) for i, s in enumerate(cfg.sysids)}
             st.deviation_t_s = t_s
             st.run_max_deviation_m = max(st.run_max_deviation_m, float(dev.max()))
+
+    def vehicle_deviation_m(self, sysid: int, t_s: float, position_enu_m: Vec3) -> float:
+        """|r_i - r_i,HT| (m) of one report of vehicle `sysid` at its time stamp t_s (s),
+        NaN outside the mission window, for an unknown vehicle or a non-finite report. The
+        same value as the vehicle's deviation on a fleet sample of that instant; the run's
+        extrema are not touched (they stay those of fleet samples)."""
+        i = self._index.get(sysid)
+        if i is None or not (
+            math.isfinite(t_s) and self._mission_start_s <= t_s <= self._mission_end_s
+        ):
+            return math.nan
+        desired = self._desired_positions(t_s)[i]
+        d = math.dist(position_enu_m, (float(desired[0]), float(desired[1]), float(desired[2])))
+        return d if math.isfinite(d) else math.nan
+
+    def _desired_positions(self, t_s: float) -> FloatArray:
+        """Every vehicle's desired position at t_s, cached per time stamp (in lockstep all
+        vehicles report at the same instants)."""
+        cached = self._desired_cache.get(t_s)
+        if cached is None:
+            cached, _ = self._desired_at(t_s)
+            if len(self._desired_cache) >= MAX_DESIRED_CACHE:
+                del self._desired_cache[next(iter(self._desired_cache))]
+            self._desired_cache[t_s] = cached
+        return cached
 
     def _desired_at(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         cfg = self._config

@@ -13,6 +13,9 @@ each as its own processes, exactly what a user would run:
   leader process and ground station killed, a follower disarmed, a stalled subscriber, fuzz
   during a flight, bad clock input) through pytest: how many passed.
 
+A flight that fails keeps its run folder: it is copied to `logs/reliability/<part>-<k>` (the
+campaign's own work folder is temporary) and its path is in the JSON as `kept`.
+
 It prints one markdown table (the README's) and writes the raw figures as JSON. `--quick`
 runs a short version of each (for a check that the campaign itself works: minutes, not
 hours). Exit 0 if every part met its bound, 1 otherwise.
@@ -21,6 +24,7 @@ hours). Exit 0 if every part met its bound, 1 otherwise.
 from __future__ import annotations
 
 import json
+import shutil
 import statistics
 import subprocess
 import sys
@@ -32,6 +36,7 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 CASE1 = REPO / "sim" / "scenarios" / "case1.toml"
+KEPT = REPO / "logs" / "reliability"
 
 
 @dataclass(frozen=True)
@@ -76,10 +81,18 @@ def _flight(folder: Path, extra: list[str]) -> dict[str, Any]:
         summary = json.loads((folder / "summary.json").read_text())
     except (OSError, json.JSONDecodeError):
         summary = {}
+    complete = bool(summary.get("mission_complete"))
+    kept = None
+    if not complete and folder.is_dir():  # keep the evidence of a failure
+        kept = KEPT / folder.name
+        shutil.rmtree(kept, ignore_errors=True)
+        shutil.copytree(folder, kept)
+        (kept / "campaign-stderr.txt").write_text(proc.stderr)
     return {
         "exit": proc.returncode,
         "wall_s": round(time.monotonic() - t0, 1),
-        "mission_complete": bool(summary.get("mission_complete")),
+        "mission_complete": complete,
+        "kept": None if kept is None else str(kept),
         "failure": summary.get("failure"),
         "upload_wall_time_s": summary.get("upload_wall_time_s"),
         "real_time_factor": summary.get("real_time_factor"),

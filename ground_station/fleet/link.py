@@ -336,10 +336,14 @@ class TelemetryState:
             v.down_speed_mps = float(message.vz)
             if sup is not None:
                 self._faults(sup.on_position(sysid, now_s, v.down_speed_mps))
-            if self.monitor is not None and self.monitor.add_position(sysid, t_s, enu):
-                st = self.monitor.status
-                if sup is not None and st.deviation_t_s == t_s:
-                    self._faults(sup.on_deviation(now_s, st.deviation_m))
+            if self.monitor is not None:
+                self.monitor.add_position(sysid, t_s, enu)
+                if sup is not None:
+                    # per report, not per fleet sample: on a lossy link a complete fleet
+                    # sample is rare, a vehicle's own report is enough for its deviation
+                    dev = self.monitor.vehicle_deviation_m(sysid, t_s, enu)
+                    if not math.isnan(dev):
+                        self._faults(sup.on_deviation(now_s, {sysid: dev}))
         elif kind == "POSITION_TARGET_LOCAL_NED":
             sp = ned_to_enu(float(message.x), float(message.y), float(message.z))
             v.setpoint_enu_m = sp
@@ -742,10 +746,15 @@ class FleetLink:
             self.publish_pause(self._world_step)
 
     def _touch(self, sysid: int, now: float) -> None:
-        v = self.state.vehicles.get(sysid)
+        """A valid frame from vehicle `sysid` (feeder thread, holding `changed`): its link
+        age, and the supervision's evidence that it is not silent."""
+        state = self.state
+        v = state.vehicles.get(sysid)
         if v is not None:
             v.heard_wall_s = now
-            v.heard_clock_s = self.state.clock_s if self.state.clock is not None else 0.0
+            v.heard_clock_s = state.clock_s if state.clock is not None else 0.0
+            if state.supervisor is not None:
+                state.supervisor.on_heard(sysid, state.now_s(now))
 
     def _on_mavsdk_bytes(self, data: bytes) -> None:
         """MAVSDK's outgoing bytes (MAVSDK's threads): route each frame to its key."""

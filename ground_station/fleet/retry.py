@@ -30,7 +30,13 @@ from dataclasses import dataclass
 
 from ground_station.fleet.link_loss import LinkLossConfig
 
-__all__ = ["MAVSDK_DEFAULT_TIMEOUT_S", "SPEC_TIMEOUT_S", "RetryPolicy", "is_timeout"]
+__all__ = [
+    "LOSSY_ATTEMPTS",
+    "MAVSDK_DEFAULT_TIMEOUT_S",
+    "SPEC_TIMEOUT_S",
+    "RetryPolicy",
+    "is_timeout",
+]
 
 MAVSDK_DEFAULT_TIMEOUT_S = 0.5
 """MAVSDK's own default timeout (s) per request message (Mavsdk::DEFAULT_TIMEOUT_S)."""
@@ -38,6 +44,14 @@ MAVSDK_DEFAULT_TIMEOUT_S = 0.5
 SPEC_TIMEOUT_S = 1.5
 """The MAVLink mission protocol's recommended default timeout (s) before a request is sent
 again (mavlink.io, mission protocol, "Timeouts and Retries"); MAVSDK's default is 0.5 s."""
+
+LOSSY_ATTEMPTS = 32
+"""Tries of one request on a lossy link (within the 300 s budget). A whole download must
+get every item through MAVSDK's 5 tries each: at 30% loss each way a round trip passes
+with p = 0.49, an item is lost 0.51**5 = 3.5% of the time, and a download of a leader's
+mission (about 40 items) succeeds only about one time in four. 8 tries failed one
+download in 20 seeds (seed 7: vehicle 2 TIMEOUT 8 times); 32 leave 0.75**32 = 1e-4 per
+vehicle and request."""
 
 
 @dataclass(frozen=True)
@@ -84,7 +98,10 @@ class RetryPolicy:
         if loss is None or not loss.active:
             return cls()
         return cls(
-            attempts=8, budget_wall_s=300.0, effect_wait_s=5.0, upload_timeout_s=SPEC_TIMEOUT_S
+            attempts=LOSSY_ATTEMPTS,
+            budget_wall_s=300.0,
+            effect_wait_s=5.0,
+            upload_timeout_s=SPEC_TIMEOUT_S,
         )
 
 

@@ -6,12 +6,14 @@ sees into at most one `Fault` per vehicle, stamped with the clock time of the fi
 (`onset_t_s`) and of the confirmation (`detected_t_s`; simulated seconds with a simulation on
 the bus, wall seconds without). Four causes:
 
-- **silent** (`CAUSE_SILENT`): no LOCAL_POSITION_NED (10 Hz) for `silence_s` of clock time;
+- **silent** (`CAUSE_SILENT`): no valid frame at all from the vehicle (`on_heard`: its
+  telemetry is about 40 frames per second, at least 3 of them at every 10 Hz report instant:
+  ATTITUDE, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED) for `silence_s` of clock time;
   checked at every clock tick, so it is detected `silence_s` to `silence_s` + one period
-  after the last report. Absence cannot be forged: no confirmation is needed.
+  after the last frame. Absence cannot be forged: no confirmation is needed.
 - **deviation** (`CAUSE_DEVIATION`): the vehicle's distance from its desired position (the
-  `FleetMonitor`'s deviation on a fleet sample) beyond delta in `deviation_reports`
-  consecutive fleet samples (one stray report is not enough).
+  `FleetMonitor`'s deviation of each of its position reports) beyond delta in
+  `deviation_reports` consecutive reports (one stray report is not enough).
 - **disarmed** (`CAUSE_DISARMED`) and **mode** (`CAUSE_MODE`): a HEARTBEAT says the vehicle
   is disarmed, or in a mode it was not told to fly (anything but MISSION; HOLD is expected
   before the common start, after the plan's end and once its mission is complete), or in
@@ -24,7 +26,7 @@ other streams confirms it, after the claim:
 
 - it descends: LOCAL_POSITION_NED down speed >= `descent_mps` (the formation flies level;
   a disarmed vehicle falls, a failsafe or a landing descends);
-- it leaves its desired position: deviation beyond delta on a fleet sample;
+- it leaves its desired position: deviation beyond delta in one report;
 - its setpoint stream (POSITION_TARGET_LOCAL_NED, 10 Hz) stops for `setpoint_silence_s`
   while it still reports positions (a disarmed autopilot has no setpoint: motors idle), or a
   setpoint leaves the plan: position farther than `setpoint_tolerance_m`, or velocity
@@ -82,13 +84,15 @@ class SupervisionConfig:
     """Thresholds of the live supervision (times in clock seconds: simulated with a
     simulation on the bus, wall without).
 
-    silence_s: a vehicle without a position report this long is silent (the stream is 10 Hz);
+    silence_s: a vehicle without any frame this long is silent (at least 3 frames at every
+    10 Hz report instant);
     descent_mps: a down speed that confirms a claim (the mission is flown level);
     setpoint_silence_s: a setpoint stream gap that confirms a claim (10 Hz stream);
     setpoint_tolerance_m, setpoint_speed_tolerance_mps: how far a setpoint may be from the
     plan's desired position and velocity before it confirms a claim (a follower's setpoint
     is its leaders' setpoints combined, heard one period late: a few centimetres off);
-    deviation_reports: consecutive fleet samples beyond delta that make a deviation fault.
+    deviation_reports: consecutive position reports beyond delta that make a deviation
+    fault.
     """
 
     silence_s: float = 0.5
@@ -112,23 +116,35 @@ class SupervisionConfig:
 
     @classmethod
     def for_link_loss(
-        cls, loss: float, report_period_s: float = 0.1, false_alarm: float = FALSE_SILENCE
+        cls,
+        loss: float,
+        report_period_s: float = 0.1,
+        false_alarm: float = FALSE_SILENCE,
+        frames_per_report: int = 3,
     ) -> SupervisionConfig:
-        """The thresholds for a link that loses a fraction `loss` of the frames (0..1):
-        lost telemetry must not look like a silent vehicle. A silence fault needs n
-        consecutive reports of a stream (`report_period_s` apart, 10 Hz) lost, which a
-        lossy link does by chance with probability loss**n per report; n is the smallest
-        with loss**n <= false_alarm (1e-7: at 30% loss n = 14, 1.4 s; about one false
-        silence in 10^7 reports, a case1 flight has 5 x 10^4). The setpoint silence that
-        confirms a claim is raised alike. A clean link (loss 0) keeps the defaults."""
+        """The thresholds for a link that loses a fraction `loss` of the frames (0..1), each
+        independently: lost telemetry must not look like a silent vehicle.
+
+        Silence is the loss of every frame of n consecutive report instants
+        (`report_period_s` apart, 10 Hz), each with at least `frames_per_report` frames: by
+        chance with probability loss**(frames_per_report * n) per instant; n is the smallest
+        with that <= false_alarm (1e-7: at 30% loss n = 5, 0.5 s, the clean link's default;
+        about one false silence in 10^7 instants, a case1 flight has 5 x 10^4 per vehicle).
+        The setpoint silence that confirms a claim watches one stream alone (loss**n: at 30%
+        loss n = 14, 1.4 s). A clean link (loss 0) keeps the defaults."""
         base = cls()
         if not (math.isfinite(loss) and 0.0 < loss < 1.0):
             return base
-        n = math.ceil(math.log(false_alarm) / math.log(loss) - 1e-9)
+
+        def instants(frames: int) -> int:
+            return math.ceil(math.log(false_alarm) / (frames * math.log(loss)) - 1e-9)
+
         return cls(
-            silence_s=max(base.silence_s, round(n * report_period_s, 9)),
+            silence_s=max(base.silence_s, round(instants(frames_per_report) * report_period_s, 9)),
             descent_mps=base.descent_mps,
-            setpoint_silence_s=max(base.setpoint_silence_s, round(n * report_period_s, 9)),
+            setpoint_silence_s=max(
+                base.setpoint_silence_s, round(instants(1) * report_period_s, 9)
+            ),
             setpoint_tolerance_m=base.setpoint_tolerance_m,
             setpoint_speed_tolerance_mps=base.setpoint_speed_tolerance_mps,
             deviation_reports=base.deviation_reports,
@@ -191,6 +207,7 @@ class _Claim:
 class _Watch:
     """One vehicle's supervision state (clock times in s, NaN until known)."""
 
+    heard_t_s: float = math.nan
     position_t_s: float = math.nan
     setpoint_t_s: float = math.nan
     deviation_streak: int = 0
@@ -284,6 +301,12 @@ class Supervisor:
             w.claim = claim
         return []
 
+    def on_heard(self, sysid: int, t_s: float) -> None:
+        """A valid frame of any kind from vehicle `sysid` arrived at clock time t_s."""
+        w = self._watch.get(sysid)
+        if w is not None:
+            w.heard_t_s = t_s
+
     def on_position(self, sysid: int, t_s: float, down_speed_mps: float) -> list[Fault]:
         """A LOCAL_POSITION_NED of vehicle `sysid` heard at clock time t_s (vd, m/s down)."""
         w = self._watch.get(sysid)
@@ -350,7 +373,7 @@ class Supervisor:
         return self._confirm(sysid, w, t_s, "on the ground")
 
     def on_deviation(self, t_s: float, deviation_m: Mapping[int, float]) -> list[Fault]:
-        """A fleet sample's deviations (m) at clock time t_s."""
+        """Deviations (m) of one or more vehicles' position reports at clock time t_s."""
         out: list[Fault] = []
         for sysid, dev in deviation_m.items():
             w = self._watch.get(sysid)
@@ -375,7 +398,7 @@ class Supervisor:
                         sysid,
                         CAUSE_DEVIATION,
                         f"deviates {dev:.2f} m from its desired position (delta "
-                        f"{self.delta_m:g} m, {w.deviation_streak} fleet samples)",
+                        f"{self.delta_m:g} m, {w.deviation_streak} reports)",
                         w.deviation_onset_t_s,
                         t_s,
                     )
@@ -392,15 +415,15 @@ class Supervisor:
             if self.faulted(sysid):
                 continue
             last = w.position_t_s if math.isfinite(w.position_t_s) else -math.inf
-            since = max(last, self.started_t_s)
+            heard = max(last, w.heard_t_s if math.isfinite(w.heard_t_s) else -math.inf)
+            since = max(heard, self.started_t_s)
             if t_s - since > cfg.silence_s:
-                heard = "ever" if math.isinf(last) else f"since t = {last:.2f} s"
+                when = "ever" if math.isinf(heard) else f"since t = {heard:.2f} s"
                 out += self._add(
                     Fault(
                         sysid,
                         CAUSE_SILENT,
-                        f"stopped reporting (no position report {heard}, "
-                        f"{t_s - since:.2f} s of clock time)",
+                        f"stopped reporting (no frame {when}, {t_s - since:.2f} s of clock time)",
                         since,
                         t_s,
                     )

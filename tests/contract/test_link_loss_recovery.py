@@ -7,7 +7,7 @@
 - The downlink's lossy radio keeps each frame's bytes with it when it reorders frames across
   vehicles' samples.
 - The supervision's silence thresholds grow with the loss so that lost reports are not a
-  silent vehicle.
+  silent vehicle, and a silent vehicle is still found within 1 s at 30% loss.
 - The vehicle re-requests a lost item in wall time while its own clock stands still.
 """
 
@@ -23,10 +23,15 @@ from fleet_wire.decoder import WireDecoder
 from fleet_wire.mavlink import MavlinkCodec, mav
 from fleet_wire.mission_items import R_ACCEPTED
 from ground_station.fleet.link import FleetLink
-from ground_station.fleet.link_loss import LinkLossConfig
+from ground_station.fleet.link_loss import LinkLossConfig, LossyChannel
 from ground_station.fleet.missions import to_mavsdk_items
 from ground_station.fleet.retry import RetryPolicy, is_timeout
-from ground_station.fleet.supervision import SupervisionConfig
+from ground_station.fleet.supervision import (
+    CAUSE_SILENT,
+    SupervisionConfig,
+    SupervisionWindow,
+    Supervisor,
+)
 from tests.contract.test_mission_protocol import leader_items
 from vehicle.mission_protocol import MissionProtocol, MissionVerdict
 
@@ -178,11 +183,45 @@ def test_frames_reordered_across_vehicles_keep_their_own_bytes() -> None:
 def test_silence_thresholds_grow_with_the_loss() -> None:
     assert SupervisionConfig.for_link_loss(0.0) == SupervisionConfig()
     lossy = SupervisionConfig.for_link_loss(0.3)
-    n = round(lossy.silence_s / 0.1)
+    # silence: every frame (>= 3 per 10 Hz instant) of n instants lost
+    assert lossy.silence_s == 0.5  # 0.3**15 <= 1e-7: within 1 s even at 30% loss
+    n = round(lossy.setpoint_silence_s / 0.1)  # one stream alone
     assert 0.3**n <= 1e-7 < 0.3 ** (n - 1)
-    assert lossy.setpoint_silence_s == lossy.silence_s
-    assert SupervisionConfig.for_link_loss(0.01).silence_s == 0.5  # 4 reports suffice
-    assert math.isclose(SupervisionConfig.for_link_loss(0.5).silence_s, 2.4)
+    assert SupervisionConfig.for_link_loss(0.01).silence_s == 0.5
+    assert math.isclose(SupervisionConfig.for_link_loss(0.5).silence_s, 0.8)  # 0.5**24
+    assert math.isclose(SupervisionConfig.for_link_loss(0.5).setpoint_silence_s, 2.4)
+
+
+def test_at_30_percent_loss_no_vehicle_looks_silent_and_a_silent_one_is_found_within_1_s() -> None:
+    """The downlink's real LossyChannel (30% loss, duplication, reordering) between a
+    vehicle's telemetry (ATTITUDE, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED at 10 Hz,
+    HEARTBEAT at 1 Hz) and the supervision, over 6 x 10^4 report instants: no false
+    silence; once the vehicle stops, the fault comes within 1 s of clock time."""
+    config = SupervisionConfig.for_link_loss(0.3)
+    sup = Supervisor([1], delta_m=0.5, config=config)
+    sup.start(SupervisionWindow(start_at_s=0.0, mission_end_s=1e9), 0.0)
+    channel: LossyChannel[tuple[int, str]] = LossyChannel(
+        LinkLossConfig(loss=0.3, duplicate=0.05, reorder=0.05, seed=7)
+    )
+    tick_s, instants = 0.02, 60_000
+    for k in range(1, instants * 5 + 1):
+        t_s = k * tick_s
+        if k % 5 == 0:  # a 10 Hz report instant
+            frames = [(1, "ATTITUDE"), (1, "LOCAL_POSITION_NED"), (1, "POSITION_TARGET")]
+            if k % 50 == 0:
+                frames.append((1, "HEARTBEAT"))
+            for sysid, _kind in channel.pass_frames(frames):
+                sup.on_heard(sysid, t_s)
+        assert sup.on_clock(t_s) == [], f"false silence at t = {t_s:.2f} s"
+    stopped_s = instants * 5 * tick_s
+    fault = None
+    k = instants * 5
+    while fault is None:
+        k += 1
+        faults = sup.on_clock(k * tick_s)
+        fault = faults[0] if faults else None
+    assert fault.cause == CAUSE_SILENT and fault.sysid == 1
+    assert fault.detected_t_s - stopped_s <= 1.0
 
 
 def test_the_vehicle_re_requests_a_lost_item_in_wall_time() -> None:

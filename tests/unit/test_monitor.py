@@ -107,6 +107,36 @@ def test_incomplete_groups_are_not_fleet_samples() -> None:
     assert len(mon.latest_positions) == len(cfg.sysids) - 1
 
 
+def test_one_report_gives_the_vehicle_deviation_a_fleet_sample_would() -> None:
+    """Per-report deviation (the live supervision's, on a lossy link) equals the fleet
+    sample's, is NaN outside the mission window and for a stranger, and leaves the run's
+    extrema to fleet samples."""
+    mon, cfg, traj, alphas = _setup()
+    mon.set_mission_window(2.0, 10.0)
+    rng = np.random.default_rng(3)
+    for t in (2.0, 3.3, 7.1, 10.0):
+        pos = _desired(traj, alphas, t - 2.0, cfg.z_m) + rng.normal(
+            0.0, 0.2, (cfg.alphas.shape[0], 3)
+        )
+        per_report = [
+            mon.vehicle_deviation_m(s, t, tuple(pos[i])) for i, s in enumerate(cfg.sysids)
+        ]
+        for i, sysid in enumerate(cfg.sysids):
+            mon.add_position(sysid, t, tuple(pos[i]))
+        assert mon.status.deviation_t_s == t
+        for i, sysid in enumerate(cfg.sysids):
+            assert per_report[i] == pytest.approx(mon.status.deviation_m[sysid], abs=1e-12)
+    inside = tuple(_desired(traj, alphas, 0.0, cfg.z_m)[0])
+    assert math.isnan(mon.vehicle_deviation_m(1, 1.9, inside))  # before the window
+    assert math.isnan(mon.vehicle_deviation_m(1, 10.1, inside))  # after it
+    assert math.isnan(mon.vehicle_deviation_m(99, 3.0, inside))  # not a fleet vehicle
+    assert math.isnan(mon.vehicle_deviation_m(1, math.nan, inside))
+    assert math.isnan(mon.vehicle_deviation_m(1, 3.0, (math.nan, 0.0, 0.0)))
+    before = mon.summary()
+    mon.vehicle_deviation_m(1, 3.0, (1e5, 0.0, 0.0))
+    assert mon.summary() == before
+
+
 def test_final_position_error() -> None:
     _, cfg, _, _ = _setup()
     scenario = load_scenario(CASE1)
