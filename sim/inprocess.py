@@ -38,7 +38,9 @@ Measured against the plan (not against the vehicles' own guidance), from the tru
 sampled every guidance period: the desired position of UAV i by the homogeneous
 transformation, r_i,HT(t) = sum_l alpha_il P_l(t - t_start) at z (paper eq. globdespos), from
 the planner's own `LeaderTrajectory`. The final position error is taken at t_k2 (the end of
-the post-mission hold, when the landing is commanded).
+the post-mission hold, when the landing is commanded). The vehicles' frames also go through
+the launcher's telemetry core (`sim.telemetry.FleetTelemetry`) for summary.json's
+`telemetry_digest`, the same digest of the periodic state messages as the bus run's.
 """
 
 from __future__ import annotations
@@ -119,6 +121,9 @@ class FlightSummary:
     failsafes: int = 0
     failure: str | None = None
     """Why the flight did not complete as commanded (None: it did), one line."""
+    telemetry_digest: dict[str, Any] | None = None
+    """`sim.telemetry.FleetTelemetry.telemetry_digest` of the vehicles' frames (None: not
+    taken; the multi-process run adds its own from the bus to summary.json)."""
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -268,6 +273,7 @@ def fly_in_process(
     from ground_station.fleet.procedure import Phase, ProcedureConfig, gate_schedule
     from sim.inprocess_gcs import InProcessGroundStation, gcs_config
     from sim.launcher import fleet_file  # (the launcher imports this module)
+    from sim.telemetry import FleetTelemetry
     from sim.world import WorldConfig, moving_people, world_every_steps, world_state_json
     from vehicle.bus_link import build_host
     from vehicle.fleet_config import fleet_config_from_mapping
@@ -294,6 +300,8 @@ def fly_in_process(
         gcs_config(plan.sysids, plan.leader_sysids, plan.missions, plan.z_m, schedule)
     )
     wire = _Wire(sink, sysids) if sink is not None else None
+    telemetry = FleetTelemetry(sysids)  # for the digest, as the launcher takes it off the bus
+    out_keys = {s: vehicle_out_key(s) for s in sysids}
     people = moving_people(scenario.presence.bumps)
     world_period_s = next(f.default for f in fields(WorldConfig) if f.name == "world_period_s")
     world_every = world_every_steps(float(cast(float, world_period_s)), CLOCK_PERIOD_S)
@@ -329,6 +337,7 @@ def fly_in_process(
     def from_vehicle(sysid: int, data: bytes, t_s: float) -> None:
         if wire is not None:
             wire.vehicle(sysid, data, t_s)
+        telemetry.feed(out_keys[sysid], data)
         gcs.receive(sysid, data, t_s)
 
     def exchange(t_s: float, step: int) -> None:
@@ -420,6 +429,7 @@ def fly_in_process(
         mission_end_s=mission_end_s,
         failsafes=failsafes,
         failure=failure,
+        telemetry_digest=telemetry.telemetry_digest(),
     )
 
 
