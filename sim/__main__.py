@@ -8,6 +8,7 @@
     python -m sim run [SCENARIO] [--plan PLAN.json] --log-dir DIR [--in-process] [--no-figures]
                       [--no-record]
                       [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
+                      [--disturbance SYSID:T_S:DURATION_S:AE,AN,AU ...]
     python -m sim world [--listen EP] [--participants A,B] [--period-s S] [--realtime]
                         [--speed X] [--max-sim-s T] [--scenario FILE]
     python -m sim bridge [--udp HOST:PORT] [--bind HOST:PORT] [--connect EP]
@@ -105,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "(default: save DIR/run.rrd)")  # fmt: skip
     run.add_argument("--no-record", dest="record", action="store_false",
                      help="no DIR/run.mcap and onboard logs (in-process too)")  # fmt: skip
+    run.add_argument("--disturbance", action="append", default=None, metavar="SPEC",
+                     help="bus runs: simulated push on UAV SYSID, acceleration AE,AN,AU "
+                     "(m/s^2, x east, y north, z up) during [T_S, T_S + DURATION_S) of "
+                     "simulated time, unknown to its autopilot; repeatable")  # fmt: skip
     run.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                      help="the ground station's live status (default: on a terminal)")  # fmt: skip
     from sim.bridge import add_bridge_arguments
@@ -131,10 +136,14 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim.inprocess import run_in_process
     from sim.rerun_view import parse_rerun_sink
+    from vehicle.disturbance import parse_disturbances
 
     if list(args.rerun) != ["save"]:  # `save` alone: DIR/run.rrd
         parse_rerun_sink(list(args.rerun))  # ViewInputError (exit 2) before anything runs
+    disturbances = parse_disturbances(args.disturbance)  # VehicleConfigError: exit 2
     if args.in_process:
+        if disturbances:
+            raise SimUsageError("--disturbance: only on the bus (not with --in-process)")
         if (args.link_loss, args.link_duplicate, args.link_reorder) != (0.0, 0.0, 0.0):
             raise SimUsageError("--link-loss: only on the bus (the in-process run has no link)")
         summary = run_in_process(
@@ -179,6 +188,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 record=args.record,
                 step_deadline_s=args.step_deadline_s,
                 link_loss=link_loss if link_loss.active else None,
+                disturbances=disturbances,
             )
         )
     ok = (

@@ -32,6 +32,8 @@ goes to the terminal).
 
 DIR/summary.json (written atomically, last) has the keys of the in-process summary, computed
 from the frames that crossed the bus (`sim.telemetry`), not from inside the vehicles.
+`--disturbance` pushes (`vehicle.disturbance`) go to the vehicle process hosting their UAV
+and are listed in summary.json ("disturbances").
 """
 
 from __future__ import annotations
@@ -72,6 +74,8 @@ from sim.inprocess import (
 )
 from sim.rerun_view import run_folder_sink
 from sim.telemetry import FleetTelemetry
+from vehicle.disturbance import Disturbance, format_disturbance
+from vehicle.errors import VehicleConfigError
 
 READY_TIMEOUT_S = 120.0
 """Wall time (s) a child may take to report ready (first runs compile numba kernels)."""
@@ -103,6 +107,7 @@ class LaunchConfig:
     record: bool = True  # DIR/run.mcap and DIR/vehicle-<sysid>.mcap
     step_deadline_s: float | None = None  # the world's --step-deadline-s (None: its default)
     link_loss: LinkLossConfig | None = None  # a lossy ground-station link (the fly options)
+    disturbances: tuple[Disturbance, ...] = ()  # simulated pushes (vehicle.disturbance)
 
 
 def free_tcp_endpoint() -> str:
@@ -251,6 +256,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
     """Run the fleet (see the module docstring) and write DIR/summary.json."""
     wall0 = time.perf_counter()
     scenario, trajectory, doc = resolve_plan(config.scenario_path, config.plan_path)
+    for d in config.disturbances:  # bad input (exit 2), before anything runs
+        if d.sysid > scenario.n_uavs:
+            raise VehicleConfigError(
+                "--disturbance sysid", d.sysid, f"not a UAV of the scenario (1..{scenario.n_uavs})"
+            )
     out = config.log_dir
     out.mkdir(parents=True, exist_ok=True)
     plan_path = write_json_atomic(out / "plan.json", doc)
@@ -347,6 +357,9 @@ def launch(config: LaunchConfig) -> FlightSummary:
                             f"{a}-{b}", "--name", name, "--connect", endpoint]  # fmt: skip
             if config.record:
                 vehicle_argv += ["--log-dir", str(out)]
+            for d in config.disturbances:  # each to the process hosting its vehicle
+                if a <= d.sysid <= b:
+                    vehicle_argv += ["--disturbance", format_disturbance(d)]
             children.start(name, vehicle_argv)
         for name in names:
             children.wait_line(name, lambda s: s.startswith('{"ready"'), READY_TIMEOUT_S)
@@ -459,6 +472,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         record_segments=[_segment_file(out, k + 1) for k in range(len(segments))]
         if config.record
         else [],
+        disturbances=[d.as_dict() for d in config.disturbances],
         dropped_inputs={
             "launcher": {**telemetry.wire.as_dict(), "invalid_values": telemetry.invalid_values}
         },

@@ -3,10 +3,14 @@
     python -m vehicle --config FLEET.json --sysids 1-18 [--name NAME]
                       [--connect tcp/127.0.0.1:7447 ...] [--log-dir DIR]
                       [--period-s S] [--gcs-link-wall-s S]
+                      [--disturbance SYSID:T_S:DURATION_S:AE,AN,AU ...]
 
 hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
 own MAVLink system, in one process (`vehicle.bus_link`); with --log-dir each vehicle writes
-its onboard log DIR/vehicle-<sysid>.mcap (`vehicle.onboard_log`). Exit status: 0 after a clock
+its onboard log DIR/vehicle-<sysid>.mcap (`vehicle.onboard_log`). Each --disturbance
+(repeatable) pushes hosted vehicle SYSID with the acceleration (AE east, AN north, AU up,
+m/s^2) during [T_S, T_S + DURATION_S) of simulated time, a gust its autopilot does not know
+of (`vehicle.disturbance`). Exit status: 0 after a clock
 stop or SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
 """
 
@@ -36,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="lockstep period (simulated s per step; default 0.1)")  # fmt: skip
     parser.add_argument("--gcs-link-wall-s", type=float, default=None,
                         help="ground-station stall guard (wall s; default 20)")  # fmt: skip
+    parser.add_argument("--disturbance", action="append", default=None, metavar="SPEC",
+                        help="simulated push SYSID:T_S:DURATION_S:AE,AN,AU (m/s^2, "
+                        "x east, y north, z up; repeatable)")  # fmt: skip
     return parser
 
 
@@ -44,9 +51,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT, BusKeyError, participant_key
     from fleet_wire.clock import DEFAULT_PERIOD_S
     from vehicle.bus_link import GCS_LINK_WALL_S, BusLinkConfig, main_loop
+    from vehicle.disturbance import parse_disturbances
     from vehicle.fleet_config import load_fleet_config, parse_sysids
 
     try:
+        disturbances = parse_disturbances(args.disturbance)
         fleet = load_fleet_config(args.config)
         sysids = parse_sysids(args.sysids, fleet)
         name = args.name or f"vehicles-{args.sysids.replace(',', '_')}"
@@ -60,9 +69,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             gcs_link_wall_s=GCS_LINK_WALL_S
             if args.gcs_link_wall_s is None
             else args.gcs_link_wall_s,
+            disturbances=disturbances,
         )
     except (VehicleError, BusKeyError, ValueError) as exc:
-        # ValueError: BusLinkConfig's checks of --period-s / --gcs-link-wall-s
+        # ValueError: BusLinkConfig's checks of --period-s / --gcs-link-wall-s /
+        # --disturbance (a vehicle not hosted here)
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     return main_loop(fleet, config)

@@ -57,6 +57,7 @@ from typing import Any
 from fleet_wire import bus
 from fleet_wire.clock import DEFAULT_PERIOD_S, ClockFollower, StepDone, step_time_s
 from vehicle.autopilot import AutopilotConfig
+from vehicle.disturbance import Disturbance
 from vehicle.fleet_config import FleetConfig
 from vehicle.host import VehicleConfig, VehicleHost
 from vehicle.mission_protocol import MissionProtocolConfig
@@ -80,7 +81,8 @@ class BusLinkConfig:
     """name: participant name; sysids: hosted vehicles; connect: zenoh endpoints;
     log_dir: folder of the onboard logs (`vehicle.onboard_log`; None: no onboard log);
     period_s: the world's lockstep period (simulated s per step: ticks at other times are
-    dropped); gcs_link_wall_s: the ground-station stall guard (wall s, module docstring)."""
+    dropped); gcs_link_wall_s: the ground-station stall guard (wall s, module docstring);
+    disturbances: simulated pushes on hosted vehicles (`vehicle.disturbance`)."""
 
     name: str
     sysids: tuple[int, ...]
@@ -88,16 +90,26 @@ class BusLinkConfig:
     log_dir: str | None = None
     period_s: float = DEFAULT_PERIOD_S
     gcs_link_wall_s: float = GCS_LINK_WALL_S
+    disturbances: tuple[Disturbance, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("period_s", "gcs_link_wall_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name}: must be a positive number of seconds, got {value}")
+        for d in self.disturbances:
+            if d.sysid not in self.sysids:
+                raise ValueError(
+                    f"--disturbance: vehicle {d.sysid} is not hosted here (--sysids "
+                    f"{','.join(map(str, self.sysids))})"
+                )
 
 
-def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
-    """The host of these vehicles of the fleet (link-loss failsafe left to the shell)."""
+def build_host(
+    fleet: FleetConfig, sysids: Sequence[int], disturbances: Sequence[Disturbance] = ()
+) -> VehicleHost:
+    """The host of these vehicles of the fleet (link-loss failsafe left to the shell), with
+    the simulated disturbances of hosted vehicles (`vehicle.disturbance`)."""
     af = fleet.airframe
     autopilot = AutopilotConfig(
         takeoff_altitude_m=fleet.takeoff_altitude_m,
@@ -125,7 +137,9 @@ def build_host(fleet: FleetConfig, sysids: Sequence[int]) -> VehicleHost:
         )
         for s in sysids
     ]
-    return VehicleHost(configs, airframe=af, period_s=fleet.period_s)
+    return VehicleHost(
+        configs, airframe=af, period_s=fleet.period_s, disturbances=tuple(disturbances)
+    )
 
 
 class BusLink:
@@ -134,7 +148,7 @@ class BusLink:
     def __init__(self, fleet: FleetConfig, config: BusLinkConfig) -> None:
         self._fleet = fleet
         self._config = config
-        self._host = build_host(fleet, config.sysids)
+        self._host = build_host(fleet, config.sysids, config.disturbances)
         # SimpleQueue: its put() is reentrant, so the signal handler may call it while the
         # main thread is inside get() (a queue.Queue could deadlock on its own lock).
         self._queue: queue.SimpleQueue[tuple[str, Any, bytes]] = queue.SimpleQueue()  # kind, who

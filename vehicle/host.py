@@ -39,6 +39,10 @@ raises, is put in FAILSAFE (lands in place) and counted, the others fly on; `adv
 sees a non-finite setpoint. Only misuse by the shell raises HostError (an unknown sysid, a step
 back in time or to a non-finite time).
 
+Simulated disturbances (`vehicle.disturbance`, wind gusts): pushes given to the constructor
+are added to the pushed vehicles' states after each batch physics call, outside the compiled
+kernel; the autopilots do not know of them. With none configured a step does no extra work.
+
 Times are the fleet's shared clock t_s (s): sim time in lockstep, or a wall-derived clock in
 the real-time shell (`vehicle.udp_link`). Positions are in the paper frame (x east, y north,
 z up, m from the fleet's home); every vehicle of a fleet shares one home, so that leader
@@ -60,6 +64,7 @@ from fleet_wire.ids import VEHICLE_COMPONENT_ID
 from fleet_wire.mavlink import GeodeticHome, MavlinkCodec, MavlinkMessage
 from vehicle.airframe import AirframeParams, ControlGains
 from vehicle.autopilot import Autopilot, AutopilotConfig, AutopilotEvent
+from vehicle.disturbance import Disturbance
 from vehicle.endpoint import EndpointConfig, StreamRates, VehicleEndpoint
 from vehicle.flight_core import (
     I_PHI,
@@ -171,6 +176,9 @@ class VehicleHost:
     airframe, gains: shared by every hosted vehicle.
     period_s: nominal guidance period (s); `run` steps by it. `step` accepts any later t_s.
     t0_s: the clock reading (s) at which the vehicles are in their initial state.
+    disturbances: simulated pushes on hosted vehicles (`vehicle.disturbance`), applied to
+        the states after each batch physics call; unknown to the autopilots. Each one's sysid
+        must be hosted here. None configured (the default): nothing is added to a step.
     """
 
     def __init__(
@@ -180,6 +188,7 @@ class VehicleHost:
         gains: ControlGains | None = None,
         period_s: float = DEFAULT_PERIOD_S,
         t0_s: float = 0.0,
+        disturbances: Sequence[Disturbance] = (),
     ) -> None:
         if not configs:
             raise HostError("a host needs at least one vehicle")
@@ -227,6 +236,13 @@ class VehicleHost:
             hosted = _Hosted(index, cfg, autopilot, endpoint)
             self._vehicles.append(hosted)
             self._by_sysid[cfg.sysid] = hosted
+        for d in disturbances:
+            if d.sysid not in self._by_sysid:
+                raise HostError(f"disturbance of vehicle {d.sysid}: not hosted here ({sysids})")
+        self._disturbances: list[tuple[int, Disturbance]] = [
+            (self._by_sysid[d.sysid].index, d) for d in disturbances
+        ]
+        """(row, disturbance) of the pushes still to come or acting (expired ones dropped)."""
         self.on_peer_bytes: Callable[[int, bytes], None] | None = None
         """Optional hook: called with (sysid, bytes) for everything a hosted vehicle sends, so
         that a transport can broadcast it to vehicles of other hosts (the same bytes that
@@ -412,6 +428,8 @@ class VehicleHost:
             raise HostError(f"step to t = {t_s} s is before the host's t = {self._t_s} s")
         if dt_s > 1e-9:
             self._advance(dt_s)
+            if self._disturbances:  # only when some are configured: none costs nothing
+                self._disturb(self._t_s, t_s)
         self._t_s = t_s
         out: dict[int, bytes] = {}
         rows = self._states.tolist()  # one conversion for all vehicles (hot path)
@@ -476,6 +494,29 @@ class VehicleHost:
             self._acc_d[bad] = 0.0
             self._yaw_d[bad] = self._states[bad, I_PSI]
             advance(self._states, *args, self.airframe, self.gains, out=self._states)
+
+    def _disturb(self, t0_s: float, t1_s: float) -> None:
+        """The disturbances' effect over the step [t0_s, t1_s) (`vehicle.disturbance`): for
+        the overlap tau (s) with a window, velocity += a tau and position += a tau^2 / 2 (the
+        push taken as acting at the end of the step); a vehicle on the ground is not moved,
+        and none is pushed below it. Disturbances whose window has passed are dropped."""
+        states = self._states
+        for row, d in self._disturbances:
+            tau = d.overlap_s(t0_s, t1_s)
+            if tau <= 0.0 or states[row, I_Z] <= ON_GROUND_HEIGHT_M:
+                continue
+            ax, ay, az = d.accel_enu_m_s2
+            half = 0.5 * tau * tau
+            states[row, I_VX] += ax * tau
+            states[row, I_VY] += ay * tau
+            states[row, I_VZ] += az * tau
+            states[row, I_X] += ax * half
+            states[row, I_Y] += ay * half
+            states[row, I_Z] += az * half
+            if states[row, I_Z] < 0.0:
+                states[row, I_Z] = 0.0
+                states[row, I_VZ] = max(0.0, states[row, I_VZ])
+        self._disturbances = [(row, d) for row, d in self._disturbances if d.end_t_s > t1_s]
 
     def _update_vehicle(
         self, hosted: _Hosted, t_s: float, state: KinematicState
