@@ -52,6 +52,7 @@ __all__ = [
     "SignatureVerifier",
     "SigningError",
     "SigningKey",
+    "default_key_path",
     "read_key_file",
     "signing_timestamp",
     "strip_signature",
@@ -116,11 +117,25 @@ class SigningKey:
     __str__ = __repr__
 
 
+def default_key_path() -> Path:
+    """Where `python -m ground_station keygen` puts the fleet key unless told otherwise:
+    $XDG_CONFIG_HOME/cdf/fleet.key (~/.config/cdf/fleet.key), outside every run folder."""
+    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(base) / "cdf" / "fleet.key"
+
+
 def write_key_file(path: Path, key: SigningKey) -> None:
     """Write `key` to a new file at `path` (64 hex digits and a newline), mode 0600.
 
     Refuses to overwrite an existing file (a fleet's key is replaced on purpose, by
-    removing the old file first): SigningError."""
+    removing the old file first): SigningError. A missing parent folder is created, mode
+    0700."""
+    try:
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SigningError(
+            f"key file: cannot create folder {str(path.parent)!r}: {exc.strerror}"
+        ) from None
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileExistsError:

@@ -5,6 +5,7 @@
                                  [--status | --no-status] [--timeout-s T]
                                  [--fault-hold-s T]
     python -m ground_station verify PLAN
+    python -m ground_station keygen [--key-file PATH]
 
 `plan` loads and validates a scenario file, plans the leaders' deformation (A*), builds the
 leaders' trajectory, verifies it (ground_station.plan_verify), writes DIR/plan.json
@@ -22,6 +23,10 @@ the mission, stops reporting or deviates beyond delta is detected within a secon
 time; the ground station holds the whole formation, lands it together --fault-hold-s later
 (simulated seconds with a simulation on the bus), and exits 1 naming the vehicle and the
 cause.
+
+`keygen` generates the fleet's 32-byte MAVLink 2 signing key into a new file, mode 0600
+(default ~/.config/cdf/fleet.key, outside every run folder; an existing file is never
+overwritten) and prints its path and key id; the key itself is never printed.
 
 Exit status: 0 success; 2 bad input (scenario or plan file, missing file, bad arguments), with
 one line "error: <message>" on stderr and no traceback; 3 no valid deformation exists.
@@ -143,6 +148,20 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_keygen(args: argparse.Namespace) -> int:
+    """Generate the fleet signing key into a new 0600 file; print the path and key id."""
+    from fleet_wire.signing import SigningError, SigningKey, default_key_path, write_key_file
+
+    path = Path(args.key_file) if args.key_file else default_key_path()
+    key = SigningKey.generate()
+    try:
+        write_key_file(path, key)
+    except SigningError as exc:
+        return report_error(exc)
+    print(f"signing key {key.key_id} written to {path} (mode 0600)")
+    return EXIT_OK
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     """Fly a plan (or a scenario, planned first) with the fleet on the bus (exit 0 / 1)."""
     import signal
@@ -246,6 +265,9 @@ def build_parser() -> argparse.ArgumentParser:
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")
     verify.add_argument("plan", help="plan.json")
     verify.set_defaults(func=cmd_verify)
+    keygen = sub.add_parser("keygen", help="generate the fleet's MAVLink signing key (0600)")
+    keygen.add_argument("--key-file", help="where (default ~/.config/cdf/fleet.key)")
+    keygen.set_defaults(func=cmd_keygen)
     return parser
 
 
