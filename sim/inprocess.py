@@ -8,11 +8,13 @@ exactly as the vehicle process steps it on the world's ticks. Followers in the o
 their leaders' setpoints and mission completion directly (the host's docstring). The ground
 side is `sim.inprocess_gcs.InProcessGroundStation`, a pure MAVLink sequencer that follows the
 bus ground station's gated procedure (`ground_station.fleet.procedure.gate_schedule`): at
-t = 0 (the gate) mission upload and download check with the mission protocol, arm, take-off
-altitude and take-off; at t_k1 (25 s) CMD_START_MISSION_AT for t_k1 + START_MARGIN_S; at
-t_k2 (plan end + HOLD_AFTER_S) land; the run ends when every vehicle reports disarmed on the
-ground. A GCS HEARTBEAT goes out every simulated second. The mission items are the ground
-station's own (`ground_station.fleet.missions.fleet_missions`).
+t = 0 (the gate) mission and fence upload and download check with the mission protocol (the
+fence: the no-fly zones and the motion space, the bus ground station's own items, so the
+vehicles enforce it as on the bus), arm, take-off altitude and take-off; at t_k1 (25 s)
+CMD_START_MISSION_AT for t_k1 + START_MARGIN_S; at t_k2 (plan end + HOLD_AFTER_S) land; the
+run ends when every vehicle reports disarmed on the ground. A GCS HEARTBEAT goes out every
+simulated second. The mission items are the ground station's own
+(`ground_station.fleet.missions.fleet_missions`).
 
 **What would have crossed the bus** is fed, in the order it would arrive, to the recorder's
 pure core (`sim.record.FlightRecorder`) and written to DIR/run.mcap through the recorder's
@@ -68,6 +70,9 @@ from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
 
 if TYPE_CHECKING:
+    from ground_station.fleet.missions import FlightPlan
+    from ground_station.fleet.procedure import GateSchedule
+    from sim.inprocess_gcs import InProcessGroundStation
     from vehicle.autopilot import AutopilotEvent
     from vehicle.host import VehicleHost
 
@@ -254,6 +259,48 @@ class _EventTee:
         return events
 
 
+@dataclass(frozen=True)
+class InProcessFleet:
+    """What an in-process run flies: the ground station's plan (`flight_plan`: missions and
+    fence), the one host of every vehicle, the gates and the in-memory ground station."""
+
+    plan: FlightPlan
+    host: VehicleHost
+    schedule: GateSchedule
+    gcs: InProcessGroundStation
+
+
+def in_process_fleet(
+    scenario: Scenario, trajectory: LeaderTrajectory, alphas: FloatArray
+) -> InProcessFleet:
+    """The vehicles and the ground station of an in-process run, as they are at t = 0."""
+    from ground_station.fleet.missions import flight_plan
+    from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
+    from sim.inprocess_gcs import InProcessGroundStation, gcs_config
+    from sim.launcher import fleet_file  # (the launcher imports this module)
+    from vehicle.bus_link import build_host
+    from vehicle.fleet_config import fleet_config_from_mapping
+
+    plan = flight_plan(scenario, trajectory, alphas)
+    fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S))
+    host = build_host(fleet, tuple(v.sysid for v in fleet.vehicles))
+    schedule = gate_schedule(
+        ProcedureConfig(
+            sysids=plan.sysids,
+            leader_sysids=plan.leader_sysids,
+            z_m=plan.z_m,
+            duration_s=plan.duration_s,
+            period_s=CLOCK_PERIOD_S,
+            start_margin_s=START_MARGIN_S,
+            hold_s=HOLD_AFTER_S,
+        )
+    )
+    gcs = InProcessGroundStation(
+        gcs_config(plan.sysids, plan.leader_sysids, plan.missions, plan.z_m, schedule, plan.fence)
+    )
+    return InProcessFleet(plan, host, schedule, gcs)
+
+
 def fly_in_process(
     scenario: Scenario,
     trajectory: LeaderTrajectory,
@@ -269,36 +316,16 @@ def fly_in_process(
     sink: gets every sample that would have crossed the bus, in arrival order (None: none);
     onboard_log_dir: where the vehicles' onboard logs go (None: none).
     """
-    from ground_station.fleet.missions import flight_plan
-    from ground_station.fleet.procedure import Phase, ProcedureConfig, gate_schedule
-    from sim.inprocess_gcs import InProcessGroundStation, gcs_config
-    from sim.launcher import fleet_file  # (the launcher imports this module)
+    from ground_station.fleet.procedure import Phase
     from sim.telemetry import FleetTelemetry
     from sim.world import WorldConfig, moving_people, world_every_steps, world_state_json
-    from vehicle.bus_link import build_host
-    from vehicle.fleet_config import fleet_config_from_mapping
 
     wall0 = time.perf_counter()
     n = scenario.n_uavs
-    plan = flight_plan(scenario, trajectory, alphas)
-    fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S))
-    sysids = tuple(v.sysid for v in fleet.vehicles)
-    host = build_host(fleet, sysids)
+    fleet = in_process_fleet(scenario, trajectory, alphas)
+    plan, host, schedule, gcs = fleet.plan, fleet.host, fleet.schedule, fleet.gcs
+    sysids = host.sysids
     host.enable_event_log()
-    schedule = gate_schedule(
-        ProcedureConfig(
-            sysids=plan.sysids,
-            leader_sysids=plan.leader_sysids,
-            z_m=plan.z_m,
-            duration_s=plan.duration_s,
-            period_s=CLOCK_PERIOD_S,
-            start_margin_s=START_MARGIN_S,
-            hold_s=HOLD_AFTER_S,
-        )
-    )
-    gcs = InProcessGroundStation(
-        gcs_config(plan.sysids, plan.leader_sysids, plan.missions, plan.z_m, schedule)
-    )
     wire = _Wire(sink, sysids) if sink is not None else None
     telemetry = FleetTelemetry(sysids)  # for the digest, as the launcher takes it off the bus
     out_keys = {s: vehicle_out_key(s) for s in sysids}

@@ -11,9 +11,14 @@ times:
    protocol (MISSION_COUNT, then a MISSION_ITEM_INT for every MISSION_REQUEST_INT, until the
    vehicle's MISSION_ACK), downloaded back (MISSION_REQUEST_LIST, MISSION_COUNT,
    MISSION_REQUEST_INT / MISSION_ITEM_INT per item, MISSION_ACK) and compared item by item;
-   every vehicle armed (MAV_CMD_COMPONENT_ARM_DISARM), its take-off altitude set
-   (PARAM_SET MIS_TAKEOFF_ALT = z, as MAVSDK's set_takeoff_altitude) and take-off commanded
-   (MAV_CMD_NAV_TAKEOFF, NaN params: the vehicle climbs to MIS_TAKEOFF_ALT). The clock opens.
+   with a fence (`GcsConfig.fence`: the bus ground station's own items,
+   `ground_station.fleet.missions.flight_plan`), it goes to every vehicle the same way
+   after the missions, every message carrying mission_type FENCE (as MAVSDK's
+   MissionRaw.upload_geofence / download_geofence do on the bus: missions uploaded, fences
+   uploaded, missions checked, fences checked); every vehicle armed
+   (MAV_CMD_COMPONENT_ARM_DISARM), its take-off altitude set (PARAM_SET MIS_TAKEOFF_ALT = z,
+   as MAVSDK's set_takeoff_altitude) and take-off commanded (MAV_CMD_NAV_TAKEOFF, NaN params:
+   the vehicle climbs to MIS_TAKEOFF_ALT). The clock opens.
 2. at the first gate step k1 (t_k1 = the take-off allowance): every vehicle must be in HOLD;
    CMD_START_MISSION_AT (start at t_k1 + start margin) to every vehicle.
 3. at the second gate step k2 (the end of the plan plus the hold): every leader must report
@@ -23,7 +28,8 @@ times:
 
 A GCS HEARTBEAT goes to every vehicle once per `heartbeat_period_s` of simulated time (the
 same frame on every vehicle's link, as the bus routes a broadcast). Any failure (a refused
-command or upload, a mission that differs when downloaded, a vehicle in FAILSAFE or silent for
+command or upload (a refused fence included; the reason ends with the vehicle's
+STATUSTEXT), a mission or fence that differs when downloaded, a vehicle in FAILSAFE or silent for
 `link_timeout_s`, not in HOLD at k1, leaders not done at k2, no answer) ends the sequence in
 FAILED with a one-line reason; if the fleet was flying, every vehicle is commanded to land
 (the bus run's `abort_flight`) and the sequence finishes once all are down.
@@ -48,16 +54,18 @@ from fleet_wire.mavlink import (
     FrameStream,
     MavlinkCodec,
     MavlinkMessage,
+    StatustextAssembler,
     encode_start_at,
     fleet_mode_name,
     frame_message_id,
 )
 from fleet_wire.mavlink import mav as _mav
-from fleet_wire.mission_items import R_ACCEPTED, MissionItemInt
+from fleet_wire.mission_items import FENCE_MISSION_TYPE, R_ACCEPTED, MissionItemInt
 from ground_station.fleet.missions import mission_differences
 from ground_station.fleet.procedure import FLYING_PHASES, GateSchedule, Phase
 
 _NAN = math.nan
+MISSION_MISSION_TYPE: int = _mav.MAV_MISSION_TYPE_MISSION
 _WATCHED = frozenset(
     {
         _mav.MAVLINK_MSG_ID_HEARTBEAT,
@@ -92,7 +100,8 @@ class GcsConfig:
     gate_schedule`); clock_period_s: the lockstep period the steps count (s);
     heartbeat_period_s: GCS HEARTBEAT period; link_timeout_s: a vehicle not heard this long
     after the gate opened is lost; land_timeout_s: from the land command to every vehicle
-    down.
+    down; fence: the fence items (mission_type FENCE) every vehicle is sent and must hold
+    before the arming (empty: no fence transfer).
     """
 
     sysids: tuple[int, ...]
@@ -103,6 +112,7 @@ class GcsConfig:
     heartbeat_period_s: float = 1.0
     link_timeout_s: float = 3.0
     land_timeout_s: float = 120.0
+    fence: tuple[MissionItemInt, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.sysids or len(set(self.sysids)) != len(self.sysids):
@@ -116,6 +126,9 @@ class GcsConfig:
             raise GcsError(f"z_m: expected a take-off altitude > 0 m, got {self.z_m!r}")
         if not (math.isfinite(self.heartbeat_period_s) and self.heartbeat_period_s > 0.0):
             raise GcsError(f"heartbeat_period_s: expected > 0 s, got {self.heartbeat_period_s!r}")
+        wrong = [i.seq for i in self.fence if i.mission_type != FENCE_MISSION_TYPE]
+        if wrong:
+            raise GcsError(f"fence: items {wrong} are not of mission_type FENCE")
 
 
 @dataclass
@@ -147,7 +160,7 @@ class VehicleView:
 
 @dataclass
 class _Transfer:
-    """One vehicle's mission transfer (upload, then the download check)."""
+    """One vehicle's download check of its mission or fence."""
 
     count: int = -1
     downloaded: list[MissionItemInt] = field(default_factory=list)
@@ -156,6 +169,8 @@ class _Transfer:
 _REQUESTS = {
     "upload": "mission upload",
     "verify": "mission download",
+    "fence_upload": "fence upload",
+    "fence_verify": "fence download",
     "arm": "arm",
     "altitude": "take-off altitude (PARAM_SET MIS_TAKEOFF_ALT)",
     "takeoff": "take-off",
@@ -183,7 +198,13 @@ class InProcessGroundStation:
         self._outbox: list[tuple[int, bytes]] = []
         self._awaiting: dict[int, str] = {}
         self._transfers = {s: _Transfer() for s in config.sysids}
+        self._refusals: list[tuple[int, str, str, str]] = []
+        """(sysid, request, result, the vehicle's STATUSTEXT) refused in the frames being
+        received: failed once the whole answer is read, so that the vehicle's STATUSTEXT,
+        sent just after its refusal, gives the reason."""
+        self._texts = StatustextAssembler()
         self._heartbeats_sent = 0
+        self._last_asked = ""
         self._started = False
         self._flying = False
         self._aborting = False
@@ -244,14 +265,17 @@ class InProcessGroundStation:
     def _ask_all(self, what: str) -> None:
         """Send request `what` to every vehicle and wait for each answer."""
         comp = VEHICLE_COMPONENT_ID
+        self._last_asked = what
         for s in self.config.sysids:
             self._awaiting[s] = what
-            if what == "upload":
-                n = len(self.config.missions[s])
-                self._send(s, _mav.MAVLink_mission_count_message(s, comp, n, 0))
-            elif what == "verify":
+            if what in ("upload", "fence_upload"):
+                n = len(self._items(s, what))
+                kind = _mission_type(what)
+                self._send(s, _mav.MAVLink_mission_count_message(s, comp, n, kind))
+            elif what in ("verify", "fence_verify"):
                 self._transfers[s] = _Transfer()
-                self._send(s, _mav.MAVLink_mission_request_list_message(s, comp, 0))
+                kind = _mission_type(what)
+                self._send(s, _mav.MAVLink_mission_request_list_message(s, comp, kind))
             elif what == "arm":
                 self._command(s, _mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
             elif what == "altitude":
@@ -371,6 +395,11 @@ class InProcessGroundStation:
         for message in self._parsers[sysid].decode(b"".join(wanted)):
             if int(message.get_srcSystem()) == sysid:
                 self._on_message(sysid, view, message)
+        if self._refusals:
+            refusals, self._refusals = self._refusals, []
+            for s, what, result, text in refusals:
+                why = f" ({text})" if text else ""
+                self.fail(f"{_REQUESTS.get(what, what)} refused: vehicle {s}: {result}{why}")
 
     def _on_message(self, sysid: int, view: VehicleView, m: MavlinkMessage) -> None:
         kind = m.get_type()
@@ -381,9 +410,12 @@ class InProcessGroundStation:
             view.landed_state = int(m.landed_state)
         elif kind == "MISSION_CURRENT":
             view.mission_state = int(getattr(m, "mission_state", 0))
-        elif kind == "STATUSTEXT":
-            text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else m.text
-            view.last_text = str(text).rstrip("\x00")
+        elif kind == "STATUSTEXT":  # long texts come in chunks: whole ones count
+            for text in self._texts.feed(sysid, m.text, int(m.id), int(m.chunk_seq)):
+                view.last_text = text
+                for k, (s, what, result, why) in enumerate(self._refusals):
+                    if s == sysid and not why:  # the vehicle's reason, just after its refusal
+                        self._refusals[k] = (s, what, result, text)
         elif _is_for_us(m):
             self._on_answer(sysid, view, kind, m)
 
@@ -392,25 +424,29 @@ class InProcessGroundStation:
         if what is None:
             return
         cfg = self.config
-        if what == "upload":
-            items = cfg.missions[sysid]
+        if what in ("upload", "fence_upload"):
+            if _type_of(m) != _mission_type(what):
+                return  # an answer about the other mission type
+            items = self._items(sysid, what)
             if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
                 seq = int(m.seq)
                 if 0 <= seq < len(items):
                     self._send(sysid, items[seq].to_message(sysid, VEHICLE_COMPONENT_ID))
             elif kind == "MISSION_ACK":
                 if int(m.type) != R_ACCEPTED:
-                    self._refused(sysid, view, what, f"MAV_MISSION_RESULT {int(m.type)}")
+                    self._refused(sysid, what, f"MAV_MISSION_RESULT {int(m.type)}")
                     return
                 self._answered(sysid)
-        elif what == "verify":
+        elif what in ("verify", "fence_verify"):
+            if _type_of(m) != _mission_type(what):
+                return
             tr = self._transfers[sysid]
             if kind == "MISSION_COUNT":
                 tr.count = int(m.count)
-                self._request_next(sysid, tr)
+                self._request_next(sysid, tr, what)
             elif kind == "MISSION_ITEM_INT" and int(m.seq) == len(tr.downloaded):
                 tr.downloaded.append(MissionItemInt.from_message(m))
-                self._request_next(sysid, tr)
+                self._request_next(sysid, tr, what)
         elif kind == "COMMAND_ACK":
             expected = {
                 "arm": _mav.MAV_CMD_COMPONENT_ARM_DISARM,
@@ -422,7 +458,7 @@ class InProcessGroundStation:
                 return
             result = int(m.result)
             if result != _mav.MAV_RESULT_ACCEPTED:
-                self._refused(sysid, view, what, f"MAV_RESULT {result}")
+                self._refused(sysid, what, f"MAV_RESULT {result}")
                 return
             self._answered(sysid)
         elif kind == "PARAM_VALUE" and what == "altitude":
@@ -430,34 +466,48 @@ class InProcessGroundStation:
             if name != TAKEOFF_ALTITUDE_PARAM:
                 return
             if abs(float(m.param_value) - cfg.z_m) > 1e-3:
-                self._refused(sysid, view, what, f"{name} is {float(m.param_value):g}")
+                self._refused(sysid, what, f"{name} is {float(m.param_value):g}")
                 return
             self._awaiting[sysid] = "takeoff"
             self._command(sysid, _mav.MAV_CMD_NAV_TAKEOFF)
 
-    def _request_next(self, sysid: int, tr: _Transfer) -> None:
+    def _items(self, sysid: int, what: str) -> tuple[MissionItemInt, ...]:
+        """The items request `what` transfers to (or checks on) vehicle `sysid`."""
+        return self.config.fence if what.startswith("fence") else self.config.missions[sysid]
+
+    def _request_next(self, sysid: int, tr: _Transfer, what: str) -> None:
         comp = VEHICLE_COMPONENT_ID
+        kind = _mission_type(what)
         if len(tr.downloaded) < tr.count:
             self._send(
-                sysid, _mav.MAVLink_mission_request_int_message(sysid, comp, len(tr.downloaded), 0)
+                sysid,
+                _mav.MAVLink_mission_request_int_message(sysid, comp, len(tr.downloaded), kind),
             )
             return
-        self._send(sysid, _mav.MAVLink_mission_ack_message(sysid, comp, R_ACCEPTED, 0))
-        problems = mission_differences(self.config.missions[sysid], tr.downloaded)
+        self._send(sysid, _mav.MAVLink_mission_ack_message(sysid, comp, R_ACCEPTED, kind))
+        problems = mission_differences(self._items(sysid, what), tr.downloaded)
         if problems:
-            self.fail(f"mission download check failed: vehicle {sysid}: {'; '.join(problems[:3])}")
+            name = "fence" if kind == FENCE_MISSION_TYPE else "mission"
+            self.fail(f"{name} download check failed: vehicle {sysid}: {'; '.join(problems[:3])}")
             return
         self._answered(sysid)
 
-    def _refused(self, sysid: int, view: VehicleView, what: str, result: str) -> None:
-        why = f" ({view.last_text})" if view.last_text else ""
-        self.fail(f"{_REQUESTS.get(what, what)} refused: vehicle {sysid}: {result}{why}")
+    def _refused(self, sysid: int, what: str, result: str) -> None:
+        """Vehicle `sysid` refused request `what`: the sequence fails once its answer has
+        been read (with the STATUSTEXT it sends after the refusal, if any)."""
+        self._awaiting.pop(sysid, None)
+        self._refusals.append((sysid, what, result, ""))
 
     def _answered(self, sysid: int) -> None:
         """Vehicle `sysid` answered the phase's request; the next phase once all have."""
         self._awaiting.pop(sysid, None)
-        if self._awaiting:
+        if self._awaiting or self._refusals:
             return
+        if self.config.fence and self.phase in (Phase.UPLOAD, Phase.VERIFY):
+            fence_step = "fence_upload" if self.phase is Phase.UPLOAD else "fence_verify"
+            if self._last_asked != fence_step:  # the missions went: now the fences
+                self._ask_all(fence_step)
+                return
         nxt = {
             Phase.UPLOAD: (Phase.VERIFY, "verify"),
             Phase.VERIFY: (Phase.ARM, "arm"),
@@ -475,6 +525,16 @@ class InProcessGroundStation:
             self.phase = Phase.LANDING
 
 
+def _mission_type(what: str) -> int:
+    """The mission_type of a transfer request ("upload", "fence_verify", ...)."""
+    return FENCE_MISSION_TYPE if what.startswith("fence") else MISSION_MISSION_TYPE
+
+
+def _type_of(m: MavlinkMessage) -> int:
+    """mission_type of a mission-protocol message (an extension field: 0 when absent)."""
+    return int(getattr(m, "mission_type", 0) or 0)
+
+
 def _is_for_us(m: MavlinkMessage) -> bool:
     target = getattr(m, "target_system", 0)
     return int(target) in (0, GCS_SYSTEM_ID)
@@ -486,6 +546,7 @@ def gcs_config(
     missions: Mapping[int, Sequence[MissionItemInt]],
     z_m: float,
     schedule: GateSchedule,
+    fence: Sequence[MissionItemInt] = (),
 ) -> GcsConfig:
     """A GcsConfig with the default periods and timeouts."""
     return GcsConfig(
@@ -494,4 +555,5 @@ def gcs_config(
         missions={s: tuple(items) for s, items in missions.items()},
         z_m=float(z_m),
         schedule=schedule,
+        fence=tuple(fence),
     )
