@@ -66,10 +66,13 @@ Design choices (see also AutopilotConfig):
     fence_horizon_s ahead
     (p + v h + a h^2 / 2) inside an exclusion polygon or outside the inclusion polygon, or
     the measured position breaching it (fence_inclusion_tolerance_m of slack outside the
-    inclusion polygon): the vehicle brakes from its desired state (`BrakeToRest` over
-    min(failsafe_brake_s, fence_horizon_s): it comes to rest within half the horizon's
-    travel, before the predicted breach; an instant hold at speed v would overshoot by
-    about 0.5 v s) and holds there; with fence_horizon_s = 0 it holds at once.
+    inclusion polygon), or the measured motion predicted inside an exclusion polygon (the
+    desired prediction shifted by the tracking error, position + velocity error x h: a
+    vehicle pushed toward a no-fly zone by a gust is caught ahead of the zone): the vehicle
+    brakes from its desired state (`BrakeToRest` over min(failsafe_brake_s,
+    fence_horizon_s): it comes to rest within half the horizon's travel, before the
+    predicted breach; an instant hold at speed v would overshoot by about 0.5 v s) and
+    holds there; with fence_horizon_s = 0 it holds at once.
   - The host's fail_safe() (a vehicle whose own guidance failed): lands in place at once.
 - Fence: set_fence() stores it; a leader mission whose straight segments between waypoints
   enter an exclusion polygon or leave the inclusion polygon is refused (set_mission), and so
@@ -602,8 +605,21 @@ class Autopilot:
         here = state.position_enu_m
         hit = fence.breach(px, py, here[0], here[1])
         if hit < 0:
-            return sp
-        if fence.desired_breach(px, py) == hit:
+            # The measured motion's prediction: the desired one shifted by the tracking error
+            # (position, and velocity over the horizon). A vehicle pushed off its path (wind)
+            # is caught before it is in a zone, not once it is inside; in normal flight the
+            # error is within delta and the plan keeps epsilon + delta from every zone.
+            vm = state.velocity_enu_m_s
+            qx = px + (here[0] - p[0]) + (vm[0] - v[0]) * h
+            qy = py + (here[1] - p[1]) + (vm[1] - v[1]) * h
+            hit = fence.exclusion_breach(qx, qy)
+            if hit < 0:
+                return sp
+            why = (
+                f"fence {fence.describe(hit)} breach predicted: measured motion reaches "
+                f"({qx:.2f}, {qy:.2f}) in {h:g} s"
+            )
+        elif fence.desired_breach(px, py) == hit:
             why = (
                 f"fence {fence.describe(hit)} breach predicted: desired position "
                 f"({px:.2f}, {py:.2f}) in {h:g} s"

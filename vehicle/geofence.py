@@ -17,6 +17,8 @@ every exclusion polygon (the no-fly zones).
   actual position may be up to `inclusion_tolerance_m` outside an inclusion polygon (the
   motion space bounds desired positions; tracking deviates from them), and is tested
   against exclusion polygons as they are (no tolerance: the zone is where no vehicle may be).
+- `Geofence.exclusion_breach(x, y)`: the index of an exclusion polygon containing the point,
+  or -1 (the autopilot's prediction from the measured motion: a vehicle pushed off its path).
 
 Points exactly on an exclusion polygon's boundary may count either way in `breach` (the
 crossing test's half-open edges); the planner keeps every desired position epsilon + delta
@@ -192,6 +194,19 @@ class Geofence:
                 if (edges is None or _crossing(edges, x, y)) is not inclusion:
                     return k
             elif inclusion:
+                return k
+        return -1
+
+    def exclusion_breach(self, x: float, y: float) -> int:
+        """Index of the first exclusion polygon (no-fly zone) containing the point, else -1
+        (the autopilot's test of the position its measured motion predicts)."""
+        for k, inclusion, xmin, xmax, ymin, ymax, edges in self._actual:
+            if (
+                not inclusion
+                and xmin <= x <= xmax
+                and ymin <= y <= ymax
+                and (edges is None or _crossing(edges, x, y))
+            ):
                 return k
         return -1
 

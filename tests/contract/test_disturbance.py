@@ -160,3 +160,30 @@ def test_vehicle_command_line_refuses_a_vehicle_it_does_not_host(tmp_path: Path)
     assert done.stderr.strip() == (
         "error: --disturbance: vehicle 5 is not hosted here (--sysids 1,2,3)"
     )
+
+
+def _fenced_hover(push: tuple[Disturbance, ...]) -> VehicleHost:
+    from fleet_wire.mission_items import FencePolygon, FenceSpec
+
+    host = _hovering_host(push)
+    zone = FencePolygon(((-2.0, 1.2), (2.0, 1.2), (2.0, 3.0), (-2.0, 3.0)), inclusion=False)
+    assert host.autopilot(1).set_fence(FenceSpec((zone,)), host.t_s).accepted
+    return host
+
+
+def test_the_fence_predicts_a_breach_from_the_measured_motion_of_a_pushed_vehicle() -> None:
+    """Holding 1.2 m south of a no-fly zone, pushed north: the fence's prediction (the
+    desired position 1 s ahead shifted by the tracking error) enters the zone while the
+    vehicle is still well outside it; it brakes and holds (FAILSAFE). Unpushed, it holds on."""
+    quiet = _fenced_hover(())
+    _run_to(quiet, PUSH_AT_S + 3.0)
+    assert quiet.autopilot(1).mode is FlightMode.HOLD
+    host = _fenced_hover((Disturbance(1, PUSH_AT_S, 0.6, (0.0, 3.0, 0.0)),))
+    host.enable_event_log()  # (the endpoints drain the autopilots' events for STATUSTEXT)
+    rows = _run_to(host, PUSH_AT_S + 3.0)
+    assert host.autopilot(1).mode is FlightMode.FAILSAFE
+    events = [e for s, e in host.drain_logged_events() if s == 1 and e.kind == "failsafe"]
+    assert "breach predicted: measured motion reaches" in events[0].text, events
+    entered = next(t for t, states in rows if states[0, 1] > 0.3)  # deviation beyond delta
+    assert events[0].t_s < entered
+    assert max(states[0, 1] for _, states in rows) < 1.2 - 0.3  # epsilon clear of the zone
