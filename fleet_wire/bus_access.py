@@ -1,0 +1,409 @@
+"""Who may do what on the zenoh bus: per-run credentials and the router's access-control list.
+
+The fleet's bus is a star (`fleet_wire.bus`): one zenoh router (inside the world process) and
+every other process a client of it. Two zenoh mechanisms, configured here and enforced by zenoh
+itself (no home-made filter), make that star authenticated and access-controlled:
+
+- **Authentication** (`transport/auth/usrpwd`). Every client presents a user name and a
+  password when it opens its session; the router looks them up in its dictionary file (one
+  `user:password` line per client) and refuses the transport otherwise: a client without
+  credentials, or with a wrong password, never gets a session (it times out connecting).
+  The router's own user/password are what it would present to another zenoh node it connects
+  to; they are not in the dictionary, so no client can log in as the world.
+- **Access control** (`access_control`). With `default_permission: deny`, the router drops every
+  message a client sends it (ingress) or that it would send to a client (egress) unless a rule
+  of a policy whose subject matches the client's authenticated user name allows that message
+  kind on a key expression that includes the message's key. Zenoh checks the message kinds
+  `put`, `delete`, `declare_subscriber`, `query`, `declare_queryable`, `reply`,
+  `liveliness_token`, `declare_liveliness_subscriber`, `liveliness_query`; nothing else is
+  filtered. A dropped message is silent: the client's `put` or `declare_*` call succeeds, the
+  router just never forwards it.
+
+What each kind of use needs (found empirically on zenoh 1.10, see the e2e test
+`tests/e2e/test_bus_access.py`):
+
+- publish on K: ingress `put` on K; for a declared publisher also egress
+  `declare_subscriber` on `cdf/**` (below);
+- subscribe S and receive the samples of K in S: ingress `declare_subscriber` on S, egress
+  `put` on S (a rule's key must include S, so `cdf/mav/*/out` needs a rule on it, not on
+  each `cdf/mav/<s>/out`);
+- hold a liveliness token K: ingress `liveliness_token` on K;
+- liveliness subscriber on S (with history): ingress `declare_liveliness_subscriber` on S,
+  egress `liveliness_token` on S (no `liveliness_query`: history comes with the declaration).
+
+A declared publisher (`session.declare_publisher`) filters on the writer's side: it asks the
+router which subscribers match its key and sends nothing once the router has answered "none".
+The router answers with each subscription's own key expression (`cdf/**` for the recorder,
+`cdf/mav/*/out` for the ground station, ...), and the ACL lets a declaration through only if a
+rule's key includes it, so a rule on the publisher's own key is not enough: every role that
+publishes may receive subscriber declarations on `cdf/**` (key expressions of subscriptions,
+no data; it allows no subscribing). Without it a declared publisher's first sample passes and
+every later one is silently dropped in the client. `session.put` does no such filtering.
+
+The router's own session (the world: clock, world state, its subscribers of done / start /
+pause / stop and of the tokens) is not behind any ACL interceptor: interceptors sit on the
+transports to *other* nodes, so the world's rights are implicit, and "only the world on the
+clock plane" holds because no client role may put there. The ACL is then a list of what each
+*client* may do.
+
+Roles (one set of credentials each, generated per run by `generate_credentials`):
+
+- world (the router): its own session, not filtered (clock, world state; it subscribes to
+  done, start, pause, stop and watches the participant, observer and ground-station tokens);
+- ground_station: puts `cdf/mav/*/in`, `cdf/sim/start`, `cdf/sim/pause`; holds
+  `cdf/gcs/link`; subscribes `cdf/mav/*/out`, clock, world; watches `cdf/sim/participant/*`;
+- vehicle host H with sysids S: puts `cdf/mav/<s>/out` for s in S and `cdf/sim/done/<H>`;
+  holds `cdf/sim/participant/<H>`; subscribes `cdf/mav/<s>/in` for s in S, `cdf/mav/*/out`
+  (followers read leaders), clock; watches `cdf/gcs/link`;
+- launcher: puts `cdf/sim/stop`; holds `cdf/sim/observer/launcher`; subscribes
+  `cdf/mav/*/out`, `cdf/mav/*/in`, clock (its telemetry);
+- observer O (recorder, view, read-only bridge): puts nothing; holds `cdf/sim/observer/<O>`;
+  subscribes `cdf/**`.
+
+Every role that puts also receives subscriber declarations on `cdf/**` (declared publishers).
+
+The passwords are secrets: `BusCredentials` never shows one in its repr or str, and the
+dictionaries this module returns (`router_access_config`, `client_auth_config`,
+`dictionary_file_text`) hold them in clear: write them to 0600 files or pass them straight to
+`zenoh.Config.insert_json5`, never log them.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from fleet_wire import bus
+
+WORLD = "world"
+GROUND_STATION = "ground_station"
+LAUNCHER = "launcher"
+VEHICLE_HOST = "vehicle_host"
+OBSERVER = "observer"
+KINDS = (WORLD, GROUND_STATION, LAUNCHER, VEHICLE_HOST, OBSERVER)
+"""The kinds of role; the world, the ground station and the launcher are one role each."""
+
+PASSWORD_BYTES = 32
+"""Entropy of a generated password (`secrets.token_urlsafe(32)`: 43 characters)."""
+
+MESSAGES = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
+"""The message kinds zenoh 1.x's ACL filters."""
+FLOWS = ("ingress", "egress")
+"""ingress: a message a client sends the router; egress: one the router sends a client."""
+
+_FORBIDDEN_NAME_CHARS = frozenset(":/*$?#@ \t\r\n")
+
+
+class BusAccessError(ValueError):
+    """Credentials or roles that cannot make a valid access configuration."""
+
+
+class _JsonConfig(Protocol):
+    def insert_json5(self, key: str, value: str) -> None: ...
+
+
+@dataclass(frozen=True)
+class BusCredentials:
+    """One role's user name and password on the bus (repr and str never show the password).
+
+    kind: one of `KINDS`; username: also the role's name (the vehicle host's participant
+    name, the observer's token name); sysids: the vehicles a vehicle host hosts (empty for
+    every other kind).
+    """
+
+    kind: str
+    username: str
+    password: str = field(repr=False)
+    sysids: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise BusAccessError(f"role kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        _check_name(self.username)
+        if not isinstance(self.password, str) or not self.password:
+            raise BusAccessError(f"{self.username}: the password must be a non-empty string")
+        if any(c in self.password for c in ":\r\n"):
+            # the dictionary file is `user:password` lines
+            raise BusAccessError(f"{self.username}: the password may hold no ':' or line break")
+        sysids = tuple(self.sysids)
+        object.__setattr__(self, "sysids", sysids)
+        if self.kind == VEHICLE_HOST:
+            if not sysids:
+                raise BusAccessError(f"vehicle host {self.username} hosts no vehicle")
+            for s in sysids:
+                if isinstance(s, bool) or not isinstance(s, int) or not 1 <= s <= 255:
+                    raise BusAccessError(f"{self.username}: system id must be 1..255, got {s!r}")
+            if len(set(sysids)) != len(sysids):
+                raise BusAccessError(f"{self.username}: repeated system id in {list(sysids)}")
+        elif sysids:
+            raise BusAccessError(f"{self.username}: only a vehicle host has system ids")
+        if self.kind in (WORLD, GROUND_STATION, LAUNCHER) and self.username != self.kind:
+            raise BusAccessError(f"the {self.kind} role's user name is {self.kind!r}")
+
+    def __str__(self) -> str:
+        return f"{self.kind} {self.username}"
+
+
+@dataclass(frozen=True)
+class FleetCredentials:
+    """Every role's credentials for one run: the world (router), the ground station, the
+    launcher, the vehicle hosts and the observers. User names are unique, and a vehicle is
+    hosted by one host only."""
+
+    world: BusCredentials
+    ground_station: BusCredentials
+    launcher: BusCredentials
+    vehicle_hosts: tuple[BusCredentials, ...]
+    observers: tuple[BusCredentials, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "vehicle_hosts", tuple(self.vehicle_hosts))
+        object.__setattr__(self, "observers", tuple(self.observers))
+        for cred, kind in (
+            (self.world, WORLD),
+            (self.ground_station, GROUND_STATION),
+            (self.launcher, LAUNCHER),
+        ):
+            if cred.kind != kind:
+                raise BusAccessError(f"{cred.username} is a {cred.kind}, not the {kind}")
+        for cred in self.vehicle_hosts:
+            if cred.kind != VEHICLE_HOST:
+                raise BusAccessError(f"{cred.username} is a {cred.kind}, not a vehicle host")
+        for cred in self.observers:
+            if cred.kind != OBSERVER:
+                raise BusAccessError(f"{cred.username} is a {cred.kind}, not an observer")
+        names = [c.username for c in self.all()]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise BusAccessError(f"repeated user names: {', '.join(repeated)}")
+        host_of: dict[int, str] = {}
+        for cred in self.vehicle_hosts:
+            for s in cred.sysids:
+                if s in host_of:
+                    raise BusAccessError(
+                        f"vehicle {s} is hosted by both {host_of[s]} and {cred.username}"
+                    )
+                host_of[s] = cred.username
+
+    def all(self) -> tuple[BusCredentials, ...]:
+        """Every role, the world first."""
+        return (
+            self.world,
+            self.ground_station,
+            self.launcher,
+            *self.vehicle_hosts,
+            *self.observers,
+        )
+
+    def clients(self) -> tuple[BusCredentials, ...]:
+        """Every role but the world (the router): the ones that log in."""
+        return self.all()[1:]
+
+    def by_name(self, username: str) -> BusCredentials:
+        """The credentials of user `username`; BusAccessError if there is none."""
+        for cred in self.all():
+            if cred.username == username:
+                return cred
+        raise BusAccessError(f"no role named {username!r}")
+
+
+def generate_credentials(
+    vehicle_hosts: Mapping[str, Sequence[int]], observers: Sequence[str] = ()
+) -> FleetCredentials:
+    """Fresh credentials for one run (a `secrets.token_urlsafe` password per role).
+
+    vehicle_hosts: host name (its lockstep participant name, e.g. "vehicles-1-9") -> the
+    system ids it hosts; observers: the observers' names (e.g. "recorder", "view",
+    "bridge"), each also the name of its observer token `cdf/sim/observer/<name>`.
+    """
+
+    def make(kind: str, name: str, sysids: Iterable[int] = ()) -> BusCredentials:
+        password = secrets.token_urlsafe(PASSWORD_BYTES)
+        return BusCredentials(kind, name, password, tuple(sysids))
+
+    if isinstance(observers, str):
+        raise BusAccessError("observers must be a sequence of names, not one string")
+    return FleetCredentials(
+        world=make(WORLD, WORLD),
+        ground_station=make(GROUND_STATION, GROUND_STATION),
+        launcher=make(LAUNCHER, LAUNCHER),
+        vehicle_hosts=tuple(make(VEHICLE_HOST, h, s) for h, s in vehicle_hosts.items()),
+        observers=tuple(make(OBSERVER, o) for o in observers),
+    )
+
+
+@dataclass(frozen=True)
+class AclRule:
+    """One zenoh ACL rule: allow `messages` in `flows` on `key_exprs` (a message matches when
+    a key expression of the rule includes its key)."""
+
+    id: str
+    flows: tuple[str, ...]
+    messages: tuple[str, ...]
+    key_exprs: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        bad = [f for f in self.flows if f not in FLOWS] + [
+            m for m in self.messages if m not in MESSAGES
+        ]
+        if bad or not self.flows or not self.messages or not self.key_exprs:
+            raise BusAccessError(f"rule {self.id}: bad or empty flows/messages/keys {bad}")
+
+    def to_json(self) -> dict[str, Any]:
+        """The rule as zenoh's `access_control/rules` entry."""
+        return {
+            "id": self.id,
+            "permission": "allow",
+            "flows": list(self.flows),
+            "messages": list(self.messages),
+            "key_exprs": list(self.key_exprs),
+        }
+
+
+def _publish(owner: str, what: str, keys: Sequence[str]) -> AclRule:
+    return AclRule(f"{owner}/put/{what}", ("ingress",), ("put",), tuple(keys))
+
+
+def _see_subscribers(owner: str) -> AclRule:
+    # what a declared publisher needs to know that someone subscribes (see the module's doc)
+    return AclRule(f"{owner}/matching", ("egress",), ("declare_subscriber",), (f"{bus.PREFIX}/**",))
+
+
+def _subscribe(owner: str, what: str, keys: Sequence[str]) -> tuple[AclRule, AclRule]:
+    return (
+        AclRule(f"{owner}/sub/{what}", ("ingress",), ("declare_subscriber",), tuple(keys)),
+        AclRule(f"{owner}/recv/{what}", ("egress",), ("put",), tuple(keys)),
+    )
+
+
+def _hold_token(owner: str, key: str) -> AclRule:
+    return AclRule(f"{owner}/token", ("ingress",), ("liveliness_token",), (key,))
+
+
+def _watch_tokens(owner: str, what: str, keys: Sequence[str]) -> tuple[AclRule, AclRule]:
+    return (
+        AclRule(
+            f"{owner}/watch/{what}",
+            ("ingress",),
+            ("declare_liveliness_subscriber",),
+            tuple(keys),
+        ),
+        AclRule(f"{owner}/seen/{what}", ("egress",), ("liveliness_token",), tuple(keys)),
+    )
+
+
+def role_rules(cred: BusCredentials) -> tuple[AclRule, ...]:
+    """The ACL rules of one client role (see the module's table); none for the world, whose
+    session is the router's own and not filtered."""
+    n = cred.username
+    if cred.kind == WORLD:
+        return ()
+    if cred.kind == GROUND_STATION:
+        return (
+            _publish(n, "vehicles-in", (bus.VEHICLE_IN_ALL,)),
+            _publish(n, "gate", (bus.START_KEY, bus.PAUSE_KEY)),
+            _see_subscribers(n),
+            _hold_token(n, bus.GROUND_STATION_TOKEN_KEY),
+            *_subscribe(n, "fleet", (bus.VEHICLE_OUT_ALL, bus.CLOCK_KEY, bus.WORLD_KEY)),
+            *_watch_tokens(n, "participants", (bus.PARTICIPANT_ALL,)),
+        )
+    if cred.kind == VEHICLE_HOST:
+        outs = tuple(bus.vehicle_out_key(s) for s in cred.sysids)
+        ins = tuple(bus.vehicle_in_key(s) for s in cred.sysids)
+        return (
+            _publish(n, "own-out", (*outs, bus.done_key(n))),
+            _see_subscribers(n),
+            _hold_token(n, bus.participant_key(n)),
+            *_subscribe(n, "fleet", (*ins, bus.VEHICLE_OUT_ALL, bus.CLOCK_KEY)),
+            *_watch_tokens(n, "gcs", (bus.GROUND_STATION_TOKEN_KEY,)),
+        )
+    if cred.kind == LAUNCHER:
+        return (
+            _publish(n, "stop", (bus.STOP_KEY,)),
+            _see_subscribers(n),
+            _hold_token(n, bus.observer_key(n)),
+            *_subscribe(n, "telemetry", (bus.VEHICLE_OUT_ALL, bus.VEHICLE_IN_ALL, bus.CLOCK_KEY)),
+        )
+    # observer: subscribe only, plus its observer token
+    return (
+        _hold_token(n, bus.observer_key(n)),
+        *_subscribe(n, "all", (f"{bus.PREFIX}/**",)),
+    )
+
+
+def access_control_json(credentials: FleetCredentials) -> dict[str, Any]:
+    """zenoh's `access_control` object: default deny, one subject (by user name) and one
+    policy per client role."""
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for cred in credentials.clients():
+        own = role_rules(cred)
+        rules.extend(r.to_json() for r in own)
+        subjects.append({"id": cred.username, "usernames": [cred.username]})
+        policies.append(
+            {"id": cred.username, "rules": [r.id for r in own], "subjects": [cred.username]}
+        )
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def router_access_config(credentials: FleetCredentials, dictionary_file: str) -> dict[str, Any]:
+    """The router's configuration entries, path -> JSON value: `transport/auth/usrpwd` (the
+    world's user and password, and the dictionary file with every client's, see
+    `dictionary_file_text`) and `access_control`. Holds a password: never log it."""
+    return {
+        "transport/auth/usrpwd": {
+            "user": credentials.world.username,
+            "password": credentials.world.password,
+            "dictionary_file": str(dictionary_file),
+        },
+        "access_control": access_control_json(credentials),
+    }
+
+
+def dictionary_file_text(credentials: FleetCredentials) -> str:
+    """The router's usrpwd dictionary: one `user:password` line per client role (not the
+    world: nobody logs in as the router). The caller writes it to a 0600 file."""
+    return "".join(f"{c.username}:{c.password}\n" for c in credentials.clients())
+
+
+def client_auth_config(credentials: BusCredentials) -> dict[str, Any]:
+    """A client's configuration entries, path -> JSON value: `transport/auth/usrpwd` with its
+    user and password. Holds the password: never log it."""
+    if credentials.kind == WORLD:
+        raise BusAccessError("the world is the router: it does not log in as a client")
+    return {
+        "transport/auth/usrpwd": {"user": credentials.username, "password": credentials.password}
+    }
+
+
+def insert_config(config: _JsonConfig, entries: Mapping[str, Any]) -> None:
+    """Insert `entries` (path -> JSON value, as returned above) into a `zenoh.Config`."""
+    for path, value in entries.items():
+        config.insert_json5(path, json.dumps(value))
+
+
+def _check_name(name: str) -> None:
+    if not isinstance(name, str) or not name or any(c in _FORBIDDEN_NAME_CHARS for c in name):
+        raise BusAccessError(
+            f"a role name must be one non-empty key chunk without ':' or spaces, got {name!r}"
+        )
