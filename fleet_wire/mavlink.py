@@ -121,10 +121,11 @@ FLEET_MODE_NAMES: dict[tuple[int, int], str] = {
 
 
 def fleet_mode_name(custom_mode: int, system_status: int) -> str:
-    """The autopilot mode a HEARTBEAT reports: FAILSAFE is LAND with MAV_STATE_CRITICAL."""
+    """The autopilot mode a HEARTBEAT reports: FAILSAFE is HOLD (braking, holding) or LAND
+    (landing) with MAV_STATE_CRITICAL."""
     main, sub = decode_px4_custom_mode(custom_mode)
     name = FLEET_MODE_NAMES.get((main, sub), f"PX4 {main}/{sub}")
-    if name == "LAND" and system_status == mav.MAV_STATE_CRITICAL:
+    if system_status == mav.MAV_STATE_CRITICAL and name in ("HOLD", "LAND"):
         return "FAILSAFE"
     return name
 

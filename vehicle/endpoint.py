@@ -10,8 +10,10 @@ autopilot's events. The I/O shell packs the returned messages with a
 What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle, works):
 - HEARTBEAT (1 Hz): MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode with CUSTOM_MODE_ENABLED,
   the AUTO/GUIDED/STABILIZE flags and SAFETY_ARMED when armed; custom_mode is PX4's encoding of
-  the flight mode (`MODE_TO_PX4`); system_status STANDBY / ACTIVE / CRITICAL (failsafe).
-  An extra HEARTBEAT goes out right after a mode or arming change.
+  the flight mode (`MODE_TO_PX4`; a FAILSAFE shows the mode of what it does now: AUTO.LOITER
+  while it brakes, holds or keeps formation, AUTO.LAND once it lands, `px4_mode`);
+  system_status STANDBY / ACTIVE / CRITICAL (failsafe). An extra HEARTBEAT goes out right
+  after a mode, failsafe action or arming change.
 - streams with configurable rates (`StreamRates`, changed at run time by
   MAV_CMD_SET_MESSAGE_INTERVAL): SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, LOCAL_POSITION_NED,
   GLOBAL_POSITION_INT (exact geodetic conversion from the configured home),
@@ -92,7 +94,7 @@ from fleet_wire.mission_items import (
     MissionItemInt,
     decode_fence,
 )
-from vehicle.autopilot import AutopilotEvent, CommandResult, FlightMode
+from vehicle.autopilot import AutopilotEvent, CommandResult, FailsafeAction, FlightMode
 from vehicle.guidance import MotionLimits
 from vehicle.mission import Mission
 from vehicle.mission_protocol import (
@@ -112,10 +114,24 @@ MODE_TO_PX4: dict[FlightMode, tuple[int, int]] = {
     FlightMode.HOLD: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER),
     FlightMode.MISSION: (PX4_MAIN_MODE_AUTO, PX4_AUTO_MISSION),
     FlightMode.LAND: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND),
-    # PX4 shows a failsafe as the mode of its action (here: land) with MAV_STATE_CRITICAL.
+    # PX4 shows a failsafe as the mode of its action with MAV_STATE_CRITICAL: this is the
+    # landing one; while it brakes or holds, `px4_mode` shows AUTO.LOITER.
     FlightMode.FAILSAFE: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND),
 }
 """PX4 (main mode, sub mode) shown in HEARTBEAT.custom_mode for each flight mode."""
+
+
+def px4_mode(autopilot: AutopilotLike) -> tuple[int, int]:
+    """The PX4 (main, sub) mode a vehicle shows: `MODE_TO_PX4`, except that a FAILSAFE
+    that is not landing (braking, holding, keeping formation) shows AUTO.LOITER, as PX4's
+    hold failsafe does (with MAV_STATE_CRITICAL); it shows AUTO.LAND once it lands (and
+    when the autopilot does not say what its failsafe does: no `failsafe_action`)."""
+    mode = autopilot.mode
+    action = getattr(autopilot, "failsafe_action", FailsafeAction.LAND)
+    if mode is FlightMode.FAILSAFE and action is not FailsafeAction.LAND:
+        return (PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER)
+    return MODE_TO_PX4[mode]
+
 
 _LOG = logging.getLogger(__name__)
 
@@ -357,6 +373,7 @@ class VehicleEndpoint:
         self._peer_max_accel_mps2 = limits.max_accel_mps2 * slack
         self._last_mode: FlightMode = autopilot.mode
         self._last_armed: bool = autopilot.armed
+        self._last_px4: tuple[int, int] = px4_mode(autopilot)
         # Fences need an autopilot that stores them (test fakes may not).
         self._set_fence: Callable[[FenceSpec | None, float], CommandResult] | None = getattr(
             autopilot, "set_fence", None
@@ -751,9 +768,10 @@ class VehicleEndpoint:
             return self._denied(command, "only custom (PX4) modes can be set")
         main = int(main_mode) if math.isfinite(main_mode) else -1
         sub = int(sub_mode) if math.isfinite(sub_mode) else 0
-        if (main, sub) == MODE_TO_PX4[self.autopilot.mode]:
-            return [self._ack(command, mav.MAV_RESULT_ACCEPTED)]
         ap = self.autopilot
+        if (main, sub) == px4_mode(ap) and ap.mode is not FlightMode.FAILSAFE:
+            # (in FAILSAFE a hold or a land is the operator taking over: always handled)
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED)]
         if main == PX4_MAIN_MODE_AUTO:
             if sub == PX4_AUTO_LOITER:
                 return self._result(command, ap.hold(t_s, state))
@@ -925,8 +943,10 @@ class VehicleEndpoint:
 
     def _change_heartbeat(self, t_s: float) -> list[MavlinkMessage]:
         mode, armed = self.autopilot.mode, self.autopilot.armed
-        if mode == self._last_mode and armed == self._last_armed:
+        shown = px4_mode(self.autopilot) if mode is FlightMode.FAILSAFE else MODE_TO_PX4[mode]
+        if mode == self._last_mode and armed == self._last_armed and shown == self._last_px4:
             return []
+        self._last_px4 = shown
         if mode is FlightMode.MISSION and self._last_mode is not FlightMode.MISSION:
             self._mission_completed = False  # a new run of the mission
         self._last_mode, self._last_armed = mode, armed
@@ -979,7 +999,7 @@ class VehicleEndpoint:
 
     def _heartbeat(self) -> MavlinkMessage:
         mode = self.autopilot.mode
-        main, sub = MODE_TO_PX4[mode]
+        main, sub = px4_mode(self.autopilot)
         base_mode = (
             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             | mav.MAV_MODE_FLAG_AUTO_ENABLED

@@ -187,3 +187,57 @@ def test_the_fence_predicts_a_breach_from_the_measured_motion_of_a_pushed_vehicl
     entered = next(t for t, states in rows if states[0, 1] > 0.3)  # deviation beyond delta
     assert events[0].t_s < entered
     assert max(states[0, 1] for _, states in rows) < 1.2 - 0.3  # epsilon clear of the zone
+
+
+def _heartbeat(host: VehicleHost) -> tuple[tuple[int, int], int, str]:
+    from fleet_wire.mavlink import decode_px4_custom_mode, fleet_mode_name
+
+    hb = host.endpoint(1).heartbeat()
+    return (
+        decode_px4_custom_mode(int(hb.custom_mode)),
+        int(hb.system_status),
+        fleet_mode_name(int(hb.custom_mode), int(hb.system_status)),
+    )
+
+
+def _set_mode(host: VehicleHost, sub_mode: int) -> None:
+    from fleet_wire.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID
+    from fleet_wire.mavlink import PX4_MAIN_MODE_AUTO, MavlinkCodec, mav
+
+    gcs = MavlinkCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    command = mav.MAVLink_command_long_message(
+        1, 1, mav.MAV_CMD_DO_SET_MODE, 0,
+        float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PX4_MAIN_MODE_AUTO),
+        float(sub_mode), 0, 0, 0, 0,
+    )  # fmt: skip
+    host.receive(1, gcs.encode(command), host.t_s)
+
+
+def test_a_holding_failsafe_shows_loiter_critical_a_landing_one_land() -> None:
+    """PX4 shows a failsafe as the mode of its action: AUTO.LOITER + CRITICAL while it brakes
+    and holds, AUTO.LAND + CRITICAL once it lands (both FAILSAFE to a ground station)."""
+    from fleet_wire.mavlink import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_MAIN_MODE_AUTO, mav
+
+    host = _fenced_hover((Disturbance(1, PUSH_AT_S, 0.6, (0.0, 3.0, 0.0)),))
+    _run_to(host, PUSH_AT_S + 1.0)
+    ap = host.autopilot(1)
+    assert ap.mode is FlightMode.FAILSAFE
+    critical = int(mav.MAV_STATE_CRITICAL)
+    assert _heartbeat(host) == ((PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER), critical, "FAILSAFE")
+    ap.fail_safe(host.t_s, host.state(1), "test: land in place")  # a failsafe that lands
+    assert _heartbeat(host) == ((PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND), critical, "FAILSAFE")
+
+
+@pytest.mark.parametrize(("sub_mode", "after"), [("loiter", FlightMode.HOLD),
+                                                  ("land", FlightMode.LAND)])  # fmt: skip
+def test_hold_or_land_commanded_in_a_failsafe_is_obeyed(sub_mode: str, after: FlightMode) -> None:
+    """The operator takes over a vehicle in FAILSAFE with a hold or a land even when it
+    already shows that PX4 mode (it used to be acknowledged and ignored: a LAND to a
+    holding failsafe shown as AUTO.LAND went on holding until the failsafe's land timeout)."""
+    from fleet_wire.mavlink import PX4_AUTO_LAND, PX4_AUTO_LOITER
+
+    host = _fenced_hover((Disturbance(1, PUSH_AT_S, 0.6, (0.0, 3.0, 0.0)),))
+    _run_to(host, PUSH_AT_S + 1.0)
+    assert host.autopilot(1).mode is FlightMode.FAILSAFE
+    _set_mode(host, PX4_AUTO_LOITER if sub_mode == "loiter" else PX4_AUTO_LAND)
+    assert host.autopilot(1).mode is after
