@@ -140,8 +140,20 @@ class AccessBus:
             session.liveliness().declare_subscriber(key, self._callback(inbox), history=True)
         )
 
-    def token(self, session: zenoh.Session, key: str) -> None:
-        self.declare(session.liveliness().declare_token(key))
+    def token(self, session: zenoh.Session, key: str) -> Any:
+        return self.declare(session.liveliness().declare_token(key))
+
+    def publisher(self, session: zenoh.Session, key: str) -> Any:
+        """A declared publisher on `key` (reliable, BLOCK, express: as the fleet's)."""
+        return self.declare(
+            session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+        )
+
+    def undeclare(self, entity: Any) -> None:
+        self._declared.remove(entity)
+        entity.undeclare()
 
     def close(self) -> None:
         for entity in reversed(self._declared):
@@ -161,3 +173,17 @@ def sync_subscriber(bus: AccessBus, inbox: Inbox, key: str, timeout_s: float = W
         if inbox.wait_for(key, marker, timeout_s=0.05):
             return
     raise AssertionError(f"the subscription of {key} never got the router's samples")
+
+
+def wait_matching(bus: AccessBus, publisher: Any, timeout_s: float = WAIT_S) -> None:
+    """Block until the declared `publisher` knows of a matching subscriber (bounded)."""
+    matched = threading.Event()
+
+    def on_status(status: zenoh.MatchingStatus) -> None:
+        if status.matching:
+            matched.set()
+
+    bus.declare(publisher.declare_matching_listener(on_status))
+    if publisher.matching_status.matching:
+        return
+    assert matched.wait(timeout_s), f"publisher {publisher.key_expr} never matched a subscriber"
