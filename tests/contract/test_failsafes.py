@@ -35,16 +35,10 @@ from fleet_wire.mavlink import (
     fleet_mode_name,
     mav,
 )
-from fleet_wire.mission_items import (
-    R_ACCEPTED,
-    FormationSpec,
-    MissionItemInt,
-    TimedWaypointSpec,
-    encode_follower_mission,
-    encode_leader_mission,
-)
+from fleet_wire.mission_items import R_ACCEPTED, MissionItemInt
+from tests.contract.hosts import LEADERS, Formation, combination
 from vehicle.autopilot import AutopilotConfig, FailsafeAction, FlightMode
-from vehicle.host import VehicleConfig, VehicleHost
+from vehicle.host import VehicleHost
 
 pytestmark = pytest.mark.contract
 
@@ -52,20 +46,16 @@ NAN = math.nan
 EPSILON_M = 0.35
 """Body radius of the scenarios (m): separations must stay >= 2 epsilon."""
 ALTITUDE_M = 10.0
-LEADERS = (1, 2, 3)
 FOLLOWERS = (4, 5, 6)
 ALPHAS = {4: (0.5, 0.25, 0.25), 5: (0.25, 0.5, 0.25), 6: (0.25, 0.25, 0.5)}
-LEADER_START_ENU_M = ((0.0, 0.0), (8.0, 0.0), (4.0, 6.0))
 # The leaders translate 12 m east in 12 s, then 6 m north in 8 s (mission time).
 SHIFTS_M = ((0.0, 0.0, 0.0), (12.0, 0.0, 12.0), (12.0, 6.0, 20.0))
+FORMATION = Formation(ALPHAS, ALTITUDE_M, SHIFTS_M)
+missions = FORMATION.missions
+leader_waypoints = FORMATION.leader_waypoints
 LINK_TIMEOUT_S = 5.0
 LAND_TIMEOUT_S = 30.0
 BRAKE_S = 2.0
-
-
-def leader_waypoints(k: int) -> list[TimedWaypointSpec]:
-    x0, y0 = LEADER_START_ENU_M[k]
-    return [TimedWaypointSpec(t, (x0 + dx, y0 + dy, ALTITUDE_M)) for dx, dy, t in SHIFTS_M]
 
 
 def planned_leader_position(k: int, t_mission_s: float) -> tuple[float, float, float]:
@@ -82,32 +72,6 @@ def planned_leader_position(k: int, t_mission_s: float) -> tuple[float, float, f
                 pa[2] + beta * (pb[2] - pa[2]),
             )
     return wps[-1].position_enu_m
-
-
-def combination(alphas: tuple[float, float, float], points: list[tuple[float, ...]]) -> list[float]:
-    return [sum(a * p[j] for a, p in zip(alphas, points, strict=True)) for j in range(3)]
-
-
-def missions() -> dict[int, list[MissionItemInt]]:
-    out = {s: encode_leader_mission(leader_waypoints(k)) for k, s in enumerate(LEADERS)}
-    for f in FOLLOWERS:
-        out[f] = encode_follower_mission(FormationSpec(LEADERS, ALPHAS[f]))
-    return out
-
-
-def config(sysid: int, autopilot: AutopilotConfig) -> VehicleConfig:
-    if sysid in LEADERS:
-        xy = LEADER_START_ENU_M[LEADERS.index(sysid)]
-        start = (xy[0], xy[1], 0.0)
-    else:
-        c = combination(ALPHAS[sysid], [(*p, 0.0) for p in LEADER_START_ENU_M])
-        start = (c[0], c[1], 0.0)
-    return VehicleConfig(
-        sysid=sysid,
-        initial_position_enu_m=start,
-        leader_sysids=frozenset(LEADERS),
-        autopilot=autopilot,
-    )
 
 
 AUTOPILOT = AutopilotConfig(
@@ -281,7 +245,7 @@ def fly_into_formation(ground: Ground, sysids: tuple[int, ...]) -> float:
 
 
 def make_fleet(autopilot: AutopilotConfig = AUTOPILOT) -> tuple[VehicleHost, Ground]:
-    host = VehicleHost([config(s, autopilot) for s in (*LEADERS, *FOLLOWERS)])
+    host = FORMATION.host(autopilot=autopilot)
     return host, Ground([host])
 
 
@@ -390,8 +354,8 @@ def test_after_a_regained_link_a_hold_command_takes_over_and_nothing_lands() -> 
 
 def test_a_lost_leader_followers_hold_report_and_land_after_the_timeout() -> None:
     # Leader 2 flies on its own host (its own process); the host dies mid-formation.
-    main = VehicleHost([config(s, AUTOPILOT) for s in (1, 3, *FOLLOWERS)])
-    remote = VehicleHost([config(2, AUTOPILOT)])
+    main = FORMATION.host((1, 3, *FOLLOWERS), autopilot=AUTOPILOT)
+    remote = FORMATION.host((2,), autopilot=AUTOPILOT)
     ground = Ground([main, remote], watched={1, 3, *FOLLOWERS})
     sysids = (*LEADERS, *FOLLOWERS)
     start_at_s = fly_into_formation(ground, sysids)

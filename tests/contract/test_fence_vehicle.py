@@ -29,11 +29,11 @@ from fleet_wire.mission_items import (
     encode_fence,
     encode_leader_mission,
 )
+from tests.contract.hosts import LEADERS
 from tests.contract.test_failsafes import (
     ALTITUDE_M,
     EPSILON_M,
     FOLLOWERS,
-    LEADERS,
     Ground,
     fly_into_formation,
     make_fleet,

@@ -20,7 +20,8 @@ from fleet_wire.mavlink import MavlinkCodec, MavlinkMessage, mav
 from fleet_wire.mission_items import MissionItemInt
 from ground_station.fleet.procedure import Phase, ProcedureConfig, gate_schedule
 from sim.inprocess_gcs import GcsConfig, GcsError, InProcessGroundStation
-from tests.contract.test_vehicle_host import LEADERS, SHIFTS_M, make_host, missions
+from tests.contract.hosts import LEADERS, SHIFTS_M
+from tests.contract.test_vehicle_host import make_host, missions
 from vehicle.autopilot import FlightMode
 from vehicle.host import VehicleHost
 

@@ -22,59 +22,22 @@ from fleet_wire.mavlink import (
     encode_start_at,
     mav,
 )
-from fleet_wire.mission_items import (
-    R_ACCEPTED,
-    FormationSpec,
-    MissionItemInt,
-    TimedWaypointSpec,
-    encode_follower_mission,
-    encode_leader_mission,
-)
+from fleet_wire.mission_items import R_ACCEPTED, MissionItemInt
+from tests.contract.hosts import LEADERS, SHIFTS_M, Formation
 from vehicle.autopilot import AutopilotConfig, FlightMode
 from vehicle.host import HostError, VehicleConfig, VehicleHost
 
 pytestmark = pytest.mark.contract
 
 NAN = math.nan
-LEADERS = (1, 2, 3)
 FOLLOWER = 4
 ALPHAS = (0.5, 0.25, 0.25)
 ALTITUDE_M = 10.0
-LEADER_START_ENU_M = ((0.0, 0.0), (8.0, 0.0), (4.0, 6.0))
-# The leaders translate 6 m east in 8 s, then 4 m north in 6 s (mission time).
-SHIFTS_M = ((0.0, 0.0, 0.0), (6.0, 0.0, 8.0), (6.0, 4.0, 14.0))
-
-
-def leader_waypoints(k: int) -> list[TimedWaypointSpec]:
-    x0, y0 = LEADER_START_ENU_M[k]
-    return [TimedWaypointSpec(t, (x0 + dx, y0 + dy, ALTITUDE_M)) for dx, dy, t in SHIFTS_M]
-
-
-def follower_start() -> tuple[float, float, float]:
-    x = sum(a * p[0] for a, p in zip(ALPHAS, LEADER_START_ENU_M, strict=True))
-    y = sum(a * p[1] for a, p in zip(ALPHAS, LEADER_START_ENU_M, strict=True))
-    return (x, y, 0.0)
-
-
-def missions() -> dict[int, list[MissionItemInt]]:
-    out = {sysid: encode_leader_mission(leader_waypoints(k)) for k, sysid in enumerate(LEADERS)}
-    out[FOLLOWER] = encode_follower_mission(FormationSpec(LEADERS, ALPHAS))
-    return out
-
-
-def make_host() -> VehicleHost:
-    configs = [
-        VehicleConfig(sysid=s, initial_position_enu_m=(*LEADER_START_ENU_M[k], 0.0))
-        for k, s in enumerate(LEADERS)
-    ]
-    configs.append(
-        VehicleConfig(
-            sysid=FOLLOWER,
-            initial_position_enu_m=follower_start(),
-            leader_sysids=frozenset(LEADERS),
-        )
-    )
-    return VehicleHost(configs)
+FORMATION = Formation({FOLLOWER: ALPHAS}, ALTITUDE_M, leaders_hear_leaders=False)
+"""3 leaders translating by SHIFTS_M and one follower, on one host (`make_host`)."""
+missions = FORMATION.missions
+leader_waypoints = FORMATION.leader_waypoints
+make_host = FORMATION.host
 
 
 class Gcs:
@@ -215,7 +178,7 @@ def test_leader_setpoints_from_another_host_reach_the_follower() -> None:
         [
             VehicleConfig(1),
             VehicleConfig(2, (8.0, 0.0, 0.0)),
-            VehicleConfig(FOLLOWER, follower_start(), leader_sysids=frozenset(LEADERS)),
+            VehicleConfig(FOLLOWER, FORMATION.start(FOLLOWER), leader_sysids=frozenset(LEADERS)),
         ]
     )
     gcs = Gcs(host)

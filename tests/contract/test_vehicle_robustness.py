@@ -33,76 +33,31 @@ from fleet_wire.mavlink import (
     encode_start_at,
     mav,
 )
-from fleet_wire.mission_items import (
-    R_ACCEPTED,
-    FormationSpec,
-    MissionItemInt,
-    TimedWaypointSpec,
-    encode_follower_mission,
-    encode_leader_mission,
-)
+from fleet_wire.mission_items import R_ACCEPTED, MissionItemInt
+from tests.contract.hosts import LEADER_START_ENU_M, LEADERS, Formation
 from vehicle.autopilot import FlightMode
-from vehicle.host import VehicleConfig, VehicleHost
+from vehicle.host import VehicleHost
 from vehicle.setpoint import Setpoint
 
 pytestmark = pytest.mark.contract
 
 NAN = math.nan
 INF = math.inf
-LEADERS = (1, 2, 3)
 FOLLOWERS = (4, 5)
 ALPHAS = {4: (0.5, 0.25, 0.25), 5: (0.2, 0.4, 0.4)}
 ALTITUDE_M = 3.0  # low, so that the take-off is short
-LEADER_START_ENU_M = ((0.0, 0.0), (8.0, 0.0), (4.0, 6.0))
-SHIFTS_M = ((0.0, 0.0, 0.0), (6.0, 0.0, 8.0), (6.0, 4.0, 14.0))  # (east, north, t_s)
 PERIOD_S = 0.02
+FORMATION = Formation(ALPHAS, ALTITUDE_M, takeoff_altitude_m=ALTITUDE_M, period_s=PERIOD_S)
+missions = FORMATION.missions
 
 
 # --- a formation in flight, flown by a scripted ground station on bytes ---------------------
 
 
-def _leader_waypoints(k: int) -> list[TimedWaypointSpec]:
-    x0, y0 = LEADER_START_ENU_M[k]
-    return [TimedWaypointSpec(t, (x0 + dx, y0 + dy, ALTITUDE_M)) for dx, dy, t in SHIFTS_M]
-
-
-def _combination(alphas: tuple[float, float, float]) -> tuple[float, float, float]:
-    x = sum(a * p[0] for a, p in zip(alphas, LEADER_START_ENU_M, strict=True))
-    y = sum(a * p[1] for a, p in zip(alphas, LEADER_START_ENU_M, strict=True))
-    return (x, y, 0.0)
-
-
-def missions() -> dict[int, list[MissionItemInt]]:
-    """Each vehicle's mission items (leaders' timed waypoints, followers' formation item)."""
-    out = {s: encode_leader_mission(_leader_waypoints(k)) for k, s in enumerate(LEADERS)}
-    for f in FOLLOWERS:
-        out[f] = encode_follower_mission(FormationSpec(LEADERS, ALPHAS[f]))
-    return out
-
-
 def make_host(*, remote_leader: int | None = None) -> VehicleHost:
     """3 leaders and 2 followers on one host (or without `remote_leader`, which then lives on
     another host and is heard only through `receive_peer`)."""
-    configs = [
-        VehicleConfig(
-            s,
-            (*LEADER_START_ENU_M[k], 0.0),
-            takeoff_altitude_m=ALTITUDE_M,
-            leader_sysids=frozenset(LEADERS),
-        )
-        for k, s in enumerate(LEADERS)
-        if s != remote_leader
-    ]
-    configs += [
-        VehicleConfig(
-            f,
-            _combination(ALPHAS[f]),
-            takeoff_altitude_m=ALTITUDE_M,
-            leader_sysids=frozenset(LEADERS),
-        )
-        for f in FOLLOWERS
-    ]
-    return VehicleHost(configs, period_s=PERIOD_S)
+    return FORMATION.host(s for s in FORMATION.sysids if s != remote_leader)
 
 
 class Gcs:
