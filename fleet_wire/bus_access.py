@@ -40,6 +40,10 @@ publishes may receive subscriber declarations on `cdf/**` (key expressions of su
 no data; it allows no subscribing). Without it a declared publisher's first sample passes and
 every later one is silently dropped in the client. `session.put` does no such filtering.
 
+The ACL acts on the router only: a session's own subscribers still get that session's own
+puts, forbidden or not (zenoh delivers them inside the process, without the router), which
+reaches no other process. Nobody needs `delete`, so no role may delete.
+
 The router's own session (the world: clock, world state, its subscribers of done / start /
 pause / stop and of the tokens) is not behind any ACL interceptor: interceptors sit on the
 transports to *other* nodes, so the world's rights are implicit, and "only the world on the
