@@ -17,7 +17,8 @@ the bus, wall seconds without). Four causes:
 - **disarmed** (`CAUSE_DISARMED`) and **mode** (`CAUSE_MODE`): a HEARTBEAT says the vehicle
   is disarmed, or in a mode it was not told to fly (anything but MISSION; HOLD is expected
   before the common start, after the plan's end and once its mission is complete), or in
-  MAV_STATE_CRITICAL (the vehicle's own failsafe is LAND + CRITICAL, "FAILSAFE").
+  MAV_STATE_CRITICAL (the vehicle's own failsafe: PX4 AUTO.LOITER + CRITICAL while it
+  brakes and holds, AUTO.LAND + CRITICAL once it lands; "FAILSAFE" either way).
 
 A HEARTBEAT is a *claim*, not yet a fault: one status message in a vehicle's name (five
 heartbeats with CRITICAL, from anyone on the bus: vehicles do not sign yet) must not abort
