@@ -10,7 +10,8 @@ each as its own processes, exactly what a user would run:
 - **loss**: case1 flights with `--link-loss P` (and duplication, reordering) over S seeds;
   success rate and the mission-upload wall time (median, max);
 - **faults**: the fault-injection end-to-end tests (`FAULT_TESTS`: recorder, vehicle process,
-  leader process and ground station killed, a follower disarmed, a stalled subscriber, fuzz
+  leader process and ground station killed, a follower disarmed, a follower pushed beyond
+  delta and a leader toward a no-fly zone (`--disturbance`), a stalled subscriber, fuzz
   during a flight, bad clock input) through pytest: how many passed.
 
 A flight that fails keeps its run folder: it is copied to `logs/reliability/<part>-<k>` (the
@@ -173,6 +174,7 @@ FAULT_TESTS = (
     "tests/e2e/test_fuzz_during_flight.py",
     "tests/e2e/test_clock_robustness.py",
     "tests/e2e/test_failsafes_bus.py",
+    "tests/e2e/test_failsafes_disturbance.py",
     "tests/e2e/test_supervision_bus.py",
 )
 
@@ -200,8 +202,9 @@ def table(results: dict[str, Any]) -> str:
         rows.append(
             f"| a fault in one process does not take down the rest | {r['pytest']} "
             f"(recorder killed, vehicle or leader process killed or stopped, ground station "
-            f"killed, follower disarmed, stalled subscriber, fuzz during a flight, bad clock "
-            f"input) | `pytest {' '.join(r['tests'])}` |"
+            f"killed, follower disarmed, a follower pushed beyond delta, a leader pushed toward "
+            f"a no-fly zone, stalled subscriber, fuzz during a flight, bad clock input) | "
+            f"`pytest {' '.join(r['tests'])}` |"
         )
     if "loss" in results:
         r = results["loss"]
