@@ -110,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="bus runs: simulated push on UAV SYSID, acceleration AE,AN,AU "
                      "(m/s^2, x east, y north, z up) during [T_S, T_S + DURATION_S) of "
                      "simulated time, unknown to its autopilot; repeatable")  # fmt: skip
+    run.add_argument("--telemetry-digest", action="store_true",
+                     help="in-process runs: summary.json's telemetry_digest too, as a bus "
+                     "run's (costs about 10%% of the run's CPU)")  # fmt: skip
     run.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                      help="the ground station's live status (default: on a terminal)")  # fmt: skip
     from sim.bridge import add_bridge_arguments
@@ -153,6 +156,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             figures=args.figures,
             record=args.record,
             rerun=tuple(args.rerun),
+            telemetry_digest=args.telemetry_digest,
         )
         if summary.failure:
             print(f"error: {summary.failure}", file=sys.stderr)

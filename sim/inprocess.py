@@ -40,9 +40,11 @@ Measured against the plan (not against the vehicles' own guidance), from the tru
 sampled every guidance period: the desired position of UAV i by the homogeneous
 transformation, r_i,HT(t) = sum_l alpha_il P_l(t - t_start) at z (paper eq. globdespos), from
 the planner's own `LeaderTrajectory`. The final position error is taken at t_k2 (the end of
-the post-mission hold, when the landing is commanded). The vehicles' frames also go through
-the launcher's telemetry core (`sim.telemetry.FleetTelemetry`) for summary.json's
-`telemetry_digest`, the same digest of the periodic state messages as the bus run's.
+the post-mission hold, when the landing is commanded). With `telemetry_digest` (`sim run
+--in-process --telemetry-digest`) the vehicles' frames also go through the launcher's
+telemetry core (`sim.telemetry.FleetTelemetry`) for summary.json's `telemetry_digest`, the
+same digest of the periodic state messages as the bus run's (about 1.7 s of CPU on case1,
+on the flight's core: off by default).
 """
 
 from __future__ import annotations
@@ -309,12 +311,14 @@ def fly_in_process(
     on_event: Callable[[dict[str, Any]], None] | None = None,
     sink: SampleSink | None = None,
     onboard_log_dir: Path | None = None,
+    telemetry_digest: bool = False,
 ) -> FlightSummary:
     """Fly every UAV of a plan in simulated time (see the module docstring).
 
     on_event: called with every autopilot event ({"t_s", "sysid", "kind", "text", "item"});
     sink: gets every sample that would have crossed the bus, in arrival order (None: none);
-    onboard_log_dir: where the vehicles' onboard logs go (None: none).
+    onboard_log_dir: where the vehicles' onboard logs go (None: none);
+    telemetry_digest: take the bus run's digest of the vehicles' frames for the summary.
     """
     from ground_station.fleet.procedure import Phase
     from sim.telemetry import FleetTelemetry
@@ -327,7 +331,8 @@ def fly_in_process(
     sysids = host.sysids
     host.enable_event_log()
     wire = _Wire(sink, sysids) if sink is not None else None
-    telemetry = FleetTelemetry(sysids)  # for the digest, as the launcher takes it off the bus
+    # for the digest, as the launcher takes it off the bus
+    telemetry = FleetTelemetry(sysids) if telemetry_digest else None
     out_keys = {s: vehicle_out_key(s) for s in sysids}
     people = moving_people(scenario.presence.bumps)
     world_period_s = next(f.default for f in fields(WorldConfig) if f.name == "world_period_s")
@@ -364,7 +369,8 @@ def fly_in_process(
     def from_vehicle(sysid: int, data: bytes, t_s: float) -> None:
         if wire is not None:
             wire.vehicle(sysid, data, t_s)
-        telemetry.feed(out_keys[sysid], data)
+        if telemetry is not None:
+            telemetry.feed(out_keys[sysid], data)
         gcs.receive(sysid, data, t_s)
 
     def exchange(t_s: float, step: int) -> None:
@@ -456,7 +462,7 @@ def fly_in_process(
         mission_end_s=mission_end_s,
         failsafes=failsafes,
         failure=failure,
-        telemetry_digest=telemetry.telemetry_digest(),
+        telemetry_digest=None if telemetry is None else telemetry.telemetry_digest(),
     )
 
 
@@ -532,6 +538,7 @@ def run_in_process(
     figures: bool = True,
     record: bool = True,
     rerun: Sequence[str] = ("save",),
+    telemetry_digest: bool = False,
 ) -> FlightSummary:
     """`sim run --in-process`: plan (or load the plan), fly, write the run folder.
 
@@ -566,10 +573,13 @@ def run_in_process(
             view = run_folder_sink(rerun, out)
             summary = _fly_recorded(
                 scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event,
-                view,
+                view, telemetry_digest,
             )  # fmt: skip
         else:
-            summary = fly_in_process(scenario, trajectory, alphas, on_event=write_event)
+            summary = fly_in_process(
+                scenario, trajectory, alphas, on_event=write_event,
+                telemetry_digest=telemetry_digest,
+            )  # fmt: skip
     tmp.replace(events_path)
     doc_out = summary.to_dict()
     doc_out["scenario"] = scenario.name
@@ -588,14 +598,16 @@ def _fly_recorded(
     scenario_path: str | None,
     on_event: Callable[[dict[str, Any]], None],
     rerun: tuple[str, ...] | None = None,
+    telemetry_digest: bool = False,
 ) -> FlightSummary:
     """fly_in_process recording DIR/run.mcap (in a recorder process, with the live rerun view
     if `rerun` names a sink) and the onboard logs."""
     recorder = RecorderProcess(out / "run.mcap", plan_path, scenario_path, rerun)
     try:
         summary = fly_in_process(
-            scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out
-        )
+            scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out,
+            telemetry_digest=telemetry_digest,
+        )  # fmt: skip
     except BaseException:
         recorder.abort()
         raise
