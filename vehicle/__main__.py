@@ -4,14 +4,18 @@
                       [--connect tcp/127.0.0.1:7447 ...] [--log-dir DIR]
                       [--period-s S] [--gcs-link-wall-s S]
                       [--disturbance SYSID:T_S:DURATION_S:AE,AN,AU ...]
+                      [--key-file PATH]
 
 hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
 own MAVLink system, in one process (`vehicle.bus_link`); with --log-dir each vehicle writes
 its onboard log DIR/vehicle-<sysid>.mcap (`vehicle.onboard_log`). Each --disturbance
 (repeatable) pushes hosted vehicle SYSID with the acceleration (AE east, AN north, AU up,
 m/s^2) during [T_S, T_S + DURATION_S) of simulated time, a gust its autopilot does not know
-of (`vehicle.disturbance`). Exit status: 0 after a clock
-stop or SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
+of (`vehicle.disturbance`). With --key-file (the fleet's MAVLink signing key, 64 hex digits
+in a 0600 file: `python -m ground_station keygen`) the vehicles act only on signed frames and
+sign what they send (`vehicle.signed_input`); the key is read from the file, so it never
+shows in the process's argv, and never in its output (only its key id). Exit status: 0 after
+a clock stop or SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
 """
 
 from __future__ import annotations
@@ -43,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--disturbance", action="append", default=None, metavar="SPEC",
                         help="simulated push SYSID:T_S:DURATION_S:AE,AN,AU (m/s^2, "
                         "x east, y north, z up; repeatable)")  # fmt: skip
+    parser.add_argument("--key-file", default=None, metavar="PATH",
+                        help="fleet signing key file (0600, 64 hex digits): act only on "
+                        "signed frames, sign what is sent")  # fmt: skip
     return parser
 
 
@@ -55,6 +62,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     from vehicle.fleet_config import load_fleet_config, parse_sysids
 
     try:
+        key = None
+        if args.key_file is not None:
+            from pathlib import Path
+
+            from fleet_wire.signing import SigningError, read_key_file
+
+            try:
+                key = read_key_file(Path(args.key_file))
+            except SigningError as exc:
+                raise ValueError(f"--key-file: {exc}") from None
         disturbances = parse_disturbances(args.disturbance)
         fleet = load_fleet_config(args.config)
         sysids = parse_sysids(args.sysids, fleet)
@@ -70,10 +87,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.gcs_link_wall_s is None
             else args.gcs_link_wall_s,
             disturbances=disturbances,
+            key=key,
         )
     except (VehicleError, BusKeyError, ValueError) as exc:
         # ValueError: BusLinkConfig's checks of --period-s / --gcs-link-wall-s /
-        # --disturbance (a vehicle not hosted here)
+        # --disturbance (a vehicle not hosted here), --key-file
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     return main_loop(fleet, config)

@@ -36,6 +36,16 @@ counted; a peer sample whose send-time attachment is beyond the next step (no le
 ever more than one step ahead) is dropped and counted instead of waiting for ever. The
 counts are in the stopped line, with the first of each kind on stderr.
 
+Signing (issue 11; `vehicle.signed_input`): with a fleet key (`BusLinkConfig.key`, from
+`python -m vehicle --key-file`), every sample read on a hosted vehicle's in key or a peer's
+out key is framed and judged once (`SignedInput.accept`) before the host sees it, and only
+the accepted frames go on; a source whose frames are refused is reported once by a
+STATUSTEXT (WARNING) from the vehicle concerned; every frame the vehicles publish is signed
+(`VehicleHost.frame_signer`). The refusals are in the stopped line's `dropped`
+("signing_<verdict>", "signing_setup_signing_refused", "signing_setup_signing_repeats")
+and its "signing" entry (key_id, accepted, signed, key_rotations, dropped_by_source).
+Without a key nothing of this runs and the process behaves as before.
+
 The process holds a liveliness token `cdf/sim/participant/<name>` and prints one JSON line
 `{"ready": ...}` on stdout once its subscriptions are declared, and one JSON line
 `{"stopped": ...}` at the end (`BusLink.stats`).
@@ -56,11 +66,14 @@ from typing import Any
 
 from fleet_wire import bus
 from fleet_wire.clock import DEFAULT_PERIOD_S, ClockFollower, StepDone, step_time_s
+from fleet_wire.mavlink import mav
+from fleet_wire.signing import SigningKey
 from vehicle.autopilot import AutopilotConfig
 from vehicle.disturbance import Disturbance
 from vehicle.fleet_config import FleetConfig
 from vehicle.host import VehicleConfig, VehicleHost
 from vehicle.mission_protocol import MissionProtocolConfig
+from vehicle.signed_input import SignedInput
 
 KEEPALIVE_WALL_S = 1.0
 MISSION_POLL_WALL_S = 0.25
@@ -82,7 +95,8 @@ class BusLinkConfig:
     log_dir: folder of the onboard logs (`vehicle.onboard_log`; None: no onboard log);
     period_s: the world's lockstep period (simulated s per step: ticks at other times are
     dropped); gcs_link_wall_s: the ground-station stall guard (wall s, module docstring);
-    disturbances: simulated pushes on hosted vehicles (`vehicle.disturbance`)."""
+    disturbances: simulated pushes on hosted vehicles (`vehicle.disturbance`);
+    key: the fleet's signing key (None: nothing signed or verified; module docstring)."""
 
     name: str
     sysids: tuple[int, ...]
@@ -91,6 +105,7 @@ class BusLinkConfig:
     period_s: float = DEFAULT_PERIOD_S
     gcs_link_wall_s: float = GCS_LINK_WALL_S
     disturbances: tuple[Disturbance, ...] = ()
+    key: SigningKey | None = None  # its repr shows the key id only
 
     def __post_init__(self) -> None:
         for name in ("period_s", "gcs_link_wall_s"):
@@ -166,6 +181,10 @@ class BusLink:
         `peer_far_future`: a peer's send time beyond the next step; `callback_error`)."""
         self._warned: set[str] = set()
         self._onboard_log: Any = None  # vehicle.onboard_log.OnboardLog while running
+        self._signing: SignedInput | None = None
+        if config.key is not None:
+            self._signing = SignedInput(config.key, config.sysids, name=config.name)
+            self._host.frame_signer = self._signing.sign
 
     @property
     def clock_rejected(self) -> dict[str, int]:
@@ -176,7 +195,7 @@ class BusLink:
         """The stopped line's figures: steps made, early peer samples, inputs dropped by the
         shell (`dropped`) and by the vehicles (`rejected_inputs`, `VehicleHost`), ground
         station departures seen."""
-        return {
+        stats: dict[str, Any] = {
             "steps": self.steps_done,
             "early_peer_samples": self.early_peer_samples,
             "clock_rejected": self.clock_rejected,
@@ -184,6 +203,20 @@ class BusLink:
             "rejected_inputs": self._host.rejected_inputs,
             "gcs_token_losses": self.gcs_token_losses,
         }
+        signing = self._signing
+        if signing is not None:  # without a key the line is what it always was
+            for cause, n in sorted(signing.dropped.items()):
+                stats["dropped"][f"signing_{cause}"] = n
+            stats["signing"] = {
+                "key_id": signing.key_id,
+                "accepted": signing.accepted,
+                "signed": signing.signed,
+                "key_rotations": signing.key_rotations,
+                "dropped_by_source": {
+                    str(s): n for s, n in sorted(signing.dropped_by_source.items())
+                },
+            }
+        return stats
 
     def _count(self, kind: str, text: str) -> None:
         """Count one dropped input; its first occurrence of each kind goes to stderr."""
@@ -311,6 +344,7 @@ class BusLink:
     def _serve(self, publishers: dict[int, Any], done_pub: Any) -> None:
         host = self._host
         cfg_name = self._config.name
+        signing = self._signing
         last_activity = last_poll = time.monotonic()
         while not self._stop:
             try:
@@ -319,30 +353,41 @@ class BusLink:
                 kind, who, data = "idle", None, b""
             now = time.monotonic()
             if kind == "in":
-                heard = host.gcs_heartbeats
-                try:
-                    reply = host.receive(who, data, self._t_s)
-                except Exception as exc:  # the host must outlive any one bad frame
-                    self._count("input_error", f"vehicle {who}: {type(exc).__name__}: {exc}")
-                    reply = b""
-                if host.gcs_heartbeats != heard:  # a ground station's HEARTBEAT, parsed
-                    self._last_gcs_wall_s = now
-                if reply:
-                    self._publish(publishers, {who: reply})
+                if signing is not None:  # only the accepted frames go on (module docstring)
+                    data = signing.accept(who, "in", data)
+                    self._publish_notices(publishers, signing)
+                if signing is None or data:
+                    heard = host.gcs_heartbeats
+                    try:
+                        reply = host.receive(who, data, self._t_s)
+                    except Exception as exc:  # the host must outlive any one bad frame
+                        self._count("input_error", f"vehicle {who}: {type(exc).__name__}: {exc}")
+                        reply = b""
+                    if host.gcs_heartbeats != heard:  # a ground station's HEARTBEAT, parsed
+                        self._last_gcs_wall_s = now
+                    if reply:
+                        self._publish(publishers, {who: reply})
             elif kind == "peer":
                 source, sent_ns = who
                 next_ns = round(step_time_s(self._clock.step + 1, self._clock.period_s) * 1e9)
                 if sent_ns is not None and sent_ns > next_ns:
                     # no leader is ever more than one step ahead of this host: a lie
                     self._count("peer_far_future", f"leader {source} sample sent at {sent_ns} ns")
-                elif sent_ns is not None and sent_ns > round(self._t_s * 1e9):
-                    # sent at a step this host has not made yet (it got there first, which
-                    # the router's queues allow under load): hand it over after that step,
-                    # as if it had come in its usual order, so that lockstep stays exact
-                    self._early_peers.append((source, sent_ns, data))
-                    self.early_peer_samples += 1
                 else:
-                    self._receive_peer(source, data)
+                    if signing is not None:  # only the accepted frames go on
+                        data = signing.accept(source, "out", data)
+                        self._publish_notices(publishers, signing)
+                    if signing is not None and not data:
+                        pass  # nothing genuine in it: dropped and counted by `signing`
+                    elif sent_ns is not None and sent_ns > round(self._t_s * 1e9):
+                        # sent at a step this host has not made yet (it got there first,
+                        # which the router's queues allow under load): hand it over after
+                        # that step, as if it had come in its usual order, so that lockstep
+                        # stays exact
+                        self._early_peers.append((source, sent_ns, data))
+                        self.early_peer_samples += 1
+                    else:
+                        self._receive_peer(source, data)
             elif kind == "tick":
                 tick = self._clock.feed(data)
                 if tick is None:  # not the tick that follows: dropped, counted
@@ -376,6 +421,14 @@ class BusLink:
             if kind != "tick" and now - last_activity >= KEEPALIVE_WALL_S:
                 self._publish(publishers, host.keepalive())
                 last_activity = now
+
+    def _publish_notices(self, publishers: dict[int, Any], signing: SignedInput) -> None:
+        """The STATUSTEXTs `signing` has due (once per refused source), each from its
+        vehicle."""
+        for sysid, text in signing.take_notices():
+            self._publish(
+                publishers, {sysid: self._host.notify(sysid, mav.MAV_SEVERITY_WARNING, text)}
+            )
 
     def _advance_to(self, t_end_s: float) -> dict[int, bytes]:
         """Step the host at its guidance period up to t_end_s; each vehicle's bytes joined.

@@ -425,6 +425,11 @@ class VehicleEndpoint:
         sent), "param_invalid", "param_unknown", "handler_error" (a bug: logged)."""
         return dict(self._rejected)
 
+    def statustext(self, severity: int, text: str) -> list[MavlinkMessage]:
+        """STATUSTEXT messages of `text` from this vehicle (its own chunk numbering), for a
+        notice of the shell's (e.g. frames its signing refused, `vehicle.signed_input`)."""
+        return self._statustext(severity, text)
+
     def _reject(self, cause: str) -> None:
         self._rejected[cause] += 1
 

@@ -247,6 +247,9 @@ class VehicleHost:
         """Optional hook: called with (sysid, bytes) for everything a hosted vehicle sends, so
         that a transport can broadcast it to vehicles of other hosts (the same bytes that
         `step` and `receive` return)."""
+        self.frame_signer: Callable[[int, bytes], bytes] | None = None
+        """Optional: signs each frame a hosted vehicle sends, called with (sysid, frame)
+        (`vehicle.signed_input.SignedInput.sign`); None (the default): frames go unsigned."""
 
     # --- read-only views ---------------------------------------------------------------------
 
@@ -600,6 +603,12 @@ class VehicleHost:
                 out[h.config.sysid] = self._send(h, messages, self._t_s)
         return out
 
+    def notify(self, sysid: int, severity: int, text: str) -> bytes:
+        """A STATUSTEXT from hosted vehicle `sysid` now (a notice of the shell's), encoded
+        (and signed, with a `frame_signer`) like everything the vehicle sends."""
+        hosted = self._get(sysid)
+        return self._send(hosted, hosted.endpoint.statustext(severity, text), self._t_s)
+
     def _send(self, hosted: _Hosted, messages: list[MavlinkMessage], t_s: float) -> bytes:
         if not messages:
             return b""
@@ -618,6 +627,9 @@ class VehicleHost:
                     _LOG.exception("vehicle %d: cannot pack %s", hosted.config.sysid, m)
             messages = sent
         sender = hosted.config.sysid
+        sign = self.frame_signer
+        if sign is not None:
+            frames = [sign(sender, f) for f in frames]
         if len(self._vehicles) > 1:
             for m in messages:
                 if m.get_type() in PEER_MESSAGE_TYPES:
