@@ -1,4 +1,7 @@
-"""Planner benchmark: `python -m sim bench planner [--runs N] [SCENARIO ...]`.
+"""Benchmarks: `python -m sim bench planner [--runs N] [SCENARIO ...]`, `... bench decoder`,
+`... bench signing` (MAVLink signing cost per frame, `bench_signing`).
+
+Planner:
 
 For each scenario file (default: sim/scenarios/case1.toml and case2.toml) one warm-up search
 compiles/loads the numba kernels, then N timed searches run. Planning time is the search's own
@@ -210,4 +213,88 @@ def bench_decoder(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
 
 def run_bench_decoder(runs: int) -> int:
     print(json.dumps(bench_decoder(runs)), flush=True)
+    return 0
+
+
+def bench_signing(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
+    """MAVLink 2 signing cost per frame, in frames per CPU second (`time.process_time`),
+    medians of `runs`, on 18 vehicles' telemetry (`decoder_samples`):
+
+    - sign: `FrameSigner.sign` (one signer per vehicle, as a vehicle process signs);
+    - verify: `SignatureVerifier.verify_on_key` of whole signed frames (one verifier, the
+      frames of every vehicle's out key, as a ground station or a follower judges them);
+    - vehicle_input: `vehicle.signed_input.SignedInput.accept` on the signed samples, the
+      vehicle process's whole input path (framing with the WireDecoder, then verify).
+    Every run uses fresh signers and verifiers (a replay would be refused and not counted).
+    """
+    from fleet_wire.decoder import WireDecoder
+    from fleet_wire.signing import SigningKey
+
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1 (got {runs})")
+    key = SigningKey.generate()
+    wire = WireDecoder()
+    frames = [
+        (int(f[5]), f) for key_name, data in decoder_samples(n_frames)
+        for f in wire.frame_bytes(key_name, data)
+    ]  # fmt: skip
+    if len(frames) != n_frames:
+        raise AssertionError(f"framed {len(frames)} of {n_frames} frames")
+    sysids = sorted({s for s, _ in frames})
+
+    sign_rates, verify_rates, input_rates = [], [], []
+    for _ in range(runs):
+        sign, verify, vehicle_input = _signing_rates(key, frames, sysids)
+        sign_rates.append(sign)
+        verify_rates.append(verify)
+        input_rates.append(vehicle_input)
+    sign_fps = statistics.median(sign_rates)
+    verify_fps = statistics.median(verify_rates)
+    return {
+        "benchmark": "signing",
+        "runs": runs,
+        "frames": n_frames,
+        "sign_frames_per_cpu_s": round(sign_fps),
+        "verify_frames_per_cpu_s": round(verify_fps),
+        "vehicle_input_frames_per_cpu_s": round(statistics.median(input_rates)),
+        "sign_us_per_frame": round(1e6 / sign_fps, 2),
+        "verify_us_per_frame": round(1e6 / verify_fps, 2),
+    }
+
+
+def _signing_rates(
+    key: Any, frames: list[tuple[int, bytes]], sysids: list[int]
+) -> tuple[float, float, float]:
+    """One run of `bench_signing`: (sign, verify, vehicle input) frames per CPU second."""
+    from fleet_wire.signing import OK, OUT_LINK_ID, FrameSigner, SignatureVerifier
+    from vehicle.signed_input import SignedInput
+
+    n = len(frames)
+    signers = {s: FrameSigner(key, OUT_LINK_ID) for s in sysids}
+    t0 = time.process_time()
+    signed = [(s, signers[s].sign(f)) for s, f in frames]
+    sign_s = time.process_time() - t0
+    check = SignatureVerifier(key).verify_on_key
+    t0 = time.process_time()
+    ok = sum(1 for s, f in signed if check(f, s, "out") == OK)
+    verify_s = time.process_time() - t0
+    by_sysid: dict[int, list[bytes]] = {}
+    for s, f in signed:
+        by_sysid.setdefault(s, []).append(f)
+    samples = [  # a few frames per sample, as a vehicle publishes them
+        (s, b"".join(fs[i : i + 6])) for s, fs in by_sysid.items() for i in range(0, len(fs), 6)
+    ]
+    gate = SignedInput(key, [0], log=lambda line: None)
+    accept = gate.accept
+    t0 = time.process_time()
+    for s, data in samples:
+        accept(s, "out", data)
+    input_s = time.process_time() - t0
+    if ok != n or gate.accepted != n:
+        raise AssertionError(f"verified {ok} and accepted {gate.accepted} of {n} frames")
+    return n / max(sign_s, 1e-9), n / max(verify_s, 1e-9), n / max(input_s, 1e-9)
+
+
+def run_bench_signing(runs: int) -> int:
+    print(json.dumps(bench_signing(runs)), flush=True)
     return 0
