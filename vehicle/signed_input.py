@@ -130,7 +130,7 @@ class SignedInput:
         self.dropped_by_source: Counter[int] = Counter()
         """Frames refused (signature verdicts), by source system id."""
         self.accepted = 0
-        """Frames accepted (handed on, or a SETUP_SIGNING acted on)."""
+        """Frames accepted: handed on to the host, or a SETUP_SIGNING acted on."""
         self.key_rotations = 0
         self._logged: set[tuple[int, str]] = set()
         self._reported: set[int] = set()
@@ -221,7 +221,6 @@ class SignedInput:
         if verdict != OK:
             self._drop(source, verdict, key_sysid, direction)
             return
-        self.accepted += 1
         if (
             direction != "in"
             or source != GCS_SYSTEM_ID
@@ -237,6 +236,7 @@ class SignedInput:
                     "addressed to the vehicle of its key, is acted on)"
                 )
             return
+        self.accepted += 1
         self._rotate(SigningKey(bytes(secret)), initial_timestamp, key_sysid)
 
     def _rotate(self, key: SigningKey, initial_timestamp: int, by_sysid: int) -> None:
