@@ -21,7 +21,7 @@ pymavlink (2.4.x `MAVLink.check_signature` stores a stream's timestamp *before* 
 the signature, so one forged frame with a far-future timestamp makes every genuine frame of
 that stream look replayed) it changes no state for a frame whose signature fails.
 
-**On the bus** (`signed_stream_rule`, `SignatureVerifier.verify_on_key`): every frame on
+**On the bus** (`SignatureVerifier.verify_on_key`): every frame on
 `cdf/mav/<k>/in` is signed with link id k (the ground station signs each key's copy of a
 broadcast anew, so every (sender, key) pair is its own stream, in order on its key), and every
 frame on `cdf/mav/<s>/out` by vehicle s itself (system id s) with link id `OUT_LINK_ID` (0).
