@@ -21,6 +21,13 @@ pymavlink (2.4.x `MAVLink.check_signature` stores a stream's timestamp *before* 
 the signature, so one forged frame with a far-future timestamp makes every genuine frame of
 that stream look replayed) it changes no state for a frame whose signature fails.
 
+**On the bus** (`signed_stream_rule`, `SignatureVerifier.verify_on_key`): every frame on
+`cdf/mav/<k>/in` is signed with link id k (the ground station signs each key's copy of a
+broadcast anew, so every (sender, key) pair is its own stream, in order on its key), and every
+frame on `cdf/mav/<s>/out` by vehicle s itself (system id s) with link id `OUT_LINK_ID` (0).
+A receiver refuses a verified frame found on another key than its link id and sender say
+(`MISPLACED`): a genuine frame copied to another vehicle's key is not a new stream there.
+
 The key is 32 bytes (`SigningKey`), kept in a file readable by its owner only
 (`write_key_file`, `read_key_file`; 64 hex digits). It is never printed: `repr` and `str`
 show a fingerprint (`SigningKey.key_id`, 8 hex digits of a hash), which is what logs may
@@ -45,7 +52,9 @@ from fleet_wire.decoder import LAYOUTS
 
 __all__ = [
     "KEY_BYTES",
+    "MISPLACED",
     "NEW_STREAM_WINDOW",
+    "OUT_LINK_ID",
     "SIGNING_EPOCH_UNIX_S",
     "VERDICTS",
     "FrameSigner",
@@ -75,10 +84,15 @@ BAD_SIGNATURE = "bad_signature"
 REPLAYED = "replayed"
 STALE_STREAM = "stale_stream"
 NOT_A_FRAME = "not_a_frame"
-VERDICTS = (OK, UNSIGNED, BAD_SIGNATURE, REPLAYED, STALE_STREAM, NOT_A_FRAME)
+MISPLACED = "misplaced"
+VERDICTS = (OK, UNSIGNED, BAD_SIGNATURE, REPLAYED, STALE_STREAM, NOT_A_FRAME, MISPLACED)
 """What `SignatureVerifier.verify` says of a frame: accepted; no signature (or MAVLink 1);
 signature wrong (forged, tampered, another key); timestamp not newer than the stream's
-last (a replay, on any link); a new stream more than a minute old; too short to be one."""
+last (a replay, on any link); a new stream more than a minute old; too short to be one;
+genuine but on a bus key its link id or sender does not belong to (`verify_on_key`)."""
+
+OUT_LINK_ID = 0
+"""Link id of the frames a vehicle signs for its own `cdf/mav/<sysid>/out` key."""
 
 _IFLAG_SIGNED = 0x01
 _HEADER_BYTES = 10
@@ -290,6 +304,24 @@ class SignatureVerifier:
         verdict = self._judge(frame)
         self.counts.by_verdict[verdict] += 1
         return verdict
+
+    def verify_on_key(
+        self, frame: bytes | bytearray | memoryview, key_sysid: int, direction: str
+    ) -> str:
+        """`verify`, for a frame read on bus key `cdf/mav/<key_sysid>/<direction>`: on an
+        "in" key it must be signed with link id key_sysid, on an "out" key by system
+        key_sysid with link id OUT_LINK_ID; else MISPLACED (checked before the timestamp
+        is taken, so a misplaced copy changes no stream)."""
+        if len(frame) >= _HEADER_BYTES + 2 + SIGNATURE_BYTES and frame[0] == 0xFD:
+            link_id = frame[-13]
+            if direction == "in":
+                misplaced = link_id != key_sysid
+            else:
+                misplaced = link_id != OUT_LINK_ID or frame[5] != key_sysid
+            if misplaced and frame[2] & _IFLAG_SIGNED:
+                self.counts.by_verdict[MISPLACED] += 1
+                return MISPLACED
+        return self.verify(frame)
 
     def _judge(self, frame: bytes | bytearray | memoryview) -> str:
         if len(frame) < _HEADER_BYTES + 2 or frame[0] != 0xFD:

@@ -27,8 +27,10 @@ from fleet_wire.decoder import LAYOUTS, WireDecoder, build_frame
 from fleet_wire.mavlink import mav
 from fleet_wire.signing import (
     BAD_SIGNATURE,
+    MISPLACED,
     NEW_STREAM_WINDOW,
     OK,
+    OUT_LINK_ID,
     REPLAYED,
     STALE_STREAM,
     UNSIGNED,
@@ -229,3 +231,19 @@ def test_key_files_are_owner_only_and_the_secret_never_prints(tmp_path: Path) ->
         read_key_file(tmp_path / "missing.key")
     with pytest.raises(SigningError, match="32 bytes"):
         SigningKey(b"short")
+
+
+def test_a_genuine_frame_copied_to_another_vehicles_key_is_misplaced() -> None:
+    """The bus rule: in-key frames carry the key's sysid as link id, out-key frames their
+    own vehicle's sysid and link 0; a copy elsewhere is refused and takes no timestamp."""
+    clock = Clock()
+    to_3 = FrameSigner(KEY, link_id=3, clock=clock).sign(command_frame())
+    verifier = SignatureVerifier(KEY, clock=clock)
+    assert verifier.verify_on_key(to_3, 4, "in") == MISPLACED  # copied onto cdf/mav/4/in
+    assert verifier.stream_timestamp(245, 190, 3) is None
+    assert verifier.verify_on_key(to_3, 3, "in") == OK
+    own = FrameSigner(KEY, link_id=OUT_LINK_ID, clock=clock).sign(heartbeat_frame(sysid=3))
+    assert verifier.verify_on_key(own, 7, "out") == MISPLACED  # vehicle 3's frame on out/7
+    assert verifier.verify_on_key(own, 3, "in") == MISPLACED  # link 0 is not in-key 3's
+    assert verifier.verify_on_key(own, 3, "out") == OK
+    assert verifier.verify_on_key(command_frame(), 3, "in") == UNSIGNED
