@@ -3,7 +3,7 @@
     python -m ground_station plan SCENARIO --out DIR [--no-figures] [--progress | --no-progress]
     python -m ground_station fly SCENARIO_OR_PLAN [--connect tcp/HOST:PORT] [--log-dir DIR]
                                  [--status | --no-status] [--timeout-s T]
-                                 [--fault-hold-s T]
+                                 [--fault-hold-s T] [--key-file PATH]
     python -m ground_station verify PLAN
     python -m ground_station keygen [--key-file PATH]
 
@@ -22,7 +22,10 @@ writes DIR/ground_station.json; it exits 1 when the flight failed or broke a bou
 the mission, stops reporting or deviates beyond delta is detected within a second of clock
 time; the ground station holds the whole formation, lands it together --fault-hold-s later
 (simulated seconds with a simulation on the bus), and exits 1 naming the vehicle and the
-cause.
+cause. With --key-file (the fleet key of `keygen`; only the path is ever on the command
+line) the link layer signs every frame MAVSDK sends and passes on only the frames the
+vehicles signed (see ground_station.fleet.link_signing); a missing or unusable key file is
+bad input (exit 2), before anything connects.
 
 `keygen` generates the fleet's 32-byte MAVLink 2 signing key into a new file, mode 0600
 (default ~/.config/cdf/fleet.key, outside every run folder; an existing file is never
@@ -182,6 +185,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             timeout_s=args.timeout_s,
             fault_hold_s=args.fault_hold_s,
             link_loss=link_loss_from_args(args),
+            key_file=args.key_file,
         )
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
@@ -260,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--fault-hold-s", type=_positive_seconds, default=5.0,
                      help="after a fault: how long the held formation hovers before it "
                           "lands together (clock s; default 5)")  # fmt: skip
+    fly.add_argument("--key-file", metavar="PATH",
+                     help="the fleet's MAVLink 2 signing key (see keygen): sign what is sent, "
+                     "accept only frames the vehicles signed (default: no signing)")  # fmt: skip
     add_link_loss_arguments(fly)
     fly.set_defaults(func=cmd_fly)
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")

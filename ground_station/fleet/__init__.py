@@ -26,6 +26,8 @@ from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.fleet.supervision import SupervisionConfig, Supervisor, fleet_desired
 
 if TYPE_CHECKING:
+    from fleet_wire.signing import SigningKey
+    from ground_station.fleet.link import FleetLink
     from ground_station.fleet.missions import FlightPlan
 
 EXIT_OK = 0
@@ -86,6 +88,33 @@ def _fmt(value: float | None) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
 
 
+def read_fleet_key(key_file: str | None) -> SigningKey | None:
+    """The key of `--key-file` (None without one); FleetInputError naming the option."""
+    if key_file is None:
+        return None
+    from fleet_wire.signing import SigningError, read_key_file
+
+    try:
+        return read_key_file(Path(key_file))
+    except SigningError as exc:
+        reason = str(exc).removeprefix("key file: ")
+        raise FleetInputError(f"--key-file: {reason}") from None
+
+
+def signing_report(link: FleetLink) -> dict[str, Any] | None:
+    """ground_station.json's `signing` (None: no key): the key's id (never the key), the
+    frames signed (uplink) and accepted or dropped (downlink, by verdict and by source)."""
+    signer, verifier = link.uplink_signer, link.downlink_verifier
+    if signer is None or verifier is None:
+        return None
+    return {
+        "key_id": verifier.key_id,
+        "uplink_signed": signer.signed,
+        "uplink_unsignable": signer.unsignable,
+        **verifier.counts(),
+    }
+
+
 def verdict(
     mission_complete: bool, failure: str | None, summary: dict[str, Any]
 ) -> tuple[bool, str]:
@@ -116,6 +145,7 @@ def fly(
     timeout_s: float = 600.0,
     fault_hold_s: float = 5.0,
     link_loss: LinkLossConfig | None = None,
+    key_file: str | None = None,
 ) -> int:
     """Fly a plan (or a scenario, planned first); returns the exit status (0 or 1).
 
@@ -123,6 +153,10 @@ def fly(
     disarms, leaves the mission, stops reporting or deviates beyond delta makes the ground
     station hold the whole formation, land it together fault_hold_s (clock s) later and exit
     1 with the vehicle and the cause (a line on stderr at once, `fault` in the report).
+
+    key_file: the fleet's signing key (`fleet_wire.signing.read_key_file`): the link layer
+    signs what MAVSDK sends and verifies and strips what the vehicles send
+    (`ground_station.fleet.link_signing`); None: nothing is signed or verified.
 
     Raises FleetInputError / PlanFileError / ScenarioError (exit 2) and
     NoValidDeformationError (exit 3) before anything is sent.
@@ -139,6 +173,7 @@ def fly(
     from ground_station.plan_io import write_json_atomic
 
     check_connect(connect)
+    key = read_fleet_key(key_file)
     if not (math.isfinite(timeout_s) and timeout_s > 0):
         raise FleetInputError(f"--timeout-s: expected a positive number, got {timeout_s!r}")
     if not (math.isfinite(fault_hold_s) and fault_hold_s > 0):
@@ -160,7 +195,12 @@ def fly(
         StatusConfig(2.0 * plan.scenario.epsilon_m, plan.monitor.lambda_min), enabled=status
     )
     link = FleetLink(
-        plan.sysids, connect, monitor, open_timeout_s=min(30.0, timeout_s), link_loss=link_loss
+        plan.sysids,
+        connect,
+        monitor,
+        open_timeout_s=min(30.0, timeout_s),
+        link_loss=link_loss,
+        key=key,
     )
     supervisor = Supervisor(
         plan.sysids,
@@ -254,6 +294,7 @@ def fly(
             "frames_in": frames_in,
             "frames_out": link.frames_out,
             "dropped_inputs": link.wire_decoder.counts.as_dict(),
+            "signing": signing_report(link),
             "link_loss": None
             if link_loss is None or not link_loss.active
             else {

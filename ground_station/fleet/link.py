@@ -18,7 +18,13 @@ passed in with `Mavsdk.pass_received_raw_bytes`, the bytes it sends come out of
   the message id in the frame header before any decoding: HEARTBEAT (link age, PX4 mode,
   armed), LOCAL_POSITION_NED (with its time_boot_ms, into the `FleetMonitor`),
   MISSION_CURRENT (item, mission state), EXTENDED_SYS_STATE (landed), STATUSTEXT (events).
-  Clock ticks update the simulated time the link knows (`TelemetryState`): only the tick
+  **Signing** (`ground_station.fleet.link_signing`, with the fleet key: `fly --key-file`):
+MAVSDK does not sign, so the link layer does: every routed uplink frame is signed for the key
+it is published on (link id = that vehicle's system id), and every frame read on
+`cdf/mav/<s>/out` is verified (`verify_on_key(frame, s, "out")`) and stripped before MAVSDK,
+the monitor, the supervision or the status see it; the others are dropped and counted
+(`downlink_verifier`). Without a key nothing of this runs: frames travel as they are.
+Clock ticks update the simulated time the link knows (`TelemetryState`): only the tick
   that follows the one it has (`fleet_wire.clock.ClockFollower`); a malformed, repeated,
   backward or far-future tick, or a stop tick for another step, is dropped and counted
   (`TelemetryState.ticks_rejected`), so that no stray tick fails the flight.
@@ -94,6 +100,7 @@ from fleet_wire.mavlink import (
 from fleet_wire.mission_items import MissionItemInt
 from ground_station.fleet.errors import LinkError
 from ground_station.fleet.link_loss import LinkLossConfig, LossyChannel
+from ground_station.fleet.link_signing import DownlinkVerifier, UplinkSigner
 from ground_station.fleet.missions import from_mavsdk_items, mission_differences, to_mavsdk_items
 from ground_station.fleet.retry import MAVSDK_DEFAULT_TIMEOUT_S, RetryPolicy, is_timeout
 from ground_station.fleet.supervision import Fault, Supervisor
@@ -101,6 +108,8 @@ from ground_station.monitor import FleetMonitor
 
 if TYPE_CHECKING:
     import zenoh
+
+    from fleet_wire.signing import SigningKey
 
 # ---- MAVLink framing: fleet_wire.mavlink (split_frames, FrameStream, frame_* accessors) ----
 
@@ -430,8 +439,15 @@ class FleetLink:
         open_timeout_s: float = 30.0,
         link_loss: LinkLossConfig | None = None,
         retry: RetryPolicy | None = None,
+        key: SigningKey | None = None,
     ) -> None:
         self.sysids = tuple(sysids)
+        self.uplink_signer = UplinkSigner(key) if key is not None else None
+        """Signs what MAVSDK sends, per destination key (`link_signing`); None: no key,
+        frames travel unsigned as MAVSDK built them."""
+        self.downlink_verifier = DownlinkVerifier(key) if key is not None else None
+        """Judges and strips what the vehicles send before anything else sees it; None: no
+        key, frames are not judged."""
         self.retry = retry if retry is not None else RetryPolicy.for_link(link_loss)
         """How requests that MAVLink's own retries did not deliver are asked again
         (`ground_station.fleet.retry`)."""
@@ -443,8 +459,11 @@ class FleetLink:
         self.connect = connect
         self.open_timeout_s = open_timeout_s
         loss = link_loss or LinkLossConfig()
-        self.downlink_loss: LossyChannel[tuple[DecodedFrame, bytes]] = LossyChannel(loss, stream=1)
-        """Vehicles -> MAVSDK: frames lost below MAVSDK (`link_loss`; nothing by default)."""
+        self.downlink_loss: LossyChannel[tuple[DecodedFrame, bytes, int]] = LossyChannel(
+            loss, stream=1
+        )
+        """Vehicles -> MAVSDK: frames lost below MAVSDK (`link_loss`; nothing by default),
+        each with the system id of the vehicle key it was read on."""
         self.uplink_loss: LossyChannel[tuple[str, bytes]] = LossyChannel(loss, stream=2)
         """MAVSDK -> vehicles, per (vehicle key, frame)."""
         self.changed = threading.Condition()
@@ -602,7 +621,8 @@ class FleetLink:
 
     def _feed_loop(self) -> None:
         wire = self.wire_decoder  # one stream per vehicle key: partial frames never interleave
-        vehicle_keys: set[str] = set()
+        vehicle_keys: dict[str, int] = {}  # key -> the system id it names
+        verifier = self.downlink_verifier
         decoder = mav.MAVLink(None)
         mavsdk = self._mavsdk
         state = self.state
@@ -629,12 +649,16 @@ class FleetLink:
                             self._pace()
                             self.changed.notify_all()
                     continue
-                if key not in vehicle_keys:
-                    parse_vehicle_key(key)
-                    vehicle_keys.add(key)
+                source = vehicle_keys.get(key)
+                if source is None:
+                    source = vehicle_keys[key] = parse_vehicle_key(key)[0]
                 buf, frames = wire.frames(key, payload)
                 if self.downlink_loss.config.active:  # a lossy radio
-                    buf, frames = self._lossy_downlink(buf, frames)
+                    buf, frames, sources = self._lossy_downlink(buf, frames, source)
+                    if verifier is not None and frames:  # judged after the radio
+                        buf, frames = verifier.filter(buf, frames, sources)
+                elif verifier is not None and frames:  # before anything else sees them
+                    buf, frames = verifier.filter(buf, frames, source)
                 if not frames:
                     continue
                 senders: set[int] = set()
@@ -688,19 +712,22 @@ class FleetLink:
                 self.feeder_error = f"{type(exc).__name__}: {exc}"
 
     def _lossy_downlink(
-        self, buf: bytes | bytearray | memoryview, frames: list[DecodedFrame]
-    ) -> tuple[bytes, list[DecodedFrame]]:
-        """The frames of one sample through the downlink's `LossyChannel`, as one new buffer
-        (feeder thread). Each frame travels with its own bytes: a frame held back for
-        reordering comes out with another sample (another vehicle's key), whose buffer
-        does not hold it."""
-        passed = self.downlink_loss.pass_frames([(f, bytes(buf[f.start : f.end])) for f in frames])
+        self, buf: bytes | bytearray | memoryview, frames: list[DecodedFrame], source: int = 0
+    ) -> tuple[bytes, list[DecodedFrame], list[int]]:
+        """The frames of one sample (read on the key of vehicle `source`) through the
+        downlink's `LossyChannel`: one new buffer, its frames, and the source of each
+        (feeder thread). Each frame travels with its own bytes and source: a frame held back
+        for reordering comes out with another sample (another vehicle's key), whose buffer
+        does not hold it, and is judged (signing) on the key it was read on."""
+        passed = self.downlink_loss.pass_frames(
+            [(f, bytes(buf[f.start : f.end]), source) for f in frames]
+        )
         out: list[DecodedFrame] = []
         at = 0
-        for f, data in passed:
+        for f, data, _ in passed:
             out.append(f._replace(start=at, end=at + len(data)))
             at += len(data)
-        return b"".join(data for _, data in passed), out
+        return b"".join(data for _, data, _ in passed), out, [s for _, _, s in passed]
 
     def _pause_if_due(self) -> None:
         """A fault was just confirmed (`TelemetryState.fault_pause_due`): close the gate
@@ -762,7 +789,10 @@ class FleetLink:
             session = self._session
             if session is None:
                 return
-            for key, frame in self.uplink_loss.pass_frames(self._router.feed(data)):
+            routed = self._router.feed(data)
+            if self.uplink_signer is not None:  # signed before the radio: a duplicate is a replay
+                routed = self.uplink_signer.sign_routed(routed)
+            for key, frame in self.uplink_loss.pass_frames(routed):
                 pub = self._publishers.get(key)
                 if pub is None:
                     import zenoh

@@ -171,10 +171,12 @@ def test_frames_reordered_across_vehicles_keep_their_own_bytes() -> None:
     for _ in range(20):
         for sysid in (1, 2):
             buf, frames = wire.frames(f"cdf/mav/{sysid}/out", _frames(sysid, 3))
-            data, passed = link._lossy_downlink(buf, frames)
-            for f in passed:
+            data, passed, sources = link._lossy_downlink(buf, frames, sysid)
+            assert len(sources) == len(passed)
+            for f, source in zip(passed, sources, strict=True):
                 msg = parser.decode(bytearray(data[f.start : f.end]))
                 assert int(msg.x) == f.system_id  # the bytes are the frame's own
+                assert source == f.system_id  # and so is the key it was read on
                 seen.append((f.system_id, int(msg.x)))
     counts = link.downlink_loss.counts
     assert counts.reordered > 0 and len(seen) == counts.delivered >= 110
