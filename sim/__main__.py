@@ -2,6 +2,7 @@
 
     python -m sim bench planner [--runs N] [SCENARIO ...]
     python -m sim bench decoder [--runs N]
+    python -m sim bench signing [--runs N]
     python -m sim fuzz [--inputs N] [--seed S] [--plan plan.json] [--targets a,b,...]
                        [--connect EP [--rate HZ] [--valid-frames]]
     python -m sim reliability [--quick] [--parts fuzz,faults,loss,load] [--out FILE.json]
@@ -62,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("scenarios", nargs="*", help="scenario TOML files (default: case1, case2)")
     decoder = what.add_parser("decoder", help="bus decoder frames/s against pymavlink's parser")
     decoder.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
+    signing = what.add_parser("signing", help="ground station verify+strip and sign frames/CPU s")
+    signing.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
     fuzz = sub.add_parser("fuzz", help="fuzz the bus readers' receive paths (one JSON line)")
     fuzz.add_argument("--inputs", type=_positive_int, default=100_000, help="bus samples fed")
     fuzz.add_argument("--seed", type=int, default=1, help="seed of the sample generator")
@@ -281,10 +284,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _cmd_run(args)
-        from sim.bench import run_bench_decoder, run_bench_planner
+        from sim.bench import run_bench_decoder, run_bench_planner, run_bench_signing
 
         if args.target == "decoder":
             return run_bench_decoder(args.runs)
+        if args.target == "signing":
+            return run_bench_signing(args.runs)
         return run_bench_planner(args.scenarios, args.runs)
     except (GroundStationError, SimError, SimUsageError, VehicleError, OSError, ValueError) as exc:
         # ValueError: the argument checkers' errors (BusArgumentError, ...), one line each

@@ -211,3 +211,85 @@ def bench_decoder(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
 def run_bench_decoder(runs: int) -> int:
     print(json.dumps(bench_decoder(runs)), flush=True)
     return 0
+
+
+# ---- the ground station's signing link layer ---------------------------------------------
+
+
+def bench_signing(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
+    """Frames per CPU second of the ground station's signing link layer
+    (`ground_station.fleet.link_signing`) on the decoder benchmark's 18-vehicle telemetry
+    samples (`decoder_samples`), medians of `runs`:
+
+    - downlink: `DownlinkVerifier.filter` on every sample's frames, each signed by its
+      vehicle (link id 0) and framed by `WireDecoder` beforehand (timed: verify_on_key,
+      strip_signature, the new buffer), beside `WireDecoder.frames` on the same signed
+      samples (what the feeder paid per frame before signing);
+    - uplink: `UplinkSigner.sign` of the same frames, each routed to its vehicle's in key.
+    CPU time is the process's (`time.process_time`), so other load on the machine counts
+    less than in wall time."""
+    from fleet_wire.decoder import WireDecoder
+    from fleet_wire.signing import OUT_LINK_ID, FrameSigner, SigningKey
+    from ground_station.fleet.link_signing import DownlinkVerifier, UplinkSigner
+
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1 (got {runs})")
+    key = SigningKey.generate()
+    plain = decoder_samples(n_frames)
+    signers: dict[str, FrameSigner] = {}
+    signed_samples: list[tuple[str, bytes, int]] = []
+    routed: list[tuple[str, bytes]] = []
+    for bus_key, data in plain:
+        sysid = int(bus_key.split("/")[2])
+        signer = signers.setdefault(bus_key, FrameSigner(key, OUT_LINK_ID))
+        buf, frames = WireDecoder().frames(bus_key, data)
+        one = [buf[f.start : f.end] for f in frames]
+        signed_samples.append((bus_key, b"".join(signer.sign(f) for f in one), sysid))
+        routed.extend((f"cdf/mav/{sysid}/in", f) for f in one)
+
+    def cpu_rate(fn: Callable[[], int]) -> float:
+        t0 = time.process_time()
+        n = fn()
+        if n != n_frames:
+            raise AssertionError(f"{fn.__name__} handled {n} of {n_frames} frames")
+        return n / max(time.process_time() - t0, 1e-9)
+
+    def framing() -> int:
+        decoder = WireDecoder()
+        return sum(len(decoder.frames(k, data)[1]) for k, data, _ in signed_samples)
+
+    framed = [(WireDecoder().frames(k, data), s) for k, data, s in signed_samples]
+
+    def verify_strip() -> int:
+        verifier = DownlinkVerifier(key, log=lambda _line: None)
+        n = 0
+        for (buf, frames), sysid in framed:
+            n += len(verifier.filter(buf, frames, sysid)[1])
+        return n
+
+    def sign() -> int:
+        signer = UplinkSigner(key)
+        return len(signer.sign_routed(routed))
+
+    down, frame_rates, up = [], [], []
+    for _ in range(runs):
+        down.append(cpu_rate(verify_strip))
+        frame_rates.append(cpu_rate(framing))
+        up.append(cpu_rate(sign))
+    down_fps = statistics.median(down)
+    case1_fps = 18 * 40 * 15
+    return {
+        "benchmark": "signing",
+        "runs": runs,
+        "frames": n_frames,
+        "downlink_verify_strip_frames_per_cpu_s": round(down_fps),
+        "wire_decoder_signed_frames_per_cpu_s": round(statistics.median(frame_rates)),
+        "uplink_sign_frames_per_cpu_s": round(statistics.median(up)),
+        "case1_downlink_frames_per_s_at_15x": case1_fps,
+        "case1_downlink_core_share_at_15x": round(case1_fps / down_fps, 3),
+    }
+
+
+def run_bench_signing(runs: int) -> int:
+    print(json.dumps(bench_signing(runs)), flush=True)
+    return 0

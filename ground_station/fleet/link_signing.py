@@ -159,7 +159,12 @@ class DownlinkVerifier:
             stripped = strip_signature(data)
             parts.append(stripped)
             n = len(stripped)
-            out.append(f._replace(start=at, end=at + n, signed=False))
+            out.append(  # the constructor: about twice as fast as f._replace
+                DecodedFrame(
+                    at, at + n, f.version, f.seq, f.system_id, f.component_id, f.message_id,
+                    False, f.fields,
+                )
+            )  # fmt: skip
             at += n
         self.accepted += len(out)
         return b"".join(parts), out
