@@ -232,3 +232,37 @@ def test_fly_without_a_router_fails_with_one_line_exit_1(plan_file: Path) -> Non
     errors = [ln for ln in out.stderr.splitlines() if ln.startswith("error: ")]
     assert len(errors) == 1 and "cannot reach the zenoh router" in errors[0]
     assert "Traceback" not in out.stderr
+
+
+def test_fly_with_a_key_keeps_the_key_out_of_its_outputs(plan_file: Path, tmp_path: Path) -> None:
+    """--key-file (issue 11): only the path is on the command line; the report names the
+    key by its id; neither the report nor stdout nor stderr holds the key. (No router: the
+    flight fails at once, through the same report writer as any flight.)"""
+    from fleet_wire.signing import SigningKey, write_key_file
+
+    key = SigningKey.generate()
+    key_file = tmp_path / "keys" / "fleet.key"
+    write_key_file(key_file, key)
+    port = _free_tcp_port()
+    log_dir = tmp_path / "out"
+    out = subprocess.run(
+        [sys.executable, "-m", "ground_station", "fly", str(plan_file), "--connect",
+         f"tcp/127.0.0.1:{port}", "--timeout-s", "2", "--no-status", "--log-dir", str(log_dir),
+         "--key-file", str(key_file)],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 1, out.stderr
+    text = (log_dir / "ground_station.json").read_text()
+    signing = json.loads(text)["signing"]
+    assert signing["key_id"] == key.key_id and signing["downlink_accepted"] == 0
+    for secret in (key.secret.hex(), key.secret.hex().upper()):
+        assert secret not in text and secret not in out.stdout and secret not in out.stderr
+    bad = tmp_path / "open.key"
+    bad.write_text(key.secret.hex() + "\n")
+    bad.chmod(0o644)
+    refused = subprocess.run(
+        [sys.executable, "-m", "ground_station", "fly", str(plan_file), "--key-file", str(bad)],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert refused.returncode == 2 and refused.stderr.startswith("error: --key-file: ")
+    assert refused.stderr.count("\n") == 1 and key.secret.hex() not in refused.stderr
