@@ -225,7 +225,10 @@ def bench_signing(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
       vehicle (link id 0) and framed by `WireDecoder` beforehand (timed: verify_on_key,
       strip_signature, the new buffer), beside `WireDecoder.frames` on the same signed
       samples (what the feeder paid per frame before signing);
-    - uplink: `UplinkSigner.sign` of the same frames, each routed to its vehicle's in key.
+    - uplink: `UplinkSigner.sign` of the same frames, each routed to its vehicle's in key;
+    - the whole feeder loop (`FleetLink._feed_loop`: framing, judging, MAVSDK's
+      `pass_received_raw_bytes` replaced by a no-op, the watched messages decoded into the
+      telemetry state), without a key on the unsigned samples and with one on the signed.
     CPU time is the process's (`time.process_time`), so other load on the machine counts
     less than in wall time."""
     from fleet_wire.decoder import WireDecoder
@@ -271,11 +274,39 @@ def bench_signing(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
         signer = UplinkSigner(key)
         return len(signer.sign_routed(routed))
 
-    down, frame_rates, up = [], [], []
+    def feeder(signed: bool) -> int:
+        from ground_station.fleet.link import _STOP, FleetLink
+
+        class NoMavsdk:
+            def pass_received_raw_bytes(self, _raw: bytes) -> None:
+                pass
+
+        sysids = tuple(range(1, 19))
+        link = FleetLink(sysids, "tcp/127.0.0.1:7447", key=key if signed else None)
+        link._mavsdk = NoMavsdk()
+        if link.downlink_verifier is not None:
+            link.downlink_verifier._log = lambda _line: None
+        for k, data, _ in signed_samples if signed else [(k, d, 0) for k, d in plain]:
+            link._queue.put((k, data))
+        link._queue.put(_STOP)
+        link._feed_loop()
+        if link.feeder_error is not None:
+            raise AssertionError(link.feeder_error)
+        return link.state.frames_in
+
+    def feeder_plain() -> int:
+        return feeder(False)
+
+    def feeder_signed() -> int:
+        return feeder(True)
+
+    down, frame_rates, up, feed_plain, feed_signed = [], [], [], [], []
     for _ in range(runs):
         down.append(cpu_rate(verify_strip))
         frame_rates.append(cpu_rate(framing))
         up.append(cpu_rate(sign))
+        feed_plain.append(cpu_rate(feeder_plain))
+        feed_signed.append(cpu_rate(feeder_signed))
     down_fps = statistics.median(down)
     case1_fps = 18 * 40 * 15
     return {
@@ -285,6 +316,8 @@ def bench_signing(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
         "downlink_verify_strip_frames_per_cpu_s": round(down_fps),
         "wire_decoder_signed_frames_per_cpu_s": round(statistics.median(frame_rates)),
         "uplink_sign_frames_per_cpu_s": round(statistics.median(up)),
+        "feeder_no_key_frames_per_cpu_s": round(statistics.median(feed_plain)),
+        "feeder_with_key_frames_per_cpu_s": round(statistics.median(feed_signed)),
         "case1_downlink_frames_per_s_at_15x": case1_fps,
         "case1_downlink_core_share_at_15x": round(case1_fps / down_fps, 3),
     }
