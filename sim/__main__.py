@@ -63,7 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("scenarios", nargs="*", help="scenario TOML files (default: case1, case2)")
     decoder = what.add_parser("decoder", help="bus decoder frames/s against pymavlink's parser")
     decoder.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
-    signing = what.add_parser("signing", help="MAVLink signing cost: frames per CPU second")
+    signing = what.add_parser(
+        "signing",
+        help="MAVLink signing cost: frames per CPU second "
+        "(frames, vehicle input path, ground-station link layer)",
+    )
     signing.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
     fuzz = sub.add_parser("fuzz", help="fuzz the bus readers' receive paths (one JSON line)")
     fuzz.add_argument("--inputs", type=_positive_int, default=100_000, help="bus samples fed")

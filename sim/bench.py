@@ -1,5 +1,6 @@
 """Benchmarks: `python -m sim bench planner [--runs N] [SCENARIO ...]`, `... bench decoder`,
-`... bench signing` (MAVLink signing cost per frame, `bench_signing`).
+`... bench signing` (MAVLink signing cost per frame, `bench_signing`, and the ground
+station's signing link layer, `bench_signing_ground_station`).
 
 Planner:
 
@@ -295,6 +296,120 @@ def _signing_rates(
     return n / max(sign_s, 1e-9), n / max(verify_s, 1e-9), n / max(input_s, 1e-9)
 
 
+# ---- the ground station's signing link layer ---------------------------------------------
+
+
+def bench_signing_ground_station(runs: int, n_frames: int = 20_000) -> dict[str, Any]:
+    """Frames per CPU second of the ground station's signing link layer
+    (`ground_station.fleet.link_signing`) on the decoder benchmark's 18-vehicle telemetry
+    samples (`decoder_samples`), medians of `runs`:
+
+    - downlink: `DownlinkVerifier.filter` on every sample's frames, each signed by its
+      vehicle (link id 0) and framed by `WireDecoder` beforehand (timed: verify_on_key,
+      strip_signature, the new buffer), beside `WireDecoder.frames` on the same signed
+      samples (what the feeder paid per frame before signing);
+    - uplink: `UplinkSigner.sign` of the same frames, each routed to its vehicle's in key;
+    - the whole feeder loop (`FleetLink._feed_loop`: framing, judging, MAVSDK's
+      `pass_received_raw_bytes` replaced by a no-op, the watched messages decoded into the
+      telemetry state), without a key on the unsigned samples and with one on the signed.
+    CPU time is the process's (`time.process_time`), so other load on the machine counts
+    less than in wall time."""
+    from fleet_wire.decoder import WireDecoder
+    from fleet_wire.signing import OUT_LINK_ID, FrameSigner, SigningKey
+    from ground_station.fleet.link_signing import DownlinkVerifier, UplinkSigner
+
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1 (got {runs})")
+    key = SigningKey.generate()
+    plain = decoder_samples(n_frames)
+    signers: dict[str, FrameSigner] = {}
+    signed_samples: list[tuple[str, bytes, int]] = []
+    routed: list[tuple[str, bytes]] = []
+    for bus_key, data in plain:
+        sysid = int(bus_key.split("/")[2])
+        signer = signers.setdefault(bus_key, FrameSigner(key, OUT_LINK_ID))
+        buf, frames = WireDecoder().frames(bus_key, data)
+        one = [buf[f.start : f.end] for f in frames]
+        signed_samples.append((bus_key, b"".join(signer.sign(f) for f in one), sysid))
+        routed.extend((f"cdf/mav/{sysid}/in", f) for f in one)
+
+    def cpu_rate(fn: Callable[[], int]) -> float:
+        t0 = time.process_time()
+        n = fn()
+        if n != n_frames:
+            raise AssertionError(f"{fn.__name__} handled {n} of {n_frames} frames")
+        return n / max(time.process_time() - t0, 1e-9)
+
+    def framing() -> int:
+        decoder = WireDecoder()
+        return sum(len(decoder.frames(k, data)[1]) for k, data, _ in signed_samples)
+
+    framed = [(WireDecoder().frames(k, data), s) for k, data, s in signed_samples]
+
+    def verify_strip() -> int:
+        verifier = DownlinkVerifier(key, log=lambda _line: None)
+        n = 0
+        for (buf, frames), sysid in framed:
+            n += len(verifier.filter(buf, frames, sysid)[1])
+        return n
+
+    def sign() -> int:
+        signer = UplinkSigner(key)
+        return len(signer.sign_routed(routed))
+
+    def feeder(signed: bool) -> int:
+        from ground_station.fleet.link import _STOP, FleetLink
+
+        class NoMavsdk:
+            def pass_received_raw_bytes(self, _raw: bytes) -> None:
+                pass
+
+        sysids = tuple(range(1, 19))
+        link = FleetLink(sysids, "tcp/127.0.0.1:7447", key=key if signed else None)
+        link._mavsdk = NoMavsdk()
+        if link.downlink_verifier is not None:
+            link.downlink_verifier._log = lambda _line: None
+        for k, data, _ in signed_samples if signed else [(k, d, 0) for k, d in plain]:
+            link._queue.put((k, data))
+        link._queue.put(_STOP)
+        link._feed_loop()
+        if link.feeder_error is not None:
+            raise AssertionError(link.feeder_error)
+        return link.state.frames_in
+
+    def feeder_plain() -> int:
+        return feeder(False)
+
+    def feeder_signed() -> int:
+        return feeder(True)
+
+    down, frame_rates, up, feed_plain, feed_signed = [], [], [], [], []
+    for _ in range(runs):
+        down.append(cpu_rate(verify_strip))
+        frame_rates.append(cpu_rate(framing))
+        up.append(cpu_rate(sign))
+        feed_plain.append(cpu_rate(feeder_plain))
+        feed_signed.append(cpu_rate(feeder_signed))
+    down_fps = statistics.median(down)
+    case1_fps = 18 * 40 * 15
+    return {
+        "benchmark": "signing_ground_station",
+        "runs": runs,
+        "frames": n_frames,
+        "downlink_verify_strip_frames_per_cpu_s": round(down_fps),
+        "wire_decoder_signed_frames_per_cpu_s": round(statistics.median(frame_rates)),
+        "uplink_sign_frames_per_cpu_s": round(statistics.median(up)),
+        "feeder_no_key_frames_per_cpu_s": round(statistics.median(feed_plain)),
+        "feeder_with_key_frames_per_cpu_s": round(statistics.median(feed_signed)),
+        "case1_downlink_frames_per_s_at_15x": case1_fps,
+        "case1_downlink_core_share_at_15x": round(case1_fps / down_fps, 3),
+    }
+
+
 def run_bench_signing(runs: int) -> int:
+    """Both signing benchmarks, one JSON line each: the frame-level cost and the vehicle
+    process's input path (`bench_signing`), the ground station's link layer
+    (`bench_signing_ground_station`)."""
     print(json.dumps(bench_signing(runs)), flush=True)
+    print(json.dumps(bench_signing_ground_station(runs)), flush=True)
     return 0
