@@ -117,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="bus runs: simulated push on UAV SYSID, acceleration AE,AN,AU "
                      "(m/s^2, x east, y north, z up) during [T_S, T_S + DURATION_S) of "
                      "simulated time, unknown to its autopilot; repeatable")  # fmt: skip
+    run.add_argument("--key-file", default=None,
+                     help="bus runs: the fleet's MAVLink signing key (0600 file, from "
+                     "`python -m ground_station keygen`): every frame signed, only "
+                     "verified frames obeyed")  # fmt: skip
     run.add_argument("--telemetry-digest", action="store_true",
                      help="in-process runs: summary.json's telemetry_digest too, as a bus "
                      "run's (costs about 10%% of the run's CPU)")  # fmt: skip
@@ -156,6 +160,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise SimUsageError("--disturbance: only on the bus (not with --in-process)")
         if (args.link_loss, args.link_duplicate, args.link_reorder) != (0.0, 0.0, 0.0):
             raise SimUsageError("--link-loss: only on the bus (the in-process run has no link)")
+        if args.key_file is not None:
+            raise SimUsageError("--key-file: only on the bus (the in-process run has no link)")
         summary = run_in_process(
             args.scenario,
             args.plan,
@@ -180,6 +186,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if not args.timeout_s > 0:
             raise SimUsageError(f"--timeout-s: must be > 0 (got {args.timeout_s!r})")
         link_loss = link_loss_from_args(args)
+        if args.key_file is not None:
+            from fleet_wire.signing import SigningError, read_key_file
+
+            try:
+                read_key_file(Path(args.key_file))
+            except SigningError as exc:
+                raise SimUsageError(f"--key-file: {exc}") from None
         deadline = args.step_deadline_s
         if deadline is not None and not (math.isfinite(deadline) and deadline > 0):
             raise SimUsageError(f"--step-deadline-s: must be > 0 (got {deadline!r})")
@@ -200,6 +213,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 step_deadline_s=args.step_deadline_s,
                 link_loss=link_loss if link_loss.active else None,
                 disturbances=disturbances,
+                key_file=None if args.key_file is None else Path(args.key_file),
             )
         )
     ok = (

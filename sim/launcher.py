@@ -34,6 +34,12 @@ DIR/summary.json (written atomically, last) has the keys of the in-process summa
 from the frames that crossed the bus (`sim.telemetry`), not from inside the vehicles.
 `--disturbance` pushes (`vehicle.disturbance`) go to the vehicle process hosting their UAV
 and are listed in summary.json ("disturbances").
+
+`--key-file PATH` (the fleet's MAVLink 2 signing key, `python -m ground_station keygen`):
+its path, never the key, goes to the ground station and to every vehicle process (each reads
+the 0600 file itself, as an autopilot holds its provisioned key); every frame on the bus is
+then signed and only verified frames are obeyed (`fleet_wire.signing`). summary.json names
+the key by its key id only ("signing").
 """
 
 from __future__ import annotations
@@ -108,6 +114,7 @@ class LaunchConfig:
     step_deadline_s: float | None = None  # the world's --step-deadline-s (None: its default)
     link_loss: LinkLossConfig | None = None  # a lossy ground-station link (the fly options)
     disturbances: tuple[Disturbance, ...] = ()  # simulated pushes (vehicle.disturbance)
+    key_file: Path | None = None  # the fleet's MAVLink signing key (0600; only its path here)
 
 
 def free_tcp_endpoint() -> str:
@@ -256,6 +263,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
     """Run the fleet (see the module docstring) and write DIR/summary.json."""
     wall0 = time.perf_counter()
     scenario, trajectory, doc = resolve_plan(config.scenario_path, config.plan_path)
+    key_id = None
+    if config.key_file is not None:  # bad input (exit 2), before anything runs
+        from fleet_wire.signing import read_key_file
+
+        key_id = read_key_file(config.key_file).key_id
     for d in config.disturbances:  # bad input (exit 2), before anything runs
         if d.sysid > scenario.n_uavs:
             raise VehicleConfigError(
@@ -357,6 +369,8 @@ def launch(config: LaunchConfig) -> FlightSummary:
                             f"{a}-{b}", "--name", name, "--connect", endpoint]  # fmt: skip
             if config.record:
                 vehicle_argv += ["--log-dir", str(out)]
+            if config.key_file is not None:
+                vehicle_argv += ["--key-file", str(config.key_file)]
             for d in config.disturbances:  # each to the process hosting its vehicle
                 if a <= d.sysid <= b:
                     vehicle_argv += ["--disturbance", format_disturbance(d)]
@@ -379,6 +393,8 @@ def launch(config: LaunchConfig) -> FlightSummary:
                    "--log-dir", str(out)]  # fmt: skip
         if config.status is not None:
             gs_argv.append("--status" if config.status else "--no-status")
+        if config.key_file is not None:
+            gs_argv += ["--key-file", str(config.key_file)]
         if config.link_loss is not None:
             ll = config.link_loss
             gs_argv += ["--link-loss", repr(ll.loss), "--link-duplicate", repr(ll.duplicate),
@@ -473,6 +489,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         if config.record
         else [],
         disturbances=[d.as_dict() for d in config.disturbances],
+        signing=None if key_id is None else {"key_id": key_id},
         dropped_inputs={
             "launcher": {**telemetry.wire.as_dict(), "invalid_values": telemetry.invalid_values}
         },

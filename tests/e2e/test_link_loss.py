@@ -40,5 +40,8 @@ def test_small_scenario_completes_at_thirty_percent_loss_each_way(tmp_path: Path
     assert summary["upload_wall_time_s"] is not None
     report = json.loads((out / "ground_station.json").read_text())
     assert report["faults"] == []  # lost telemetry was not taken for a fault
-    assert report["supervision"]["silence_s"] > 0.5  # raised for the lossy link
+    # silence is judged on every frame of a vehicle (>= 3 per 10 Hz instant): 0.5 s still
+    # at 30% loss, within the 1 s to detect; the single setpoint stream's gap is raised
+    assert report["supervision"]["silence_s"] == 0.5
+    assert report["supervision"]["setpoint_silence_s"] > 1.0
     assert report["retries"]["policy"]["upload_timeout_s"] == 1.5
