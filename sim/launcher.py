@@ -263,11 +263,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
     """Run the fleet (see the module docstring) and write DIR/summary.json."""
     wall0 = time.perf_counter()
     scenario, trajectory, doc = resolve_plan(config.scenario_path, config.plan_path)
-    key_id = None
+    signing_key = None
     if config.key_file is not None:  # bad input (exit 2), before anything runs
         from fleet_wire.signing import read_key_file
 
-        key_id = read_key_file(config.key_file).key_id
+        signing_key = read_key_file(config.key_file)
+    key_id = None if signing_key is None else signing_key.key_id
     for d in config.disturbances:  # bad input (exit 2), before anything runs
         if d.sysid > scenario.n_uavs:
             raise VehicleConfigError(
@@ -296,7 +297,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children = Children(out)
-    telemetry = FleetTelemetry(sysids)
+    telemetry = FleetTelemetry(sysids, signing_key)  # with a key: only verified frames count
     samples: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     last_tick = [0.0]
     tick_wall = [math.nan, math.nan]  # wall time (perf_counter) of the first and last tick
@@ -491,7 +492,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
         disturbances=[d.as_dict() for d in config.disturbances],
         signing=None if key_id is None else {"key_id": key_id},
         dropped_inputs={
-            "launcher": {**telemetry.wire.as_dict(), "invalid_values": telemetry.invalid_values}
+            "launcher": {
+                **telemetry.wire.as_dict(),
+                "invalid_values": telemetry.invalid_values,
+                **{f"signing_{v}": n for v, n in telemetry.signing_dropped.items()},
+            }
         },
     )
     for name in segments:  # each record segment's recorder: its JSON counts line

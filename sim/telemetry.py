@@ -16,7 +16,10 @@ garbage, bad checksums and unknown ids are skipped and counted in `wire`), and k
   station sent.
 
 Only those message ids are decoded; a position that is not finite or lies far off is dropped
-and counted (`invalid_values`).
+and counted (`invalid_values`). With the fleet's signing key (`sim run --key-file`) every frame
+must also verify on its key (`fleet_wire.signing.SignatureVerifier.verify_on_key`): a forged,
+unsigned, replayed or misplaced frame reaches neither the figures nor the digest, and is
+counted by verdict (`signing_dropped`).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from fleet_wire.bus import BusKeyError, parse_vehicle_key
 from fleet_wire.decoder import LAYOUTS, WireDecoder, fields_dict
 from fleet_wire.frames import ned_to_enu, plausible_position_m
 from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at, mav
+from fleet_wire.signing import OK, SignatureVerifier, SigningKey
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -80,8 +84,12 @@ positions stamped with ever new times (a fault, a forgery) cannot grow memory wi
 class FleetTelemetry:
     """Bus frames in; positions, modes and mission events of the fleet out (see module doc)."""
 
-    def __init__(self, sysids: tuple[int, ...]) -> None:
+    def __init__(self, sysids: tuple[int, ...], key: SigningKey | None = None) -> None:
         self.sysids = sysids
+        self._verifier = None if key is None else SignatureVerifier(key)
+        self.signing_dropped: dict[str, int] = {}
+        """With a key: frames refused, by verdict (`fleet_wire.signing.VERDICTS`); they
+        reach neither the digest nor the figures."""
         self._index = {s: i for i, s in enumerate(sysids)}
         self.links = {s: VehicleLink() for s in sysids}
         self._decoder = WireDecoder()  # validated frames per key
@@ -106,7 +114,14 @@ class FleetTelemetry:
         sysid, out, wanted, link = route
         buf, frames = self._decoder.frames(key, data, wanted)
         digested = link.digested if link is not None else None
+        verifier = self._verifier
+        direction = "out" if out else "in"
         for f in frames:
+            if verifier is not None:
+                verdict = verifier.verify_on_key(buf[f.start : f.end], sysid, direction)
+                if verdict != OK:  # a forgery or a replay: not the vehicle's (nor the GCS's)
+                    self.signing_dropped[verdict] = self.signing_dropped.get(verdict, 0) + 1
+                    continue
             msgid = f.message_id
             if digested is not None and msgid in _DIGESTED and f.version == 2:
                 # message id and payload, not the header: sequence numbers count every

@@ -68,3 +68,36 @@ def test_mission_start_read_from_the_ground_station_command() -> None:
     tel.feed("cdf/mav/1/in", gcs.encode(cmd))
     assert tel.mission_start_s == pytest.approx(26.0)
     tel.feed("not/a/vehicle/key", b"\xfd")  # ignored
+
+
+def test_with_the_key_only_the_vehicles_own_signed_frames_count() -> None:
+    """A keyed launcher (sim run --key-file): the vehicle's signed frames give the unsigned
+    run's digest and figures; a forged (unsigned or other-key) position in its name, a
+    replay and a copy on another vehicle's key are refused and counted, never digested."""
+    from fleet_wire.decoder import WireDecoder
+    from fleet_wire.signing import OUT_LINK_ID, FrameSigner, SigningKey
+
+    key, other = SigningKey(bytes(32)), SigningKey(bytes(range(32)))
+    plain = _stream(1, 6)
+    frames = WireDecoder().frame_bytes("k", plain)
+    signer = FrameSigner(key, OUT_LINK_ID)
+    signed = b"".join(signer.sign(f) for f in frames)
+    reference = FleetTelemetry((1, 2))
+    _feed(reference, "cdf/mav/1/out", plain, 999)
+    tel = FleetTelemetry((1, 2), key)
+    _feed(tel, "cdf/mav/1/out", signed, 13)
+    assert tel.telemetry_digest()["1"] == reference.telemetry_digest()["1"]
+    forged_position = MavlinkCodec(1, 1).encode(
+        mav.MAVLink_local_position_ned_message(600, 24.0, 24.0, -10.0, 0, 0, 0)
+    )
+    _feed(tel, "cdf/mav/1/out", forged_position, 999)  # unsigned, in vehicle 1's name
+    _feed(tel, "cdf/mav/1/out", FrameSigner(other, OUT_LINK_ID).sign(forged_position), 999)
+    _feed(tel, "cdf/mav/1/out", signed, 999)  # the genuine frames again: replays
+    _feed(tel, "cdf/mav/2/out", signer.sign(frames[0]), 999)  # vehicle 1's frame on out/2
+    assert tel.telemetry_digest()["1"] == reference.telemetry_digest()["1"]
+    assert tel.telemetry_digest()["2"]["messages"] == 0
+    dropped = tel.signing_dropped
+    assert dropped == {
+        "unsigned": 1, "bad_signature": 1, "replayed": len(frames), "misplaced": 1
+    }  # fmt: skip
+    assert tel.fleet_samples()[1][:, 0].tolist() == reference.fleet_samples()[1][:, 0].tolist()
