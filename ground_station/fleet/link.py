@@ -117,6 +117,14 @@ _UPLINK = "uplink"
 """FrameStream key of MAVSDK's outgoing byte stream (one stream)."""
 
 
+INCONSISTENT = "INCONSISTENT"
+"""The result name of a download whose items are not seq 0..n-1 (asked again, as a TIMEOUT)."""
+
+
+class InconsistentTransferError(LinkError):
+    """A mission or fence download that came back with its items out of sequence."""
+
+
 class OutgoingRouter:
     """Routes MAVSDK's outgoing bytes to the vehicles' `in` keys (pure).
 
@@ -944,8 +952,22 @@ class FleetLink:
             return False
 
     def _download(self, what: str, download: Callable[[], Any]) -> list[MissionItemInt]:
+        """One whole download, asked again after a TIMEOUT and after a transfer that came
+        back inconsistent: items whose seq are not 0..n-1 in order are the lossy link's
+        doing, not what the vehicle holds (seen at 30% loss with 5% duplication: MAVSDK
+        4.1 took a duplicated MISSION_ITEM_INT for the next item, 13 items for 12)."""
         got: list[list[MissionItemInt]] = []
-        self._retried(what, lambda: got.append(from_mavsdk_items(download())))
+
+        def attempt() -> None:
+            items = from_mavsdk_items(download())
+            seqs = [item.seq for item in items]
+            if seqs != list(range(len(items))):
+                raise InconsistentTransferError(
+                    f"{INCONSISTENT}; {len(items)} items with seq {seqs[:8]}"
+                )
+            got.append(items)
+
+        self._retried(what, attempt, also=frozenset({INCONSISTENT}))
         return got[-1]
 
     @contextlib.contextmanager

@@ -155,6 +155,41 @@ def test_an_upload_whose_ack_was_lost_is_done_when_the_vehicle_holds_the_items()
     assert len(to_mavsdk_items(items)) == 4
 
 
+class DuplicatingMissionRaw:
+    """MissionRaw whose first downloads come back with an item twice (a duplicated
+    MISSION_ITEM_INT taken for the next one: seen with MAVSDK 4.1 at 30% loss, 5%
+    duplication), then right; or always with a real difference (`corrupt`)."""
+
+    def __init__(self, items: list[Any], bad_downloads: int, corrupt: bool = False) -> None:
+        self.items, self.bad, self.corrupt, self.downloads = items, bad_downloads, corrupt, 0
+
+    def download_mission(self) -> list[Any]:
+        self.downloads += 1
+        if self.corrupt:
+            changed = list(self.items)
+            changed[1] = changed[0].__class__(**{**changed[1].__dict__, "z": 99.0})
+            return changed
+        if self.downloads <= self.bad:
+            return [self.items[0], *self.items]  # 13 for 12: item 0 twice
+        return list(self.items)
+
+
+def test_a_download_out_of_sequence_is_asked_again_a_real_difference_is_not() -> None:
+    link = _link()
+    items = tuple(leader_items(4))
+    sent = to_mavsdk_items(items)
+    fakes = {1: DuplicatingMissionRaw(sent, bad_downloads=2), 2: DuplicatingMissionRaw(sent, 0)}
+    link.mission = dict(fakes)  # type: ignore[assignment]
+    outcomes = link.verify_missions({1: items, 2: items})
+    assert all(o.ok for o in outcomes), outcomes
+    assert fakes[1].downloads == 3 and fakes[2].downloads == 1
+    assert link.retries == {"download_mission": 2}
+    wrong = DuplicatingMissionRaw(sent, 0, corrupt=True)  # in sequence, but not what was sent
+    link.mission = {1: wrong, 2: DuplicatingMissionRaw(sent, 0)}  # type: ignore[assignment]
+    outcomes = link.verify_missions({1: items, 2: items})
+    assert not outcomes[0].ok and "differs" in outcomes[0].reason and wrong.downloads == 1
+
+
 def _frames(sysid: int, n: int) -> bytes:
     codec = MavlinkCodec(sysid, 1)
     return b"".join(
