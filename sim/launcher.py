@@ -485,6 +485,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
         clock=(f"lockstep paced at {config.speed:g}x real time" if config.realtime else "lockstep"),
         frames_decoded=telemetry.frames_seen,
         telemetry_digest=telemetry.telemetry_digest(),
+        telemetry_digest_mission=telemetry.telemetry_digest(
+            until_ms=round(summary.mission_end_s * 1000.0)
+        )
+        if math.isfinite(summary.mission_end_s)
+        else None,
         incomplete_position_groups=telemetry.incomplete_groups,
         record_segments=[_segment_file(out, k + 1) for k in range(len(segments))]
         if config.record

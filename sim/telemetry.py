@@ -193,15 +193,19 @@ class FleetTelemetry:
         if math.isnan(self.mission_start_s):
             self.mission_start_s = start
 
-    def telemetry_digest(self) -> dict[str, Any]:
+    def telemetry_digest(self, until_ms: int | None = None) -> dict[str, Any]:
         """SHA-256 per vehicle of its periodic state messages (ids and payloads, in order).
 
         Only messages stamped up to the moment the last vehicle disarmed count: after that
         the world keeps ticking until the launcher stops it, for as long as wall time
         decides. Equal digests mean the same telemetry content (lockstep's determinism).
+        until_ms: cut there instead (time_boot_ms), e.g. at the mission's end: the landing
+        starts at the k2 gate, which a late pause request can miss by a few steps.
         """
         ends = [link.disarmed_at_ms for link in self.links.values()]
         cut = max(e for e in ends if e is not None) if any(e is not None for e in ends) else None
+        if until_ms is not None:
+            cut = until_ms
         out: dict[str, Any] = {}
         for s, link in self.links.items():
             h = hashlib.sha256()
