@@ -68,7 +68,8 @@ def test_a_signed_flight_flies_as_an_unsigned_one_and_never_shows_the_key(
     _assert_within_bounds(summary, summary["vehicles"])
     assert summary["signing"] == {"key_id": key.key_id}
     reference = json.loads((plain / "summary.json").read_text())
-    assert summary["telemetry_digest"] == reference["telemetry_digest"]
+    # to the mission's end: the landing after it starts at the k2 gate, which load can shift
+    assert summary["telemetry_digest_mission"] == reference["telemetry_digest_mission"]
 
     report = json.loads((signed / "ground_station.json").read_text())
     signing = report["signing"]
