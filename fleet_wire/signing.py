@@ -256,11 +256,15 @@ class FrameSigner:
         self.last_timestamp = min(t, MAX_TIMESTAMP)
         return self.last_timestamp
 
-    def sign(self, frame: bytes | bytearray | memoryview) -> bytes:
+    def sign(self, frame: bytes | bytearray | memoryview, link_id: int | None = None) -> bytes:
+        """`frame` signed with the signer's link id, or `link_id` (0..255) for this frame
+        (a sender on several links, one timestamp sequence: the ground station's copies of
+        a frame for each vehicle's key)."""
+        link = self._link if link_id is None else bytes([link_id])
         body, message_id = _unsigned_parts(frame)
         body[2] |= _IFLAG_SIGNED
         signed = bytes(body) + _frame_crc(body, message_id)
-        signed += self._link + _TIMESTAMP.pack(self.next_timestamp())[:6]
+        signed += link + _TIMESTAMP.pack(self.next_timestamp())[:6]
         self.signed += 1
         return signed + hashlib.sha256(self._secret + signed).digest()[:6]
 

@@ -87,9 +87,6 @@ class FleetTelemetry:
     def __init__(self, sysids: tuple[int, ...], key: SigningKey | None = None) -> None:
         self.sysids = sysids
         self._verifier = None if key is None else SignatureVerifier(key)
-        self.signing_dropped: dict[str, int] = {}
-        """With a key: frames refused, by verdict (`fleet_wire.signing.VERDICTS`); they
-        reach neither the digest nor the figures."""
         self._index = {s: i for i, s in enumerate(sysids)}
         self.links = {s: VehicleLink() for s in sysids}
         self._decoder = WireDecoder()  # validated frames per key
@@ -120,7 +117,6 @@ class FleetTelemetry:
             if verifier is not None:
                 verdict = verifier.verify_on_key(buf[f.start : f.end], sysid, direction)
                 if verdict != OK:  # a forgery or a replay: not the vehicle's (nor the GCS's)
-                    self.signing_dropped[verdict] = self.signing_dropped.get(verdict, 0) + 1
                     continue
             msgid = f.message_id
             if digested is not None and msgid in _DIGESTED and f.version == 2:
@@ -137,6 +133,15 @@ class FleetTelemetry:
                 self._on_vehicle_message(sysid, msgid, m)
             else:
                 self._on_command(m)
+
+    @property
+    def signing_dropped(self) -> dict[str, int]:
+        """With a key: frames refused, by verdict (`fleet_wire.signing.VERDICTS`, those
+        met only); they reach neither the digest nor the figures. Empty without a key."""
+        if self._verifier is None:
+            return {}
+        counts = self._verifier.counts.by_verdict
+        return {v: n for v, n in counts.items() if v != OK and n}
 
     def _route(self, key: str) -> tuple[int, bool, frozenset[int], VehicleLink | None] | None:
         """(sysid, vehicle's own frames?, wanted ids, link to digest into) of a bus key; None

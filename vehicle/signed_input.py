@@ -65,6 +65,7 @@ from fleet_wire.decoder import WireDecoder
 from fleet_wire.ids import GCS_SYSTEM_ID
 from fleet_wire.signing import (
     BAD_SIGNATURE,
+    MAX_TIMESTAMP,
     NOT_A_FRAME,
     OK,
     OUT_LINK_ID,
@@ -91,7 +92,6 @@ NOTICE_TEXT = {
 _WANTED = frozenset({SETUP_SIGNING_ID})
 _GCS_ONLY_REFUSED = "setup_signing_refused"
 _REPEATS = "setup_signing_repeats"
-MAX_TS = (1 << 48) - 1
 
 
 def _stderr(line: str) -> None:
@@ -248,7 +248,7 @@ class SignedInput:
         self._verifier = SignatureVerifier(key, self._clock)
         for sysid, signer in list(self._signers.items()):
             new = FrameSigner(key, OUT_LINK_ID, self._clock)
-            new.last_timestamp = max(signer.last_timestamp, min(initial_timestamp, MAX_TS))
+            new.last_timestamp = max(signer.last_timestamp, min(initial_timestamp, MAX_TIMESTAMP))
             new.signed = signer.signed
             self._signers[sysid] = new
         self.key_rotations += 1

@@ -7,8 +7,8 @@ the bus, on the bus rule of `fleet_wire.signing` (`SignatureVerifier.verify_on_k
 - **uplink** (`UplinkSigner`): every frame MAVSDK sends is signed for the key it is published
   on: the copy for `cdf/mav/<k>/in` gets link id k (a broadcast's copies are each signed
   anew), the moment it is routed, just before it is published. Timestamps come from the wall
-  clock and grow strictly across *all* destinations (one sequence shared by the per-key
-  signers), so each (245/190, k) stream is strictly increasing and a broadcast's copies all
+  clock and grow strictly across *all* destinations (one signer, the link id set per
+  frame), so each (245/190, k) stream is strictly increasing and a broadcast's copies all
   carry distinct timestamps. MAVSDK's own retries re-send unsigned bytes, which are signed
   anew like any frame: old signed bytes are never sent again by the link layer.
 - **downlink** (`DownlinkVerifier`): every frame read on `cdf/mav/<s>/out` is judged with
@@ -40,7 +40,6 @@ from fleet_wire.bus import parse_vehicle_key
 from fleet_wire.decoder import DecodedFrame
 from fleet_wire.signing import (
     OK,
-    VERDICTS,
     FrameSigner,
     SignatureVerifier,
     SigningError,
@@ -52,38 +51,31 @@ __all__ = ["DownlinkVerifier", "UplinkSigner"]
 
 
 class UplinkSigner:
-    """Signs MAVSDK's routed frames, one `FrameSigner` per destination key (link id = the
-    key's system id), timestamps strictly increasing across all of them. Not thread-safe:
-    the link calls it under its uplink lock."""
+    """Signs MAVSDK's routed frames for their destination keys (link id = the key's system
+    id) with one `FrameSigner`, so timestamps grow strictly across all of them. Not
+    thread-safe: the link calls it under its uplink lock."""
 
     def __init__(self, key: SigningKey, clock: Callable[[], float] = time.time) -> None:
-        self._key = key
-        self._clock = clock
-        self._signers: dict[str, FrameSigner] = {}
-        self._last_timestamp = 0
+        self._signer = FrameSigner(key, clock=clock)
+        self._link_ids: dict[str, int] = {}
         self.signed = 0
         """Frames signed (each key's copy of a broadcast counts once)."""
         self.unsignable = 0
         """Frames MAVSDK sent that cannot be signed (MAVLink 1, unknown id): not sent."""
 
-    def _signer(self, key: str) -> FrameSigner:
-        signer = self._signers.get(key)
-        if signer is None:
-            sysid, _direction = parse_vehicle_key(key)
-            signer = FrameSigner(self._key, link_id=sysid, clock=self._clock)
-            self._signers[key] = signer
-        return signer
+    def _link_id(self, key: str) -> int:
+        link_id = self._link_ids.get(key)
+        if link_id is None:
+            link_id = self._link_ids[key] = parse_vehicle_key(key)[0]
+        return link_id
 
     def sign(self, key: str, frame: bytes) -> bytes | None:
         """`frame` signed for bus key `key` (`cdf/mav/<k>/in`); None if it cannot be."""
-        signer = self._signer(key)
-        signer.last_timestamp = max(signer.last_timestamp, self._last_timestamp)
         try:
-            signed = signer.sign(frame)
+            signed = self._signer.sign(frame, self._link_id(key))
         except SigningError:
             self.unsignable += 1
             return None
-        self._last_timestamp = signer.last_timestamp
         self.signed += 1
         return signed
 
@@ -118,16 +110,23 @@ class DownlinkVerifier:
         self.key_id = key.key_id
         self.verifier = SignatureVerifier(key, clock)
         self._log = log
-        self.accepted = 0
-        self.dropped_by_verdict: dict[str, int] = {v: 0 for v in VERDICTS if v != OK}
         self.dropped_by_source: dict[int, dict[str, int]] = {}
 
     @property
+    def accepted(self) -> int:
+        """Frames passed on (the verifier's own count of OK verdicts)."""
+        return self.verifier.counts.by_verdict[OK]
+
+    @property
+    def dropped_by_verdict(self) -> dict[str, int]:
+        """Frames dropped, by verdict (every verdict but OK, zeros included)."""
+        return {v: n for v, n in self.verifier.counts.by_verdict.items() if v != OK}
+
+    @property
     def dropped(self) -> int:
-        return sum(self.dropped_by_verdict.values())
+        return self.verifier.counts.rejected
 
     def _drop(self, source: int, verdict: str, system_id: int) -> None:
-        self.dropped_by_verdict[verdict] += 1
         per = self.dropped_by_source.get(source)
         if per is None:
             per = self.dropped_by_source[source] = {}
@@ -166,7 +165,6 @@ class DownlinkVerifier:
                 )
             )  # fmt: skip
             at += n
-        self.accepted += len(out)
         return b"".join(parts), out
 
     def counts(self) -> dict[str, Any]:
@@ -174,7 +172,7 @@ class DownlinkVerifier:
         return {
             "downlink_accepted": self.accepted,
             "downlink_dropped": self.dropped,
-            "dropped_by_verdict": dict(self.dropped_by_verdict),
+            "dropped_by_verdict": self.dropped_by_verdict,
             "dropped_by_source": {
                 str(s): dict(v) for s, v in sorted(self.dropped_by_source.items())
             },
