@@ -53,8 +53,9 @@ clock plane" holds because no client role may put there. The ACL is then a list 
 Roles (one set of credentials each, generated per run by `generate_credentials`):
 
 - world (the router): its own session, not filtered (clock, world state; it subscribes to
-  done, start, pause, stop and watches the participant, observer and ground-station tokens);
-- ground_station: puts `cdf/mav/*/in`, `cdf/sim/start`, `cdf/sim/pause`; holds
+  done, start, pause, pace, stop and watches the participant, observer and ground-station
+  tokens);
+- ground_station: puts `cdf/mav/*/in`, `cdf/sim/start`, `cdf/sim/pause`, `cdf/sim/pace`; holds
   `cdf/gcs/link`; subscribes `cdf/mav/*/out`, clock, world; watches `cdf/sim/participant/*`;
 - vehicle host H with sysids S: puts `cdf/mav/<s>/out` for s in S and `cdf/sim/done/<H>`;
   holds `cdf/sim/participant/<H>`; subscribes `cdf/mav/<s>/in` for s in S, `cdf/mav/*/out`
@@ -318,7 +319,7 @@ def role_rules(cred: BusCredentials) -> tuple[AclRule, ...]:
     if cred.kind == GROUND_STATION:
         return (
             _publish(n, "vehicles-in", (bus.VEHICLE_IN_ALL,)),
-            _publish(n, "gate", (bus.START_KEY, bus.PAUSE_KEY)),
+            _publish(n, "gate", (bus.START_KEY, bus.PAUSE_KEY, bus.PACE_KEY)),
             _see_subscribers(n),
             _hold_token(n, bus.GROUND_STATION_TOKEN_KEY),
             *_subscribe(n, "fleet", (bus.VEHICLE_OUT_ALL, bus.CLOCK_KEY, bus.WORLD_KEY)),

@@ -30,6 +30,11 @@ period_s), so a tick costs one bus round trip per 0.1 s of flight, not per 0.02 
    ground station uses it to send commands at a simulated time it chose in advance (land at
    the end of the plan), so that commands, like the initial set-up, land at the same
    simulated time in every run, however long MAVSDK takes in wall time.
+   `PaceLimit(step=k)` on `cdf/sim/pace` is flow control beside the gate: the world ticks
+   no step after k until a higher limit arrives. The ground station keeps it a few steps
+   ahead of the telemetry it has read while it supervises the mission, so that what it
+   reads is never far behind the clock; it never touches a pause (a second PauseRequest
+   would replace the gate's, and a StartRequest would release both).
 6. **Stop.** `ClockTick(step=k, t_s=t_k, stop=True)` asks every participant to finish; a
    `StopRequest` (the marker `b"stop"`) on `cdf/sim/stop` asks the world to end the run.
 7. **Deadline.** A participant that has not reported step k within the world's step
@@ -214,6 +219,28 @@ class PauseRequest:
         if len(data) != _DONE.size:
             raise ClockMessageError(f"pause request must be {_DONE.size} bytes, got {len(data)}")
         return cls(step=_check_step("pause request", int(_DONE.unpack(data)[0])))
+
+
+@dataclass(frozen=True)
+class PaceLimit:
+    """Let the world tick up to step `step` and no further until a higher limit arrives
+    (`NO_PACE_LIMIT`: no limit). Flow control, not a gate: it never pauses, releases or
+    replaces a PauseRequest, and the world sends no notice when it waits on it."""
+
+    step: int
+
+    def encode(self) -> bytes:
+        return _DONE.pack(self.step)
+
+    @classmethod
+    def decode(cls, data: bytes) -> PaceLimit:
+        if len(data) != _DONE.size:
+            raise ClockMessageError(f"pace limit must be {_DONE.size} bytes, got {len(data)}")
+        return cls(step=_check_step("pace limit", int(_DONE.unpack(data)[0])))
+
+
+NO_PACE_LIMIT = MAX_STEP
+"""PaceLimit(NO_PACE_LIMIT) lifts the limit (no run reaches this step)."""
 
 
 # Why a follower drops a tick (the keys of ClockFollower.rejected).

@@ -18,6 +18,10 @@ the step deadline) is passed in by the caller, so the same inputs always give th
   other report is ignored and counted in `rejected` by reason (`REJECT_*`): a duplicate or
   stale step, a step that was never ticked (a StepDone for step 10^9), a name the run does
   not expect, a participant already dropped. Nothing here raises for what the bus brings.
+- **Pace.** `limit_pace(k)` (a PaceLimit): no step after k is ticked until a higher limit
+  arrives (`NO_PACE_LIMIT` lifts it). It is independent of the gate: waiting on it sends no
+  notice, and it neither closes, releases nor replaces a pause. `pace_waits` counts the
+  times a tick was due but held by the limit.
 - **Stop.** At `stop_step` (the `--max-sim-s` safety limit), or after `request_stop()`, the
   clock waits until every participant has reported the current step and then returns one
   last `ClockTick(step=k, t_s=t_k, stop=True)`, k being the last step every participant
@@ -37,7 +41,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fleet_wire.clock import DEFAULT_PERIOD_S, ClockTick, step_time_s
+from fleet_wire.clock import DEFAULT_PERIOD_S, NO_PACE_LIMIT, ClockTick, step_time_s
 
 DEFAULT_STEP_DEADLINE_S = 60.0
 """Wall seconds a participant may take for one step before it is dropped: generous, since a
@@ -138,6 +142,10 @@ class LockstepClock:
         self._dropped: list[ParticipantDropped] = []
         self._pause_after: int | None = None
         self._paused_notice_due = False
+        self._pace_limit = NO_PACE_LIMIT
+        self._pace_held = False
+        self.pace_waits = 0
+        """How many times a tick was due but held by the pace limit (`limit_pace`)."""
         self.rejected: dict[str, int] = {}
         """Ignored inputs by reason (`REJECT_*`): the world reports them when it stops."""
 
@@ -213,6 +221,17 @@ class LockstepClock:
         """True while a PauseRequest holds the gate closed after the current step."""
         return self._pause_after is not None and self._step >= self._pause_after
 
+    @property
+    def pace_limit(self) -> int:
+        """The last step the pace limit lets the clock tick (`NO_PACE_LIMIT`: none)."""
+        return self._pace_limit
+
+    def limit_pace(self, step: int) -> None:
+        """A PaceLimit: tick no step after `step` until a higher limit (see the module doc).
+        Nothing else of the clock changes."""
+        self._pace_limit = int(step)
+        self._pace_held = False
+
     def start(self, wall_s: float = 0.0) -> None:
         """Open the gate (a StartRequest), or reopen it after a pause; else ignored."""
         if self._start_wall_s is None:
@@ -230,6 +249,7 @@ class LockstepClock:
         True if a pause was dropped. Nobody else would ever reopen the gate: without this a
         ground station killed while the clock was held froze simulated time, and with it the
         fleet's own failsafes (they count simulated time)."""
+        self._pace_limit = NO_PACE_LIMIT  # nobody would raise it again either
         if self._start_wall_s is None or self._pause_after is None:
             return False
         was_paused = self.paused
@@ -327,6 +347,11 @@ class LockstepClock:
             return None
         if self.config.stop_step is not None and self._step >= self.config.stop_step:
             return self.force_stop()
+        if self._step >= self._pace_limit:
+            if not self._pace_held:
+                self._pace_held = True
+                self.pace_waits += 1
+            return None
         if self.config.realtime and self._anchor_wall_s is None:
             self._anchor_wall_s = float(wall_s)
         if self.wait_s(wall_s) != 0.0:
@@ -350,6 +375,8 @@ class LockstepClock:
         """
         if self._start_wall_s is None or (self.paused and not self._paused_notice_due):
             return None
+        if not self.paused and self._step >= self._pace_limit:
+            return None  # waits for a higher limit (an event)
         if not self.config.realtime or self.paused:
             return 0.0
         if self._anchor_wall_s is None:

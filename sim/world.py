@@ -7,7 +7,9 @@ It opens the fleet's one zenoh **router** session (see `fleet_wire.bus`), runs t
   expected participant (`--participants`) holds its liveliness token
   `cdf/sim/participant/<name>`, and each next tick once all of them have published
   `cdf/sim/done/<name>` for the previous step (in `--realtime` mode also once the wall clock
-  has caught up, at `--speed` simulated seconds per wall second);
+  has caught up, at `--speed` simulated seconds per wall second); a PaceLimit on
+  `cdf/sim/pace` (the supervising ground station's flow control) holds the next tick
+  beyond its step until a higher limit arrives, and never touches the pause gate;
 - `cdf/sim/world`: JSON `{"t_s": t, "people": [{"x_m": .., "y_m": ..}]}`, the centres of the
   scenario's moving presence bumps (the walking person of case study 2), every
   `world_period_s` of simulated time (step 0 included, just before tick 1);
@@ -55,6 +57,7 @@ from fleet_wire.bus import (
     DONE_ALL,
     GROUND_STATION_TOKEN_KEY,
     OBSERVER_ALL,
+    PACE_KEY,
     PARTICIPANT_ALL,
     PAUSE_KEY,
     START_KEY,
@@ -67,6 +70,7 @@ from fleet_wire.bus import (
 from fleet_wire.clock import (
     DEFAULT_PERIOD_S,
     ClockMessageError,
+    PaceLimit,
     PauseRequest,
     StartRequest,
     StepDone,
@@ -150,6 +154,11 @@ class _Pause:
 
 
 @dataclass(frozen=True)
+class _Pace:
+    step: int
+
+
+@dataclass(frozen=True)
 class _BadMessage:
     """A sample that is not a valid message: `kind` names the class (for the counts)."""
 
@@ -163,7 +172,7 @@ class _Observer:
     present: bool
 
 
-_Event = _Start | _Done | _Token | _Stop | _Pause | _BadMessage | _Observer | _GroundStation
+_Event = _Start | _Done | _Token | _Stop | _Pause | _Pace | _BadMessage | _Observer | _GroundStation
 
 
 # ---- pure pieces -------------------------------------------------------------------------
@@ -198,6 +207,7 @@ class WorldStats:
     reason: str
     rejected: tuple[tuple[str, int], ...] = ()
     dropped: tuple[ParticipantDropped, ...] = ()
+    pace_waits: int = 0
 
     @property
     def ticks_per_s(self) -> float:
@@ -211,7 +221,8 @@ class WorldStats:
         text = (
             f"world stopped ({self.reason}): {self.steps} steps, "
             f"{self.sim_time_s:.3f} s simulated in {self.wall_time_s:.3f} s wall, "
-            f"{self.ticks_per_s:.0f} ticks/s; rejected {self.rejected_total} inputs"
+            f"{self.ticks_per_s:.0f} ticks/s; held {self.pace_waits} times by the pace limit; "
+            f"rejected {self.rejected_total} inputs"
         )
         if self.rejected:
             text += " (" + ", ".join(f"{kind} {n}" for kind, n in self.rejected) + ")"
@@ -241,12 +252,13 @@ class _World:
         self.world_pub = bus.publisher(WORLD_KEY)
         self.warned: set[str] = set()
         self.bad_messages: dict[str, int] = {}
-        """Samples that were not valid messages, by key kind (done, start, pause, stop)."""
+        """Samples that were not valid messages, by key kind (done, start, pause, pace, stop)."""
         self.reported_drops = 0
         bus.subscribe(DONE_ALL, self._on_done_sample)
         bus.subscribe(START_KEY, self._on_start_sample)
         bus.subscribe(STOP_KEY, self._on_stop_sample)
         bus.subscribe(PAUSE_KEY, self._on_pause_sample)
+        bus.subscribe(PACE_KEY, self._on_pace_sample)
         bus.subscribe_liveliness(PARTICIPANT_ALL, self._on_token_sample)
         self.observers: set[str] = set()
         bus.subscribe_liveliness(OBSERVER_ALL, self._on_observer_sample)
@@ -275,6 +287,9 @@ class _World:
 
     def _on_pause_sample(self, sample: zenoh.Sample) -> None:
         self._guarded("pause", sample, lambda data: _Pause(PauseRequest.decode(data).step))
+
+    def _on_pace_sample(self, sample: zenoh.Sample) -> None:
+        self._guarded("pace", sample, lambda data: _Pace(PaceLimit.decode(data).step))
 
     def _on_stop_sample(self, sample: zenoh.Sample) -> None:
         def make(data: bytes) -> _Event:
@@ -367,8 +382,9 @@ class _World:
             reason = f"{reason}; {clock.failure}" if reason else str(clock.failure)
         wall_s = end_wall_s - first_tick_wall_s if first_tick_wall_s is not None else 0.0
         return status, WorldStats(
-            clock.step, clock.t_s, wall_s, reason, self.rejected(), clock.dropped
-        )
+            clock.step, clock.t_s, wall_s, reason, self.rejected(), clock.dropped,
+            clock.pace_waits,
+        )  # fmt: skip
 
     def rejected(self) -> tuple[tuple[str, int], ...]:
         """Every input dropped so far, by kind: bad payloads per key, ignored reports."""
@@ -417,6 +433,8 @@ class _World:
         elif isinstance(event, _Pause):
             if not clock.request_pause(event.step):
                 self.warn(f"pause requests beyond the last step ({clock.config.stop_step}) ignored")
+        elif isinstance(event, _Pace):
+            clock.limit_pace(event.step)
         elif isinstance(event, _Observer):
             self._on_observer(event)
         else:

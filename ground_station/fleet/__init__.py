@@ -316,7 +316,7 @@ def fly(
                 "fault_hold_s": config.fault_hold_s,
                 **dataclasses.asdict(config.supervision),
                 "dropped_reports": supervision_dropped,
-                "pacing_pauses": link.pacing_pauses,
+                "pace_limit_updates": link.pace_limit_updates,
                 "max_lag_steps": link.max_lag_steps,
                 "max_lag_seen_steps": link.max_lag_seen_steps,
                 "world_step_at_fault_pause": link.fault_world_step,

@@ -38,8 +38,9 @@ while a loaded machine slows the whole run down, so CPU load alone never makes a
 
 **Supervision** (`TelemetryState.supervisor`): every watched message and tick is also fed to
 the live supervision; a confirmed fault closes the clock's gate from the feeder at once, and
-while the mission is supervised the link paces the world (`FleetLink._pace`) so that what it
-reads is never more than `max_lag_steps` behind the clock. The setpoint stream
+while the mission is supervised the link paces the world (`FleetLink._pace`: a PaceLimit,
+flow control beside the gate) so that what it reads is never more than `max_lag_steps`
+behind the clock. The setpoint stream
 (POSITION_TARGET_LOCAL_NED) is only timed from its frame headers, decoded only for a vehicle
 whose status is in question.
 
@@ -68,6 +69,7 @@ from typing import TYPE_CHECKING, Any
 from fleet_wire.bus import (
     CLOCK_KEY,
     GROUND_STATION_TOKEN_KEY,
+    PACE_KEY,
     PARTICIPANT_ALL,
     PAUSE_KEY,
     START_KEY,
@@ -80,9 +82,11 @@ from fleet_wire.bus import (
 )
 from fleet_wire.clock import (
     DEFAULT_PERIOD_S,
+    NO_PACE_LIMIT,
     ClockFollower,
     ClockMessageError,
     ClockTick,
+    PaceLimit,
     PauseRequest,
     StartRequest,
 )
@@ -496,15 +500,15 @@ class FleetLink:
         self.max_lag_steps = 3
         """Pacing (see `_pace`): while the mission is supervised with the clock gate, the
         world may run at most this many steps ahead of the telemetry the link has read."""
-        self.pacing_pauses = 0
-        """How many times the link held the clock to catch up with the fleet's telemetry."""
+        self.pace_limit_updates = 0
+        """How many PaceLimits the link published (`_pace`)."""
+        self._pace_limit: int | None = None
         self.max_lag_seen_steps = 0
         """The largest lag (steps) of the telemetry read behind the world's clock, while
         supervised."""
         self.fault_world_step: int | None = None
         """The world's step (as last heard by zenoh) when a fault closed the gate."""
         self._world_step = 0
-        self._throttled = False
         self.wire_decoder = WireDecoder()
         """The downlink's validating decoder (fed by the feeder thread only); its `counts`
         are the invalid frames and bytes the vehicles' keys carried."""
@@ -564,7 +568,7 @@ class FleetLink:
         self._subscribers.append(
             session.liveliness().declare_subscriber(PARTICIPANT_ALL, token_handler, history=True)
         )
-        for key in (START_KEY, PAUSE_KEY):
+        for key in (START_KEY, PAUSE_KEY, PACE_KEY):
             self._publishers[key] = session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
@@ -750,35 +754,33 @@ class FleetLink:
 
     def _pace(self) -> None:
         """Keep the world at most `max_lag_steps` ahead of the telemetry read, while the
-        mission is supervised with the gate (feeder thread, holding `changed`).
+        mission is supervised with the gate (feeder thread, holding `changed`; at every tick).
 
         The world does not wait for the ground station (it is not a lockstep participant):
         ticking as fast as it can, it may run seconds of simulated time ahead of what the
-        feeder has read, and a fault read late is acted on late. So when the lag grows
-        beyond `max_lag_steps`, the link closes the gate at the world's step; once it has
-        read up to the pause notice it reopens it with the gate's next pause
-        (`TelemetryState.gate_pause_step`, the landing gate) and a start. Pauses change no
-        simulated telemetry (commands are sent only at the procedure's own gates)."""
+        feeder has read, and a fault read late is acted on late. So while supervised the link
+        keeps a PaceLimit (`fleet_wire.clock`) of the step it has read + `max_lag_steps` on
+        the world, and lifts it (NO_PACE_LIMIT) once the procedure has the gate (a fault,
+        the landing). A pace limit is flow control only: it never closes, releases or
+        replaces the procedure's pauses (its gate at k2), so no interleaving of the two can
+        cost a gate, and it changes no simulated telemetry."""
         state = self.state
         sup = state.supervisor
         clock = state.clock
         if sup is None or not sup.active or not state.pause_on_fault or clock is None:
-            self._throttled = False  # the procedure has the gate now (a fault, the landing)
+            if self._pace_limit is not None:  # the procedure has the gate now
+                self._publish_pace(NO_PACE_LIMIT)
+                self._pace_limit = None
             return
-        lag = self._world_step - clock.step
-        self.max_lag_seen_steps = max(self.max_lag_seen_steps, lag)
-        resume_at = state.gate_pause_step
-        if self._throttled:
-            if clock.paused:  # caught up with the pause: reopen, keeping the next gate
-                self._throttled = False
-                if resume_at is not None:
-                    self.publish_pause(resume_at)
-                self.publish_start()
-            return
-        if lag > self.max_lag_steps and (resume_at is None or self._world_step < resume_at - 1):
-            self._throttled = True
-            self.pacing_pauses += 1
-            self.publish_pause(self._world_step)
+        self.max_lag_seen_steps = max(self.max_lag_seen_steps, self._world_step - clock.step)
+        limit = clock.step + self.max_lag_steps
+        if self._pace_limit is None or limit > self._pace_limit:
+            self._pace_limit = limit
+            self._publish_pace(limit)
+
+    def _publish_pace(self, step: int) -> None:
+        self.pace_limit_updates += 1
+        self._publishers[PACE_KEY].put(PaceLimit(step).encode())
 
     def _touch(self, sysid: int, now: float) -> None:
         """A valid frame from vehicle `sysid` (feeder thread, holding `changed`): its link

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet_wire.bus import CLOCK_KEY, PAUSE_KEY, STOP_KEY, done_key
+from fleet_wire.bus import CLOCK_KEY, PACE_KEY, PAUSE_KEY, STOP_KEY, done_key
 from fleet_wire.clock import ClockFollower, StepDone, step_time_s
 from tests.e2e.test_world_clock import (
     TIMEOUT_S,
@@ -77,6 +77,7 @@ def _attack(obs: Observer, participant: str) -> int:
     obs.session.put(done_key("stranger"), StepDone(1).encode())
     obs.session.put(STOP_KEY, b"\xff garbage")
     obs.session.put(PAUSE_KEY, struct.pack("<Q", 10**9))
+    obs.session.put(PACE_KEY, b"\x01\x02\x03")  # not a PaceLimit
     return len(ticks)
 
 
@@ -113,7 +114,8 @@ def test_a_vehicle_process_survives_every_bad_clock_input(
     stats = world.expect("world stopped")
     assert "(max sim time reached at step 20): 20 steps" in stats, stats
     # done: step 10^9 (future) and a stranger's; bad payloads on done, stop; a pause beyond
-    assert "bad done 1" in stats and "bad stop 1" in stats, stats
+    assert "bad done 1" in stats and "bad stop 1" in stats and "bad pace 1" in stats, stats
+    assert "held 0 times by the pace limit" in stats, stats
     assert "future_step 1" in stats and "unknown_participant 1" in stats, stats
     assert "pause_beyond_end 1" in stats and "dropped 0 participants" in stats, stats
     stopped = json.loads(vehicle.expect('{"stopped"'))

@@ -72,10 +72,10 @@ def _assert_held_and_landed(gs: dict[str, Any], summary: dict[str, Any]) -> None
     """The fleet held, then landed together after the hold; everyone on the ground; 2 eps."""
     fault = gs["fault"]
     assert fault["hold_t_s"] is not None and fault["land_t_s"] is not None, fault
-    # the hold follows the detection (which is asserted within 1 s); the hold itself came
-    # 0.1 s after it on a quiet machine and 1.3 s after it once under the whole suite's load
-    # on a fresh clone (cause not found; the formation stayed safe): bounded at 2 s
-    assert 0.0 <= fault["hold_t_s"] - fault["detected_t_s"] <= 2.0, fault
+    # the hold follows the detection (asserted within 1 s) with the world held in between:
+    # the hold came 1.3 s after it once under load while the ground station paced the world
+    # with pauses of its own (a pacing reopen released the fault's pause); a PaceLimit cannot
+    assert 0.0 <= fault["hold_t_s"] - fault["detected_t_s"] <= 1.0, fault
     assert fault["land_t_s"] - fault["hold_t_s"] >= gs["supervision"]["fault_hold_s"] - 1e-6
     assert [p["phase"] for p in gs["phases"]][-4:] == ["hold", "land", "landing", "failed"]
     for sysid, final in gs["final"].items():

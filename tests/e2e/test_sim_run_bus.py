@@ -122,6 +122,10 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
         assert set(pids) >= {"world", "ground_station"}
         assert not [name for name, pid in pids.items() if _alive(pid)]  # no orphans
         summaries.append(summary)
+        # commands only while the world held the clock at the gates (k1, k2): what makes
+        # the two runs' landings start at the same step
+        gs = json.loads((out / "ground_station.json").read_text())
+        assert gs["gate"]["honoured"], (gs["gate"], gs["supervision"])
         n = summary["vehicles"]
         assert {f"vehicle-{i}.mcap" for i in range(1, n + 1)} <= {p.name for p in out.iterdir()}
         assert (out / "run.rrd").stat().st_size > 0
