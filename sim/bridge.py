@@ -9,14 +9,38 @@ whole fleet:
   bridge's own socket within `peer_timeout_s` (so a GCS that connects to the bridge, like
   `udpout:` to a PX4, is answered too). Samples are re-framed with one stream parser per key,
   so every datagram holds whole frames (the frames of one sample, in order).
-- **UDP -> bus.** Datagrams are parsed with one stream parser per sending address (MAVLink 2
-  and 1; a frame may be split over datagrams and a datagram may hold several frames); each
-  frame goes to `cdf/mav/<target_system>/in` if the message has a target system (MANUAL_CONTROL
-  calls it `target`), or to every known vehicle if the target is 0 or the message has none
-  (e.g. the GCS's HEARTBEAT). Known vehicles are the system ids seen on `cdf/mav/*/out`.
-- Frames are forwarded unchanged: the exact bytes of each frame (the signature block
-  included), as `fleet_wire.decoder.WireDecoder` validates them; what fails (bad CRC, unknown
-  id, garbage) is dropped and counted (`BridgeStats.bad_frames`, the decoders' `counts`).
+- **UDP -> bus**, only when asked (`--allow-commands`): datagrams are parsed with one stream
+  parser per sending address (MAVLink 2 and 1; a frame may be split over datagrams and a
+  datagram may hold several frames); each frame goes to `cdf/mav/<target_system>/in` if the
+  message has a target system (MANUAL_CONTROL calls it `target`), or to every known vehicle
+  if the target is 0 or the message has none (e.g. the GCS's HEARTBEAT). Known vehicles are
+  the system ids seen on `cdf/mav/*/out`.
+- Frames are forwarded as `fleet_wire.decoder.WireDecoder` validates them; what fails (bad
+  CRC, unknown id, garbage) is dropped and counted (`BridgeStats.bad_frames`, the decoders'
+  `counts`).
+
+**Who may command through it** (`UplinkPolicy`; issue 11: an external GCS does not sign):
+
+- `read-only` (the default): telemetry out, nothing in. Every frame a UDP peer sends is
+  dropped and counted (`BridgeStats.refused_frames`): anyone who can reach the UDP port
+  watches the fleet, nobody commands it. The GCS's requests (mission download, parameters)
+  go unanswered too: they are commands on the wire.
+- `unsigned` (`--allow-commands`, no key): the frames go in as they came, for a fleet that
+  runs without a key (its vehicles obey unsigned frames anyway).
+- `sign` (`--allow-commands --key-file K`): the bridge signs a *trusted local* GCS's frames
+  on its behalf with the fleet key (`ground_station.fleet.link_signing.UplinkSigner`: the copy
+  for `cdf/mav/<k>/in` gets link id k, wall-clock timestamps growing strictly), as the ground
+  station's link layer does for MAVSDK. Trusted is the `--udp` peer's host only: datagrams
+  from any other address are refused and counted. A frame that came signed is signed anew
+  (the GCS is trusted, its own signature is not what the vehicles check); MAVLink 1 frames
+  cannot be signed and are refused. Give the GCS its own system id (QGroundControl and
+  MAVProxy use 255): a signing stream is per (system, component, link id), and two signers
+  sharing one would refuse each other's frames as replays.
+
+With a key the downlink is verified too: only frames the vehicles signed on their own keys
+(`SignatureVerifier.verify_on_key(frame, s, "out")`) reach the UDP peers, as they were
+signed (an unsigned GCS parses signed MAVLink 2 frames); forgeries on the bus are dropped
+and counted (`BridgeStats.forged_frames`).
 
 `BridgeCore` is the pure part (no sockets, wall time passed in); the shell runs one zenoh
 client session and one UDP socket. Concurrency: zenoh callbacks, the UDP reader thread and
@@ -34,6 +58,7 @@ import threading
 import time
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 from fleet_wire.bus import (
@@ -44,6 +69,8 @@ from fleet_wire.bus import (
     vehicle_in_key,
 )
 from fleet_wire.decoder import LAYOUTS, DecodedFrame, MessageLayout, WireDecoder
+from fleet_wire.signing import OK, SignatureVerifier, SigningError, SigningKey, read_key_file
+from ground_station.fleet.link_signing import UplinkSigner
 from sim.bus_io import (
     BusArgumentError,
     BusSession,
@@ -59,6 +86,12 @@ Address = tuple[str, int]
 
 DEFAULT_GCS_UDP = "127.0.0.1:14550"
 """Where a ground station listens by default (QGroundControl, MAVProxy, MAVSDK udpin)."""
+
+READ_ONLY = "read-only"
+UNSIGNED = "unsigned"
+SIGN = "sign"
+UPLINK_POLICIES = (READ_ONLY, UNSIGNED, SIGN)
+"""What the bridge does with the frames a UDP peer sends (see the module doc)."""
 
 
 def _target_index(layout: MessageLayout) -> int | None:
@@ -92,6 +125,11 @@ class BridgeStats:
     bad_frames: int = 0
     unroutable_frames: int = 0
     """Broadcast frames from the UDP side while no vehicle was known yet."""
+    refused_frames: int = 0
+    """Valid frames from the UDP side not let in: read-only, an untrusted sender, or a frame
+    that cannot be signed (MAVLink 1)."""
+    forged_frames: int = 0
+    """Frames on the vehicles' keys that failed verification with the fleet key."""
 
 
 @dataclass
@@ -99,11 +137,17 @@ class BridgeCore:
     """Routing and framing of the bridge, without sockets (see the module doc).
 
     fixed_peers: UDP addresses always sent to (the configured ground station);
-    peer_timeout_s: how long an address that sent to the bridge stays a peer (wall s).
+    peer_timeout_s: how long an address that sent to the bridge stays a peer (wall s);
+    uplink: one of `UPLINK_POLICIES`; key: the fleet key (required to sign; with it the
+    downlink is verified); trusted_hosts: the hosts whose frames are signed (others are
+    refused).
     """
 
     fixed_peers: tuple[Address, ...] = ()
     peer_timeout_s: float = 30.0
+    uplink: str = READ_ONLY
+    key: SigningKey | None = field(default=None, repr=False)
+    trusted_hosts: frozenset[str] = frozenset()
     stats: BridgeStats = field(default_factory=BridgeStats)
     _vehicles: set[int] = field(default_factory=set)
     bus_decoder: WireDecoder = field(default_factory=WireDecoder)
@@ -111,6 +155,18 @@ class BridgeCore:
     udp_decoder: WireDecoder = field(default_factory=WireDecoder)
     """Validated frames per UDP source address."""
     _learned_peers: dict[Address, float] = field(default_factory=dict)
+    _signer: UplinkSigner | None = None
+    _verifier: SignatureVerifier | None = None
+
+    def __post_init__(self) -> None:
+        if self.uplink not in UPLINK_POLICIES:
+            raise ValueError(f"uplink: must be one of {UPLINK_POLICIES}, got {self.uplink!r}")
+        if self.uplink == SIGN and self.key is None:
+            raise ValueError("uplink: signing a GCS's frames needs the fleet key")
+        if self.key is not None:
+            self._verifier = SignatureVerifier(self.key)
+            if self.uplink == SIGN:
+                self._signer = UplinkSigner(self.key)
 
     @property
     def vehicles(self) -> tuple[int, ...]:
@@ -125,29 +181,51 @@ class BridgeCore:
             return b""
         if direction != "out":
             return b""
-        self._vehicles.add(sysid)
         decoder = self.bus_decoder
         before = decoder.counts.invalid
         buf, frames = decoder.frames(key, data)
         self.stats.bad_frames += decoder.counts.invalid - before
+        verifier = self._verifier
+        if verifier is not None:
+            verify = verifier.verify_on_key
+            kept = [f for f in frames if verify(buf[f.start : f.end], sysid, "out") == OK]
+            self.stats.forged_frames += len(frames) - len(kept)
+            frames = kept
+        if frames:
+            self._vehicles.add(sysid)  # a key that carried nothing genuine names no vehicle
         self.stats.frames_to_udp += len(frames)
         return b"".join(buf[f.start : f.end] for f in frames)
 
+    def _trusted(self, source: Hashable) -> bool:
+        return isinstance(source, tuple) and bool(source) and source[0] in self.trusted_hosts
+
     def from_udp(self, source: Hashable, data: bytes) -> list[tuple[str, bytes]]:
-        """A datagram from `source`: (key, bytes) to publish, frames merged per key in order."""
+        """A datagram from `source` (an `Address`): (key, bytes) to publish, frames merged
+        per key in order; nothing in read-only mode, nor from an untrusted sender when
+        signing."""
         decoder = self.udp_decoder
         before = decoder.counts.invalid
         buf, frames = decoder.frames(source, data, _WITH_TARGET)
         self.stats.bad_frames += decoder.counts.invalid - before
+        signer = self._signer
+        if self.uplink == READ_ONLY or (signer is not None and not self._trusted(source)):
+            self.stats.refused_frames += len(frames)
+            return []
         routed: dict[str, bytearray] = {}
         for f in frames:
             target = target_system_of(f)
             targets: Iterable[int] = (target,) if target != 0 else self.vehicles
             frame = buf[f.start : f.end]
+            if signer is not None and f.version == 1:  # no signature block in MAVLink 1
+                self.stats.refused_frames += 1
+                continue
             sent = False
             for sysid in targets:
-                routed.setdefault(vehicle_in_key(sysid), bytearray()).extend(frame)
-                sent = True
+                key = vehicle_in_key(sysid)
+                copy = frame if signer is None else signer.sign(key, frame)
+                if copy is not None:
+                    routed.setdefault(key, bytearray()).extend(copy)
+                    sent = True
             if sent:
                 self.stats.frames_to_bus += 1
             else:
@@ -174,11 +252,14 @@ class BridgeCore:
 @dataclass(frozen=True)
 class BridgeConfig:
     """udp_peer: the ground station's address; bind: the bridge's own UDP address;
-    connect: the zenoh router endpoints."""
+    connect: the zenoh router endpoints; uplink: one of `UPLINK_POLICIES`; key: the fleet
+    key (None: none given)."""
 
     udp_peer: Address
     bind: Address
     connect: tuple[str, ...]
+    uplink: str = READ_ONLY
+    key: SigningKey | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -218,7 +299,12 @@ def _udp_reader(
 
 def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
     """Run the bridge until SIGINT/SIGTERM; returns 0."""
-    core = BridgeCore(fixed_peers=(config.udp_peer,))
+    core = BridgeCore(
+        fixed_peers=(config.udp_peer,),
+        uplink=config.uplink,
+        key=config.key,
+        trusted_hosts=frozenset({config.udp_peer[0]}),
+    )
     events: queue.SimpleQueue[_Event] = queue.SimpleQueue()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stop = threading.Event()
@@ -238,9 +324,10 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
         reader.start()
         restore = install_stop_signals(events, _Stop())
         host, port = sock.getsockname()
+        keyed = "" if config.key is None else f", key {config.key.key_id}"
         print(
             f"bridge ready: udp {host}:{port} <-> {config.udp_peer[0]}:{config.udp_peer[1]}, "
-            f"bus {', '.join(config.connect)}",
+            f"bus {', '.join(config.connect)}, uplink {config.uplink}{keyed}",
             file=out,
             flush=True,
         )
@@ -275,7 +362,8 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
     s = core.stats
     print(
         f"bridge stopped: {s.frames_to_udp} frames to udp, {s.frames_to_bus} frames to the bus, "
-        f"{s.bad_frames} bad, {s.unroutable_frames} unroutable; vehicles seen: "
+        f"{s.bad_frames} bad, {s.unroutable_frames} unroutable, {s.refused_frames} refused "
+        f"(uplink {core.uplink}), {s.forged_frames} forged; vehicles seen: "
         f"{', '.join(map(str, core.vehicles)) or 'none'}",
         file=out,
         flush=True,
@@ -306,6 +394,19 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
     )
+    parser.add_argument(
+        "--allow-commands",
+        action="store_true",
+        help="let the GCS's frames in (default: read-only, they are dropped and counted); "
+        "with --key-file they are signed on the GCS's behalf, from the --udp host only",
+    )
+    parser.add_argument(
+        "--key-file",
+        type=Path,
+        metavar="PATH",
+        help="the fleet signing key (0600): only frames the vehicles signed go out, and "
+        "with --allow-commands the GCS's frames are signed with it",
+    )
 
 
 def _resolve(option: str, text: str) -> Address:
@@ -322,14 +423,18 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
         for endpoint in connect:
             check_endpoint("--connect", endpoint)
+        key = None if args.key_file is None else read_key_file(args.key_file)
+        uplink = READ_ONLY if not args.allow_commands else UNSIGNED if key is None else SIGN
         config = BridgeConfig(
             udp_peer=_resolve("--udp", args.udp),
             bind=_resolve("--bind", args.bind),
             connect=connect,
+            uplink=uplink,
+            key=key,
         )
         if config.udp_peer[1] == 0:
             raise BusArgumentError(f"--udp: the port must be 1..65535, got {args.udp!r}")
-    except BusArgumentError as exc:
+    except (BusArgumentError, SigningError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:

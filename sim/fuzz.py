@@ -317,23 +317,33 @@ def view_target(plan_path: str) -> Target:
 
 def bridge_target() -> Target:
     """The UDP bridge's core, both ways: a sample on a bus key goes to UDP, and the same bytes
-    as a datagram from one of a few sources go to the bus."""
-    from sim.bridge import BridgeCore
+    as a datagram from one of a few sources go to the bus; through two cores, one letting
+    the frames in unsigned, one with a key (the downlink verified, the trusted source's
+    frames signed, the others refused)."""
+    from fleet_wire.signing import SigningKey
+    from sim.bridge import SIGN, UNSIGNED, BridgeCore
 
-    core = BridgeCore()
-    sources = [("10.0.0.1", 14550 + k) for k in range(4)]
+    sources = [("10.0.0.1", 14550 + k) for k in range(4)] + [("10.9.9.9", 14550)]
+    core = BridgeCore(uplink=UNSIGNED)
+    keyed = BridgeCore(
+        uplink=SIGN, key=SigningKey(bytes(32)), trusted_hosts=frozenset({"10.0.0.1"})
+    )
     k = [0]
 
     def feed(key: str, data: bytes) -> None:
-        core.from_bus(key, data)
         k[0] += 1
-        core.from_udp(sources[k[0] % len(sources)], data)
+        source = sources[k[0] % len(sources)]
+        for c in (core, keyed):
+            c.from_bus(key, data)
+            c.from_udp(source, data)
 
     def counts() -> dict[str, int]:
-        st = core.stats
+        st, sk = core.stats, keyed.stats
         return {"frames_to_udp": st.frames_to_udp, "frames_to_bus": st.frames_to_bus,
                 "bad_frames": st.bad_frames, **{f"udp_{n}": v for n, v in
-                core.udp_decoder.counts.as_dict().items()}}  # fmt: skip
+                core.udp_decoder.counts.as_dict().items()},
+                "keyed_frames_signed": sk.frames_to_bus, "keyed_refused": sk.refused_frames,
+                "keyed_forged": sk.forged_frames}  # fmt: skip
 
     return Target("bridge", feed, counts)
 

@@ -128,6 +128,9 @@ def test_short_campaign_every_reader_survives(small_plan: Path) -> None:
     assert result.counts["recorder"]["invalid_ticks"] > 100
     assert result.counts["bridge"]["frames_to_udp"] > 1000
     assert result.counts["bridge"]["bad_frames"] > 100
+    # the keyed core signed the trusted source's valid frames and refused the other's
+    assert result.counts["bridge"]["keyed_frames_signed"] > 100
+    assert result.counts["bridge"]["keyed_refused"] > 10
     vehicle = result.counts["vehicle"]
     assert vehicle.get("bad_frame", 0) > 100
     # the hosted vehicles kept their 1 Hz HEARTBEAT through it all (6 UAVs)

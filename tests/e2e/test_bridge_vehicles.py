@@ -15,6 +15,7 @@ from fleet_wire.bus import START_KEY, session_config
 from fleet_wire.clock import StartRequest
 from fleet_wire.mavlink import mav
 from fleet_wire.mission_items import TimedWaypointSpec, encode_leader_mission
+from fleet_wire.signing import SigningKey, write_key_file
 from ground_station.scenario import load_scenario
 from sim.launcher import fleet_file
 from tests.e2e.test_udp_bridge import _recv, procs  # noqa: F401  (procs is a fixture)
@@ -24,8 +25,9 @@ from tests.scenarios_small import small_scenario_toml
 pytestmark = pytest.mark.e2e
 
 
-@pytest.fixture
-def fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:  # noqa: F811
+def _fleet_behind_bridge(
+    started: list[Proc], tmp_path: Path, bridge_args: list[str], vehicle_args: list[str]
+) -> Iterator[tuple[Any, int]]:
     scenario_path = tmp_path / "small.toml"
     scenario_path.write_text(small_scenario_toml())
     scenario = load_scenario(scenario_path)
@@ -36,15 +38,16 @@ def fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:  
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
     try:
         world = Proc(["-m", "sim", "world", "--listen", endpoint, "--participants", "veh"])
-        procs.append(world)
+        started.append(world)
         world.expect("world ready")
         host = Proc(["-m", "vehicle", "--config", str(fleet), "--sysids",
-                     f"1-{scenario.n_uavs}", "--name", "veh", "--connect", endpoint])  # fmt: skip
-        procs.append(host)
+                     f"1-{scenario.n_uavs}", "--name", "veh", "--connect", endpoint,
+                     *vehicle_args])  # fmt: skip
+        started.append(host)
         host.expect('{"ready"', 120.0)
         bridge = Proc(["-m", "sim", "bridge", "--udp", f"127.0.0.1:{gcs_port}",
-                       "--connect", endpoint])  # fmt: skip
-        procs.append(bridge)
+                       "--connect", endpoint, *bridge_args])  # fmt: skip
+        started.append(bridge)
         bridge.expect("bridge ready")
         import zenoh
 
@@ -58,15 +61,26 @@ def fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:  
         conn.close()
 
 
-def test_mavutil_sees_every_vehicle_and_its_mission(fleet_gcs: tuple[Any, int]) -> None:
-    gcs, n = fleet_gcs
-    pending = set(range(1, n + 1))
-    while pending:
-        pending.discard(_recv(gcs, "HEARTBEAT", None).get_srcSystem())
-    for sysid in range(1, n + 1):
-        pos = _recv(gcs, "LOCAL_POSITION_NED", sysid)
-        assert pos.z == pytest.approx(0.0, abs=0.05)  # on the ground, NED down = 0
-    # upload a two-waypoint leader mission to vehicle 1 through the bridge ...
+@pytest.fixture
+def fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:  # noqa: F811
+    """An unkeyed fleet behind a bridge that lets the GCS's frames in as they came."""
+    yield from _fleet_behind_bridge(procs, tmp_path, ["--allow-commands"], [])
+
+
+@pytest.fixture
+def keyed_fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:  # noqa: F811
+    """A keyed fleet (it obeys signed frames only) behind a bridge that signs the unsigned
+    GCS's frames on its behalf (`--allow-commands --key-file`)."""
+    key_file = tmp_path / "keys" / "fleet.key"
+    write_key_file(key_file, SigningKey.generate())
+    yield from _fleet_behind_bridge(
+        procs, tmp_path, ["--allow-commands", "--key-file", str(key_file)],
+        ["--key-file", str(key_file)],
+    )  # fmt: skip
+
+
+def _upload_and_download(gcs: Any) -> None:
+    """Upload a two-waypoint leader mission to vehicle 1 and download it back."""
     items = encode_leader_mission(
         [TimedWaypointSpec(0.0, (2.0, 2.0, 5.0)), TimedWaypointSpec(6.0, (4.0, 2.0, 5.0))]
     )
@@ -76,7 +90,6 @@ def test_mavutil_sees_every_vehicle_and_its_mission(fleet_gcs: tuple[Any, int]) 
         gcs.mav.send(items[req.seq].to_message(1, 1))
     ack = _recv(gcs, "MISSION_ACK", 1)
     assert ack.type == mav.MAV_MISSION_ACCEPTED
-    # ... and download it back
     gcs.mav.mission_request_list_send(1, 1, mav.MAV_MISSION_TYPE_MISSION)
     assert _recv(gcs, "MISSION_COUNT", 1).count == len(items)
     got = []
@@ -87,3 +100,29 @@ def test_mavutil_sees_every_vehicle_and_its_mission(fleet_gcs: tuple[Any, int]) 
     assert [(m.seq, m.command, m.x, m.y, m.param1) for m in got] == [
         (i.seq, i.command, i.x, i.y, i.param1) for i in items
     ]
+
+
+def test_an_unsigned_gcs_flies_a_keyed_fleet_through_a_signing_bridge(
+    keyed_fleet_gcs: tuple[Any, int],
+) -> None:
+    """The vehicles obey signed frames only; the GCS does not sign; the bridge signs for it.
+    Its downlink is the vehicles' own signed frames (a GCS without the key parses them)."""
+    gcs, n = keyed_fleet_gcs
+    pending = set(range(1, n + 1))
+    while pending:
+        hb = _recv(gcs, "HEARTBEAT", None)
+        assert hb.get_msgbuf()[2] & 0x01, "the vehicles sign what they send (incompat flag)"
+        pending.discard(hb.get_srcSystem())
+    _upload_and_download(gcs)
+
+
+def test_mavutil_sees_every_vehicle_and_its_mission(fleet_gcs: tuple[Any, int]) -> None:
+    gcs, n = fleet_gcs
+    pending = set(range(1, n + 1))
+    while pending:
+        pending.discard(_recv(gcs, "HEARTBEAT", None).get_srcSystem())
+    for sysid in range(1, n + 1):
+        pos = _recv(gcs, "LOCAL_POSITION_NED", sysid)
+        assert pos.z == pytest.approx(0.0, abs=0.05)  # on the ground, NED down = 0
+    # upload a two-waypoint leader mission to vehicle 1 through the bridge, and back
+    _upload_and_download(gcs)

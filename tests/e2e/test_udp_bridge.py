@@ -15,7 +15,7 @@ from pymavlink import mavutil
 
 from fleet_wire.bus import vehicle_in_key, vehicle_out_key
 from fleet_wire.mavlink import mav
-from sim.bridge import BridgeCore
+from sim.bridge import UNSIGNED, BridgeCore
 from tests.e2e.test_world_clock import REPO, TIMEOUT_S, Proc, free_port
 
 pytestmark = pytest.mark.e2e
@@ -41,7 +41,7 @@ def _vehicle_frames(sysid: int, n: int) -> bytes:
 
 
 def test_core_learns_vehicles_and_reframes_their_samples() -> None:
-    core = BridgeCore()
+    core = BridgeCore(uplink=UNSIGNED)
     frames = _vehicle_frames(2, 3)
     one = len(frames) // 3
     # Split in the middle of the second frame: only whole frames leave, in order, unchanged.
@@ -53,14 +53,14 @@ def test_core_learns_vehicles_and_reframes_their_samples() -> None:
 
 
 def test_core_routes_a_frame_split_over_two_datagrams() -> None:
-    core = BridgeCore()
+    core = BridgeCore(uplink=UNSIGNED)
     frame = _command(_gcs(), 2, 31010)
     assert core.from_udp(("127.0.0.1", 5000), frame[:7]) == []
     assert core.from_udp(("127.0.0.1", 5000), frame[7:]) == [(vehicle_in_key(2), frame)]
 
 
 def test_core_routes_three_merged_frames_to_their_targets() -> None:
-    core = BridgeCore()
+    core = BridgeCore(uplink=UNSIGNED)
     gcs = _gcs()
     frames = [_command(gcs, 1, 1), _command(gcs, 3, 2, v1=True), _command(gcs, 1, 3)]
     routed = core.from_udp("gcs", b"".join(frames))
@@ -69,7 +69,7 @@ def test_core_routes_three_merged_frames_to_their_targets() -> None:
 
 
 def test_core_broadcasts_untargeted_frames_to_every_known_vehicle() -> None:
-    core = BridgeCore()
+    core = BridgeCore(uplink=UNSIGNED)
     gcs = _gcs()
     heartbeat = bytes(gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs))
     assert core.from_udp("gcs", heartbeat) == []  # no vehicle known yet
@@ -85,7 +85,7 @@ def test_core_broadcasts_untargeted_frames_to_every_known_vehicle() -> None:
 
 
 def test_core_drops_garbage_and_keeps_one_stream_per_sender() -> None:
-    core = BridgeCore()
+    core = BridgeCore(uplink=UNSIGNED)
     gcs = _gcs()
     frame = _command(gcs, 2, 7)
     corrupt = bytearray(frame)
@@ -162,9 +162,9 @@ def gcs(procs: list[Proc]) -> Iterator[Any]:
         procs.append(vehicles)
         vehicles.expect("vehicles ready")
         bridge = Proc(["-m", "sim", "bridge", "--udp", f"127.0.0.1:{gcs_port}",
-                       "--connect", endpoint])  # fmt: skip
+                       "--connect", endpoint, "--allow-commands"])  # fmt: skip
         procs.append(bridge)
-        bridge.expect("bridge ready")
+        assert "uplink unsigned" in bridge.expect("bridge ready")
         yield conn
     finally:
         conn.close()
@@ -215,8 +215,49 @@ def test_split_merged_mavlink1_and_broadcast_frames_reach_their_vehicles(gcs: An
         _recv_text(gcs, sysid, f"heard gcs {sysid}")
 
 
+def test_a_bridge_is_read_only_by_default(procs: list[Proc]) -> None:
+    """Without --allow-commands the GCS sees the fleet and commands nothing: its command gets
+    no answer while the vehicles' telemetry keeps flowing, and the bridge counts it refused."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    gcs_port = free_port()
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+    try:
+        world = Proc(["-m", "sim", "world", "--listen", endpoint])
+        procs.append(world)
+        world.expect("world ready")
+        vehicles = Proc(["-m", "tests.e2e.fake_vehicles", "--connect", endpoint])
+        procs.append(vehicles)
+        vehicles.expect("vehicles ready")
+        bridge = Proc(["-m", "sim", "bridge", "--udp", f"127.0.0.1:{gcs_port}",
+                       "--connect", endpoint])  # fmt: skip
+        procs.append(bridge)
+        assert "uplink read-only" in bridge.expect("bridge ready")
+        _recv(conn, "HEARTBEAT", 2)
+        for _ in range(3):
+            conn.write(_command(conn.mav, 2, 31010))
+        # the fake vehicle answers a command at once; ten of its heartbeats (5 Hz) later,
+        # none came back
+        acks = 0
+        for _ in range(10):
+            deadline = time.monotonic() + TIMEOUT_S
+            while time.monotonic() < deadline:
+                msg = conn.recv_match(type=["HEARTBEAT", "COMMAND_ACK"], blocking=True, timeout=0.5)
+                if msg is not None and msg.get_type() == "COMMAND_ACK":
+                    acks += 1
+                elif msg is not None and msg.get_srcSystem() == 2:
+                    break
+        assert acks == 0
+        bridge.popen.terminate()
+        assert bridge.popen.wait(timeout=TIMEOUT_S) == 0
+        stopped = bridge.expect("bridge stopped")
+        assert "0 frames to the bus" in stopped and "3 refused (uplink read-only)" in stopped
+    finally:
+        conn.close()
+
+
 def test_bad_command_line_is_one_error_line() -> None:
     for args, needle in (
+        (["--key-file", "/nonexistent/fleet.key"], "key file"),
         (["--udp", "127.0.0.1"], "--udp"),
         (["--udp", "127.0.0.1:0"], "--udp"),
         (["--connect", "nowhere"], "--connect"),
