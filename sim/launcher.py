@@ -546,11 +546,13 @@ def _observer_argv_builder(
         mode = list(rerun_mode) if rerun_mode is not None else None
         if mode is not None and k > 1 and mode[0] == "save" and len(mode) > 1:
             mode = ["save", str(out / _segment_file(out, k, ".rrd"))]
+        keyed = [] if config.key_file is None else ["--key-file", str(config.key_file)]
         if not config.record:
             return [py, "-m", "sim", "view", "--connect", endpoint, "--plan", str(plan_path),
-                    "--rerun", *(mode or ["off"])]  # fmt: skip
+                    "--rerun", *(mode or ["off"]), *keyed]  # fmt: skip
         cmd = [py, "-m", "sim", "record", "--connect", endpoint,
-               "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path)]  # fmt: skip
+               "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path),
+               *keyed]  # fmt: skip
         if config.scenario_path is not None:
             cmd += ["--scenario", str(config.scenario_path)]
         if mode is not None:

@@ -14,7 +14,11 @@ It subscribes `cdf/**` on the fleet's router and writes
   presence grid), computed here from the frames with the wire-layout decoder (the message id
   read from the MAVLink 2 header, only the wanted payloads unpacked with `struct`): pymavlink's
   Python parser per frame would not keep up with 18 vehicles at 10x real time;
-- attachments `plan.json` and `scenario.toml` (when given) and a metadata record `run`.
+- attachments `plan.json` and `scenario.toml` (when given) and a metadata record `run`;
+- with the fleet key (`--key-file`), every vehicle-key frame judged on the signing bus rule
+  (`sim.signed_record`): the raw channels keep every sample, the refused frames are named on
+  `cdf/signing/rejected` just before their sample, and the decoded channels and the live
+  view see the vehicles' and the ground station's own frames only.
 
 While it runs the file is `FILE.mcap.part`, flushed in complete chunks at least once a wall
 second (`sim.mcap_io`; a killed recorder's `.part` file is read back by
@@ -53,11 +57,13 @@ from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode
 from sim import topics as tp
 from sim.bus_io import StopDrain
 from sim.mcap_io import RecordWriter, WriterConfig
+from sim.signed_record import VERDICT_SCHEMA, VERDICT_TOPIC, SampleVerifier, verdict_json
 
 if TYPE_CHECKING:
     import numpy as np
     import numpy.typing as npt
 
+    from fleet_wire.signing import SigningKey, VerifierCounts
     from ground_station.monitor import FleetMonitor, MonitorConfig
     from ground_station.scenario import Scenario
     from ground_station.trajectory import LeaderTrajectory
@@ -176,6 +182,12 @@ class RecorderCounts:
     """Samples on the clock key that are not a valid tick."""
     internal_errors: int = 0
     """Samples whose processing raised (a bug: the first traceback is printed)."""
+    signing: VerifierCounts | None = None
+    """With the fleet key: the vehicle-key frames judged, by verdict (None: no key)."""
+
+    @property
+    def refused_by_signing(self) -> int:
+        return 0 if self.signing is None else self.signing.rejected
 
     @property
     def dropped(self) -> int:
@@ -190,6 +202,12 @@ class RecorderCounts:
             f"({self.wire.invalid} frames, {self.wire.skipped_bytes} bytes skipped, "
             f"{self.invalid_fields} values, {self.invalid_ticks} ticks), "
             f"{self.internal_errors} internal errors"
+            + (
+                ""
+                if self.signing is None
+                else f"; signing: {self.signing.by_verdict['ok']} frames verified, "
+                f"{self.signing.rejected} refused (kept raw only)"
+            )
         )
 
 
@@ -256,10 +274,22 @@ class FlightRecorder:
     nothing arrives (keeps the once-a-second flush); `finish()` at the end.
     """
 
-    def __init__(self, writer: RecordWriter, context: RunContext | None = None) -> None:
+    def __init__(
+        self,
+        writer: RecordWriter,
+        context: RunContext | None = None,
+        key: SigningKey | None = None,
+    ) -> None:
         self.writer = writer
         self.context = context
         self.counts = RecorderCounts()
+        self.verifier = None if key is None else SampleVerifier(key)
+        """With the fleet key: judges each vehicle-key sample (`sim.signed_record`)."""
+        if self.verifier is not None:
+            self.counts.signing = self.verifier.counts
+        self.view_data = b""
+        """What the live view is fed of the last sample: the sample itself, or with a key
+        (vehicle keys) its accepted whole frames."""
         self.t_ns = 0
         self.t_s = 0.0
         self.stop_seen = False
@@ -299,6 +329,8 @@ class FlightRecorder:
             "publish_time: wall ns since the Unix epoch at arrival",
             "frame": "world: x east, y north, z up (m from the fleet's home)",
         }
+        if self.verifier is not None:
+            meta["signing"] = f"key {self.verifier.key_id}: refused frames on {VERDICT_TOPIC}"
         if ctx is not None:
             sc = ctx.scenario
             self.writer.attach("plan.json", "application/json", ctx.plan_json, 0, wall_ns)
@@ -360,9 +392,21 @@ class FlightRecorder:
                 spec = tp.ChannelSpec(key, tp.CLOCK_ENCODING)
             w.declare(spec)
         log_ns = self.t_ns if sent_t_ns is None else sent_t_ns
+        self.view_data = data
+        verdict = None if self.verifier is None else self.verifier.judge(key, data)
+        if verdict is not None:
+            if verdict.rejected:  # named just before the sample it judges
+                if not w.has_channel(VERDICT_TOPIC):
+                    w.declare(
+                        tp.ChannelSpec(
+                            VERDICT_TOPIC, tp.JSON_ENCODING, "cdf.SigningVerdict", VERDICT_SCHEMA
+                        )
+                    )
+                w.write(VERDICT_TOPIC, log_ns, wall_ns, verdict_json(key, log_ns, verdict))
+            self.view_data = verdict.genuine
         w.write(key, log_ns, wall_ns, data)
         if key.startswith("cdf/mav/"):
-            self._on_frames(key, data, wall_ns)
+            self._on_frames(key, self.view_data, wall_ns)
         elif key == tp.WORLD_TOPIC:
             self._on_world(data)
         elif is_clock:
@@ -659,6 +703,8 @@ class RecordConfig:
     segment_note: str | None = None
     """Why this record is a further segment of a run (e.g. the previous recorder died): a
     `segment` metadata record, so that a reader knows the record has a gap before it."""
+    key: SigningKey | None = field(default=None, repr=False)
+    """The fleet's signing key (`sim.signed_record`); None: frames are not judged."""
 
 
 class LiveView:
@@ -751,7 +797,7 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     wall0 = time.perf_counter()
     try:
         writer = RecordWriter(stream, config.writer)
-        core = FlightRecorder(writer, config.context)
+        core = FlightRecorder(writer, config.context, config.key)
         core.write_header(time.time_ns())
         if config.segment_note is not None:
             writer.metadata("segment", {"note": config.segment_note})
@@ -767,7 +813,7 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
             try:
                 log_ns = core.on_sample(key, data, wall_ns, sent_t_ns)
                 if live is not None:
-                    live.feed(key, data, log_ns)
+                    live.feed(key, core.view_data, log_ns)
             except OSError:
                 raise
             except Exception:
@@ -846,6 +892,8 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     c = core.counts
     dropped = {**c.wire.as_dict(), "invalid_fields": c.invalid_fields,
                "invalid_ticks": c.invalid_ticks, "internal_errors": c.internal_errors}  # fmt: skip
+    if c.signing is not None:
+        dropped |= {f"signing_{v}": n for v, n in c.signing.by_verdict.items() if v != "ok"}
     print(json.dumps({"record_counts": dropped}), file=stdout, flush=True)
     if live is not None:
         print(
@@ -876,11 +924,19 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not end at the world's stop tick (only on a signal)")  # fmt: skip
     parser.add_argument("--segment-note", help="this record continues a run after a gap: why "
                         "(a `segment` metadata record)")  # fmt: skip
+    parser.add_argument(
+        "--key-file",
+        type=Path,
+        metavar="PATH",
+        help="the fleet signing key (0600): decoded channels and the view from verified "
+        "frames only, refused ones named on cdf/signing/rejected",
+    )
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     """`python -m sim record`: 0 after a clean stop, 2 for bad input."""
     from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
+    from fleet_wire.signing import SigningError, read_key_file
     from sim.bus_io import BusArgumentError, check_endpoint
     from sim.rerun_view import ViewInputError, parse_rerun_sink
 
@@ -904,8 +960,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             rerun=rerun,
             exit_on_stop=args.exit_on_stop,
             segment_note=args.segment_note,
+            key=None if args.key_file is None else read_key_file(args.key_file),
         )
         return run_recorder(config)
-    except (BusArgumentError, RecordError, ViewInputError) as exc:
+    except (BusArgumentError, RecordError, ViewInputError, SigningError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

@@ -16,6 +16,11 @@ telemetry log, the format of MAVProxy and QGroundControl that pymavlink's
 since the Unix epoch: the message's publish time, the wall clock of the recorder; its log time
 if there is none) and the frame's bytes.
 
+A keyed record (its `run` metadata names a signing key) is replayed as its live view saw it:
+the raw samples keep every frame, and the frames its verdicts (`cdf/signing/rejected`,
+`sim.signed_record.RecordedVerdicts`) name as refused are left out of the view and of the
+tlog, which hold the fleet's own frames only.
+
 The file is read with the recorder's recovering reader (`sim.mcap_io.read_record`), so that a
 recording cut short (a run that was killed: no summary, a partial last chunk) still replays up
 to its last complete chunk.
@@ -66,6 +71,8 @@ class RunRecord:
     plan_json: bytes
     messages: tuple[RawMessage, ...]
     truncated: bool
+    refused_frames: int = 0
+    """A keyed record: the frames its verdicts name as refused, left out of `messages`."""
 
 
 def is_raw_channel(topic: str, message_encoding: str) -> bool:
@@ -102,13 +109,22 @@ def read_run(path: str | Path) -> RunRecord:
     plan = record.attachments.get(PLAN_ATTACHMENT)
     if plan is None:
         raise ReplayError(f"{p}: attachment {PLAN_ATTACHMENT!r} missing (the plan of the run)")
-    messages = [
-        RawMessage(m.topic, bytes(m.data), int(m.log_time_ns), int(m.publish_time_ns))
-        for m in record.messages
-        if is_raw_channel(m.topic, m.message_encoding)
-    ]
+    from sim.signed_record import VERDICT_TOPIC, RecordedVerdicts
+
+    keyed = "signing" in record.metadata.get("run", {})
+    verdicts = RecordedVerdicts() if keyed else None
+    messages = []
+    for m in record.messages:  # file order: each verdict just before the sample it judges
+        if verdicts is not None and m.topic == VERDICT_TOPIC:
+            verdicts.on_verdict(bytes(m.data))
+        elif is_raw_channel(m.topic, m.message_encoding):
+            data = bytes(m.data)
+            if verdicts is not None:
+                data = verdicts.genuine(m.topic, data)
+            messages.append(RawMessage(m.topic, data, int(m.log_time_ns), int(m.publish_time_ns)))
     messages.sort(key=lambda m: m.log_time_ns)  # stable: file order within a time stamp
-    return RunRecord(bytes(plan), tuple(messages), not record.complete)
+    refused = 0 if verdicts is None else verdicts.dropped_frames
+    return RunRecord(bytes(plan), tuple(messages), not record.complete, refused)
 
 
 def _read_run_streaming(p: Path) -> RunRecord:
@@ -227,8 +243,10 @@ def replay(
         if logs
         else ""
     )
+    refused = f" ({run.refused_frames} frames refused by signing left out)"
     print(
-        f"replay: {len(run.messages)} raw messages{' (file truncated)' if run.truncated else ''}, "
+        f"replay: {len(run.messages)} raw messages{' (file truncated)' if run.truncated else ''}"
+        f"{refused if run.refused_frames else ''}, "
         f"{st.positions} positions, {st.fleet_samples} fleet samples, {st.events} events, "
         f"sim_time {st.first_t_s:.2f}..{st.last_t_s:.2f} s{merged} -> {save or 'viewer'}",
         file=out,

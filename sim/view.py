@@ -13,6 +13,11 @@ Batches go to rerun every `--flush-s` wall seconds (default 1 s: the viewer's la
 what bounds the cost of logging whatever the simulation speed). SIGINT / SIGTERM (or the
 world's stop tick, once nothing more arrives) end it cleanly: the last batch is sent, the
 recording flushed and its sink detached (a saved .rrd is then complete), the session closed.
+
+With the fleet key (`--key-file`) the view shows the fleet's own frames only: each vehicle-key
+sample is judged on the signing bus rule (`sim.signed_record.SampleVerifier`) and only its
+accepted frames are fed to the view (as the recorder's live view does); the refused ones are
+counted in the stopped line.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ import os
 import queue
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TextIO
 
 from fleet_wire.bus import (
@@ -36,6 +42,7 @@ from fleet_wire.bus import (
     observer_key,
 )
 from fleet_wire.clock import ClockMessageError, ClockTick
+from fleet_wire.signing import SigningError, SigningKey, read_key_file
 from sim.bus_io import (
     BusArgumentError,
     BusSession,
@@ -56,6 +63,8 @@ class ViewConfig:
     rerun: list[str]
     exit_on_stop: bool = True
     flush_wall_s: float = 1.0
+    key: SigningKey | None = field(default=None, repr=False)
+    """The fleet's signing key: only verified frames are shown (None: every frame)."""
 
 
 def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
@@ -68,7 +77,9 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         open_recording,
         parse_rerun_sink,
     )
+    from sim.signed_record import SampleVerifier
 
+    verifier = None if config.key is None else SampleVerifier(config.key)
     sink = parse_rerun_sink(config.rerun)
     plan = load_view_plan(config.plan_path)
     events: queue.SimpleQueue[tuple[str, bytes, int | None] | _Stop] = queue.SimpleQueue()
@@ -129,6 +140,10 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
                 if tick is not None:
                     t_s = max(t_s, tick.t_s)
                     stop = tick.stop and config.exit_on_stop
+            elif verifier is not None:
+                verdict = verifier.judge(key, data)
+                if verdict is not None:
+                    data = verdict.genuine
             view.feed(key, data, t_s if sent_t_ns is None else sent_t_ns / 1e9)
             if stop:
                 drain.stop()
@@ -143,14 +158,15 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
             close_recording(rec)
         restore()  # only now: a SIGTERM while flushing must not kill the view mid-write
     st = view.stats
+    refused = "" if verifier is None else f", {verifier.counts.rejected} frames refused by signing"
     cpu_s = time.process_time() - cpu_ready
     wall_s = time.perf_counter() - wall_ready
     print(
         f"view stopped: {st.samples} samples, {st.positions} positions, {st.fleet_samples} fleet "
         f"samples, {st.events} events, {st.batches} batches, sim_time "
-        f"{st.first_t_s:.2f}..{st.last_t_s:.2f} s; cpu {cpu_s:.2f} s over {wall_s:.1f} s wall "
-        f"since ready ({100.0 * cpu_s / max(wall_s, 1e-9):.1f}% of a core; start-up "
-        f"{cpu_ready - cpu0:.2f} s cpu)",
+        f"{st.first_t_s:.2f}..{st.last_t_s:.2f} s{refused}; cpu {cpu_s:.2f} s over "
+        f"{wall_s:.1f} s wall since ready ({100.0 * cpu_s / max(wall_s, 1e-9):.1f}% of a core; "
+        f"start-up {cpu_ready - cpu0:.2f} s cpu)",
         file=out,
         flush=True,
     )
@@ -169,6 +185,8 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                         help="wall seconds between batches sent to rerun (default 1)")  # fmt: skip
     parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
                         help="do not exit at the world's stop tick (only on a signal)")  # fmt: skip
+    parser.add_argument("--key-file", type=Path, metavar="PATH",
+                        help="the fleet signing key (0600): show verified frames only")  # fmt: skip
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -183,8 +201,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         parse_rerun_sink(args.rerun)
         if not 0.0 < args.flush_s < math.inf:
             raise ViewInputError(f"--flush-s: must be a number > 0 (got {args.flush_s!r})")
-        config = ViewConfig(connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s)
+        key = None if args.key_file is None else read_key_file(args.key_file)
+        config = ViewConfig(
+            connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s, key
+        )
         return run_view(config)
-    except (BusArgumentError, ViewInputError, PlanFileError) as exc:
+    except (BusArgumentError, ViewInputError, PlanFileError, SigningError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

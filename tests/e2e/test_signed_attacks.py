@@ -40,11 +40,13 @@ ATTACKER = 77
 FORCE_DISARM = 21196.0
 
 
-def _sim_run(scenario: Path, out: Path, key_file: Path, *extra: str) -> subprocess.Popen[str]:
+def _sim_run(
+    scenario: Path, out: Path, key_file: Path, *extra: str, record: bool = False
+) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "sim", "run", str(scenario), "--log-dir", str(out),
          "--key-file", str(key_file), "--no-figures", "--no-status", "--rerun", "off",
-         "--no-record", *extra],
+         *([] if record else ["--no-record"]), *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
 
@@ -127,7 +129,7 @@ def test_a_stranger_without_the_key_changes_nothing_in_a_signed_flight(tmp_path:
 
     attacked = tmp_path / "attacked"
     endpoint = free_endpoint()
-    proc = _sim_run(scenario, attacked, key_file, "--bus", endpoint)
+    proc = _sim_run(scenario, attacked, key_file, "--bus", endpoint, record=True)
     attacker = None
     try:
         wait_clock(endpoint, 0.0)
@@ -149,9 +151,9 @@ def test_a_stranger_without_the_key_changes_nothing_in_a_signed_flight(tmp_path:
     summary = json.loads((attacked / "summary.json").read_text())
     _assert_within_bounds(summary, summary["vehicles"])
     expected = json.loads((reference / "summary.json").read_text())
-    # the whole mission's telemetry, to the plan's end (the landing that follows starts at
-    # the k2 gate, which a late pause request misses by a few steps under load: the full
-    # digest, cut at the last disarm, differed by 0.2 s of landing in 1 of 4 runs)
+    # the whole flight's telemetry, to the last disarm (landing included), and to the plan's
+    # end (the figure the README's table names)
+    assert summary["telemetry_digest"] == expected["telemetry_digest"]
     assert summary["telemetry_digest_mission"] == expected["telemetry_digest_mission"]
     for figure in ("min_separation_m", "max_deviation_m"):
         assert summary[figure] == expected[figure], figure
@@ -168,3 +170,33 @@ def test_a_stranger_without_the_key_changes_nothing_in_a_signed_flight(tmp_path:
     assert launcher.get("signing_unsigned", 0) > 0 and launcher.get("signing_bad_signature", 0) > 0
     assert launcher.get("signing_replayed", 0) + launcher.get("signing_misplaced", 0) > 0
     assert report["faults"] == [] and summary["failsafes"] == 0
+    _assert_the_record_keeps_forgeries_raw_only(attacked / "run.mcap")
+
+
+def _assert_the_record_keeps_forgeries_raw_only(path: Path) -> None:
+    """The attacked run's MCAP: the forgeries are in the raw channels and named on the
+    verdict channel; no decoded channel shows them (vehicle 3 never 24 m off; leader 1's
+    setpoints never the forged one)."""
+    from sim.mcap_io import read_record
+    from sim.signed_record import VERDICT_TOPIC
+
+    rec = read_record(path)
+    assert rec.metadata["run"]["signing"].startswith("key ")
+    refused: dict[tuple[int, str], int] = {}
+    for m in rec.messages:
+        if m.topic == VERDICT_TOPIC:
+            for r in json.loads(m.data)["rejected"]:
+                k = (r["system_id"], r["verdict"])
+                refused[k] = refused.get(k, 0) + 1
+    assert refused.get((ATTACKER, "unsigned"), 0) > 0, refused  # the disarms
+    assert refused.get((3, "unsigned"), 0) > 0, refused  # the false track and CRITICAL
+    assert refused.get((245, "bad_signature"), 0) > 0, refused  # LAND with another key
+    poses = [json.loads(m.data) for m in rec.messages if m.topic == "cdf/uav/3/pose"]
+    assert poses and all(abs(p["pose"]["position"]["x"]) < 20.0 for p in poses)
+    assert refused.get((1, "unsigned"), 0) > 0, refused  # the forged leader setpoint
+    # ... which is stamped t = 0 at 10 m up: at t = 0 leader 1 is on the ground
+    setpoints = [json.loads(m.data) for m in rec.messages if m.topic == "cdf/uav/1/setpoint_full"]
+    assert setpoints and not any(
+        sp["timestamp"] == {"sec": 0, "nsec": 0} and sp["position_m"]["z"] == 10.0
+        for sp in setpoints
+    )

@@ -68,7 +68,7 @@ def test_a_signed_flight_flies_as_an_unsigned_one_and_never_shows_the_key(
     _assert_within_bounds(summary, summary["vehicles"])
     assert summary["signing"] == {"key_id": key.key_id}
     reference = json.loads((plain / "summary.json").read_text())
-    # to the mission's end: the landing after it starts at the k2 gate, which load can shift
+    assert summary["telemetry_digest"] == reference["telemetry_digest"]  # landing included
     assert summary["telemetry_digest_mission"] == reference["telemetry_digest_mission"]
 
     report = json.loads((signed / "ground_station.json").read_text())
@@ -81,6 +81,10 @@ def test_a_signed_flight_flies_as_an_unsigned_one_and_never_shows_the_key(
         stopped = [json.loads(line) for line in log.splitlines() if line.startswith("{")]
         stats = [s["signing"] for s in stopped if "signing" in s]
         assert stats and stats[-1]["accepted"] > 100 and stats[-1]["dropped_by_source"] == {}
+
+    # the recorder verified the record's frames (its decoded channels: the fleet's own)
+    recorded = (signed / "recorder.log").read_text()
+    assert "frames verified, 0 refused (kept raw only)" in recorded, recorded[-2000:]
 
     secret_hex = key.secret.hex().encode()
     written = [p for p in signed.rglob("*") if p.is_file()]
