@@ -497,9 +497,12 @@ class FleetLink:
         self.direct: dict[int, Any] = {}
         self.frames_out = 0
         self.feeder_error: str | None = None
-        self.max_lag_steps = 3
+        self.max_lag_steps = 4
         """Pacing (see `_pace`): while the mission is supervised with the clock gate, the
         world may run at most this many steps ahead of the telemetry the link has read."""
+        self.pace_margin_steps = 1
+        """The limit is raised once the world (as heard) is this close to it: a new limit
+        every few steps, not at every tick (each one wakes the world and is recorded)."""
         self.pace_limit_updates = 0
         """How many PaceLimits the link published (`_pace`)."""
         self._pace_limit: int | None = None
@@ -760,10 +763,11 @@ class FleetLink:
         ticking as fast as it can, it may run seconds of simulated time ahead of what the
         feeder has read, and a fault read late is acted on late. So while supervised the link
         keeps a PaceLimit (`fleet_wire.clock`) of the step it has read + `max_lag_steps` on
-        the world, and lifts it (NO_PACE_LIMIT) once the procedure has the gate (a fault,
-        the landing). A pace limit is flow control only: it never closes, releases or
-        replaces the procedure's pauses (its gate at k2), so no interleaving of the two can
-        cost a gate, and it changes no simulated telemetry."""
+        the world (raised once the world nears it: `pace_margin_steps`), and lifts it
+        (NO_PACE_LIMIT) once the procedure has the gate (a fault, the landing). A pace limit
+        is flow control only: it never closes, releases or replaces the procedure's pauses
+        (its gate at k2), so no interleaving of the two can cost a gate, and it changes no
+        simulated telemetry."""
         state = self.state
         sup = state.supervisor
         clock = state.clock
@@ -774,7 +778,10 @@ class FleetLink:
             return
         self.max_lag_seen_steps = max(self.max_lag_seen_steps, self._world_step - clock.step)
         limit = clock.step + self.max_lag_steps
-        if self._pace_limit is None or limit > self._pace_limit:
+        current = self._pace_limit
+        if current is None or (
+            limit > current and self._world_step >= current - self.pace_margin_steps
+        ):
             self._pace_limit = limit
             self._publish_pace(limit)
 

@@ -208,5 +208,5 @@ def test_the_model_lets_the_feeder_lag() -> None:
     m.link.publish_start()
     for _ in range(5000):
         m.interleave()
-    assert m.world.pace_waits > 100 and m.world.step > K1 + 100
-    assert m.link.max_lag_seen_steps == m.link.max_lag_steps
+    assert m.world.pace_waits > 50 and m.world.step > K1 + 100
+    assert 0 < m.link.max_lag_seen_steps <= m.link.max_lag_steps
