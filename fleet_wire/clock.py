@@ -112,6 +112,13 @@ def _check_step(what: str, step: int) -> int:
     return step
 
 
+def _decode_step(what: str, data: bytes) -> int:
+    """The step of a one-step message (StepDone, PauseRequest, PaceLimit: 8 bytes LE)."""
+    if len(data) != _DONE.size:
+        raise ClockMessageError(f"{what} must be {_DONE.size} bytes, got {len(data)}")
+    return _check_step(what, int(_DONE.unpack(data)[0]))
+
+
 @dataclass(frozen=True)
 class ClockTick:
     """Advance to step `step`, simulated time t_s (s since the start of the run).
@@ -167,9 +174,7 @@ class StepDone:
 
     @classmethod
     def decode(cls, data: bytes) -> StepDone:
-        if len(data) != _DONE.size:
-            raise ClockMessageError(f"step done must be {_DONE.size} bytes, got {len(data)}")
-        return cls(step=_check_step("step done", int(_DONE.unpack(data)[0])))
+        return cls(step=_decode_step("step done", data))
 
 
 @dataclass(frozen=True)
@@ -216,9 +221,7 @@ class PauseRequest:
 
     @classmethod
     def decode(cls, data: bytes) -> PauseRequest:
-        if len(data) != _DONE.size:
-            raise ClockMessageError(f"pause request must be {_DONE.size} bytes, got {len(data)}")
-        return cls(step=_check_step("pause request", int(_DONE.unpack(data)[0])))
+        return cls(step=_decode_step("pause request", data))
 
 
 @dataclass(frozen=True)
@@ -234,9 +237,7 @@ class PaceLimit:
 
     @classmethod
     def decode(cls, data: bytes) -> PaceLimit:
-        if len(data) != _DONE.size:
-            raise ClockMessageError(f"pace limit must be {_DONE.size} bytes, got {len(data)}")
-        return cls(step=_check_step("pace limit", int(_DONE.unpack(data)[0])))
+        return cls(step=_decode_step("pace limit", data))
 
 
 NO_PACE_LIMIT = MAX_STEP

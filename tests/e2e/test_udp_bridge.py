@@ -148,23 +148,37 @@ def _recv_text(conn: Any, sysid: int, text: str, timeout_s: float = TIMEOUT_S) -
     pytest.fail(f"no STATUSTEXT {text!r} from system {sysid}")
 
 
-@pytest.fixture
-def gcs(procs: list[Proc]) -> Iterator[Any]:
-    """A plain pymavlink ground station on udpin, seeing the fake fleet through the bridge."""
+def _fake_fleet_behind_bridge(
+    started: list[Proc], uplink: str, *bridge_args: str
+) -> tuple[Any, Proc]:
+    """The world, the fake fleet and a bridge (its uplink policy `uplink`) to a pymavlink
+    GCS on udpin: (GCS, bridge)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     gcs_port = free_port()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
     try:
         world = Proc(["-m", "sim", "world", "--listen", endpoint])
-        procs.append(world)
+        started.append(world)
         world.expect("world ready")
         vehicles = Proc(["-m", "tests.e2e.fake_vehicles", "--connect", endpoint])
-        procs.append(vehicles)
+        started.append(vehicles)
         vehicles.expect("vehicles ready")
         bridge = Proc(["-m", "sim", "bridge", "--udp", f"127.0.0.1:{gcs_port}",
-                       "--connect", endpoint, "--allow-commands"])  # fmt: skip
-        procs.append(bridge)
-        assert "uplink unsigned" in bridge.expect("bridge ready")
+                       "--connect", endpoint, *bridge_args])  # fmt: skip
+        started.append(bridge)
+        assert f"uplink {uplink}" in bridge.expect("bridge ready")
+    except BaseException:
+        conn.close()
+        raise
+    return conn, bridge
+
+
+@pytest.fixture
+def gcs(procs: list[Proc]) -> Iterator[Any]:
+    """A plain pymavlink ground station on udpin, seeing the fake fleet through a bridge that
+    lets its frames in (`--allow-commands`: the fake fleet has no key)."""
+    conn, _ = _fake_fleet_behind_bridge(procs, "unsigned", "--allow-commands")
+    try:
         yield conn
     finally:
         conn.close()
@@ -218,20 +232,8 @@ def test_split_merged_mavlink1_and_broadcast_frames_reach_their_vehicles(gcs: An
 def test_a_bridge_is_read_only_by_default(procs: list[Proc]) -> None:
     """Without --allow-commands the GCS sees the fleet and commands nothing: its command gets
     no answer while the vehicles' telemetry keeps flowing, and the bridge counts it refused."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    gcs_port = free_port()
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+    conn, bridge = _fake_fleet_behind_bridge(procs, "read-only")
     try:
-        world = Proc(["-m", "sim", "world", "--listen", endpoint])
-        procs.append(world)
-        world.expect("world ready")
-        vehicles = Proc(["-m", "tests.e2e.fake_vehicles", "--connect", endpoint])
-        procs.append(vehicles)
-        vehicles.expect("vehicles ready")
-        bridge = Proc(["-m", "sim", "bridge", "--udp", f"127.0.0.1:{gcs_port}",
-                       "--connect", endpoint])  # fmt: skip
-        procs.append(bridge)
-        assert "uplink read-only" in bridge.expect("bridge ready")
         _recv(conn, "HEARTBEAT", 2)
         for _ in range(3):
             conn.write(_command(conn.mav, 2, 31010))
