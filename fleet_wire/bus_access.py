@@ -71,15 +71,30 @@ The passwords are secrets: `BusCredentials` never shows one in its repr or str, 
 dictionaries this module returns (`router_access_config`, `client_auth_config`,
 `dictionary_file_text`) hold them in clear: write them to 0600 files or pass them straight to
 `zenoh.Config.insert_json5`, never log them.
+
+How a run hands them out (`python -m sim run --bus-auth`, `sim.launcher`): the launcher
+generates them (`generate_credentials`) or takes them from a 0600 file of `{user: password}`
+(`read_password_file`, `given_credentials`), and writes each child its own as one JSON line on
+the child's stdin (`credentials_line`, `fleet_credentials_line`; the child, started with
+`--bus-auth-stdin`, reads it back with `read_credentials_line`): never on a command line,
+never in the run folder. The world, the router, gets every role's and writes zenoh's
+dictionary file itself into a private temporary folder (`router_dictionary`), which it removes
+as soon as its session is open (zenoh reads the file once, when the session opens).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import secrets
-from collections.abc import Iterable, Mapping, Sequence
+import shutil
+import stat
+import tempfile
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from pathlib import Path
+from typing import IO, Any, Protocol
 
 from fleet_wire import bus
 
@@ -90,6 +105,11 @@ VEHICLE_HOST = "vehicle_host"
 OBSERVER = "observer"
 KINDS = (WORLD, GROUND_STATION, LAUNCHER, VEHICLE_HOST, OBSERVER)
 """The kinds of role; the world, the ground station and the launcher are one role each."""
+
+MAX_LINE_BYTES = 1 << 20
+"""Longest credentials line a child reads from its stdin (a fleet of hundreds of hosts)."""
+MAX_PASSWORD_FILE_BYTES = 1 << 20
+"""Largest password file `read_password_file` reads."""
 
 PASSWORD_BYTES = 32
 """Entropy of a generated password (`secrets.token_urlsafe(32)`: 43 characters)."""
@@ -412,3 +432,159 @@ def _check_name(name: str) -> None:
         raise BusAccessError(
             f"a role name must be one non-empty key chunk without ':' or spaces, got {name!r}"
         )
+
+
+# ---- handing credentials out (the launcher) and reading them back (its children) ----------
+
+
+def credentials_json(cred: BusCredentials) -> dict[str, Any]:
+    """One role's credentials as a JSON object (holds the password: never log it)."""
+    return {
+        "kind": cred.kind,
+        "username": cred.username,
+        "password": cred.password,
+        "sysids": list(cred.sysids),
+    }
+
+
+def credentials_from_json(doc: Any) -> BusCredentials:
+    """The inverse of `credentials_json`; BusAccessError for anything else."""
+    if not isinstance(doc, dict) or set(doc) != {"kind", "username", "password", "sysids"}:
+        raise BusAccessError("credentials: expected an object kind, username, password, sysids")
+    if not isinstance(doc["sysids"], list):
+        raise BusAccessError("credentials: sysids must be a list")
+    return BusCredentials(doc["kind"], doc["username"], doc["password"], tuple(doc["sysids"]))
+
+
+def credentials_line(cred: BusCredentials) -> str:
+    """The line a child role reads on its stdin (`read_credentials_line`)."""
+    return json.dumps(credentials_json(cred)) + "\n"
+
+
+def fleet_credentials_line(fleet: FleetCredentials) -> str:
+    """The line the world (the router) reads on its stdin: every role's credentials."""
+    doc = {
+        "world": credentials_json(fleet.world),
+        "ground_station": credentials_json(fleet.ground_station),
+        "launcher": credentials_json(fleet.launcher),
+        "vehicle_hosts": [credentials_json(c) for c in fleet.vehicle_hosts],
+        "observers": [credentials_json(c) for c in fleet.observers],
+    }
+    return json.dumps(doc) + "\n"
+
+
+def fleet_credentials_from_json(doc: Any) -> FleetCredentials:
+    """The inverse of `fleet_credentials_line`'s JSON; BusAccessError for anything else."""
+    keys = {"world", "ground_station", "launcher", "vehicle_hosts", "observers"}
+    if not isinstance(doc, dict) or set(doc) != keys:
+        raise BusAccessError(f"fleet credentials: expected an object {', '.join(sorted(keys))}")
+    for key in ("vehicle_hosts", "observers"):
+        if not isinstance(doc[key], list):
+            raise BusAccessError(f"fleet credentials: {key} must be a list")
+    return FleetCredentials(
+        world=credentials_from_json(doc["world"]),
+        ground_station=credentials_from_json(doc["ground_station"]),
+        launcher=credentials_from_json(doc["launcher"]),
+        vehicle_hosts=tuple(credentials_from_json(c) for c in doc["vehicle_hosts"]),
+        observers=tuple(credentials_from_json(c) for c in doc["observers"]),
+    )
+
+
+def read_credentials_line(stream: IO[str]) -> Any:
+    """The JSON document of the one line a child reads on its stdin (`--bus-auth-stdin`);
+    BusAccessError (naming no secret) when there is none or it is not JSON."""
+    line = stream.readline(MAX_LINE_BYTES)
+    if not line.strip():
+        raise BusAccessError("--bus-auth-stdin: no credentials line on stdin")
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError:
+        raise BusAccessError("--bus-auth-stdin: the credentials line is not JSON") from None
+
+
+def read_password_file(path: Path) -> dict[str, str]:
+    """Given credentials: a JSON object `{"<user name>": "<password>", ...}` in a regular file
+    readable and writable by its owner only (mode 0600, as ssh wants its keys). BusAccessError
+    (one line naming the file, never a password) when it is missing, open to others, or not
+    such an object."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError as exc:
+        raise BusAccessError(f"cannot open {str(path)!r}: {exc.strerror}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise BusAccessError(f"{str(path)!r} is not a regular file")
+        if mode & 0o077:
+            raise BusAccessError(
+                f"{str(path)!r} has mode {stat.S_IMODE(mode):04o}, must be 0600 "
+                "(readable by its owner only)"
+            )
+        raw = os.read(fd, MAX_PASSWORD_FILE_BYTES + 1)
+    finally:
+        os.close(fd)
+    if len(raw) > MAX_PASSWORD_FILE_BYTES:
+        raise BusAccessError(f"{str(path)!r} is larger than {MAX_PASSWORD_FILE_BYTES} bytes")
+    try:
+        doc = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise BusAccessError(f"{str(path)!r} is not a JSON object of user: password") from None
+    if not isinstance(doc, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in doc.items()
+    ):
+        raise BusAccessError(f"{str(path)!r} must be a JSON object of user: password strings")
+    return dict(doc)
+
+
+def given_credentials(
+    vehicle_hosts: Mapping[str, Sequence[int]],
+    observers: Sequence[str],
+    passwords: Mapping[str, str],
+) -> FleetCredentials:
+    """A run's credentials from given passwords (`read_password_file`): the world, the ground
+    station, the launcher, every vehicle host and every observer in `observers` must have
+    one; every other user name in `passwords` is one more observer (read-only: a live view or
+    a monitor attached to the run by hand). BusAccessError naming what is missing."""
+    fixed = (WORLD, GROUND_STATION, LAUNCHER)
+    needed = [*fixed, *vehicle_hosts, *observers]
+    missing = [n for n in needed if n not in passwords]
+    if missing:
+        raise BusAccessError(f"no password for {', '.join(missing)}")
+    extra = [n for n in passwords if n not in needed]
+
+    def make(kind: str, name: str, sysids: Iterable[int] = ()) -> BusCredentials:
+        return BusCredentials(kind, name, passwords[name], tuple(sysids))
+
+    return FleetCredentials(
+        world=make(WORLD, WORLD),
+        ground_station=make(GROUND_STATION, GROUND_STATION),
+        launcher=make(LAUNCHER, LAUNCHER),
+        vehicle_hosts=tuple(make(VEHICLE_HOST, h, s) for h, s in vehicle_hosts.items()),
+        observers=tuple(make(OBSERVER, o) for o in (*observers, *extra)),
+    )
+
+
+@contextlib.contextmanager
+def router_dictionary(credentials: FleetCredentials) -> Iterator[Path]:
+    """zenoh's usrpwd dictionary file (`dictionary_file_text`), mode 0600, in a private
+    temporary folder (mode 0700, outside any run folder); the folder is removed when the
+    block ends, however it ends. zenoh reads the file once, when the router's session opens:
+    keep the block around the open only."""
+    folder = Path(tempfile.mkdtemp(prefix="cdf-bus-auth-"))
+    try:
+        path = folder / "usrpwd"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(dictionary_file_text(credentials))
+        yield path
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def read_role_credentials(stream: IO[str], kind: str) -> BusCredentials:
+    """A client's own credentials, the one JSON line on its stdin (`--bus-auth-stdin`), of
+    role kind `kind`; BusAccessError (naming no secret) otherwise."""
+    cred = credentials_from_json(read_credentials_line(stream))
+    if cred.kind != kind:
+        raise BusAccessError(f"--bus-auth-stdin: credentials of a {cred.kind}, not of a {kind}")
+    return cred

@@ -3,7 +3,7 @@
     python -m ground_station plan SCENARIO --out DIR [--no-figures] [--progress | --no-progress]
     python -m ground_station fly SCENARIO_OR_PLAN [--connect tcp/HOST:PORT] [--log-dir DIR]
                                  [--status | --no-status] [--timeout-s T]
-                                 [--fault-hold-s T] [--key-file PATH]
+                                 [--fault-hold-s T] [--key-file PATH] [--bus-auth-stdin]
     python -m ground_station verify PLAN
     python -m ground_station keygen [--key-file PATH]
 
@@ -25,7 +25,9 @@ time; the ground station holds the whole formation, lands it together --fault-ho
 cause. With --key-file (the fleet key of `keygen`; only the path is ever on the command
 line) the link layer signs every frame MAVSDK sends and passes on only the frames the
 vehicles signed (see ground_station.fleet.link_signing); a missing or unusable key file is
-bad input (exit 2), before anything connects.
+bad input (exit 2), before anything connects. With --bus-auth-stdin it reads its bus
+credentials (`fleet_wire.bus_access`) as one JSON line on stdin, as `sim run --bus-auth`
+writes it, and logs in with them.
 
 `keygen` generates the fleet's 32-byte MAVLink 2 signing key into a new file, mode 0600
 (default ~/.config/cdf/fleet.key, outside every run folder; an existing file is never
@@ -176,6 +178,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt  # unwinds through fly()'s teardown (MAVSDK, then zenoh)
 
     signal.signal(signal.SIGTERM, stop)
+    credentials = None
+    if args.bus_auth_stdin:
+        from fleet_wire.bus_access import GROUND_STATION, BusAccessError, read_role_credentials
+
+        try:
+            credentials = read_role_credentials(sys.stdin, GROUND_STATION)
+        except BusAccessError as exc:
+            print(f"error: {_one_line(str(exc))}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     try:
         return fly(
             args.plan,
@@ -186,6 +197,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             fault_hold_s=args.fault_hold_s,
             link_loss=link_loss_from_args(args),
             key_file=args.key_file,
+            credentials=credentials,
         )
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
@@ -267,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--key-file", metavar="PATH",
                      help="the fleet's MAVLink 2 signing key (see keygen): sign what is sent, "
                      "accept only frames the vehicles signed (default: no signing)")  # fmt: skip
+    fly.add_argument("--bus-auth-stdin", action="store_true",
+                     help="read the ground station's bus credentials as one JSON line on "
+                     "stdin (as `sim run --bus-auth` writes it) and log in with them")  # fmt: skip
     add_link_loss_arguments(fly)
     fly.set_defaults(func=cmd_fly)
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")

@@ -10,6 +10,7 @@
                       [--no-record]
                       [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
                       [--disturbance SYSID:T_S:DURATION_S:AE,AN,AU ...]
+                      [--key-file PATH] [--bus-auth [--bus-credentials FILE]]
     python -m sim world [--listen EP] [--participants A,B] [--period-s S] [--realtime]
                         [--speed X] [--max-sim-s T] [--scenario FILE]
     python -m sim bridge [--udp HOST:PORT] [--bind HOST:PORT] [--connect EP]
@@ -121,6 +122,15 @@ def build_parser() -> argparse.ArgumentParser:
                      help="bus runs: the fleet's MAVLink signing key (0600 file, from "
                      "`python -m ground_station keygen`): every frame signed, only "
                      "verified frames obeyed")  # fmt: skip
+    run.add_argument("--bus-auth", action="store_true",
+                     help="bus runs: the zenoh router requires a user and password per role "
+                     "(generated for the run, handed to each process on its stdin) and "
+                     "enforces an access-control list by role")  # fmt: skip
+    run.add_argument("--bus-credentials", default=None, metavar="FILE",
+                     help="bus runs: --bus-auth with given passwords: a 0600 JSON object "
+                     "{user: password} (world, ground_station, launcher, each "
+                     "vehicles-A-B, recorder or view; more names: read-only "
+                     "observers)")  # fmt: skip
     run.add_argument("--telemetry-digest", action="store_true",
                      help="in-process runs: summary.json's telemetry_digest too, as a bus "
                      "run's (costs about 10%% of the run's CPU)")  # fmt: skip
@@ -162,6 +172,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise SimUsageError("--link-loss: only on the bus (the in-process run has no link)")
         if args.key_file is not None:
             raise SimUsageError("--key-file: only on the bus (the in-process run has no link)")
+        if args.bus_auth or args.bus_credentials is not None:
+            raise SimUsageError("--bus-auth: only on the bus (the in-process run has none)")
         summary = run_in_process(
             args.scenario,
             args.plan,
@@ -193,6 +205,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 read_key_file(Path(args.key_file))
             except SigningError as exc:
                 raise SimUsageError(f"--key-file: {exc}") from None
+        if args.bus_credentials is not None:
+            from fleet_wire.bus_access import BusAccessError, read_password_file
+
+            try:
+                read_password_file(Path(args.bus_credentials))
+            except BusAccessError as exc:
+                raise SimUsageError(f"--bus-credentials: {exc}") from None
         deadline = args.step_deadline_s
         if deadline is not None and not (math.isfinite(deadline) and deadline > 0):
             raise SimUsageError(f"--step-deadline-s: must be > 0 (got {deadline!r})")
@@ -214,6 +233,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 link_loss=link_loss if link_loss.active else None,
                 disturbances=disturbances,
                 key_file=None if args.key_file is None else Path(args.key_file),
+                bus_auth=args.bus_auth or args.bus_credentials is not None,
+                bus_credentials_file=None
+                if args.bus_credentials is None
+                else Path(args.bus_credentials),
             )
         )
     ok = (

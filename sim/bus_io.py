@@ -14,7 +14,7 @@ import contextlib
 import queue
 import signal
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -57,14 +57,29 @@ def parse_host_port(option: str, text: str) -> tuple[str, int]:
 
 
 class BusSession:
-    """A zenoh session and everything declared on it; `close()` undeclares all, then closes."""
+    """A zenoh session and everything declared on it; `close()` undeclares all, then closes.
+
+    access: configuration entries of the authenticated bus (`fleet_wire.bus_access`:
+    `client_auth_config` for a client, `router_access_config` for the router; they hold
+    passwords, never log them); None: the plain bus.
+    """
 
     def __init__(
-        self, *, mode: str, connect: Sequence[str] = (), listen: Sequence[str] = ()
+        self,
+        *,
+        mode: str,
+        connect: Sequence[str] = (),
+        listen: Sequence[str] = (),
+        access: Mapping[str, Any] | None = None,
     ) -> None:
         import zenoh
 
-        self.session = zenoh.open(session_config(mode=mode, connect=connect, listen=listen))
+        config = session_config(mode=mode, connect=connect, listen=listen)
+        if access is not None:
+            from fleet_wire.bus_access import insert_config
+
+            insert_config(config, access)
+        self.session = zenoh.open(config)
         self._declared: list[Any] = []
 
     def subscribe(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:

@@ -40,6 +40,17 @@ its path, never the key, goes to the ground station and to every vehicle process
 the 0600 file itself, as an autopilot holds its provisioned key); every frame on the bus is
 then signed and only verified frames are obeyed (`fleet_wire.signing`). summary.json names
 the key by its key id only ("signing").
+
+`--bus-auth` (`fleet_wire.bus_access`): the bus is authenticated and access-controlled by
+zenoh itself. The launcher generates a user and password per role for the run (the world,
+the ground station, itself, each vehicle process under its participant name, the recorder as
+`recorder` or the view as `view`: a restarted segment logs in again under the same name), or
+takes them from `--bus-credentials FILE` (a 0600 JSON object `{user: password}`; names other
+than the run's roles are further read-only observers). Each child is started with
+`--bus-auth-stdin` and gets its own credentials (the world: everyone's) as one JSON line on
+its stdin, which the launcher then closes: no password is ever on a command line, in the
+environment, in a log, in the MCAP or in a file of the run folder; summary.json says only
+that the bus was authenticated and who the users were ("bus_auth").
 """
 
 from __future__ import annotations
@@ -63,6 +74,7 @@ from typing import IO, Any
 import numpy as np
 
 from fleet_wire import bus
+from fleet_wire import bus_access as ba
 from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
 from ground_station.fleet.link_loss import LinkLossConfig
@@ -115,6 +127,8 @@ class LaunchConfig:
     link_loss: LinkLossConfig | None = None  # a lossy ground-station link (the fly options)
     disturbances: tuple[Disturbance, ...] = ()  # simulated pushes (vehicle.disturbance)
     key_file: Path | None = None  # the fleet's MAVLink signing key (0600; only its path here)
+    bus_auth: bool = False  # authenticated, access-controlled bus (module docstring)
+    bus_credentials_file: Path | None = None  # given passwords (0600 JSON); implies bus_auth
 
 
 def free_tcp_endpoint() -> str:
@@ -174,17 +188,27 @@ class Children:
         self._log_dir = log_dir
         self.children: dict[str, _Child] = {}
 
-    def start(self, name: str, argv: Sequence[str], *, capture: bool = True) -> _Child:
+    def start(
+        self, name: str, argv: Sequence[str], *, capture: bool = True, stdin_line: str | None = None
+    ) -> _Child:
+        """Start child `name`; stdin_line (a secret: its bus credentials) is written to its
+        stdin, which is then closed (without one, stdin is /dev/null)."""
         log = (self._log_dir / f"{name}.log").open("wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         proc = subprocess.Popen(
             list(argv),
             stdout=subprocess.PIPE if capture else None,
             stderr=log if capture else None,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL if stdin_line is None else subprocess.PIPE,
             start_new_session=True,  # the launcher, not the terminal, signals its children
             env=env,
         )
+        if stdin_line is not None:
+            assert proc.stdin is not None
+            with contextlib.suppress(BrokenPipeError):  # it died at once: supervision says so
+                proc.stdin.write(stdin_line.encode())
+            with contextlib.suppress(BrokenPipeError):
+                proc.stdin.close()
         child = _Child(name, proc, log)
         self.children[name] = child
         if capture and proc.stdout is not None:
@@ -275,6 +299,11 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 "--disturbance sysid", d.sysid, f"not a UAV of the scenario (1..{scenario.n_uavs})"
             )
     out = config.log_dir
+    blocks = split_sysids(scenario.n_uavs, config.vehicle_processes)
+    names = [f"vehicles-{a}-{b}" for a, b in blocks]
+    rerun_mode = run_folder_sink(config.rerun, out)
+    observer_kind = "recorder" if config.record else "view" if rerun_mode else None
+    credentials = _run_credentials(config, names, blocks, observer_kind)  # bad input: exit 2
     out.mkdir(parents=True, exist_ok=True)
     plan_path = write_json_atomic(out / "plan.json", doc)
     if config.figures:
@@ -285,8 +314,14 @@ def launch(config: LaunchConfig) -> FlightSummary:
     alphas = np.asarray(doc["alphas"], dtype=np.float64)
     endpoint = config.bus_endpoint or free_tcp_endpoint()
     py = sys.executable
-    blocks = split_sysids(scenario.n_uavs, config.vehicle_processes)
-    names = [f"vehicles-{a}-{b}" for a, b in blocks]
+    auth = [] if credentials is None else ["--bus-auth-stdin"]
+
+    def line_of(username: str) -> str | None:
+        """The child's credentials line (None on the plain bus)."""
+        if credentials is None:
+            return None
+        return ba.credentials_line(credentials.by_name(username))
+
     sysids = tuple(range(1, scenario.n_uavs + 1))
 
     interrupted: list[int] = []
@@ -319,10 +354,14 @@ def launch(config: LaunchConfig) -> FlightSummary:
             world_argv += ["--realtime", "--speed", f"{config.speed:g}"]
         if config.step_deadline_s is not None:
             world_argv += ["--step-deadline-s", f"{config.step_deadline_s:g}"]
-        children.start("world", world_argv)
+        world_line = None if credentials is None else ba.fleet_credentials_line(credentials)
+        children.start("world", [*world_argv, *auth], stdin_line=world_line)
         children.wait_line("world", lambda s: s.startswith("world ready"), READY_TIMEOUT_S)
         # A client session blocks until its router exists: open it once the world is up.
-        session = zenoh.open(bus.session_config(mode="client", connect=(endpoint,)))
+        zconfig = bus.session_config(mode="client", connect=(endpoint,))
+        if credentials is not None:
+            ba.insert_config(zconfig, ba.client_auth_config(credentials.launcher))
+        session = zenoh.open(zconfig)
 
         def on_sample(sample: Any) -> None:
             samples.put((str(sample.key_expr), sample.payload.to_bytes()))
@@ -350,17 +389,15 @@ def launch(config: LaunchConfig) -> FlightSummary:
         # before it exits, and it goes only once the launcher has read the run to its end
         # (on a loaded machine the launcher reads seconds behind: it lost the tail of the
         # telemetry, and with it the landing, in 2 of 16 runs under load).
-        observer_token = session.liveliness().declare_token(
-            bus.observer_key(f"launcher-{os.getpid()}")
-        )
+        launcher_name = f"launcher-{os.getpid()}" if credentials is None else ba.LAUNCHER
+        observer_token = session.liveliness().declare_token(bus.observer_key(launcher_name))
         observers: list[str] = []
-        rerun_mode = run_folder_sink(config.rerun, out)
-        observer_argv = _observer_argv_builder(config, py, endpoint, plan_path, rerun_mode)
-        observer_kind = "recorder" if config.record else "view" if rerun_mode else None
+        observer_argv = _observer_argv_builder(config, py, endpoint, plan_path, rerun_mode, auth)
+        observer_line = None if observer_kind is None else line_of(observer_kind)
         if observer_kind is not None:
             # One process reads every sample once, for the MCAP and the live view (reading
             # the bus twice, in two processes, cost more than rerun itself).
-            children.start(observer_kind, observer_argv(1, None))
+            children.start(observer_kind, observer_argv(1, None), stdin_line=observer_line)
             ready = "record ready" if config.record else "view ready"
             children.wait_line(observer_kind, lambda s: s.startswith(ready), READY_TIMEOUT_S)
             observers.append(observer_kind)
@@ -375,7 +412,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
             for d in config.disturbances:  # each to the process hosting its vehicle
                 if a <= d.sysid <= b:
                     vehicle_argv += ["--disturbance", format_disturbance(d)]
-            children.start(name, vehicle_argv)
+            children.start(name, [*vehicle_argv, *auth], stdin_line=line_of(name))
         for name in names:
             children.wait_line(name, lambda s: s.startswith('{"ready"'), READY_TIMEOUT_S)
         write_json_atomic(
@@ -401,13 +438,18 @@ def launch(config: LaunchConfig) -> FlightSummary:
             gs_argv += ["--link-loss", repr(ll.loss), "--link-duplicate", repr(ll.duplicate),
                         "--link-reorder", repr(ll.reorder),
                         "--link-seed", str(ll.seed)]  # fmt: skip
-        gs = children.start("ground_station", gs_argv, capture=False)
+        gs = children.start(
+            "ground_station",
+            [*gs_argv, *auth],
+            capture=False,
+            stdin_line=line_of(ba.GROUND_STATION),
+        )
         write_json_atomic(
             out / "processes.json",
             {name: c.proc.pid for name, c in children.children.items()},
         )
         deadline = time.monotonic() + config.timeout_s
-        supervisor = _Supervisor(children, names, observers, segments, observer_argv)
+        supervisor = _Supervisor(children, names, observers, segments, observer_argv, observer_line)
         while gs.proc.poll() is None:
             _drain(samples, telemetry, 0.2)
             if interrupted:
@@ -496,6 +538,12 @@ def launch(config: LaunchConfig) -> FlightSummary:
         else [],
         disturbances=[d.as_dict() for d in config.disturbances],
         signing=None if key_id is None else {"key_id": key_id},
+        bus_auth=None
+        if credentials is None
+        else {
+            "credentials": "given" if config.bus_credentials_file is not None else "generated",
+            "users": [c.username for c in credentials.clients()],
+        },
         dropped_inputs={
             "launcher": {
                 **telemetry.wire.as_dict(),
@@ -536,8 +584,34 @@ def _segment_file(out: Path, k: int, suffix: str = ".mcap") -> str:
     return f"run{suffix}" if k == 1 else f"run-{k}{suffix}"
 
 
+def _run_credentials(
+    config: LaunchConfig,
+    vehicle_names: Sequence[str],
+    blocks: Sequence[tuple[int, int]],
+    observer_kind: str | None,
+) -> ba.FleetCredentials | None:
+    """The run's bus credentials (module docstring): None on the plain bus; generated, or
+    from the given passwords file (BusAccessError, exit 2, if it is unusable)."""
+    if not (config.bus_auth or config.bus_credentials_file is not None):
+        return None
+    hosts = {n: range(a, b + 1) for n, (a, b) in zip(vehicle_names, blocks, strict=True)}
+    observers = [] if observer_kind is None else [observer_kind]
+    if config.bus_credentials_file is None:
+        return ba.generate_credentials(hosts, observers)
+    try:
+        passwords = ba.read_password_file(config.bus_credentials_file)
+        return ba.given_credentials(hosts, observers, passwords)
+    except ba.BusAccessError as exc:
+        raise ba.BusAccessError(f"--bus-credentials: {exc}") from None
+
+
 def _observer_argv_builder(
-    config: LaunchConfig, py: str, endpoint: str, plan_path: Path, rerun_mode: Any
+    config: LaunchConfig,
+    py: str,
+    endpoint: str,
+    plan_path: Path,
+    rerun_mode: Any,
+    auth: Sequence[str] = (),
 ) -> Any:
     """argv(k, note) of record segment k: the recorder (or, without a record, the view)."""
     out = config.log_dir
@@ -548,7 +622,7 @@ def _observer_argv_builder(
             mode = ["save", str(out / _segment_file(out, k, ".rrd"))]
         if not config.record:
             return [py, "-m", "sim", "view", "--connect", endpoint, "--plan", str(plan_path),
-                    "--rerun", *(mode or ["off"])]  # fmt: skip
+                    *auth, "--rerun", *(mode or ["off"])]  # fmt: skip
         cmd = [py, "-m", "sim", "record", "--connect", endpoint,
                "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path)]  # fmt: skip
         if config.scenario_path is not None:
@@ -557,7 +631,7 @@ def _observer_argv_builder(
             cmd += ["--rerun", *mode]
         if note is not None:
             cmd += ["--segment-note", note]
-        return cmd
+        return [*cmd, *auth]
 
     return argv
 
@@ -580,8 +654,10 @@ class _Supervisor:
         observers: list[str],
         segments: list[str],
         observer_argv: Any,
+        observer_line: str | None = None,
     ) -> None:
         self.children = children
+        self.observer_line = observer_line  # its credentials line (a secret), or None
         self.vehicle_names = tuple(vehicle_names)
         self.observers = observers
         self.segments = segments
@@ -623,7 +699,7 @@ class _Supervisor:
         new = f"{kind}-{k}"
         note = f"segment {k}: {what}; samples before this record's start are not in it"
         print(f"warning: {what}; restarting it as {new}", file=sys.stderr, flush=True)
-        self.children.start(new, self.observer_argv(k, note))
+        self.children.start(new, self.observer_argv(k, note), stdin_line=self.observer_line)
         ready = "record ready" if kind == "recorder" else "view ready"
         self.children.wait_line(new, lambda s: s.startswith(ready), READY_TIMEOUT_S)
         self.observers.append(new)

@@ -24,6 +24,8 @@ subscriptions, drains what had arrived, writes the summary and renames the file 
 (exit 0). Unless `--keep-running`, it holds an observer token on the bus while it runs: the
 world (the router) waits for it to leave, so that what is still queued for it is not lost.
 It prints one `record ready: ...` line once subscribed and one line of counts at the end.
+With `--bus-auth-stdin` it logs in with the observer credentials it reads on stdin
+(`fleet_wire.bus_access`) and its token is `cdf/sim/observer/<user name>`.
 
 `FlightRecorder` is the pure core (samples in, MCAP messages out; no sockets, no clock of its
 own); `run_recorder` is the shell.
@@ -46,6 +48,13 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from fleet_wire.bus import decode_sent_time_ns, observer_key
+from fleet_wire.bus_access import (
+    OBSERVER,
+    BusAccessError,
+    BusCredentials,
+    client_auth_config,
+    read_role_credentials,
+)
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.decoder import DecodeCounts, WireDecoder
 from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
@@ -659,6 +668,10 @@ class RecordConfig:
     segment_note: str | None = None
     """Why this record is a further segment of a run (e.g. the previous recorder died): a
     `segment` metadata record, so that a reader knows the record has a gap before it."""
+    credentials: BusCredentials | None = None
+    """The recorder's observer credentials on an authenticated bus (`fleet_wire.bus_access`;
+    its token is then `cdf/sim/observer/<username>`, the name its ACL allows); None: the
+    plain bus. The repr shows no password."""
 
 
 class LiveView:
@@ -757,7 +770,9 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
             writer.metadata("segment", {"note": config.segment_note})
         writer.flush(time.time_ns())
         restore = install_stop_signals(events, None)
-        bus = BusSession(mode="client", connect=config.connect)
+        creds = config.credentials
+        access = None if creds is None else client_auth_config(creds)
+        bus = BusSession(mode="client", connect=config.connect, access=access)
 
         def record(key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
             # Last line of defence: the core drops and counts invalid input itself (the fuzz
@@ -793,7 +808,8 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
                 flush=True,
             )
             if config.exit_on_stop:  # the world waits for this token (not for --keep-running)
-                bus.token(observer_key(f"recorder-{os.getpid()}"))
+                token = f"recorder-{os.getpid()}" if creds is None else creds.username
+                bus.token(observer_key(token))
             cpu0, wall0 = time.process_time(), time.perf_counter()
             n = 0
             drain = StopDrain(config.quiet_s, config.drain_cap_s)
@@ -876,6 +892,9 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not end at the world's stop tick (only on a signal)")  # fmt: skip
     parser.add_argument("--segment-note", help="this record continues a run after a gap: why "
                         "(a `segment` metadata record)")  # fmt: skip
+    parser.add_argument("--bus-auth-stdin", action="store_true",
+                        help="read the recorder's bus credentials (an observer's) as one "
+                        "JSON line on stdin, as `sim run --bus-auth` writes it")  # fmt: skip
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -904,8 +923,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             rerun=rerun,
             exit_on_stop=args.exit_on_stop,
             segment_note=args.segment_note,
+            credentials=read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None,
         )
         return run_recorder(config)
-    except (BusArgumentError, RecordError, ViewInputError) as exc:
+    except (BusArgumentError, BusAccessError, RecordError, ViewInputError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

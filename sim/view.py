@@ -35,6 +35,13 @@ from fleet_wire.bus import (
     decode_sent_time_ns,
     observer_key,
 )
+from fleet_wire.bus_access import (
+    OBSERVER,
+    BusAccessError,
+    BusCredentials,
+    client_auth_config,
+    read_role_credentials,
+)
 from fleet_wire.clock import ClockMessageError, ClockTick
 from sim.bus_io import (
     BusArgumentError,
@@ -56,6 +63,7 @@ class ViewConfig:
     rerun: list[str]
     exit_on_stop: bool = True
     flush_wall_s: float = 1.0
+    credentials: BusCredentials | None = None  # an observer's, on an authenticated bus
 
 
 def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
@@ -82,7 +90,9 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         rec = open_recording(sink)
         # batches are cut by wall time here (what a viewer's latency is about), not sim time
         view = RerunFleetView(plan, rec, ViewOptions(batch_sim_s=math.inf))
-        bus = BusSession(mode="client", connect=config.connect)
+        creds = config.credentials
+        access = None if creds is None else client_auth_config(creds)
+        bus = BusSession(mode="client", connect=config.connect, access=access)
 
         def on_sample(sample: Any) -> None:
             att = sample.attachment
@@ -92,7 +102,7 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         for key in (VEHICLE_OUT_ALL, VEHICLE_IN_ALL, CLOCK_KEY, WORLD_KEY):
             bus.subscribe(key, on_sample)
         if config.exit_on_stop:  # the world waits for this token (not for --keep-running)
-            bus.token(observer_key(f"view-{os.getpid()}"))
+            bus.token(observer_key(f"view-{os.getpid()}" if creds is None else creds.username))
         target = f" {sink.target}" if sink.target else ""
         print(
             f"view ready: bus {', '.join(config.connect)}, rerun {sink.mode}{target}, "
@@ -169,6 +179,9 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                         help="wall seconds between batches sent to rerun (default 1)")  # fmt: skip
     parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
                         help="do not exit at the world's stop tick (only on a signal)")  # fmt: skip
+    parser.add_argument("--bus-auth-stdin", action="store_true",
+                        help="read the view's bus credentials (an observer's) as one JSON "
+                        "line on stdin, as `sim run --bus-auth` writes it")  # fmt: skip
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -183,8 +196,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         parse_rerun_sink(args.rerun)
         if not 0.0 < args.flush_s < math.inf:
             raise ViewInputError(f"--flush-s: must be a number > 0 (got {args.flush_s!r})")
-        config = ViewConfig(connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s)
+        creds = read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None
+        config = ViewConfig(
+            connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s, creds
+        )
         return run_view(config)
-    except (BusArgumentError, ViewInputError, PlanFileError) as exc:
+    except (BusArgumentError, BusAccessError, ViewInputError, PlanFileError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

@@ -33,6 +33,13 @@ message on its key, a StepDone for a step other than the current one or from a n
 `--participants`, a pause beyond the run's end, are dropped and counted (one warning per
 kind on stderr); the counts are in the statistics line. Callbacks never raise.
 
+With `--bus-auth-stdin` the bus is authenticated and access-controlled
+(`fleet_wire.bus_access`): the world reads every role's credentials as one JSON line on its
+stdin (`sim run --bus-auth` writes it there: never on a command line, never in a file of the
+run folder), writes zenoh's user/password dictionary into a private temporary folder for the
+time it takes its router session to open, then removes it; zenoh then refuses every client
+that does not log in, and its ACL lets each role do only what the role needs.
+
 stdout carries one readiness line (`world ready: listening on ...`) once every subscriber is
 declared, and one line of statistics at the end (`WorldStats.line`). The shell follows one
 concurrency model: zenoh callbacks and signal handlers push events into a queue; the main
@@ -66,6 +73,13 @@ from fleet_wire.bus import (
     BusKeyError,
     participant_key,
     participant_of,
+)
+from fleet_wire.bus_access import (
+    FleetCredentials,
+    fleet_credentials_from_json,
+    read_credentials_line,
+    router_access_config,
+    router_dictionary,
 )
 from fleet_wire.clock import (
     DEFAULT_PERIOD_S,
@@ -106,7 +120,9 @@ class WorldConfig:
     people: the presence bumps whose centres are published as people (moving bumps);
     world_period_s: simulated seconds between world-state messages; stop_grace_s: wall
     seconds to wait after the stop tick for the participants to leave; observer_grace_s:
-    wall seconds to wait, after that, for the observers (recorder, view) to drain and leave.
+    wall seconds to wait, after that, for the observers (recorder, view) to drain and leave;
+    credentials: every role's (`fleet_wire.bus_access`): the router then requires them and
+    enforces the roles' ACL (None: the plain bus; its repr shows no password).
     """
 
     listen: tuple[str, ...]
@@ -115,6 +131,7 @@ class WorldConfig:
     world_period_s: float = 0.1
     stop_grace_s: float = 5.0
     observer_grace_s: float = 60.0
+    credentials: FleetCredentials | None = None
 
 
 # ---- events (pushed by zenoh callbacks and signal handlers, consumed by the main thread) ----
@@ -480,12 +497,21 @@ class _World:
 
 def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> int:
     """Run the world until the stop; returns the exit status (0, or 1 if the run failed)."""
-    bus = BusSession(mode="router", listen=config.listen, connect=())
+    creds = config.credentials
+    if creds is None:
+        bus = BusSession(mode="router", listen=config.listen, connect=())
+    else:  # the dictionary file exists only while the session opens (zenoh reads it then)
+        with router_dictionary(creds) as dictionary:
+            access = router_access_config(creds, str(dictionary))
+            bus = BusSession(mode="router", listen=config.listen, connect=(), access=access)
     restore: Callable[[], None] | None = None
     try:
         world = _World(config, bus, err)
         restore = install_stop_signals(world.events, _Stop("signal", at_once=True))
-        print(f"world ready: listening on {', '.join(config.listen)}", file=out, flush=True)
+        auth = ""
+        if creds is not None:
+            auth = f" (authenticated: {len(creds.clients())} users, access control by role)"
+        print(f"world ready: listening on {', '.join(config.listen)}{auth}", file=out, flush=True)
         status, stats = world.run()
         print(stats.line(), file=out, flush=True)
         return status
@@ -565,6 +591,12 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
         f"the lockstep, and the run goes on without it (default {DEFAULT_STEP_DEADLINE_S:g})",
     )
     parser.add_argument("--scenario", help="scenario TOML: its moving presence bumps are people")
+    parser.add_argument(
+        "--bus-auth-stdin",
+        action="store_true",
+        help="read every role's bus credentials as one JSON line on stdin (as `sim run "
+        "--bus-auth` writes it): the router requires them and enforces the roles' ACL",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> WorldConfig:
@@ -585,7 +617,10 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
         stop_step=stop_step_for(args.max_sim_s, args.period_s),
         step_deadline_s=args.step_deadline_s,
     )
-    return WorldConfig(listen=listen, clock=clock, people=people)
+    credentials = None
+    if args.bus_auth_stdin:
+        credentials = fleet_credentials_from_json(read_credentials_line(sys.stdin))
+    return WorldConfig(listen=listen, clock=clock, people=people, credentials=credentials)
 
 
 def cmd_world(args: argparse.Namespace) -> int:

@@ -4,7 +4,7 @@
                       [--connect tcp/127.0.0.1:7447 ...] [--log-dir DIR]
                       [--period-s S] [--gcs-link-wall-s S]
                       [--disturbance SYSID:T_S:DURATION_S:AE,AN,AU ...]
-                      [--key-file PATH]
+                      [--key-file PATH] [--bus-auth-stdin]
 
 hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
 own MAVLink system, in one process (`vehicle.bus_link`); with --log-dir each vehicle writes
@@ -14,7 +14,11 @@ m/s^2) during [T_S, T_S + DURATION_S) of simulated time, a gust its autopilot do
 of (`vehicle.disturbance`). With --key-file (the fleet's MAVLink signing key, 64 hex digits
 in a 0600 file: `python -m ground_station keygen`) the vehicles act only on signed frames and
 sign what they send (`vehicle.signed_input`); the key is read from the file, so it never
-shows in the process's argv, and never in its output (only its key id). Exit status: 0 after
+shows in the process's argv, and never in its output (only its key id). With
+--bus-auth-stdin the process reads its bus credentials (`fleet_wire.bus_access`, user name =
+--name, its vehicles = --sysids) as one JSON line on stdin, as `sim run --bus-auth` writes
+it, and logs in with them: the router's ACL lets it publish only its own vehicles' frames.
+Exit status: 0 after
 a clock stop or SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
 """
 
@@ -50,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--key-file", default=None, metavar="PATH",
                         help="fleet signing key file (0600, 64 hex digits): act only on "
                         "signed frames, sign what is sent")  # fmt: skip
+    parser.add_argument("--bus-auth-stdin", action="store_true",
+                        help="read this host's bus credentials as one JSON line on stdin "
+                        "(as `sim run --bus-auth` writes it) and log in with them")  # fmt: skip
     return parser
 
 
@@ -77,6 +84,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         sysids = parse_sysids(args.sysids, fleet)
         name = args.name or f"vehicles-{args.sysids.replace(',', '_')}"
         participant_key(name)  # validates the name
+        credentials = None
+        if args.bus_auth_stdin:
+            from fleet_wire.bus_access import VEHICLE_HOST, read_role_credentials
+
+            credentials = read_role_credentials(sys.stdin, VEHICLE_HOST)
         config = BusLinkConfig(
             name=name,
             sysids=sysids,
@@ -88,10 +100,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             else args.gcs_link_wall_s,
             disturbances=disturbances,
             key=key,
+            credentials=credentials,
         )
     except (VehicleError, BusKeyError, ValueError) as exc:
         # ValueError: BusLinkConfig's checks of --period-s / --gcs-link-wall-s /
-        # --disturbance (a vehicle not hosted here), --key-file
+        # --disturbance (a vehicle not hosted here), --key-file, --bus-auth-stdin
+        # (BusAccessError)
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     return main_loop(fleet, config)

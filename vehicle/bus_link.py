@@ -65,6 +65,7 @@ from types import FrameType
 from typing import Any
 
 from fleet_wire import bus
+from fleet_wire.bus_access import BusCredentials, client_auth_config, insert_config
 from fleet_wire.clock import DEFAULT_PERIOD_S, ClockFollower, StepDone, step_time_s
 from fleet_wire.mavlink import mav
 from fleet_wire.signing import SigningKey
@@ -96,7 +97,9 @@ class BusLinkConfig:
     period_s: the world's lockstep period (simulated s per step: ticks at other times are
     dropped); gcs_link_wall_s: the ground-station stall guard (wall s, module docstring);
     disturbances: simulated pushes on hosted vehicles (`vehicle.disturbance`);
-    key: the fleet's signing key (None: nothing signed or verified; module docstring)."""
+    key: the fleet's signing key (None: nothing signed or verified; module docstring);
+    credentials: the host's own on an authenticated bus (`fleet_wire.bus_access`, user name
+    = `name`; None: the plain bus; the repr shows no password)."""
 
     name: str
     sysids: tuple[int, ...]
@@ -106,8 +109,17 @@ class BusLinkConfig:
     gcs_link_wall_s: float = GCS_LINK_WALL_S
     disturbances: tuple[Disturbance, ...] = ()
     key: SigningKey | None = None  # its repr shows the key id only
+    credentials: BusCredentials | None = None
 
     def __post_init__(self) -> None:
+        creds = self.credentials
+        hosted = sorted(self.sysids)
+        if creds is not None and (creds.username, sorted(creds.sysids)) != (self.name, hosted):
+            raise ValueError(
+                f"--bus-auth-stdin: credentials of {creds.username} (vehicles "
+                f"{','.join(map(str, creds.sysids))}), not of {self.name} (--sysids "
+                f"{','.join(map(str, self.sysids))})"
+            )
         for name in ("period_s", "gcs_link_wall_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -250,7 +262,10 @@ class BusLink:
 
         cfg = self._config
         hosted = set(cfg.sysids)
-        session = zenoh.open(bus.session_config(mode="client", connect=cfg.connect))
+        config = bus.session_config(mode="client", connect=cfg.connect)
+        if cfg.credentials is not None:
+            insert_config(config, client_auth_config(cfg.credentials))
+        session = zenoh.open(config)
         declared: list[Any] = []
         try:
             q = self._queue

@@ -26,6 +26,7 @@ from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.fleet.supervision import SupervisionConfig, Supervisor, fleet_desired
 
 if TYPE_CHECKING:
+    from fleet_wire.bus_access import BusCredentials
     from fleet_wire.signing import SigningKey
     from ground_station.fleet.link import FleetLink
     from ground_station.fleet.missions import FlightPlan
@@ -146,6 +147,7 @@ def fly(
     fault_hold_s: float = 5.0,
     link_loss: LinkLossConfig | None = None,
     key_file: str | None = None,
+    credentials: BusCredentials | None = None,
 ) -> int:
     """Fly a plan (or a scenario, planned first); returns the exit status (0 or 1).
 
@@ -157,6 +159,9 @@ def fly(
     key_file: the fleet's signing key (`fleet_wire.signing.read_key_file`): the link layer
     signs what MAVSDK sends and verifies and strips what the vehicles send
     (`ground_station.fleet.link_signing`); None: nothing is signed or verified.
+
+    credentials: the ground station's own on an authenticated bus (`fleet_wire.bus_access`):
+    the link logs in with them; None: the plain bus.
 
     Raises FleetInputError / PlanFileError / ScenarioError (exit 2) and
     NoValidDeformationError (exit 3) before anything is sent.
@@ -201,6 +206,7 @@ def fly(
         open_timeout_s=min(30.0, timeout_s),
         link_loss=link_loss,
         key=key,
+        credentials=credentials,
     )
     supervisor = Supervisor(
         plan.sysids,

@@ -113,6 +113,7 @@ from ground_station.monitor import FleetMonitor
 if TYPE_CHECKING:
     import zenoh
 
+    from fleet_wire.bus_access import BusCredentials
     from fleet_wire.signing import SigningKey
 
 # ---- MAVLink framing: fleet_wire.mavlink (split_frames, FrameStream, frame_* accessors) ----
@@ -452,8 +453,12 @@ class FleetLink:
         link_loss: LinkLossConfig | None = None,
         retry: RetryPolicy | None = None,
         key: SigningKey | None = None,
+        credentials: BusCredentials | None = None,
     ) -> None:
         self.sysids = tuple(sysids)
+        self.credentials = credentials
+        """The ground station's own on an authenticated bus (`fleet_wire.bus_access`; the
+        session logs in with them); None: the plain bus."""
         self.uplink_signer = UplinkSigner(key) if key is not None else None
         """Signs what MAVSDK sends, per destination key (`link_signing`); None: no key,
         frames travel unsigned as MAVSDK built them."""
@@ -531,12 +536,17 @@ class FleetLink:
 
         config = session_config(mode="client", connect=(self.connect,))
         config.insert_json5("connect/timeout_ms", json.dumps(int(self.open_timeout_s * 1000)))
+        if self.credentials is not None:
+            from fleet_wire.bus_access import client_auth_config, insert_config
+
+            insert_config(config, client_auth_config(self.credentials))
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
             raise LinkError(
                 f"--connect {self.connect}: cannot reach the zenoh router within "
                 f"{self.open_timeout_s:g} s"
+                + ("" if self.credentials is None else " (or it refused the credentials)")
             ) from exc
         from mavsdk.logging import LogLevel, log_subscribe
 
