@@ -232,6 +232,7 @@ def plain_run(small: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str
 
 @pytest.fixture(scope="module")
 def attacked_run(small: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[AttackedRun]:
+    import zenoh
 
     folder = tmp_path_factory.mktemp("attacked")
     names = ["world", "ground_station", "launcher", *_vehicle_hosts(), "recorder", SPY]
@@ -255,7 +256,11 @@ def attacked_run(small: Path, tmp_path_factory: pytest.TempPathFactory) -> Itera
         thread = threading.Thread(target=spy.run, daemon=True)
         thread.start()
         refused = _refused_logins(endpoint, passwords)
-        _open(endpoint, SPY, passwords[SPY]).close()  # control: the router was up meanwhile
+        try:  # control: the router was up meanwhile
+            _open(endpoint, SPY, passwords[SPY]).close()
+        except zenoh.ZError:
+            proc.wait(timeout=TIMEOUT_S)
+            pytest.fail(f"the run ended during the attack: {(out / 'world.log').read_text()}")
         pids = wait_for_child(out, proc, "ground_station")
         assert spy.first_tick.wait(TIMEOUT_S), "the spy never read a clock tick"
         proc_texts: dict[str, bytes] = {}
