@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import io
 import json
+import os
+import stat
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -114,3 +119,110 @@ def test_given_credentials_are_checked() -> None:
         ba.BusCredentials(ba.GROUND_STATION, "gcs", "x")
     with pytest.raises(ba.BusAccessError, match="does not log in"):
         ba.client_auth_config(ba.generate_credentials({"a": [1]}).world)
+
+
+def test_credentials_lines_round_trip() -> None:
+    fleet = ba.generate_credentials(HOSTS, OBSERVERS)
+    for cred in fleet.clients():
+        line = ba.credentials_line(cred)
+        assert line.endswith("\n") and line.count("\n") == 1
+        assert ba.read_role_credentials(io.StringIO(line), cred.kind) == cred
+    line = ba.fleet_credentials_line(fleet)
+    assert line.count("\n") == 1
+    assert ba.fleet_credentials_from_json(ba.read_credentials_line(io.StringIO(line))) == fleet
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("", "no credentials line"),
+        ("\n", "no credentials line"),
+        ("{not json\n", "not JSON"),
+        ('{"kind": "observer"}\n', "expected an object"),
+        ('{"kind": "observer", "username": "r", "password": "p", "sysids": 3}\n', "a list"),
+    ],
+)
+def test_bad_credentials_lines(text: str, match: str) -> None:
+    with pytest.raises(ba.BusAccessError, match=match):
+        ba.read_role_credentials(io.StringIO(text), ba.OBSERVER)
+
+
+def test_a_role_reads_only_its_own_kind() -> None:
+    fleet = ba.generate_credentials(HOSTS, OBSERVERS)
+    line = ba.credentials_line(fleet.ground_station)
+    with pytest.raises(ba.BusAccessError, match="not of a observer") as info:
+        ba.read_role_credentials(io.StringIO(line), ba.OBSERVER)
+    assert fleet.ground_station.password not in str(info.value)
+
+
+def _secret_file(path: Path, text: str, mode: int = 0o600) -> Path:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(path, mode)
+    return path
+
+
+def test_password_file_and_given_credentials(tmp_path: Path) -> None:
+    passwords = {n: f"secret-{n}" for n in ["world", "ground_station", "launcher"]}
+    passwords.update({"vehicles-1-9": "s1", "vehicles-10-12": "s2", "recorder": "s3", "spy": "s4"})
+    path = _secret_file(tmp_path / "bus.json", json.dumps(passwords))
+    read = ba.read_password_file(path)
+    fleet = ba.given_credentials(HOSTS, ["recorder"], read)
+    assert fleet.by_name("vehicles-10-12").sysids == (10, 11, 12)
+    assert [c.username for c in fleet.observers] == ["recorder", "spy"]  # more: observers
+    assert {c.username: c.password for c in fleet.all()} == passwords
+    with pytest.raises(ba.BusAccessError, match=r"no password for view$"):
+        ba.given_credentials(HOSTS, ["view"], read)
+    with pytest.raises(ba.BusAccessError, match="no password for launcher, vehicles-1-9"):
+        ba.given_credentials(HOSTS, [], {"world": "a", "ground_station": "b"})
+
+
+@pytest.mark.parametrize(
+    ("text", "mode", "match"),
+    [
+        ('{"world": "a"}', 0o644, "must be 0600"),
+        ('{"world": "a"}', 0o640, "must be 0600"),
+        ("[1, 2]", 0o600, "JSON object of user: password"),
+        ('{"world": 3}', 0o600, "JSON object of user: password"),
+        ("world:secret-a", 0o600, "not a JSON object"),
+    ],
+)
+def test_unusable_password_files(tmp_path: Path, text: str, mode: int, match: str) -> None:
+    path = _secret_file(tmp_path / "bus.json", text, mode)
+    with pytest.raises(ba.BusAccessError, match=match) as info:
+        ba.read_password_file(path)
+    assert "secret" not in str(info.value)
+
+
+def test_missing_password_file(tmp_path: Path) -> None:
+    with pytest.raises(ba.BusAccessError, match="cannot open"):
+        ba.read_password_file(tmp_path / "none.json")
+    with pytest.raises(ba.BusAccessError, match="not a regular file"):
+        ba.read_password_file(tmp_path)
+
+
+def test_router_dictionary_is_private_and_removed(tmp_path: Path) -> None:
+    fleet = ba.generate_credentials(HOSTS, OBSERVERS)
+    with ba.router_dictionary(fleet) as path:
+        assert path.read_text() == ba.dictionary_file_text(fleet)
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600
+        assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
+        assert Path(tempfile.gettempdir()) == path.parent.parent
+    assert not path.parent.exists()
+    with pytest.raises(RuntimeError), ba.router_dictionary(fleet) as path:
+        raise RuntimeError("the router did not open")
+    assert not path.parent.exists()
+
+
+def test_a_vehicle_host_logs_in_only_as_itself() -> None:
+    from vehicle.bus_link import BusLinkConfig
+
+    fleet = ba.generate_credentials(HOSTS, OBSERVERS)
+    own = fleet.by_name("vehicles-10-12")
+    BusLinkConfig(name="vehicles-10-12", sysids=(10, 11, 12), credentials=own)
+    with pytest.raises(ValueError, match="credentials of vehicles-10-12") as info:
+        BusLinkConfig(name="vehicles-1-9", sysids=tuple(range(1, 10)), credentials=own)
+    assert own.password not in str(info.value)
+    with pytest.raises(ValueError, match="not of vehicles-10-12"):
+        BusLinkConfig(name="vehicles-10-12", sysids=(10, 11), credentials=own)
