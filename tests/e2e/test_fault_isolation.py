@@ -3,7 +3,9 @@
 The small scenario flies as separate processes with the record on; once the ground station
 is up, the recorder is killed (SIGKILL). The launcher restarts it into a second segment
 (run-2.mcap, whose `segment` metadata says why), the mission completes within its bounds
-(exit 0), and the killed recorder's file is still readable (run.mcap.part).
+(exit 0), and the killed recorder's file is still readable (run.mcap.part). With
+`--bus-auth` the restarted recorder logs in again under the ACL's observer name `recorder`
+(its segment has the poses: it was let in and let subscribe).
 """
 
 from __future__ import annotations
@@ -23,12 +25,15 @@ from tests.e2e.test_sim_run_bus import REPO, SCENARIOS, _alive, _assert_within_b
 pytestmark = pytest.mark.e2e
 
 
-def test_killed_recorder_is_restarted_and_the_flight_goes_on(tmp_path: Path) -> None:
+@pytest.mark.parametrize("auth", [[], ["--bus-auth"]], ids=["plain", "bus-auth"])
+def test_killed_recorder_is_restarted_and_the_flight_goes_on(
+    tmp_path: Path, auth: list[str]
+) -> None:
     from sim.mcap_io import read_record
 
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sim", "run", str(_small(tmp_path)), "--log-dir", str(out),
-           "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
+           "--no-figures", "--no-status", "--rerun", "off", *auth]  # fmt: skip
     launcher = subprocess.Popen(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         errors="backslashreplace",
