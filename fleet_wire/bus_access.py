@@ -163,6 +163,9 @@ class BusCredentials:
         if any(c in self.password for c in ":\r\n"):
             # the dictionary file is `user:password` lines
             raise BusAccessError(f"{self.username}: the password may hold no ':' or line break")
+        if self.password != self.password.strip():
+            # zenoh trims each dictionary line's password, not the one a client presents
+            raise BusAccessError(f"{self.username}: the password may not start or end with a space")
         sysids = tuple(self.sysids)
         object.__setattr__(self, "sysids", sysids)
         if self.kind == VEHICLE_HOST:

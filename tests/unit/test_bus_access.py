@@ -115,6 +115,8 @@ def test_given_credentials_are_checked() -> None:
         ba.BusCredentials(ba.OBSERVER, "recorder", "pass:word")
     with pytest.raises(ba.BusAccessError, match="non-empty"):
         ba.BusCredentials(ba.OBSERVER, "recorder", "")
+    with pytest.raises(ba.BusAccessError, match="start or end with a space"):
+        ba.BusCredentials(ba.OBSERVER, "recorder", " secret")
     with pytest.raises(ba.BusAccessError, match="user name is"):
         ba.BusCredentials(ba.GROUND_STATION, "gcs", "x")
     with pytest.raises(ba.BusAccessError, match="does not log in"):
