@@ -589,5 +589,5 @@ def read_role_credentials(stream: IO[str], kind: str) -> BusCredentials:
     role kind `kind`; BusAccessError (naming no secret) otherwise."""
     cred = credentials_from_json(read_credentials_line(stream))
     if cred.kind != kind:
-        raise BusAccessError(f"--bus-auth-stdin: credentials of a {cred.kind}, not of a {kind}")
+        raise BusAccessError(f"--bus-auth-stdin: credentials of role kind {cred.kind}, not {kind}")
     return cred

@@ -75,6 +75,7 @@ from fleet_wire.bus import (
     participant_of,
 )
 from fleet_wire.bus_access import (
+    BusAccessError,
     FleetCredentials,
     fleet_credentials_from_json,
     read_credentials_line,
@@ -619,7 +620,11 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
     )
     credentials = None
     if args.bus_auth_stdin:
-        credentials = fleet_credentials_from_json(read_credentials_line(sys.stdin))
+        doc = read_credentials_line(sys.stdin)  # its errors name --bus-auth-stdin
+        try:
+            credentials = fleet_credentials_from_json(doc)
+        except BusAccessError as exc:
+            raise BusAccessError(f"--bus-auth-stdin: {exc}") from None
     return WorldConfig(listen=listen, clock=clock, people=people, credentials=credentials)
 
 

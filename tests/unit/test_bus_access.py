@@ -152,7 +152,7 @@ def test_bad_credentials_lines(text: str, match: str) -> None:
 def test_a_role_reads_only_its_own_kind() -> None:
     fleet = ba.generate_credentials(HOSTS, OBSERVERS)
     line = ba.credentials_line(fleet.ground_station)
-    with pytest.raises(ba.BusAccessError, match="not of a observer") as info:
+    with pytest.raises(ba.BusAccessError, match="kind ground_station, not observer") as info:
         ba.read_role_credentials(io.StringIO(line), ba.OBSERVER)
     assert fleet.ground_station.password not in str(info.value)
 
