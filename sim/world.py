@@ -499,16 +499,25 @@ class _World:
 def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> int:
     """Run the world until the stop; returns the exit status (0, or 1 if the run failed)."""
     creds = config.credentials
+    early: queue.SimpleQueue[bool] = queue.SimpleQueue()  # a signal while the router opens
     if creds is None:
         bus = BusSession(mode="router", listen=config.listen, connect=())
-    else:  # the dictionary file exists only while the session opens (zenoh reads it then)
-        with router_dictionary(creds) as dictionary:
-            access = router_access_config(creds, str(dictionary))
-            bus = BusSession(mode="router", listen=config.listen, connect=(), access=access)
+    else:
+        # The dictionary file exists only while the session opens (zenoh reads it then); a
+        # SIGTERM meanwhile is held, so that the file is removed, and acted on below.
+        restore_early = install_stop_signals(early, True)
+        try:
+            with router_dictionary(creds) as dictionary:
+                access = router_access_config(creds, str(dictionary))
+                bus = BusSession(mode="router", listen=config.listen, connect=(), access=access)
+        finally:
+            restore_early()
     restore: Callable[[], None] | None = None
     try:
         world = _World(config, bus, err)
         restore = install_stop_signals(world.events, _Stop("signal", at_once=True))
+        if not early.empty():
+            world.events.put(_Stop("signal", at_once=True))
         auth = ""
         if creds is not None:
             auth = f" (authenticated: {len(creds.clients())} users, access control by role)"
