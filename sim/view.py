@@ -41,6 +41,13 @@ from fleet_wire.bus import (
     decode_sent_time_ns,
     observer_key,
 )
+from fleet_wire.bus_access import (
+    OBSERVER,
+    BusAccessError,
+    BusCredentials,
+    client_auth_config,
+    read_role_credentials,
+)
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.signing import SigningError, SigningKey, read_key_file
 from sim.bus_io import (
@@ -65,6 +72,7 @@ class ViewConfig:
     flush_wall_s: float = 1.0
     key: SigningKey | None = field(default=None, repr=False)
     """The fleet's signing key: only verified frames are shown (None: every frame)."""
+    credentials: BusCredentials | None = None  # an observer's, on an authenticated bus
 
 
 def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
@@ -93,7 +101,9 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         rec = open_recording(sink)
         # batches are cut by wall time here (what a viewer's latency is about), not sim time
         view = RerunFleetView(plan, rec, ViewOptions(batch_sim_s=math.inf))
-        bus = BusSession(mode="client", connect=config.connect)
+        creds = config.credentials
+        access = None if creds is None else client_auth_config(creds)
+        bus = BusSession(mode="client", connect=config.connect, access=access)
 
         def on_sample(sample: Any) -> None:
             att = sample.attachment
@@ -103,7 +113,7 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         for key in (VEHICLE_OUT_ALL, VEHICLE_IN_ALL, CLOCK_KEY, WORLD_KEY):
             bus.subscribe(key, on_sample)
         if config.exit_on_stop:  # the world waits for this token (not for --keep-running)
-            bus.token(observer_key(f"view-{os.getpid()}"))
+            bus.token(observer_key(f"view-{os.getpid()}" if creds is None else creds.username))
         target = f" {sink.target}" if sink.target else ""
         print(
             f"view ready: bus {', '.join(config.connect)}, rerun {sink.mode}{target}, "
@@ -187,6 +197,9 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not exit at the world's stop tick (only on a signal)")  # fmt: skip
     parser.add_argument("--key-file", type=Path, metavar="PATH",
                         help="the fleet signing key (0600): show verified frames only")  # fmt: skip
+    parser.add_argument("--bus-auth-stdin", action="store_true",
+                        help="read the view's bus credentials (an observer's) as one JSON "
+                        "line on stdin, as `sim run --bus-auth` writes it")  # fmt: skip
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -202,10 +215,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         if not 0.0 < args.flush_s < math.inf:
             raise ViewInputError(f"--flush-s: must be a number > 0 (got {args.flush_s!r})")
         key = None if args.key_file is None else read_key_file(args.key_file)
+        creds = read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None
         config = ViewConfig(
-            connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s, key
+            connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s, key, creds
         )
         return run_view(config)
-    except (BusArgumentError, ViewInputError, PlanFileError, SigningError) as exc:
+    except (BusArgumentError, BusAccessError, ViewInputError, PlanFileError, SigningError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
