@@ -1,6 +1,11 @@
 """The ground station and the vehicles in separate network namespaces joined by a veth pair:
 nothing assumes loopback (issue 4, section 7). Needs root and `ip netns`; where the sandbox
-does not allow it the test is skipped with the reason."""
+does not allow it the test is skipped with the reason.
+
+Also secured (issue 11, point 5: "across hosts it still works"): the world's router with
+authentication and the ACL (`--bus-auth-stdin`, every role's credentials on its stdin), the
+vehicle host and the ground station logging in with their own, and the fleet key on both
+sides (`--key-file`): the mission completes, every downlink frame verified."""
 
 from __future__ import annotations
 
@@ -75,8 +80,9 @@ def _in_ns(ns: str, *args: str) -> list[str]:
             "ip", "netns", "exec", ns, sys.executable, *args]  # fmt: skip
 
 
+@pytest.mark.parametrize("secured", [False, True], ids=["plain", "signed-and-authenticated"])
 def test_ground_station_and_vehicles_in_separate_namespaces(
-    namespaces: tuple[str, str, str], tmp_path: Path
+    namespaces: tuple[str, str, str], tmp_path: Path, secured: bool
 ) -> None:
     ns_vehicles, ns_gcs, addr = namespaces
     scenario_path = tmp_path / "small.toml"
@@ -91,24 +97,45 @@ def test_ground_station_and_vehicles_in_separate_namespaces(
     fleet.write_text(json.dumps(fleet_file(load_scenario(scenario_path))))
     n = load_scenario(scenario_path).n_uavs
     endpoint = f"tcp/{addr}:7447"
+    secure: list[str] = []
+    lines: dict[str, str | None] = {"world": None, "veh": None, "gcs": None}
+    if secured:
+        from fleet_wire import bus_access as ba
+        from fleet_wire.signing import SigningKey, write_key_file
+
+        key_file = tmp_path / "keys" / "fleet.key"
+        write_key_file(key_file, SigningKey.generate())
+        creds = ba.generate_credentials({"veh": list(range(1, n + 1))})
+        secure = ["--bus-auth-stdin"]
+        lines = {
+            "world": ba.fleet_credentials_line(creds),
+            "veh": ba.credentials_line(creds.by_name("veh")),
+            "gcs": ba.credentials_line(creds.ground_station),
+        }
+    keyed = ["--key-file", str(tmp_path / "keys" / "fleet.key")] if secured else []
     world = Proc(_in_ns(ns_vehicles, "-m", "sim", "world", "--listen", endpoint,
-                        "--participants", "veh"))  # fmt: skip
+                        "--participants", "veh", *secure), lines["world"])  # fmt: skip
     vehicles: Proc | None = None
     try:
-        world.expect("world ready", TIMEOUT_S)
+        ready = world.expect("world ready", TIMEOUT_S)
+        assert ("authenticated" in ready) is secured, ready
         host_args = ["-m", "vehicle", "--config", str(fleet), "--sysids", f"1-{n}",
-                     "--name", "veh", "--connect", endpoint]  # fmt: skip
-        vehicles = Proc(_in_ns(ns_vehicles, *host_args))
+                     "--name", "veh", "--connect", endpoint, *keyed, *secure]  # fmt: skip
+        vehicles = Proc(_in_ns(ns_vehicles, *host_args), lines["veh"])
         vehicles.expect('{"ready"', TIMEOUT_S)
         gcs = subprocess.run(
             ["ip", "netns", "exec", ns_gcs, sys.executable, "-m", "ground_station", "fly",
              str(tmp_path / "plan.json"), "--connect", endpoint, "--log-dir", str(tmp_path),
-             "--no-status"],
+             "--no-status", *keyed, *secure],
             cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S, check=False,
+            input=lines["gcs"] or "",
         )  # fmt: skip
         assert gcs.returncode == 0, gcs.stdout + gcs.stderr
         report = json.loads((tmp_path / "ground_station.json").read_text())
         assert report["mission_complete"] is True
+        if secured:
+            assert report["signing"]["downlink_accepted"] > 100
+            assert report["signing"]["downlink_dropped"] == 0
     finally:
         world.popen.terminate()
         assert world.popen.wait(timeout=60) == 0

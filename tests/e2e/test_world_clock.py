@@ -39,16 +39,22 @@ def free_port() -> int:
 class Proc:
     """A subprocess whose stdout lines are read by a thread (so that waits can time out)."""
 
-    def __init__(self, args: list[str]) -> None:
+    def __init__(self, args: list[str], stdin_line: str | None = None) -> None:
+        """stdin_line: written to the process's stdin, which is then closed (its bus
+        credentials, as `sim run --bus-auth` hands them); without one stdin is /dev/null."""
         self.args = args
         self.popen = subprocess.Popen(
             [sys.executable, *args],
             cwd=REPO,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL if stdin_line is None else subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )
+        if stdin_line is not None:
+            assert self.popen.stdin is not None
+            self.popen.stdin.write(stdin_line)
+            self.popen.stdin.close()
         self.lines: queue.Queue[str | None] = queue.Queue()
         self.stdout: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
