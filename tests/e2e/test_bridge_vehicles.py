@@ -57,6 +57,13 @@ def _fleet_behind_bridge(
         finally:
             session.close()
         yield conn, scenario.n_uavs
+        # A lockstep run ends at the world: its SIGTERM sends the stop tick and the vehicle
+        # host ends by itself, each with 0. (The host stopped first, the world drops it from
+        # the lockstep and ends the run a failure on its own: exit 1, or -15 when the
+        # fixture's SIGTERM came while it was exiting, as once in a loaded suite.)
+        world.popen.terminate()
+        assert world.popen.wait(timeout=60) == 0, world.stderr()
+        assert host.popen.wait(timeout=60) == 0, host.stderr()
     finally:
         conn.close()
 
