@@ -210,6 +210,29 @@ def _frame_crc(head_and_payload: bytes | bytearray | memoryview, message_id: int
     return struct.pack("<H", _crc16(layout.crc_extra, _crc16(bytes(head_and_payload[1:]))))
 
 
+SETUP_SIGNING_ID = 256
+"""MAVLink message id of SETUP_SIGNING (its payload carries a signing key in clear)."""
+_SECRET_SLICE = slice(_HEADER_BYTES + 10, _HEADER_BYTES + 10 + KEY_BYTES)
+"""Where SETUP_SIGNING's secret_key sits in a MAVLink 2 frame (payload in wire order:
+initial_timestamp u64, target_system u8, target_component u8, secret_key u8[32])."""
+
+
+def redact_setup_signing(frame: bytes | bytearray | memoryview) -> bytes:
+    """A MAVLink 2 SETUP_SIGNING frame with its secret zeroed and its CRC recomputed (so it
+    still frames, for a record's readers); its signature, if any, no longer verifies. Any
+    other frame is returned unchanged."""
+    data = bytes(frame)
+    if len(data) < _HEADER_BYTES + 2 or data[0] != 0xFD:
+        return data
+    if int.from_bytes(data[7:10], "little") != SETUP_SIGNING_ID:
+        return data
+    end = _HEADER_BYTES + data[1]  # the payload's end (a trimmed payload is shorter)
+    body = bytearray(data[:end])
+    zeros = max(0, min(end, _SECRET_SLICE.stop) - _SECRET_SLICE.start)
+    body[_SECRET_SLICE.start : _SECRET_SLICE.start + zeros] = bytes(zeros)
+    return bytes(body) + _frame_crc(body, SETUP_SIGNING_ID) + data[end + 2 :]
+
+
 def _unsigned_parts(frame: bytes | bytearray | memoryview) -> tuple[bytearray, int]:
     """(header + payload with the signed flag cleared, message id) of a MAVLink 2 frame."""
     if len(frame) < _HEADER_BYTES + 2 or frame[0] != 0xFD:

@@ -6,6 +6,9 @@
                                  [--fault-hold-s T] [--key-file PATH] [--bus-auth-stdin]
     python -m ground_station verify PLAN
     python -m ground_station keygen [--key-file PATH]
+    python -m ground_station rotate-key --key-file OLD --new-key-file NEW --sysids 1-18
+                                        [--connect tcp/HOST:PORT] [--timeout-s T]
+                                        [--bus-auth-stdin]
 
 `plan` loads and validates a scenario file, plans the leaders' deformation (A*), builds the
 leaders' trajectory, verifies it (ground_station.plan_verify), writes DIR/plan.json
@@ -32,6 +35,11 @@ writes it, and logs in with them.
 `keygen` generates the fleet's 32-byte MAVLink 2 signing key into a new file, mode 0600
 (default ~/.config/cdf/fleet.key, outside every run folder; an existing file is never
 overwritten) and prints its path and key id; the key itself is never printed.
+
+`rotate-key` switches a running fleet (between flights) from the key in --key-file to the
+one in --new-key-file: a SETUP_SIGNING signed with the old key to every vehicle, until each
+one's frames verify with the new key (see ground_station.fleet.key_rotation); exit 0 when
+every vehicle is confirmed, 1 naming those that are not. Only key ids are printed.
 
 Exit status: 0 success; 2 bad input (scenario or plan file, missing file, bad arguments), with
 one line "error: <message>" on stderr and no traceback; 3 no valid deformation exists.
@@ -167,6 +175,60 @@ def cmd_keygen(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _sysid_list(text: str) -> tuple[int, ...]:
+    """ "1-18" or "1,2,5": MAVLink system ids 1..255 (argparse type)."""
+    try:
+        ids: list[int] = []
+        for part in text.split(","):
+            a, _, b = part.strip().partition("-")
+            lo, hi = int(a), int(b or a)
+            ids += range(lo, hi + 1)
+    except ValueError:
+        ids = []
+    if not ids or not all(1 <= i <= 255 for i in ids) or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(
+            f"expected system ids such as 1-18 or 1,2,5 (got {text!r})"
+        )
+    return tuple(ids)
+
+
+def cmd_rotate_key(args: argparse.Namespace) -> int:
+    """Rotate the fleet's signing key with SETUP_SIGNING (exit 0 / 1; 2: bad input)."""
+    from fleet_wire.bus_access import GROUND_STATION, BusAccessError, read_role_credentials
+    from fleet_wire.signing import SigningError, read_key_file
+    from ground_station.fleet.key_rotation import (
+        KeyRotationError,
+        RotationConfig,
+        RotationCore,
+        rotate_keys,
+    )
+
+    try:
+        old = read_key_file(Path(args.key_file))
+        new = read_key_file(Path(args.new_key_file))
+        core = RotationCore(old, new, RotationConfig(args.sysids, timeout_s=args.timeout_s))
+        credentials = (
+            read_role_credentials(sys.stdin, GROUND_STATION) if args.bus_auth_stdin else None
+        )
+    except (SigningError, KeyRotationError, BusAccessError) as exc:
+        return report_error(exc)
+    result = rotate_keys(core, (args.connect,), credentials)
+    ids = ",".join(map(str, result.confirmed)) or "none"
+    print(
+        f"rotate-key: key {old.key_id} -> {new.key_id}: vehicles {ids} confirmed in "
+        f"{result.wall_s:.1f} s wall ({result.requests_sent} SETUP_SIGNING sent)"
+    )
+    if result.missing:
+        missing = ",".join(map(str, result.missing))
+        print(
+            f"error: vehicles {missing} not confirmed within {args.timeout_s:g} s (no frame "
+            f"of theirs verified with key {new.key_id})",
+            file=sys.stderr,
+        )
+        return 1
+    return EXIT_OK
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     """Fly a plan (or a scenario, planned first) with the fleet on the bus (exit 0 / 1)."""
     import signal
@@ -290,6 +352,19 @@ def build_parser() -> argparse.ArgumentParser:
     keygen = sub.add_parser("keygen", help="generate the fleet's MAVLink signing key (0600)")
     keygen.add_argument("--key-file", help="where (default ~/.config/cdf/fleet.key)")
     keygen.set_defaults(func=cmd_keygen)
+    rotate = sub.add_parser("rotate-key", help="switch a running fleet to a new signing key")
+    rotate.add_argument("--key-file", required=True, help="the key in use (0600)")
+    rotate.add_argument("--new-key-file", required=True, help="the new key (0600; see keygen)")
+    rotate.add_argument("--sysids", required=True, type=_sysid_list,
+                        help="the vehicles, e.g. 1-18")  # fmt: skip
+    rotate.add_argument("--connect", default="tcp/127.0.0.1:7447",
+                        help="zenoh router endpoint (default tcp/127.0.0.1:7447)")  # fmt: skip
+    rotate.add_argument("--timeout-s", type=_positive_seconds, default=15.0,
+                        help="wall seconds to wait for every vehicle (default 15)")  # fmt: skip
+    rotate.add_argument("--bus-auth-stdin", action="store_true",
+                        help="log in with the ground station's bus credentials read as one "
+                        "JSON line on stdin")  # fmt: skip
+    rotate.set_defaults(func=cmd_rotate_key)
     return parser
 
 

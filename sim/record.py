@@ -66,7 +66,13 @@ from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode
 from sim import topics as tp
 from sim.bus_io import StopDrain
 from sim.mcap_io import RecordWriter, WriterConfig
-from sim.signed_record import VERDICT_SCHEMA, VERDICT_TOPIC, SampleVerifier, verdict_json
+from sim.signed_record import (
+    VERDICT_SCHEMA,
+    VERDICT_TOPIC,
+    SampleVerifier,
+    redact_sample,
+    verdict_json,
+)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -413,8 +419,12 @@ class FlightRecorder:
                     )
                 w.write(VERDICT_TOPIC, log_ns, wall_ns, verdict_json(key, log_ns, verdict))
             self.view_data = verdict.genuine
+        is_mav = key.startswith("cdf/mav/")
+        if is_mav:  # judged as it came; written (and shown) without a rotation's new key
+            data = redact_sample(data)
+            self.view_data = redact_sample(self.view_data)
         w.write(key, log_ns, wall_ns, data)
-        if key.startswith("cdf/mav/"):
+        if is_mav:
             self._on_frames(key, self.view_data, wall_ns)
         elif key == tp.WORLD_TOPIC:
             self._on_world(data)

@@ -21,7 +21,11 @@ same validating decoder the recorder used, so the i-th whole frame of a sample i
 frame on both sides, and drops those the verdict before the sample names. A record without
 the `signing` metadata is replayed as before (nothing judged).
 
-The key itself is never written: the record's `run` metadata names it by its key id.
+The key itself is never written: the record's `run` metadata names it by its key id. A key
+rotation's SETUP_SIGNING carries the *new* key in clear (`ground_station.fleet.key_rotation`);
+`redact_setup_signing` blanks that secret in every sample before the recorder writes it, key
+or no key (the raw channel then holds the frame with its secret zeroed and its CRC
+recomputed, so it still frames; its signature no longer verifies).
 """
 
 from __future__ import annotations
@@ -33,7 +37,14 @@ from typing import Any
 
 from fleet_wire.bus import BusKeyError, parse_vehicle_key
 from fleet_wire.decoder import WireDecoder
-from fleet_wire.signing import OK, SignatureVerifier, SigningKey, VerifierCounts
+from fleet_wire.signing import (
+    OK,
+    SETUP_SIGNING_ID,
+    SignatureVerifier,
+    SigningKey,
+    VerifierCounts,
+    redact_setup_signing,
+)
 
 VERDICT_TOPIC = "cdf/signing/rejected"
 VERDICT_SCHEMA: dict[str, Any] = {
@@ -129,6 +140,24 @@ class SampleVerifier:
                     RejectedFrame(i, verdict, f.system_id, f.component_id, f.message_id, f.seq)
                 )
         return SampleVerdict(b"".join(kept), len(frames), tuple(rejected))
+
+
+_SETUP_SIGNING_ID_BYTES = SETUP_SIGNING_ID.to_bytes(3, "little")
+
+
+def redact_sample(data: bytes) -> bytes:
+    """`data` with the secret of every whole SETUP_SIGNING frame in it zeroed (the frames of
+    the sample alone: a rotation's request is one whole frame per sample)."""
+    if _SETUP_SIGNING_ID_BYTES not in data:  # the common case: nothing to look at
+        return data
+    buf, frames = WireDecoder().frames(None, data)
+    if not any(f.message_id == SETUP_SIGNING_ID for f in frames):
+        return data
+    out = bytearray(buf)
+    for f in frames:
+        if f.message_id == SETUP_SIGNING_ID:
+            out[f.start : f.end] = redact_setup_signing(buf[f.start : f.end])
+    return bytes(out)
 
 
 def verdict_json(topic: str, t_ns: int, verdict: SampleVerdict) -> bytes:

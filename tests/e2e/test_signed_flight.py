@@ -89,9 +89,17 @@ def test_a_signed_flight_flies_as_an_unsigned_one_and_never_shows_the_key(
     secret_hex = key.secret.hex().encode()
     written = [p for p in signed.rglob("*") if p.is_file()]
     assert any(p.suffix == ".mcap" for p in written) and any(p.suffix == ".rrd" for p in written)
+    contents = [(str(p), p.read_bytes()) for p in written]
+    from sim.mcap_io import read_record  # the MCAPs' chunks are compressed: read back too
+
     for path in written:
-        data = path.read_bytes()
-        assert key.secret not in data and secret_hex not in data, path
-        assert secret_hex.upper() not in data, path
+        if path.suffix == ".mcap":
+            rec = read_record(path)
+            contents += [(f"{path}:{m.topic}", bytes(m.data)) for m in rec.messages]
+            contents += [(f"{path}:{n}", bytes(a)) for n, a in rec.attachments.items()]
+            contents += [(f"{path}:{n}", json.dumps(v).encode()) for n, v in rec.metadata.items()]
+    for where, data in contents:
+        assert key.secret not in data and secret_hex not in data, where
+        assert secret_hex.upper() not in data, where
     for cmdline in cmdlines:
         assert secret_hex not in cmdline and key.secret not in cmdline
