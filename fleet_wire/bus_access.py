@@ -89,7 +89,6 @@ import json
 import os
 import secrets
 import shutil
-import stat
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -97,6 +96,7 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 from fleet_wire import bus
+from fleet_wire.private_file import PrivateFileError, read_private_file
 
 WORLD = "world"
 GROUND_STATION = "ground_station"
@@ -511,21 +511,9 @@ def read_password_file(path: Path) -> dict[str, str]:
     (one line naming the file, never a password) when it is missing, open to others, or not
     such an object."""
     try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError as exc:
-        raise BusAccessError(f"cannot open {str(path)!r}: {exc.strerror}") from None
-    try:
-        mode = os.fstat(fd).st_mode
-        if not stat.S_ISREG(mode):
-            raise BusAccessError(f"{str(path)!r} is not a regular file")
-        if mode & 0o077:
-            raise BusAccessError(
-                f"{str(path)!r} has mode {stat.S_IMODE(mode):04o}, must be 0600 "
-                "(readable by its owner only)"
-            )
-        raw = os.read(fd, MAX_PASSWORD_FILE_BYTES + 1)
-    finally:
-        os.close(fd)
+        raw = read_private_file(path, MAX_PASSWORD_FILE_BYTES + 1)
+    except PrivateFileError as exc:
+        raise BusAccessError(str(exc)) from None
     if len(raw) > MAX_PASSWORD_FILE_BYTES:
         raise BusAccessError(f"{str(path)!r} is larger than {MAX_PASSWORD_FILE_BYTES} bytes")
     try:

@@ -39,7 +39,6 @@ from __future__ import annotations
 import hashlib
 import os
 import secrets
-import stat
 import struct
 import time
 from collections.abc import Callable
@@ -49,6 +48,7 @@ from pathlib import Path
 import fastcrc
 
 from fleet_wire.decoder import LAYOUTS
+from fleet_wire.private_file import PrivateFileError, read_private_file
 
 __all__ = [
     "KEY_BYTES",
@@ -170,21 +170,9 @@ def read_key_file(path: Path) -> SigningKey:
     is missing, readable or writable by anyone but its owner (as ssh does for its keys), or
     not 64 hex digits."""
     try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError as exc:
-        raise SigningError(f"key file: cannot open {str(path)!r}: {exc.strerror}") from None
-    try:
-        mode = os.fstat(fd).st_mode
-        if not stat.S_ISREG(mode):
-            raise SigningError(f"key file: {str(path)!r} is not a regular file")
-        if mode & 0o077:
-            raise SigningError(
-                f"key file: {str(path)!r} has mode {stat.S_IMODE(mode):04o}, must be 0600 "
-                "(readable by its owner only)"
-            )
-        raw = os.read(fd, 4096)
-    finally:
-        os.close(fd)
+        raw = read_private_file(path, 4096)
+    except PrivateFileError as exc:
+        raise SigningError(f"key file: {exc}") from None
     text = raw.decode("ascii", errors="replace").strip()
     try:
         secret = bytes.fromhex(text)

@@ -67,3 +67,17 @@ def wait_clock(endpoint: str, t_s: float, timeout_s: float = 300.0) -> float:
     finally:
         session.close()  # type: ignore[no-untyped-call]
     return seen["t_s"]
+
+
+def write_bus_credentials(path: Path, names: list[str]) -> dict[str, str]:
+    """Given bus credentials for `sim run --bus-credentials`: a fresh password per user name,
+    written as a new 0600 JSON file at `path` (its folder created); returns them."""
+    import os
+    import secrets
+
+    passwords = {n: secrets.token_urlsafe(32) for n in names}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump(passwords, f)
+    return passwords

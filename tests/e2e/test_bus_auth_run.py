@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import secrets
 import subprocess
 import sys
 import tempfile
@@ -56,7 +55,7 @@ from fleet_wire.clock import (
 )
 from fleet_wire.mavlink import MavlinkCodec, mav
 from sim.launcher import split_sysids
-from tests.e2e.bus_runs import free_endpoint, wait_for_child
+from tests.e2e.bus_runs import free_endpoint, wait_for_child, write_bus_credentials
 from tests.e2e.test_sim_run_bus import REPO, TIMEOUT_S, _assert_within_bounds, _small
 
 pytestmark = pytest.mark.e2e
@@ -236,12 +235,8 @@ def attacked_run(small: Path, tmp_path_factory: pytest.TempPathFactory) -> Itera
 
     folder = tmp_path_factory.mktemp("attacked")
     names = ["world", "ground_station", "launcher", *_vehicle_hosts(), "recorder", SPY]
-    passwords = {n: secrets.token_urlsafe(32) for n in names}
     creds = folder / "secrets" / "bus.json"
-    creds.parent.mkdir()
-    fd = os.open(creds, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        json.dump(passwords, f)
+    passwords = write_bus_credentials(creds, names)
     out = folder / "run"
     endpoint = free_endpoint()
     dictionaries_before = _dictionary_folders()

@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import secrets
 import signal
 import threading
 import time
@@ -41,7 +40,7 @@ from fleet_wire.bus import CLOCK_KEY, GROUND_STATION_TOKEN_KEY, session_config, 
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.mavlink import MavlinkCodec, mav
 from fleet_wire.signing import SigningKey, write_key_file
-from tests.e2e.bus_runs import free_endpoint, wait_for_child
+from tests.e2e.bus_runs import free_endpoint, wait_for_child, write_bus_credentials
 from tests.e2e.test_bus_auth_run import _open, _vehicle_hosts
 from tests.e2e.test_failsafes_bus import (
     FAULT_AFTER_START_S,
@@ -165,12 +164,8 @@ def test_an_impersonated_ground_station_killed_mid_mission_still_fails_safe(
     key_file = tmp_path / "keys" / "fleet.key"
     write_key_file(key_file, SigningKey.generate())
     names = ["world", "ground_station", "launcher", *_vehicle_hosts(), "recorder", SPY]
-    passwords = {n: secrets.token_urlsafe(32) for n in names}
     creds = tmp_path / "secrets" / "bus.json"
-    creds.parent.mkdir()
-    fd = os.open(creds, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        json.dump(passwords, f)
+    passwords = write_bus_credentials(creds, names)
     endpoint = free_endpoint()
     launcher, out = _launch(
         tmp_path, endpoint, "--key-file", str(key_file), "--bus-credentials", str(creds)
