@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from vehicle import flight_core as fc
@@ -149,7 +149,9 @@ def test_unsaturated_command_produces_the_paper_acceleration(
     r_d, v_d, acc = state[IX_POS] + dr, np.array(dv), np.array(a_d)
     cmd = attitude_command(state, r_d, v_d, acc, AIRFRAME, GAINS)
     expected = _paper_u(state, r_d, v_d, acc)
-    assert np.hypot(*expected[:2]) < AIRFRAME.max_accel_mps2  # the premise: no saturation
+    # the premise: no saturation (the ranges reach past it: dr = (0.5, 0.5, 0) with
+    # a_d = (1, 1, 0) asks 3.005 m/s^2 of a 3.0 airframe, found by hypothesis in a fresh clone)
+    assume(np.hypot(*expected[:2]) < AIRFRAME.max_accel_mps2)
     np.testing.assert_allclose(_thrust_accel(cmd, psi) - GRAVITY_MPS2 * E3, expected, atol=1e-9)
 
 
