@@ -420,7 +420,8 @@ class FlightRecorder:
                 w.write(VERDICT_TOPIC, log_ns, wall_ns, verdict_json(key, log_ns, verdict))
             self.view_data = verdict.genuine
         is_mav = key.startswith("cdf/mav/")
-        if is_mav:  # judged as it came; written (and shown) without a rotation's new key
+        if is_mav and key.endswith("/in"):  # the ground station's SETUP_SIGNING goes in only:
+            # judged as it came; written (and shown) without a rotation's new key
             data = redact_sample(data)
             self.view_data = redact_sample(self.view_data)
         w.write(key, log_ns, wall_ns, data)

@@ -23,7 +23,7 @@ the `signing` metadata is replayed as before (nothing judged).
 
 The key itself is never written: the record's `run` metadata names it by its key id. A key
 rotation's SETUP_SIGNING carries the *new* key in clear (`ground_station.fleet.key_rotation`);
-`redact_setup_signing` blanks that secret in every sample before the recorder writes it, key
+`redact_setup_signing` blanks that secret in every in-key sample before the recorder writes it, key
 or no key (the raw channel then holds the frame with its secret zeroed and its CRC
 recomputed, so it still frames; its signature no longer verifies).
 """
