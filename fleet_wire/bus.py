@@ -38,14 +38,25 @@ every subscriber, so a receiver that stamps frames with "the last tick it saw" i
 step now and then; with the attachment, the recorder and the view stamp each sample exactly.
 Samples without one (a ground station's, which has no simulation clock) are stamped with the
 receiver's last tick.
+
+**Delivery.** The fleet's own processes (the lockstep participants, the ground station, the
+recorder, the launcher) are sent every sample: the router blocks, rather than drops, when one
+of them is slow, which is the flow control of the lockstep and keeps the MCAP complete. Every
+other subscriber (a viewer, a bridge, a user's script) gets best effort: when its queue on the
+router is full, the samples for it are dropped, so that it cannot hold back the router and,
+through it, the fleet (a client that took one sample per wall second stalled all 18 vehicles).
+The router tells the two apart by zenoh id: each fleet process opens its session with the id
+`fleet_zid(role)` (`session_config(role=...)`), and the router's configuration
+(`delivery_config`) overwrites the congestion control of what it sends to everyone else.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import struct
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import zenoh
@@ -76,6 +87,16 @@ OBSERVER_ALL = f"{PREFIX}/sim/observer/*"
 after the stop tick the world, which is the router, waits for them to drop their token (they do
 once they have received everything) before it exits, so that nothing still queued for them on
 the router is lost."""
+
+
+GROUND_STATION_ROLE = "ground-station"
+"""Role (zenoh id, `fleet_zid`) of the ground station that flies the fleet."""
+RECORDER_ROLE = "recorder"
+"""Role of the recorder (one per run; a restarted recorder takes the role over)."""
+LAUNCHER_ROLE = "launcher"
+"""Role of `sim run`'s own session (it follows the fleet's telemetry for the summary)."""
+FLEET_SERVICE_ROLES = (GROUND_STATION_ROLE, RECORDER_ROLE, LAUNCHER_ROLE)
+"""The fleet's processes other than the lockstep participants that are sent every sample."""
 
 
 class BusKeyError(ValueError):
@@ -152,16 +173,52 @@ def _name(name: str) -> str:
     return name
 
 
+def fleet_zid(role: str) -> str:
+    """The zenoh id of the fleet's process `role` (a participant name or a
+    `FLEET_SERVICE_ROLES` entry): `cdf` and 28 hex digits of the name's BLAKE2b digest.
+
+    Stable across runs and restarts, so that the router, configured before any client
+    connects, knows which sessions are the fleet's (`delivery_config`). Zenoh refuses a
+    second session with an id already connected; a restarted process reconnects once the
+    router has seen the old one go (at once for a process that ended or was killed).
+    """
+    return PREFIX + hashlib.blake2b(_name(role).encode(), digest_size=14).hexdigest()
+
+
+def delivery_config(reliable_roles: Iterable[str]) -> dict[str, Any]:
+    """The router's configuration entries (path -> JSON value) for the delivery rule above.
+
+    Two QoS overwrite rules on what the router sends (egress) on `cdf/**`, applied in order:
+    everything is made droppable (congestion control DROP), then what goes to the sessions of
+    `reliable_roles` (by `fleet_zid`) is made blocking again (BLOCK, as published). A dropped
+    sample waits at most `wait_before_drop` (zenoh's default, 1 ms) for room in the queue.
+    """
+    zids = sorted({fleet_zid(role) for role in reliable_roles})
+    base = {"messages": ["put", "delete"], "flows": ["egress"], "key_exprs": [f"{PREFIX}/**"]}
+    rules: list[dict[str, Any]] = [
+        {"id": "best-effort-for-others", **base, "overwrite": {"congestion_control": "drop"}}
+    ]
+    if zids:
+        rules.append(
+            {"id": "every-sample-for-the-fleet", "zids": zids, **base,
+             "overwrite": {"congestion_control": "block"}}
+        )  # fmt: skip
+    return {"qos/network": rules}
+
+
 def session_config(
     *,
     mode: str = "client",
     connect: Sequence[str] = (DEFAULT_ROUTER_ENDPOINT,),
     listen: Sequence[str] = (),
+    role: str | None = None,
 ) -> zenoh.Config:
     """A zenoh configuration with explicit endpoints and no scouting.
 
     mode: "client" (every process but the router) or "router" (the world process);
-    connect / listen: zenoh endpoints such as `tcp/127.0.0.1:7447`.
+    connect / listen: zenoh endpoints such as `tcp/127.0.0.1:7447`; role: the fleet process
+    this session belongs to (its zenoh id is then `fleet_zid(role)`, and the router sends it
+    every sample); None: a random id and best-effort delivery.
     """
     import zenoh
 
@@ -173,6 +230,8 @@ def session_config(
     config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if role is not None:
+        config.insert_json5("id", json.dumps(fleet_zid(role)))
     if mode == "client":
         # Keep retrying the router instead of failing at open: processes start in any order.
         config.insert_json5("connect/timeout_ms", "-1")

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from fleet_wire.bus import session_config
+from fleet_wire.bus import delivery_config, session_config
 
 if TYPE_CHECKING:
     import zenoh
@@ -61,7 +61,9 @@ class BusSession:
 
     access: configuration entries of the authenticated bus (`fleet_wire.bus_access`:
     `client_auth_config` for a client, `router_access_config` for the router; they hold
-    passwords, never log them); None: the plain bus.
+    passwords, never log them); None: the plain bus. role: the fleet process this session
+    belongs to (`fleet_wire.bus.fleet_zid`; None: a best-effort observer). reliable_roles
+    (router only): the roles the router sends every sample (`fleet_wire.bus.delivery_config`).
     """
 
     def __init__(
@@ -71,13 +73,17 @@ class BusSession:
         connect: Sequence[str] = (),
         listen: Sequence[str] = (),
         access: Mapping[str, Any] | None = None,
+        role: str | None = None,
+        reliable_roles: Sequence[str] | None = None,
     ) -> None:
         import zenoh
 
-        config = session_config(mode=mode, connect=connect, listen=listen)
-        if access is not None:
-            from fleet_wire.bus_access import insert_config
+        from fleet_wire.bus_access import insert_config
 
+        config = session_config(mode=mode, connect=connect, listen=listen, role=role)
+        if reliable_roles is not None:
+            insert_config(config, delivery_config(reliable_roles))
+        if access is not None:
             insert_config(config, access)
         self.session = zenoh.open(config)
         self._declared: list[Any] = []

@@ -358,7 +358,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         children.start("world", [*world_argv, *auth], stdin_line=world_line)
         children.wait_line("world", lambda s: s.startswith("world ready"), READY_TIMEOUT_S)
         # A client session blocks until its router exists: open it once the world is up.
-        zconfig = bus.session_config(mode="client", connect=(endpoint,))
+        zconfig = bus.session_config(mode="client", connect=(endpoint,), role=bus.LAUNCHER_ROLE)
         if credentials is not None:
             ba.insert_config(zconfig, ba.client_auth_config(credentials.launcher))
         session = zenoh.open(zconfig)

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from fleet_wire.bus import decode_sent_time_ns, observer_key
+from fleet_wire.bus import RECORDER_ROLE, decode_sent_time_ns, observer_key
 from fleet_wire.bus_access import (
     OBSERVER,
     BusAccessError,
@@ -829,7 +829,7 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         restore = install_stop_signals(events, None)
         creds = config.credentials
         access = None if creds is None else client_auth_config(creds)
-        bus = BusSession(mode="client", connect=config.connect, access=access)
+        bus = BusSession(mode="client", connect=config.connect, access=access, role=RECORDER_ROLE)
 
         def record(key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
             # Last line of defence: the core drops and counts invalid input itself (the fuzz

@@ -62,6 +62,7 @@ from fleet_wire.bus import (
     CLOCK_KEY,
     DEFAULT_ROUTER_ENDPOINT,
     DONE_ALL,
+    FLEET_SERVICE_ROLES,
     GROUND_STATION_TOKEN_KEY,
     OBSERVER_ALL,
     PACE_KEY,
@@ -500,8 +501,11 @@ def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.s
     """Run the world until the stop; returns the exit status (0, or 1 if the run failed)."""
     creds = config.credentials
     early: queue.SimpleQueue[bool] = queue.SimpleQueue()  # a signal while the router opens
+    # Every sample for the fleet's own processes, best effort for any other subscriber
+    # (fleet_wire.bus, "Delivery"): a stalled observer cannot hold the router back.
+    reliable = (*config.clock.participants, *FLEET_SERVICE_ROLES)
     if creds is None:
-        bus = BusSession(mode="router", listen=config.listen, connect=())
+        bus = BusSession(mode="router", listen=config.listen, reliable_roles=reliable)
     else:
         # The dictionary file exists only while the session opens (zenoh reads it then); a
         # SIGTERM meanwhile is held, so that the file is removed, and acted on below.
@@ -509,7 +513,9 @@ def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.s
         try:
             with router_dictionary(creds) as dictionary:
                 access = router_access_config(creds, str(dictionary))
-                bus = BusSession(mode="router", listen=config.listen, connect=(), access=access)
+                bus = BusSession(
+                    mode="router", listen=config.listen, access=access, reliable_roles=reliable
+                )
         finally:
             restore_early()
     restore: Callable[[], None] | None = None

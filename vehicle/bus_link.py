@@ -262,7 +262,7 @@ class BusLink:
 
         cfg = self._config
         hosted = set(cfg.sysids)
-        config = bus.session_config(mode="client", connect=cfg.connect)
+        config = bus.session_config(mode="client", connect=cfg.connect, role=cfg.name)
         if cfg.credentials is not None:
             insert_config(config, client_auth_config(cfg.credentials))
         session = zenoh.open(config)

@@ -68,6 +68,7 @@ from typing import TYPE_CHECKING, Any
 
 from fleet_wire.bus import (
     CLOCK_KEY,
+    GROUND_STATION_ROLE,
     GROUND_STATION_TOKEN_KEY,
     PACE_KEY,
     PARTICIPANT_ALL,
@@ -537,7 +538,7 @@ class FleetLink:
         import zenoh
         from mavsdk import ComponentType, Configuration, Mavsdk
 
-        config = session_config(mode="client", connect=(self.connect,))
+        config = session_config(mode="client", connect=(self.connect,), role=GROUND_STATION_ROLE)
         config.insert_json5("connect/timeout_ms", json.dumps(int(self.open_timeout_s * 1000)))
         if self.credentials is not None:
             from fleet_wire.bus_access import client_auth_config, insert_config

@@ -4,7 +4,9 @@
 
 Subscribes to `cdf/**` as a zenoh client and takes one sample per `period-s` wall seconds:
 its callback blocks zenoh's receive thread for that long per sample, so the router's queue
-towards it fills up at once, as with a viewer on a slow link or a stuck process. Prints
+towards it fills up at once, as with a viewer on a slow link or a stuck process. It opens its
+session without a fleet role, so the router drops what does not fit for it
+(`fleet_wire.bus.delivery_config`). Prints
 `slow subscriber ready` once subscribed and, on SIGTERM, the number of samples it took.
 """
 
