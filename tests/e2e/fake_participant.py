@@ -33,7 +33,7 @@ def main() -> int:
     args = parser.parse_args()
     events: queue.SimpleQueue[tuple[int, bytes] | None] = queue.SimpleQueue()
     records: list[dict[str, object]] = []
-    bus = BusSession(mode="client", connect=(args.connect,))
+    bus = BusSession(mode="client", connect=(args.connect,), role=args.name)  # a participant
     try:
         bus.subscribe(CLOCK_KEY, lambda s: events.put((time.monotonic_ns(), s.payload.to_bytes())))
         frames = bus.publisher(f"{FRAME_PREFIX}/{args.name}", express=True)

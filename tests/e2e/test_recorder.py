@@ -124,7 +124,7 @@ def publisher_main(argv: list[str] | None = None) -> int:
 
     vehicles = [SyntheticVehicle(s) for s in _sysids(args.sysids)]
     ticks: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    bus = BusSession(mode="client", connect=(args.connect,))
+    bus = BusSession(mode="client", connect=(args.connect,), role=PARTICIPANT)
     samples = gcs_frames = last_slot = 0
     try:
         outs = {v.sysid: bus.publisher(vehicle_out_key(v.sysid)) for v in vehicles}
