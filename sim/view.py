@@ -4,7 +4,10 @@ A bus subscriber that streams the flying fleet into rerun: it subscribes to ever
 frames (`cdf/mav/*/out`, `cdf/mav/*/in`), the clock and the world, and feeds each sample to
 `sim.rerun_view.RerunFleetView` with t_s = the vehicle's attached send time, or for samples
 without one the simulated time of the last clock tick (what the recorder writes as log time,
-so that `python -m sim replay` rebuilds the same recording).
+so that `python -m sim replay` rebuilds the same recording). The view is an observer, not one
+of the fleet's processes: the world's router gives it best effort (`fleet_wire.bus`,
+"Delivery"), so a view that falls behind loses samples instead of slowing the fleet; the
+complete record is the recorder's.
 
 One concurrency model (`sim.bus_io`): zenoh's receive thread only pushes samples into a queue
 (callbacks with `indirect=False`: arrival order across keys is kept), signal handlers push a
