@@ -92,7 +92,8 @@ the router is lost."""
 GROUND_STATION_ROLE = "ground-station"
 """Role (zenoh id, `fleet_zid`) of the ground station that flies the fleet."""
 RECORDER_ROLE = "recorder"
-"""Role of the recorder (one per run; a restarted recorder takes the role over)."""
+"""Role of the run's own recorder (`sim record --fleet-recorder`, as `sim run` starts it; one
+per bus at a time, a restarted recorder takes the role over; other recorders are observers)."""
 LAUNCHER_ROLE = "launcher"
 """Role of `sim run`'s own session (it follows the fleet's telemetry for the summary)."""
 FLEET_SERVICE_ROLES = (GROUND_STATION_ROLE, RECORDER_ROLE, LAUNCHER_ROLE)

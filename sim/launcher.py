@@ -624,7 +624,7 @@ def _observer_argv_builder(
         if not config.record:
             return [py, "-m", "sim", "view", "--connect", endpoint, "--plan", str(plan_path),
                     *auth, "--rerun", *(mode or ["off"]), *keyed]  # fmt: skip
-        cmd = [py, "-m", "sim", "record", "--connect", endpoint,
+        cmd = [py, "-m", "sim", "record", "--connect", endpoint, "--fleet-recorder",
                "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path),
                *keyed]  # fmt: skip
         if config.scenario_path is not None:

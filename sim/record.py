@@ -729,6 +729,12 @@ class RecordConfig:
     """The recorder's observer credentials on an authenticated bus (`fleet_wire.bus_access`;
     its token is then `cdf/sim/observer/<username>`, the name its ACL allows); None: the
     plain bus. The repr shows no password."""
+    fleet_recorder: bool = False
+    """This is the run's own recorder (`sim run` starts one): its session takes the fleet's
+    `recorder` role, so the router sends it every sample and holds the fleet back when it
+    falls behind (`fleet_wire.bus`, "Delivery"); one per bus at a time (zenoh refuses a second
+    session with the same id). False: an attached recorder, given best effort like any
+    observer (what the router drops shows as sequence gaps in the stopped line)."""
 
 
 class LiveView:
@@ -829,7 +835,8 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         restore = install_stop_signals(events, None)
         creds = config.credentials
         access = None if creds is None else client_auth_config(creds)
-        bus = BusSession(mode="client", connect=config.connect, access=access, role=RECORDER_ROLE)
+        role = RECORDER_ROLE if config.fleet_recorder else None
+        bus = BusSession(mode="client", connect=config.connect, access=access, role=role)
 
         def record(key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
             # Last line of defence: the core drops and counts invalid input itself (the fuzz
@@ -961,6 +968,10 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bus-auth-stdin", action="store_true",
                         help="read the recorder's bus credentials (an observer's) as one "
                         "JSON line on stdin, as `sim run --bus-auth` writes it")  # fmt: skip
+    parser.add_argument("--fleet-recorder", action="store_true",
+                        help="the run's own recorder (as `sim run` starts it): the router sends "
+                        "it every sample and the fleet waits for it; one per bus (default: an "
+                        "attached recorder, best effort like any observer)")  # fmt: skip
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -992,6 +1003,7 @@ def cmd_record(args: argparse.Namespace) -> int:
             segment_note=args.segment_note,
             key=None if args.key_file is None else read_key_file(args.key_file),
             credentials=read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None,
+            fleet_recorder=args.fleet_recorder,
         )
         return run_recorder(config)
     except (BusArgumentError, BusAccessError, RecordError, ViewInputError, SigningError) as exc:

@@ -45,7 +45,7 @@ def test_a_running_fleet_switches_to_a_new_key_and_the_record_never_holds_it(
         procs.append(world)
         world.expect("world ready")
         recorder = Proc(["-m", "sim", "record", "--connect", endpoint, "--out", str(record),
-                         "--key-file", str(old_file)])  # fmt: skip
+                         "--key-file", str(old_file), "--fleet-recorder"])  # fmt: skip
         procs.append(recorder)
         recorder.expect("record ready")
         host = Proc(["-m", "vehicle", "--config", str(fleet), "--sysids", f"1-{n}", "--name",

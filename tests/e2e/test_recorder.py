@@ -223,7 +223,8 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
                    "--realtime", "--speed", "10", "--max-sim-s", "30"])  # fmt: skip
     world.expect("world ready")
     # --keep-running: this one ends on SIGTERM (the other path: see _record_once)
-    rec = start(["-m", "sim", "record", "--connect", ep, "--out", str(clean), "--keep-running"])
+    rec = start(["-m", "sim", "record", "--connect", ep, "--out", str(clean), "--keep-running",
+                 "--fleet-recorder"])  # fmt: skip
     rec.expect("record ready")
     doomed = start(["-m", "sim", "record", "--connect", ep, "--out", str(killed)])
     doomed.expect("record ready")
@@ -338,11 +339,12 @@ def _record_once(fleet: dict[str, Any], out: Path) -> list[Any]:
     world = start(["-m", "sim", "world", "--listen", ep, "--participants", PARTICIPANT,
                    "--max-sim-s", "10"])  # fmt: skip
     world.expect("world ready")
-    rec = start(["-m", "sim", "record", "--connect", ep, "--out", str(out)])
+    rec = start(["-m", "sim", "record", "--connect", ep, "--out", str(out), "--fleet-recorder"])
     rec.expect("record ready")
     pub = start(["-m", "tests.e2e.test_recorder", "--connect", ep, "--sysids", "1-3"])
-    # unpaced: the recorder may lag behind; it ends by itself after the stop tick once it has
-    # everything, and the world (the router) waits for it before exiting
+    # unpaced: the recorder may lag behind (as the fleet's recorder, it holds the publisher
+    # back); it ends by itself after the stop tick once it has everything, and the world (the
+    # router) waits for it before exiting
     assert rec.wait() == 0, rec.stderr()
     assert pub.wait() == 0 and world.wait() == 0
     assert "0 sequence gaps" in rec.expect("record stopped")
