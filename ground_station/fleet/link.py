@@ -549,8 +549,8 @@ class FleetLink:
         except zenoh.ZError as exc:
             raise LinkError(
                 f"--connect {self.connect}: cannot reach the zenoh router within "
-                f"{self.open_timeout_s:g} s"
-                + ("" if self.credentials is None else " (or it refused the credentials)")
+                f"{self.open_timeout_s:g} s (or another ground station is on that bus"
+                + (")" if self.credentials is None else ", or it refused the credentials)")
             ) from exc
         from mavsdk.logging import LogLevel, log_subscribe
 
