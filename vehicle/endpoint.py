@@ -13,7 +13,10 @@ What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle
   the flight mode (`MODE_TO_PX4`; a FAILSAFE shows the mode of what it does now: AUTO.LOITER
   while it brakes, holds or keeps formation, AUTO.LAND once it lands, `px4_mode`);
   system_status STANDBY / ACTIVE / CRITICAL (failsafe). An extra HEARTBEAT goes out right
-  after a mode, failsafe action or arming change.
+  after a mode, failsafe action or arming change, and is repeated `change_heartbeat_repeats`
+  times `change_heartbeat_interval_s` apart (3 at 0.1 s: the 10 Hz telemetry instants), so
+  that a lossy radio loses the change only if it loses every copy (0.3**4 < 1% at 30%
+  loss; the 1 Hz schedule would otherwise bring it up to 1 s later, or 2 s).
 - streams with configurable rates (`StreamRates`, changed at run time by
   MAV_CMD_SET_MESSAGE_INTERVAL): SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, LOCAL_POSITION_NED,
   GLOBAL_POSITION_INT (exact geodetic conversion from the configured home),
@@ -294,6 +297,11 @@ class EndpointConfig:
     flight_sw_version: int = 0x01000000
     uid: int = 0
     command_replay_window_s: float = 3.0
+    change_heartbeat_repeats: int = 3
+    """How many times the HEARTBEAT of a mode, failsafe action or arming change is sent again
+    after the one sent at once (0: once only)."""
+    change_heartbeat_interval_s: float = 0.1
+    """Seconds (the vehicle's clock) between those repeats: the 10 Hz telemetry period."""
     """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
     limits: MotionLimits = field(default_factory=MotionLimits)
     """What received motion is checked against: leaders' setpoints (with
@@ -303,6 +311,13 @@ class EndpointConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255:
             raise ValueError(f"system_id must be 1..255, got {self.system_id}")
+        if self.change_heartbeat_repeats < 0:
+            raise ValueError(
+                f"change_heartbeat_repeats must be >= 0, got {self.change_heartbeat_repeats}"
+            )
+        interval = self.change_heartbeat_interval_s
+        if not (math.isfinite(interval) and interval > 0.0):
+            raise ValueError(f"change_heartbeat_interval_s must be > 0, got {interval!r}")
 
 
 @dataclass(frozen=True)
@@ -374,6 +389,8 @@ class VehicleEndpoint:
         self._last_mode: FlightMode = autopilot.mode
         self._last_armed: bool = autopilot.armed
         self._last_px4: tuple[int, int] = px4_mode(autopilot)
+        self._change_repeats_due_t_s: list[float] = []
+        """When the last change's HEARTBEAT goes out again (vehicle clock s, ascending)."""
         # Fences need an autopilot that stores them (test fakes may not).
         self._set_fence: Callable[[FenceSpec | None, float], CommandResult] | None = getattr(
             autopilot, "set_fence", None
@@ -950,11 +967,20 @@ class VehicleEndpoint:
         mode, armed = self.autopilot.mode, self.autopilot.armed
         shown = px4_mode(self.autopilot) if mode is FlightMode.FAILSAFE else MODE_TO_PX4[mode]
         if mode == self._last_mode and armed == self._last_armed and shown == self._last_px4:
-            return []
+            due = self._change_repeats_due_t_s
+            if not due or t_s < due[0] - 1e-9:
+                return []
+            while due and t_s >= due[0] - 1e-9:  # one copy per call, however late
+                due.pop(0)
+            return [self._heartbeat()]
         self._last_px4 = shown
         if mode is FlightMode.MISSION and self._last_mode is not FlightMode.MISSION:
             self._mission_completed = False  # a new run of the mission
         self._last_mode, self._last_armed = mode, armed
+        every_s = self.config.change_heartbeat_interval_s
+        self._change_repeats_due_t_s = [
+            t_s + k * every_s for k in range(1, self.config.change_heartbeat_repeats + 1)
+        ]
         return [self._heartbeat()]
 
     # --- message builders --------------------------------------------------------------------

@@ -328,3 +328,28 @@ def test_measure_fleet_upload_wall_time(capsys: pytest.CaptureFixture[str]) -> N
     elapsed_s = time.perf_counter() - start
     with capsys.disabled():
         print(f"\n[measurement] 18-vehicle mission upload, in-memory MAVLink 2: {elapsed_s:.3f} s")
+
+
+def test_a_change_heartbeat_is_repeated_at_the_next_three_telemetry_instants() -> None:
+    """On a lossy radio one HEARTBEAT of a change is lost as often as any frame (30%): the
+    vehicle sends it again 0.1, 0.2 and 0.3 s later (all four lost: < 1% at 30% loss), then
+    keeps its 1 Hz schedule; a new change restarts the repeats."""
+    endpoint, _ = make_endpoint()
+    rig = Rig(endpoint)
+    tick_for(rig, 0.0, 0.5)
+    rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
+    beats: list[tuple[float, bool]] = []
+    for k in range(25, 100):  # 0.5 .. 2 s, 0.02 s steps
+        t_s = round(k * 0.02, 6)
+        for m in of_type(rig.step(t_s), "HEARTBEAT"):
+            beats.append((t_s, bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)))
+    # the change at 0.5 s, its repeats, and the 1 Hz schedule (due at 1.0 s) untouched
+    assert [t for t, _ in beats] == pytest.approx([0.5, 0.6, 0.7, 0.8, 1.0])
+    assert all(armed for _, armed in beats)
+    rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0))  # a new change at 2.0 s
+    again: list[float] = []
+    for k in range(100, 120):
+        t_s = round(k * 0.02, 6)
+        again += [t_s for _ in of_type(rig.step(t_s), "HEARTBEAT")]
+    # (the 1 Hz schedule's own, due at 2.0 s too, goes out beside the change's)
+    assert again == pytest.approx([2.0, 2.0, 2.1, 2.2, 2.3])
