@@ -45,7 +45,6 @@ from fleet_wire.decoder import WireDecoder
 from fleet_wire.mavlink import (
     PX4_AUTO_LOITER,
     PX4_MAIN_MODE_AUTO,
-    MavlinkMessage,
     mav,
 )
 from ground_station.fleet.link import SETPOINT_ID, WATCHED_IDS, TelemetryState
