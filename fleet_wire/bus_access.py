@@ -80,6 +80,14 @@ the child's stdin (`credentials_line`, `fleet_credentials_line`; the child, star
 never in the run folder. The world, the router, gets every role's and writes zenoh's
 dictionary file itself into a private temporary folder (`router_dictionary`), which it removes
 as soon as its session is open (zenoh reads the file once, when the session opens).
+
+A process attached to a run by hand, on a run started with given credentials
+(`--bus-credentials FILE`, where every user name beyond the run's roles is one more observer),
+logs in with its own entry of such a file (`login_from_passwords`): `sim bridge
+--bus-credentials FILE` as the observer `bridge` (`BRIDGE`; read-only, the bridge refuses
+`--allow-commands` there), `sim fuzz --connect EP --bus-credentials FILE --role NAME` as user
+NAME (an insider with that role's rights, whose puts outside them the router drops). A run with
+generated credentials shows no password to anyone, so nothing attaches to it by hand.
 """
 
 from __future__ import annotations
@@ -87,6 +95,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import secrets
 import shutil
 import tempfile
@@ -105,6 +114,9 @@ VEHICLE_HOST = "vehicle_host"
 OBSERVER = "observer"
 KINDS = (WORLD, GROUND_STATION, LAUNCHER, VEHICLE_HOST, OBSERVER)
 """The kinds of role; the world, the ground station and the launcher are one role each."""
+
+BRIDGE = "bridge"
+"""The user name `sim bridge --bus-credentials FILE` logs in with: an observer (read-only)."""
 
 MAX_LINE_BYTES = 1 << 20
 """Longest credentials line a child reads from its stdin (a fleet of hundreds of hosts)."""
@@ -553,6 +565,40 @@ def given_credentials(
         vehicle_hosts=tuple(make(VEHICLE_HOST, h, s) for h, s in vehicle_hosts.items()),
         observers=tuple(make(OBSERVER, o) for o in (*observers, *extra)),
     )
+
+
+_VEHICLE_HOST_NAME = re.compile(r"vehicles-([0-9]{1,3})-([0-9]{1,3})")
+
+
+def kind_of_user(username: str) -> tuple[str, tuple[int, ...]]:
+    """The role kind (and system ids) a run started with given credentials gives user
+    `username` (`given_credentials`): the world, the ground station and the launcher by their
+    names, a vehicle host `vehicles-A-B` (the launcher's names: it hosts A..B), and any other
+    name an observer."""
+    if username in (WORLD, GROUND_STATION, LAUNCHER):
+        return username, ()
+    m = _VEHICLE_HOST_NAME.fullmatch(username)
+    if m is not None:
+        first, last = int(m.group(1)), int(m.group(2))
+        if 1 <= first <= last <= 255:
+            return VEHICLE_HOST, tuple(range(first, last + 1))
+    return OBSERVER, ()
+
+
+def login_from_passwords(
+    passwords: Mapping[str, str], username: str, source: str
+) -> BusCredentials:
+    """The client credentials of user `username` from given passwords (`read_password_file`
+    of file `source`), its kind as `kind_of_user` says; BusAccessError (one line naming the
+    user and the file, never a password) for a bad name, the world (the router does not log
+    in) or a missing entry."""
+    _check_name(username)
+    if username == WORLD:
+        raise BusAccessError(f"{username!r} is the router: it does not log in as a client")
+    if username not in passwords:
+        raise BusAccessError(f"no entry {username!r} in {source!r}")
+    kind, sysids = kind_of_user(username)
+    return BusCredentials(kind, username, passwords[username], sysids)
 
 
 @contextlib.contextmanager

@@ -4,7 +4,8 @@
     python -m sim bench decoder [--runs N]
     python -m sim bench signing [--runs N]
     python -m sim fuzz [--inputs N] [--seed S] [--plan plan.json] [--targets a,b,...]
-                       [--connect EP [--rate HZ] [--valid-frames]]
+                       [--connect EP [--rate HZ] [--valid-frames]
+                        [--bus-credentials FILE --role NAME]]
     python -m sim reliability [--quick] [--parts fuzz,faults,loss,load] [--out FILE.json]
     python -m sim run [SCENARIO] [--plan PLAN.json] --log-dir DIR [--in-process] [--no-figures]
                       [--no-record]
@@ -14,7 +15,7 @@
     python -m sim world [--listen EP] [--participants A,B] [--period-s S] [--realtime]
                         [--speed X] [--max-sim-s T] [--scenario FILE]
     python -m sim bridge [--udp HOST:PORT] [--bind HOST:PORT] [--connect EP] [--allow-commands]
-        [--key-file K]
+        [--key-file K] [--bus-credentials FILE | --bus-auth-stdin]
     python -m sim view --plan PLAN.json [--connect EP] [--rerun spawn|connect [URL]|save FILE|off]
     python -m sim replay RUN.mcap [--save FILE.rrd] [--export-tlog FILE.tlog]
     python -m sim record --out FILE.mcap [--connect EP] [--plan PLAN.json] [--scenario S.toml]
@@ -81,6 +82,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="with --connect: samples per wall second (default 2000)")  # fmt: skip
     fuzz.add_argument("--valid-frames", action="store_true",
                       help="with --connect: valid frames too (random commands)")  # fmt: skip
+    fuzz.add_argument("--bus-credentials", metavar="FILE",
+                      help="with --connect, on an authenticated bus: a 0600 JSON "
+                      "{user: password} (sim run --bus-credentials's format)")  # fmt: skip
+    fuzz.add_argument("--role", metavar="NAME",
+                      help="with --bus-credentials: the user to log in as (its entry "
+                      "in FILE): the fuzzer attacks as an insider with its rights")  # fmt: skip
     fuzz.add_argument("--targets", default=None,
                       help="comma-separated receive paths (default: all of them)")  # fmt: skip
     rel = sub.add_parser("reliability", help="the README's reliability figures, regenerated")
@@ -298,6 +305,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if unknown or not names:
             print(f"error: --targets: unknown target {unknown or args.targets!r}", file=sys.stderr)
             return 2
+        from fleet_wire.bus_access import BusAccessError
+        from sim.fuzz import fuzz_credentials
+
+        try:
+            credentials = fuzz_credentials(args.connect, args.bus_credentials, args.role)
+        except BusAccessError as exc:
+            return report_error(exc)
         if args.connect is not None:
             import json
 
@@ -314,7 +328,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
                 return 2
             result = publish_campaign(
-                args.connect, args.inputs, args.seed, args.rate, not args.valid_frames
+                args.connect, args.inputs, args.seed, args.rate, not args.valid_frames, credentials
             )
             print(json.dumps(result), flush=True)
             return 0

@@ -42,6 +42,15 @@ With a key the downlink is verified too: only frames the vehicles signed on thei
 signed (an unsigned GCS parses signed MAVLink 2 frames); forgeries on the bus are dropped
 and counted (`BridgeStats.forged_frames`).
 
+**On an authenticated bus** (`sim run --bus-auth`, `fleet_wire.bus_access`) the bridge logs
+in as an observer: with `--bus-credentials FILE` (the run's given credentials file, or any
+0600 JSON `{user: password}` holding the same `bridge` entry) as user `bridge`, with
+`--bus-auth-stdin` as the observer whose credentials line it reads on stdin. An observer may
+subscribe, not put on `cdf/mav/*/in`, so `--allow-commands` is refused there (exit 2): the
+fleet's only commander on an authenticated bus is the ground station role. The bridge holds
+no observer token (the world does not wait for it at the end of a run), and no password is on
+its command line, in its output or in any file it writes (it writes none).
+
 `BridgeCore` is the pure part (no sockets, wall time passed in); the shell runs one zenoh
 client session and one UDP socket. Concurrency: zenoh callbacks, the UDP reader thread and
 signal handlers push events into one queue; the main thread owns the core and sends.
@@ -67,6 +76,16 @@ from fleet_wire.bus import (
     BusKeyError,
     parse_vehicle_key,
     vehicle_in_key,
+)
+from fleet_wire.bus_access import (
+    BRIDGE,
+    OBSERVER,
+    BusAccessError,
+    BusCredentials,
+    client_auth_config,
+    login_from_passwords,
+    read_password_file,
+    read_role_credentials,
 )
 from fleet_wire.decoder import LAYOUTS, DecodedFrame, MessageLayout, WireDecoder
 from fleet_wire.signing import OK, SignatureVerifier, SigningError, SigningKey, read_key_file
@@ -253,13 +272,19 @@ class BridgeCore:
 class BridgeConfig:
     """udp_peer: the ground station's address; bind: the bridge's own UDP address;
     connect: the zenoh router endpoints; uplink: one of `UPLINK_POLICIES`; key: the fleet
-    key (None: none given)."""
+    key (None: none given); credentials: the bridge's observer login on an authenticated bus
+    (None: the plain bus)."""
 
     udp_peer: Address
     bind: Address
     connect: tuple[str, ...]
     uplink: str = READ_ONLY
     key: SigningKey | None = field(default=None, repr=False)
+    credentials: BusCredentials | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.credentials is not None and self.uplink != READ_ONLY:
+            raise ValueError("an observer on an authenticated bus may not command: read-only")
 
 
 @dataclass(frozen=True)
@@ -313,7 +338,9 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
     try:
         sock.bind(config.bind)
         sock.settimeout(0.2)
-        bus = BusSession(mode="client", connect=config.connect)
+        creds = config.credentials
+        access = None if creds is None else client_auth_config(creds)
+        bus = BusSession(mode="client", connect=config.connect, access=access)
         publishers: dict[str, zenoh.Publisher] = {}
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -325,9 +352,10 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
         restore = install_stop_signals(events, _Stop())
         host, port = sock.getsockname()
         keyed = "" if config.key is None else f", key {config.key.key_id}"
+        login = "" if creds is None else f", logged in as {creds}"  # kind and name, no secret
         print(
             f"bridge ready: udp {host}:{port} <-> {config.udp_peer[0]}:{config.udp_peer[1]}, "
-            f"bus {', '.join(config.connect)}, uplink {config.uplink}{keyed}",
+            f"bus {', '.join(config.connect)}{login}, uplink {config.uplink}{keyed}",
             file=out,
             flush=True,
         )
@@ -407,6 +435,19 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
         help="the fleet signing key (0600): only frames the vehicles signed go out, and "
         "with --allow-commands the GCS's frames are signed with it",
     )
+    parser.add_argument(
+        "--bus-credentials",
+        type=Path,
+        metavar="FILE",
+        help=f"authenticated bus (sim run --bus-credentials): log in as the observer "
+        f"{BRIDGE!r} with its password in FILE (0600 JSON {{user: password}}); read-only",
+    )
+    parser.add_argument(
+        "--bus-auth-stdin",
+        action="store_true",
+        help="authenticated bus: read the bridge's credentials (an observer's) as one JSON "
+        "line on stdin, as `sim run --bus-auth` writes its children's; read-only",
+    )
 
 
 def _resolve(option: str, text: str) -> Address:
@@ -417,12 +458,39 @@ def _resolve(option: str, text: str) -> Address:
         raise BusArgumentError(f"{option}: cannot resolve host {host!r} (got {text!r})") from exc
 
 
+def _bridge_credentials(args: argparse.Namespace) -> BusCredentials | None:
+    """The bridge's observer login on an authenticated bus (module doc), None on the plain
+    bus; BusArgumentError (one line naming the option, never a password) otherwise."""
+    given = args.bus_credentials is not None
+    if not (given or args.bus_auth_stdin):
+        return None
+    option = "--bus-credentials" if given else "--bus-auth-stdin"
+    if given and args.bus_auth_stdin:
+        raise BusArgumentError("--bus-credentials, --bus-auth-stdin: give one of them, not both")
+    if args.allow_commands:
+        raise BusArgumentError(
+            f"--allow-commands: refused with {option}: on an authenticated bus the bridge is "
+            "an observer, which may not put on cdf/mav/*/in (only the ground station commands)"
+        )
+    try:
+        if not given:
+            return read_role_credentials(sys.stdin, OBSERVER)
+        passwords = read_password_file(args.bus_credentials)
+        return login_from_passwords(passwords, BRIDGE, str(args.bus_credentials))
+    except BusAccessError as exc:
+        message = str(exc)
+        if not message.startswith(option):
+            message = f"{option}: {message}"
+        raise BusArgumentError(message) from None
+
+
 def cmd_bridge(args: argparse.Namespace) -> int:
     """`python -m sim bridge`: 0 after SIGINT/SIGTERM, 2 for bad input."""
     try:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
         for endpoint in connect:
             check_endpoint("--connect", endpoint)
+        credentials = _bridge_credentials(args)
         key = None if args.key_file is None else read_key_file(args.key_file)
         uplink = READ_ONLY if not args.allow_commands else UNSIGNED if key is None else SIGN
         config = BridgeConfig(
@@ -431,11 +499,12 @@ def cmd_bridge(args: argparse.Namespace) -> int:
             connect=connect,
             uplink=uplink,
             key=key,
+            credentials=credentials,
         )
         if config.udp_peer[1] == 0:
             raise BusArgumentError(f"--udp: the port must be 1..65535, got {args.udp!r}")
     except (BusArgumentError, SigningError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     try:
         return run_bridge(config)

@@ -22,6 +22,11 @@ the ground station's downlink path (the decoder, pymavlink's decode of the watch
 may escape a target: the campaign counts crashes per target (0 required) and prints the
 first traceback; memory is sampled (RSS) after the first and the last tenth of the inputs.
 
+With `--connect EP` the samples are published on a running bus instead (`publish_campaign`);
+on an authenticated one (`sim run --bus-auth`) with `--bus-credentials FILE --role NAME` the
+fuzzer logs in as user NAME of that 0600 file, an insider with that role's rights: its puts
+outside the role's ACL are dropped by the router.
+
 One JSON line is printed at the end: inputs, seconds, inputs per second, crashes per target,
 the targets' dropped-input counts, and the RSS growth. Exit 0 if no target raised, 1 if one
 did, 2 on bad arguments.
@@ -41,11 +46,14 @@ import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from fleet_wire.clock import ClockTick
 from fleet_wire.decoder import LAYOUTS, WireDecoder, build_frame
 from fleet_wire.mavlink import mav
+
+if TYPE_CHECKING:
+    from fleet_wire.bus_access import BusCredentials
 
 SYSIDS = tuple(range(1, 19))
 PROJECT_MESSAGE_IDS = (
@@ -549,25 +557,38 @@ def cmd_fuzz(inputs: int, seed: int, names: tuple[str, ...], plan_path: str | No
 
 
 def publish_campaign(
-    connect: str, inputs: int, seed: int, rate_hz: float, invalid_only: bool
+    connect: str,
+    inputs: int,
+    seed: int,
+    rate_hz: float,
+    invalid_only: bool,
+    credentials: BusCredentials | None = None,
 ) -> dict[str, Any]:
     """Publish `inputs` fuzzed samples on a running bus (a zenoh client of `connect`), at most
     `rate_hz` a wall second, or until SIGTERM/SIGINT; returns what was sent (`stopped_by`:
-    why it stopped early). The session is closed before returning."""
+    why it stopped early). The session is closed before returning.
+
+    credentials: on an authenticated bus (`sim fuzz --connect EP --bus-credentials FILE --role
+    NAME`, `fleet_wire.bus_access.login_from_passwords`), the login of the insider the
+    fuzzer plays: its puts outside that role's ACL are dropped by the router (silently: zenoh's
+    put succeeds, so `inputs` counts what was sent, not what passed); None: the plain bus."""
     import signal
 
     import zenoh
 
+    from fleet_wire.bus_access import client_auth_config
     from sim.bus_io import BusSession
 
     fuzzer = SampleFuzzer(seed, invalid_only=invalid_only)
-    bus = BusSession(mode="client", connect=(connect,))
+    access = None if credentials is None else client_auth_config(credentials)
+    bus = BusSession(mode="client", connect=(connect,), access=access)
     stop: list[int] = []  # SIGTERM / SIGINT: stop publishing, report what was sent
     previous = {  # after the session is open (zenoh's start-up may install its own)
         sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
         for sig in (signal.SIGTERM, signal.SIGINT)
     }
-    print(f"fuzz ready: publishing on {connect}", flush=True)
+    login = "" if credentials is None else f" as {credentials}"  # kind and user, no secret
+    print(f"fuzz ready: publishing on {connect}{login}", flush=True)
     sent_bytes = 0
     sent = 0
     stopped_by = None
@@ -604,4 +625,32 @@ def publish_campaign(
         "bytes": sent_bytes,
         "seconds": round(seconds, 2),
         "invalid_only": invalid_only,
+        "user": None if credentials is None else credentials.username,
     }
+
+
+def fuzz_credentials(
+    connect: str | None, credentials_file: str | None, role: str | None
+) -> BusCredentials | None:
+    """The login of `sim fuzz --connect EP --bus-credentials FILE --role NAME` (None without
+    both); BusAccessError naming the option and the value (never a password) for a bad or
+    missing file, a bad or missing role, or the options given without their companions."""
+    from fleet_wire.bus_access import BusAccessError, login_from_passwords, read_password_file
+
+    if credentials_file is None and role is None:
+        return None
+    if connect is None:
+        option = "--bus-credentials" if credentials_file is not None else "--role"
+        raise BusAccessError(f"{option}: only with --connect (the in-process campaign has no bus)")
+    if credentials_file is None:
+        raise BusAccessError(f"--role: {role!r} needs --bus-credentials FILE (its password)")
+    if role is None:
+        raise BusAccessError("--bus-credentials: needs --role NAME (the user to log in as)")
+    try:
+        passwords = read_password_file(Path(credentials_file))
+    except BusAccessError as exc:
+        raise BusAccessError(f"--bus-credentials: {exc}") from None
+    try:
+        return login_from_passwords(passwords, role, credentials_file)
+    except BusAccessError as exc:
+        raise BusAccessError(f"--role: {exc}") from None
