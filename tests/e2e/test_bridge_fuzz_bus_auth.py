@@ -11,7 +11,10 @@ scenario:
   drops every one: the mission completes within its bounds, and no reader (vehicle hosts,
   launcher, ground station, recorder, world) counted a single bad input (on the plain bus a
   fuzzer makes each of them count hundreds: `tests/e2e/test_fuzz_during_flight.py`);
-- (4) no password in either tool's output or on its command line.
+- (4) no password in either tool's output or on its command line;
+- (5) on a bare authenticated router (`tests/e2e/zenoh_clients.AccessBus`), a fuzzer logged in
+  as a vehicle host (`--role vehicles-1-2`) gets through on its own vehicles' out keys only:
+  every other fuzzed put (other vehicles' keys, in keys, clock, world) is dropped.
 
 The command-line refusals (`--allow-commands` with credentials, bad files and roles) are unit
 tests: `tests/unit/test_bus_login_args.py`.
@@ -21,7 +24,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -31,10 +37,13 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from fleet_wire import bus_access as ba
+from fleet_wire.bus import vehicle_out_key
 from tests.e2e.bus_runs import free_endpoint, write_bus_credentials
 from tests.e2e.test_bus_auth_run import VEHICLES, _finish, _sim_run, _vehicle_hosts
 from tests.e2e.test_sim_run_bus import _small
-from tests.e2e.test_world_clock import Proc, free_port
+from tests.e2e.test_world_clock import REPO, Proc, free_port
+from tests.e2e.zenoh_clients import AccessBus
 
 pytestmark = pytest.mark.e2e
 
@@ -197,3 +206,27 @@ def test_no_password_in_the_tools_output_or_command_line(attached_run: AttachedR
         if password.encode() in data
     }
     assert leaks == set()
+
+
+def test_a_fuzzing_vehicle_host_gets_through_on_its_own_keys_only(tmp_path: Path) -> None:
+    host = "vehicles-1-2"
+    credentials = ba.generate_credentials({host: [1, 2], "vehicles-3-3": [3]}, ["recorder"])
+    bus = AccessBus(credentials, tmp_path)
+    try:
+        path = tmp_path / "bus.json"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            json.dump({c.username: c.password for c in credentials.all()}, f)
+        done = subprocess.run(
+            [sys.executable, "-m", "sim", "fuzz", "--connect", bus.endpoint, "--bus-credentials",
+             str(path), "--role", host, "--valid-frames", "--inputs", "4000", "--rate", "4000",
+             "--seed", "3"],
+            cwd=REPO, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        assert f"as vehicle_host {host}" in done.stdout, done.stdout
+        own = {vehicle_out_key(1), vehicle_out_key(2)}
+        assert bus.accepted.wait_for(vehicle_out_key(1))  # the positive control arrived
+        assert bus.accepted.keys() <= own, bus.accepted.keys() - own
+    finally:
+        bus.close()
