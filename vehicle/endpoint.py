@@ -297,12 +297,12 @@ class EndpointConfig:
     flight_sw_version: int = 0x01000000
     uid: int = 0
     command_replay_window_s: float = 3.0
+    """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
     change_heartbeat_repeats: int = 3
     """How many times the HEARTBEAT of a mode, failsafe action or arming change is sent again
     after the one sent at once (0: once only)."""
     change_heartbeat_interval_s: float = 0.1
     """Seconds (the vehicle's clock) between those repeats: the 10 Hz telemetry period."""
-    """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
     limits: MotionLimits = field(default_factory=MotionLimits)
     """What received motion is checked against: leaders' setpoints (with
     PEER_SETPOINT_TOLERANCE) and uploaded waypoints (the airframe's limits:
