@@ -15,7 +15,7 @@ Modes (as PX4, armed is a separate flag):
     TAKEOFF / HOLD / MISSION --(GCS link lost, leader lost, fence breach)--> FAILSAFE
     FAILSAFE: brake and hold --(failsafe_land_timeout_s)--> land in place --> STANDBY
     FAILSAFE --land--> LAND;  FAILSAFE --hold--> HOLD (the operator takes over)
-    TAKEOFF / MISSION / LAND --hold--> HOLD
+    TAKEOFF / MISSION / LAND --hold--> HOLD (from TAKEOFF / MISSION it brakes first)
 
 Design choices (see also AutopilotConfig):
 - start_mission is accepted only in HOLD (airborne, after a take-off); from the ground it is
@@ -35,8 +35,20 @@ Design choices (see also AutopilotConfig):
   reports it keeps following its (holding) leaders until commanded.
 - Yaw: take-off, hold and land keep the yaw the vehicle had when the mode was entered; in
   MISSION every vehicle flies config.mission_yaw_rad (0: not a combination of the leaders').
-- Hold keeps the current desired position when there is one (so a formation paused by the
-  ground station keeps its validated geometry), else the measured position.
+- A commanded hold is HOLD at once (reported as HOLD, PX4 AUTO.LOITER) and, from MISSION
+  or TAKEOFF, first comes to rest with the link-loss failsafe's braking (`_smooth_stop`,
+  one code for both): a leader stops ON its trajectory and a take-off on its climb
+  (`TimeScaledStop` over failsafe_brake_s, no setpoint step), a follower keeps flying its
+  alpha combination of its leaders (commanded HOLD at the same step, they brake the same
+  way) until their setpoints are at rest, then holds there; so a formation held by the
+  ground station stays an affine image of its leaders and keeps its validated geometry. A
+  follower whose leaders are not at rest failsafe_brake_s + leader_timeout_s after the
+  command (they were not held), or whose leader setpoints go missing, brakes on its own
+  (`BrakeToRest`, a "warning" event). While braking, start_mission and set_mission are
+  refused. From LAND (or a landing failsafe) it holds the current desired position at
+  once; a hold in HOLD is "Already holding"; in FAILSAFE a stop still braking (or a
+  follower still following its braking leaders) goes on and then holds, else it holds the
+  current desired position at once.
 - Arming needs: STANDBY, finite position and velocity, on the ground (reported contact and
   z <= ground_altitude_tolerance_m), a mission (unless require_mission_to_arm is False) and,
   for a leader, the first waypoint within max_first_waypoint_distance_m horizontally. Disarm
@@ -44,8 +56,9 @@ Design choices (see also AutopilotConfig):
   vehicle that does not take off within preflight_disarm_timeout_s disarms.
 - FAILSAFE keeps the formation safe: the vehicle first brakes smoothly and holds, and lands
   in place only failsafe_land_timeout_s after the failsafe began (None: holds until
-  commanded). In FAILSAFE only hold (-> HOLD at the current desired position: the operator
-  takes over), land (-> LAND) and disarm are accepted; nothing resumes the mission by itself.
+  commanded). In FAILSAFE only hold (-> HOLD: the operator takes over, after the failsafe's
+  brake if it is still braking), land (-> LAND) and disarm are accepted; nothing resumes the
+  mission by itself.
   Every failsafe entry is an event of kind "failsafe" (STATUSTEXT CRITICAL) naming the cause.
   The causes:
   - Ground-station link lost: once a first gcs_heartbeat() has been received, more than
@@ -86,7 +99,7 @@ import dataclasses
 import enum
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from fleet_wire.mission_items import FenceSpec
@@ -138,11 +151,16 @@ class _Hold:
     def __init__(self, position_enu_m: Vec3) -> None:
         self.end_enu_m = position_enu_m
 
+    def finished(self, t_s: float) -> bool:
+        """Always at rest."""
+        return True
+
     def setpoint(self, t_s: float, yaw_rad: float = 0.0) -> Setpoint:
         return hold_setpoint(t_s, self.end_enu_m, yaw_rad)
 
 
 _Stop = TimeScaledStop | BrakeToRest | _Hold
+_Trajectory = Callable[[float], tuple[Vec3, Vec3, Vec3]]
 
 
 @dataclass(frozen=True)
@@ -362,6 +380,12 @@ class Autopilot:
         self._fs_stop: _Stop | None = None
         self._fs_land_at_s: float | None = None
         self._fs_yaw_rad = 0.0
+        self._fs_follow_rest_t_s = 0.0  # FOLLOW: when the leaders' stops are at rest (s)
+        # A commanded HOLD that is still braking (both None: at rest at the hold position):
+        # the stop it flies, or (a follower) the vehicle time (s) from which its leaders,
+        # braking too, are at rest; until then it keeps its alpha combination of them.
+        self._hold_stop: _Stop | None = None
+        self._hold_follow_rest_t_s: float | None = None
 
     # ----------------------------------------------------------------------------------------
     # Read-only state
@@ -439,6 +463,9 @@ class Autopilot:
             return
         text = f"mode {self._mode.value} -> {mode.value}: {why}"
         self._mode = mode
+        if mode is not FlightMode.HOLD:  # a braking hold ends with the mode
+            self._hold_stop = None
+            self._hold_follow_rest_t_s = None
         self._emit(t_s, "mode", text)
 
     # ----------------------------------------------------------------------------------------
@@ -460,7 +487,29 @@ class Autopilot:
     def _enter_hold(self, t_s: float, position_enu_m: Vec3, yaw_rad: float, why: str) -> None:
         self._hold_position_enu_m = position_enu_m
         self._yaw_hold_rad = yaw_rad
+        self._hold_stop = None
+        self._hold_follow_rest_t_s = None
         self._set_mode(t_s, FlightMode.HOLD, why)
+
+    def _enter_braking_hold(
+        self,
+        t_s: float,
+        state: KinematicState,
+        stop: _Stop | None,
+        rest_t_s: float,
+        yaw_rad: float,
+        why: str,
+    ) -> None:
+        """HOLD that first comes to rest: flying `stop` (its end is the hold position) or,
+        stop None (a follower), keeping its alpha combination of its leaders until they are
+        at rest (their setpoints stamped rest_t_s, s, or later at rest), then holding there."""
+        if stop is not None:
+            self._enter_hold(t_s, stop.end_enu_m, yaw_rad, why)
+            if not stop.finished(t_s):
+                self._hold_stop = stop
+            return
+        self._enter_hold(t_s, self._desired_or_measured(state), yaw_rad, why)
+        self._hold_follow_rest_t_s = rest_t_s
 
     def _enter_landing(self, t_s: float, state: KinematicState, mode: FlightMode, why: str) -> None:
         self._landing = LandingProfile(
@@ -516,52 +565,82 @@ class Autopilot:
         """The link-loss failsafe from TAKEOFF, HOLD or MISSION: every vehicle brakes
         together (a leader on its trajectory, a follower keeps its alpha combination)."""
         why = f"ground station link lost for {silent_s:.1f} s"
+        stop, yaw, rest_t_s = self._smooth_stop(t_s, state)
+        if stop is None:
+            self._fs_action = FailsafeAction.FOLLOW
+            self._fs_stop = None
+            self._fs_yaw_rad = yaw
+            self._fs_follow_rest_t_s = rest_t_s
+            self._begin_failsafe(t_s, why, "keeping formation with the leaders")
+            return
+        self._failsafe_stop(t_s, stop, yaw, why)
+
+    def _smooth_stop(self, t_s: float, state: KinematicState) -> tuple[_Stop | None, float, float]:
+        """How this vehicle comes to rest from its current mode, with no setpoint step: the
+        one braking of the link-loss failsafe and of a commanded hold. Returns (stop, yaw
+        rad, rest time s). Every vehicle of a fleet that brakes at the same t_s keeps the
+        formation's planned geometry:
+
+        - a leader in MISSION stops ON its trajectory (`TimeScaledStop` over
+          failsafe_brake_s: its mission clock slows to a standstill, so it passes only
+          through planned positions), as does a take-off on its climb;
+        - a follower whose mission clock runs gets stop None: it keeps flying its alpha
+          combination of its leaders' setpoints, which stop the same way; they are at rest
+          from the rest time on (t_s + failsafe_brake_s);
+        - a follower waiting for the start, or a vehicle in HOLD, holds where it holds (a
+          hold that is still braking keeps braking, or following); anything else holds its
+          desired (or measured) position (`_Hold`).
+        """
         mode = self._mode
         brake_s = self._config.failsafe_brake_s
         if mode is FlightMode.MISSION:
             yaw = self._mission_yaw_rad
             if self._leader_guidance is not None:
-                stop: _Stop = TimeScaledStop(t_s, self._leader_trajectory, brake_s)
-                self._failsafe_stop(t_s, stop, yaw, why)
-                return
+                return TimeScaledStop(t_s, self._leader_trajectory(), brake_s), yaw, t_s
             if t_s >= self._mission_start_s:
-                self._fs_action = FailsafeAction.FOLLOW
-                self._fs_stop = None
-                self._fs_yaw_rad = yaw
-                self._begin_failsafe(t_s, why, "keeping formation with the leaders")
-                return
-            self._failsafe_stop(t_s, _Hold(self._hold_position_enu_m), yaw, why)
-            return
+                return None, yaw, t_s + brake_s
+            return _Hold(self._hold_position_enu_m), yaw, t_s
+        yaw = self._yaw_hold_rad
         if mode is FlightMode.TAKEOFF and self._takeoff is not None:
-            stop = TimeScaledStop(t_s, self._takeoff.evaluate, brake_s)
-            self._failsafe_stop(t_s, stop, self._yaw_hold_rad, why)
-            return
-        here = (
-            self._hold_position_enu_m
-            if mode is FlightMode.HOLD
-            else (self._desired_or_measured(state))
-        )
-        self._failsafe_stop(t_s, _Hold(here), self._yaw_hold_rad, why)
+            return TimeScaledStop(t_s, self._takeoff.evaluate, brake_s), yaw, t_s
+        if mode is FlightMode.HOLD:
+            if self._hold_stop is not None:
+                return self._hold_stop, yaw, t_s
+            if self._hold_follow_rest_t_s is not None:
+                return None, yaw, self._hold_follow_rest_t_s
+            return _Hold(self._hold_position_enu_m), yaw, t_s
+        return _Hold(self._desired_or_measured(state)), yaw, t_s
 
-    def _leader_trajectory(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
-        """A leader's mission trajectory at vehicle time t_s (the transfer before the start)."""
+    def _leader_trajectory(self) -> _Trajectory:
+        """The leader's mission trajectory as a function of vehicle time t_s (the transfer
+        to the first waypoint before the start), fixed now: a stop flown on it is moved
+        neither by dropping the transfer nor by a later set_mission."""
         guidance = self._leader_guidance
         assert guidance is not None
-        t_mission_s = t_s - self._mission_start_s
-        if t_mission_s < 0.0 and self._transfer is not None:
-            return self._transfer.evaluate(t_s)
-        return guidance.evaluate(t_mission_s)
+        evaluate = guidance.evaluate
+        start_s = self._mission_start_s
+        transfer = self._transfer
+
+        def at(t_s: float) -> tuple[Vec3, Vec3, Vec3]:
+            t_mission_s = t_s - start_s
+            if t_mission_s < 0.0 and transfer is not None:
+                return transfer.evaluate(t_s)
+            return evaluate(t_mission_s)
+
+        return at
+
+    def _brake_from_desired(self, t_s: float, state: KinematicState) -> _Stop:
+        """A stop with no trajectory to stop on: `BrakeToRest` over failsafe_brake_s from the
+        last desired state (a hold at the measured position when there is none)."""
+        last = self._current_setpoint
+        if last is None:
+            return _Hold(state.position_enu_m)
+        return BrakeToRest(t_s, last, self._config.failsafe_brake_s)
 
     def _leader_loss(self, t_s: float, state: KinematicState, why: str) -> Setpoint:
         """A follower's leader-loss failsafe: brake from the last desired state, hold."""
-        last = self._current_setpoint
-        yaw = self._mission_yaw_rad
-        stop: _Stop
-        if last is None:
-            stop = _Hold(state.position_enu_m)
-        else:
-            stop = BrakeToRest(t_s, last, self._config.failsafe_brake_s)
-        return self._failsafe_stop(t_s, stop, yaw, why)
+        stop = self._brake_from_desired(t_s, state)
+        return self._failsafe_stop(t_s, stop, self._mission_yaw_rad, why)
 
     def _update_failsafe(
         self, t_s: float, state: KinematicState, leader_setpoints: Mapping[int, Setpoint]
@@ -641,6 +720,9 @@ class Autopilot:
             return self._refuse(t_s, "Mission change refused while flying the mission")
         if self._mode is FlightMode.FAILSAFE:
             return self._failsafe_refusal(t_s)
+        if self._hold_stop is not None or self._hold_follow_rest_t_s is not None:
+            # (a leader's stop flies the old trajectory, a follower follows its leaders)
+            return self._refuse(t_s, "Mission change refused while braking to the hold")
         if mission is None:
             self._mission = None
             self._leader_guidance = None
@@ -774,6 +856,8 @@ class Autopilot:
                 return self._refuse(
                     t_s, f"Mission start refused: start time {late_s:.2f} s in the past"
                 )
+        if self._hold_stop is not None or self._hold_follow_rest_t_s is not None:
+            return self._refuse(t_s, "Mission start refused: still braking to the hold")
         here = self._hold_position_enu_m
         self._transfer = None
         ready_s = t_s
@@ -810,19 +894,45 @@ class Autopilot:
         return CommandResult(True)
 
     def hold(self, t_s: float, state: KinematicState) -> CommandResult:
-        """Hold the current desired position (or the measured one), airborne only.
+        """HOLD, airborne only, reported as HOLD at once; from MISSION or TAKEOFF it first
+        comes to rest smoothly, with the failsafe's braking (`_smooth_stop`): a leader stops
+        ON its trajectory, a take-off on its climb (over failsafe_brake_s, no setpoint
+        step), and a follower keeps its alpha combination of its leaders (commanded HOLD at
+        the same time, they brake the same way) until they are at rest, then holds there.
+        From LAND it holds the current desired position at once.
 
-        Accepted in FAILSAFE too: the operator takes over (the vehicle holds where its
-        failsafe stop or descent has brought its setpoint; the land timer is cancelled).
+        Accepted in FAILSAFE too: the operator takes over (the land timer is cancelled); a
+        failsafe stop still braking (or a follower still following its braking leaders)
+        goes on until at rest and holds there, anything else holds the current desired
+        position at once.
         """
-        if self._mode is FlightMode.STANDBY:
+        mode = self._mode
+        if mode is FlightMode.STANDBY:
             return self._refuse(t_s, "Hold refused: not flying")
-        if self._mode is FlightMode.HOLD:
+        if mode is FlightMode.HOLD:
             return CommandResult(True, "Already holding")
+        if mode is FlightMode.MISSION or mode is FlightMode.TAKEOFF:
+            stop, yaw, rest_t_s = self._smooth_stop(t_s, state)
+        elif mode is FlightMode.FAILSAFE and self._fs_action is FailsafeAction.STOP:
+            stop = self._fs_stop or _Hold(self._desired_or_measured(state))
+            yaw, rest_t_s = self._fs_yaw_rad, t_s
+        elif mode is FlightMode.FAILSAFE and self._fs_action is FailsafeAction.FOLLOW:
+            stop, yaw, rest_t_s = None, self._fs_yaw_rad, self._fs_follow_rest_t_s
+        else:  # LAND, or a failsafe landing: hold the current desired position at once
+            stop, yaw, rest_t_s = _Hold(self._desired_or_measured(state)), state.yaw_rad, t_s
+        if stop is not None and stop.finished(t_s):  # at rest: hold at the current setpoint
+            stop, yaw = _Hold(self._desired_or_measured(state)), state.yaw_rad
         self._transfer = None
         self._takeoff = None
         self._landing = None
-        self._enter_hold(t_s, self._desired_or_measured(state), state.yaw_rad, "commanded")
+        self._fs_stop = None
+        if stop is None:
+            why = "commanded; keeping formation with the braking leaders"
+        elif isinstance(stop, _Hold):
+            why = "commanded"
+        else:
+            why = f"commanded; braking to rest at {_fmt3(stop.end_enu_m)}"
+        self._enter_braking_hold(t_s, state, stop, rest_t_s, yaw, why)
         return CommandResult(True)
 
     def land(self, t_s: float, state: KinematicState) -> CommandResult:
@@ -950,7 +1060,10 @@ class Autopilot:
         if mode is FlightMode.MISSION:
             sp = self._update_mission(t_s, state, leader_setpoints)
         elif mode is FlightMode.HOLD:
-            sp = hold_setpoint(t_s, self._hold_position_enu_m, self._yaw_hold_rad)
+            if self._hold_stop is None and self._hold_follow_rest_t_s is None:
+                sp = hold_setpoint(t_s, self._hold_position_enu_m, self._yaw_hold_rad)
+            else:
+                sp = self._update_braking_hold(t_s, state, leader_setpoints)
         elif mode is FlightMode.TAKEOFF:
             sp = self._update_takeoff(t_s, state)
         elif mode is FlightMode.FAILSAFE:
@@ -971,6 +1084,61 @@ class Autopilot:
                 sp = self._fence_breach(t_s, state, sp, fence)
         self._current_setpoint = sp
         return sp
+
+    def _update_braking_hold(
+        self, t_s: float, state: KinematicState, leader_setpoints: Mapping[int, Setpoint]
+    ) -> Setpoint:
+        """A commanded HOLD still coming to rest: its stop, or (a follower) its alpha
+        combination of its braking leaders; at rest, the plain hold there.
+
+        A follower whose leaders are not all at rest by rest time + leader_timeout_s (they
+        were not commanded HOLD), or whose leader setpoints are missing or stale, brakes on
+        its own from its desired state (`BrakeToRest`, a "warning" event) and holds."""
+        yaw = self._yaw_hold_rad
+        stop = self._hold_stop
+        if stop is None:
+            rest_t_s = self._hold_follow_rest_t_s
+            mission = self._mission
+            assert rest_t_s is not None and isinstance(mission, FollowerMission)
+            sp = self._formation(t_s, mission, leader_setpoints)
+            if sp is not None and self._leaders_at_rest(mission, leader_setpoints, rest_t_s):
+                self._hold_follow_rest_t_s = None
+                self._hold_position_enu_m = sp.position_enu_m
+                return hold_setpoint(t_s, sp.position_enu_m, yaw)
+            if sp is not None and t_s <= rest_t_s + self._leader_timeout_s:
+                return sp
+            if sp is None:
+                problem = self._leader_problem(t_s, mission, leader_setpoints)
+                stop = self._brake_from_desired(t_s, state)
+            else:
+                problem = "leaders still moving"
+                stop = BrakeToRest(t_s, sp, self._config.failsafe_brake_s)
+            self._emit(t_s, "warning", f"Hold: {problem}; braking to {_fmt3(stop.end_enu_m)}")
+            self._hold_follow_rest_t_s = None
+            self._hold_stop = stop
+            self._hold_position_enu_m = stop.end_enu_m
+        if stop.finished(t_s):
+            self._hold_stop = None
+            return hold_setpoint(t_s, self._hold_position_enu_m, yaw)
+        return stop.setpoint(t_s, yaw)
+
+    @staticmethod
+    def _leaders_at_rest(
+        mission: FollowerMission, leader_setpoints: Mapping[int, Setpoint], rest_t_s: float
+    ) -> bool:
+        """Every leader's setpoint is stamped rest_t_s (s) or later and at rest (zero
+        velocity and acceleration: its stop is over; before rest_t_s a leader that passes a
+        waypoint is momentarily at rest too)."""
+        for sysid in mission.leader_sysids:
+            sp = leader_setpoints.get(sysid)
+            if (
+                sp is None
+                or sp.t_s < rest_t_s - 1e-9
+                or sp.velocity_enu_m_s != (0.0, 0.0, 0.0)
+                or sp.accel_enu_m_s2 != (0.0, 0.0, 0.0)
+            ):
+                return False
+        return True
 
     def _update_takeoff(self, t_s: float, state: KinematicState) -> Setpoint:
         move = self._takeoff

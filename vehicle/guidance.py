@@ -488,6 +488,10 @@ class TimeScaledStop:
         self._trajectory = trajectory
         self.end_enu_m: Vec3 = trajectory(self.start_t_s + 0.5 * self.duration_s)[0]
 
+    def finished(self, t_s: float) -> bool:
+        """True from the time (s) the stop is at rest at end_enu_m (as evaluate decides)."""
+        return (t_s - self.start_t_s) / self.duration_s >= 1.0
+
     def evaluate(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
         """Position (m), velocity (m/s), acceleration (m/s^2) at t_s."""
         dur = self.duration_s
@@ -554,6 +558,10 @@ class BrakeToRest:
             p0[1] + 0.5 * v0[1] * T + a0[1] * T * T / 12.0,
             p0[2] + 0.5 * v0[2] * T + a0[2] * T * T / 12.0,
         )
+
+    def finished(self, t_s: float) -> bool:
+        """True from the time (s) the brake is at rest at end_enu_m (as evaluate decides)."""
+        return t_s - self.start_t_s >= self.duration_s
 
     def evaluate(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
         """Position (m), velocity (m/s), acceleration (m/s^2) at t_s."""

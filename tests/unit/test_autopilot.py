@@ -538,16 +538,26 @@ def test_start_mission_refusals() -> None:
     assert not r.accepted and "no mission" in r.reason
 
 
-def test_hold_during_mission_keeps_the_desired_position() -> None:
+def test_hold_during_mission_brakes_on_the_trajectory_then_holds() -> None:
+    # (tests/unit/test_autopilot_hold.py: the properties, and a formation held together)
     rig = Rig(mission=leader_mission())
     rig.airborne(start_mission=True)
     rig.run(2.0)
     desired = rig.ap.current_setpoint
-    assert desired is not None
+    assert desired is not None and _speed(desired.velocity_enu_m_s) > 1.0
     assert rig.ap.hold(rig.t_s, rig.state).accepted
-    sp = rig.step()
-    assert sp is not None and sp.position_enu_m == desired.position_enu_m
-    assert sp.velocity_enu_m_s == (0.0, 0.0, 0.0)
+    assert rig.ap.mode is FlightMode.HOLD
+    sp = rig.step()  # no step: the mission's state carried on, slowing down
+    assert sp is not None
+    assert math.dist(sp.velocity_enu_m_s, desired.velocity_enu_m_s) < 0.1
+    brake_s = rig.ap.config.failsafe_brake_s
+    rig.run(brake_s)
+    held = rig.ap.current_setpoint
+    assert held is not None and held.velocity_enu_m_s == (0.0, 0.0, 0.0)
+    rig.run(1.0)
+    sp = rig.ap.current_setpoint
+    assert sp is not None and sp.position_enu_m == held.position_enu_m
+    assert rig.ap.mode is FlightMode.HOLD
 
 
 # ----------------------------------------------------------------------------------------------
