@@ -10,6 +10,10 @@ Supervisor (`tests.contract.link_detection`, seeded): the latency from the vehic
 Before the vehicle repeated its change HEARTBEAT (one copy, then the 1 Hz schedule), a mode
 change at 30% loss took over 1 s in 3.5% of 200 trials (max 1.24 s); the long figure is
 `python -m tests.contract.link_detection --trials 200` (README, "Reliability").
+
+A HOLD is confirmed (a lone mode claim does not make a fault) once the vehicle's telemetry
+leaves its plan; a held vehicle brakes smoothly on its trajectory (vehicle.autopilot), so that
+takes about 0.5 s on a clean link (it was 0.1 s with the instant stop of before).
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ def flight() -> Flight:
 @pytest.mark.parametrize("cause", [CAUSE_DISARM, CAUSE_HOLD])
 def test_on_a_clean_link_a_change_is_a_fault_within_a_few_steps(flight: Flight, cause: str) -> None:
     fig, trials = measure(flight, cause, 0.0, range(1, 11))
-    assert fig.max_s <= 0.3, [t.latency_s for t in trials]
+    assert fig.max_s <= (0.3 if cause == CAUSE_DISARM else 0.7), [t.latency_s for t in trials]
     expected = "disarmed" if cause == CAUSE_DISARM else "mode"
     assert dict(fig.fault_causes) == {expected: 10}
 
@@ -53,4 +57,4 @@ def test_at_30_percent_loss_a_change_is_a_fault_within_1_s(flight: Flight, cause
     assert fig.p95_s <= 1.0, latencies
     assert fig.max_s <= 2.0, latencies
     assert fig.over_1_s <= 0.05, latencies
-    assert fig.median_s <= 0.3, latencies
+    assert fig.median_s <= (0.3 if cause == CAUSE_DISARM else 0.7), latencies
