@@ -1,4 +1,4 @@
-"""Continuum-deformation math of the leading triangle (paper Sections III, V; PAPER_NOTES 1-5).
+"""Continuum-deformation math of the leading triangle (paper Sections III, V; paper notes 1-5).
 
 Frame: the paper's ground frame, x east, y north (metres); the formation flies at one altitude,
 so everything here is planar. A *triangle* is an array of shape (..., 3, 2): the x/y positions
@@ -6,18 +6,20 @@ of leaders 1, 2, 3 in metres.
 
 The homogeneous transformation maps every UAV's initial position R_i0 to its desired position
     r_i,HT = Q_CD R_i0 + D                                  (paper eq. maincontinum)
-with Q_CD and D fixed by the three leaders (PAPER_NOTES 1: the printed system is inverted):
+with Q_CD and D fixed by the three leaders (paper notes 1: the printed system is inverted):
     Q_CD = [P2-P1, P3-P1] [P2_0-P1_0, P3_0-P1_0]^-1,        D = P1 - Q_CD P1_0.
 Polar decomposition Q_CD = R_CD U_CD; the eigenvalues lambda_1 <= lambda_2 of U_CD are the
-singular values of Q_CD (PAPER_NOTES 2).
+singular values of Q_CD (paper notes 2).
 
 For a 2x2 matrix Q = [[a, b], [c, d]] write u = (a + d, c - b) and w = (a - d, b + c). Then
     lambda_1 + lambda_2 = |u|,   lambda_2 - lambda_1 = |w|,   det Q = (|u|^2 - |w|^2) / 4,
 so the *signed* smallest singular value (|u| - |w|) / 2 is lambda_1 when det Q > 0 and is
 negative when the triangle has flipped. Along a segment the leaders interpolate linearly in a
 common beta, so Q(beta) = (1 - beta) Q_c + beta Q_n and u, w are affine in beta: the exact
-minimum of lambda_1 over the segment (PAPER_NOTES 3) is found among the endpoints and the
+minimum of lambda_1 over the segment (paper notes 3) is found among the endpoints and the
 real roots in (0, 1) of a quartic.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ def edge_matrix(triangle_xy_m: FloatArray) -> FloatArray:
 def jacobian_and_displacement(
     triangle_xy_m: FloatArray, initial_triangle_xy_m: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Q_CD (..., 2, 2) and D (..., 2) of the homogeneous transformation (PAPER_NOTES 1)."""
+    """Q_CD (..., 2, 2) and D (..., 2) of the homogeneous transformation (paper notes 1)."""
     tri = np.asarray(triangle_xy_m, dtype=np.float64)
     tri0 = np.asarray(initial_triangle_xy_m, dtype=np.float64)
     q = edge_matrix(tri) @ np.linalg.inv(edge_matrix(tri0))
@@ -105,7 +107,7 @@ def deformation_eigenvalues(q: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 @dataclass(frozen=True)
 class SafetyBounds:
-    """Theorem 1 quantities of an initial formation (PAPER_NOTES 5).
+    """Theorem 1 quantities of an initial formation (paper notes 5).
 
     d_s_m: smallest distance between two UAVs at t0; d_b_m: smallest distance of a follower
     from a side of the leading triangle at t0; delta_max_m = min((d_s - 2 eps)/2, d_b - eps);
@@ -151,7 +153,7 @@ def safety_bounds(
 
 
 # --------------------------------------------------------------------------------------------
-# Exact minimum of lambda_1 along a segment (PAPER_NOTES 3)
+# Exact minimum of lambda_1 along a segment (paper notes 3)
 # --------------------------------------------------------------------------------------------
 
 

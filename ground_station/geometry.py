@@ -1,4 +1,4 @@
-"""No-fly-zone clearance of the formation (PAPER_NOTES 4), planar, metres.
+"""No-fly-zone clearance of the formation (paper notes 4), planar, metres.
 
 Every UAV lies in its leading triangle, and every triangle of a segment (common beta) lies in
 the convex hull of the segment's start and end triangles. So "the hull of the six vertices is
@@ -9,6 +9,8 @@ A zone is a convex polygon, vertices (m, 2) in counter-clockwise order. The dist
 the hull of k points and a zone is 0 when they intersect (decided by separating axes: the zone's
 edge normals and the normals of every pair of points, a superset of the hull's edges) and
 otherwise the smallest vertex-to-edge distance between the two.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ holds every vehicle is a *fleet sample*, on which the fleet-wide quantities are 
 
 - min separation: the smallest distance between two UAVs (3-D), against 2 epsilon;
 - lambda_1, lambda_2 of U_CD of the leaders' *actual* triangle against the initial one
-  (PAPER_NOTES 1, 2), against lambda_min;
+  (paper notes 1, 2), against lambda_min;
 - no-fly-zone clearance: the smallest horizontal distance of any UAV to any zone (0 inside),
   and the number of samples closer than epsilon (inside the zone inflated by the body
   radius: a violation);
@@ -23,6 +23,9 @@ supervision must not depend on one.
 
 The monitor keeps the latest value of each (the live status line) and the extrema over the
 run (the summary written at the end, with the same keys as the in-process summary).
+
+This in-flight check goes beyond the paper (paper notes 25).
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

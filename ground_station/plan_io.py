@@ -12,6 +12,8 @@ sees the old file or the new one, never half of one. `load_plan` checks the stru
 raises `PlanFileError` with one line naming the first bad field, then verifies what the plan
 would fly (`ground_station.plan_verify`) and raises `PlanVerificationError` (a PlanFileError)
 naming the first failing check, where, and the value.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -61,9 +63,9 @@ def plan_alphas(scenario: Scenario) -> FloatArray:
 def plan_safety(scenario: Scenario, trajectory: LeaderTrajectory) -> dict[str, float | None]:
     """Safety certificate of a trajectory: Theorem 1 bounds and what the plan achieves.
 
-    min_lambda1_along_plan is exact over every segment (PAPER_NOTES 3). min_nfz_clearance_m
+    min_lambda1_along_plan is exact over every segment (paper notes 3). min_nfz_clearance_m
     is the swept leading triangle's distance (m) to the zones, step by step: the hull of each
-    grid step's two triangles (PAPER_NOTES 4, `plan_verify.formation_clearance_m`; not the
+    grid step's two triangles (paper notes 4, `plan_verify.formation_clearance_m`; not the
     hull of a merged segment's end triangles, which is far larger than the area swept and
     cuts building corners). min_uav_nfz_clearance_m is the exact distance (m) of every UAV's
     desired path, followers included, to the zones (condition con3,

@@ -3,7 +3,7 @@
 A plan is the leaders' waypoints, their times and every UAV's alpha-weights. What the fleet
 flies follows from them alone: on segment k every leader moves on the straight line from its
 waypoint k to waypoint k + 1 with the shared minimum-jerk law beta(s) = 10 s^3 - 15 s^4 + 6 s^5
-(PAPER_NOTES 6), and every UAV's desired position is the alpha-combination of the leaders'
+(paper notes 6), and every UAV's desired position is the alpha-combination of the leaders'
 (paper eq. globdespos), r_i = sum_l alpha_il P_l. Since the combination is fixed, UAV i also
 moves on a straight segment, from r_i(k) to r_i(k + 1), with the same beta. Every check below
 uses that structure to be exact along the whole segment, not sampled:
@@ -14,7 +14,7 @@ uses that structure to be exact along the whole segment, not sampled:
   ratio to the initial triangle is det Q_CD, quadratic in beta along a segment, so its exact
   minimum is taken; Theorem 1 needs det Q_CD = lambda_1 lambda_2 >= lambda_min^2 (collinear
   leaders give 0, a flipped triangle a negative value);
-- `theorem1`: lambda_1 of U_CD >= lambda_min over every segment (Theorem 1, PAPER_NOTES 2, 3,
+- `theorem1`: lambda_1 of U_CD >= lambda_min over every segment (Theorem 1, paper notes 2, 3,
   5), with lambda_min computed from the scenario's initial formation and the exact segment
   minimum of `deformation.segment_min_lambda1`;
 - `separation`: every pair of UAVs' desired positions stays >= 2 (epsilon + delta) apart: the
@@ -24,7 +24,7 @@ uses that structure to be exact along the whole segment, not sampled:
 - `bounds`: every UAV stays in the scenario's motion space (the grid rectangle; a straight
   segment is inside a rectangle when its ends are);
 - `nfz`: every UAV, followers included, stays >= epsilon + delta from every no-fly zone
-  (condition con3, PAPER_NOTES 4): the exact distance of each UAV's straight segment to each
+  (condition con3, paper notes 4): the exact distance of each UAV's straight segment to each
   convex zone;
 - `speed`, `accel`: on segment k of duration T_k a UAV that moves L (m) peaks at
   1.875 L / T_k (m/s) and 5.7735 L / T_k^2 (m/s^2); both must stay within the scenario's
@@ -36,10 +36,13 @@ bound, where and wall time); `PlanVerification.raise_if_refused` raises `PlanVer
 with one line naming the first failing check, where and the value.
 
 `formation_clearance_m` is the swept leading triangle's clearance (the planner's own test,
-PAPER_NOTES 4): the hull of the triangles at the ends of every grid step (a merged segment is cut
+paper notes 4): the hull of the triangles at the ends of every grid step (a merged segment is cut
 back into steps of at most dp_m per coordinate), which contains every triangle between them. The
 hull of a merged segment's end triangles alone is far larger than the area swept, and cuts
 building corners (case 2: 0.499 m against 0.868 m per step).
+
+These checks go beyond the paper (paper notes 21).
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -87,7 +90,7 @@ CHECK_NAMES = ("alphas", "triangle", "theorem1", "separation", "bounds", "nfz", 
 class PlanLimits:
     """The bounds a plan must respect, all derived from its scenario.
 
-    lambda_min: Theorem 1's smallest admissible lambda_1 (dimensionless, PAPER_NOTES 5);
+    lambda_min: Theorem 1's smallest admissible lambda_1 (dimensionless, paper notes 5);
     min_area_ratio: lambda_min^2, the smallest det Q_CD Theorem 1 allows; min_separation_m:
     2 (epsilon + delta), the desired-position separation Theorem 1 guarantees;
     min_clearance_m: epsilon + delta (m) from every zone (con3); max_speed_mps and
@@ -557,7 +560,7 @@ def grid_steps(trajectory: LeaderTrajectory, step_m: float) -> tuple[FloatArray,
 
 
 def formation_clearance_m(scenario: Scenario, trajectory: LeaderTrajectory) -> tuple[float, int]:
-    """Clearance (m) of the swept leading triangle from the zones, step by step (PAPER_NOTES 4).
+    """Clearance (m) of the swept leading triangle from the zones, step by step (paper notes 4).
 
     The smallest distance from any zone of the hull of the 6 vertices of each grid step (see
     `grid_steps`, steps of at most dp_m per coordinate), which contains every triangle flown

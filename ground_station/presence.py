@@ -9,6 +9,9 @@ velocity during [t_start_s, t_end_s] and stands still before and after:
     c_k(t) = c_k0 + v_k * (clip(t, t_start, t_end) - t_start).
 A time-invariant mixture (case study 1) has every v_k = 0; the walking person of case study 2
 is one moving bump.
+
+The field model is a choice of this project (paper notes 19).
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

@@ -6,6 +6,8 @@ any problem raises `ScenarioError` listing every bad field by name with its valu
 
 Frame: the paper's ground frame, x east, y north, z up, metres. Leader positions lie on the
 planner's grid: x = x_min_m + i * dp_m, y = y_min_m + j * dp_m.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -168,14 +170,14 @@ class Scenario:
 # Validation has two stages. The structural stage (pydantic, unknown keys forbidden, a string
 # is never a number, ints are accepted for floats, no inf/nan) runs on the whole file and then,
 # if the file is bad, once more table by table so that the semantic stage can still check the
-# tables that are well formed. The semantic stage checks the premises of the method (PAPER_NOTES
+# tables that are well formed. The semantic stage checks the premises of the method (paper notes
 # 4, 5 and 6). Every problem is collected; one ScenarioError lists them all.
 
 GRAVITY_MPS2 = 9.80665
 GRID_TOLERANCE_M = 1e-6  # a leader position must be this close to a grid node
 BARYCENTRIC_TOLERANCE = 1e-9  # a follower's smallest alpha-weight must exceed this
 AREA_TOLERANCE_M2 = 1e-6  # |signed area| at or below this is a degenerate triangle
-# Quintic minimum-jerk step 10 s^3 - 15 s^4 + 6 s^5 over a length L in time dt (PAPER_NOTES 6):
+# Quintic minimum-jerk step 10 s^3 - 15 s^4 + 6 s^5 over a length L in time dt (paper notes 6):
 MIN_JERK_PEAK_SPEED = 1.875  # peak speed = 1.875 L / dt (at s = 1/2)
 MIN_JERK_PEAK_ACCEL = 10.0 / math.sqrt(3.0)  # peak |acceleration| = 5.7735 L / dt^2
 

@@ -1,4 +1,4 @@
-"""Leaders' desired trajectories between the planner's waypoints (paper Section VI, PAPER_NOTES 6).
+"""Leaders' desired trajectories between the planner's waypoints (paper Section VI, paper notes 6).
 
 Between two consecutive waypoints P_c and P_n (3 leaders x [x, y], metres, x east, y north)
 all three leaders share one time law:
@@ -15,6 +15,8 @@ as in the search (which keeps a time-varying presence cost meaningful). On such 
 largest leader displacement L (m) and duration T (s) the peak speed is 1.875 L / T (at s = 1/2)
 and the peak acceleration 5.7735 L / T^2; followers are convex combinations of the leaders and
 never move farther than the farthest leader.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

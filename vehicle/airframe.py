@@ -5,8 +5,8 @@ Two frozen dataclasses configure the flight core:
 - `AirframeParams`: what the vehicle can physically do (mass, total thrust, tilt, speed,
   acceleration and climb limits). All UAVs of the fleet are identical (paper assumption 3).
 - `ControlGains`: the gains of the outer (position) loop, paper Section VIII-A with the gravity
-  fix of PAPER_NOTES 11, and of the inner (thrust/attitude) loop, Section VIII-B with the input
-  vector and yaw law of PAPER_NOTES 12.
+  fix of paper notes 11, and of the inner (thrust/attitude) loop, Section VIII-B with the input
+  vector and yaw law of paper notes 12.
 
 Both validate themselves on construction and raise `VehicleConfigError(field, value, reason)`.
 `airframe_from_mapping` / `gains_from_mapping` build them from a parsed TOML table (e.g. the
@@ -15,6 +15,8 @@ Both validate themselves on construction and raise `VehicleConfigError(field, va
 `param_vector` packs both into the flat float64 vector that the compiled kernels of
 `vehicle.dynamics`, `vehicle.control` and `vehicle.flight_core` read; the `P_*` constants
 below are its layout.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -89,14 +91,14 @@ class AirframeParams:
 class ControlGains:
     """Gains of the cascaded controller (all > 0; units given per gain).
 
-    Outer loop (paper eq. of Section VIII-A, gravity added per PAPER_NOTES 11), per axis:
+    Outer loop (paper eq. of Section VIII-A, gravity added per paper notes 11), per axis:
         U = acc_d + kv (v_d - v) + kp (r_d - r)
     position_kp_xy_per_s2 / position_kp_z_per_s2: kp, position-error gain (1/s^2), the
         paper's gamma_2; horizontal (x, y) and vertical (z).
     velocity_kv_xy_per_s / velocity_kv_z_per_s: kv, velocity-error gain (1/s), the paper's
         gamma_1. With kp = w^2, kv = 2 w the error dynamics are critically damped at w rad/s.
 
-    Inner loop (Section VIII-B, PAPER_NOTES 12), a second-order tracker per channel:
+    Inner loop (Section VIII-B, paper notes 12), a second-order tracker per channel:
         u = k1 (rate_d - rate) + k2 (value_d - value)   (rate_d = 0 except for yaw's feedforward)
     thrust_k1_per_s, thrust_k2_per_s2: k_Tdot (1/s) and k_T (1/s^2) of the thrust-per-mass F.
     roll_k1_per_s, roll_k2_per_s2: k_phidot (1/s) and k_phi (1/s^2) of the roll angle phi.
@@ -104,7 +106,7 @@ class ControlGains:
     yaw_k1_per_s, yaw_k2_per_s2: k_psidot (1/s) and k_psi (1/s^2) of the yaw psi.
     Each inner channel has natural frequency sqrt(k2) and damping k1 / (2 sqrt(k2)).
 
-    Defaults (the choice PAPER_NOTES 12 leaves open): outer loop critically damped at
+    Defaults (the choice paper notes 12 leaves open): outer loop critically damped at
     1.5 rad/s (x, y) and 2 rad/s (z); attitude critically damped at 10 rad/s and thrust at
     15 rad/s, i.e. the inner loop 5 to 10 times faster than the outer one; yaw at 4 rad/s.
     Critical damping (k1 = 2 sqrt(k2)) makes each inner channel's impulse response

@@ -91,6 +91,9 @@ Design choices (see also AutopilotConfig):
   enter an exclusion polygon or leave the inclusion polygon is refused (set_mission), and so
   is a fence that the stored leader mission would violate (set_fence); followers' paths
   depend on their leaders, so a follower checks only its own desired position in flight.
+
+Flight phases, failsafes and the mission yaw: paper notes 23 and 15.
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

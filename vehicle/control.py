@@ -1,6 +1,6 @@
 """Outer (position) and inner (thrust/attitude) loops of paper Section VIII, with saturation.
 
-Outer loop (Section VIII-A, corrected per PAPER_NOTES 11). The paper's desired error dynamics
+Outer loop (Section VIII-A, corrected per paper notes 11). The paper's desired error dynamics
 `r_ddot = U`, `U = acc_d + gamma_1 (v_d - v) + gamma_2 (r_d - r)`, per axis with kv = gamma_1
 and kp = gamma_2, is written here in the equivalent cascaded form
 
@@ -12,7 +12,7 @@ which is the paper's U exactly while nothing saturates, and lets a large positio
 of an unbounded velocity. The horizontal part of U is then limited to max_accel_mps2 (norm);
 the vertical part only by the thrust range below.
 
-The thrust acceleration the rotors must produce is a = U + g e3 (PAPER_NOTES 11: the paper
+The thrust acceleration the rotors must produce is a = U + g e3 (paper notes 11: the paper
 omits gravity). Saturation keeps the vertical component first (altitude priority): a3 is
 clipped to [0.25 g, F_max], then the horizontal part is scaled down so that the tilt
 atan(|a_h| / a3) <= max_tilt_rad and |a| <= F_max = max_thrust_n / mass_kg. Then
@@ -20,10 +20,10 @@ atan(|a_h| / a3) <= max_tilt_rad and |a| <= F_max = max_thrust_n / mass_kg. Then
     F_bar_d = |a|,  sin(phi_d) = (a1 S_psi - a2 C_psi) / |a|,
     tan(theta_d) = (a1 C_psi + a2 S_psi) / a3
 
-(PAPER_NOTES 11; psi is the vehicle's yaw), which makes k_b(phi_d, theta_d, psi) = a / |a|.
+(paper notes 11; psi is the vehicle's yaw), which makes k_b(phi_d, theta_d, psi) = a / |a|.
 Both |phi_d| and |theta_d| are then at most the tilt of a, hence at most max_tilt_rad.
 
-Inner loop (Section VIII-B, PAPER_NOTES 12), a second-order tracker of each channel:
+Inner loop (Section VIII-B, paper notes 12), a second-order tracker of each channel:
 
     u_T     = k_T1 (0 - F_dot)         + k_T2 (F_bar_d - F)
     u_phi   = k_phi1 (0 - phi_dot)     + k_phi2 (phi_d - phi)
@@ -35,6 +35,9 @@ to [-pi, pi) so that the vehicle turns the short way.
 
 The compiled kernels (`outer_loop`, `inner_loop`) are evaluated by `vehicle.flight_core` at
 every Runge-Kutta stage; `attitude_command` and `control_inputs` wrap them for Python.
+
+Saturation and the yaw reference are choices of this project (paper notes 14, 15).
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -139,7 +142,7 @@ def outer_loop(
         scale = a_max / uh
         ux *= scale
         uy *= scale
-    # Thrust acceleration a = U + g e3 (PAPER_NOTES 11), vertical component first.
+    # Thrust acceleration a = U + g e3 (paper notes 11), vertical component first.
     a3 = min(max(uz + g, MIN_VERTICAL_THRUST_FRACTION * g), f_max)
     ah_max = min(a3 * math.tan(p[P_TILT_MAX]), math.sqrt(max(f_max * f_max - a3 * a3, 0.0)))
     uh = math.hypot(ux, uy)

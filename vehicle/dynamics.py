@@ -1,6 +1,6 @@
 """The quadcopter model of paper Section VII (eq. UAVdynamics1), with ground contact.
 
-State (14 entries, the paper's X_i with the last entry psi_dot, PAPER_NOTES 10), ground frame
+State (14 entries, the paper's X_i with the last entry psi_dot, paper notes 10), ground frame
 x east, y north, z up (metres, seconds, radians):
 
     index  0..2   r = (x, y, z)                 position (m)                 IX_POS
@@ -11,7 +11,7 @@ x east, y north, z up (metres, seconds, radians):
            11..13 phi_dot, theta_dot, psi_dot   (rad/s)                      IX_ATT_RATE
 
 Inputs [u_T, u_phi, u_theta, u_psi] are the second derivatives of F, phi, theta, psi (the
-rows of G with the identity, PAPER_NOTES 10). Translational dynamics:
+rows of G with the identity, paper notes 10). Translational dynamics:
 
     r_dot = v,   v_dot = F k_b - g e3,
     k_b = [C_phi S_theta C_psi + S_phi S_psi, C_phi S_theta S_psi - S_phi C_psi, C_phi C_theta]
@@ -27,6 +27,9 @@ actuator quantity: it is kept in [0, max_thrust_n / mass_kg].
 The compiled kernels here (`thrust_direction`, `derivative_into`, `enforce_limits_into`,
 `rk4_step_into`) are what `vehicle.flight_core` integrates; `state_derivative` and `rk4_step`
 are their plain-array wrappers for tests and offline use.
+
+Ground contact and the thrust range are choices of this project (paper notes 16, 14).
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -66,7 +69,7 @@ LIFT_MARGIN_MPS2 = 1e-9
 def thrust_direction(
     phi_rad: float, theta_rad: float, psi_rad: float
 ) -> tuple[float, float, float]:
-    """Unit thrust direction k_b in the ground frame (PAPER_NOTES 10)."""
+    """Unit thrust direction k_b in the ground frame (paper notes 10)."""
     cphi, sphi = math.cos(phi_rad), math.sin(phi_rad)
     cth, sth = math.cos(theta_rad), math.sin(theta_rad)
     cpsi, spsi = math.cos(psi_rad), math.sin(psi_rad)

@@ -31,6 +31,9 @@ median of 7 runs of 10 simulated seconds, 2-core machine under other load): abou
 wall time per vehicle per simulated second in one batch of 18 (18 vehicles: ~5 ms per
 simulated second, ~200x real time on one core), about 750 us for single-vehicle calls, of
 which ~60 % is the Python wrapper and numba's dispatch (~15 us per call).
+
+The integration choices above are listed as paper notes 17.
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

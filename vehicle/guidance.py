@@ -3,7 +3,7 @@
 Everything here is in the paper's ground frame (x east, y north, z up), metres and seconds,
 relative to the home position; the ground is the plane z = 0.
 
-- Leaders (paper Section VI-A, PAPER_NOTES 6): between consecutive timed waypoints P_c (time
+- Leaders (paper Section VI-A, paper notes 6): between consecutive timed waypoints P_c (time
   t_c) and P_n (time t_n) the desired position is r = (1 - beta) P_c + beta P_n with the
   minimum-jerk step beta(s) = 10 s^3 - 15 s^4 + 6 s^5, s = (t - t_c) / (t_n - t_c), so beta
   goes 0 -> 1 and velocity and acceleration vanish at every waypoint (C2 trajectory). This is
@@ -21,6 +21,9 @@ relative to the home position; the ground is the plane z = 0.
 
 Evaluation is hot (50 Hz per vehicle, 18 vehicles, >= 10x real time), so the classes
 precompute per-segment constants and use plain floats and `bisect` rather than numpy.
+
+Followers' extrapolation and the braking moves: paper notes 18 and 23.
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

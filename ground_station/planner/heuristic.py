@@ -1,4 +1,4 @@
-"""Admissible, consistent A* heuristic: per-leader 2-D cost-to-go tables (PAPER_NOTES 8).
+"""Admissible, consistent A* heuristic: per-leader 2-D cost-to-go tables (paper notes 8).
 
 Relaxation: drop the coupling between the leaders (the lambda_min and swept-hull constraints)
 and every follower's share of the cost. What is left separates per leader: leader l walks the
@@ -10,6 +10,8 @@ from each target gives H_l; h = sum_l H_l is a lower bound of the true cost-to-g
 every real move of the formation costs at least the sum of the leaders' relaxed step costs,
 and it is consistent because each H_l satisfies the triangle inequality on every grid step
 ("stay" costs >= 0). With zeta_h = 0 and no zones it is zeta_s * sum_l octile distance.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations

@@ -7,20 +7,22 @@ in numba typed containers that persist across calls.
 
 State key: the six leader grid indices and (only when the presence field moves) the step
 index k, packed in mixed radix into one int64. Every expansion generates the paper's
-9^3 = 729 moves (h in {-1, 0, 1}^2 for each leader, PAPER_NOTES 9: "all stay" only when time
+9^3 = 729 moves (h in {-1, 0, 1}^2 for each leader, paper notes 9: "all stay" only when time
 is part of the state) and validates them as one batch:
   1. leaders inside the grid;
   2. lambda_1 of U_CD at the successor >= lambda_min (Theorem 1; the signed lambda_1 also
-     rejects flipped triangles, PAPER_NOTES 2);
-  3. the exact minimum of lambda_1 over the segment >= lambda_min (PAPER_NOTES 3), accepted
+     rejects flipped triangles, paper notes 2);
+  3. the exact minimum of lambda_1 over the segment >= lambda_min (paper notes 3), accepted
      without the quartic when Weyl's bound (lambda_c + lambda_n - ||Q_n - Q_c||_2) / 2 already
      clears it;
-  4. the hull of the six vertices at least epsilon + delta from every zone (PAPER_NOTES 4),
+  4. the hull of the six vertices at least epsilon + delta from every zone (paper notes 4),
      accepted without the exact distance when bounding boxes are already that far apart.
-Edge cost (PAPER_NOTES 7): zeta_s * sum_l |P_l,n - P_l,c| plus either
+Edge cost (paper notes 7): zeta_s * sum_l |P_l,n - P_l,c| plus either
   exposure: zeta_h * dt * sum over every UAV of the time-average presence under it along the
             segment (3-point Gauss-Legendre in normalised time s, positions at beta(s)), or
   paper:    zeta_h * sum_l |Pr(P_l,n, t_n) - Pr(P_l,c, t_c)|.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
 
 
 def quintic_beta(s: FloatArray) -> FloatArray:
-    """Minimum-jerk time law beta(s) = 10 s^3 - 15 s^4 + 6 s^5 (PAPER_NOTES 6)."""
+    """Minimum-jerk time law beta(s) = 10 s^3 - 15 s^4 + 6 s^5 (paper notes 6)."""
     return np.asarray(10.0 * s**3 - 15.0 * s**4 + 6.0 * s**5, dtype=np.float64)
 
 
@@ -190,7 +192,7 @@ def _successors_need_zone_test(
 def _q_cd(
     p: FloatArray, e0_inv: FloatArray
 ) -> tuple[float, float, float, float]:  # pragma: no cover
-    """Q_CD = [P2 - P1, P3 - P1] E0^-1 of leader positions p (3, 2) (PAPER_NOTES 1), row-major."""
+    """Q_CD = [P2 - P1, P3 - P1] E0^-1 of leader positions p (3, 2) (paper notes 1), row-major."""
     a0 = p[1, 0] - p[0, 0]
     a1 = p[2, 0] - p[0, 0]
     b0 = p[1, 1] - p[0, 1]
@@ -224,8 +226,8 @@ def _segment_valid(
 
     pn: (3, 2) next leader positions; six: (6, 2) scratch whose first 3 rows hold the current
     leaders. Checks, cheapest first: lambda_1 of the end (con2, Theorem 1), lambda_1 over the
-    whole segment (PAPER_NOTES 3: Weyl bound, then the convexity bound, then the exact
-    minimum), and, if check_zones, the swept hull against every inflated zone (PAPER_NOTES 4).
+    whole segment (paper notes 3: Weyl bound, then the convexity bound, then the exact
+    minimum), and, if check_zones, the swept hull against every inflated zone (paper notes 4).
     """
     qn00, qn01, qn10, qn11 = _q_cd(pn, e0_inv)
     un0 = qn00 + qn11
@@ -515,7 +517,7 @@ def astar_run(
             ):
                 continue
 
-            # ---- edge cost (PAPER_NOTES 7) ---------------------------------------------
+            # ---- edge cost (paper notes 7) ---------------------------------------------
             cost = zeta_s * dp * dist
             if any_bump:
                 if cost_model == COST_EXPOSURE:

@@ -1,5 +1,8 @@
-"""Outer and inner loops (paper Section VIII, PAPER_NOTES 11 and 12): the thrust/attitude
-mapping, saturation, and closed-loop behaviour of the flight core (step, tracking, take-off)."""
+"""Outer and inner loops (paper Section VIII, paper notes 11 and 12): the thrust/attitude
+mapping, saturation, and closed-loop behaviour of the flight core (step, tracking, take-off).
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
+"""
 
 from __future__ import annotations
 
@@ -95,7 +98,7 @@ def _fixed(position: tuple[float, float, float]) -> Trajectory:
 
 
 def _min_jerk(start: np.ndarray, end: np.ndarray, duration_s: float) -> Trajectory:
-    """The quintic time law 10 s^3 - 15 s^4 + 6 s^5 (PAPER_NOTES 6) from start to end."""
+    """The quintic time law 10 s^3 - 15 s^4 + 6 s^5 (paper notes 6) from start to end."""
     d = end - start
 
     def at(t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -108,7 +111,7 @@ def _min_jerk(start: np.ndarray, end: np.ndarray, duration_s: float) -> Trajecto
     return at
 
 
-# --- outer loop: thrust and attitude from the acceleration command (PAPER_NOTES 11) -------
+# --- outer loop: thrust and attitude from the acceleration command (paper notes 11) -------
 
 
 @settings(max_examples=50, deadline=None)
@@ -144,7 +147,7 @@ def test_plus_x_acceleration_at_zero_yaw_pitches_forward() -> None:
 def test_unsaturated_command_produces_the_paper_acceleration(
     psi: float, dr: list[float], dv: list[float], a_d: list[float]
 ) -> None:
-    # F_bar_d k_b(phi_d, theta_d, psi) - g e3 = U for any yaw (PAPER_NOTES 11).
+    # F_bar_d k_b(phi_d, theta_d, psi) - g e3 = U for any yaw (paper notes 11).
     state = fc.hover_state((3.0, -2.0, 10.0), psi)
     r_d, v_d, acc = state[IX_POS] + dr, np.array(dv), np.array(a_d)
     cmd = attitude_command(state, r_d, v_d, acc, AIRFRAME, GAINS)

@@ -1,4 +1,7 @@
-"""Property tests of the continuum-deformation math (PAPER_NOTES 1-5)."""
+"""Property tests of the continuum-deformation math (paper notes 1-5).
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,8 @@
-"""The 14-state quadcopter model (paper Section VII, PAPER_NOTES 10), ground contact, the
-integrator, the batch flight core's helpers and the airframe configuration."""
+"""The 14-state quadcopter model (paper Section VII, paper notes 10), ground contact, the
+integrator, the batch flight core's helpers and the airframe configuration.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
+"""
 
 from __future__ import annotations
 

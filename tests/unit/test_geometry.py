@@ -1,4 +1,7 @@
-"""No-fly-zone clearance of the swept formation (PAPER_NOTES 4) against shapely."""
+"""No-fly-zone clearance of the swept formation (paper notes 4) against shapely.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
+"""
 
 from __future__ import annotations
 

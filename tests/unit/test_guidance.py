@@ -1,5 +1,8 @@
 """Guidance laws (vehicle.guidance): the leaders' quintic time law, formation combination,
-take-off and landing profiles."""
+take-off and landing profiles.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
+"""
 
 from __future__ import annotations
 
@@ -58,7 +61,7 @@ def _sample_plan() -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_min_jerk_boundary_conditions() -> None:
-    # PAPER_NOTES 6: beta goes 0 -> 1 with zero first and second derivatives at both ends.
+    # paper notes 6: beta goes 0 -> 1 with zero first and second derivatives at both ends.
     assert min_jerk(0.0) == (0.0, 0.0, 0.0)
     assert min_jerk(1.0) == (1.0, 0.0, 0.0)
     assert min_jerk(-0.3) == (0.0, 0.0, 0.0)

@@ -1,4 +1,7 @@
-"""A* optimality against an independent uniform-cost search (PAPER_NOTES 8, 9) and limits."""
+"""A* optimality against an independent uniform-cost search (paper notes 8, 9) and limits.
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""Leaders' time law, collinear merging and sampling (ground_station.trajectory)."""
+"""Leaders' time law, collinear merging and sampling (ground_station.trajectory).
+
+"paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
+"""
 
 from __future__ import annotations
 
@@ -50,7 +53,7 @@ def test_quintic_boundary_conditions_and_peaks() -> None:
     np.testing.assert_allclose(d2beta, [0.0, 0.0], atol=1e-15)
     s = np.linspace(0.0, 1.0, 100_001)
     beta, dbeta, d2beta = quintic(s)
-    assert np.all(np.diff(beta) >= 0.0)  # monotone 0 -> 1 (PAPER_NOTES 6)
+    assert np.all(np.diff(beta) >= 0.0)  # monotone 0 -> 1 (paper notes 6)
     assert dbeta.max() == pytest.approx(1.875, rel=1e-8)
     assert s[np.argmax(dbeta)] == pytest.approx(0.5)
     assert np.abs(d2beta).max() == pytest.approx(10.0 / np.sqrt(3.0), rel=1e-6)
