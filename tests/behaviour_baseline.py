@@ -14,6 +14,9 @@ messages (STATUSTEXTs at one instant arrive in wall-time order). Raw channels (`
 `cdf/sim/...`) are left out: their log time of the ground station's and the clock's samples
 is the last tick seen, which zenoh may deliver after the frames it caused (`sim.topics`).
 
+`tests/baselines/behaviour-67beacc.json` is the record at the start of issue 12 (the layout
+refactor): recorded twice at 67beacc, 0 differences between the two (2.6 min each).
+
 `compare` prints one line per difference and exits 1 if there is any. A run's tail (after
 the fleet has landed, until the stop the launcher requests once everything is down) depends
 on wall time, so channels are compared up to the last bucket that ends before both runs'
