@@ -364,7 +364,7 @@ def vehicle_target(plan_path: str) -> Target:
     sending them, one per vehicle per simulated second, whatever it is fed)."""
     from fleet_wire.bus import BusKeyError, parse_vehicle_key
     from ground_station.plan_io import load_plan
-    from sim.launcher import fleet_file
+    from sim.run_files import fleet_file
     from vehicle.bus_link import build_host
     from vehicle.fleet_config import fleet_config_from_mapping
 

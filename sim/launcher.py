@@ -82,15 +82,10 @@ from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
 from sim.bus_io import StopDrain
-from sim.inprocess import (
-    HOLD_AFTER_S,
-    FlightSummary,
-    SimError,
-    flight_metrics,
-    resolve_plan,
-    scenario_targets,
-)
+from sim.inprocess import HOLD_AFTER_S, SimError, resolve_plan
 from sim.rerun_view import run_folder_sink
+from sim.run_files import fleet_file
+from sim.run_metrics import FlightSummary, flight_metrics, scenario_targets
 from sim.telemetry import FleetTelemetry
 from vehicle.disturbance import Disturbance, format_disturbance
 from vehicle.errors import VehicleConfigError
@@ -136,33 +131,6 @@ def free_tcp_endpoint() -> str:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def fleet_file(scenario: Scenario, period_s: float = 0.02) -> dict[str, Any]:
-    """The fleet file (`vehicle.fleet_config`) of a scenario: vehicle i is system i + 1."""
-    af = scenario.airframe
-    return {
-        "home": {
-            "lat_deg": scenario.home.lat_deg,
-            "lon_deg": scenario.home.lon_deg,
-            "alt_m": scenario.home.alt_m,
-        },
-        "airframe": {
-            "mass_kg": af.mass_kg,
-            "max_thrust_n": af.max_thrust_n,
-            "max_tilt_rad": af.max_tilt_rad,
-            "max_speed_mps": af.max_speed_mps,
-            "max_accel_mps2": af.max_accel_mps2,
-            "max_climb_mps": af.max_climb_mps,
-        },
-        "takeoff_altitude_m": scenario.z_m,
-        "period_s": period_s,
-        "leader_sysids": [1, 2, 3],
-        "vehicles": [
-            {"sysid": i + 1, "initial_position_enu_m": [float(p[0]), float(p[1]), 0.0]}
-            for i, p in enumerate(scenario.everyone_initial)
-        ],
-    }
 
 
 def split_sysids(n_vehicles: int, n_processes: int) -> list[tuple[int, int]]:

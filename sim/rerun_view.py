@@ -53,7 +53,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-from pymavlink.dialects.v20 import common as mav
 
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, BusKeyError, parse_vehicle_key
 from fleet_wire.clock import ClockMessageError, ClockTick
@@ -64,6 +63,7 @@ from fleet_wire.mavlink import (
     StatustextAssembler,
     decode_px4_custom_mode,
     decode_start_at,
+    mav,
 )
 
 if TYPE_CHECKING:

@@ -1,4 +1,16 @@
-"""Import boundaries between the packages, checked statically (ast) and at run time."""
+"""Import boundaries between the packages, checked statically (ast) and at run time.
+
+Static checks parse every .py under the four packages with `ast` and see every import
+statement in the file: module level, inside functions (lazy imports) and under
+`if TYPE_CHECKING:` alike; relative imports are resolved against the file's package, and
+`from pkg import name` counts as importing `pkg.name` when `name` is a submodule (else `pkg`).
+
+- No import cycle among the project's modules (strongly connected components of the graph).
+- `fleet_wire` (the wire contract) imports none of the other three packages.
+- Neither side (`ground_station`, `vehicle`) imports the other, nor the `sim` tooling.
+- `pymavlink` is imported directly only in `fleet_wire` (and `PYMAVLINK_ALLOWED`): everyone
+  else takes the dialect and the codec from `fleet_wire.mavlink`, so both sides agree on it.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +18,8 @@ import ast
 import subprocess
 import sys
 import sysconfig
+from collections.abc import Iterator
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -14,6 +28,13 @@ pytestmark = pytest.mark.contract
 
 ROOT = Path(__file__).resolve().parents[2]
 STDLIB = set(sys.stdlib_module_names)
+PACKAGES = ("fleet_wire", "ground_station", "vehicle", "sim")
+
+# Modules outside `fleet_wire` allowed to import `pymavlink` directly, each with its reason.
+# Empty today: the one former importer (`sim.rerun_view`, for the dialect's message ids and
+# enums) takes the same module object from `fleet_wire.mavlink.mav`. Add a module here only
+# for a real MAVLink adapter that needs pymavlink beyond what `fleet_wire.mavlink` exports.
+PYMAVLINK_ALLOWED: dict[str, str] = {}
 
 
 def _imports(path: Path) -> set[str]:
@@ -33,10 +54,125 @@ def _files(package: str) -> list[Path]:
     return files
 
 
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+@cache
+def _project_modules() -> dict[str, Path]:
+    return {_module_name(f): f for package in PACKAGES for f in _files(package)}
+
+
+def _imported_modules(path: Path, modules: dict[str, Path]) -> Iterator[tuple[str, int]]:
+    """(module, line) for every import in `path`, absolute dotted names, any module (not
+    only the project's); relative imports resolved; `from a import b` yields `a.b` when
+    `a.b` is a project module, else `a`."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base_parts = package.split(".")
+                if node.level - 1 > 0:
+                    base_parts = base_parts[: -(node.level - 1)]
+                base = ".".join(p for p in [*base_parts, node.module or ""] if p)
+            else:
+                base = node.module or ""
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                yield (sub if sub in modules else base), node.lineno
+
+
+@cache
+def _graph() -> dict[str, set[str]]:
+    """Project module -> the project modules it imports (itself excluded)."""
+    modules = _project_modules()
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for mod, path in modules.items():
+        for target, _ in _imported_modules(path, modules):
+            # `import a.b.c` names a.b.c; the closest project module it names is the edge
+            while target and target not in modules:
+                target = target.rpartition(".")[0]
+            if target and target != mod:
+                graph[mod].add(target)
+    return graph
+
+
+def strongly_connected_components(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Tarjan's algorithm (iterative); every component, singletons included, sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    components: list[list[str]] = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work: list[tuple[str, Iterator[str]]] = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, successors = work[-1]
+            for succ in successors:
+                if succ not in index:
+                    index[succ] = low[succ] = len(index)
+                    stack.append(succ)
+                    on_stack.add(succ)
+                    work.append((succ, iter(sorted(graph[succ]))))
+                    break
+                if succ in on_stack:
+                    low[node] = min(low[node], index[succ])
+            else:
+                work.pop()
+                if work:
+                    parent = work[-1][0]
+                    low[parent] = min(low[parent], low[node])
+                if low[node] == index[node]:
+                    component: list[str] = []
+                    while True:
+                        member = stack.pop()
+                        on_stack.discard(member)
+                        component.append(member)
+                        if member == node:
+                            break
+                    components.append(sorted(component))
+    return sorted(components)
+
+
+def test_scc_finds_a_cycle() -> None:
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    cycles = [c for c in strongly_connected_components(graph) if len(c) > 1]
+    assert cycles == [["a", "b", "c"]]
+
+
+def test_graph_sees_the_project() -> None:
+    graph = _graph()
+    assert {"fleet_wire.mavlink", "ground_station.fleet", "vehicle.host", "sim.launcher"} <= set(
+        graph
+    )
+    assert "fleet_wire.decoder" in graph["fleet_wire.mavlink"]  # a module-level import
+    assert "ground_station.fleet.link" in graph["ground_station.fleet"]  # a lazy import
+
+
+def test_no_import_cycle() -> None:
+    cycles = [c for c in strongly_connected_components(_graph()) if len(c) > 1]
+    assert not cycles, "import cycles (modules of each strongly connected component): " + (
+        "; ".join(", ".join(c) for c in cycles)
+    )
+
+
 @pytest.mark.parametrize(
     ("package", "forbidden"),
     [
-        ("ground_station", {"vehicle"}),
+        ("ground_station", {"vehicle", "sim"}),
         ("vehicle", {"ground_station", "sim"}),
         ("fleet_wire", {"ground_station", "vehicle", "sim"}),
     ],
@@ -44,6 +180,35 @@ def _files(package: str) -> list[Path]:
 def test_forbidden_imports(package: str, forbidden: set[str]) -> None:
     bad = {str(f.relative_to(ROOT)): _imports(f) & forbidden for f in _files(package)}
     assert not {k: v for k, v in bad.items() if v}
+
+
+def test_forbidden_imports_in_graph() -> None:
+    # the same rules on the resolved graph (catches relative imports that climb packages)
+    forbidden = {
+        "ground_station": {"vehicle", "sim"},
+        "vehicle": {"ground_station", "sim"},
+        "fleet_wire": {"ground_station", "vehicle", "sim"},
+    }
+    bad = {
+        (mod, target)
+        for mod, targets in _graph().items()
+        for target in targets
+        if target.split(".")[0] in forbidden.get(mod.split(".")[0], set())
+    }
+    assert not bad, sorted(bad)
+
+
+def test_pymavlink_only_in_fleet_wire() -> None:
+    modules = _project_modules()
+    bad = sorted(
+        f"{mod}:{line}"
+        for mod, path in modules.items()
+        if not mod.startswith("fleet_wire") and mod not in PYMAVLINK_ALLOWED
+        for target, line in _imported_modules(path, modules)
+        if target.split(".")[0] == "pymavlink"
+    )
+    assert not bad, f"direct pymavlink imports (use fleet_wire.mavlink): {bad}"
+    assert set(PYMAVLINK_ALLOWED) <= set(modules), "stale PYMAVLINK_ALLOWED entry"
 
 
 def test_fleet_wire_only_stdlib_pymavlink_zenoh() -> None:

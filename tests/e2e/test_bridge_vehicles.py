@@ -17,7 +17,7 @@ from fleet_wire.mavlink import mav
 from fleet_wire.mission_items import TimedWaypointSpec, encode_leader_mission
 from fleet_wire.signing import SigningKey, write_key_file
 from ground_station.scenario import load_scenario
-from sim.launcher import fleet_file
+from sim.run_files import fleet_file
 from tests.e2e.test_udp_bridge import _recv, procs  # noqa: F401  (procs is a fixture)
 from tests.e2e.test_world_clock import Proc, free_port
 from tests.scenarios_small import small_scenario_toml

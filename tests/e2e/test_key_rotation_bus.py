@@ -14,7 +14,7 @@ import pytest
 
 from fleet_wire.signing import SETUP_SIGNING_ID, SigningKey, write_key_file
 from ground_station.scenario import load_scenario
-from sim.launcher import fleet_file
+from sim.run_files import fleet_file
 from tests.e2e.test_world_clock import REPO, Proc, free_port
 from tests.scenarios_small import small_scenario_toml
 

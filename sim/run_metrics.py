@@ -1,0 +1,150 @@
+"""The figures a run is judged by: the summary it reports and the safety metrics behind it.
+
+Both kinds of run score a flight here, so their summary.json files carry the same keys
+computed the same way: the in-process run (`sim.inprocess`, positions sampled every guidance
+period) and the multi-process run (`sim.launcher`, the downlinked LOCAL_POSITION_NED samples).
+
+Units: distances in metres, times in seconds (simulated time unless named wall_*), positions
+in the scenario's local ENU frame, arrays (T,) sample times and (T, N, 3) positions for N UAVs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+
+from ground_station.scenario import Scenario
+from ground_station.trajectory import LeaderTrajectory
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FlightSummary:
+    """What a run reports in summary.json; the multi-process run writes the same keys.
+
+    Distances in metres, times in seconds. max_deviation_m is the largest |r_i - r_i,HT| over
+    the mission window, all UAVs, in 3-D; nfz_violations counts samples (one per UAV per
+    period, whole flight) inside a no-fly zone inflated by epsilon; min_nfz_clearance_m is the
+    smallest horizontal distance of any UAV to any zone; final_position_error_m is the
+    largest 3-D distance of a UAV from its target (at z) at the end of the post-mission hold.
+    """
+
+    mission_complete: bool
+    vehicles: int
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    min_separation_m: float
+    required_separation_m: float
+    max_deviation_m: float
+    delta_m: float
+    nfz_violations: int
+    min_nfz_clearance_m: float
+    final_position_error_m: float
+    mode: str = "in-process"
+    mission_start_s: float = math.nan
+    mission_end_s: float = math.nan
+    failsafes: int = 0
+    failure: str | None = None
+    """Why the flight did not complete as commanded (None: it did), one line."""
+    telemetry_digest: dict[str, Any] | None = None
+    """`sim.telemetry.FleetTelemetry.telemetry_digest` of the vehicles' frames (None: not
+    taken; the multi-process run adds its own from the bus to summary.json)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in self.__dict__.items():
+            out[key] = None if isinstance(value, float) and not math.isfinite(value) else value
+        return out
+
+
+def min_pairwise_distance_m(positions_enu_m: FloatArray, chunk: int = 2048) -> float:
+    """Smallest distance between two UAVs over all samples: positions (T, N, 3)."""
+    n = positions_enu_m.shape[1]
+    iu, ju = np.triu_indices(n, k=1)
+    best = math.inf
+    for k in range(0, positions_enu_m.shape[0], chunk):
+        p = positions_enu_m[k : k + chunk]
+        d = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1)
+        best = min(best, float(d.min()))
+    return best
+
+
+def zone_distances_m(scenario: Scenario, positions_enu_m: FloatArray) -> FloatArray:
+    """Horizontal distance (m) of every sample (T, N) to the nearest no-fly zone (0 inside)."""
+    flat = positions_enu_m.reshape(-1, 3)[:, :2]
+    points = shapely.points(flat)
+    best = np.full(flat.shape[0], np.inf)
+    for zone in scenario.zones:
+        best = np.minimum(best, shapely.distance(shapely.Polygon(zone), points))
+    return np.asarray(best.reshape(positions_enu_m.shape[:2]), dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class FlightMetrics:
+    """The safety figures of a flight, from sampled positions (see FlightSummary)."""
+
+    min_separation_m: float
+    max_deviation_m: float
+    nfz_violations: int
+    min_nfz_clearance_m: float
+
+    def summary_fields(self, scenario: Scenario) -> dict[str, Any]:
+        """The FlightSummary fields these figures fill, with the bounds they are judged by."""
+        return {
+            "min_separation_m": self.min_separation_m,
+            "required_separation_m": 2.0 * scenario.epsilon_m,
+            "max_deviation_m": self.max_deviation_m,
+            "delta_m": scenario.delta_m,
+            "nfz_violations": self.nfz_violations,
+            "min_nfz_clearance_m": self.min_nfz_clearance_m,
+        }
+
+
+def flight_metrics(
+    scenario: Scenario,
+    trajectory: LeaderTrajectory,
+    alphas: FloatArray,
+    t_s: FloatArray,
+    positions_enu_m: FloatArray,
+    mission_start_s: float,
+    mission_end_s: float,
+) -> FlightMetrics:
+    """Separation, deviation from the plan's r_HT in the mission window, no-fly zones.
+
+    t_s (T,) sample times (s); positions_enu_m (T, N, 3). The same function scores the
+    in-process flight (every guidance period) and the multi-process one (the downlinked
+    LOCAL_POSITION_NED samples).
+    """
+    deviation = math.nan
+    if not math.isnan(mission_start_s) and t_s.size:
+        end = mission_end_s if not math.isnan(mission_end_s) else float(t_s[-1])
+        window = (t_s >= mission_start_s) & (t_s <= end)
+        if window.any():
+            pos_l, _, _ = trajectory.sample(t_s[window] - mission_start_s + trajectory.times_s[0])
+            desired_xy = np.einsum("nl,tlj->tnj", alphas, pos_l)
+            desired = np.concatenate(
+                [desired_xy, np.full((*desired_xy.shape[:2], 1), scenario.z_m)], axis=-1
+            )
+            deviation = float(np.linalg.norm(positions_enu_m[window] - desired, axis=-1).max())
+    if scenario.zones and t_s.size:
+        nfz_d = zone_distances_m(scenario, positions_enu_m)
+    else:
+        nfz_d = np.full(1, np.inf)
+    return FlightMetrics(
+        min_separation_m=min_pairwise_distance_m(positions_enu_m) if t_s.size else math.nan,
+        max_deviation_m=deviation,
+        nfz_violations=int(np.count_nonzero(nfz_d < scenario.epsilon_m)),
+        min_nfz_clearance_m=float(nfz_d.min()),
+    )
+
+
+def scenario_targets(scenario: Scenario, alphas: FloatArray) -> FloatArray:
+    """(N, 2) target positions of every UAV: alpha-weights applied to the leaders' targets."""
+    return np.asarray(alphas @ scenario.leaders_target, dtype=np.float64)
