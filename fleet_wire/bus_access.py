@@ -72,7 +72,7 @@ dictionaries this module returns (`router_access_config`, `client_auth_config`,
 `dictionary_file_text`) hold them in clear: write them to 0600 files or pass them straight to
 `zenoh.Config.insert_json5`, never log them.
 
-How a run hands them out (`python -m sim run --bus-auth`, `sim.launcher`): the launcher
+How a run hands them out (`python -m sim run --bus-auth`, `sim.run.launcher`): the launcher
 generates them (`generate_credentials`) or takes them from a 0600 file of `{user: password}`
 (`read_password_file`, `given_credentials`), and writes each child its own as one JSON line on
 the child's stdin (`credentials_line`, `fleet_credentials_line`; the child, started with

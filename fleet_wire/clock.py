@@ -47,7 +47,7 @@ step beyond MAX_STEP, a time that is not finite or negative, and, when the reade
 period, a t_s that is not step_time_s(step, period_s). Then each receiver judges a valid
 message against its own state: a participant's `ClockFollower` takes only the tick that
 follows the one it has (a repeated, backward or far-future tick is dropped and counted);
-the world (`sim.clock`) counts and ignores a StepDone for any step but the current one, or
+the world (`sim.world.clock`) counts and ignores a StepDone for any step but the current one, or
 from a name it does not expect. Nothing on the clock plane raises out of a receive path.
 
 Subscribers must keep the arrival order across keys: zenoh-python runs each subscriber's

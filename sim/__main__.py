@@ -145,9 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                      help="the ground station's live status (default: on a terminal)")  # fmt: skip
     from sim.bridge import add_bridge_arguments
-    from sim.replay import add_replay_arguments
-    from sim.view import add_view_arguments
-    from sim.world import add_world_arguments
+    from sim.record.replay import add_replay_arguments
+    from sim.view.live import add_view_arguments
+    from sim.world.process import add_world_arguments
 
     add_world_arguments(sub.add_parser("world", help="the bus router and the lockstep clock"))
     add_bridge_arguments(
@@ -157,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_replay_arguments(
         sub.add_parser("replay", help="rebuild a run's rerun recording from its MCAP")
     )
-    from sim.record import add_record_arguments
+    from sim.record.recorder import add_record_arguments
 
     add_record_arguments(
         sub.add_parser("record", help="record every bus sample (raw and decoded) into an MCAP")
@@ -166,8 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sim.inprocess import run_in_process
-    from sim.rerun_view import parse_rerun_sink
+    from sim.run.inprocess import run_in_process
+    from sim.view.pipeline import parse_rerun_sink
     from vehicle.disturbance import parse_disturbances
 
     if list(args.rerun) != ["save"]:  # `save` alone: DIR/run.rrd
@@ -196,8 +196,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         from pathlib import Path
 
-        from sim.bus_io import check_endpoint
-        from sim.launcher import LaunchConfig, launch
+        from sim.bus.session import check_endpoint
+        from sim.run.launcher import LaunchConfig, launch
 
         if args.bus is not None:
             check_endpoint("--bus", args.bus)
@@ -267,10 +267,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(argv) if argv is not None else None)
-    from sim.inprocess import SimError
+    from sim.run.inprocess import SimError
 
     if args.command == "world":
-        from sim.world import cmd_world
+        from sim.world.process import cmd_world
 
         return cmd_world(args)
     if args.command == "bridge":
@@ -278,11 +278,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return cmd_bridge(args)
     if args.command == "view":
-        from sim.view import cmd_view
+        from sim.view.live import cmd_view
 
         return cmd_view(args)
     if args.command == "replay":
-        from sim.replay import cmd_replay
+        from sim.record.replay import cmd_replay
 
         return cmd_replay(args)
     if args.command == "reliability":
@@ -315,7 +315,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.connect is not None:
             import json
 
-            from sim.bus_io import BusArgumentError, check_endpoint
+            from sim.bus.session import BusArgumentError, check_endpoint
             from sim.fuzz import publish_campaign
 
             try:
@@ -334,7 +334,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         return cmd_fuzz(args.inputs, args.seed, names, args.plan)
     if args.command == "record":
-        from sim.record import cmd_record
+        from sim.record.recorder import cmd_record
 
         return cmd_record(args)
     try:

@@ -413,3 +413,43 @@ def run_bench_signing(runs: int) -> int:
     print(json.dumps(bench_signing(runs)), flush=True)
     print(json.dumps(bench_signing_ground_station(runs)), flush=True)
     return 0
+
+
+def bench_host(runs: int, n_vehicles: int = 18, sim_s: float = 5.0) -> dict[str, Any]:
+    """Wall time per simulated second of `n_vehicles` in one `vehicle.host.VehicleHost` at
+    the default rates (armed, climbed, holding: the flying closed loop and every endpoint's
+    telemetry), after a 0.2 s warm-up that compiles the kernels; median over `runs`."""
+    from vehicle.autopilot import AutopilotConfig
+    from vehicle.host import VehicleConfig, VehicleHost
+
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1 (got {runs})")
+    per_sim_s: list[float] = []
+    for _ in range(runs):
+        free = AutopilotConfig(require_mission_to_arm=False)
+        host = VehicleHost(
+            [
+                VehicleConfig(s, (2.0 * s, 0.0, 0.0), autopilot=free)
+                for s in range(1, n_vehicles + 1)
+            ]
+        )
+        for sysid in host.sysids:
+            host.autopilot(sysid).arm(0.0, host.state(sysid))
+            host.autopilot(sysid).takeoff(0.0, host.state(sysid), 10.0)
+        host.run(0.2)
+        t0 = time.perf_counter()
+        host.run(sim_s)
+        per_sim_s.append((time.perf_counter() - t0) / sim_s)
+    median = statistics.median(per_sim_s)
+    return {
+        "vehicles": n_vehicles,
+        "runs": runs,
+        "wall_ms_per_sim_s_median": round(1e3 * median, 2),
+        "wall_ms_per_sim_s_all": [round(1e3 * x, 2) for x in per_sim_s],
+        "real_time_factor_median": round(1.0 / median, 1),
+    }
+
+
+def run_bench_host(runs: int) -> int:
+    print(json.dumps(bench_host(runs)), flush=True)
+    return 0

@@ -90,7 +90,7 @@ from fleet_wire.bus_access import (
 from fleet_wire.decoder import LAYOUTS, DecodedFrame, MessageLayout, WireDecoder
 from fleet_wire.signing import OK, SignatureVerifier, SigningError, SigningKey, read_key_file
 from ground_station.fleet.link_signing import UplinkSigner
-from sim.bus_io import (
+from sim.bus.session import (
     BusArgumentError,
     BusSession,
     check_endpoint,

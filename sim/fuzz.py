@@ -13,9 +13,9 @@ drawn from a seeded generator (`SampleFuzzer`) that mixes what a faulty or hosti
   world messages (not JSON, wrong types, non-finite or huge positions, deep nesting).
 
 Targets (pure cores, in this process, each fed every input): the validating decoder
-(`fleet_wire.decoder`), the recorder core (`sim.record.FlightRecorder`, writing MCAP to
-/dev/null), the launcher's telemetry (`sim.telemetry.FleetTelemetry`), the rerun view
-pipeline (`sim.rerun_view.RerunFleetView`, rows sent to a recording saved to /dev/null), and
+(`fleet_wire.decoder`), the recorder core (`sim.record.recorder.FlightRecorder`, writing MCAP to
+/dev/null), the launcher's telemetry (`sim.run.telemetry.FleetTelemetry`), the rerun view
+pipeline (`sim.view.pipeline.RerunFleetView`, rows sent to a recording saved to /dev/null), and
 the ground station's downlink path (the decoder, pymavlink's decode of the watched ids and
 `TelemetryState.on_message`, as the link's feeder runs them), and the UDP bridge's core
 (`sim.bridge.BridgeCore`, each sample both from the bus and as a datagram). No exception
@@ -259,8 +259,8 @@ def decoder_target() -> Target:
 
 
 def recorder_target(plan_path: str | None) -> Target:
-    from sim.mcap_io import RecordWriter
-    from sim.record import FlightRecorder, load_context
+    from sim.record.mcap_io import RecordWriter
+    from sim.record.recorder import FlightRecorder, load_context
 
     stream = _null_stream()
     core = FlightRecorder(RecordWriter(stream), load_context(plan_path, None))
@@ -284,7 +284,7 @@ def recorder_target(plan_path: str | None) -> Target:
 
 
 def telemetry_target() -> Target:
-    from sim.telemetry import FleetTelemetry
+    from sim.run.telemetry import FleetTelemetry
 
     telemetry = FleetTelemetry(SYSIDS)
 
@@ -301,7 +301,7 @@ def telemetry_target() -> Target:
 def view_target(plan_path: str) -> Target:
     import rerun as rr
 
-    from sim.rerun_view import RerunFleetView, load_view_plan
+    from sim.view.pipeline import RerunFleetView, load_view_plan
 
     rec = rr.RecordingStream("cdf-fuzz")
     rec.save(os.devnull)
@@ -364,7 +364,7 @@ def vehicle_target(plan_path: str) -> Target:
     sending them, one per vehicle per simulated second, whatever it is fed)."""
     from fleet_wire.bus import BusKeyError, parse_vehicle_key
     from ground_station.plan_io import load_plan
-    from sim.run_files import fleet_file
+    from sim.run.files import fleet_file
     from vehicle.bus_link import build_host
     from vehicle.fleet_config import fleet_config_from_mapping
 
@@ -577,7 +577,7 @@ def publish_campaign(
     import zenoh
 
     from fleet_wire.bus_access import client_auth_config
-    from sim.bus_io import BusSession
+    from sim.bus.session import BusSession
 
     fuzzer = SampleFuzzer(seed, invalid_only=invalid_only)
     access = None if credentials is None else client_auth_config(credentials)

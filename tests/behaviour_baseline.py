@@ -12,7 +12,7 @@ times, failsafes, the telemetry digests), and a digest of every decoded MCAP cha
 of (log_time_ns, data) of its messages in file order, or for `cdf/events` of the sorted
 messages (STATUSTEXTs at one instant arrive in wall-time order). Raw channels (`cdf/mav/...`,
 `cdf/sim/...`) are left out: their log time of the ground station's and the clock's samples
-is the last tick seen, which zenoh may deliver after the frames it caused (`sim.topics`).
+is the last tick seen, which zenoh may deliver after the frames it caused (`sim.record.topics`).
 
 `tests/baselines/behaviour-67beacc.json` is the record at the start of issue 12 (the layout
 refactor): recorded twice at 67beacc, 0 differences between the two (2.6 min each).
@@ -51,7 +51,7 @@ UNORDERED_TOPICS = ("cdf/events",)
 
 def fly(scenario: str, mode: str, out: Path) -> dict[str, Any]:
     """One run's record (module doc)."""
-    from sim.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages
 
     cmd = [sys.executable, "-m", "sim", "run", str(REPO / "sim" / "scenarios" / f"{scenario}.toml"),
            "--log-dir", str(out), "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip

@@ -18,7 +18,7 @@ key, which the vehicles refuse once they have switched.
 defines it for a trusted link): every subscriber of the vehicles' in keys receives it. On
 the authenticated bus (`sim run --bus-auth`) those are the fleet's own roles only; the
 recorder blanks the secret of every SETUP_SIGNING before it writes the frame
-(`sim.signed_record.redact_setup_signing`), so the key never reaches an MCAP.
+(`sim.bus.verdicts.redact_setup_signing`), so the key never reaches an MCAP.
 
 `RotationCore` is the pure part (frames out, verdicts in, wall time passed in); `rotate_keys`
 is the shell over one zenoh client session.

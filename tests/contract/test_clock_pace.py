@@ -1,4 +1,4 @@
-"""The world's pace limit against its pause gate (sim.clock, fleet_wire.clock), no sockets.
+"""The world's pace limit against its pause gate (sim.world.clock, fleet_wire.clock), no sockets.
 
 The supervising ground station keeps the world a few steps ahead of the telemetry it has
 read. It used to do so with PauseRequests of its own, and the clock has one pause: a second
@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fleet_wire.clock import NO_PACE_LIMIT, ClockMessageError, ClockTick, PaceLimit
-from sim.clock import ClockConfig, LockstepClock
+from sim.world.clock import ClockConfig, LockstepClock
 
 pytestmark = pytest.mark.contract
 

@@ -35,7 +35,7 @@ from fleet_wire.clock import (
     StopRequest,
     step_time_s,
 )
-from sim.clock import (
+from sim.world.clock import (
     CAUSE_DEADLINE,
     CAUSE_LEFT,
     REJECT_DROPPED,
@@ -412,7 +412,7 @@ def test_release_drops_the_pause_of_a_ground_station_that_is_gone() -> None:
     """A ground station killed while it held the clock: the world releases the pause (in
     force or pending) so that simulated time, and the fleet's failsafes, go on; the gate at
     t = 0 (never started) stays closed."""
-    from sim.clock import ClockConfig, LockstepClock
+    from sim.world.clock import ClockConfig, LockstepClock
 
     clock = LockstepClock(ClockConfig(participants=()))
     assert clock.release(0.0) is False  # not started: the gate stays

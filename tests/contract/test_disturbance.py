@@ -146,7 +146,7 @@ def test_command_lines_refuse_bad_values_in_one_line(
 def test_vehicle_command_line_refuses_a_vehicle_it_does_not_host(tmp_path: Path) -> None:
     import json
 
-    from sim.run_files import fleet_file
+    from sim.run.files import fleet_file
     from tests.scenarios_small import small_scenario
 
     (tmp_path / "fleet.json").write_text(json.dumps(fleet_file(small_scenario())))

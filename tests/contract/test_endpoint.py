@@ -291,13 +291,10 @@ def test_leader_completion_is_reported_to_followers() -> None:
 
 
 def test_real_autopilot_accepts_the_protocol() -> None:
-    """The endpoint with vehicle.autopilot.Autopilot (if implemented) behind it."""
-    autopilot_module = pytest.importorskip("vehicle.autopilot")
-    try:
-        real = autopilot_module.Autopilot(7, 10.0)
-    except NotImplementedError:
-        pytest.skip("vehicle.autopilot.Autopilot is not implemented yet")
-    endpoint, _ = make_endpoint(sysid=7, autopilot=real)  # type: ignore[arg-type]
+    """The endpoint with the real `vehicle.autopilot.Autopilot` behind it."""
+    from vehicle.autopilot import Autopilot
+
+    endpoint, _ = make_endpoint(sysid=7, autopilot=Autopilot(7, 10.0))  # type: ignore[arg-type]
     rig = Rig(endpoint)
     client = GcsMissionClient(rig, 7)
     client.upload(follower_items(), 0.0)

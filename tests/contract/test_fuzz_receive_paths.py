@@ -19,9 +19,9 @@ from fleet_wire.clock import ClockTick
 from fleet_wire.decoder import build_frame
 from fleet_wire.mavlink import mav
 from sim.fuzz import TARGET_NAMES, SampleFuzzer, build_targets, run_campaign
-from sim.mcap_io import RecordWriter
-from sim.record import FlightRecorder
-from sim.telemetry import FleetTelemetry
+from sim.record.mcap_io import RecordWriter
+from sim.record.recorder import FlightRecorder
+from sim.run.telemetry import FleetTelemetry
 
 pytestmark = pytest.mark.contract
 
@@ -77,7 +77,7 @@ def test_non_finite_values_are_counted_not_raised() -> None:
     assert core.counts.invalid_fields == 5
     assert core.counts.invalid_ticks == 4
     assert core.t_ns == 140_000_000  # only the valid tick moved the record's clock
-    from sim import topics as tp
+    from sim.record import topics as tp
 
     assert not core.writer.has_channel(tp.pose_topic(2))
     assert not core.writer.has_channel(tp.attitude_topic(2))

@@ -8,6 +8,8 @@ statement in the file: module level, inside functions (lazy imports) and under
 - No import cycle among the project's modules (strongly connected components of the graph).
 - `fleet_wire` (the wire contract) imports none of the other three packages.
 - Neither side (`ground_station`, `vehicle`) imports the other, nor the `sim` tooling.
+- `sim`'s sub-packages import only downwards, in the order of `SIM_LAYERS` (the order the
+  `sim` package's docstring documents).
 - `pymavlink` is imported directly only in `fleet_wire` (and `PYMAVLINK_ALLOWED`): everyone
   else takes the dialect and the codec from `fleet_wire.mavlink`, so both sides agree on it.
 """
@@ -17,7 +19,6 @@ from __future__ import annotations
 import ast
 import subprocess
 import sys
-import sysconfig
 from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
@@ -31,10 +32,24 @@ STDLIB = set(sys.stdlib_module_names)
 PACKAGES = ("fleet_wire", "ground_station", "vehicle", "sim")
 
 # Modules outside `fleet_wire` allowed to import `pymavlink` directly, each with its reason.
-# Empty today: the one former importer (`sim.rerun_view`, for the dialect's message ids and
+# Empty today: the one former importer (`sim.view.pipeline`, for the dialect's message ids and
 # enums) takes the same module object from `fleet_wire.mavlink.mav`. Add a module here only
 # for a real MAVLink adapter that needs pymavlink beyond what `fleet_wire.mavlink` exports.
 PYMAVLINK_ALLOWED: dict[str, str] = {}
+
+SIM_LAYERS: tuple[tuple[str, ...], ...] = (
+    ("sim.__main__", "sim.cli"),
+    ("sim.fuzz", "sim.reliability"),
+    ("sim.bench", "sim.bridge"),
+    ("sim.run",),
+    ("sim.record",),
+    ("sim.view",),
+    ("sim.world",),
+    ("sim.bus",),
+    ("sim", "sim.errors", "sim.readiness"),
+)
+"""`sim`'s units (a sub-package or a top-level module) from the top down: a module may import
+from its own unit and from the units of later layers only (never upwards, never sideways)."""
 
 
 def _imports(path: Path) -> set[str]:
@@ -155,9 +170,12 @@ def test_scc_finds_a_cycle() -> None:
 
 def test_graph_sees_the_project() -> None:
     graph = _graph()
-    assert {"fleet_wire.mavlink", "ground_station.fleet", "vehicle.host", "sim.launcher"} <= set(
-        graph
-    )
+    assert {
+        "fleet_wire.mavlink",
+        "ground_station.fleet",
+        "vehicle.host",
+        "sim.run.launcher",
+    } <= set(graph)
     assert "fleet_wire.decoder" in graph["fleet_wire.mavlink"]  # a module-level import
     assert "ground_station.fleet.link" in graph["ground_station.fleet"]  # a lazy import
 
@@ -198,6 +216,46 @@ def test_forbidden_imports_in_graph() -> None:
     assert not bad, sorted(bad)
 
 
+def _sim_unit(module: str) -> str:
+    """The `SIM_LAYERS` unit a sim module belongs to (its sub-package, else itself)."""
+    units = [u for layer in SIM_LAYERS for u in layer]
+    matches = [u for u in units if module == u or module.startswith(u + ".")]
+    assert matches, f"{module} is in no layer of SIM_LAYERS: add it"
+    return max(matches, key=len)
+
+
+def _sim_layer(unit: str) -> int:
+    return next(i for i, layer in enumerate(SIM_LAYERS) if unit in layer)
+
+
+def test_sim_imports_only_downwards() -> None:
+    bad = []
+    for mod, targets in _graph().items():
+        if mod.split(".")[0] != "sim":
+            continue
+        unit = _sim_unit(mod)
+        for target in targets:
+            if target.split(".")[0] != "sim":
+                continue
+            other = _sim_unit(target)
+            if other != unit and _sim_layer(other) <= _sim_layer(unit):
+                bad.append(f"{mod} -> {target}")
+    assert not bad, "sim imports upwards or sideways (see SIM_LAYERS): " + "; ".join(sorted(bad))
+
+
+def test_sim_layers_name_real_units() -> None:
+    modules = _project_modules()
+    for layer in SIM_LAYERS:
+        for unit in layer:
+            assert unit in modules or unit in {"sim.cli", "sim.errors", "sim.readiness"}, unit
+
+
+def test_layer_rule_catches_an_upward_import() -> None:
+    # the rule itself, on names: a world module importing the recorder is upwards
+    assert _sim_layer(_sim_unit("sim.world.process")) > _sim_layer(_sim_unit("sim.record.x"))
+    assert _sim_unit("sim.record.recorder") == "sim.record"
+
+
 def test_pymavlink_only_in_fleet_wire() -> None:
     modules = _project_modules()
     bad = sorted(
@@ -228,4 +286,3 @@ def test_planner_import_does_not_load_vehicle() -> None:
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
-    assert sysconfig.get_paths()  # interpreter sanity

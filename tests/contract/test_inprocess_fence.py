@@ -1,6 +1,6 @@
 """The in-process run's ground station uploads the fence (issue 10, point 4) as the bus one does.
 
-The fleet is the in-process run's own (`sim.inprocess.in_process_fleet`: the ground station's
+The fleet is the in-process run's own (`sim.run.inprocess.in_process_fleet`: the ground station's
 `flight_plan`, whose fence is the motion space and every no-fly zone, one `VehicleHost` of
 every vehicle, the in-memory ground station), for the small scenario. At the gate (t = 0) the
 ground station uploads the missions, then the fence (mission protocol, mission_type FENCE),
@@ -36,8 +36,8 @@ from ground_station.plan_io import plan_alphas
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
-from sim.inprocess import InProcessFleet, in_process_fleet
-from sim.inprocess_gcs import InProcessGroundStation
+from sim.run.inprocess import InProcessFleet, in_process_fleet
+from sim.run.inprocess_gcs import InProcessGroundStation
 from tests.scenarios_small import small_scenario
 
 pytestmark = pytest.mark.contract

@@ -1,4 +1,4 @@
-"""The in-process ground station (`sim.inprocess_gcs`) against a real VehicleHost, in memory.
+"""The in-process ground station (`sim.run.inprocess_gcs`) against a real VehicleHost, in memory.
 
 Three leaders and a follower (`tests.contract.test_vehicle_host`) are flown through the gated
 sequence of the bus run's ground station: upload and download check, arm, take-off altitude and
@@ -19,7 +19,7 @@ from fleet_wire.clock import step_time_s
 from fleet_wire.mavlink import MavlinkCodec, MavlinkMessage, mav
 from fleet_wire.mission_items import MissionItemInt
 from ground_station.fleet.procedure import Phase, ProcedureConfig, gate_schedule
-from sim.inprocess_gcs import GcsConfig, GcsError, InProcessGroundStation
+from sim.run.inprocess_gcs import GcsConfig, GcsError, InProcessGroundStation
 from tests.contract.hosts import LEADERS, SHIFTS_M
 from tests.contract.test_vehicle_host import make_host, missions
 from vehicle.autopilot import FlightMode

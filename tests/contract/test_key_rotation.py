@@ -17,7 +17,7 @@ from fleet_wire.signing import (
     redact_setup_signing,
 )
 from ground_station.fleet.key_rotation import KeyRotationError, RotationConfig, RotationCore
-from sim.signed_record import redact_sample
+from sim.bus.verdicts import redact_sample
 from tests.contract.test_vehicle_signing import KEY, NEW_KEY, OTHER_KEY, armed_rig, force_disarm
 
 pytestmark = pytest.mark.contract

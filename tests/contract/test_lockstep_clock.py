@@ -1,11 +1,11 @@
-"""The lockstep clock (sim.clock) against the protocol of fleet_wire.clock, without sockets."""
+"""The lockstep clock (sim.world.clock) against fleet_wire.clock's protocol, without sockets."""
 
 from __future__ import annotations
 
 import pytest
 
 from fleet_wire.clock import ClockTick, step_time_s
-from sim.clock import (
+from sim.world.clock import (
     REJECT_FUTURE,
     REJECT_UNKNOWN,
     ClockConfig,

@@ -1,5 +1,5 @@
 """The ground station's pacing (`FleetLink._pace`, the real code) against the world's clock
-(`sim.clock.LockstepClock`, the real state machine), in a seeded discrete-event model.
+(`sim.world.clock.LockstepClock`, the real state machine), in a seeded discrete-event model.
 
 Three actors interleave at random, as threads and processes do on a loaded machine:
 
@@ -30,7 +30,7 @@ from fleet_wire.bus import PACE_KEY, PAUSE_KEY, START_KEY
 from fleet_wire.clock import PaceLimit, PauseRequest
 from ground_station.fleet.link import FleetLink
 from ground_station.fleet.supervision import SupervisionWindow, Supervisor
-from sim.clock import ClockConfig, LockstepClock
+from sim.world.clock import ClockConfig, LockstepClock
 
 pytestmark = pytest.mark.contract
 

@@ -1,4 +1,4 @@
-"""Signing verdicts in the flight record (`sim.signed_record`, `sim.record`, `sim.replay`).
+"""Signing verdicts in the flight record (`sim.bus.verdicts`, `sim.record`: recorder, replay).
 
 With the fleet key the recorder keeps every sample raw, names each refused frame on
 `cdf/signing/rejected` just before its sample, and decodes (and shows) the accepted frames
@@ -17,10 +17,10 @@ from hypothesis import strategies as st
 from fleet_wire.clock import ClockTick
 from fleet_wire.mavlink import mav
 from fleet_wire.signing import OK, FrameSigner, SigningKey
-from sim.mcap_io import RecordWriter, read_record
-from sim.record import FlightRecorder
-from sim.replay import read_run
-from sim.signed_record import VERDICT_TOPIC, RecordedVerdicts, SampleVerifier, verdict_json
+from sim.bus.verdicts import VERDICT_TOPIC, RecordedVerdicts, SampleVerifier, verdict_json
+from sim.record.mcap_io import RecordWriter, read_record
+from sim.record.recorder import FlightRecorder
+from sim.record.replay import read_run
 
 KEY = SigningKey(bytes(range(32)))
 OTHER = SigningKey(bytes(32))
@@ -168,7 +168,7 @@ def test_without_a_key_nothing_is_judged(tmp_path: Path) -> None:
 
 
 def test_read_run_applies_the_verdicts(tmp_path: Path) -> None:
-    """`sim.replay.read_run` on a keyed record with a plan attachment."""
+    """`sim.record.replay.read_run` on a keyed record with a plan attachment."""
     path = tmp_path / "keyed.mcap"
     signer = FrameSigner(KEY)
     with open(path, "wb") as f:

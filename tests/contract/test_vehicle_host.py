@@ -8,7 +8,6 @@ one common time (CMD_START_MISSION_AT), lands, and watches the telemetry the hos
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping
 
 import pytest
@@ -217,18 +216,17 @@ def test_host_rejects_bad_configuration() -> None:
         host.step(0.5)
 
 
-def test_eighteen_vehicles_run_far_faster_than_real_time() -> None:
-    """Prints the wall time per simulated second of 18 hosted vehicles (default rates)."""
+def test_eighteen_vehicles_take_off_and_hold_together() -> None:
+    """18 hosted vehicles at the default rates climb to 10 m and hold there, apart. (The wall
+    time per simulated second is a benchmark: `python -m sim bench host`.)"""
     free = AutopilotConfig(require_mission_to_arm=False)
     configs = [VehicleConfig(s, (2.0 * s, 0.0, 0.0), autopilot=free) for s in range(1, 19)]
     host = VehicleHost(configs)
     for sysid in host.sysids:  # all flying: take-off, then hold
         assert host.autopilot(sysid).arm(0.0, host.state(sysid)).accepted
         assert host.autopilot(sysid).takeoff(0.0, host.state(sysid), 10.0).accepted
-    host.run(0.2)  # compile and warm up
-    sim_s = 5.0
-    t0 = time.perf_counter()
-    host.run(sim_s)
-    per_sim_s = (time.perf_counter() - t0) / sim_s
-    print(f"18 vehicles: {per_sim_s * 1e3:.1f} ms wall per simulated second")
-    assert per_sim_s < 0.5  # a loose bound (a shared 2-core machine); typical is far below
+    host.run(12.0)
+    for sysid in host.sysids:
+        x_m, y_m, up_m = host.position_enu_m(sysid)
+        assert abs(up_m - 10.0) < 0.3, (sysid, up_m)
+        assert math.hypot(x_m - 2.0 * sysid, y_m) < 0.3, (sysid, x_m, y_m)

@@ -20,7 +20,7 @@ import time
 
 from fleet_wire.bus import CLOCK_KEY, DEFAULT_ROUTER_ENDPOINT, done_key, participant_key
 from fleet_wire.clock import ClockTick, StepDone
-from sim.bus_io import BusSession, install_stop_signals
+from sim.bus.session import BusSession, install_stop_signals
 
 FRAME_PREFIX = "cdf/test/frame"
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT, parse_vehicle_key, vehicle_out_key
 from fleet_wire.mavlink import mav
-from sim.bus_io import BusSession, install_stop_signals
+from sim.bus.session import BusSession, install_stop_signals
 
 
 class FakeVehicle:

@@ -16,7 +16,7 @@ import argparse
 import queue
 import time
 
-from sim.bus_io import BusSession, install_stop_signals
+from sim.bus.session import BusSession, install_stop_signals
 
 
 def main() -> int:

@@ -17,8 +17,8 @@ from fleet_wire.mavlink import mav
 from fleet_wire.mission_items import TimedWaypointSpec, encode_leader_mission
 from fleet_wire.signing import SigningKey, write_key_file
 from ground_station.scenario import load_scenario
-from sim.run_files import fleet_file
-from tests.e2e.test_udp_bridge import _recv, procs  # noqa: F401  (procs is a fixture)
+from sim.run.files import fleet_file
+from tests.e2e.test_udp_bridge import _recv
 from tests.e2e.test_world_clock import Proc, free_port
 from tests.scenarios_small import small_scenario_toml
 
@@ -69,13 +69,13 @@ def _fleet_behind_bridge(
 
 
 @pytest.fixture
-def fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:  # noqa: F811
+def fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:
     """An unkeyed fleet behind a bridge that lets the GCS's frames in as they came."""
     yield from _fleet_behind_bridge(procs, tmp_path, ["--allow-commands"], [])
 
 
 @pytest.fixture
-def keyed_fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:  # noqa: F811
+def keyed_fleet_gcs(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Any, int]]:
     """A keyed fleet (it obeys signed frames only) behind a bridge that signs the unsigned
     GCS's frames on its behalf (`--allow-commands --key-file`)."""
     key_file = tmp_path / "keys" / "fleet.key"

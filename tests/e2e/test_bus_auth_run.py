@@ -54,7 +54,7 @@ from fleet_wire.clock import (
     StopRequest,
 )
 from fleet_wire.mavlink import MavlinkCodec, mav
-from sim.launcher import split_sysids
+from sim.run.launcher import split_sysids
 from tests.e2e.bus_runs import free_endpoint, wait_for_child, write_bus_credentials
 from tests.e2e.test_sim_run_bus import REPO, TIMEOUT_S, _assert_within_bounds, _small
 

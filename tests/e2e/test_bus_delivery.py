@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from fleet_wire.bus import FLEET_SERVICE_ROLES, delivery_config, fleet_zid
-from sim.bus_io import BusSession
+from sim.bus.session import BusSession
 from tests.e2e.bus_runs import free_endpoint
 
 FLEET_ROLE = "vehicles-1-9"

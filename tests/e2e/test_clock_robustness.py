@@ -84,7 +84,7 @@ def _attack(obs: Observer, participant: str) -> int:
 @pytest.fixture
 def fleet_file(tmp_path: Path) -> Path:
     from ground_station.scenario import load_scenario
-    from sim.run_files import fleet_file as make_fleet_file
+    from sim.run.files import fleet_file as make_fleet_file
 
     path = tmp_path / "fleet.json"
     scenario = load_scenario(REPO / "sim/scenarios/case1.toml")

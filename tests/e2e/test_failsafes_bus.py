@@ -48,7 +48,7 @@ def _launch(tmp_path: Path, endpoint: str, *extra: str) -> tuple[subprocess.Pope
 
 
 def _events(out: Path) -> list[tuple[float, str]]:
-    from sim.mcap_io import read_record
+    from sim.record.mcap_io import read_record
 
     path = out / "run.mcap"
     rec = read_record(path if path.exists() else out / "run.mcap.part")

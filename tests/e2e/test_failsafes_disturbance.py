@@ -58,7 +58,7 @@ def _fly(tmp_path: Path, scenario: Path, *disturbances: str) -> tuple[Path, str,
 
 def _channel(out: Path, topic: str) -> list[tuple[float, dict[str, Any]]]:
     """(simulated time s, decoded JSON) of every message of one channel of run.mcap."""
-    from sim.mcap_io import read_record
+    from sim.record.mcap_io import read_record
 
     rec = read_record(out / "run.mcap")
     return [(m.log_time_ns / 1e9, json.loads(m.data)) for m in rec.messages if m.topic == topic]

@@ -29,7 +29,7 @@ pytestmark = pytest.mark.e2e
 def test_killed_recorder_is_restarted_and_the_flight_goes_on(
     tmp_path: Path, auth: list[str]
 ) -> None:
-    from sim.mcap_io import read_record
+    from sim.record.mcap_io import read_record
 
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sim", "run", str(_small(tmp_path)), "--log-dir", str(out),

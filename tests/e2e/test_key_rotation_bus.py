@@ -14,7 +14,7 @@ import pytest
 
 from fleet_wire.signing import SETUP_SIGNING_ID, SigningKey, write_key_file
 from ground_station.scenario import load_scenario
-from sim.run_files import fleet_file
+from sim.run.files import fleet_file
 from tests.e2e.test_world_clock import REPO, Proc, free_port
 from tests.scenarios_small import small_scenario_toml
 
@@ -26,7 +26,7 @@ TIMEOUT_S = 120.0
 def test_a_running_fleet_switches_to_a_new_key_and_the_record_never_holds_it(
     tmp_path: Path,
 ) -> None:
-    from sim.mcap_io import read_record
+    from sim.record.mcap_io import read_record
 
     scenario_path = tmp_path / "small.toml"
     scenario_path.write_text(small_scenario_toml())

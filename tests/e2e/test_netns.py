@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from ground_station.scenario import load_scenario
-from sim.run_files import fleet_file
+from sim.run.files import fleet_file
 from tests.e2e.test_world_clock import REPO, Proc
 from tests.scenarios_small import small_scenario_toml
 

@@ -120,7 +120,7 @@ def publisher_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT)
     parser.add_argument("--sysids", default="1-3")
     args = parser.parse_args(argv)
-    from sim.bus_io import BusSession
+    from sim.bus.session import BusSession
 
     vehicles = [SyntheticVehicle(s) for s in _sysids(args.sysids)]
     ticks: queue.SimpleQueue[bytes] = queue.SimpleQueue()
@@ -215,7 +215,7 @@ def fleet(tmp_path: Path) -> Iterator[dict[str, Any]]:
 def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) -> None:
     from mcap.reader import make_reader
 
-    from sim.mcap_io import read_messages, read_record
+    from sim.record.mcap_io import read_messages, read_record
 
     ep, start, tmp = fleet["endpoint"], fleet["start"], fleet["dir"]
     clean, killed = tmp / "clean.mcap", tmp / "killed.mcap"
@@ -332,7 +332,7 @@ if __name__ == "__main__":
 
 
 def _record_once(fleet: dict[str, Any], out: Path) -> list[Any]:
-    from sim.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages
     from tests.e2e.test_world_clock import free_port
 
     ep, start = f"tcp/127.0.0.1:{free_port()}", fleet["start"]
@@ -355,7 +355,7 @@ def test_the_same_run_twice_gives_the_same_messages(fleet: dict[str, Any]) -> No
     """Per topic, the same data in the same order and the same log_time (decoded channels:
     the message's own time; vehicles' raw samples: their attached send time); the clock's
     and the ground station's raw samples carry the last tick seen, which zenoh may deliver
-    after the frames it caused (see sim.topics). Only publish_time (wall) differs."""
+    after the frames it caused (see sim.record.topics). Only publish_time (wall) differs."""
     runs = [_record_once(fleet, fleet["dir"] / f"run{i}.mcap") for i in (1, 2)]
 
     def by_topic(messages: list[Any]) -> dict[str, list[Any]]:

@@ -16,14 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.rerun_view import load_view_plan
+from sim.view.pipeline import load_view_plan
 from tests.unit.test_rerun_view import (
     MISSION_START_S,
     PERIOD_S,
     rrd_entity_times,
     rrd_has_blueprint,
     run_pipeline,
-    small_plan_path,  # noqa: F401 (a fixture)
     synthetic_flight,
 )
 
@@ -81,7 +80,7 @@ def _run(*args: str | Path, timeout_s: float = TIMEOUT_S) -> subprocess.Complete
 
 
 @pytest.fixture(scope="module")
-def run_mcap(small_plan_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:  # noqa: F811
+def run_mcap(small_plan_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("run") / "run.mcap"
     write_contract_mcap(small_plan_path, out)
     return out
@@ -89,7 +88,7 @@ def run_mcap(small_plan_path: Path, tmp_path_factory: pytest.TempPathFactory) ->
 
 def test_replay_rebuilds_the_live_recording(
     run_mcap: Path,
-    small_plan_path: Path,  # noqa: F811
+    small_plan_path: Path,
     tmp_path: Path,
 ) -> None:
     rrd = tmp_path / "replay.rrd"
@@ -152,7 +151,7 @@ def test_exported_tlog_reads_back_with_pymavlink(run_mcap: Path, tmp_path: Path)
     assert stamps == sorted(stamps)
 
 
-def test_truncated_mcap_still_replays(small_plan_path: Path, tmp_path: Path) -> None:  # noqa: F811
+def test_truncated_mcap_still_replays(small_plan_path: Path, tmp_path: Path) -> None:
     """A run killed mid-recording: no summary, file cut inside a record."""
     mcap = tmp_path / "cut.mcap"
     write_contract_mcap(small_plan_path, mcap, finish=False)
@@ -237,7 +236,7 @@ def _ready_line(proc: subprocess.Popen[str]) -> str:
 
 
 def test_live_view_streams_the_bus_and_stops_at_the_stop_tick(
-    small_plan_path: Path,  # noqa: F811
+    small_plan_path: Path,
     tmp_path: Path,
 ) -> None:
     """A router session stands in for the world: the view subscribes (readiness: its ready
@@ -295,7 +294,7 @@ def test_live_view_streams_the_bus_and_stops_at_the_stop_tick(
     assert rrd_has_blueprint(rrd)
 
 
-def test_live_view_stops_cleanly_on_sigterm(small_plan_path: Path, tmp_path: Path) -> None:  # noqa: F811
+def test_live_view_stops_cleanly_on_sigterm(small_plan_path: Path, tmp_path: Path) -> None:
     import signal
 
     import zenoh
@@ -321,7 +320,7 @@ def test_live_view_stops_cleanly_on_sigterm(small_plan_path: Path, tmp_path: Pat
     assert "cdf/world/presence" in times and "cdf/fleet/scene/no_fly_zones" in times
 
 
-def test_view_bad_input_is_one_line_exit_2(small_plan_path: Path, tmp_path: Path) -> None:  # noqa: F811
+def test_view_bad_input_is_one_line_exit_2(small_plan_path: Path, tmp_path: Path) -> None:
     for args in (
         ["--plan", str(small_plan_path), "--rerun", "save"],
         ["--plan", str(small_plan_path), "--connect", "nowhere"],

@@ -177,8 +177,8 @@ def _assert_the_record_keeps_forgeries_raw_only(path: Path) -> None:
     """The attacked run's MCAP: the forgeries are in the raw channels and named on the
     verdict channel; no decoded channel shows them (vehicle 3 never 24 m off; leader 1's
     setpoints never the forged one)."""
-    from sim.mcap_io import read_record
-    from sim.signed_record import VERDICT_TOPIC
+    from sim.bus.verdicts import VERDICT_TOPIC
+    from sim.record.mcap_io import read_record
 
     rec = read_record(path)
     assert rec.metadata["run"]["signing"].startswith("key ")

@@ -90,7 +90,7 @@ def test_a_signed_flight_flies_as_an_unsigned_one_and_never_shows_the_key(
     written = [p for p in signed.rglob("*") if p.is_file()]
     assert any(p.suffix == ".mcap" for p in written) and any(p.suffix == ".rrd" for p in written)
     contents = [(str(p), p.read_bytes()) for p in written]
-    from sim.mcap_io import read_record  # the MCAPs' chunks are compressed: read back too
+    from sim.record.mcap_io import read_record  # the MCAPs' chunks are compressed: read back too
 
     for path in written:
         if path.suffix == ".mcap":

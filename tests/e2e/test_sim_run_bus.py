@@ -76,7 +76,7 @@ DECODED_PREFIXES = ("cdf/uav/", "cdf/fleet/")
 
 def _decoded_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
     """Decoded channels of a run's MCAP: topic -> [(log_time_ns, data)] (no wall times)."""
-    from sim.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages
 
     out: dict[str, list[tuple[int, bytes]]] = {}
     for m in read_messages(path):
@@ -89,7 +89,7 @@ def _vehicle_sequence_gaps(path: Path) -> dict[str, int]:
     """Frames missing from each vehicle's out stream in the MCAP, by MAVLink sequence number."""
     from pymavlink.dialects.v20 import common as mav
 
-    from sim.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages
 
     parsers: dict[str, mav.MAVLink] = {}
     last: dict[str, int] = {}
@@ -146,7 +146,7 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
     assert rrd_entity_times(replayed) == live
     assert live["cdf/uav/1/pose"][2] > 100 and rrd_has_blueprint(tmp_path / "run0" / "run.rrd")
     # a replay merges the onboard logs in: every row at the 50 Hz control rate, every event
-    from sim.onboard_view import read_onboard_log
+    from sim.record.onboard import read_onboard_log
 
     onboard = sorted((tmp_path / "run0").glob("vehicle-*.mcap"))
     merged = tmp_path / "merged.rrd"

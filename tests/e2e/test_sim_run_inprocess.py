@@ -110,7 +110,7 @@ def _check_record(out: Path, vehicles: int, *, scenario_toml: bytes | None) -> d
     from mcap.reader import make_reader
 
     from fleet_wire.clock import ClockTick
-    from sim.mcap_io import read_record
+    from sim.record.mcap_io import read_record
 
     mcap = out / "run.mcap"
     assert mcap.is_file() and not (out / "run.mcap.part").exists()
@@ -209,7 +209,7 @@ def small_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Pa
 
 def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Path]) -> None:
     from fleet_wire.mavlink import CMD_START_MISSION_AT, MavlinkCodec, decode_start_at
-    from sim.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages
     from vehicle.onboard_log import decode_rows, state_topic
 
     toml, out, _ = small_runs
@@ -249,7 +249,7 @@ def test_two_in_process_runs_record_the_same_messages(
 ) -> None:
     """Deterministic: every message (topic, log time, data) the same; only publish times
     (wall clock) differ."""
-    from sim.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages
 
     _, a, b = small_runs
     ma = [(m.topic, m.log_time_ns, m.data) for m in read_messages(a / "run.mcap")]
@@ -301,7 +301,7 @@ def test_replay_of_the_in_process_record(
 
 
 def test_flies_a_given_plan(tmp_path: Path) -> None:
-    from sim.mcap_io import read_record
+    from sim.record.mcap_io import read_record
     from tests.scenarios_small import small_scenario_toml
 
     toml = tmp_path / "small.toml"

@@ -107,29 +107,6 @@ def test_core_peers_are_the_fixed_one_and_recent_senders() -> None:
 # ---- end to end ---------------------------------------------------------------------------
 
 
-@pytest.fixture
-def procs() -> Iterator[list[Proc]]:
-    """Processes started by a test: stopped with SIGTERM at the end, each must exit 0."""
-    started: list[Proc] = []
-    yield started
-    problems = []
-    for p in reversed(started):  # bridge and vehicles first, the world (router) last
-        if p.popen.poll() is None:
-            p.popen.terminate()
-            try:
-                rc = p.popen.wait(timeout=TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                p.popen.kill()
-                p.popen.wait(timeout=10)
-                rc = None
-            if rc != 0:
-                problems.append((p.args, rc, p.stderr()))
-        for stream in (p.popen.stdout, p.popen.stderr):
-            if stream is not None:
-                stream.close()
-    assert not problems, f"processes that did not stop cleanly: {problems}"
-
-
 def _recv(conn: Any, kind: str, sysid: int | None = None, timeout_s: float = TIMEOUT_S) -> Any:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -362,7 +362,7 @@ def test_realtime_never_runs_ahead_of_the_wall_clock(
 
 def test_world_state_payload_and_cadence() -> None:
     from ground_station.presence import PresenceBump
-    from sim.world import moving_people, world_every_steps, world_state_json
+    from sim.world.process import moving_people, world_every_steps, world_state_json
 
     walker = PresenceBump(1.0, (50.0, 25.0), 1.5, (-0.225, 0.0), 3.0, 0.0, 200.0)
     crowd = PresenceBump(0.5, (10.0, 10.0), 3.0)

@@ -8,14 +8,14 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from sim.mcap_io import (
+from sim.record.mcap_io import (
     McapFileError,
     RecordWriter,
     WriterConfig,
     read_messages,
     read_record,
 )
-from sim.topics import ChannelSpec, decoded_channel, raw_channel
+from sim.record.topics import ChannelSpec, decoded_channel, raw_channel
 
 pytestmark = pytest.mark.unit
 
@@ -142,7 +142,7 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     from ground_station.plan_io import build_plan_document, write_json_atomic
     from ground_station.planner.astar import plan_deformation
     from ground_station.trajectory import build_leader_trajectory
-    from sim.record import FlightRecorder, load_context
+    from sim.record.recorder import FlightRecorder, load_context
     from tests.e2e.test_recorder import SyntheticVehicle, _pack
     from tests.scenarios_small import small_scenario
 
@@ -215,7 +215,7 @@ def test_recorder_stamps_raw_samples_and_counts_gaps_per_sender() -> None:
     frame on every vehicle's in key, is not a gap, a frame the recorder never saw is."""
     from fleet_wire.clock import ClockTick
     from fleet_wire.mavlink import mav
-    from sim.record import FlightRecorder
+    from sim.record.recorder import FlightRecorder
     from tests.e2e.test_recorder import _pack
 
     buf = io.BytesIO()

@@ -108,7 +108,7 @@ def test_every_step_is_logged_with_commands_and_events(tmp_path: Path) -> None:
 
 
 def test_a_killed_vehicles_log_is_readable_up_to_its_last_flush(tmp_path: Path) -> None:
-    from sim.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages
 
     host = _host()
     log = OnboardLog(OnboardLogConfig(tmp_path, rows_per_message=10), host)

@@ -31,7 +31,7 @@ from fleet_wire.mavlink import (
     encode_start_at,
     split_frames,
 )
-from sim.rerun_view import (
+from sim.view.pipeline import (
     RerunFleetView,
     RerunSink,
     ViewInputError,
@@ -46,21 +46,6 @@ from sim.rerun_view import (
 
 MISSION_START_S = 3.0
 PERIOD_S = 0.1
-
-
-@pytest.fixture(scope="session")
-def small_plan_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """plan.json of the six-UAV test scenario (planned once per session)."""
-    from ground_station.plan_io import build_plan_document, write_json_atomic
-    from ground_station.planner.astar import plan_deformation
-    from ground_station.trajectory import build_leader_trajectory
-    from tests.scenarios_small import small_scenario
-
-    scenario = small_scenario()
-    result = plan_deformation(scenario)
-    trajectory = build_leader_trajectory(result, scenario)
-    doc = build_plan_document(scenario, result, trajectory)
-    return write_json_atomic(tmp_path_factory.mktemp("plan") / "plan.json", doc)
 
 
 @dataclass(frozen=True)
@@ -276,7 +261,7 @@ def test_events_log_modes_statustext_and_rejections(small_plan_path: Path) -> No
 
 
 def test_presence_mesh_matches_the_compiled_field(small_plan_path: Path) -> None:
-    from sim.rerun_view import presence_at_t0
+    from sim.view.pipeline import presence_at_t0
 
     field = load_view_plan(small_plan_path).scenario.presence
     xs, ys = np.meshgrid(np.linspace(-5, 25, 61), np.linspace(-5, 20, 51))

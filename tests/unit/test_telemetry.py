@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from fleet_wire.mavlink import CMD_START_MISSION_AT, MavlinkCodec, encode_start_at
-from sim.telemetry import FleetTelemetry
+from sim.run.telemetry import FleetTelemetry
 
 pytestmark = pytest.mark.unit
 

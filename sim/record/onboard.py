@@ -27,13 +27,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim.mcap_io import McapFileError, read_record
+from sim.record.mcap_io import McapFileError, read_record
 
 if TYPE_CHECKING:
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from sim.rerun_view import ViewPlan
+    from sim.view.pipeline import ViewPlan
 
 ONBOARD_VIEWS: dict[str, tuple[str, ...]] = {
     "attitude and outer-loop command (rad)": (
@@ -115,7 +115,7 @@ def log_onboard(rec: rr.RecordingStream, logs: Sequence[OnboardLog]) -> int:
     """Send every log's series and events to the recording (columns); returns rows sent."""
     import rerun as rr
 
-    from sim.rerun_view import TIMELINE
+    from sim.view.pipeline import TIMELINE
     from vehicle.onboard_log import ROW_COLUMNS
 
     index = {name: i for i, name in enumerate(ROW_COLUMNS)}
@@ -151,7 +151,7 @@ def merged_blueprint(plan: ViewPlan, sysids: Sequence[int]) -> rrb.Blueprint:
     """The fleet blueprint as a "flight" tab, and an "onboard" tab for the merged vehicles."""
     import rerun.blueprint as rrb
 
-    from sim.rerun_view import fleet_blueprint
+    from sim.view.pipeline import fleet_blueprint
 
     fleet = fleet_blueprint(plan)
     views: list[rrb.View] = [

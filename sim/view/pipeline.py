@@ -1,8 +1,8 @@
 """The fleet in rerun: one pipeline from bus samples to a rerun recording (live and replay).
 
 `RerunFleetView(plan, recording)` is fed `(key, sample bytes, t_s)` exactly as the samples
-crossed the bus: live from a zenoh subscriber (`sim.view`), or from the raw channels of a run's
-MCAP (`sim.replay`, with t_s the message's log time). Because both shells feed the same
+crossed the bus: live from a zenoh subscriber (`sim.view.live`), or from the raw channels of a run's
+MCAP (`sim.record.replay`, with t_s the message's log time). Because both shells feed the same
 pipeline the same bytes, a replay rebuilds the recording the live view streamed.
 
 Samples are cut into validated frames per key by `fleet_wire.decoder.WireDecoder` (bad

@@ -3,11 +3,11 @@
 A replay rebuilds the rerun recording (and its blueprint) of a run from its MCAP alone: the
 plan comes from the `plan.json` attachment, and the raw channels (`cdf/mav/<sysid>/out|in`,
 encoding "mavlink2"; `cdf/sim/clock`; `cdf/sim/world`) are fed, in log-time order, to the same
-`sim.rerun_view.RerunFleetView` the live view uses, with t_s = log time (simulated ns since
+`sim.view.pipeline.RerunFleetView` the live view uses, with t_s = log time (simulated ns since
 the run start). The decoded Foxglove channels are not read: the raw bytes are the record.
 
 With --onboard the vehicles' onboard logs (DIR/vehicle-<sysid>.mcap) are merged in as well
-(`sim.onboard_view`: state, commands and autopilot events on the same timeline, in an
+(`sim.record.onboard`: state, commands and autopilot events on the same timeline, in an
 "onboard" blueprint tab). Without --save the recording goes to a spawned viewer.
 
 --export-tlog writes the MAVLink frames of the raw vehicle channels (both directions) as a
@@ -18,10 +18,10 @@ if there is none) and the frame's bytes.
 
 A keyed record (its `run` metadata names a signing key) is replayed as its live view saw it:
 the raw samples keep every frame, and the frames its verdicts (`cdf/signing/rejected`,
-`sim.signed_record.RecordedVerdicts`) name as refused are left out of the view and of the
+`sim.bus.verdicts.RecordedVerdicts`) name as refused are left out of the view and of the
 tlog, which hold the fleet's own frames only.
 
-The file is read with the recorder's recovering reader (`sim.mcap_io.read_record`), so that a
+The file is read with the recorder's recovering reader (`sim.record.mcap_io.read_record`), so that a
 recording cut short (a run that was killed: no summary, a partial last chunk) still replays up
 to its last complete chunk.
 """
@@ -89,7 +89,7 @@ def is_raw_channel(topic: str, message_encoding: str) -> bool:
 def read_run(path: str | Path) -> RunRecord:
     """The plan attachment and raw messages of an MCAP (ReplayError if unusable).
 
-    Uses the recorder's recovering reader (`sim.mcap_io.read_record`: every message up to the
+    Uses the recorder's recovering reader (`sim.record.mcap_io.read_record`: every message up to the
     last complete chunk of a file that was cut short); `_read_run_streaming` is the fallback
     for a tree without it.
     """
@@ -97,7 +97,7 @@ def read_run(path: str | Path) -> RunRecord:
     if not p.is_file():
         raise ReplayError(f"{p}: cannot read: no such file")
     try:
-        from sim.mcap_io import McapFileError, read_record
+        from sim.record.mcap_io import McapFileError, read_record
     except ImportError:  # pragma: no cover - the recorder's module is part of the tree
         return _read_run_streaming(p)
     try:
@@ -109,7 +109,7 @@ def read_run(path: str | Path) -> RunRecord:
     plan = record.attachments.get(PLAN_ATTACHMENT)
     if plan is None:
         raise ReplayError(f"{p}: attachment {PLAN_ATTACHMENT!r} missing (the plan of the run)")
-    from sim.signed_record import VERDICT_TOPIC, RecordedVerdicts
+    from sim.bus.verdicts import VERDICT_TOPIC, RecordedVerdicts
 
     keyed = "signing" in record.metadata.get("run", {})
     verdicts = RecordedVerdicts() if keyed else None
@@ -197,10 +197,10 @@ def replay(
 ) -> int:
     """Rebuild the recording of RUN.mcap (to `save`, else a spawned viewer); 0 on success.
 
-    onboard: vehicles' onboard logs (vehicle-<sysid>.mcap) to merge in (`sim.onboard_view`).
+    onboard: vehicles' onboard logs (vehicle-<sysid>.mcap) to merge in (`sim.record.onboard`).
     """
-    from sim.onboard_view import log_onboard, merged_blueprint, read_onboard_log
-    from sim.rerun_view import (
+    from sim.record.onboard import log_onboard, merged_blueprint, read_onboard_log
+    from sim.view.pipeline import (
         RerunFleetView,
         RerunSink,
         ViewOptions,
@@ -269,7 +269,7 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
 def cmd_replay(args: argparse.Namespace) -> int:
     """`python -m sim replay`: 0 on success, 2 for a file that cannot be replayed."""
     from ground_station.errors import PlanFileError
-    from sim.onboard_view import OnboardLogError
+    from sim.record.onboard import OnboardLogError
 
     try:
         return replay(args.mcap, args.save, args.export_tlog, onboard=args.onboard)

@@ -1,7 +1,7 @@
 """The world process (`python -m sim world`): the bus's zenoh router and the simulated clock.
 
 It opens the fleet's one zenoh **router** session (see `fleet_wire.bus`), runs the
-`sim.clock.LockstepClock` on the bus and publishes what the world contains:
+`sim.world.clock.LockstepClock` on the bus and publishes what the world contains:
 
 - `cdf/sim/start` (StartRequest) opens the gate; the clock ticks on `cdf/sim/clock` once every
   expected participant (`--participants`) holds its liveliness token
@@ -23,7 +23,7 @@ It opens the fleet's one zenoh **router** session (see `fleet_wire.bus`), runs t
 
 A participant that loses its token before the stop, or misses the step deadline
 (`--step-deadline-s` wall seconds after a tick without its StepDone), is dropped from the
-lockstep (`sim.clock`): one `error: ...` line on stderr at once, and the clock ticks on for
+lockstep (`sim.world.clock`): one `error: ...` line on stderr at once, and the clock ticks on for
 the others, so that the rest of the fleet flies on (its failsafes run) instead of time
 freezing. Such a run ends as any other (a stop request, the safety limit, or every
 participant gone) and exits 1, the drops in its statistics line.
@@ -93,8 +93,8 @@ from fleet_wire.clock import (
     StopRequest,
     step_time_s,
 )
-from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
-from sim.clock import (
+from sim.bus.session import BusArgumentError, BusSession, check_endpoint, install_stop_signals
+from sim.world.clock import (
     DEFAULT_STEP_DEADLINE_S,
     ClockConfig,
     LockstepClock,

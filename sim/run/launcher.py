@@ -31,7 +31,7 @@ Every child's output goes to DIR/<name>.log (the ground station's live status
 goes to the terminal).
 
 DIR/summary.json (written atomically, last) has the keys of the in-process summary, computed
-from the frames that crossed the bus (`sim.telemetry`), not from inside the vehicles.
+from the frames that crossed the bus (`sim.run.telemetry`), not from inside the vehicles.
 `--disturbance` pushes (`vehicle.disturbance`) go to the vehicle process hosting their UAV
 and are listed in summary.json ("disturbances").
 
@@ -81,12 +81,12 @@ from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
-from sim.bus_io import StopDrain
-from sim.inprocess import HOLD_AFTER_S, SimError, resolve_plan
-from sim.rerun_view import run_folder_sink
-from sim.run_files import fleet_file
-from sim.run_metrics import FlightSummary, flight_metrics, scenario_targets
-from sim.telemetry import FleetTelemetry
+from sim.bus.session import StopDrain
+from sim.run.files import fleet_file
+from sim.run.inprocess import HOLD_AFTER_S, SimError, resolve_plan
+from sim.run.metrics import FlightSummary, flight_metrics, scenario_targets
+from sim.run.telemetry import FleetTelemetry
+from sim.view.pipeline import run_folder_sink
 from vehicle.disturbance import Disturbance, format_disturbance
 from vehicle.errors import VehicleConfigError
 

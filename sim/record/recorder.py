@@ -4,25 +4,25 @@
 
 It subscribes `cdf/**` on the fleet's router and writes
 
-- every sample **raw**, on a channel named by its key (`sim.topics`: MAVLink bytes unchanged,
+- every sample **raw**, on a channel named by its key (`sim.record.topics`: MAVLink bytes unchanged,
   clock ticks, world JSON; the lockstep control keys `cdf/sim/done/*`, start, pause, stop are
   kept too, encoding `cdf.clock`), log_time = simulated time (ns) the vehicle attached to
   its sample (`fleet_wire.bus`), or that of the last clock tick seen for samples without one,
   publish_time = wall time at arrival (ns since the Unix epoch);
-- the **decoded** channels of `sim.topics` (poses, attitudes, setpoints, STATUSTEXT events
+- the **decoded** channels of `sim.record.topics` (poses, attitudes, setpoints, STATUSTEXT events
   from the vehicles' frames; with a plan also deviations, fleet safety, the scene and the
   presence grid), computed here from the frames with the wire-layout decoder (the message id
   read from the MAVLink 2 header, only the wanted payloads unpacked with `struct`): pymavlink's
   Python parser per frame would not keep up with 18 vehicles at 10x real time;
 - attachments `plan.json` and `scenario.toml` (when given) and a metadata record `run`;
 - with the fleet key (`--key-file`), every vehicle-key frame judged on the signing bus rule
-  (`sim.signed_record`): the raw channels keep every sample, the refused frames are named on
+  (`sim.bus.verdicts`): the raw channels keep every sample, the refused frames are named on
   `cdf/signing/rejected` just before their sample, and the decoded channels and the live
   view see the vehicles' and the ground station's own frames only.
 
 While it runs the file is `FILE.mcap.part`, flushed in complete chunks at least once a wall
-second (`sim.mcap_io`; a killed recorder's `.part` file is read back by
-`sim.mcap_io.read_messages`). It ends after the world's stop tick, once nothing has arrived
+second (`sim.record.mcap_io`; a killed recorder's `.part` file is read back by
+`sim.record.mcap_io.read_messages`). It ends after the world's stop tick, once nothing has arrived
 for half a second (`--keep-running`: only on a signal), or on SIGTERM/SIGINT: it closes its
 subscriptions, drains what had arrived, writes the summary and renames the file to FILE.mcap
 (exit 0). Unless `--keep-running`, it holds an observer token on the bus while it runs: the
@@ -63,16 +63,16 @@ from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.decoder import DecodeCounts, WireDecoder
 from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
 from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode_start_at
-from sim import topics as tp
-from sim.bus_io import StopDrain
-from sim.mcap_io import RecordWriter, WriterConfig
-from sim.signed_record import (
+from sim.bus.session import StopDrain
+from sim.bus.verdicts import (
     VERDICT_SCHEMA,
     VERDICT_TOPIC,
     SampleVerifier,
     redact_sample,
     verdict_json,
 )
+from sim.record import topics as tp
+from sim.record.mcap_io import RecordWriter, WriterConfig
 
 if TYPE_CHECKING:
     import numpy as np
@@ -299,7 +299,7 @@ class FlightRecorder:
         self.context = context
         self.counts = RecorderCounts()
         self.verifier = None if key is None else SampleVerifier(key)
-        """With the fleet key: judges each vehicle-key sample (`sim.signed_record`)."""
+        """With the fleet key: judges each vehicle-key sample (`sim.bus.verdicts`)."""
         if self.verifier is not None:
             self.counts.signing = self.verifier.counts
         self.view_data = b""
@@ -538,7 +538,7 @@ class FlightRecorder:
         elif msgid == _ID_STATUSTEXT:
             # STATUSTEXT has no time: that of the vehicle's last time-stamped message before
             # it on its key (same publisher, same key: the same in every run); before any,
-            # the last tick's (which may depend on arrival order, see sim.topics)
+            # the last tick's (which may depend on arrival order, see sim.record.topics)
             t_ms = self._vehicle_t_ms.get(sysid, round(self.t_s * 1000))
             for text in self._statustexts.feed(sysid, f[1], f[2], f[3]):  # chunks joined
                 doc = {
@@ -724,7 +724,7 @@ class RecordConfig:
     """Why this record is a further segment of a run (e.g. the previous recorder died): a
     `segment` metadata record, so that a reader knows the record has a gap before it."""
     key: SigningKey | None = field(default=None, repr=False)
-    """The fleet's signing key (`sim.signed_record`); None: frames are not judged."""
+    """The fleet's signing key (`sim.bus.verdicts`); None: frames are not judged."""
     credentials: BusCredentials | None = None
     """The recorder's observer credentials on an authenticated bus (`fleet_wire.bus_access`;
     its token is then `cdf/sim/observer/<username>`, the name its ACL allows); None: the
@@ -741,7 +741,7 @@ class LiveView:
     """The live rerun view inside a recorder: the same samples, read once (from the bus, or
     from the in-process flight's pipe).
 
-    Every sample goes to `sim.rerun_view.RerunFleetView` with t_s = its raw log time (what
+    Every sample goes to `sim.view.pipeline.RerunFleetView` with t_s = its raw log time (what
     `python -m sim replay` feeds from the MCAP, so a replay rebuilds the same recording);
     batches go to rerun every flush_wall_s of wall time (the viewer's latency, whatever the
     simulation speed). `cpu_s` is the recorder thread's CPU time spent in the view (feeding,
@@ -749,7 +749,7 @@ class LiveView:
     """
 
     def __init__(self, context: RunContext, words: tuple[str, ...], flush_wall_s: float) -> None:
-        from sim.rerun_view import (
+        from sim.view.pipeline import (
             RerunFleetView,
             ViewOptions,
             open_recording,
@@ -779,7 +779,7 @@ class LiveView:
             self._next_send = time.monotonic() + self.flush_wall_s
 
     def close(self) -> None:
-        from sim.rerun_view import close_recording
+        from sim.view.pipeline import close_recording
 
         c0 = time.thread_time()
         self.view.close()
@@ -806,7 +806,7 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     While it runs it holds an observer token (`fleet_wire.bus.observer_key`): the world, which
     is the router, does not exit before the recorder has received what was sent."""
     from ground_station.errors import GroundStationError
-    from sim.bus_io import BusSession, install_stop_signals
+    from sim.bus.session import BusSession, install_stop_signals
 
     live: LiveView | None = None
     if config.rerun is not None:  # before the MCAP is opened: a bad view leaves no file
@@ -978,8 +978,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     """`python -m sim record`: 0 after a clean stop, 2 for bad input."""
     from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
     from fleet_wire.signing import SigningError, read_key_file
-    from sim.bus_io import BusArgumentError, check_endpoint
-    from sim.rerun_view import ViewInputError, parse_rerun_sink
+    from sim.bus.session import BusArgumentError, check_endpoint
+    from sim.view.pipeline import ViewInputError, parse_rerun_sink
 
     try:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))

@@ -1,8 +1,8 @@
 """The files a run writes for its hosts: the fleet file (`vehicle.fleet_config`).
 
 The fleet file tells the vehicle hosts the home position, the airframe limits, the guidance
-period and where every vehicle starts; the multi-process run (`sim.launcher`) writes it as
-fleet.json in the run folder, the in-process run (`sim.inprocess`) builds its vehicles from the
+period and where every vehicle starts; the multi-process run (`sim.run.launcher`) writes it as
+fleet.json in the run folder, the in-process run (`sim.run.inprocess`) builds its vehicles from the
 same mapping, so the two fly the same fleet. Units: degrees and metres for the home position,
 kg, N, rad, m/s and m/s^2 for the airframe, metres (ENU) for positions, seconds for the period.
 """

@@ -2,14 +2,14 @@
 
 A bus subscriber that streams the flying fleet into rerun: it subscribes to every vehicle's
 frames (`cdf/mav/*/out`, `cdf/mav/*/in`), the clock and the world, and feeds each sample to
-`sim.rerun_view.RerunFleetView` with t_s = the vehicle's attached send time, or for samples
+`sim.view.pipeline.RerunFleetView` with t_s = the vehicle's attached send time, or for samples
 without one the simulated time of the last clock tick (what the recorder writes as log time,
 so that `python -m sim replay` rebuilds the same recording). The view is an observer, not one
 of the fleet's processes: the world's router gives it best effort (`fleet_wire.bus`,
 "Delivery"), so a view that falls behind loses samples instead of slowing the fleet; the
 complete record is the recorder's.
 
-One concurrency model (`sim.bus_io`): zenoh's receive thread only pushes samples into a queue
+One concurrency model (`sim.bus.session`): zenoh's receive thread only pushes samples into a queue
 (callbacks with `indirect=False`: arrival order across keys is kept), signal handlers push a
 stop marker, and the main thread decodes and logs. Prints `view ready: ...` once subscribed;
 Batches go to rerun every `--flush-s` wall seconds (default 1 s: the viewer's latency, and
@@ -18,7 +18,7 @@ world's stop tick, once nothing more arrives) end it cleanly: the last batch is 
 recording flushed and its sink detached (a saved .rrd is then complete), the session closed.
 
 With the fleet key (`--key-file`) the view shows the fleet's own frames only: each vehicle-key
-sample is judged on the signing bus rule (`sim.signed_record.SampleVerifier`) and only its
+sample is judged on the signing bus rule (`sim.bus.verdicts.SampleVerifier`) and only its
 accepted frames are fed to the view (as the recorder's live view does); the refused ones are
 counted in the stopped line.
 """
@@ -53,7 +53,7 @@ from fleet_wire.bus_access import (
 )
 from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.signing import SigningError, SigningKey, read_key_file
-from sim.bus_io import (
+from sim.bus.session import (
     BusArgumentError,
     BusSession,
     StopDrain,
@@ -80,7 +80,8 @@ class ViewConfig:
 
 def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
     """Stream the bus into rerun until a signal (or the stop tick); returns 0."""
-    from sim.rerun_view import (
+    from sim.bus.verdicts import SampleVerifier
+    from sim.view.pipeline import (
         RerunFleetView,
         ViewOptions,
         close_recording,
@@ -88,7 +89,6 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         open_recording,
         parse_rerun_sink,
     )
-    from sim.signed_record import SampleVerifier
 
     verifier = None if config.key is None else SampleVerifier(config.key)
     sink = parse_rerun_sink(config.rerun)
@@ -208,7 +208,7 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
 def cmd_view(args: argparse.Namespace) -> int:
     """`python -m sim view`: 0 after a stop, 2 for bad input."""
     from ground_station.errors import PlanFileError
-    from sim.rerun_view import ViewInputError, parse_rerun_sink
+    from sim.view.pipeline import ViewInputError, parse_rerun_sink
 
     try:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))

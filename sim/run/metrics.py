@@ -1,8 +1,8 @@
 """The figures a run is judged by: the summary it reports and the safety metrics behind it.
 
 Both kinds of run score a flight here, so their summary.json files carry the same keys
-computed the same way: the in-process run (`sim.inprocess`, positions sampled every guidance
-period) and the multi-process run (`sim.launcher`, the downlinked LOCAL_POSITION_NED samples).
+computed the same way: the in-process run (`sim.run.inprocess`, positions sampled every guidance
+period) and the multi-process run (`sim.run.launcher`, the downlinked LOCAL_POSITION_NED samples).
 
 Units: distances in metres, times in seconds (simulated time unless named wall_*), positions
 in the scenario's local ENU frame, arrays (T,) sample times and (T, N, 3) positions for N UAVs.
@@ -54,7 +54,7 @@ class FlightSummary:
     failure: str | None = None
     """Why the flight did not complete as commanded (None: it did), one line."""
     telemetry_digest: dict[str, Any] | None = None
-    """`sim.telemetry.FleetTelemetry.telemetry_digest` of the vehicles' frames (None: not
+    """`sim.run.telemetry.FleetTelemetry.telemetry_digest` of the vehicles' frames (None: not
     taken; the multi-process run adds its own from the bus to summary.json)."""
 
     def to_dict(self) -> dict[str, Any]:

@@ -6,7 +6,7 @@ own MAVLink system with its autopilot, endpoint and the batch closed loop, stepp
 guidance period PERIOD_S in lockstep steps of `fleet_wire.clock.DEFAULT_PERIOD_S` (0.1 s)
 exactly as the vehicle process steps it on the world's ticks. Followers in the one host hear
 their leaders' setpoints and mission completion directly (the host's docstring). The ground
-side is `sim.inprocess_gcs.InProcessGroundStation`, a pure MAVLink sequencer that follows the
+side is `sim.run.inprocess_gcs.InProcessGroundStation`, a pure MAVLink sequencer that follows the
 bus ground station's gated procedure (`ground_station.fleet.procedure.gate_schedule`): at
 t = 0 (the gate) mission and fence upload and download check with the mission protocol (the
 fence: the no-fly zones and the motion space, the bus ground station's own items, so the
@@ -17,15 +17,15 @@ simulated second. The mission items are the ground station's own
 (`ground_station.fleet.missions.fleet_missions`).
 
 **What would have crossed the bus** is fed, in the order it would arrive, to the recorder's
-pure core (`sim.record.FlightRecorder`) and written to DIR/run.mcap through the recorder's
-writer (`sim.mcap_io.RecordWriter`, a `.part` file renamed at the end). The core runs in a
+pure core (`sim.record.recorder.FlightRecorder`) and written to DIR/run.mcap through the recorder's
+writer (`sim.record.mcap_io.RecordWriter`, a `.part` file renamed at the end). The core runs in a
 recorder process fed through a pipe (`RecorderProcess`; it costs about as much CPU as the
 flight, and the bus run's recorder is its own process too); the flight is this process:
 
 - at t = 0: one HEARTBEAT per vehicle (`cdf/mav/<sysid>/out`; on the bus the vehicles send
   them while the gate is closed), then the ground station's frames (`cdf/mav/<sysid>/in`),
   each followed by the vehicle's immediate answer (`.../out`);
-- every lockstep step k: the world JSON (`cdf/sim/world`, `sim.world.world_state_json`, only
+- every lockstep step k: the world JSON (`cdf/sim/world`, `sim.world.process.world_state_json`, only
   for scenarios with moving people, at the world's cadence: before the tick, step 0's just
   before tick 1), the tick `ClockTick(k, t_k)` on `cdf/sim/clock`, then per vehicle (system
   id order) the bytes it sent during the step's substeps as one sample, then the ground
@@ -42,7 +42,7 @@ transformation, r_i,HT(t) = sum_l alpha_il P_l(t - t_start) at z (paper eq. glob
 the planner's own `LeaderTrajectory`. The final position error is taken at t_k2 (the end of
 the post-mission hold, when the landing is commanded). With `telemetry_digest` (`sim run
 --in-process --telemetry-digest`) the vehicles' frames also go through the launcher's
-telemetry core (`sim.telemetry.FleetTelemetry`) for summary.json's `telemetry_digest`, the
+telemetry core (`sim.run.telemetry.FleetTelemetry`) for summary.json's `telemetry_digest`, the
 same digest of the periodic state messages as the bus run's (about 1.7 s of CPU on case1,
 on the flight's core: off by default).
 """
@@ -69,8 +69,8 @@ from ground_station.plan_io import build_plan_document, load_plan, write_json_at
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
-from sim.run_files import fleet_file
-from sim.run_metrics import (
+from sim.run.files import fleet_file
+from sim.run.metrics import (
     FlightSummary,
     flight_metrics,
     scenario_targets,
@@ -79,7 +79,7 @@ from sim.run_metrics import (
 if TYPE_CHECKING:
     from ground_station.fleet.missions import FlightPlan
     from ground_station.fleet.procedure import GateSchedule
-    from sim.inprocess_gcs import InProcessGroundStation
+    from sim.run.inprocess_gcs import InProcessGroundStation
     from vehicle.autopilot import AutopilotEvent
     from vehicle.host import VehicleHost
 
@@ -221,7 +221,7 @@ def in_process_fleet(
     """The vehicles and the ground station of an in-process run, as they are at t = 0."""
     from ground_station.fleet.missions import flight_plan
     from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
-    from sim.inprocess_gcs import InProcessGroundStation, gcs_config
+    from sim.run.inprocess_gcs import InProcessGroundStation, gcs_config
     from vehicle.bus_link import build_host
     from vehicle.fleet_config import fleet_config_from_mapping
 
@@ -263,8 +263,8 @@ def fly_in_process(
     telemetry_digest: take the bus run's digest of the vehicles' frames for the summary.
     """
     from ground_station.fleet.procedure import Phase
-    from sim.telemetry import FleetTelemetry
-    from sim.world import WorldConfig, moving_people, world_every_steps, world_state_json
+    from sim.run.telemetry import FleetTelemetry
+    from sim.world.process import WorldConfig, moving_people, world_every_steps, world_state_json
 
     wall0 = time.perf_counter()
     n = scenario.n_uavs
@@ -446,7 +446,7 @@ def run_in_process(
             events.write(json.dumps(event) + "\n")
 
         if record:
-            from sim.rerun_view import run_folder_sink
+            from sim.view.pipeline import run_folder_sink
 
             view = run_folder_sink(rerun, out)
             summary = _fly_recorded(
@@ -500,16 +500,17 @@ RECORDER_CLOSE_TIMEOUT_S = 300.0
 
 
 class RecorderProcess:
-    """The recorder's core (`sim.record.FlightRecorder`, `sim.mcap_io.RecordWriter`) in a
-    child process, fed through a pipe: a `SampleSink`.
+    """The recorder's core (`sim.record.recorder.FlightRecorder`,
+    `sim.record.mcap_io.RecordWriter`) in a child process, fed through a pipe: a `SampleSink`.
 
     The flight stays in this process; the recording, which costs about as much CPU as the
     flight (the decoded channels, the MCAP writer), runs on another core, as the recorder is
     its own process in the bus run. Samples go in batches of RECORDER_BATCH_SAMPLES, in
     order; a full pipe makes the flight wait (nothing is dropped). The child writes
-    MCAP_PATH.part (plan.json and the scenario file attached, `sim.record.load_context`) and
-    renames it to MCAP_PATH after `close()`; after `abort()` (an interrupted or failed
-    flight) the .part file stays, complete up to its last chunk, as a killed recorder's.
+    MCAP_PATH.part (plan.json and the scenario file attached,
+    `sim.record.recorder.load_context`) and renames it to MCAP_PATH after `close()`; after
+    `abort()` (an interrupted or failed flight) the .part file stays, complete up to its last
+    chunk, as a killed recorder's.
     """
 
     def __init__(
@@ -591,11 +592,11 @@ def _recorder_main(
     rerun: tuple[str, ...] | None,
 ) -> None:
     """The recorder process: batches of samples in, DIR/run.mcap out (see RecorderProcess);
-    with `rerun`, the same samples also stream into rerun (`sim.record.LiveView`)."""
+    with `rerun`, the same samples also stream into rerun (`sim.record.recorder.LiveView`)."""
     import signal
 
-    from sim.mcap_io import RecordWriter, WriterConfig
-    from sim.record import FlightRecorder, LiveView, load_context, part_path
+    from sim.record.mcap_io import RecordWriter, WriterConfig
+    from sim.record.recorder import FlightRecorder, LiveView, load_context, part_path
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent ends it (Ctrl-C reaches both)
     live: LiveView | None = None

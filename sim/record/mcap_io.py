@@ -34,7 +34,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from sim.topics import SCHEMA_ENCODING, ChannelSpec
+from sim.record.topics import SCHEMA_ENCODING, ChannelSpec
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CHUNK_SIZE_BYTES = 256 * 1024
@@ -85,7 +85,7 @@ class RecordWriter:
             chunk_size=self.config.chunk_size_bytes,
             compression=_COMPRESSION[self.config.compression],
         )
-        self._writer.start(profile=PROFILE, library="cdflight sim.mcap_io")
+        self._writer.start(profile=PROFILE, library="cdflight sim.record.mcap_io")
         self._channels: dict[str, int] = {}
         self._schemas: dict[tuple[str, bytes], int] = {}
         self._sequence: dict[int, int] = {}
