@@ -1,7 +1,10 @@
 # Two commands on a fresh clone with nothing but python3 and make:
-#   make run   - plan case study 1 and write logs/<run-id>/ (plan.json + the paper's figures)
+#   make run   - plan case study 1, fly it on the bus (18 vehicle processes, MAVSDK uplink,
+#                lockstep), record it, and write logs/<run-id>/ (plan.json, summary.json,
+#                run.mcap, the paper's figures)
 #   make test  - lint, type-check and the whole test suite (unit, contract, end-to-end)
-# Both create or update .venv themselves.
+#   make quick - the unit and contract tiers without the slow cases (under a minute)
+# All create or update .venv themselves.
 
 PYTHON ?= python3
 VENV   := .venv
@@ -10,7 +13,7 @@ STAMP  := $(VENV)/.installed
 RUN_ID ?= $(shell date -u +%Y%m%dT%H%M%SZ)-case1
 SCENARIO ?= sim/scenarios/case1.toml
 
-.PHONY: venv run test lint typecheck unit contract e2e bench clean
+.PHONY: venv run test quick lint typecheck unit contract e2e bench clean
 
 venv: $(STAMP)
 
@@ -29,6 +32,9 @@ lint: $(STAMP)
 
 typecheck: $(STAMP)
 	$(PY) -m mypy fleet_wire ground_station vehicle sim
+
+quick: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" tests/unit tests/contract
 
 unit: $(STAMP)
 	$(PY) -m pytest -q tests/unit

@@ -94,6 +94,7 @@ def test_stop_and_release_are_not_held_by_a_pace_limit() -> None:
     assert tick is not None and tick.stop
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(
     lag_steps=st.integers(min_value=1, max_value=6),

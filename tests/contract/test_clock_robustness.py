@@ -120,6 +120,7 @@ def test_stop_request_is_a_marker() -> None:
             StopRequest.decode(junk)
 
 
+@pytest.mark.slow
 @settings(max_examples=3000, deadline=None)
 @given(st.binary(max_size=24))
 def test_decode_of_random_bytes_raises_only_clock_message_error(data: bytes) -> None:
@@ -163,6 +164,7 @@ def test_follower_takes_only_the_tick_that_follows() -> None:
     assert f.rejected[REJECT_AFTER_STOP] == 1
 
 
+@pytest.mark.slow
 @settings(max_examples=2000, deadline=None)
 @given(st.lists(st.binary(min_size=17, max_size=17) | st.binary(max_size=20), max_size=20))
 def test_follower_never_raises_and_never_leaves_the_step_sequence(payloads: list[bytes]) -> None:

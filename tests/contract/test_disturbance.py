@@ -119,6 +119,7 @@ def test_bad_fields_are_named(text: str, field: str, value: object) -> None:
     assert (info.value.field, info.value.value) == (field, value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
@@ -143,6 +144,7 @@ def test_command_lines_refuse_bad_values_in_one_line(
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.slow
 def test_vehicle_command_line_refuses_a_vehicle_it_does_not_host(tmp_path: Path) -> None:
     import json
 

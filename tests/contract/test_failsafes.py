@@ -249,6 +249,7 @@ def make_fleet(autopilot: AutopilotConfig = AUTOPILOT) -> tuple[VehicleHost, Gro
     return host, Ground([host])
 
 
+@pytest.mark.slow
 def test_gcs_link_lost_every_vehicle_brakes_together_holds_and_lands_after_the_timeout() -> None:
     host, ground = make_fleet()
     sysids = host.sysids
@@ -331,6 +332,7 @@ def test_gcs_link_lost_every_vehicle_brakes_together_holds_and_lands_after_the_t
     assert host.rejected_inputs == {}
 
 
+@pytest.mark.slow
 def test_after_a_regained_link_a_hold_command_takes_over_and_nothing_lands() -> None:
     host, ground = make_fleet()
     sysids = host.sysids
@@ -352,6 +354,7 @@ def test_after_a_regained_link_a_hold_command_takes_over_and_nothing_lands() -> 
     assert ground.min_separation_m >= 2.0 * EPSILON_M
 
 
+@pytest.mark.slow
 def test_a_lost_leader_followers_hold_report_and_land_after_the_timeout() -> None:
     # Leader 2 flies on its own host (its own process); the host dies mid-formation.
     main = FORMATION.host((1, 3, *FOLLOWERS), autopilot=AUTOPILOT)
@@ -431,6 +434,7 @@ def host_of(ground: Ground, sysid: int) -> VehicleHost:
     return ground.by_sysid[sysid]
 
 
+@pytest.mark.slow
 def test_a_follower_disarmed_mid_formation_falls_straight_down_the_others_fly_on() -> None:
     host, ground = make_fleet()
     sysids = host.sysids

@@ -63,6 +63,7 @@ TRIANGLE = FencePolygon(((2.0, 2.0), (4.0, 2.0), (3.0, 4.0)), inclusion=False)
 FENCE = FenceSpec((TRIANGLE, SQUARE))
 
 
+@pytest.mark.slow
 @settings(max_examples=80, deadline=None)
 @given(fences)
 def test_round_trip_within_wire_resolution(spec: FenceSpec) -> None:

@@ -152,6 +152,7 @@ def test_a_leader_mission_crossing_the_fence_is_refused_naming_the_item() -> Non
     assert ground.upload(4, missions()[4], 0) == R_ACCEPTED
 
 
+@pytest.mark.slow
 def test_a_predicted_breach_holds_before_the_zone_and_reports_it() -> None:
     host, ground = make_fleet()
     sysids = host.sysids

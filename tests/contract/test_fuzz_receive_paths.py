@@ -84,6 +84,7 @@ def test_non_finite_values_are_counted_not_raised() -> None:
     core.writer.finish()
 
 
+@pytest.mark.slow
 def test_launcher_telemetry_drops_bad_positions_and_bounds_its_groups() -> None:
     telemetry = FleetTelemetry((1, 2))
     telemetry.feed("cdf/mav/1/out", _position(1, math.nan, 0.0, 0.0))
@@ -109,6 +110,7 @@ def test_fuzzer_is_deterministic_and_mixes_every_kind() -> None:
     assert any(d[:1] == b"\xfe" for _, d in samples)  # MAVLink 1
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
 def test_short_campaign_every_reader_survives(small_plan: Path) -> None:
     """20,000 hostile samples into each reader (decoder, recorder, launcher telemetry, view,

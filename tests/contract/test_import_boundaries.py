@@ -168,6 +168,7 @@ def test_scc_finds_a_cycle() -> None:
     assert cycles == [["a", "b", "c"]]
 
 
+@pytest.mark.slow
 def test_graph_sees_the_project() -> None:
     graph = _graph()
     assert {
@@ -256,6 +257,7 @@ def test_layer_rule_catches_an_upward_import() -> None:
     assert _sim_unit("sim.record.recorder") == "sim.record"
 
 
+@pytest.mark.slow
 def test_pymavlink_only_in_fleet_wire() -> None:
     modules = _project_modules()
     bad = sorted(
@@ -276,6 +278,7 @@ def test_fleet_wire_only_stdlib_pymavlink_zenoh() -> None:
     assert not {k: v for k, v in bad.items() if v}
 
 
+@pytest.mark.slow
 def test_planner_import_does_not_load_vehicle() -> None:
     code = (
         "import sys, ground_station.planner.astar; "

@@ -229,6 +229,7 @@ def test_silence_thresholds_grow_with_the_loss() -> None:
     assert math.isclose(SupervisionConfig.for_link_loss(0.5).setpoint_silence_s, 2.4)
 
 
+@pytest.mark.slow
 def test_at_30_percent_loss_no_vehicle_looks_silent_and_a_silent_one_is_found_within_1_s() -> None:
     """The downlink's real LossyChannel (30% loss, duplication, reordering) between a
     vehicle's telemetry (ATTITUDE, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED at 10 Hz,

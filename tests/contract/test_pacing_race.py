@@ -193,6 +193,7 @@ def test_pacing_never_costs_the_landing_gate(p_world: float) -> None:
     assert lost == [], f"the gate at k2 was lost in seeds {lost}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("p_world", [0.6, 0.7])
 def test_pacing_never_reopens_a_fault_pause(p_world: float) -> None:
     late = {s: n for s in SEEDS if (n := _steps_after_fault(s, p_world)) > 0}

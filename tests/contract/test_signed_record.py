@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -71,6 +72,7 @@ _PIECES = st.lists(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(samples=st.lists(_PIECES, min_size=1, max_size=8))
 def test_a_replay_rebuilds_what_the_live_view_was_fed(samples: list[list[str]]) -> None:

@@ -771,6 +771,7 @@ _finite_or_not = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(
     max_examples=300,
     deadline=None,

@@ -64,6 +64,7 @@ def _assert_equal_to_pymavlink(frame: bytes, message_id: int) -> None:
     assert (ours.start, ours.end) == (0, len(frame))
 
 
+@pytest.mark.slow
 @settings(max_examples=len(ALL_IDS) * 6, deadline=None)
 @given(
     message_id=st.sampled_from(ALL_IDS),
@@ -170,6 +171,7 @@ def test_garbage_between_frames_costs_no_valid_frame(
     assert decoder.counts.skipped_bytes == sum(map(len, garbage))
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(data=st.binary(max_size=2000), more=st.binary(max_size=600))
 def test_no_bytes_raise_and_little_is_held(data: bytes, more: bytes) -> None:

@@ -203,6 +203,7 @@ def _planned_min_separation_m(alphas: dict[int, Alphas]) -> float:
     return min(math.dist(a, b) for a, b in itertools.combinations(points, 2))
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(
     hold_at_mission_s=st.floats(0.2, MISSION_S - 0.2),

@@ -34,6 +34,7 @@ def planned(request: pytest.FixtureRequest) -> tuple[Scenario, SearchResult]:
     return scenario, plan_deformation(scenario, progress=False)
 
 
+@pytest.mark.slow
 def test_plan_endpoints_and_steps(planned: tuple[Scenario, SearchResult]) -> None:
     scenario, result = planned
     conf = result.configurations_xy_m
@@ -46,6 +47,7 @@ def test_plan_endpoints_and_steps(planned: tuple[Scenario, SearchResult]) -> Non
     assert np.isfinite(result.cost) and result.cost > 0
 
 
+@pytest.mark.slow
 def test_plan_dense_sampling(planned: tuple[Scenario, SearchResult]) -> None:
     scenario, result = planned
     tri0 = scenario.leaders_initial

@@ -114,6 +114,7 @@ def _min_jerk(start: np.ndarray, end: np.ndarray, duration_s: float) -> Trajecto
 # --- outer loop: thrust and attitude from the acceleration command (paper notes 11) -------
 
 
+@pytest.mark.slow
 @settings(max_examples=50, deadline=None)
 @given(angles)
 def test_hover_command_is_g_and_level(psi: float) -> None:
@@ -137,6 +138,7 @@ def test_plus_x_acceleration_at_zero_yaw_pitches_forward() -> None:
     assert cmd.roll_rad < 0.0
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(
     angles,
@@ -158,6 +160,7 @@ def test_unsaturated_command_produces_the_paper_acceleration(
     np.testing.assert_allclose(_thrust_accel(cmd, psi) - GRAVITY_MPS2 * E3, expected, atol=1e-9)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(
     angles,

@@ -77,6 +77,7 @@ def matrices(draw: st.DrawFn) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(tri=triangles(), w=interior_weights())
 def test_alpha_rows_sum_to_one_and_reproduce_points(tri: np.ndarray, w: np.ndarray) -> None:
@@ -88,6 +89,7 @@ def test_alpha_rows_sum_to_one_and_reproduce_points(tri: np.ndarray, w: np.ndarr
     np.testing.assert_allclose(alpha, w, atol=1e-8)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(tri0=triangles(), tri=triangles())
 def test_transformation_reproduces_leaders(tri0: np.ndarray, tri: np.ndarray) -> None:
@@ -95,6 +97,7 @@ def test_transformation_reproduces_leaders(tri0: np.ndarray, tri: np.ndarray) ->
     np.testing.assert_allclose(transform(q, d, tri0), tri, atol=1e-8)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(tri0=triangles(), tri=triangles(), w=interior_weights())
 def test_desired_states_of_leaders_and_followers(
@@ -113,6 +116,7 @@ def test_desired_states_of_leaders_and_followers(
     np.testing.assert_allclose(pos, transform(q, d, everyone0), atol=1e-7)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(tri0=triangles(orientation=1), tri=triangles(orientation=1), w=interior_weights())
 def test_followers_stay_strictly_inside(tri0: np.ndarray, tri: np.ndarray, w: np.ndarray) -> None:
@@ -136,6 +140,7 @@ def test_followers_stay_strictly_inside(tri0: np.ndarray, tri: np.ndarray, w: np
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(q=matrices())
 def test_polar_decomposition(q: np.ndarray) -> None:
@@ -150,6 +155,7 @@ def test_polar_decomposition(q: np.ndarray) -> None:
     np.testing.assert_allclose(r @ u, q, atol=1e-9)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(q=matrices())
 def test_eigenvalues_are_signed_singular_values(q: np.ndarray) -> None:
@@ -174,6 +180,7 @@ def test_eigenvalues_are_signed_singular_values(q: np.ndarray) -> None:
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(
     tri0=triangles(orientation=1),
@@ -299,24 +306,28 @@ def _check_segment_min(pair: tuple[np.ndarray, np.ndarray]) -> None:
     assert abs(value - refined) <= 1e-6
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(pair=segment_pairs("random"))
 def test_segment_min_lambda1_is_exact_random(pair: tuple[np.ndarray, np.ndarray]) -> None:
     _check_segment_min(pair)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(pair=segment_pairs("near_rotation"))
 def test_segment_min_lambda1_is_exact_near_rotation(pair: tuple[np.ndarray, np.ndarray]) -> None:
     _check_segment_min(pair)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(pair=segment_pairs("flip"))
 def test_segment_min_lambda1_is_exact_flip(pair: tuple[np.ndarray, np.ndarray]) -> None:
     _check_segment_min(pair)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(pair=segment_pairs("rotation"))
 def test_segment_min_lambda1_is_exact_scaled_rotations(pair: tuple[np.ndarray, np.ndarray]) -> None:
@@ -333,6 +344,7 @@ def test_segment_min_of_rotation_interpolation_dips() -> None:
     assert float(deformation_eigenvalues(np.eye(2))[0]) == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(
     q=matrices(),

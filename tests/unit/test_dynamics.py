@@ -109,6 +109,7 @@ def test_state_derivative_matches_the_paper_model() -> None:
     np.testing.assert_allclose(dx[10:14], u)  # rates <- [u_T, u_phi, u_theta, u_psi]
 
 
+@pytest.mark.slow
 @settings(max_examples=50, deadline=None)
 @given(
     st.floats(-100, 100),

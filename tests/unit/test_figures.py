@@ -20,6 +20,7 @@ pytestmark = pytest.mark.unit
 NAMES = ["fig2_paths.png", "fig3_eigenvalues.png", "fig5_xy.png", "fig7_snapshots.png"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("moving", [False, True])
 def test_four_valid_pngs(tmp_path: Path, moving: bool) -> None:
     scenario = small_scenario()

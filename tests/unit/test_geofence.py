@@ -41,6 +41,7 @@ def star_polygons(draw: st.DrawFn) -> list[tuple[float, float]]:
     ]
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(star_polygons(), st.lists(st.tuples(st.floats(-80, 80), st.floats(-80, 80)), max_size=30))
 def test_the_hot_test_agrees_with_shapely(

@@ -51,6 +51,7 @@ def triangles(draw: st.DrawFn) -> np.ndarray:
 BETAS = np.linspace(0.0, 1.0, 401)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(
     start=triangles(),
@@ -81,6 +82,7 @@ def test_swept_hull_never_misses_a_sampled_uav(
         assert c < r
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(data=st.data(), zone=convex_zones(), n=st.integers(1, 8))
 def test_hull_distance_matches_shapely(data: st.DataObject, zone: np.ndarray, n: int) -> None:

@@ -98,6 +98,7 @@ def test_min_jerk_peak_constants() -> None:
 # Leaders
 
 
+@pytest.mark.slow
 def test_leader_guidance_matches_ground_station_leader_trajectory() -> None:
     waypoints, times = _sample_plan()
     traj = LeaderTrajectory(waypoints_xy_m=waypoints, times_s=times, merged=True)
@@ -336,6 +337,7 @@ def test_formation_state_needs_three_leaders() -> None:
         formation_state(0.0, [sp, sp], (0.5, 0.5))
 
 
+@pytest.mark.slow
 def test_leader_guidance_matches_a_planned_small_scenario() -> None:
     # The planner's own output (A* on the small test scenario, collinear steps merged): each
     # leader's mission, evaluated on the vehicle, equals the ground station's trajectory.

@@ -16,6 +16,7 @@ def test_no_loss_passes_everything_unchanged() -> None:
     assert channel.pass_frames([1, 2, 3]) == [1, 2, 3]
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(
     loss=st.floats(0.0, 0.9),

@@ -123,6 +123,7 @@ def _cut(data: bytes, cuts: list[int]) -> list[bytes]:
 # ---- whole frames out of a stream cut anywhere ------------------------------------------
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(
     frames=st.lists(sent_frames(), min_size=1, max_size=20), cuts=st.lists(st.integers(0, 10**6))
@@ -138,6 +139,7 @@ def test_frames_cut_anywhere_come_back_exactly(frames: list[Sent], cuts: list[in
     assert framer.skipped_bytes == 0
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(frames=st.lists(sent_frames(), min_size=1, max_size=20))
 def test_spans_and_header_accessors(frames: list[Sent]) -> None:
@@ -166,6 +168,7 @@ def test_spans_and_header_accessors(frames: list[Sent]) -> None:
     assert [m.get_msgId() for m in decoded] == [s.msgid for s in frames]
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(frames=st.lists(sent_frames(), min_size=1, max_size=10), data=st.data())
 def test_framing_from_any_frame_boundary(frames: list[Sent], data: st.DataObject) -> None:
@@ -180,6 +183,7 @@ def test_framing_from_any_frame_boundary(frames: list[Sent], data: st.DataObject
 no_magic = st.lists(u8.filter(lambda b: b not in (0xFD, 0xFE)), max_size=40).map(bytes)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(
     parts=st.lists(st.tuples(no_magic, sent_frames()), min_size=1, max_size=10),
@@ -200,6 +204,7 @@ def test_garbage_before_and_between_frames_is_skipped(
     assert framer.pending_bytes(3) == 0
 
 
+@pytest.mark.slow
 @settings(max_examples=500, deadline=None)
 @given(data=st.binary(max_size=400), start=st.integers(0, 50))
 def test_any_bytes_partition_into_frames_skipped_bytes_and_a_tail(data: bytes, start: int) -> None:

@@ -90,6 +90,7 @@ def test_flush_once_per_interval_writes_complete_chunks() -> None:
     assert w.maybe_flush(_WALL0_NS + 2_000_000_000) is True
 
 
+@pytest.mark.slow
 def test_truncated_file_recovers_a_prefix_at_every_offset(tmp_path: Path) -> None:
     path = tmp_path / "full.mcap"
     sent = _write(path, 600, finish=False)
@@ -134,6 +135,7 @@ def test_bad_writer_config() -> None:
 # ---- the recorder's core with a plan (no processes) -----------------------------------------
 
 
+@pytest.mark.slow
 def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path) -> None:
     import json
 

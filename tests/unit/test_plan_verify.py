@@ -234,6 +234,7 @@ def _trajectory(doc: Doc) -> LeaderTrajectory:
 # ---- exact, checked against dense sampling and shapely -------------------------------------
 
 
+@pytest.mark.slow
 def test_checks_are_exact_against_dense_sampling(case2_doc: Doc) -> None:
     scenario = scenario_from_dict(case2_doc["scenario"])
     trajectory = _trajectory(case2_doc)
@@ -276,6 +277,7 @@ def test_checks_are_exact_against_dense_sampling(case2_doc: Doc) -> None:
 _coord = st.floats(-20.0, 20.0, allow_nan=False, allow_infinity=False)
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None)
 @given(
     a=st.tuples(_coord, _coord),
@@ -297,6 +299,7 @@ def test_segment_zone_distance_equals_shapely(
 # ---- property tests of the verdicts ---------------------------------------------------------
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(
     uav=st.integers(3, 17),
@@ -323,6 +326,7 @@ def test_any_alpha_change_beyond_tolerance_is_refused(
         assert report.ok
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(k=st.integers(1, 33), dx=st.floats(-3.0, 3.0), dy=st.floats(-3.0, 3.0))
 def test_moved_waypoint_nfz_verdict_matches_shapely(k: int, dx: float, dy: float) -> None:
@@ -347,6 +351,7 @@ def test_moved_waypoint_nfz_verdict_matches_shapely(k: int, dx: float, dy: float
         assert report.check(name).passed, name
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(k=st.integers(0, 33), duration_s=st.floats(0.05, 30.0))
 def test_segment_duration_verdict_matches_the_quintic_peaks(k: int, duration_s: float) -> None:
@@ -372,6 +377,7 @@ def test_segment_duration_verdict_matches_the_quintic_peaks(k: int, duration_s: 
         assert accel <= 3.0 * (1 + 1e-9)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(
     dx=st.integers(-5, 0),

@@ -131,6 +131,7 @@ INSTANCES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("seed", "cost_model", "zone", "bump"), INSTANCES)
 def test_astar_matches_uniform_cost_search(
     seed: int, cost_model: str, zone: bool, bump: str | None
@@ -199,6 +200,7 @@ def test_node_limit_five_on_harder_instance() -> None:
     assert "closest configuration" in str(info.value)
 
 
+@pytest.mark.slow
 def test_zone_wall_exhausts_search() -> None:
     base = small_scenario(4, "exposure", False, None)
     lead = base.leaders_initial
@@ -250,6 +252,7 @@ def _assert_batch_matches_reference(scenario: Scenario, states: np.ndarray) -> i
     return int(valid.sum())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("seed", "cost_model", "zone", "bump"), INSTANCES)
 def test_batch_validation_matches_reference(
     seed: int, cost_model: str, zone: bool, bump: str | None
@@ -259,6 +262,7 @@ def test_batch_validation_matches_reference(
     assert _assert_batch_matches_reference(scenario, np.array(ucs_path, dtype=np.int64)) > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_batch_validation_matches_reference_on_case_paths(case: str) -> None:
     """Along the case plans the formation grazes lambda_min and the canyon's walls: the regime

@@ -187,6 +187,7 @@ def test_plan_from_bytes_matches_file(small_plan_path: Path) -> None:
     np.testing.assert_array_equal(a.alphas, b.alphas)
 
 
+@pytest.mark.slow
 def test_pipeline_logs_every_entity_over_the_flight(small_plan_path: Path, tmp_path: Path) -> None:
     plan = load_view_plan(small_plan_path)
     out = tmp_path / "view.rrd"
@@ -215,6 +216,7 @@ def test_pipeline_logs_every_entity_over_the_flight(small_plan_path: Path, tmp_p
     assert rrd_has_blueprint(out)
 
 
+@pytest.mark.slow
 def test_deviation_is_small_on_the_planned_path(small_plan_path: Path, tmp_path: Path) -> None:
     """Positions exactly on the plan: the monitor's deviation is ~0 and lambda_1 is in range."""
     from rerun.chunk import RrdReader

@@ -92,6 +92,7 @@ def test_merge_distinguishes_opposite_directions() -> None:
 _MOVE = st.tuples(*[st.integers(-1, 1)] * 6)
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(
     moves=st.lists(
