@@ -6,15 +6,19 @@ own MAVLink system with its autopilot, endpoint and the batch closed loop, stepp
 guidance period PERIOD_S in lockstep steps of `fleet_wire.clock.DEFAULT_PERIOD_S` (0.1 s)
 exactly as the vehicle process steps it on the world's ticks. Followers in the one host hear
 their leaders' setpoints and mission completion directly (the host's docstring). The ground
-side is `sim.inprocess_gcs.InProcessGroundStation`, a pure MAVLink sequencer that follows the
-bus ground station's gated procedure (`ground_station.fleet.procedure.gate_schedule`): at
-t = 0 (the gate) mission and fence upload and download check with the mission protocol (the
-fence: the no-fly zones and the motion space, the bus ground station's own items, so the
-vehicles enforce it as on the bus), arm, take-off altitude and take-off; at t_k1 (25 s)
-CMD_START_MISSION_AT for t_k1 + START_MARGIN_S; at t_k2 (plan end + HOLD_AFTER_S) land; the
-run ends when every vehicle reports disarmed on the ground. A GCS HEARTBEAT goes out every
-simulated second. The mission items are the ground station's own
-(`ground_station.fleet.missions.fleet_missions`).
+side is the bus run's own flight procedure (`ground_station.fleet.procedure.Procedure`, the
+one place its gates are decided) on the in-memory link
+(`ground_station.fleet.memory_link.MemoryLink`, MAVLink bytes to the host): at t = 0 (the
+gate, the clock held) mission and fence upload and download check with the mission protocol
+(the fence: the no-fly zones and the motion space, the bus ground station's own items, so the
+vehicles enforce it as on the bus), arm, take-off altitude and take-off; at t_k1 (25 s), every
+vehicle in HOLD, CMD_START_MISSION_AT for t_k1 + START_MARGIN_S; at t_k2 (plan end +
+HOLD_AFTER_S), the leaders' missions complete, land; the run ends when every vehicle reports
+disarmed on the ground (after a failure in the air: once the fleet, commanded to land, is
+down). This module is the world: it steps the vehicles while the link's clock runs and holds
+it at the procedure's pause steps. A GCS HEARTBEAT goes out every simulated second. The
+mission items are the ground station's own (`ground_station.fleet.missions.fleet_missions`).
+The procedure's timeline and gates go to LOG_DIR/ground_station.json, as the bus run's.
 
 **What would have crossed the bus** is fed, in the order it would arrive, to the recorder's
 pure core (`sim.record.FlightRecorder`) and written to DIR/run.mcap through the recorder's
@@ -78,8 +82,7 @@ from sim.run_metrics import (
 
 if TYPE_CHECKING:
     from ground_station.fleet.missions import FlightPlan
-    from ground_station.fleet.procedure import GateSchedule
-    from sim.inprocess_gcs import InProcessGroundStation
+    from ground_station.fleet.procedure import GateSchedule, Procedure, ProcedureConfig
     from vehicle.autopilot import AutopilotEvent
     from vehicle.host import VehicleHost
 
@@ -96,8 +99,10 @@ START_MARGIN_S = 1.0
 HOLD_AFTER_S = 3.0
 # A run that has not landed this long (s) after the landing gate t_k2 is aborted.
 TIMEOUT_MARGIN_S = 120.0
-MAX_EXCHANGE_ROUNDS = 100_000
-"""Ground-station polls at one simulated time before the exchange counts as stuck."""
+MAX_IDLE_PASSES = 1_000
+"""Idle passes of the ground station while the clock is held (each `MemoryLinkConfig.
+idle_wall_s` of modelled wall time) before the run counts as stuck: far beyond every wall
+limit of the procedure (`ProcedureConfig.gate_timeout_s`, 300 s), which ends a held run."""
 
 
 class SimError(Exception):
@@ -207,12 +212,13 @@ class _EventTee:
 @dataclass(frozen=True)
 class InProcessFleet:
     """What an in-process run flies: the ground station's plan (`flight_plan`: missions and
-    fence), the one host of every vehicle, the gates and the in-memory ground station."""
+    fence), the one host of every vehicle, the procedure's configuration (the bus ground
+    station's, without the live supervision: nothing here feeds it) and its gates."""
 
     plan: FlightPlan
     host: VehicleHost
+    config: ProcedureConfig
     schedule: GateSchedule
-    gcs: InProcessGroundStation
 
 
 def in_process_fleet(
@@ -221,28 +227,24 @@ def in_process_fleet(
     """The vehicles and the ground station of an in-process run, as they are at t = 0."""
     from ground_station.fleet.missions import flight_plan
     from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
-    from sim.inprocess_gcs import InProcessGroundStation, gcs_config
     from vehicle.bus_link import build_host
     from vehicle.fleet_config import fleet_config_from_mapping
 
     plan = flight_plan(scenario, trajectory, alphas)
     fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S))
     host = build_host(fleet, tuple(v.sysid for v in fleet.vehicles))
-    schedule = gate_schedule(
-        ProcedureConfig(
-            sysids=plan.sysids,
-            leader_sysids=plan.leader_sysids,
-            z_m=plan.z_m,
-            duration_s=plan.duration_s,
-            period_s=CLOCK_PERIOD_S,
-            start_margin_s=START_MARGIN_S,
-            hold_s=HOLD_AFTER_S,
-        )
+    config = ProcedureConfig(
+        sysids=plan.sysids,
+        leader_sysids=plan.leader_sysids,
+        z_m=plan.z_m,
+        duration_s=plan.duration_s,
+        period_s=CLOCK_PERIOD_S,
+        start_margin_s=START_MARGIN_S,
+        hold_s=HOLD_AFTER_S,
+        land_timeout_s=TIMEOUT_MARGIN_S,
+        supervise=False,
     )
-    gcs = InProcessGroundStation(
-        gcs_config(plan.sysids, plan.leader_sysids, plan.missions, plan.z_m, schedule, plan.fence)
-    )
-    return InProcessFleet(plan, host, schedule, gcs)
+    return InProcessFleet(plan, host, config, gate_schedule(config))
 
 
 def fly_in_process(
@@ -254,22 +256,27 @@ def fly_in_process(
     sink: SampleSink | None = None,
     onboard_log_dir: Path | None = None,
     telemetry_digest: bool = False,
+    on_procedure: Callable[[Procedure], None] | None = None,
 ) -> FlightSummary:
     """Fly every UAV of a plan in simulated time (see the module docstring).
 
     on_event: called with every autopilot event ({"t_s", "sysid", "kind", "text", "item"});
     sink: gets every sample that would have crossed the bus, in arrival order (None: none);
     onboard_log_dir: where the vehicles' onboard logs go (None: none);
-    telemetry_digest: take the bus run's digest of the vehicles' frames for the summary.
+    telemetry_digest: take the bus run's digest of the vehicles' frames for the summary;
+    on_procedure: called with the ground station's procedure once the flight has ended.
     """
-    from ground_station.fleet.procedure import Phase
+    from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, procedure_turn
+    from ground_station.fleet.procedure import FlightRecord, Phase, Procedure, execute_blocking
     from sim.telemetry import FleetTelemetry
     from sim.world import WorldConfig, moving_people, world_every_steps, world_state_json
 
     wall0 = time.perf_counter()
     n = scenario.n_uavs
     fleet = in_process_fleet(scenario, trajectory, alphas)
-    plan, host, schedule, gcs = fleet.plan, fleet.host, fleet.schedule, fleet.gcs
+    plan, host, schedule = fleet.plan, fleet.host, fleet.schedule
+    procedure = Procedure(fleet.config)
+    gs_record = FlightRecord()
     sysids = host.sysids
     host.enable_event_log()
     wire = _Wire(sink, sysids) if sink is not None else None
@@ -308,35 +315,62 @@ def fly_in_process(
                      "text": ev.text, "item": ev.item}
                 )  # fmt: skip
 
-    def from_vehicle(sysid: int, data: bytes, t_s: float) -> None:
+    def sent_by_vehicle(sysid: int, data: bytes, t_s: float) -> None:
         if wire is not None:
             wire.vehicle(sysid, data, t_s)
         if telemetry is not None:
             telemetry.feed(out_keys[sysid], data)
-        gcs.receive(sysid, data, t_s)
 
-    def exchange(t_s: float, step: int) -> None:
-        """The ground station's frames at t_s, each answered at once by its vehicle."""
-        for _ in range(MAX_EXCHANGE_ROUNDS):
-            frames = gcs.poll(t_s, step)
-            if not frames:
+    def deliver(sysid: int, frame: bytes, t_s: float) -> bytes:
+        """A ground station frame to vehicle `sysid`, answered at once."""
+        if wire is not None:
+            wire.ground(sysid, frame, t_s)
+        reply = host.receive(sysid, frame, t_s)
+        if reply:
+            sent_by_vehicle(sysid, reply, t_s)
+        return reply
+
+    link = MemoryLink(MemoryLinkConfig(sysids), deliver)
+
+    def from_vehicle(sysid: int, data: bytes, t_s: float) -> None:
+        sent_by_vehicle(sysid, data, t_s)
+        link.receive(sysid, data)
+
+    def execute(cmd: Any) -> dict[int, str]:
+        return execute_blocking(link, cmd, plan, procedure.config, gs_record)
+
+    aborted = False
+
+    def ground_station_turn() -> None:
+        """The procedure acts on what it has heard; while the clock is held and it has
+        nothing to do, modelled wall time passes (its wall limits end a held run). After a
+        failure in the air every vehicle is commanded to land and the clock runs (the bus
+        run's `abort_flight`)."""
+        nonlocal aborted
+        for _ in range(MAX_IDLE_PASSES):
+            acted = procedure_turn(link, procedure, execute)
+            if procedure.finished or link.clock_running:
                 break
-            for sysid, data in frames:
-                if wire is not None:
-                    wire.ground(sysid, data, t_s)
-                reply = host.receive(sysid, data, t_s)
-                if reply:
-                    from_vehicle(sysid, reply, t_s)
+            if not acted:
+                link.idle()
         else:
-            gcs.fail(f"the ground station did not settle at t = {t_s:g} s")
-        gcs.settle(t_s)
+            procedure.fail(f"the ground station did not act at t = {link.t_s:g} s")
+        if procedure.failed_airborne and not aborted:
+            aborted = True
+            link.land()
+            link.publish_start()
+
+    def flying() -> bool:
+        if not procedure.finished:
+            return True
+        return procedure.failure is not None and not link.all_down()
 
     # t = 0, the gate: every vehicle heard once, then the ground station's set-up
     t_s = 0.0
     record.add(t_s, states[:, 0:3])
     for sysid, data in host.keepalive().items():
         from_vehicle(sysid, data, t_s)
-    exchange(t_s, 0)
+    ground_station_turn()
     take_events()
 
     deadline_s = schedule.t_k2_s + TIMEOUT_MARGIN_S
@@ -344,7 +378,7 @@ def fly_in_process(
     step = 0
     timed_out = False
     target = np.column_stack([scenario_targets(scenario, alphas), np.full(n, scenario.z_m)])
-    while gcs.clock_open:
+    while flying() and link.clock_running:
         if t_s >= deadline_s:
             timed_out = True
             break
@@ -356,6 +390,7 @@ def fly_in_process(
             if people and step % world_every == 0:
                 wire.world(world_state_json(t_end, people))
             wire.tick(step, t_end)
+        link.tick(step, t_end)
         # the vehicle process's substeps (vehicle.bus_link.BusLink._advance_to)
         substeps = max(1, math.ceil((t_end - t_s) / PERIOD_S - 1e-9))
         sent: dict[int, bytearray] = {}
@@ -370,21 +405,23 @@ def fly_in_process(
         t_s = t_end
         for sysid, joined in sent.items():
             from_vehicle(sysid, bytes(joined), t_s)
-        exchange(t_s, step)
+        ground_station_turn()
         take_events()
-        if math.isnan(final_error_m) and not math.isnan(gcs.final_t_s):
+        if math.isnan(final_error_m) and not math.isnan(link.final_t_s):
             final_error_m = float(np.linalg.norm(states[:, 0:3] - target, axis=1).max())
     if onboard is not None:
         onboard.close()
     take_events()
 
-    failure = gcs.failure
-    if timed_out and failure is None:
-        failure = f"the flight had not ended at t = {t_s:g} s (phase {gcs.phase.value})"
-    mission_start_s = gcs.start_at_s
+    if timed_out and procedure.failure is None:
+        procedure.fail(f"the flight had not ended at t = {t_s:g} s (phase {procedure.phase.value})")
+    if on_procedure is not None:
+        on_procedure(procedure)
+    failure = procedure.failure
+    mission_start_s = procedure.start_at_s
     mission_end_s = max(leaders_done.values()) if len(leaders_done) == len(leaders) else math.nan
     complete = bool(
-        gcs.phase is Phase.DONE and failure is None and len(leaders_done) == len(leaders)
+        procedure.phase is Phase.DONE and failure is None and len(leaders_done) == len(leaders)
         and failsafes == 0
     )  # fmt: skip
     metrics = flight_metrics(
@@ -408,6 +445,29 @@ def fly_in_process(
     )
 
 
+def procedure_report(procedure: Procedure) -> dict[str, Any]:
+    """LOG_DIR/ground_station.json of an in-process run: the procedure's outcome, its gates
+    and its timeline (phase entries with simulated time `t_s` and the modelled wall time
+    `wall_s` of `ground_station.fleet.memory_link`), under the bus run's keys."""
+    sched = procedure.schedule
+    return {
+        "mode": "in-process",
+        "mission_complete": procedure.mission_complete,
+        "failure": procedure.failure,
+        "gate": {
+            "used": procedure.gate,
+            "honoured": procedure.gate_honoured,
+            "k1": sched.k1,
+            "t_k1_s": sched.t_k1_s,
+            "start_at_s": None if math.isnan(procedure.start_at_s) else procedure.start_at_s,
+            "mission_end_s": sched.mission_end_s,
+            "k2": sched.k2,
+            "t_k2_s": sched.t_k2_s,
+        },
+        "phases": procedure.timeline,
+    }
+
+
 def run_in_process(
     scenario_path: str | None,
     plan_path: str | None,
@@ -426,8 +486,9 @@ def run_in_process(
     Writes LOG_DIR/plan.json, the plan's figures (unless figures=False), LOG_DIR/events.jsonl
     (every autopilot event, one JSON object per line, in simulated time), with `record`
     LOG_DIR/run.mcap (what would have crossed the bus, as the recorder writes it: plan.json
-    and the scenario file attached) and the onboard logs LOG_DIR/vehicle-<sysid>.mcap, and
-    LOG_DIR/summary.json (atomically, last).
+    and the scenario file attached) and the onboard logs LOG_DIR/vehicle-<sysid>.mcap,
+    LOG_DIR/ground_station.json (`procedure_report`) and LOG_DIR/summary.json (atomically,
+    last).
     """
     scenario, trajectory, doc = resolve_plan(scenario_path, plan_path)
     out = Path(log_dir)
@@ -445,20 +506,24 @@ def run_in_process(
         def write_event(event: dict[str, Any]) -> None:
             events.write(json.dumps(event) + "\n")
 
+        procedures: list[Procedure] = []
+
         if record:
             from sim.rerun_view import run_folder_sink
 
             view = run_folder_sink(rerun, out)
             summary = _fly_recorded(
                 scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event,
-                view, telemetry_digest,
+                view, telemetry_digest, procedures.append,
             )  # fmt: skip
         else:
             summary = fly_in_process(
                 scenario, trajectory, alphas, on_event=write_event,
-                telemetry_digest=telemetry_digest,
+                telemetry_digest=telemetry_digest, on_procedure=procedures.append,
             )  # fmt: skip
     tmp.replace(events_path)
+    if procedures:
+        write_json_atomic(out / "ground_station.json", procedure_report(procedures[0]))
     doc_out = summary.to_dict()
     doc_out["scenario"] = scenario.name
     doc_out["period_s"] = PERIOD_S
@@ -477,6 +542,7 @@ def _fly_recorded(
     on_event: Callable[[dict[str, Any]], None],
     rerun: tuple[str, ...] | None = None,
     telemetry_digest: bool = False,
+    on_procedure: Callable[[Procedure], None] | None = None,
 ) -> FlightSummary:
     """fly_in_process recording DIR/run.mcap (in a recorder process, with the live rerun view
     if `rerun` names a sink) and the onboard logs."""
@@ -484,7 +550,7 @@ def _fly_recorded(
     try:
         summary = fly_in_process(
             scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out,
-            telemetry_digest=telemetry_digest,
+            telemetry_digest=telemetry_digest, on_procedure=on_procedure,
         )  # fmt: skip
     except BaseException:
         recorder.abort()

@@ -65,7 +65,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from fleet_wire.clock import DEFAULT_PERIOD_S, step_time_s
 from ground_station.fleet.supervision import (
@@ -76,7 +76,8 @@ from ground_station.fleet.supervision import (
 )
 
 if TYPE_CHECKING:
-    from ground_station.fleet.link import FleetLink
+    from fleet_wire.mission_items import MissionItemInt
+    from ground_station.fleet.link import CommandOutcome, FleetLink
     from ground_station.fleet.missions import FlightPlan
 
 
@@ -732,6 +733,86 @@ def observe(link: FleetLink) -> Observation:
         )
 
 
+class CommandLink(Protocol):
+    """What executes the procedure's blocking commands: the MAVSDK `FleetLink` (bus runs)
+    and the in-memory `ground_station.fleet.memory_link.MemoryLink` (the in-process run).
+    Each request goes to every vehicle and returns one outcome per vehicle."""
+
+    def discover(self, timeout_s: float) -> float: ...
+
+    def upload_missions(
+        self, missions: Mapping[int, Sequence[MissionItemInt]]
+    ) -> list[CommandOutcome]: ...
+
+    def verify_missions(
+        self, missions: Mapping[int, Sequence[MissionItemInt]]
+    ) -> list[CommandOutcome]: ...
+
+    def upload_fences(self, fence: Sequence[MissionItemInt]) -> list[CommandOutcome]: ...
+
+    def verify_fences(self, fence: Sequence[MissionItemInt]) -> list[CommandOutcome]: ...
+
+    def arm(self) -> list[CommandOutcome]: ...
+
+    def takeoff(self, altitude_m: float) -> list[CommandOutcome]: ...
+
+    def start_mission_at(self, start_at_s: float) -> list[CommandOutcome]: ...
+
+    def land(self) -> list[CommandOutcome]: ...
+
+    def hold(self) -> list[CommandOutcome]: ...
+
+
+def execute_blocking(
+    link: CommandLink,
+    cmd: Command,
+    plan: FlightPlan,
+    config: ProcedureConfig,
+    record: FlightRecord,
+) -> dict[int, str]:
+    """Execute a blocking command on `link`; the failures by system id (0: the fleet), for
+    `Procedure.on_result`. The upload is the missions, then (if they all went) the fence;
+    the check is the same order (the wall times go into `record`)."""
+    t0 = time.monotonic()
+    failures: dict[int, str] = {}
+    name = cmd.name
+    outcomes: list[CommandOutcome] = []
+    try:
+        if name == "discover":
+            record.discovery_wall_time_s = link.discover(config.discovery_timeout_s)
+        elif name == "upload":  # the missions, then (if they all went) the fences
+            outcomes = link.upload_missions(plan.missions)
+            record.upload_wall_time_s = time.monotonic() - t0
+            if plan.fence and all(o.ok for o in outcomes):
+                t1 = time.monotonic()
+                outcomes = link.upload_fences(plan.fence)
+                record.fence_upload_wall_time_s = time.monotonic() - t1
+        elif name == "verify":
+            outcomes = link.verify_missions(plan.missions)
+            record.verify_wall_time_s = time.monotonic() - t0
+            if plan.fence and all(o.ok for o in outcomes):
+                t1 = time.monotonic()
+                outcomes = link.verify_fences(plan.fence)
+                record.fence_verify_wall_time_s = time.monotonic() - t1
+        elif name == "arm":
+            outcomes = link.arm()
+        elif name == "takeoff":
+            outcomes = link.takeoff(cmd.altitude_m)
+        elif name == "start_at":
+            outcomes = link.start_mission_at(cmd.start_at_s)
+        elif name == "land":
+            outcomes = link.land()
+        elif name == "hold":
+            outcomes = link.hold()
+    except Exception as exc:
+        failures[0] = " ".join(str(exc).split()) or type(exc).__name__
+        outcomes = []
+    for o in outcomes:
+        if not o.ok:
+            failures[o.sysid] = o.reason
+    return failures
+
+
 def run_procedure(
     link: FleetLink,
     plan: FlightPlan,
@@ -749,7 +830,6 @@ def run_procedure(
 
     def execute(cmd: Command) -> list[Command]:
         t0 = time.monotonic()
-        failures: dict[int, str] = {}
         name = cmd.name
         if name == "pause":
             link.publish_pause(cmd.step)
@@ -773,42 +853,7 @@ def run_procedure(
             record.final_positions_enu_m = dict(positions)
             record.final_position_error_m = final_position_error_m(positions, plan.targets_enu_m)
             return []
-        try:
-            if name == "discover":
-                record.discovery_wall_time_s = link.discover(procedure.config.discovery_timeout_s)
-                outcomes = []
-            elif name == "upload":  # the missions, then (if they all went) the fences
-                outcomes = link.upload_missions(plan.missions)
-                record.upload_wall_time_s = time.monotonic() - t0
-                if plan.fence and all(o.ok for o in outcomes):
-                    t1 = time.monotonic()
-                    outcomes = link.upload_fences(plan.fence)
-                    record.fence_upload_wall_time_s = time.monotonic() - t1
-            elif name == "verify":
-                outcomes = link.verify_missions(plan.missions)
-                record.verify_wall_time_s = time.monotonic() - t0
-                if plan.fence and all(o.ok for o in outcomes):
-                    t1 = time.monotonic()
-                    outcomes = link.verify_fences(plan.fence)
-                    record.fence_verify_wall_time_s = time.monotonic() - t1
-            elif name == "arm":
-                outcomes = link.arm()
-            elif name == "takeoff":
-                outcomes = link.takeoff(cmd.altitude_m)
-            elif name == "start_at":
-                outcomes = link.start_mission_at(cmd.start_at_s)
-            elif name == "land":
-                outcomes = link.land()
-            elif name == "hold":
-                outcomes = link.hold()
-            else:
-                outcomes = []
-        except Exception as exc:
-            failures[0] = " ".join(str(exc).split()) or type(exc).__name__
-            outcomes = []
-        for o in outcomes:
-            if not o.ok:
-                failures[o.sysid] = o.reason
+        failures = execute_blocking(link, cmd, plan, procedure.config, record)
         record.command_wall_s[name] = round(time.monotonic() - t0, 3)
         procedure.update(observe(link))  # the latest state before the result
         follow = procedure.on_result(cmd, failures)
