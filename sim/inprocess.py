@@ -99,10 +99,6 @@ START_MARGIN_S = 1.0
 HOLD_AFTER_S = 3.0
 # A run that has not landed this long (s) after the landing gate t_k2 is aborted.
 TIMEOUT_MARGIN_S = 120.0
-MAX_IDLE_PASSES = 1_000
-"""Idle passes of the ground station while the clock is held (each `MemoryLinkConfig.
-idle_wall_s` of modelled wall time) before the run counts as stuck: far beyond every wall
-limit of the procedure (`ProcedureConfig.gate_timeout_s`, 300 s), which ends a held run."""
 
 
 class SimError(Exception):
@@ -266,8 +262,8 @@ def fly_in_process(
     telemetry_digest: take the bus run's digest of the vehicles' frames for the summary;
     on_procedure: called with the ground station's procedure once the flight has ended.
     """
-    from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, procedure_turn
-    from ground_station.fleet.procedure import FlightRecord, Phase, Procedure, execute_blocking
+    from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, MemoryShell
+    from ground_station.fleet.procedure import Phase, Procedure
     from sim.telemetry import FleetTelemetry
     from sim.world import WorldConfig, moving_people, world_every_steps, world_state_json
 
@@ -276,7 +272,6 @@ def fly_in_process(
     fleet = in_process_fleet(scenario, trajectory, alphas)
     plan, host, schedule = fleet.plan, fleet.host, fleet.schedule
     procedure = Procedure(fleet.config)
-    gs_record = FlightRecord()
     sysids = host.sysids
     host.enable_event_log()
     wire = _Wire(sink, sysids) if sink is not None else None
@@ -336,41 +331,14 @@ def fly_in_process(
         sent_by_vehicle(sysid, data, t_s)
         link.receive(sysid, data)
 
-    def execute(cmd: Any) -> dict[int, str]:
-        return execute_blocking(link, cmd, plan, procedure.config, gs_record)
-
-    aborted = False
-
-    def ground_station_turn() -> None:
-        """The procedure acts on what it has heard; while the clock is held and it has
-        nothing to do, modelled wall time passes (its wall limits end a held run). After a
-        failure in the air every vehicle is commanded to land and the clock runs (the bus
-        run's `abort_flight`)."""
-        nonlocal aborted
-        for _ in range(MAX_IDLE_PASSES):
-            acted = procedure_turn(link, procedure, execute)
-            if procedure.finished or link.clock_running:
-                break
-            if not acted:
-                link.idle()
-        else:
-            procedure.fail(f"the ground station did not act at t = {link.t_s:g} s")
-        if procedure.failed_airborne and not aborted:
-            aborted = True
-            link.land()
-            link.publish_start()
-
-    def flying() -> bool:
-        if not procedure.finished:
-            return True
-        return procedure.failure is not None and not link.all_down()
+    ground = MemoryShell(link, procedure, plan.missions, plan.fence)
 
     # t = 0, the gate: every vehicle heard once, then the ground station's set-up
     t_s = 0.0
     record.add(t_s, states[:, 0:3])
     for sysid, data in host.keepalive().items():
         from_vehicle(sysid, data, t_s)
-    ground_station_turn()
+    ground.turn()
     take_events()
 
     deadline_s = schedule.t_k2_s + TIMEOUT_MARGIN_S
@@ -378,7 +346,7 @@ def fly_in_process(
     step = 0
     timed_out = False
     target = np.column_stack([scenario_targets(scenario, alphas), np.full(n, scenario.z_m)])
-    while flying() and link.clock_running:
+    while ground.flying and link.clock_running:
         if t_s >= deadline_s:
             timed_out = True
             break
@@ -405,7 +373,7 @@ def fly_in_process(
         t_s = t_end
         for sysid, joined in sent.items():
             from_vehicle(sysid, bytes(joined), t_s)
-        ground_station_turn()
+        ground.turn()
         take_events()
         if math.isnan(final_error_m) and not math.isnan(link.final_t_s):
             final_error_m = float(np.linalg.norm(states[:, 0:3] - target, axis=1).max())

@@ -65,7 +65,14 @@ from fleet_wire.mavlink import mav as _mav
 from fleet_wire.mission_items import FENCE_MISSION_TYPE, R_ACCEPTED, MissionItemInt
 from ground_station.fleet.link import CommandOutcome
 from ground_station.fleet.missions import mission_differences
-from ground_station.fleet.procedure import Command, Observation, Procedure, VehicleView
+from ground_station.fleet.procedure import (
+    Command,
+    FlightRecord,
+    Observation,
+    Procedure,
+    VehicleView,
+    execute_blocking,
+)
 
 _NAN = math.nan
 MISSION_MISSION_TYPE: int = _mav.MAV_MISSION_TYPE_MISSION
@@ -107,12 +114,16 @@ class MemoryLinkError(Exception):
 class MemoryLinkConfig:
     """sysids: every vehicle; heartbeat_period_s: the GCS HEARTBEAT period (simulated s);
     idle_wall_s: the modelled wall time one idle pass of a held clock takes (s);
-    max_rounds: request rounds at one simulated time before the exchange counts as stuck."""
+    max_rounds: request rounds at one simulated time before the exchange counts as stuck;
+    max_idle_passes: idle passes of a held clock before the ground station counts as stuck
+    (far beyond every wall limit of the procedure, `ProcedureConfig.gate_timeout_s` 300 s,
+    which ends a held run first)."""
 
     sysids: tuple[int, ...]
     heartbeat_period_s: float = 1.0
     idle_wall_s: float = 1.0
     max_rounds: int = 100_000
+    max_idle_passes: int = 1_000
 
     def __post_init__(self) -> None:
         if not self.sysids or len(set(self.sysids)) != len(self.sysids):
@@ -529,3 +540,53 @@ def procedure_turn(
                 procedure.update(link.observe())  # the latest state before the result
                 pending = procedure.on_result(cmd, failures) + pending
     return acted
+
+
+class MemoryShell:
+    """The procedure on the in-memory link: what the ground station does at each moment the
+    world (`sim.inprocess`, or a test) gives it, `turn()`: the procedure acts on what it has
+    heard (`procedure_turn`, blocking requests through `execute_blocking` with these
+    missions and fence); while the clock is held and it has nothing to do, modelled wall time
+    passes (`MemoryLink.idle`) until it acts or fails. After a failure in the air every
+    vehicle is commanded to land and the clock runs (the bus run's `abort_flight`).
+    `flying`: the world must go on (the procedure runs, or failed with a vehicle still up)."""
+
+    def __init__(
+        self,
+        link: MemoryLink,
+        procedure: Procedure,
+        missions: Mapping[int, Sequence[MissionItemInt]],
+        fence: Sequence[MissionItemInt] = (),
+    ) -> None:
+        self.link = link
+        self.procedure = procedure
+        self.missions = missions
+        self.fence = tuple(fence)
+        self.record = FlightRecord()
+        self.aborted = False
+        """The fleet was commanded to land after a failure in the air."""
+
+    def _execute(self, cmd: Command) -> dict[int, str]:
+        p = self.procedure
+        return execute_blocking(self.link, cmd, self.missions, self.fence, p.config, self.record)
+
+    def turn(self) -> None:
+        link, procedure = self.link, self.procedure
+        for _ in range(link.config.max_idle_passes):
+            acted = procedure_turn(link, procedure, self._execute)
+            if procedure.finished or link.clock_running:
+                break
+            if not acted:
+                link.idle()
+        else:
+            procedure.fail(f"the ground station did not act at t = {link.t_s:g} s")
+        if procedure.failed_airborne and not self.aborted:
+            self.aborted = True
+            link.land()
+            link.publish_start()
+
+    @property
+    def flying(self) -> bool:
+        if not self.procedure.finished:
+            return True
+        return self.procedure.failure is not None and not self.link.all_down()

@@ -54,8 +54,10 @@ second even while the clock is held), or a clock that has not moved for `gate_ti
 wall seconds while the procedure waits for it. Without a simulation the wall-time limits
 are as they were (`wall_link_timeout_s`, the phase limits).
 
-The core (`Procedure`) reads `Observation`s and returns `Command`s; the shell
-(`run_procedure`) executes them on a `FleetLink` and feeds the outcomes back.
+The core (`Procedure`) reads `Observation`s and returns `Command`s; a shell executes them and
+feeds the outcomes back: `run_procedure` on the MAVSDK `FleetLink` (bus runs), or
+`ground_station.fleet.memory_link.MemoryShell` on the in-memory link (`sim run --in-process`);
+both run the blocking requests through `execute_blocking` (the `CommandLink` protocol).
 """
 
 from __future__ import annotations
@@ -766,13 +768,14 @@ class CommandLink(Protocol):
 def execute_blocking(
     link: CommandLink,
     cmd: Command,
-    plan: FlightPlan,
+    missions: Mapping[int, Sequence[MissionItemInt]],
+    fence: Sequence[MissionItemInt],
     config: ProcedureConfig,
     record: FlightRecord,
 ) -> dict[int, str]:
     """Execute a blocking command on `link`; the failures by system id (0: the fleet), for
-    `Procedure.on_result`. The upload is the missions, then (if they all went) the fence;
-    the check is the same order (the wall times go into `record`)."""
+    `Procedure.on_result`. The upload is the missions, then (if they all went) the fence
+    (none if empty); the check is the same order (the wall times go into `record`)."""
     t0 = time.monotonic()
     failures: dict[int, str] = {}
     name = cmd.name
@@ -781,18 +784,18 @@ def execute_blocking(
         if name == "discover":
             record.discovery_wall_time_s = link.discover(config.discovery_timeout_s)
         elif name == "upload":  # the missions, then (if they all went) the fences
-            outcomes = link.upload_missions(plan.missions)
+            outcomes = link.upload_missions(missions)
             record.upload_wall_time_s = time.monotonic() - t0
-            if plan.fence and all(o.ok for o in outcomes):
+            if fence and all(o.ok for o in outcomes):
                 t1 = time.monotonic()
-                outcomes = link.upload_fences(plan.fence)
+                outcomes = link.upload_fences(fence)
                 record.fence_upload_wall_time_s = time.monotonic() - t1
         elif name == "verify":
-            outcomes = link.verify_missions(plan.missions)
+            outcomes = link.verify_missions(missions)
             record.verify_wall_time_s = time.monotonic() - t0
-            if plan.fence and all(o.ok for o in outcomes):
+            if fence and all(o.ok for o in outcomes):
                 t1 = time.monotonic()
-                outcomes = link.verify_fences(plan.fence)
+                outcomes = link.verify_fences(fence)
                 record.fence_verify_wall_time_s = time.monotonic() - t1
         elif name == "arm":
             outcomes = link.arm()
@@ -853,7 +856,7 @@ def run_procedure(
             record.final_positions_enu_m = dict(positions)
             record.final_position_error_m = final_position_error_m(positions, plan.targets_enu_m)
             return []
-        failures = execute_blocking(link, cmd, plan, procedure.config, record)
+        failures = execute_blocking(link, cmd, plan.missions, plan.fence, procedure.config, record)
         record.command_wall_s[name] = round(time.monotonic() - t0, 3)
         procedure.update(observe(link))  # the latest state before the result
         follow = procedure.on_result(cmd, failures)

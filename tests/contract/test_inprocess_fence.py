@@ -2,7 +2,8 @@
 
 The fleet is the in-process run's own (`sim.inprocess.in_process_fleet`: the ground station's
 `flight_plan`, whose fence is the motion space and every no-fly zone, one `VehicleHost` of
-every vehicle, the in-memory ground station), for the small scenario. At the gate (t = 0) the
+every vehicle, the procedure's configuration), for the small scenario, its ground station the
+procedure on the in-memory link (`tests.contract.memory_flight.gate`). At the gate (t = 0) the
 ground station uploads the missions, then the fence (mission protocol, mission_type FENCE),
 downloads both back and compares them, and only then arms: afterwards every vehicle holds the
 fence and refuses a leader mission into the no-fly zone. A vehicle that refuses the fence
@@ -37,7 +38,8 @@ from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
 from sim.inprocess import InProcessFleet, in_process_fleet
-from sim.inprocess_gcs import InProcessGroundStation
+from tests.contract.memory_flight import Flight
+from tests.contract.memory_flight import gate as memory_gate
 from tests.scenarios_small import small_scenario
 
 pytestmark = pytest.mark.contract
@@ -57,20 +59,10 @@ def fleet_of(planned: tuple[Scenario, LeaderTrajectory]) -> InProcessFleet:
     return in_process_fleet(scenario, trajectory, plan_alphas(scenario))
 
 
-def gate(fleet: InProcessFleet) -> dict[int, list[MavlinkMessage]]:
+def gate(fleet: InProcessFleet) -> Flight:
     """The in-process run's t = 0: every vehicle heard once, then the ground station's
-    frames, each answered at once by its vehicle. Returns what was sent, by vehicle."""
-    host, gcs = fleet.host, fleet.gcs
-    parser = MavlinkCodec(0, 0)
-    sent: dict[int, list[MavlinkMessage]] = {s: [] for s in host.sysids}
-    for sysid, data in host.keepalive().items():
-        gcs.receive(sysid, data, 0.0)
-    while frames := gcs.poll(0.0, 0):
-        for sysid, data in frames:
-            sent[sysid] += parser.decode(data)
-            gcs.receive(sysid, host.receive(sysid, data, 0.0), 0.0)
-    gcs.settle(0.0)
-    return sent
+    set-up (the clock held), each frame answered at once by its vehicle."""
+    return memory_gate(fleet.host, fleet.config, fleet.plan.missions, fleet.plan.fence)
 
 
 def upload(fleet: InProcessFleet, sysid: int, items: list[MissionItemInt]) -> list[str]:
@@ -120,10 +112,9 @@ def test_every_vehicle_holds_the_fence_before_it_is_armed(
     fleet = fleet_of(planned)
     fence = fleet.plan.fence
     assert fence and decode_fence(fence) == decode_fence(encode_fence(fleet_fence(planned[0])))
-    assert fleet.gcs.config.fence == fence  # the bus ground station's items, as they are
-    sent = gate(fleet)
-    gcs = fleet.gcs
-    assert gcs.failure is None and gcs.phase is Phase.CLIMB and gcs.clock_open
+    flight = gate(fleet)
+    sent, proc = flight.sent, flight.procedure
+    assert proc.failure is None and proc.phase is Phase.CLIMB and flight.link.clock_running
     for s in fleet.host.sysids:
         assert fleet.host.endpoint(s).fence_items == fence
         held = fleet.host.autopilot(s).fence
@@ -155,8 +146,7 @@ def test_after_the_upload_a_mission_into_a_no_fly_zone_is_refused(
     unfenced = fleet_of(planned)  # the same mission without the fence: accepted
     assert upload(unfenced, 3, bad)[0] == str(R_ACCEPTED)
     fleet = fleet_of(planned)
-    gate(fleet)
-    assert fleet.gcs.failure is None
+    assert gate(fleet).procedure.failure is None
     before = fleet.host.endpoint(3).mission_items
     answer = upload(fleet, 3, bad)
     assert answer[0] == str(R_DENIED)
@@ -172,14 +162,18 @@ def test_a_refused_fence_fails_the_run_before_arming_with_the_vehicles_reason(
     x0, y0 = planned[0].leaders_initial[0]
     box = ((x0 - 1, y0 - 1), (x0 + 1, y0 - 1), (x0 + 1, y0 + 1), (x0 - 1, y0 + 1))
     on_leader_1 = FenceSpec((FencePolygon(tuple((float(x), float(y)) for x, y in box), False),))
-    config = dataclasses.replace(fleet.gcs.config, fence=tuple(encode_fence(on_leader_1)))
-    fleet = dataclasses.replace(fleet, gcs=InProcessGroundStation(config))
-    sent = gate(fleet)
-    gcs = fleet.gcs
-    assert gcs.phase is Phase.FAILED and gcs.finished and not gcs.clock_open
-    assert gcs.failure is not None
-    assert gcs.failure.startswith(f"fence upload refused: vehicle 1: MAV_MISSION_RESULT {R_DENIED}")
-    assert "Fence rejected" in gcs.failure and "violates it" in gcs.failure
+    plan = dataclasses.replace(fleet.plan, fence=tuple(encode_fence(on_leader_1)))
+    fleet = dataclasses.replace(fleet, plan=plan)
+    flight = gate(fleet)
+    sent, proc = flight.sent, flight.procedure
+    assert proc.phase is Phase.FAILED and not flight.ground.flying
+    assert not flight.link.clock_running
+    assert proc.failure is not None
+    assert proc.failure.startswith(
+        "mission or fence upload refused: vehicle 1: fence refused "
+        f"(MAV_MISSION_RESULT {R_DENIED}): "
+    ), proc.failure
+    assert "Fence rejected" in proc.failure and "violates it" in proc.failure
     assert fleet.host.autopilot(1).fence is None
     for s in fleet.host.sysids:
         assert not any(m.get_type() == "COMMAND_LONG" for m in sent[s])
