@@ -3,8 +3,11 @@
 The ground station feeds it every vehicle's position as reported in LOCAL_POSITION_NED
 (converted to the paper frame, x east, y north, z up, metres from home) with the report's
 time stamp t_s (the fleet's shared clock: simulated time in lockstep). In lockstep every
-vehicle reports at the same instants, so samples are grouped by time stamp; a group that
-holds every vehicle is a *fleet sample*, on which the fleet-wide quantities are computed:
+vehicle reports at the same instants, so reports are grouped by time stamp into *fleet
+samples* (`ground_station.fleet_sampling.FleetSampler`, which documents the eviction rule of
+incomplete ones); on each the fleet-wide quantities are computed by
+`ground_station.safety.SafetyModel` (the same computation as the recorder's safety channel,
+the rerun plots and summary.json):
 
 - min separation: the smallest distance between two UAVs (3-D), against 2 epsilon;
 - lambda_1, lambda_2 of U_CD of the leaders' *actual* triangle against the initial one
@@ -36,16 +39,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-import shapely
 
-from ground_station.deformation import deformation_eigenvalues, jacobian_and_displacement
+from ground_station.fleet_sampling import FleetSampler
+from ground_station.safety import SafetyModel
 from ground_station.trajectory import LeaderTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 Vec3 = tuple[float, float, float]
 
-# Groups of time stamps kept while waiting for every vehicle (older ones are dropped).
-MAX_PENDING_GROUPS = 64
 # Desired fleet positions kept per time stamp (every vehicle reports at the same instants).
 MAX_DESIRED_CACHE = 8
 
@@ -92,16 +93,18 @@ class FleetStatus:
 
 
 class FleetMonitor:
-    """Groups position reports by time stamp and evaluates every complete fleet sample."""
+    """Groups position reports by time stamp (`FleetSampler`) and evaluates every fleet
+    sample (`SafetyModel`)."""
 
     def __init__(self, config: MonitorConfig, trajectory: LeaderTrajectory) -> None:
         self._config = config
         self._trajectory = trajectory
         self._index = {sysid: i for i, sysid in enumerate(config.sysids)}
-        self._n = len(config.sysids)
-        self._pending: dict[float, dict[int, Vec3]] = {}
+        self._sampler = FleetSampler(config.sysids)
         self._latest: dict[int, tuple[float, Vec3]] = {}
-        self._zones = [shapely.Polygon(z) for z in config.zones_xy_m]
+        self._safety = SafetyModel(
+            trajectory, config.alphas, config.initial_leaders_xy_m, config.zones_xy_m, config.z_m
+        )
         self._mission_start_s = math.nan
         self._mission_end_s = math.nan
         self._desired_cache: dict[float, FloatArray] = {}
@@ -123,17 +126,10 @@ class FleetMonitor:
         if sysid not in self._index:
             return False
         self._latest[sysid] = (t_s, position_enu_m)
-        group = self._pending.setdefault(t_s, {})
-        group[sysid] = position_enu_m
-        if len(group) < self._n:
-            if len(self._pending) > MAX_PENDING_GROUPS:
-                del self._pending[min(self._pending)]
+        sample = self._sampler.add(sysid, t_s, position_enu_m)
+        if sample is None:
             return False
-        del self._pending[t_s]
-        for old in [t for t in self._pending if t < t_s]:
-            del self._pending[old]
-        positions = np.array([group[s] for s in self._config.sysids], dtype=np.float64)
-        self._evaluate(t_s, positions)
+        self._evaluate(t_s, sample.positions_enu_m)
         return True
 
     def _evaluate(self, t_s: float, positions: FloatArray) -> None:
@@ -141,29 +137,21 @@ class FleetMonitor:
         st = self.status
         st.t_s = t_s
         st.fleet_samples += 1
-        # min separation (3-D)
-        diff = positions[:, None, :] - positions[None, :, :]
-        dist = np.sqrt((diff * diff).sum(axis=-1))
-        dist[np.diag_indices(self._n)] = np.inf
-        st.min_separation_m = float(dist.min())
+        fig = self._safety.evaluate(
+            np.array([t_s]), positions[None], (self._mission_start_s, self._mission_end_s)
+        )
+        st.min_separation_m = float(fig.min_separation_m[0])
         st.run_min_separation_m = min(st.run_min_separation_m, st.min_separation_m)
-        # deformation of the actual leading triangle
-        q, _ = jacobian_and_displacement(positions[:3, :2], cfg.initial_leaders_xy_m)
-        lam1, lam2 = deformation_eigenvalues(q)
-        st.lambda1, st.lambda2 = float(lam1), float(lam2)
+        st.lambda1, st.lambda2 = float(fig.lambda1[0]), float(fig.lambda2[0])
         st.run_min_lambda1 = min(st.run_min_lambda1, st.lambda1)
         st.run_max_lambda2 = max(st.run_max_lambda2, st.lambda2)
-        # no-fly zones
-        if self._zones:
-            points = shapely.points(positions[:, :2])
-            d = np.min([shapely.distance(z, points) for z in self._zones], axis=0)
-            st.nfz_clearance_m = float(d.min())
-            st.nfz_violations += int(np.count_nonzero(d < cfg.epsilon_m))
+        if cfg.zones_xy_m:
+            clearance = fig.nfz_clearance_m[0]
+            st.nfz_clearance_m = float(clearance.min())
+            st.nfz_violations += int(np.count_nonzero(clearance < cfg.epsilon_m))
             st.run_min_nfz_clearance_m = min(st.run_min_nfz_clearance_m, st.nfz_clearance_m)
-        # deviation from the plan during the mission window
-        if self._mission_start_s <= t_s <= self._mission_end_s:
-            desired = self._desired_positions(t_s)
-            dev = np.linalg.norm(positions - desired, axis=1)
+        if fig.in_mission[0]:
+            dev = fig.deviation_m[0]
             st.deviation_m = {s: float(dev[i]) for i, s in enumerate(cfg.sysids)}
             st.deviation_t_s = t_s
             st.run_max_deviation_m = max(st.run_max_deviation_m, float(dev.max()))
@@ -187,20 +175,11 @@ class FleetMonitor:
         vehicles report at the same instants)."""
         cached = self._desired_cache.get(t_s)
         if cached is None:
-            cached, _ = self._desired_at(t_s)
+            cached = self._safety.desired_state(np.array([t_s]), self._mission_start_s)[0][0]
             if len(self._desired_cache) >= MAX_DESIRED_CACHE:
                 del self._desired_cache[next(iter(self._desired_cache))]
             self._desired_cache[t_s] = cached
         return cached
-
-    def _desired_at(self, t_s: float) -> tuple[FloatArray, FloatArray]:
-        cfg = self._config
-        t_plan = t_s - self._mission_start_s + float(self._trajectory.times_s[0])
-        pos_l, vel_l, _ = self._trajectory.sample(np.array([t_plan]))
-        zeros = np.zeros(self._n)
-        desired = np.column_stack([cfg.alphas @ pos_l[0], np.full(self._n, cfg.z_m)])
-        velocity = np.column_stack([cfg.alphas @ vel_l[0], zeros])
-        return desired, velocity
 
     def desired_state(self, t_s: float) -> tuple[FloatArray, FloatArray] | None:
         """Every vehicle's desired position (m, ENU) and velocity (m/s) by the plan at the
@@ -208,7 +187,8 @@ class FleetMonitor:
         mission window (or before it is set) and for a non-finite t_s."""
         if not (math.isfinite(t_s) and self._mission_start_s <= t_s <= self._mission_end_s):
             return None
-        return self._desired_at(t_s)
+        position, velocity = self._safety.desired_state(np.array([t_s]), self._mission_start_s)
+        return position[0], velocity[0]
 
     def summary(self) -> dict[str, float | int | None]:
         """The run's extrema under the summary.json keys (None where never measured)."""

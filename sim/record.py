@@ -63,6 +63,7 @@ from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.decoder import DecodeCounts, WireDecoder
 from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
 from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode_start_at
+from ground_station.fleet_sampling import FleetSampler
 from sim import topics as tp
 from sim.bus_io import StopDrain
 from sim.mcap_io import RecordWriter, WriterConfig
@@ -315,7 +316,7 @@ class FlightRecorder:
         self._positions: dict[int, tuple[float, float, float]] = {}
         self._people: list[tuple[float, float]] = []
         self._vehicle_t_ms: dict[int, int] = {}
-        self._leader_groups: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self._leader_sampler = FleetSampler((1, 2, 3))
         self._scene_from_leaders = False
         self._next_scene_s = 0.0
         self._next_presence_s = 0.0
@@ -329,6 +330,7 @@ class FlightRecorder:
 
             self._monitor = FleetMonitor(context.monitor, context.trajectory)
             self._leaders = context.monitor.sysids[:3]
+            self._leader_sampler = FleetSampler(self._leaders)
             self._bump_sizes_m = [
                 2.0 * b.sigma_m for b in context.scenario.presence.bumps if b.moving
             ]
@@ -555,20 +557,16 @@ class FlightRecorder:
         self, sysid: int, t_ms: int, p: tuple[float, float, float], wall_ns: int
     ) -> None:
         """The scene follows the leaders' reports: one per SCENE_PERIOD_S of their time stamps
-        (a complete triangle of one time stamp), so that it is the same in every run."""
-        groups = self._leader_groups
-        group = groups.setdefault(t_ms, {})
-        group[sysid] = p
-        if len(group) < len(self._leaders):
-            if len(groups) > 64:
-                del groups[min(groups)]
+        (a complete triangle of one time stamp, grouped by `FleetSampler`), so that it is the
+        same in every run."""
+        sample = self._leader_sampler.add(sysid, t_ms / 1000.0, p)
+        if sample is None:
             return
-        del groups[t_ms]
-        t_s = t_ms / 1000.0
+        t_s = sample.t_s
         self._scene_from_leaders = True
         if t_s + 1e-9 >= self._next_scene_s:
             self._next_scene_s = (math.floor(t_s / SCENE_PERIOD_S + 1e-6) + 1) * SCENE_PERIOD_S
-            triangle = [group[s] for s in self._leaders]
+            triangle = [(float(x), float(y), float(z)) for x, y, z in sample.positions_enu_m]
             self._emit(tp.SCENE_TOPIC, _dumps(self.scene(t_s, triangle)), wall_ns, t_ms * 1_000_000)
 
     def _on_position(

@@ -16,8 +16,12 @@ decodes (only these; every other valid frame is stepped over undecoded):
   common mission start CMD_START_MISSION_AT opens the deviation window);
 - `cdf/sim/world`: the walking person(s); `cdf/sim/clock`: pause and stop notices.
 
-Safety figures come from `ground_station.monitor.FleetMonitor` (the ground station's own
-monitor, configured from the plan), so the plots show what the ground station computes.
+Positions are grouped into fleet samples by `ground_station.fleet_sampling.FleetSampler`, and
+the safety figures of each batch of them come from `ground_station.safety.SafetyModel`, the
+computation of the ground station's monitor (`ground_station.monitor.FleetMonitor`), of the
+recorder's `cdf/fleet/safety` channel and of summary.json: the plots show the figures the
+ground station computes (the deviation window here ends with the plan, at t_start + its
+duration).
 
 Logging is batched: rows are buffered per entity and sent with `rr.send_columns` (one Arrow
 chunk per entity) once `batch_sim_s` of simulated time has passed or `batch_rows` rows are
@@ -236,67 +240,13 @@ class ViewStats:
     """The decoder's counts (valid frames, invalid ones by cause, skipped bytes)."""
 
 
-MAX_PENDING_GROUPS = 64
-"""Time stamps kept while waiting for every vehicle's position (older ones are dropped)."""
-
-
-@dataclass(frozen=True)
-class SafetyRows:
-    """The safety figures of a batch of fleet samples (T of them), as the ground station's
-    monitor computes them (`ground_station.monitor`), evaluated on the whole batch at once.
-
-    deviation_m is NaN outside the mission window.
-    """
-
-    lambda1: FloatArray
-    lambda2: FloatArray
-    min_separation_m: FloatArray
-    deviation_m: FloatArray  # (T, N)
-
-
-def safety_rows(
-    plan: ViewPlan,
-    t_s: FloatArray,
-    positions_enu_m: FloatArray,
-    mission_window_s: tuple[float, float],
-) -> SafetyRows:
-    """Min separation (3-D), lambda_1 / lambda_2 of the leaders' actual triangle against the
-    initial one, and every UAV's distance from its desired position by the homogeneous
-    transformation at mission time t - t_start (at z), for fleet samples (T,), (T, N, 3)."""
-    from ground_station.deformation import deformation_eigenvalues, jacobian_and_displacement
-
-    p = positions_enu_m
-    n = p.shape[1]
-    diff = p[:, :, None, :] - p[:, None, :, :]
-    dist = np.sqrt((diff * diff).sum(axis=-1))
-    dist[:, np.arange(n), np.arange(n)] = np.inf
-    q, _ = jacobian_and_displacement(p[:, :3, :2], plan.scenario.leaders_initial)
-    lam1, lam2 = deformation_eigenvalues(q)
-    deviation = np.full((len(t_s), n), np.nan)
-    start, end = mission_window_s
-    inside = (t_s >= start) & (t_s <= end)
-    if inside.any():
-        traj = plan.trajectory
-        pos_l, _, _ = traj.sample(t_s[inside] - start + float(traj.times_s[0]))
-        desired_xy = np.einsum("nk,tkd->tnd", plan.alphas, pos_l)
-        err_xy = p[inside, :, :2] - desired_xy
-        err_z = p[inside, :, 2] - float(plan.scenario.z_m)
-        deviation[inside] = np.sqrt((err_xy * err_xy).sum(axis=-1) + err_z * err_z)
-    return SafetyRows(
-        np.asarray(lam1, dtype=np.float64),
-        np.asarray(lam2, dtype=np.float64),
-        dist.min(axis=(1, 2)),
-        deviation,
-    )
-
-
 class RerunFleetView:
     """Bus samples in, rerun entities out (see the module docstring for the entity table).
 
     The recording must already have its sink (file, viewer) attached: the constructor logs
-    the static scene and sends the blueprint at once. Positions are grouped by their time
-    stamp; a group holding every vehicle is a fleet sample, on which the safety figures, the
-    triangle and the trails are computed.
+    the static scene and sends the blueprint at once. Positions are grouped into fleet
+    samples (`FleetSampler`), on which the safety figures (`SafetyModel`), the triangle and
+    the trails are computed.
     """
 
     def __init__(
@@ -306,12 +256,17 @@ class RerunFleetView:
         options: ViewOptions | None = None,
     ) -> None:
         from ground_station.fleet.missions import monitor_config
+        from ground_station.fleet_sampling import FleetSampler
+        from ground_station.safety import SafetyModel
 
         self.plan = plan
         self.options = options or ViewOptions()
         self.recording = recording
         self.stats = ViewStats()
-        self._config = monitor_config(plan.scenario, plan.alphas)
+        self._config = cfg = monitor_config(plan.scenario, plan.alphas)
+        self._safety = SafetyModel(
+            plan.trajectory, plan.alphas, cfg.initial_leaders_xy_m, cfg.zones_xy_m, cfg.z_m
+        )
         self._sysids = plan.sysids
         self._index = {s: i for i, s in enumerate(self._sysids)}
         self._leaders = set(self._sysids[:3])
@@ -325,7 +280,7 @@ class RerunFleetView:
         self._now_s = 0.0
         self._last_send_s = math.nan
         self._pending_rows = 0
-        self._groups: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self._sampler = FleetSampler(self._sysids)
         # buffers (plain lists; turned into arrays once per batch)
         self._pose: dict[int, list[float]] = {s: [] for s in self._sysids}  # t, x, y, z, ...
         self._fleet_t: list[float] = []
@@ -430,17 +385,9 @@ class RerunFleetView:
         self.stats.positions += 1
         self._pose[sysid].extend((t_ms / 1000.0, *p))
         self._pending_rows += 1
-        group = self._groups.get(t_ms)
-        if group is None:
-            group = self._groups[t_ms] = {}
-            if len(self._groups) > MAX_PENDING_GROUPS:
-                del self._groups[min(self._groups)]
-        group[sysid] = p
-        if len(group) == len(self._sysids):
-            del self._groups[t_ms]
-            for old in [t for t in self._groups if t < t_ms]:
-                del self._groups[old]
-            self._on_fleet_sample(t_ms / 1000.0, np.array([group[s] for s in self._sysids]))
+        sample = self._sampler.add(sysid, t_ms / 1000.0, p)
+        if sample is not None:
+            self._on_fleet_sample(sample.t_s, sample.positions_enu_m)
 
     def _on_fleet_sample(self, t: float, positions: FloatArray) -> None:
         self.stats.fleet_samples += 1
@@ -573,7 +520,7 @@ class RerunFleetView:
         if self._fleet_t:
             t = np.asarray(self._fleet_t)
             p = np.stack(self._fleet_p)
-            safety = safety_rows(self.plan, t, p, (self._mission_start_s, self._mission_end_s))
+            safety = self._safety.evaluate(t, p, (self._mission_start_s, self._mission_end_s))
             cfg = self._config
             for name, values in (
                 ("lambda1", safety.lambda1),
@@ -584,7 +531,7 @@ class RerunFleetView:
                 ("delta", np.full(len(t), cfg.delta_m)),
             ):
                 send(f"{SAFETY}/{name}", t, rr.Scalars.columns(scalars=values))
-            inside = ~np.isnan(safety.deviation_m[:, 0])
+            inside = safety.in_mission
             if inside.any():
                 for i, s in enumerate(self._sysids):
                     send(

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import shapely
 
+from ground_station.safety import SafetyModel
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
 
@@ -64,28 +64,6 @@ class FlightSummary:
         return out
 
 
-def min_pairwise_distance_m(positions_enu_m: FloatArray, chunk: int = 2048) -> float:
-    """Smallest distance between two UAVs over all samples: positions (T, N, 3)."""
-    n = positions_enu_m.shape[1]
-    iu, ju = np.triu_indices(n, k=1)
-    best = math.inf
-    for k in range(0, positions_enu_m.shape[0], chunk):
-        p = positions_enu_m[k : k + chunk]
-        d = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1)
-        best = min(best, float(d.min()))
-    return best
-
-
-def zone_distances_m(scenario: Scenario, positions_enu_m: FloatArray) -> FloatArray:
-    """Horizontal distance (m) of every sample (T, N) to the nearest no-fly zone (0 inside)."""
-    flat = positions_enu_m.reshape(-1, 3)[:, :2]
-    points = shapely.points(flat)
-    best = np.full(flat.shape[0], np.inf)
-    for zone in scenario.zones:
-        best = np.minimum(best, shapely.distance(shapely.Polygon(zone), points))
-    return np.asarray(best.reshape(positions_enu_m.shape[:2]), dtype=np.float64)
-
-
 @dataclass(frozen=True)
 class FlightMetrics:
     """The safety figures of a flight, from sampled positions (see FlightSummary)."""
@@ -120,28 +98,21 @@ def flight_metrics(
 
     t_s (T,) sample times (s); positions_enu_m (T, N, 3). The same function scores the
     in-process flight (every guidance period) and the multi-process one (the downlinked
-    LOCAL_POSITION_NED samples).
+    LOCAL_POSITION_NED samples), with the figures of `ground_station.safety.SafetyModel`
+    (the monitor's, the recorder's safety channel's, the rerun plots'): the mission window
+    ends at mission_end_s (NaN: the last sample).
     """
-    deviation = math.nan
-    if not math.isnan(mission_start_s) and t_s.size:
-        end = mission_end_s if not math.isnan(mission_end_s) else float(t_s[-1])
-        window = (t_s >= mission_start_s) & (t_s <= end)
-        if window.any():
-            pos_l, _, _ = trajectory.sample(t_s[window] - mission_start_s + trajectory.times_s[0])
-            desired_xy = np.einsum("nl,tlj->tnj", alphas, pos_l)
-            desired = np.concatenate(
-                [desired_xy, np.full((*desired_xy.shape[:2], 1), scenario.z_m)], axis=-1
-            )
-            deviation = float(np.linalg.norm(positions_enu_m[window] - desired, axis=-1).max())
-    if scenario.zones and t_s.size:
-        nfz_d = zone_distances_m(scenario, positions_enu_m)
-    else:
-        nfz_d = np.full(1, np.inf)
+    if not t_s.size:
+        return FlightMetrics(math.nan, math.nan, 0, math.inf)
+    model = SafetyModel(trajectory, alphas, scenario.leaders_initial, scenario.zones, scenario.z_m)
+    end = mission_end_s if not math.isnan(mission_end_s) else float(t_s[-1])
+    fig = model.evaluate(t_s, positions_enu_m, (mission_start_s, end))
+    deviation = float(fig.deviation_m[fig.in_mission].max()) if fig.in_mission.any() else math.nan
     return FlightMetrics(
-        min_separation_m=min_pairwise_distance_m(positions_enu_m) if t_s.size else math.nan,
+        min_separation_m=float(fig.min_separation_m.min()),
         max_deviation_m=deviation,
-        nfz_violations=int(np.count_nonzero(nfz_d < scenario.epsilon_m)),
-        min_nfz_clearance_m=float(nfz_d.min()),
+        nfz_violations=int(np.count_nonzero(fig.nfz_clearance_m < scenario.epsilon_m)),
+        min_nfz_clearance_m=float(fig.nfz_clearance_m.min()),
     )
 
 

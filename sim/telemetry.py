@@ -8,7 +8,8 @@ garbage, bad checksums and unknown ids are skipped and counted in `wire`), and k
 
 - the positions of LOCAL_POSITION_NED, converted to the paper frame and grouped by their
   time stamp (time_boot_ms: the vehicles share the simulated clock, so in lockstep all report
-  at the same instants); a group holding every vehicle is one fleet sample;
+  at the same instants) into fleet samples by `ground_station.fleet_sampling.FleetSampler`
+  (its eviction rule, with a wider window: `MAX_PENDING_GROUPS`);
 - each vehicle's last HEARTBEAT (armed flag, PX4 custom mode, system status) and whether it
   ever reported MAV_STATE_CRITICAL (the failsafe);
 - which leaders reported their mission complete (MISSION_CURRENT.mission_state);
@@ -37,6 +38,7 @@ from fleet_wire.decoder import LAYOUTS, WireDecoder, fields_dict
 from fleet_wire.frames import ned_to_enu, plausible_position_m
 from fleet_wire.mavlink import CMD_START_MISSION_AT, decode_start_at, mav
 from fleet_wire.signing import OK, SignatureVerifier, SigningKey
+from ground_station.fleet_sampling import FleetSampler
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -76,9 +78,11 @@ class VehicleLink:
 
 
 MAX_PENDING_GROUPS = 4096
-"""Time stamps kept while waiting for every vehicle's position (400 s of 10 Hz telemetry);
-beyond that the oldest incomplete group is dropped (counted in `incomplete_groups`), so that
-positions stamped with ever new times (a fault, a forgery) cannot grow memory without end."""
+"""Time stamps kept while waiting for every vehicle's position (`FleetSampler`'s
+max_pending_stamps: 400 s of 10 Hz telemetry, so a vehicle whose frames reach the launcher
+late still counts in the summary); beyond that the oldest incomplete group is dropped
+(counted in `incomplete_groups`), so that positions stamped with ever new times (a fault, a
+forgery) cannot grow memory without end."""
 
 
 class FleetTelemetry:
@@ -93,10 +97,9 @@ class FleetTelemetry:
         self.wire = self._decoder.counts
         self.invalid_values = 0
         """Valid frames with values that are not (a non-finite or far-off position)."""
-        self._evicted_groups = 0
         self._keys: dict[str, tuple[int, bool, frozenset[int], VehicleLink | None] | None] = {}
-        self._groups: dict[int, dict[int, tuple[float, float, float]]] = {}
-        self._t_ms: list[int] = []
+        self._sampler = FleetSampler(sysids, MAX_PENDING_GROUPS)
+        self._t_s: list[float] = []
         self._positions: list[FloatArray] = []
         self.mission_start_s = math.nan
         self.frames_seen = 0
@@ -174,19 +177,12 @@ class FleetTelemetry:
             if not plausible_position_m(x, y, z):
                 self.invalid_values += 1
                 return
-            t_ms = int(m["time_boot_ms"])
-            link.last_t_s = t_ms / 1000.0
-            group = self._groups.get(t_ms)
-            if group is None:
-                group = self._groups[t_ms] = {}
-                if len(self._groups) > MAX_PENDING_GROUPS:
-                    del self._groups[min(self._groups)]
-                    self._evicted_groups += 1
-            group[sysid] = ned_to_enu(x, y, z)
-            if len(group) == len(self.sysids):
-                del self._groups[t_ms]
-                self._t_ms.append(t_ms)
-                self._positions.append(np.array([group[s] for s in self.sysids]))
+            t_s = int(m["time_boot_ms"]) / 1000.0
+            link.last_t_s = t_s
+            sample = self._sampler.add(sysid, t_s, ned_to_enu(x, y, z))
+            if sample is not None:
+                self._t_s.append(sample.t_s)
+                self._positions.append(sample.positions_enu_m)
 
     def _on_command(self, m: dict[str, Any]) -> None:
         if int(m["command"]) != CMD_START_MISSION_AT:
@@ -224,13 +220,12 @@ class FleetTelemetry:
 
     @property
     def incomplete_groups(self) -> int:
-        """Time stamps at which some vehicle's position never arrived."""
-        return len(self._groups) + self._evicted_groups
+        """Time stamps at which some vehicle's position never arrived (pending or dropped)."""
+        return self._sampler.pending_stamps + self._sampler.dropped_stamps
 
     def fleet_samples(self) -> tuple[FloatArray, FloatArray]:
         """(t_s (T,), positions_enu_m (T, N, 3)) of every complete fleet sample, in time order."""
-        if not self._t_ms:
+        if not self._t_s:
             return np.zeros(0), np.zeros((0, len(self.sysids), 3))
-        order = np.argsort(np.array(self._t_ms), kind="stable")
-        t = np.array(self._t_ms, dtype=np.float64)[order] / 1000.0
-        return t, np.stack(self._positions)[order]
+        order = np.argsort(np.array(self._t_s), kind="stable")
+        return np.array(self._t_s, dtype=np.float64)[order], np.stack(self._positions)[order]

@@ -92,7 +92,7 @@ def test_launcher_telemetry_drops_bad_positions_and_bounds_its_groups() -> None:
     for t_ms in range(5000):  # positions stamped with ever new times, never completed
         msg = mav.MAVLink_local_position_ned_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         telemetry.feed("cdf/mav/1/out", bytes(msg.pack(link)))
-    assert len(telemetry._groups) <= 4097
+    assert telemetry._sampler.pending_stamps <= 4096
     assert telemetry.incomplete_groups == 5000
 
 
