@@ -58,6 +58,8 @@ import struct
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
+from fleet_wire.errors import FleetWireError
+
 if TYPE_CHECKING:
     import zenoh
 
@@ -100,7 +102,7 @@ FLEET_SERVICE_ROLES = (GROUND_STATION_ROLE, RECORDER_ROLE, LAUNCHER_ROLE)
 """The fleet's processes other than the lockstep participants that are sent every sample."""
 
 
-class BusKeyError(ValueError):
+class BusKeyError(FleetWireError):
     """A key expression that is not one of the fleet's."""
 
 

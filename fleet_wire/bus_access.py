@@ -105,6 +105,7 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 from fleet_wire import bus
+from fleet_wire.errors import FleetWireError
 from fleet_wire.private_file import PrivateFileError, read_private_file
 
 WORLD = "world"
@@ -144,7 +145,7 @@ FLOWS = ("ingress", "egress")
 _FORBIDDEN_NAME_CHARS = frozenset(":/*$?#@ \t\r\n")
 
 
-class BusAccessError(ValueError):
+class BusAccessError(FleetWireError):
     """Credentials or roles that cannot make a valid access configuration."""
 
 

@@ -64,6 +64,8 @@ import math
 import struct
 from dataclasses import dataclass, field
 
+from fleet_wire.errors import FleetWireError
+
 _TICK = struct.Struct("<QdB")
 _DONE = struct.Struct("<Q")
 _FLAG_STOP = 1
@@ -82,7 +84,7 @@ TIME_TOLERANCE_S = 1e-9
 function), when the period is known."""
 
 
-class ClockMessageError(ValueError):
+class ClockMessageError(FleetWireError):
     """A clock payload that is not a valid message: wrong size, unknown flags, a step beyond
     MAX_STEP, a time that is not finite, negative, or (period known) not step x period."""
 

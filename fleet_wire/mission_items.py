@@ -32,6 +32,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
+from fleet_wire.errors import FleetWireError
 from fleet_wire.frames import enu_to_ned, ned_to_enu
 from fleet_wire.mavlink import MavlinkMessage, f32, mav
 
@@ -65,7 +66,7 @@ R_DENIED: int = mav.MAV_MISSION_DENIED
 R_OPERATION_CANCELLED: int = mav.MAV_MISSION_OPERATION_CANCELLED
 
 
-class MissionItemError(ValueError):
+class MissionItemError(FleetWireError):
     """A mission item (or the item list) that cannot be accepted.
 
     `result` is the MAV_MISSION_RESULT for MISSION_ACK, `seq` the offending item (-1 for the

@@ -12,8 +12,10 @@ import os
 import stat
 from pathlib import Path
 
+from fleet_wire.errors import FleetWireError
 
-class PrivateFileError(ValueError):
+
+class PrivateFileError(FleetWireError):
     """A secret's file that cannot be used (the message names the file and why)."""
 
 

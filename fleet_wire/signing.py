@@ -48,6 +48,7 @@ from pathlib import Path
 import fastcrc
 
 from fleet_wire.decoder import LAYOUTS
+from fleet_wire.errors import FleetWireError
 from fleet_wire.private_file import PrivateFileError, read_private_file
 
 __all__ = [
@@ -100,7 +101,7 @@ _TIMESTAMP = struct.Struct("<Q")
 _crc16 = fastcrc.crc16.mcrf4xx
 
 
-class SigningError(ValueError):
+class SigningError(FleetWireError):
     """A key, key file or frame that cannot be used for signing (one line, names the what)."""
 
 

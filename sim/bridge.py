@@ -88,6 +88,7 @@ from fleet_wire.bus_access import (
     read_role_credentials,
 )
 from fleet_wire.decoder import LAYOUTS, DecodedFrame, MessageLayout, WireDecoder
+from fleet_wire.readiness import ready_line
 from fleet_wire.signing import OK, SignatureVerifier, SigningError, SigningKey, read_key_file
 from ground_station.fleet.link_signing import UplinkSigner
 from sim.bus_io import (
@@ -354,8 +355,11 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
         keyed = "" if config.key is None else f", key {config.key.key_id}"
         login = "" if creds is None else f", logged in as {creds}"  # kind and name, no secret
         print(
-            f"bridge ready: udp {host}:{port} <-> {config.udp_peer[0]}:{config.udp_peer[1]}, "
-            f"bus {', '.join(config.connect)}{login}, uplink {config.uplink}{keyed}",
+            ready_line(
+                "bridge",
+                f"udp {host}:{port} <-> {config.udp_peer[0]}:{config.udp_peer[1]}, "
+                f"bus {', '.join(config.connect)}{login}, uplink {config.uplink}{keyed}",
+            ),
             file=out,
             flush=True,
         )

@@ -20,6 +20,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from fleet_wire.bus import delivery_config, session_config
+from sim.errors import SimError
 
 if TYPE_CHECKING:
     import zenoh
@@ -27,7 +28,7 @@ if TYPE_CHECKING:
 _ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 
-class BusArgumentError(ValueError):
+class BusArgumentError(SimError, ValueError):
     """A bad endpoint or address on the command line (names the option and the value)."""
 
 

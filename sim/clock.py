@@ -42,6 +42,7 @@ import math
 from dataclasses import dataclass
 
 from fleet_wire.clock import DEFAULT_PERIOD_S, NO_PACE_LIMIT, ClockTick, step_time_s
+from sim.errors import SimError
 
 DEFAULT_STEP_DEADLINE_S = 60.0
 """Wall seconds a participant may take for one step before it is dropped: generous, since a
@@ -61,7 +62,7 @@ REJECT_PAUSE_BEYOND_END = "pause_beyond_end"
 """A PauseRequest for a step after the run's last step (`stop_step`): it could never hold."""
 
 
-class ClockError(Exception):
+class ClockError(SimError, ValueError):
     """Base class of the lockstep clock's errors (configuration only: inputs never raise)."""
 
 
@@ -86,16 +87,16 @@ class ClockConfig:
 
     def __post_init__(self) -> None:
         if len(set(self.participants)) != len(self.participants):
-            raise ValueError(f"participants: repeated names in {list(self.participants)}")
+            raise ClockError(f"participants: repeated names in {list(self.participants)}")
         if not (math.isfinite(self.period_s) and self.period_s > 0.0):
-            raise ValueError(f"period_s: must be a positive number of seconds, got {self.period_s}")
+            raise ClockError(f"period_s: must be a positive number of seconds, got {self.period_s}")
         if not (math.isfinite(self.speed) and self.speed > 0.0):
-            raise ValueError(f"speed: must be a positive factor, got {self.speed}")
+            raise ClockError(f"speed: must be a positive factor, got {self.speed}")
         if self.stop_step is not None and self.stop_step < 0:
-            raise ValueError(f"stop_step: must be >= 0, got {self.stop_step}")
+            raise ClockError(f"stop_step: must be >= 0, got {self.stop_step}")
         deadline = self.step_deadline_s
         if deadline is not None and not (math.isfinite(deadline) and deadline > 0.0):
-            raise ValueError(
+            raise ClockError(
                 f"step_deadline_s: must be a positive number of seconds, got {deadline}"
             )
 
@@ -400,5 +401,5 @@ class LockstepClock:
 def stop_step_for(max_sim_s: float, period_s: float) -> int:
     """The last step of a run limited to `max_sim_s` simulated seconds (floor, with slack)."""
     if not (math.isfinite(max_sim_s) and max_sim_s >= 0.0):
-        raise ValueError(f"max_sim_s: must be >= 0 seconds, got {max_sim_s}")
+        raise ClockError(f"max_sim_s: must be >= 0 seconds, got {max_sim_s}")
     return math.floor(max_sim_s / period_s + 1e-9)

@@ -51,6 +51,7 @@ from typing import IO, TYPE_CHECKING, Any
 from fleet_wire.clock import ClockTick
 from fleet_wire.decoder import LAYOUTS, WireDecoder, build_frame
 from fleet_wire.mavlink import mav
+from fleet_wire.readiness import ready_line
 
 if TYPE_CHECKING:
     from fleet_wire.bus_access import BusCredentials
@@ -588,7 +589,7 @@ def publish_campaign(
         for sig in (signal.SIGTERM, signal.SIGINT)
     }
     login = "" if credentials is None else f" as {credentials}"  # kind and user, no secret
-    print(f"fuzz ready: publishing on {connect}{login}", flush=True)
+    print(ready_line("fuzz", f"publishing on {connect}{login}"), flush=True)
     sent_bytes = 0
     sent = 0
     stopped_by = None

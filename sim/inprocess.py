@@ -69,6 +69,7 @@ from ground_station.plan_io import build_plan_document, load_plan, write_json_at
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
+from sim.errors import SimError, SimRunError  # SimError: re-exported (sim.inprocess.SimError)
 from sim.run_files import fleet_file
 from sim.run_metrics import (
     FlightSummary,
@@ -98,10 +99,6 @@ HOLD_AFTER_S = 3.0
 TIMEOUT_MARGIN_S = 120.0
 MAX_EXCHANGE_ROUNDS = 100_000
 """Ground-station polls at one simulated time before the exchange counts as stuck."""
-
-
-class SimError(Exception):
-    """Base class of the simulator's errors (bad input to `sim run`)."""
 
 
 def resolve_plan(
@@ -544,7 +541,7 @@ class RecorderProcess:
         try:
             self._conn.send(item)
         except OSError:  # BrokenPipeError: the child is gone
-            raise SimError(f"recorder process failed: {self._child_error()}") from None
+            raise SimRunError(f"recorder process failed: {self._child_error()}") from None
 
     def _child_error(self) -> str:
         try:
@@ -571,7 +568,7 @@ class RecorderProcess:
         self._conn.close()
         if status != "ok":
             self._proc.kill()
-            raise SimError(f"recorder process failed: {text}")
+            raise SimRunError(f"recorder process failed: {text}")
         self.counts = str(text)
 
     def abort(self) -> None:

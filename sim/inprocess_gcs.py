@@ -63,6 +63,7 @@ from fleet_wire.mavlink import mav as _mav
 from fleet_wire.mission_items import FENCE_MISSION_TYPE, R_ACCEPTED, MissionItemInt
 from ground_station.fleet.missions import mission_differences
 from ground_station.fleet.procedure import FLYING_PHASES, GateSchedule, Phase
+from sim.errors import SimError
 
 _NAN = math.nan
 MISSION_MISSION_TYPE: int = _mav.MAV_MISSION_TYPE_MISSION
@@ -86,7 +87,7 @@ positions, attitudes and setpoints are never parsed here)."""
 TAKEOFF_ALTITUDE_PARAM = "MIS_TAKEOFF_ALT"
 
 
-class GcsError(Exception):
+class GcsError(SimError):
     """A ground-station configuration that cannot be flown (base error of this module)."""
 
 

@@ -77,12 +77,14 @@ from fleet_wire import bus
 from fleet_wire import bus_access as ba
 from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
+from fleet_wire.readiness import ready_role
 from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
 from sim.bus_io import StopDrain
-from sim.inprocess import HOLD_AFTER_S, SimError, resolve_plan
+from sim.errors import SimError, SimRunError
+from sim.inprocess import HOLD_AFTER_S, resolve_plan
 from sim.rerun_view import run_folder_sink
 from sim.run_files import fleet_file
 from sim.run_metrics import FlightSummary, flight_metrics, scenario_targets
@@ -194,25 +196,30 @@ class Children:
             child.lines.put(line)
 
     def wait_line(self, name: str, predicate: Any, timeout_s: float) -> str:
-        """The first stdout line of child `name` that satisfies predicate; SimError if the
+        """The first stdout line of child `name` that satisfies predicate; SimRunError if the
         child exits or the timeout passes first."""
         child = self.children[name]
         deadline = time.monotonic() + timeout_s
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise SimError(f"{name}: not ready after {timeout_s:g} s")
+                raise SimRunError(f"{name}: not ready after {timeout_s:g} s")
             try:
                 line = child.lines.get(timeout=min(left, 0.5))
             except queue.Empty:
                 if child.proc.poll() is not None:
-                    raise SimError(
+                    raise SimRunError(
                         f"{name} exited with status {child.proc.returncode} before it was ready"
                         f" ({self.last_words(name)})"
                     ) from None
                 continue
             if predicate(line):
                 return line
+
+    def wait_ready(self, name: str, role: str, timeout_s: float) -> str:
+        """Child `name`'s ready line (`fleet_wire.readiness`) of `role`; SimRunError if the
+        child exits or the timeout passes first."""
+        return self.wait_line(name, lambda line: ready_role(line) == role, timeout_s)
 
     def last_words(self, name: str) -> str:
         """The last line the child wrote (stdout or its log)."""
@@ -247,7 +254,7 @@ class Children:
             c.log.close()
 
 
-class _InterruptedError(Exception):
+class _InterruptedError(SimError):
     pass
 
 
@@ -324,7 +331,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
             world_argv += ["--step-deadline-s", f"{config.step_deadline_s:g}"]
         world_line = None if credentials is None else ba.fleet_credentials_line(credentials)
         children.start("world", [*world_argv, *auth], stdin_line=world_line)
-        children.wait_line("world", lambda s: s.startswith("world ready"), READY_TIMEOUT_S)
+        children.wait_ready("world", "world", READY_TIMEOUT_S)
         # A client session blocks until its router exists: open it once the world is up.
         zconfig = bus.session_config(mode="client", connect=(endpoint,), role=bus.LAUNCHER_ROLE)
         if credentials is not None:
@@ -366,8 +373,8 @@ def launch(config: LaunchConfig) -> FlightSummary:
             # One process reads every sample once, for the MCAP and the live view (reading
             # the bus twice, in two processes, cost more than rerun itself).
             children.start(observer_kind, observer_argv(1, None), stdin_line=observer_line)
-            ready = "record ready" if config.record else "view ready"
-            children.wait_line(observer_kind, lambda s: s.startswith(ready), READY_TIMEOUT_S)
+            role = "record" if config.record else "view"
+            children.wait_ready(observer_kind, role, READY_TIMEOUT_S)
             observers.append(observer_kind)
             segments.append(observer_kind)
         for name, (a, b) in zip(names, blocks, strict=True):
@@ -382,7 +389,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
                     vehicle_argv += ["--disturbance", format_disturbance(d)]
             children.start(name, [*vehicle_argv, *auth], stdin_line=line_of(name))
         for name in names:
-            children.wait_line(name, lambda s: s.startswith('{"ready"'), READY_TIMEOUT_S)
+            children.wait_ready(name, name, READY_TIMEOUT_S)  # its role: its participant name
         write_json_atomic(
             out / "processes.json",
             {name: c.proc.pid for name, c in children.children.items()},
@@ -394,7 +401,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
             _check(children, interrupted, [*names, "world", *observers])
             if time.monotonic() > deadline:
                 missing = [s for s in sysids if telemetry.links[s].heartbeats == 0]
-                raise SimError(f"no HEARTBEAT from vehicles {missing} in {READY_TIMEOUT_S:g} s")
+                raise SimRunError(f"no HEARTBEAT from vehicles {missing} in {READY_TIMEOUT_S:g} s")
         gs_argv = [py, "-m", "ground_station", "fly", str(plan_path), "--connect", endpoint,
                    "--log-dir", str(out)]  # fmt: skip
         if config.status is not None:
@@ -424,7 +431,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 raise _InterruptedError
             supervisor.check()
             if time.monotonic() > deadline:
-                raise SimError(f"the run took longer than {config.timeout_s:g} s")
+                raise SimRunError(f"the run took longer than {config.timeout_s:g} s")
         gs_status = gs.proc.returncode
         if gs_status != 0:
             failure = f"ground station exited with status {gs_status}"
@@ -652,7 +659,7 @@ class _Supervisor:
             what = f"{c.name} exited with status {c.proc.returncode} during the run"
             words = children.last_words(c.name)
             if c.name == "world":
-                raise SimError(f"{what} ({words})")
+                raise SimRunError(f"{what} ({words})")
             if c.name in self.vehicle_names:
                 self.failures.append(f"{what} ({words})")
                 print(f"error: {what}; the others fly on ({words})", file=sys.stderr, flush=True)
@@ -670,8 +677,7 @@ class _Supervisor:
         note = f"segment {k}: {what}; samples before this record's start are not in it"
         print(f"warning: {what}; restarting it as {new}", file=sys.stderr, flush=True)
         self.children.start(new, self.observer_argv(k, note), stdin_line=self.observer_line)
-        ready = "record ready" if kind == "recorder" else "view ready"
-        self.children.wait_line(new, lambda s: s.startswith(ready), READY_TIMEOUT_S)
+        self.children.wait_ready(new, "record" if kind == "recorder" else "view", READY_TIMEOUT_S)
         self.observers.append(new)
         self.segments.append(new)
 
@@ -743,7 +749,7 @@ def _check(children: Children, interrupted: list[int], names: Sequence[str]) -> 
         raise _InterruptedError
     for c in children.exited():
         if c.name in names:
-            raise SimError(
+            raise SimRunError(
                 f"{c.name} exited with status {c.proc.returncode} during the run "
                 f"({children.last_words(c.name)})"
             )

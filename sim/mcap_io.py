@@ -34,6 +34,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from sim.errors import SimError
 from sim.topics import SCHEMA_ENCODING, ChannelSpec
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -45,7 +46,7 @@ PROFILE = "cdf"
 _RECORD_PREFIX = struct.Struct("<BQ")
 
 
-class McapFileError(ValueError):
+class McapFileError(SimError, ValueError):
     """A file that is not an MCAP file at all (a truncated one is not an error)."""
 
 

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sim.errors import SimError
 from sim.mcap_io import McapFileError, read_record
 
 if TYPE_CHECKING:
@@ -56,7 +57,7 @@ ONBOARD_VIEWS: dict[str, tuple[str, ...]] = {
 _NAME = re.compile(r"vehicle-(\d+)\.mcap(\.part)?$")
 
 
-class OnboardLogError(ValueError):
+class OnboardLogError(SimError, ValueError):
     """An onboard log that cannot be merged (one line naming the file and what is wrong)."""
 
 

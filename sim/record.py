@@ -63,8 +63,10 @@ from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.decoder import DecodeCounts, WireDecoder
 from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
 from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode_start_at
+from fleet_wire.readiness import ready_line
 from sim import topics as tp
 from sim.bus_io import StopDrain
+from sim.errors import SimError
 from sim.mcap_io import RecordWriter, WriterConfig
 from sim.signed_record import (
     VERDICT_SCHEMA,
@@ -115,7 +117,7 @@ _LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 INFO: INFO, DEBUG)."""
 
 
-class RecordError(Exception):
+class RecordError(SimError):
     """A recorder set-up that cannot run (bad plan, unwritable output...)."""
 
 
@@ -866,8 +868,11 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
             bus.subscribe(SUBSCRIBE_KEY, on_sample)
             view = f", rerun {' '.join(config.rerun)}" if config.rerun is not None else ""
             print(
-                f"record ready: subscribed {SUBSCRIBE_KEY} on {', '.join(config.connect)}, "
-                f"writing {part}{view} (pid {os.getpid()})",
+                ready_line(
+                    "record",
+                    f"subscribed {SUBSCRIBE_KEY} on {', '.join(config.connect)}, "
+                    f"writing {part}{view} (pid {os.getpid()})",
+                ),
                 file=stdout,
                 flush=True,
             )

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import IO
 
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, BusKeyError, parse_vehicle_key
+from sim.errors import SimError
 
 PLAN_ATTACHMENT = "plan.json"
 RAW_VEHICLE_ENCODING = "mavlink2"
@@ -45,7 +46,7 @@ REPLAY_BATCH_SIM_S = 5.0
 """Simulated seconds per batch sent to rerun by a replay."""
 
 
-class ReplayError(Exception):
+class ReplayError(SimError):
     """An MCAP that cannot be replayed (one line naming the file and what is wrong)."""
 
 

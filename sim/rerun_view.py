@@ -65,6 +65,7 @@ from fleet_wire.mavlink import (
     decode_start_at,
     mav,
 )
+from sim.errors import SimError
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -92,7 +93,7 @@ PERSON_RGB = (250, 190, 30)
 ZONE_RGB = (120, 120, 120)
 
 
-class ViewInputError(ValueError):
+class ViewInputError(SimError, ValueError):
     """A plan or an option the view cannot use (one line naming the field and value)."""
 
 

@@ -52,6 +52,7 @@ from fleet_wire.bus_access import (
     read_role_credentials,
 )
 from fleet_wire.clock import ClockMessageError, ClockTick
+from fleet_wire.readiness import ready_line
 from fleet_wire.signing import SigningError, SigningKey, read_key_file
 from sim.bus_io import (
     BusArgumentError,
@@ -119,8 +120,11 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
             bus.token(observer_key(f"view-{os.getpid()}" if creds is None else creds.username))
         target = f" {sink.target}" if sink.target else ""
         print(
-            f"view ready: bus {', '.join(config.connect)}, rerun {sink.mode}{target}, "
-            f"{len(plan.sysids)} vehicles (pid {os.getpid()})",
+            ready_line(
+                "view",
+                f"bus {', '.join(config.connect)}, rerun {sink.mode}{target}, "
+                f"{len(plan.sysids)} vehicles (pid {os.getpid()})",
+            ),
             file=out,
             flush=True,
         )

@@ -93,6 +93,7 @@ from fleet_wire.clock import (
     StopRequest,
     step_time_s,
 )
+from fleet_wire.readiness import ready_line
 from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
 from sim.clock import (
     DEFAULT_STEP_DEADLINE_S,
@@ -527,7 +528,8 @@ def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.s
         auth = ""
         if creds is not None:
             auth = f" (authenticated: {len(creds.clients())} users, access control by role)"
-        print(f"world ready: listening on {', '.join(config.listen)}{auth}", file=out, flush=True)
+        detail = f"listening on {', '.join(config.listen)}{auth}"
+        print(ready_line("world", detail), file=out, flush=True)
         status, stats = world.run()
         print(stats.line(), file=out, flush=True)
         return status

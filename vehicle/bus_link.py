@@ -68,11 +68,12 @@ from fleet_wire import bus
 from fleet_wire.bus_access import BusCredentials, client_auth_config, insert_config
 from fleet_wire.clock import DEFAULT_PERIOD_S, ClockFollower, StepDone, step_time_s
 from fleet_wire.mavlink import mav
+from fleet_wire.readiness import ready_line
 from fleet_wire.signing import SigningKey
 from vehicle.autopilot import AutopilotConfig
 from vehicle.disturbance import Disturbance
 from vehicle.fleet_config import FleetConfig
-from vehicle.host import VehicleConfig, VehicleHost
+from vehicle.host import HostError, VehicleConfig, VehicleHost
 from vehicle.mission_protocol import MissionProtocolConfig
 from vehicle.signed_input import SignedInput
 
@@ -115,7 +116,7 @@ class BusLinkConfig:
         creds = self.credentials
         hosted = sorted(self.sysids)
         if creds is not None and (creds.username, sorted(creds.sysids)) != (self.name, hosted):
-            raise ValueError(
+            raise HostError(
                 f"--bus-auth-stdin: credentials of {creds.username} (vehicles "
                 f"{','.join(map(str, creds.sysids))}), not of {self.name} (--sysids "
                 f"{','.join(map(str, self.sysids))})"
@@ -123,10 +124,10 @@ class BusLinkConfig:
         for name in ("period_s", "gcs_link_wall_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name}: must be a positive number of seconds, got {value}")
+                raise HostError(f"{name}: must be a positive number of seconds, got {value}")
         for d in self.disturbances:
             if d.sysid not in self.sysids:
-                raise ValueError(
+                raise HostError(
                     f"--disturbance: vehicle {d.sysid} is not hosted here (--sysids "
                     f"{','.join(map(str, self.sysids))})"
                 )
@@ -340,7 +341,7 @@ class BusLink:
             declared.append(done_pub)
             token = session.liveliness().declare_token(bus.participant_key(cfg.name))
             declared.append(token)
-            print(json.dumps({"ready": cfg.name, "sysids": list(cfg.sysids)}), flush=True)
+            print(ready_line(cfg.name, sysids=list(cfg.sysids)), flush=True)
             self._serve(publishers, done_pub)
         finally:
             for d in reversed(declared):

@@ -66,6 +66,7 @@ from vehicle.airframe import AirframeParams, ControlGains
 from vehicle.autopilot import Autopilot, AutopilotConfig, AutopilotEvent
 from vehicle.disturbance import Disturbance
 from vehicle.endpoint import EndpointConfig, StreamRates, VehicleEndpoint
+from vehicle.errors import VehicleError
 from vehicle.flight_core import (
     I_PHI,
     I_PSI,
@@ -100,7 +101,7 @@ DEFAULT_PERIOD_S = 0.02
 _LOG = logging.getLogger(__name__)
 
 
-class HostError(ValueError):
+class HostError(VehicleError, ValueError):
     """A host configuration or call that cannot be honoured (duplicate or unknown sysid...)."""
 
 

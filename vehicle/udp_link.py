@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from types import FrameType
 
 from vehicle.autopilot import AutopilotConfig
+from vehicle.errors import VehicleError
 from vehicle.host import DEFAULT_PERIOD_S, HostError, VehicleConfig, VehicleHost
 from vehicle.mission_protocol import MissionProtocolConfig
 
@@ -51,7 +52,7 @@ MAX_CATCH_UP_S = 0.5
 """When the loop falls this far behind (s of t_s), it resumes from now instead of catching up."""
 
 
-class LinkArgumentError(ValueError):
+class LinkArgumentError(VehicleError, ValueError):
     """A command-line value that cannot be used (reported on one line, exit code 2)."""
 
 

@@ -24,12 +24,14 @@ import random
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
+from ground_station.errors import GroundStationError
+
 __all__ = ["LinkLossConfig", "LinkLossError", "LossCounts", "LossyChannel"]
 
 T = TypeVar("T")
 
 
-class LinkLossError(ValueError):
+class LinkLossError(GroundStationError, ValueError):
     """A link-loss setting out of range."""
 
 
