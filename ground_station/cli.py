@@ -1,4 +1,4 @@
-"""Command line of the ground station.
+"""Command line of the ground station (`python -m ground_station`, or the `cdf-gs` command).
 
     python -m ground_station plan SCENARIO --out DIR [--no-figures] [--progress | --no-progress]
     python -m ground_station fly SCENARIO_OR_PLAN [--connect tcp/HOST:PORT] [--log-dir DIR]
@@ -54,6 +54,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fleet_wire.version import version_text
 from ground_station.errors import GroundStationError, NoValidDeformationError
 
 if TYPE_CHECKING:
@@ -317,6 +318,9 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m ground_station", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--version", action="version", version=version_text("python -m ground_station")
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     plan = sub.add_parser("plan", help="plan a scenario: plan.json and figures")
     plan.add_argument("scenario", help="scenario TOML file (see sim/scenarios/case1.toml)")
@@ -370,9 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
+    from fleet_wire.errors import FleetWireError
+
     args = build_parser().parse_args(list(argv) if argv is not None else None)
     try:
         status: int = args.func(args)
-    except (GroundStationError, OSError) as exc:
+    except (GroundStationError, FleetWireError, OSError) as exc:  # bad input (exit 2)
         return report_error(exc)
     return status

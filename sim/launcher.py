@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import queue
@@ -85,12 +86,14 @@ from ground_station.trajectory import LeaderTrajectory
 from sim.bus_io import StopDrain
 from sim.errors import SimError, SimRunError
 from sim.inprocess import HOLD_AFTER_S, resolve_plan
-from sim.rerun_view import run_folder_sink
+from sim.rerun_view import rerun_argv, run_folder_sink
 from sim.run_files import fleet_file
 from sim.run_metrics import FlightSummary, flight_metrics, scenario_targets
 from sim.telemetry import FleetTelemetry
 from vehicle.disturbance import Disturbance, format_disturbance
 from vehicle.errors import VehicleConfigError
+
+log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 120.0
 """Wall time (s) a child may take to report ready (first runs compile numba kernels)."""
@@ -126,6 +129,7 @@ class LaunchConfig:
     key_file: Path | None = None  # the fleet's MAVLink signing key (0600; only its path here)
     bus_auth: bool = False  # authenticated, access-controlled bus (module docstring)
     bus_credentials_file: Path | None = None  # given passwords (0600 JSON); implies bus_auth
+    verbosity: int = 0  # -v (1) / -q (-1) of `python -m sim`, passed on to the sim children
 
 
 def free_tcp_endpoint() -> str:
@@ -289,6 +293,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
     alphas = np.asarray(doc["alphas"], dtype=np.float64)
     endpoint = config.bus_endpoint or free_tcp_endpoint()
     py = sys.executable
+    sim_cmd = [py, "-m", "sim", *_verbosity_argv(config.verbosity)]  # the sim children
     auth = [] if credentials is None else ["--bus-auth-stdin"]
 
     def line_of(username: str) -> str | None:
@@ -320,7 +325,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
     session: Any = None
     declared: list[Any] = []
     try:
-        world_argv = [py, "-m", "sim", "world", "--listen", endpoint,
+        world_argv = [*sim_cmd, "world", "--listen", endpoint,
                       "--participants", ",".join(names), "--scenario",
                       str(config.scenario_path or plan_path)]  # fmt: skip
         if config.scenario_path is None:
@@ -367,7 +372,9 @@ def launch(config: LaunchConfig) -> FlightSummary:
         launcher_name = f"launcher-{os.getpid()}" if credentials is None else ba.LAUNCHER
         observer_token = session.liveliness().declare_token(bus.observer_key(launcher_name))
         observers: list[str] = []
-        observer_argv = _observer_argv_builder(config, py, endpoint, plan_path, rerun_mode, auth)
+        observer_argv = _observer_argv_builder(
+            config, sim_cmd, endpoint, plan_path, rerun_mode, auth
+        )
         observer_line = None if observer_kind is None else line_of(observer_kind)
         if observer_kind is not None:
             # One process reads every sample once, for the MCAP and the live view (reading
@@ -548,10 +555,15 @@ def launch(config: LaunchConfig) -> FlightSummary:
             pass
     write_json_atomic(out / "summary.json", record)
     if failure:
-        print(f"error: {failure}", file=sys.stderr)
+        log.error("%s", failure)
     if interrupted:
         raise KeyboardInterrupt
     return summary
+
+
+def _verbosity_argv(verbosity: int) -> list[str]:
+    """The -v / -q option that gives a child `python -m sim` this verbosity."""
+    return ["-v"] if verbosity > 0 else ["-q"] if verbosity < 0 else []
 
 
 def _segment_file(out: Path, k: int, suffix: str = ".mcap") -> str:
@@ -582,7 +594,7 @@ def _run_credentials(
 
 def _observer_argv_builder(
     config: LaunchConfig,
-    py: str,
+    sim_cmd: Sequence[str],
     endpoint: str,
     plan_path: Path,
     rerun_mode: Any,
@@ -597,15 +609,15 @@ def _observer_argv_builder(
             mode = ["save", str(out / _segment_file(out, k, ".rrd"))]
         keyed = [] if config.key_file is None else ["--key-file", str(config.key_file)]
         if not config.record:
-            return [py, "-m", "sim", "view", "--connect", endpoint, "--plan", str(plan_path),
-                    *auth, "--rerun", *(mode or ["off"]), *keyed]  # fmt: skip
-        cmd = [py, "-m", "sim", "record", "--connect", endpoint, "--fleet-recorder",
+            return [*sim_cmd, "view", "--connect", endpoint, "--plan", str(plan_path),
+                    *auth, *rerun_argv(mode or ["off"]), *keyed]  # fmt: skip
+        cmd = [*sim_cmd, "record", "--connect", endpoint, "--fleet-recorder",
                "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path),
                *keyed]  # fmt: skip
         if config.scenario_path is not None:
             cmd += ["--scenario", str(config.scenario_path)]
         if mode is not None:
-            cmd += ["--rerun", *mode]
+            cmd += rerun_argv(mode)
         if note is not None:
             cmd += ["--segment-note", note]
         return [*cmd, *auth]
@@ -662,7 +674,7 @@ class _Supervisor:
                 raise SimRunError(f"{what} ({words})")
             if c.name in self.vehicle_names:
                 self.failures.append(f"{what} ({words})")
-                print(f"error: {what}; the others fly on ({words})", file=sys.stderr, flush=True)
+                log.error("%s; the others fly on (%s)", what, words)
             elif c.name in self.observers:
                 self._restart(c.name, what)
 
@@ -675,7 +687,7 @@ class _Supervisor:
         kind = "recorder" if name.startswith("recorder") else "view"
         new = f"{kind}-{k}"
         note = f"segment {k}: {what}; samples before this record's start are not in it"
-        print(f"warning: {what}; restarting it as {new}", file=sys.stderr, flush=True)
+        log.warning("%s; restarting it as %s", what, new)
         self.children.start(new, self.observer_argv(k, note), stdin_line=self.observer_line)
         self.children.wait_ready(new, "record" if kind == "recorder" else "view", READY_TIMEOUT_S)
         self.observers.append(new)

@@ -956,9 +956,9 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="the MCAP file to write")
     parser.add_argument("--plan", help="plan.json of the run (decoded safety channels, attached)")
     parser.add_argument("--scenario", help="scenario TOML (attached; needs --plan)")
-    parser.add_argument("--rerun", nargs="+", metavar="MODE",
-                        help="also stream into rerun: spawn, connect [URL], save FILE.rrd "
-                        "(or off, the default); needs --plan")  # fmt: skip
+    from sim.rerun_view import add_rerun_arguments
+
+    add_rerun_arguments(parser, None, "also stream into rerun (default off; needs --plan)")
     parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
                         help="do not end at the world's stop tick (only on a signal)")  # fmt: skip
     parser.add_argument("--segment-note", help="this record continues a run after a gap: why "
@@ -984,7 +984,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
     from fleet_wire.signing import SigningError, read_key_file
     from sim.bus_io import BusArgumentError, check_endpoint
-    from sim.rerun_view import ViewInputError, parse_rerun_sink
+    from sim.rerun_view import ViewInputError, parse_rerun_sink, rerun_words
 
     try:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
@@ -995,8 +995,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             raise RecordError(f"--out: expected a file name ending in .mcap, got {args.out!r}")
         context = load_context(args.plan, args.scenario)
         rerun: tuple[str, ...] | None = None
-        if args.rerun is not None and parse_rerun_sink(args.rerun).mode != "off":
-            rerun = tuple(args.rerun)
+        words = rerun_words(args.rerun, args.rerun_target)
+        if words is not None and parse_rerun_sink(words).mode != "off":
+            rerun = tuple(words)
             if context is None:
                 raise RecordError("--rerun: needs --plan (the view draws the plan)")
         config = RecordConfig(

@@ -844,6 +844,43 @@ def parse_rerun_sink(words: list[str], option: str = "--rerun") -> RerunSink:
     )
 
 
+RERUN_MODES = ("spawn", "connect", "save", "off")
+"""The words of `--rerun MODE`; connect's URL and save's FILE are `--rerun-target`."""
+
+
+def add_rerun_arguments(parser: Any, default: str | None, what: str) -> None:
+    """`--rerun MODE` (one word, so that it never swallows a positional argument) and
+    `--rerun-target URL|FILE`, of `sim run`, `sim record` and `sim view`."""
+    parser.add_argument("--rerun", choices=RERUN_MODES, default=default, metavar="MODE",
+                        help=f"{what}: spawn | connect | save | off")  # fmt: skip
+    parser.add_argument("--rerun-target", metavar="URL|FILE",
+                        help="with --rerun connect: the viewer's URL (default: rerun's "
+                        "local one); with --rerun save: the .rrd file")  # fmt: skip
+
+
+def rerun_words(
+    mode: str | None, target: str | None, *, save_needs_target: bool = True
+) -> list[str] | None:
+    """The sink words (`parse_rerun_sink`) of `--rerun MODE --rerun-target X`; None without
+    a mode. ViewInputError for a target the mode does not take, or save without its file
+    (unless save_needs_target is False: `sim run` saves DIR/run.rrd)."""
+    if target is not None and mode not in ("connect", "save"):
+        raise ViewInputError(
+            f"--rerun-target: only with --rerun connect or save (got --rerun {mode or 'unset'} "
+            f"--rerun-target {target})"
+        )
+    if mode == "save" and target is None and save_needs_target:
+        raise ViewInputError("--rerun save: needs --rerun-target FILE.rrd (got none)")
+    if mode is None:
+        return None
+    return [mode] if target is None else [mode, target]
+
+
+def rerun_argv(words: Sequence[str]) -> list[str]:
+    """The `--rerun MODE [--rerun-target X]` options of sink words (for a child process)."""
+    return ["--rerun", words[0], *(["--rerun-target", words[1]] if len(words) > 1 else [])]
+
+
 def run_folder_sink(words: Sequence[str], run_dir: Path) -> tuple[str, ...] | None:
     """`sim run --rerun` words for a run folder: `save` alone saves run_dir/run.rrd, `off` (or
     nothing) is None, anything else is passed on as given."""

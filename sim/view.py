@@ -1,4 +1,4 @@
-"""`python -m sim view --connect EP --plan plan.json --rerun spawn|connect [URL]|save FILE|off`.
+"""`python -m sim view --connect EP --plan plan.json --rerun MODE [--rerun-target X]`.
 
 A bus subscriber that streams the flying fleet into rerun: it subscribes to every vehicle's
 frames (`cdf/mav/*/out`, `cdf/mav/*/in`), the clock and the world, and feeds each sample to
@@ -196,8 +196,9 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"zenoh router endpoint, repeatable "
                         f"(default {DEFAULT_ROUTER_ENDPOINT})")  # fmt: skip
     parser.add_argument("--plan", required=True, help="the plan.json being flown")
-    parser.add_argument("--rerun", nargs="+", default=["spawn"], metavar="MODE",
-                        help="spawn (default), connect [URL], save FILE.rrd, or off")  # fmt: skip
+    from sim.rerun_view import add_rerun_arguments
+
+    add_rerun_arguments(parser, "spawn", "where the view goes (default spawn)")
     parser.add_argument("--flush-s", type=float, default=1.0, metavar="S",
                         help="wall seconds between batches sent to rerun (default 1)")  # fmt: skip
     parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
@@ -212,20 +213,20 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
 def cmd_view(args: argparse.Namespace) -> int:
     """`python -m sim view`: 0 after a stop, 2 for bad input."""
     from ground_station.errors import PlanFileError
-    from sim.rerun_view import ViewInputError, parse_rerun_sink
+    from sim.rerun_view import ViewInputError, parse_rerun_sink, rerun_words
 
     try:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
         for endpoint in connect:
             check_endpoint("--connect", endpoint)
-        parse_rerun_sink(args.rerun)
+        words = rerun_words(args.rerun, args.rerun_target)
+        assert words is not None  # `view` has a default mode
+        parse_rerun_sink(words)
         if not 0.0 < args.flush_s < math.inf:
             raise ViewInputError(f"--flush-s: must be a number > 0 (got {args.flush_s!r})")
         key = None if args.key_file is None else read_key_file(args.key_file)
         creds = read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None
-        config = ViewConfig(
-            connect, args.plan, list(args.rerun), args.exit_on_stop, args.flush_s, key, creds
-        )
+        config = ViewConfig(connect, args.plan, words, args.exit_on_stop, args.flush_s, key, creds)
         return run_view(config)
     except (BusArgumentError, BusAccessError, ViewInputError, PlanFileError, SigningError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)

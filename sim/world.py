@@ -94,7 +94,7 @@ from fleet_wire.clock import (
     step_time_s,
 )
 from fleet_wire.readiness import ready_line
-from sim.bus_io import BusArgumentError, BusSession, check_endpoint, install_stop_signals
+from sim.bus_io import BusSession, check_endpoint, install_stop_signals
 from sim.clock import (
     DEFAULT_STEP_DEADLINE_S,
     ClockConfig,
@@ -647,11 +647,13 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
 
 def cmd_world(args: argparse.Namespace) -> int:
     """`python -m sim world`: 0 after a stop, 1 if the run failed, 2 for bad input."""
+    from fleet_wire.errors import FleetWireError
     from ground_station.errors import GroundStationError
+    from sim.errors import SimError
 
     try:
         config = config_from_args(args)
-    except (BusArgumentError, GroundStationError, ValueError) as exc:
+    except (SimError, GroundStationError, FleetWireError) as exc:  # bad input, not a bug
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -18,7 +18,7 @@ shows in the process's argv, and never in its output (only its key id). With
 --bus-auth-stdin the process reads its bus credentials (`fleet_wire.bus_access`, user name =
 --name, its vehicles = --sysids) as one JSON line on stdin, as `sim run --bus-auth` writes
 it, and logs in with them: the router's ACL lets it publish only its own vehicles' frames.
-Exit status: 0 after
+Installed as the `cdf-vehicle` command too. Exit status: 0 after
 a clock stop or SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stderr, no traceback).
 """
 
@@ -28,6 +28,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from fleet_wire.version import version_text
 from vehicle.errors import VehicleError
 
 
@@ -38,6 +39,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m vehicle", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=version_text("python -m vehicle"))
     parser.add_argument("--config", required=True, help="fleet file (JSON, see fleet_config)")
     parser.add_argument("--sysids", required=True, help="hosted system ids, e.g. 1-3,7")
     parser.add_argument("--name", help="lockstep participant name (default: vehicles-<ids>)")
@@ -62,8 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(argv) if argv is not None else None)
-    from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT, BusKeyError, participant_key
+    from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT, participant_key
     from fleet_wire.clock import DEFAULT_PERIOD_S
+    from fleet_wire.errors import FleetWireError
     from vehicle.bus_link import GCS_LINK_WALL_S, BusLinkConfig, main_loop
     from vehicle.disturbance import parse_disturbances
     from vehicle.fleet_config import load_fleet_config, parse_sysids
@@ -78,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             try:
                 key = read_key_file(Path(args.key_file))
             except SigningError as exc:
-                raise ValueError(f"--key-file: {exc}") from None
+                raise SigningError(f"--key-file: {exc}") from None
         disturbances = parse_disturbances(args.disturbance)
         fleet = load_fleet_config(args.config)
         sysids = parse_sysids(args.sysids, fleet)
@@ -102,10 +105,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             key=key,
             credentials=credentials,
         )
-    except (VehicleError, BusKeyError, ValueError) as exc:
-        # ValueError: BusLinkConfig's checks of --period-s / --gcs-link-wall-s /
-        # --disturbance (a vehicle not hosted here), --key-file, --bus-auth-stdin
-        # (BusAccessError)
+    except (VehicleError, FleetWireError) as exc:
+        # bad input: VehicleConfigError, BusLinkConfig's checks (HostError) of --period-s /
+        # --gcs-link-wall-s / --disturbance (a vehicle not hosted here); --key-file
+        # (SigningError), --name (BusKeyError), --bus-auth-stdin (BusAccessError)
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     return main_loop(fleet, config)

@@ -14,7 +14,7 @@ gap and CPU counts (compare the frames with the publisher's JSON line):
 
     python -m sim world --listen EP --participants pub --max-sim-s 60 [--realtime --speed 10]
     python -m sim record --connect EP --out /tmp/bench.mcap [--plan DIR/plan.json \
-        --rerun save /tmp/bench.rrd]   # an 18-vehicle plan, e.g. case1's
+        --rerun save --rerun-target /tmp/bench.rrd]   # an 18-vehicle plan, e.g. case1's
     python -m tests.e2e.test_recorder --connect EP --sysids 1-18
 """
 

@@ -216,7 +216,7 @@ def _free_endpoint() -> str:
 def _start_view(endpoint: str, plan: Path, rrd: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "sim", "view", "--connect", endpoint, "--plan", str(plan),
-         "--rerun", "save", str(rrd), "--flush-s", "0.2"],
+         "--rerun", "save", "--rerun-target", str(rrd), "--flush-s", "0.2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
     )  # fmt: skip
 
