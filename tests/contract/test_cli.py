@@ -179,8 +179,8 @@ def test_every_sim_error_class_derives_from_the_root() -> None:
     assert sim.inprocess.SimError is SimError  # the launcher's old import still works
     found = []
     for path in sorted((REPO / "sim").glob("*.py")):
-        if path.stem in ("__main__", "fuzz", "reliability"):
-            continue  # __main__ runs main at import; the others define no error class
+        if path.stem == "__main__":
+            continue  # the same main as sim.cli
         module = importlib.import_module(f"sim.{path.stem}")
         for name, obj in vars(module).items():
             if (inspect.isclass(obj) and issubclass(obj, BaseException)
