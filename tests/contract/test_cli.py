@@ -177,16 +177,20 @@ def test_every_sim_error_class_derives_from_the_root() -> None:
     import sim.inprocess
 
     assert sim.inprocess.SimError is SimError  # the launcher's old import still works
+    import pkgutil
+
+    import sim
+
     found = []
-    for path in sorted((REPO / "sim").glob("*.py")):
-        if path.stem == "__main__":
+    for info in pkgutil.walk_packages(sim.__path__, "sim."):  # sub-packages too
+        if info.name.endswith("__main__"):
             continue  # the same main as sim.cli
-        module = importlib.import_module(f"sim.{path.stem}")
+        module = importlib.import_module(info.name)
         for name, obj in vars(module).items():
             if (inspect.isclass(obj) and issubclass(obj, BaseException)
                     and obj.__module__ == module.__name__):  # fmt: skip
                 found.append(name)
-                assert issubclass(obj, SimError), f"sim.{path.stem}.{name}"
+                assert issubclass(obj, SimError), f"{info.name}.{name}"
     assert len(found) >= 10, found
     assert issubclass(SimInputError, ValueError) and SimRunError.exit_status == 1
 
