@@ -16,7 +16,8 @@ Layers, from the top down; a module imports only from its own layer or the layer
 - `sim.world`: the world process (`sim world`): the zenoh router, the lockstep clock, people.
 - `sim.bus`: the zenoh shells every sim process shares (sessions, signals, addresses) and the
   signing verdicts of bus samples.
-- base: `sim.errors`, `sim.readiness` (no sim imports).
+- base: `sim.errors` (the `SimError` root; no sim imports). The ready lines between the
+  launcher and its children are `fleet_wire.readiness` (the vehicle host writes one too).
 
 `sim` may import `ground_station`, `vehicle` and `fleet_wire`; none of them imports `sim`.
 """

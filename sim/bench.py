@@ -1,6 +1,7 @@
 """Benchmarks: `python -m sim bench planner [--runs N] [SCENARIO ...]`, `... bench decoder`,
 `... bench signing` (MAVLink signing cost per frame, `bench_signing`, and the ground
-station's signing link layer, `bench_signing_ground_station`).
+station's signing link layer, `bench_signing_ground_station`), `... bench host` (18 flying
+vehicles in one `VehicleHost`: wall ms per simulated second, `bench_host`).
 
 Planner:
 

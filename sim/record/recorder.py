@@ -63,6 +63,7 @@ from fleet_wire.clock import ClockMessageError, ClockTick
 from fleet_wire.decoder import DecodeCounts, WireDecoder
 from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
 from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode_start_at
+from fleet_wire.readiness import ready_line
 from ground_station.fleet_sampling import FleetSampler
 from sim.bus.session import StopDrain
 from sim.bus.verdicts import (
@@ -72,6 +73,7 @@ from sim.bus.verdicts import (
     redact_sample,
     verdict_json,
 )
+from sim.errors import SimError
 from sim.record import topics as tp
 from sim.record.mcap_io import RecordWriter, WriterConfig
 
@@ -116,7 +118,7 @@ _LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 INFO: INFO, DEBUG)."""
 
 
-class RecordError(Exception):
+class RecordError(SimError):
     """A recorder set-up that cannot run (bad plan, unwritable output...)."""
 
 
@@ -864,8 +866,11 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
             bus.subscribe(SUBSCRIBE_KEY, on_sample)
             view = f", rerun {' '.join(config.rerun)}" if config.rerun is not None else ""
             print(
-                f"record ready: subscribed {SUBSCRIBE_KEY} on {', '.join(config.connect)}, "
-                f"writing {part}{view} (pid {os.getpid()})",
+                ready_line(
+                    "record",
+                    f"subscribed {SUBSCRIBE_KEY} on {', '.join(config.connect)}, "
+                    f"writing {part}{view} (pid {os.getpid()})",
+                ),
                 file=stdout,
                 flush=True,
             )
@@ -949,9 +954,9 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="the MCAP file to write")
     parser.add_argument("--plan", help="plan.json of the run (decoded safety channels, attached)")
     parser.add_argument("--scenario", help="scenario TOML (attached; needs --plan)")
-    parser.add_argument("--rerun", nargs="+", metavar="MODE",
-                        help="also stream into rerun: spawn, connect [URL], save FILE.rrd "
-                        "(or off, the default); needs --plan")  # fmt: skip
+    from sim.view.pipeline import add_rerun_arguments
+
+    add_rerun_arguments(parser, None, "also stream into rerun (default off; needs --plan)")
     parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
                         help="do not end at the world's stop tick (only on a signal)")  # fmt: skip
     parser.add_argument("--segment-note", help="this record continues a run after a gap: why "
@@ -977,7 +982,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
     from fleet_wire.signing import SigningError, read_key_file
     from sim.bus.session import BusArgumentError, check_endpoint
-    from sim.view.pipeline import ViewInputError, parse_rerun_sink
+    from sim.view.pipeline import ViewInputError, parse_rerun_sink, rerun_words
 
     try:
         connect = tuple(args.connect or (DEFAULT_ROUTER_ENDPOINT,))
@@ -988,8 +993,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             raise RecordError(f"--out: expected a file name ending in .mcap, got {args.out!r}")
         context = load_context(args.plan, args.scenario)
         rerun: tuple[str, ...] | None = None
-        if args.rerun is not None and parse_rerun_sink(args.rerun).mode != "off":
-            rerun = tuple(args.rerun)
+        words = rerun_words(args.rerun, args.rerun_target)
+        if words is not None and parse_rerun_sink(words).mode != "off":
+            rerun = tuple(words)
             if context is None:
                 raise RecordError("--rerun: needs --plan (the view draws the plan)")
         config = RecordConfig(

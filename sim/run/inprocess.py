@@ -73,6 +73,7 @@ from ground_station.plan_io import build_plan_document, load_plan, write_json_at
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
+from sim.errors import SimError, SimRunError  # SimError: re-exported (sim.run.inprocess.SimError)
 from sim.run.files import fleet_file
 from sim.run.metrics import (
     FlightSummary,
@@ -99,10 +100,6 @@ START_MARGIN_S = 1.0
 HOLD_AFTER_S = 3.0
 # A run that has not landed this long (s) after the landing gate t_k2 is aborted.
 TIMEOUT_MARGIN_S = 120.0
-
-
-class SimError(Exception):
-    """Base class of the simulator's errors (bad input to `sim run`)."""
 
 
 def resolve_plan(
@@ -579,7 +576,7 @@ class RecorderProcess:
         try:
             self._conn.send(item)
         except OSError:  # BrokenPipeError: the child is gone
-            raise SimError(f"recorder process failed: {self._child_error()}") from None
+            raise SimRunError(f"recorder process failed: {self._child_error()}") from None
 
     def _child_error(self) -> str:
         try:
@@ -606,7 +603,7 @@ class RecorderProcess:
         self._conn.close()
         if status != "ok":
             self._proc.kill()
-            raise SimError(f"recorder process failed: {text}")
+            raise SimRunError(f"recorder process failed: {text}")
         self.counts = str(text)
 
     def abort(self) -> None:

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import queue
@@ -77,18 +78,22 @@ from fleet_wire import bus
 from fleet_wire import bus_access as ba
 from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
+from fleet_wire.readiness import ready_role
 from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
 from sim.bus.session import StopDrain
+from sim.errors import SimError, SimRunError
 from sim.run.files import fleet_file
-from sim.run.inprocess import HOLD_AFTER_S, SimError, resolve_plan
+from sim.run.inprocess import HOLD_AFTER_S, resolve_plan
 from sim.run.metrics import FlightSummary, flight_metrics, scenario_targets
 from sim.run.telemetry import FleetTelemetry
-from sim.view.pipeline import run_folder_sink
+from sim.view.pipeline import rerun_argv, run_folder_sink
 from vehicle.disturbance import Disturbance, format_disturbance
 from vehicle.errors import VehicleConfigError
+
+log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 120.0
 """Wall time (s) a child may take to report ready (first runs compile numba kernels)."""
@@ -124,6 +129,7 @@ class LaunchConfig:
     key_file: Path | None = None  # the fleet's MAVLink signing key (0600; only its path here)
     bus_auth: bool = False  # authenticated, access-controlled bus (module docstring)
     bus_credentials_file: Path | None = None  # given passwords (0600 JSON); implies bus_auth
+    verbosity: int = 0  # -v (1) / -q (-1) of `python -m sim`, passed on to the sim children
 
 
 def free_tcp_endpoint() -> str:
@@ -194,25 +200,30 @@ class Children:
             child.lines.put(line)
 
     def wait_line(self, name: str, predicate: Any, timeout_s: float) -> str:
-        """The first stdout line of child `name` that satisfies predicate; SimError if the
+        """The first stdout line of child `name` that satisfies predicate; SimRunError if the
         child exits or the timeout passes first."""
         child = self.children[name]
         deadline = time.monotonic() + timeout_s
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise SimError(f"{name}: not ready after {timeout_s:g} s")
+                raise SimRunError(f"{name}: not ready after {timeout_s:g} s")
             try:
                 line = child.lines.get(timeout=min(left, 0.5))
             except queue.Empty:
                 if child.proc.poll() is not None:
-                    raise SimError(
+                    raise SimRunError(
                         f"{name} exited with status {child.proc.returncode} before it was ready"
                         f" ({self.last_words(name)})"
                     ) from None
                 continue
             if predicate(line):
                 return line
+
+    def wait_ready(self, name: str, role: str, timeout_s: float) -> str:
+        """Child `name`'s ready line (`fleet_wire.readiness`) of `role`; SimRunError if the
+        child exits or the timeout passes first."""
+        return self.wait_line(name, lambda line: ready_role(line) == role, timeout_s)
 
     def last_words(self, name: str) -> str:
         """The last line the child wrote (stdout or its log)."""
@@ -247,7 +258,7 @@ class Children:
             c.log.close()
 
 
-class _InterruptedError(Exception):
+class _InterruptedError(SimError):
     pass
 
 
@@ -282,6 +293,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
     alphas = np.asarray(doc["alphas"], dtype=np.float64)
     endpoint = config.bus_endpoint or free_tcp_endpoint()
     py = sys.executable
+    sim_cmd = [py, "-m", "sim", *_verbosity_argv(config.verbosity)]  # the sim children
     auth = [] if credentials is None else ["--bus-auth-stdin"]
 
     def line_of(username: str) -> str | None:
@@ -313,7 +325,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
     session: Any = None
     declared: list[Any] = []
     try:
-        world_argv = [py, "-m", "sim", "world", "--listen", endpoint,
+        world_argv = [*sim_cmd, "world", "--listen", endpoint,
                       "--participants", ",".join(names), "--scenario",
                       str(config.scenario_path or plan_path)]  # fmt: skip
         if config.scenario_path is None:
@@ -324,7 +336,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
             world_argv += ["--step-deadline-s", f"{config.step_deadline_s:g}"]
         world_line = None if credentials is None else ba.fleet_credentials_line(credentials)
         children.start("world", [*world_argv, *auth], stdin_line=world_line)
-        children.wait_line("world", lambda s: s.startswith("world ready"), READY_TIMEOUT_S)
+        children.wait_ready("world", "world", READY_TIMEOUT_S)
         # A client session blocks until its router exists: open it once the world is up.
         zconfig = bus.session_config(mode="client", connect=(endpoint,), role=bus.LAUNCHER_ROLE)
         if credentials is not None:
@@ -360,14 +372,16 @@ def launch(config: LaunchConfig) -> FlightSummary:
         launcher_name = f"launcher-{os.getpid()}" if credentials is None else ba.LAUNCHER
         observer_token = session.liveliness().declare_token(bus.observer_key(launcher_name))
         observers: list[str] = []
-        observer_argv = _observer_argv_builder(config, py, endpoint, plan_path, rerun_mode, auth)
+        observer_argv = _observer_argv_builder(
+            config, sim_cmd, endpoint, plan_path, rerun_mode, auth
+        )
         observer_line = None if observer_kind is None else line_of(observer_kind)
         if observer_kind is not None:
             # One process reads every sample once, for the MCAP and the live view (reading
             # the bus twice, in two processes, cost more than rerun itself).
             children.start(observer_kind, observer_argv(1, None), stdin_line=observer_line)
-            ready = "record ready" if config.record else "view ready"
-            children.wait_line(observer_kind, lambda s: s.startswith(ready), READY_TIMEOUT_S)
+            role = "record" if config.record else "view"
+            children.wait_ready(observer_kind, role, READY_TIMEOUT_S)
             observers.append(observer_kind)
             segments.append(observer_kind)
         for name, (a, b) in zip(names, blocks, strict=True):
@@ -382,7 +396,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
                     vehicle_argv += ["--disturbance", format_disturbance(d)]
             children.start(name, [*vehicle_argv, *auth], stdin_line=line_of(name))
         for name in names:
-            children.wait_line(name, lambda s: s.startswith('{"ready"'), READY_TIMEOUT_S)
+            children.wait_ready(name, name, READY_TIMEOUT_S)  # its role: its participant name
         write_json_atomic(
             out / "processes.json",
             {name: c.proc.pid for name, c in children.children.items()},
@@ -394,7 +408,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
             _check(children, interrupted, [*names, "world", *observers])
             if time.monotonic() > deadline:
                 missing = [s for s in sysids if telemetry.links[s].heartbeats == 0]
-                raise SimError(f"no HEARTBEAT from vehicles {missing} in {READY_TIMEOUT_S:g} s")
+                raise SimRunError(f"no HEARTBEAT from vehicles {missing} in {READY_TIMEOUT_S:g} s")
         gs_argv = [py, "-m", "ground_station", "fly", str(plan_path), "--connect", endpoint,
                    "--log-dir", str(out)]  # fmt: skip
         if config.status is not None:
@@ -424,7 +438,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 raise _InterruptedError
             supervisor.check()
             if time.monotonic() > deadline:
-                raise SimError(f"the run took longer than {config.timeout_s:g} s")
+                raise SimRunError(f"the run took longer than {config.timeout_s:g} s")
         gs_status = gs.proc.returncode
         if gs_status != 0:
             failure = f"ground station exited with status {gs_status}"
@@ -541,10 +555,15 @@ def launch(config: LaunchConfig) -> FlightSummary:
             pass
     write_json_atomic(out / "summary.json", record)
     if failure:
-        print(f"error: {failure}", file=sys.stderr)
+        log.error("%s", failure)
     if interrupted:
         raise KeyboardInterrupt
     return summary
+
+
+def _verbosity_argv(verbosity: int) -> list[str]:
+    """The -v / -q option that gives a child `python -m sim` this verbosity."""
+    return ["-v"] if verbosity > 0 else ["-q"] if verbosity < 0 else []
 
 
 def _segment_file(out: Path, k: int, suffix: str = ".mcap") -> str:
@@ -575,7 +594,7 @@ def _run_credentials(
 
 def _observer_argv_builder(
     config: LaunchConfig,
-    py: str,
+    sim_cmd: Sequence[str],
     endpoint: str,
     plan_path: Path,
     rerun_mode: Any,
@@ -590,15 +609,15 @@ def _observer_argv_builder(
             mode = ["save", str(out / _segment_file(out, k, ".rrd"))]
         keyed = [] if config.key_file is None else ["--key-file", str(config.key_file)]
         if not config.record:
-            return [py, "-m", "sim", "view", "--connect", endpoint, "--plan", str(plan_path),
-                    *auth, "--rerun", *(mode or ["off"]), *keyed]  # fmt: skip
-        cmd = [py, "-m", "sim", "record", "--connect", endpoint, "--fleet-recorder",
+            return [*sim_cmd, "view", "--connect", endpoint, "--plan", str(plan_path),
+                    *auth, *rerun_argv(mode or ["off"]), *keyed]  # fmt: skip
+        cmd = [*sim_cmd, "record", "--connect", endpoint, "--fleet-recorder",
                "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path),
                *keyed]  # fmt: skip
         if config.scenario_path is not None:
             cmd += ["--scenario", str(config.scenario_path)]
         if mode is not None:
-            cmd += ["--rerun", *mode]
+            cmd += rerun_argv(mode)
         if note is not None:
             cmd += ["--segment-note", note]
         return [*cmd, *auth]
@@ -652,10 +671,10 @@ class _Supervisor:
             what = f"{c.name} exited with status {c.proc.returncode} during the run"
             words = children.last_words(c.name)
             if c.name == "world":
-                raise SimError(f"{what} ({words})")
+                raise SimRunError(f"{what} ({words})")
             if c.name in self.vehicle_names:
                 self.failures.append(f"{what} ({words})")
-                print(f"error: {what}; the others fly on ({words})", file=sys.stderr, flush=True)
+                log.error("%s; the others fly on (%s)", what, words)
             elif c.name in self.observers:
                 self._restart(c.name, what)
 
@@ -668,10 +687,9 @@ class _Supervisor:
         kind = "recorder" if name.startswith("recorder") else "view"
         new = f"{kind}-{k}"
         note = f"segment {k}: {what}; samples before this record's start are not in it"
-        print(f"warning: {what}; restarting it as {new}", file=sys.stderr, flush=True)
+        log.warning("%s; restarting it as %s", what, new)
         self.children.start(new, self.observer_argv(k, note), stdin_line=self.observer_line)
-        ready = "record ready" if kind == "recorder" else "view ready"
-        self.children.wait_line(new, lambda s: s.startswith(ready), READY_TIMEOUT_S)
+        self.children.wait_ready(new, "record" if kind == "recorder" else "view", READY_TIMEOUT_S)
         self.observers.append(new)
         self.segments.append(new)
 
@@ -743,7 +761,7 @@ def _check(children: Children, interrupted: list[int], names: Sequence[str]) -> 
         raise _InterruptedError
     for c in children.exited():
         if c.name in names:
-            raise SimError(
+            raise SimRunError(
                 f"{c.name} exited with status {c.proc.returncode} during the run "
                 f"({children.last_words(c.name)})"
             )

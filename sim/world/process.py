@@ -93,7 +93,8 @@ from fleet_wire.clock import (
     StopRequest,
     step_time_s,
 )
-from sim.bus.session import BusArgumentError, BusSession, check_endpoint, install_stop_signals
+from fleet_wire.readiness import ready_line
+from sim.bus.session import BusSession, check_endpoint, install_stop_signals
 from sim.world.clock import (
     DEFAULT_STEP_DEADLINE_S,
     ClockConfig,
@@ -527,7 +528,8 @@ def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.s
         auth = ""
         if creds is not None:
             auth = f" (authenticated: {len(creds.clients())} users, access control by role)"
-        print(f"world ready: listening on {', '.join(config.listen)}{auth}", file=out, flush=True)
+        detail = f"listening on {', '.join(config.listen)}{auth}"
+        print(ready_line("world", detail), file=out, flush=True)
         status, stats = world.run()
         print(stats.line(), file=out, flush=True)
         return status
@@ -645,11 +647,13 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
 
 def cmd_world(args: argparse.Namespace) -> int:
     """`python -m sim world`: 0 after a stop, 1 if the run failed, 2 for bad input."""
+    from fleet_wire.errors import FleetWireError
     from ground_station.errors import GroundStationError
+    from sim.errors import SimError
 
     try:
         config = config_from_args(args)
-    except (BusArgumentError, GroundStationError, ValueError) as exc:
+    except (SimError, GroundStationError, FleetWireError) as exc:  # bad input, not a bug
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except OSError as exc:

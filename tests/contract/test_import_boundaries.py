@@ -38,7 +38,8 @@ PACKAGES = ("fleet_wire", "ground_station", "vehicle", "sim")
 PYMAVLINK_ALLOWED: dict[str, str] = {}
 
 SIM_LAYERS: tuple[tuple[str, ...], ...] = (
-    ("sim.__main__", "sim.cli"),
+    ("sim.__main__",),
+    ("sim.cli",),
     ("sim.fuzz", "sim.reliability"),
     ("sim.bench", "sim.bridge"),
     ("sim.run",),
@@ -46,7 +47,7 @@ SIM_LAYERS: tuple[tuple[str, ...], ...] = (
     ("sim.view",),
     ("sim.world",),
     ("sim.bus",),
-    ("sim", "sim.errors", "sim.readiness"),
+    ("sim", "sim.errors"),
 )
 """`sim`'s units (a sub-package or a top-level module) from the top down: a module may import
 from its own unit and from the units of later layers only (never upwards, never sideways)."""
@@ -248,7 +249,7 @@ def test_sim_layers_name_real_units() -> None:
     modules = _project_modules()
     for layer in SIM_LAYERS:
         for unit in layer:
-            assert unit in modules or unit in {"sim.cli", "sim.errors", "sim.readiness"}, unit
+            assert unit in modules, f"SIM_LAYERS names {unit}, which is not a module"
 
 
 def test_layer_rule_catches_an_upward_import() -> None:
