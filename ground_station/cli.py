@@ -317,6 +317,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from ground_station.fleet.procedure import FAULT_HOLD_S
+
     parser = _Parser(prog="python -m ground_station", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--version", action="version", version=version_text("python -m ground_station")
@@ -339,9 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="live status on stderr (default: only on a terminal)")  # fmt: skip
     fly.add_argument("--timeout-s", type=_positive_seconds, default=600.0,
                      help="wall-time limit of the whole flight (default 600 s)")  # fmt: skip
-    fly.add_argument("--fault-hold-s", type=_positive_seconds, default=5.0,
+    fly.add_argument("--fault-hold-s", type=_positive_seconds, default=FAULT_HOLD_S,
                      help="after a fault: how long the held formation hovers before it "
-                          "lands together (clock s; default 5)")  # fmt: skip
+                          f"lands together (clock s; default {FAULT_HOLD_S:g})")  # fmt: skip
     fly.add_argument("--key-file", metavar="PATH",
                      help="the fleet's MAVLink 2 signing key (see keygen): sign what is sent, "
                      "accept only frames the vehicles signed (default: no signing)")  # fmt: skip

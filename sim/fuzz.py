@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from fleet_wire.clock import ClockTick
+from fleet_wire.clock import ClockTick, step_time_s
 from fleet_wire.decoder import LAYOUTS, WireDecoder, build_frame
 from fleet_wire.mavlink import mav
 from fleet_wire.readiness import ready_line
@@ -197,7 +197,7 @@ class SampleFuzzer:
         rng = self.rng
         r = rng.random()
         self._clock_step += 1
-        step, t_s = self._clock_step, self._clock_step * 0.02
+        step, t_s = self._clock_step, step_time_s(self._clock_step)
         if r < 0.5 and not self.invalid_only:
             return ClockTick(step, round(t_s, 9)).encode()
         if r < 0.6:

@@ -95,8 +95,10 @@ DEFAULT_HOME = GeodeticHome(47.397742, 8.545594, 488.0)
 PEER_MESSAGE_TYPES = frozenset({"POSITION_TARGET_LOCAL_NED", "MISSION_CURRENT"})
 """Message types one vehicle's endpoint acts on when they come from another vehicle."""
 
-DEFAULT_PERIOD_S = 0.02
-"""Guidance period (s): autopilots update and the physics batch advances at 50 Hz."""
+GUIDANCE_PERIOD_S = 0.02
+"""Guidance period (s): autopilots update and the physics batch advances at 50 Hz (PX4's
+position controller rate). The one source of the value: the fleet file's default
+(`sim.run.files`), the in-process run and the UDP vehicle take it from here."""
 
 _LOG = logging.getLogger(__name__)
 
@@ -187,7 +189,7 @@ class VehicleHost:
         configs: Sequence[VehicleConfig],
         airframe: AirframeParams | None = None,
         gains: ControlGains | None = None,
-        period_s: float = DEFAULT_PERIOD_S,
+        period_s: float = GUIDANCE_PERIOD_S,
         t0_s: float = 0.0,
         disturbances: Sequence[Disturbance] = (),
     ) -> None:

@@ -44,7 +44,7 @@ from types import FrameType
 
 from vehicle.autopilot import AutopilotConfig
 from vehicle.errors import VehicleError
-from vehicle.host import DEFAULT_PERIOD_S, HostError, VehicleConfig, VehicleHost
+from vehicle.host import GUIDANCE_PERIOD_S, HostError, VehicleConfig, VehicleHost
 from vehicle.mission_protocol import MissionProtocolConfig
 
 MAX_DATAGRAM_BYTES = 65535
@@ -71,7 +71,7 @@ class LinkConfig:
     bind_host: str = "127.0.0.1"
     gcs_address: tuple[str, int] | None = None
     speed: float = 1.0
-    period_s: float = DEFAULT_PERIOD_S
+    period_s: float = GUIDANCE_PERIOD_S
 
 
 class UdpLink:
@@ -187,7 +187,7 @@ def parse_args(argv: Sequence[str] | None = None) -> LinkConfig:
     parser.add_argument("--gcs-host", default="127.0.0.1")
     parser.add_argument("--gcs-port", type=int, default=0, help="0: answer the last sender")
     parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second")
-    parser.add_argument("--period", type=float, default=DEFAULT_PERIOD_S, help="step (s)")
+    parser.add_argument("--period", type=float, default=GUIDANCE_PERIOD_S, help="step (s)")
     parser.add_argument(
         "--position",
         action="append",

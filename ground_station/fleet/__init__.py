@@ -23,6 +23,7 @@ import numpy as np
 
 from ground_station.fleet.errors import FleetInputError, FlightFailedError
 from ground_station.fleet.link_loss import LinkLossConfig
+from ground_station.fleet.procedure import FAULT_HOLD_S
 from ground_station.fleet.supervision import SupervisionConfig, Supervisor, fleet_desired
 
 if TYPE_CHECKING:
@@ -144,7 +145,7 @@ def fly(
     log_dir: str | None = None,
     status: bool | None = None,
     timeout_s: float = 600.0,
-    fault_hold_s: float = 5.0,
+    fault_hold_s: float = FAULT_HOLD_S,
     link_loss: LinkLossConfig | None = None,
     key_file: str | None = None,
     credentials: BusCredentials | None = None,

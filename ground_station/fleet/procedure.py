@@ -99,6 +99,19 @@ class Phase(Enum):
     FAILED = "failed"
 
 
+TAKEOFF_ALLOWANCE_S = 25.0
+"""Simulated time (s) from the first start to the mission gate t_k1 (climb and settle)."""
+START_MARGIN_S = 1.0
+"""The common mission start is this far (s, simulated) after the mission gate t_k1."""
+HOLD_AFTER_S = 3.0
+"""Hold at the target this long (s, simulated) after the plan's end before the landing gate
+t_k2; the final position error is measured at its end."""
+FAULT_HOLD_S = 5.0
+"""After a fault, the held fleet hovers this long (s of clock time) before it lands."""
+LAND_TIMEOUT_S = 120.0
+"""A fleet not down this long (s, simulated with the gate) after the landing command fails."""
+
+
 @dataclass(frozen=True)
 class ProcedureConfig:
     """The procedure's settings. Times in s: simulated for gate steps, wall otherwise.
@@ -122,9 +135,9 @@ class ProcedureConfig:
     z_m: float
     duration_s: float
     period_s: float = DEFAULT_PERIOD_S
-    takeoff_allowance_s: float = 25.0
-    start_margin_s: float = 1.0
-    hold_s: float = 3.0
+    takeoff_allowance_s: float = TAKEOFF_ALLOWANCE_S
+    start_margin_s: float = START_MARGIN_S
+    hold_s: float = HOLD_AFTER_S
     discovery_timeout_s: float = 30.0
     command_timeout_s: float = 60.0
     gate_timeout_s: float = 300.0
@@ -133,10 +146,10 @@ class ProcedureConfig:
     link_timeout_s: float = 3.0
     wall_link_timeout_s: float = 10.0
     stall_guard_wall_s: float = 120.0
-    land_timeout_s: float = 120.0
+    land_timeout_s: float = LAND_TIMEOUT_S
     supervise: bool = True
     supervision: SupervisionConfig = field(default_factory=SupervisionConfig)
-    fault_hold_s: float = 5.0
+    fault_hold_s: float = FAULT_HOLD_S
     """After a fault: how long the held fleet hovers before it lands together (clock s:
     simulated with the gate, wall without)."""
 

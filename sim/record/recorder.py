@@ -64,6 +64,7 @@ from fleet_wire.decoder import DecodeCounts, WireDecoder
 from fleet_wire.frames import ned_to_enu, plausible_position_m, plausible_time_s
 from fleet_wire.mavlink import CMD_START_MISSION_AT, StatustextAssembler, decode_start_at
 from fleet_wire.readiness import ready_line
+from ground_station.fleet.missions import LEADER_SYSIDS
 from ground_station.fleet_sampling import FleetSampler
 from sim.bus.session import StopDrain
 from sim.bus.verdicts import (
@@ -318,14 +319,14 @@ class FlightRecorder:
         self._positions: dict[int, tuple[float, float, float]] = {}
         self._people: list[tuple[float, float]] = []
         self._vehicle_t_ms: dict[int, int] = {}
-        self._leader_sampler = FleetSampler((1, 2, 3))
+        self._leader_sampler = FleetSampler(LEADER_SYSIDS)
         self._scene_from_leaders = False
         self._next_scene_s = 0.0
         self._next_presence_s = 0.0
         self._presence_done = False
         self._mission_start_s = math.nan
         self._monitor: FleetMonitor | None = None
-        self._leaders: tuple[int, ...] = (1, 2, 3)
+        self._leaders: tuple[int, ...] = LEADER_SYSIDS
         self._bump_sizes_m: list[float] = []
         if context is not None:
             from ground_station.monitor import FleetMonitor

@@ -11,31 +11,40 @@ from __future__ import annotations
 
 from typing import Any
 
+from fleet_wire.mavlink import GeodeticHome
+from ground_station.fleet.missions import LEADER_SYSIDS
 from ground_station.scenario import Scenario
+from vehicle.airframe import AirframeParams
+from vehicle.fleet_config import FleetConfig, FleetVehicle
+from vehicle.host import GUIDANCE_PERIOD_S
 
 
-def fleet_file(scenario: Scenario, period_s: float = 0.02) -> dict[str, Any]:
-    """The fleet file (`vehicle.fleet_config`) of a scenario: vehicle i is system i + 1."""
+def fleet_config(scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S) -> FleetConfig:
+    """The fleet of a scenario as the vehicle hosts see it: vehicle i is system i + 1, every
+    one on the ground at its initial position (m, ENU from home), the leaders the ground
+    station's (`LEADER_SYSIDS`), stepped at `period_s` (the guidance period)."""
     af = scenario.airframe
-    return {
-        "home": {
-            "lat_deg": scenario.home.lat_deg,
-            "lon_deg": scenario.home.lon_deg,
-            "alt_m": scenario.home.alt_m,
-        },
-        "airframe": {
-            "mass_kg": af.mass_kg,
-            "max_thrust_n": af.max_thrust_n,
-            "max_tilt_rad": af.max_tilt_rad,
-            "max_speed_mps": af.max_speed_mps,
-            "max_accel_mps2": af.max_accel_mps2,
-            "max_climb_mps": af.max_climb_mps,
-        },
-        "takeoff_altitude_m": scenario.z_m,
-        "period_s": period_s,
-        "leader_sysids": [1, 2, 3],
-        "vehicles": [
-            {"sysid": i + 1, "initial_position_enu_m": [float(p[0]), float(p[1]), 0.0]}
+    return FleetConfig(
+        home=GeodeticHome(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m),
+        airframe=AirframeParams(
+            mass_kg=af.mass_kg,
+            max_thrust_n=af.max_thrust_n,
+            max_tilt_rad=af.max_tilt_rad,
+            max_speed_mps=af.max_speed_mps,
+            max_accel_mps2=af.max_accel_mps2,
+            max_climb_mps=af.max_climb_mps,
+        ),
+        takeoff_altitude_m=scenario.z_m,
+        period_s=period_s,
+        leader_sysids=LEADER_SYSIDS,
+        vehicles=tuple(
+            FleetVehicle(i + 1, (float(p[0]), float(p[1]), 0.0))
             for i, p in enumerate(scenario.everyone_initial)
-        ],
-    }
+        ),
+    )
+
+
+def fleet_file(scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S) -> dict[str, Any]:
+    """The fleet file (`vehicle.fleet_config`, fleet.json) of a scenario: `fleet_config` in
+    its JSON form (what `vehicle.fleet_config.fleet_config_from_mapping` reads back)."""
+    return fleet_config(scenario, period_s).to_dict()

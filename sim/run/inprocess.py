@@ -69,6 +69,7 @@ import numpy.typing as npt
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, vehicle_in_key, vehicle_out_key
 from fleet_wire.clock import DEFAULT_PERIOD_S as CLOCK_PERIOD_S
 from fleet_wire.clock import ClockTick, step_time_s
+from ground_station.fleet.procedure import HOLD_AFTER_S, LAND_TIMEOUT_S, START_MARGIN_S
 from ground_station.plan_io import build_plan_document, load_plan, write_json_atomic
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
@@ -80,6 +81,7 @@ from sim.run.metrics import (
     flight_metrics,
     scenario_targets,
 )
+from vehicle.host import GUIDANCE_PERIOD_S
 
 if TYPE_CHECKING:
     from ground_station.fleet.missions import FlightPlan
@@ -89,17 +91,12 @@ if TYPE_CHECKING:
 
 FloatArray = npt.NDArray[np.float64]
 
-# Guidance / autopilot period (s): 50 Hz, as PX4's position controller; physics substeps
-# at the flight core's 200 Hz inside each period.
-PERIOD_S = 0.02
-# The common mission start is this far (s) after the take-off gate t_k1 (the ground
-# station's start margin, `ground_station.fleet.procedure.ProcedureConfig`).
-START_MARGIN_S = 1.0
-# Hold at the target this long (s) after the planned end of the mission before landing; the
-# final position error is measured at the end of this hold.
-HOLD_AFTER_S = 3.0
-# A run that has not landed this long (s) after the landing gate t_k2 is aborted.
-TIMEOUT_MARGIN_S = 120.0
+# The run's constants have one source each: the guidance period (50 Hz; physics substeps at
+# the flight core's 200 Hz inside it) is the vehicles' (`vehicle.host`), the gate margins
+# are the ground station's procedure's (`ground_station.fleet.procedure`), as in the bus run.
+PERIOD_S = GUIDANCE_PERIOD_S
+TIMEOUT_MARGIN_S = LAND_TIMEOUT_S
+"""A run that has not landed this long (s) after the landing gate t_k2 is aborted."""
 
 
 def resolve_plan(

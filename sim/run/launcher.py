@@ -80,13 +80,15 @@ from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
 from fleet_wire.readiness import ready_role
 from ground_station.fleet.link_loss import LinkLossConfig
+from ground_station.fleet.missions import LEADER_SYSIDS
+from ground_station.fleet.procedure import HOLD_AFTER_S
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
 from sim.bus.session import StopDrain
 from sim.errors import SimError, SimRunError
 from sim.run.files import fleet_file
-from sim.run.inprocess import HOLD_AFTER_S, resolve_plan
+from sim.run.inprocess import resolve_plan
 from sim.run.metrics import FlightSummary, flight_metrics, scenario_targets
 from sim.run.telemetry import FleetTelemetry
 from sim.view.pipeline import rerun_argv, run_folder_sink
@@ -790,7 +792,7 @@ def _summary(
             final_error = float(np.linalg.norm(positions[before[-1]] - target, axis=1).max())
     links = telemetry.links.values()
     landed = all(link.heartbeats > 0 and not link.armed for link in links)
-    leaders_done = all(telemetry.links[s].mission_complete for s in (1, 2, 3))
+    leaders_done = all(telemetry.links[s].mission_complete for s in LEADER_SYSIDS)
     failsafes = sum(1 for link in links if link.ever_critical)
     complete = bool(not failure and landed and leaders_done and failsafes == 0)
     wall = time.perf_counter() - wall0

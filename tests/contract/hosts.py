@@ -23,7 +23,7 @@ from fleet_wire.mission_items import (
     encode_leader_mission,
 )
 from vehicle.autopilot import AutopilotConfig
-from vehicle.host import DEFAULT_PERIOD_S, VehicleConfig, VehicleHost
+from vehicle.host import GUIDANCE_PERIOD_S, VehicleConfig, VehicleHost
 
 LEADERS = (1, 2, 3)
 LEADER_START_ENU_M = ((0.0, 0.0), (8.0, 0.0), (4.0, 6.0))
@@ -52,7 +52,7 @@ class Formation:
     shifts_m: tuple[tuple[float, float, float], ...] = SHIFTS_M
     takeoff_altitude_m: float | None = None
     leaders_hear_leaders: bool = True
-    period_s: float = DEFAULT_PERIOD_S
+    period_s: float = GUIDANCE_PERIOD_S
 
     @property
     def followers(self) -> tuple[int, ...]:
