@@ -61,3 +61,19 @@ def test_version(package: str) -> None:
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"python -m {package} (cdflight {version('cdflight')})"
+
+
+@pytest.mark.parametrize(
+    ("script", "module"),
+    [("cdf-sim", "sim"), ("cdf-gs", "ground_station"), ("cdf-vehicle", "vehicle")],
+)
+def test_installed_console_scripts(script: str, module: str) -> None:
+    """`pip install -e .` (what `make venv` runs) installs the console scripts next to the
+    interpreter; each runs the same main as `python -m <module>`."""
+    path = Path(sys.executable).with_name(script)
+    assert path.is_file(), f"{path} missing: reinstall the project (make venv)"
+    proc = subprocess.run(
+        [str(path), "--version"], cwd=REPO, capture_output=True, text=True, timeout=60, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f"(cdflight {version('cdflight')})" in proc.stdout
