@@ -31,7 +31,7 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check .
 
 typecheck: $(STAMP)
-	$(PY) -m mypy fleet_wire ground_station vehicle sim
+	$(PY) -m mypy fleet_wire ground_station vehicle sim tests
 
 quick: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests/unit tests/contract

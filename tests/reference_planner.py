@@ -23,6 +23,7 @@ import heapq
 import itertools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -88,12 +89,12 @@ class Reference:
 
     # ---- geometry of configurations --------------------------------------------------------
 
-    def positions(self, idx: FloatArray) -> FloatArray:
+    def positions(self, idx: npt.NDArray[np.integer[Any]]) -> FloatArray:
         """(..., 3, 2) leader positions of (..., 6) grid indices."""
-        idx = np.asarray(idx, dtype=np.float64)
-        out = np.empty((*idx.shape[:-1], 3, 2))
-        out[..., 0] = self.x0 + self.dp * idx[..., 0::2]
-        out[..., 1] = self.y0 + self.dp * idx[..., 1::2]
+        ij = np.asarray(idx, dtype=np.float64)
+        out = np.empty((*ij.shape[:-1], 3, 2))
+        out[..., 0] = self.x0 + self.dp * ij[..., 0::2]
+        out[..., 1] = self.y0 + self.dp * ij[..., 1::2]
         return out
 
     def config_of(self, tri: FloatArray) -> Config:
@@ -110,7 +111,7 @@ class Reference:
     def on_grid(self, idx: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
         i = idx[..., 0::2]
         j = idx[..., 1::2]
-        return np.all((i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny), axis=-1)
+        return np.asarray(np.all((i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny), axis=-1))
 
     def shape_valid(self, tri_c: FloatArray, tri_n: FloatArray) -> bool:
         """lambda_1 >= lambda_min at the successor and over the whole segment.

@@ -73,7 +73,8 @@ from ground_station.plan_io import build_plan_document, load_plan, write_json_at
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
-from sim.errors import SimError, SimRunError  # SimError: re-exported (sim.run.inprocess.SimError)
+from sim.errors import SimError as SimError  # re-exported (sim.run.inprocess.SimError)
+from sim.errors import SimRunError
 from sim.run.files import fleet_file
 from sim.run.metrics import (
     FlightSummary,

@@ -225,8 +225,8 @@ def test_python_dash_m_still_runs_the_same_main() -> None:
     import vehicle.__main__
 
     assert sim.__main__.main is cli.main and sim.__main__.build_parser is cli.build_parser
-    assert _scripts()["cdf-gs"] == "ground_station.cli:main" and ground_station.cli.main
-    assert _scripts()["cdf-vehicle"] == "vehicle.__main__:main" and vehicle.__main__.main
+    assert _scripts()["cdf-gs"] == "ground_station.cli:main" and callable(ground_station.cli.main)
+    assert _scripts()["cdf-vehicle"] == "vehicle.__main__:main" and callable(vehicle.__main__.main)
 
 
 # ---- -v / -q ---------------------------------------------------------------------------------

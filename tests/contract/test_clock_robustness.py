@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import TYPE_CHECKING, Unpack
 
 import pytest
 from hypothesis import given, settings
@@ -46,6 +47,9 @@ from sim.world.clock import (
     ClockConfig,
     LockstepClock,
 )
+
+if TYPE_CHECKING:
+    from tests.contract.test_fleet_link import ProcedureOverrides
 
 pytestmark = pytest.mark.contract
 
@@ -106,9 +110,9 @@ def test_step_messages_reject_steps_beyond_the_limit_and_wrong_sizes() -> None:
     big = struct.pack("<Q", MAX_STEP + 1)
     for cls in (StepDone, PauseRequest):
         with pytest.raises(ClockMessageError):
-            cls.decode(big)  # type: ignore[attr-defined]
+            cls.decode(big)
         with pytest.raises(ClockMessageError):
-            cls.decode(b"\x01")  # type: ignore[attr-defined]
+            cls.decode(b"\x01")
     assert StepDone.decode(StepDone(10**9).encode()).step == 10**9  # valid: judged at use
 
 
@@ -307,7 +311,7 @@ def test_before_the_first_tick_a_simulation_holds_the_link_age_at_zero() -> None
 class _Clocked:
     """Drives a Procedure through a gated flight, the clock and the wall clock by hand."""
 
-    def __init__(self, **config: float) -> None:
+    def __init__(self, **config: Unpack[ProcedureOverrides]) -> None:
         from ground_station.fleet.procedure import Procedure, ProcedureConfig
 
         config.setdefault("period_s", 0.02)
@@ -344,6 +348,7 @@ class _Clocked:
 
 def test_cpu_load_alone_never_fails_a_lockstep_flight() -> None:
     from ground_station.fleet.procedure import Phase
+    from tests.fresh import phase_of
 
     c = _Clocked()
     c.run()  # discover .. take-off, then CLIMB with the gate
@@ -359,14 +364,14 @@ def test_cpu_load_alone_never_fails_a_lockstep_flight() -> None:
         c.run(1.0, step=k * 3, wall_age_s=0.5)
     assert c.proc.failure is None and c.proc.phase is Phase.CLIMB
     c.run(step=1250, mode="HOLD")
-    assert c.proc.phase is Phase.MISSION
+    assert phase_of(c.proc) is Phase.MISSION
     c.run(step=2050, mission_complete=True)
-    assert c.proc.phase is Phase.LANDING
+    assert phase_of(c.proc) is Phase.LANDING
     for k in range(1, 200):  # 200 s of wall time to land, 100 s of simulated time
         c.run(1.0, step=2050 + 25 * k, mode="LAND")
     assert c.proc.failure is None
     c.run(step=8000, mode="STANDBY", armed=False, landed=True)
-    assert c.proc.phase is Phase.DONE and c.proc.failure is None
+    assert phase_of(c.proc) is Phase.DONE and c.proc.failure is None
 
 
 def test_the_wall_clock_still_guards_against_a_stall() -> None:

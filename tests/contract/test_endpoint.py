@@ -19,6 +19,7 @@ from fleet_wire.mavlink import (
 )
 from fleet_wire.mission_items import R_ACCEPTED
 from tests.contract.test_mission_protocol import (
+    FakeAutopilot,
     GcsMissionClient,
     Rig,
     follower_items,
@@ -28,12 +29,18 @@ from tests.contract.test_mission_protocol import (
     run,
     statustexts,
 )
+from tests.fresh import mode_of
 from vehicle.autopilot import FlightMode
 from vehicle.setpoint import KinematicState, Setpoint
 
 pytestmark = pytest.mark.contract
 
 NAN = math.nan
+
+
+def last_call(ap: FakeAutopilot) -> tuple[str, object]:
+    """`ap.calls[-1]`, as declared: mypy keeps it narrowed to an earlier assert's literal."""
+    return ap.calls[-1]
 
 
 def command(cmd: int, *params: float, target: int = 1) -> MavlinkMessage:
@@ -215,9 +222,9 @@ def test_commands_modes_and_statustext() -> None:
     rig.send(command(CMD_START_MISSION_AT, *encode_start_at(1_700_000_123.25)))
     out = rig.step(t + 0.1)
     assert acks_of(out) == [(CMD_START_MISSION_AT, mav.MAV_RESULT_ACCEPTED)]
-    assert ap.calls[-1][0] == "start_mission"
-    assert ap.calls[-1][1] == pytest.approx(1_700_000_123.25, abs=1e-6)
-    assert of_type(out, "HEARTBEAT") and ap.mode is FlightMode.MISSION
+    assert last_call(ap)[0] == "start_mission"
+    assert last_call(ap)[1] == pytest.approx(1_700_000_123.25, abs=1e-6)
+    assert of_type(out, "HEARTBEAT") and mode_of(ap) is FlightMode.MISSION
     rig.send(command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0))
     rig.step(t + 0.2)
     assert ap.calls[-1] == ("disarm", True)

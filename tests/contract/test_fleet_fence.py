@@ -93,7 +93,7 @@ class FakeMissionRaw:
 
 def _link(fakes: dict[int, FakeMissionRaw]) -> FleetLink:
     link = FleetLink(tuple(fakes), "tcp/127.0.0.1:7447")
-    link.mission = dict(fakes)  # type: ignore[assignment]
+    link.mission = dict(fakes)
     return link
 
 

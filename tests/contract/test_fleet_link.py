@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import TypedDict, Unpack
 
 import pytest
 
@@ -31,6 +32,7 @@ from ground_station.fleet.procedure import (
     VehicleView,
     gate_schedule,
 )
+from tests.fresh import phase_of
 
 pytestmark = pytest.mark.contract
 
@@ -181,7 +183,26 @@ def test_link_age_counts_clock_time_when_a_clock_ticks() -> None:
 # ---- the procedure -----------------------------------------------------------------------
 
 
-def _config(**kw: float) -> ProcedureConfig:
+class ProcedureOverrides(TypedDict, total=False):
+    """The `ProcedureConfig` times a test may set (its float fields; the rest are fixed)."""
+
+    period_s: float
+    takeoff_allowance_s: float
+    start_margin_s: float
+    hold_s: float
+    discovery_timeout_s: float
+    command_timeout_s: float
+    gate_timeout_s: float
+    hold_wait_s: float
+    clock_detect_s: float
+    link_timeout_s: float
+    wall_link_timeout_s: float
+    stall_guard_wall_s: float
+    land_timeout_s: float
+    fault_hold_s: float
+
+
+def _config(**kw: Unpack[ProcedureOverrides]) -> ProcedureConfig:
     kw.setdefault("period_s", 0.02)  # the tests below count steps of 0.02 s
     return ProcedureConfig(sysids=SYSIDS, leader_sysids=(1, 2, 3), z_m=10.0, duration_s=12.0, **kw)
 
@@ -260,13 +281,13 @@ def test_full_procedure_with_the_clock_gate() -> None:
     s.step = 2050
     s.set_all(mode="HOLD", mission_complete=True)
     assert [c.name for c in s.run()] == ["record_final", "land", "start"]
-    assert proc.phase is Phase.LANDING
+    assert phase_of(proc) is Phase.LANDING
     s.set_all(mode="LAND")
     s.step = 2400
-    assert s.run() == [] and proc.phase is Phase.LANDING
+    assert s.run() == [] and phase_of(proc) is Phase.LANDING
     s.set_all(mode="STANDBY", armed=False, landed=True)
     s.run()
-    assert proc.phase is Phase.DONE and proc.mission_complete and proc.failure is None
+    assert phase_of(proc) is Phase.DONE and proc.mission_complete and proc.failure is None
     assert [e["phase"] for e in proc.timeline][-3:] == ["land", "landing", "done"]
 
 
@@ -302,7 +323,7 @@ def test_a_lost_vehicle_fails_the_flight() -> None:
     s.step = 1500
     s.views[4] = _view(**{**s.views[4].__dict__, "link_age_s": 3.5})
     s.run()
-    assert proc.phase is Phase.FAILED
+    assert phase_of(proc) is Phase.FAILED
     assert proc.failure == "vehicle 4 lost: no frame for 3.5 s"
 
 
@@ -351,7 +372,7 @@ def test_without_a_clock_the_same_order_runs_on_wall_time() -> None:
     assert [c.name for c in s.sent[-2:]] == ["record_final", "land"]
     s.set_all(mode="STANDBY", armed=False, landed=True)
     s.run()
-    assert proc.phase is Phase.DONE
+    assert phase_of(proc) is Phase.DONE
 
 
 def test_a_world_that_ignores_the_pause_still_starts_later() -> None:

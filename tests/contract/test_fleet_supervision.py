@@ -31,6 +31,7 @@ from ground_station.fleet.supervision import (
     Supervisor,
 )
 from tests.contract.test_fleet_link import SYSIDS, Script, _config, _view
+from tests.fresh import phase_of
 
 pytestmark = pytest.mark.contract
 
@@ -357,13 +358,13 @@ def test_a_fault_holds_the_fleet_on_a_held_clock_then_lands_it_after_the_hold() 
     assert s.run() == [] and proc.phase is Phase.HOLD
     s.step = 1757
     assert [c.name for c in s.run()] == ["land", "start"]
-    assert proc.phase is Phase.LANDING
+    assert phase_of(proc) is Phase.LANDING
     s.set_all(mode="LAND")
     s.step = 2000
     assert s.run() == []
     s.set_all(mode="STANDBY", armed=False, landed=True)
     s.run()
-    assert proc.phase is Phase.FAILED and not proc.mission_complete
+    assert phase_of(proc) is Phase.FAILED and not proc.mission_complete
     assert proc.failure is not None
     assert proc.failure.startswith("vehicle 4 disarmed in flight")
     assert proc.failure.endswith("fleet held and landed")
@@ -387,7 +388,7 @@ def test_a_silent_vehicle_is_not_waited_for_when_the_rest_has_landed() -> None:
     s.set_all(mode="STANDBY", armed=False, landed=True)
     s.views[2] = _view(**{**s.views[2].__dict__, "link_age_s": 9.0, "armed": True})
     s.run()
-    assert proc.phase is Phase.FAILED
+    assert phase_of(proc) is Phase.FAILED
     assert proc.failure is not None and proc.failure.endswith("vehicles 2 lost")
 
 
@@ -406,7 +407,7 @@ def test_without_a_clock_the_hold_is_sent_at_once_and_timed_in_wall_seconds() ->
     for _ in range(19):
         assert s.run() == []
     assert [c.name for c in s.run()] == ["land"]
-    assert proc.phase is Phase.LANDING
+    assert phase_of(proc) is Phase.LANDING
 
 
 def test_a_failsafe_heartbeat_before_the_mission_needs_its_descent() -> None:
@@ -420,5 +421,5 @@ def test_a_failsafe_heartbeat_before_the_mission_needs_its_descent() -> None:
     assert proc.phase is Phase.CLIMB  # climbing: the heartbeat alone is not believed
     s.views[2] = _view(**{**s.views[2].__dict__, "down_speed_mps": 0.8})
     s.run()
-    assert proc.phase is Phase.FAILED and proc.failed_airborne
+    assert phase_of(proc) is Phase.FAILED and proc.failed_airborne
     assert proc.failure == "vehicle 2 in FAILSAFE during climb"

@@ -146,7 +146,7 @@ class LostAckMissionRaw:
 def test_an_upload_whose_ack_was_lost_is_done_when_the_vehicle_holds_the_items() -> None:
     link = _link()
     fakes = {1: LostAckMissionRaw(), 2: LostAckMissionRaw()}
-    link.mission = dict(fakes)  # type: ignore[assignment]
+    link.mission = dict(fakes)
     items = tuple(leader_items(4))
     outcomes = link.upload_missions({1: items, 2: items})
     assert all(o.ok for o in outcomes), outcomes
@@ -179,13 +179,13 @@ def test_a_download_out_of_sequence_is_asked_again_a_real_difference_is_not() ->
     items = tuple(leader_items(4))
     sent = to_mavsdk_items(items)
     fakes = {1: DuplicatingMissionRaw(sent, bad_downloads=2), 2: DuplicatingMissionRaw(sent, 0)}
-    link.mission = dict(fakes)  # type: ignore[assignment]
+    link.mission = dict(fakes)
     outcomes = link.verify_missions({1: items, 2: items})
     assert all(o.ok for o in outcomes), outcomes
     assert fakes[1].downloads == 3 and fakes[2].downloads == 1
     assert link.retries == {"download_mission": 2}
     wrong = DuplicatingMissionRaw(sent, 0, corrupt=True)  # in sequence, but not what was sent
-    link.mission = {1: wrong, 2: DuplicatingMissionRaw(sent, 0)}  # type: ignore[assignment]
+    link.mission = {1: wrong, 2: DuplicatingMissionRaw(sent, 0)}
     outcomes = link.verify_missions({1: items, 2: items})
     assert not outcomes[0].ok and "differs" in outcomes[0].reason and wrong.downloads == 1
 

@@ -23,7 +23,7 @@ def _cfg(**kwargs: object) -> ClockConfig:
 
 
 def _running(*names: str, **kwargs: object) -> LockstepClock:
-    clock = LockstepClock(_cfg(participants=names, **kwargs))  # type: ignore[arg-type]
+    clock = LockstepClock(_cfg(participants=names, **kwargs))
     for name in names:
         clock.on_joined(name)
     clock.start(0.0)

@@ -33,7 +33,7 @@ def _pymavlink_parse(data: bytes) -> list[Any]:
 
 def _same(ours: Any, theirs: Any) -> bool:
     if isinstance(ours, bytes):  # char arrays: pymavlink cuts at the first NUL, ASCII
-        return ours.split(b"\0", 1)[0].decode("ascii", errors="replace") == theirs
+        return bool(ours.split(b"\0", 1)[0].decode("ascii", errors="replace") == theirs)
     if isinstance(ours, tuple):
         return len(ours) == len(theirs) and all(
             _same(a, b) for a, b in zip(ours, theirs, strict=True)

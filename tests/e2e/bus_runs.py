@@ -26,7 +26,10 @@ def free_endpoint() -> str:
 
 
 def wait_for_child(
-    out: Path, launcher: subprocess.Popen[str], name: str, timeout_s: float = 300.0
+    out: Path,
+    launcher: subprocess.Popen[str] | subprocess.Popen[bytes],
+    name: str,
+    timeout_s: float = 300.0,
 ) -> dict[str, int]:
     deadline = time.monotonic() + timeout_s
     pids: dict[str, int] = {}

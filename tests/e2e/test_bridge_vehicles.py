@@ -55,7 +55,7 @@ def _fleet_behind_bridge(
         try:  # open the clock's gate so that the vehicles stream positions
             session.put(START_KEY, StartRequest().encode())
         finally:
-            session.close()
+            session.close()  # type: ignore[no-untyped-call]
         yield conn, scenario.n_uavs
         # A lockstep run ends at the world: its SIGTERM sends the stop tick and the vehicle
         # host ends by itself, each with 0. (The host stopped first, the world drops it from

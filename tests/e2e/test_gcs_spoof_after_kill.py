@@ -144,18 +144,18 @@ def test_a_second_token_hides_the_ground_station_leaving() -> None:
         while not synced.is_set():
             impostor.put("cdf/test/sync", b"after the token")
             synced.wait(0.2)
-        sync.undeclare()
+        sync.undeclare()  # type: ignore[no-untyped-call]
         assert seen == ["put"]  # a second token on the key is no news to the watcher
         changed.clear()
-        gcs.close()  # the ground station's process ends
+        gcs.close()  # type: ignore[no-untyped-call]  # the ground station's process ends
         assert not changed.wait(2.0), seen  # ... and nobody is told
-        impostor.close()
+        impostor.close()  # type: ignore[no-untyped-call]
         assert changed.wait(10) and seen == ["put", "delete"]
-        sub.undeclare()
+        sub.undeclare()  # type: ignore[no-untyped-call]
     finally:
         for s in sessions:
-            s.close()
-        router.close()
+            s.close()  # type: ignore[no-untyped-call]
+        router.close()  # type: ignore[no-untyped-call]
 
 
 def test_an_impersonated_ground_station_killed_mid_mission_still_fails_safe(

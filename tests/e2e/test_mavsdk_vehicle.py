@@ -445,10 +445,11 @@ def test_mavsdk_flies_three_leaders_and_a_follower() -> None:
     for sample in pos[str(FOLLOWER)]:
         if sample[3] < ALTITUDE_M - 0.5:
             continue  # take-off and landing are each vehicle's own
-        leaders = [_interpolate(pos[str(s)], sample[0]) for s in LEADERS]
-        if any(p is None for p in leaders):
+        interpolated = [_interpolate(pos[str(s)], sample[0]) for s in LEADERS]
+        leaders = [p for p in interpolated if p is not None]
+        if len(leaders) != len(interpolated):
             continue
-        combo = [sum(a * p[j] for a, p in zip(ALPHAS, leaders, strict=True)) for j in range(3)]  # type: ignore[index]
+        combo = [sum(a * p[j] for a, p in zip(ALPHAS, leaders, strict=True)) for j in range(3)]
         worst_m = max(worst_m, math.dist(combo, sample[1:]))
         samples += 1
     print(f"follower vs alpha combination: worst {worst_m:.3f} m over {samples} samples")

@@ -105,8 +105,8 @@ class Attacker:
             self.stop.wait(0.02)
 
     def close(self) -> None:
-        self._sub.undeclare()
-        self.session.close()
+        self._sub.undeclare()  # type: ignore[no-untyped-call]
+        self.session.close()  # type: ignore[no-untyped-call]
 
 
 def _stopped_signing(out: Path, name: str) -> dict[str, Any]:

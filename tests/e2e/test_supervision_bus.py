@@ -99,7 +99,7 @@ def _disarm_when_flying(endpoint: str, start_at_s: float, sent: dict[str, Any]) 
         if not disarmed.wait(timeout=120):
             sent["error"] = "the victim never reported itself disarmed"
         for sub in subs:
-            sub.undeclare()
+            sub.undeclare()  # type: ignore[no-untyped-call]
     finally:
         session.close()  # type: ignore[no-untyped-call]
 

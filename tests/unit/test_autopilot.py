@@ -8,6 +8,7 @@ from collections.abc import Callable, Mapping
 
 import pytest
 
+from tests.fresh import mode_of
 from vehicle.autopilot import (
     Autopilot,
     AutopilotConfig,
@@ -641,7 +642,7 @@ def test_follower_combination_equals_alpha_weighted_leader_setpoints() -> None:
     desired = fleet.follower.ap.current_setpoint
     assert desired is not None
     sp = fleet.step()
-    assert fleet.follower.ap.mode is FlightMode.HOLD
+    assert mode_of(fleet.follower.ap) is FlightMode.HOLD
     assert sp is not None and sp.position_enu_m == desired.position_enu_m
     assert kinds(fleet.follower.ap.drain_events()) == ["mission_complete", "mode"]
 
@@ -693,7 +694,7 @@ def test_follower_leader_timeout_holds_then_lands_after_the_failsafe_timeout() -
     assert fleet.follower.ap.mode is FlightMode.MISSION
     last = fleet.follower.ap.current_setpoint
     fleet.run(0.1)
-    assert fleet.follower.ap.mode is FlightMode.FAILSAFE
+    assert mode_of(fleet.follower.ap) is FlightMode.FAILSAFE
     events = fleet.follower.ap.drain_events()
     assert kinds(events) == ["failsafe", "mode"]
     t_failsafe = events[0].t_s
@@ -707,7 +708,7 @@ def test_follower_leader_timeout_holds_then_lands_after_the_failsafe_timeout() -
     fleet.run(5.0)
     held = fleet.follower.ap.current_setpoint
     assert held is not None and held.velocity_enu_m_s == (0.0, 0.0, 0.0)
-    assert fleet.follower.ap.mode is FlightMode.FAILSAFE
+    assert mode_of(fleet.follower.ap) is FlightMode.FAILSAFE
     assert fleet.follower.state.position_enu_m[2] == pytest.approx(Z_HT_M)
     xy = fleet.follower.state.position_enu_m[:2]
     fleet.run(10.0 - 5.0 - 0.1)
@@ -744,17 +745,17 @@ def test_link_loss_fails_safe_only_after_a_first_heartbeat() -> None:
     for _ in range(3):  # heartbeats keep the link up
         rig.run(1.5)
         rig.ap.gcs_heartbeat(rig.t_s)
-    assert rig.ap.mode is FlightMode.MISSION
+    assert mode_of(rig.ap) is FlightMode.MISSION
     rig.ap.drain_events()
     rig.run(2.1)
-    assert rig.ap.mode is FlightMode.FAILSAFE
+    assert mode_of(rig.ap) is FlightMode.FAILSAFE
     assert "link lost" in rig.ap.drain_events()[0].text
     rig.run(5.0)
     rig.ap.gcs_heartbeat(rig.t_s)  # the link returns: reported, still failsafe (holding)
     events = rig.ap.drain_events()
     assert kinds(events) == ["warning"] and "regained" in events[0].text
     rig.run(5.0)
-    assert rig.ap.mode is FlightMode.FAILSAFE  # no resumption without a command
+    assert mode_of(rig.ap) is FlightMode.FAILSAFE  # no resumption without a command
     assert rig.ap.land(rig.t_s, rig.state).accepted
     rig.run_until_mode(FlightMode.STANDBY)
     assert not rig.ap.armed

@@ -30,6 +30,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from fleet_wire.mavlink import PX4_AUTO_LOITER, PX4_MAIN_MODE_AUTO
+from tests.fresh import mode_of
 from vehicle.autopilot import Autopilot, AutopilotConfig, FailsafeAction, FlightMode
 from vehicle.endpoint import px4_mode
 from vehicle.guidance import LeaderGuidance
@@ -332,12 +333,12 @@ def test_a_take_off_commanded_hold_stops_on_its_climb() -> None:
     assert ap.mode is FlightMode.TAKEOFF and sp is not None
     climb_mps = sp.velocity_enu_m_s[2]
     assert climb_mps > 1.0
-    assert ap.hold(t, ground).accepted and ap.mode is FlightMode.HOLD
+    assert ap.hold(t, ground).accepted and mode_of(ap) is FlightMode.HOLD
     last = sp
     for _ in range(150):
         t = round(t + DT_S, 9)
         sp = ap.update(t, ground, {})
-        assert sp is not None and ap.mode is FlightMode.HOLD
+        assert sp is not None and mode_of(ap) is FlightMode.HOLD
         assert sp.position_enu_m[:2] == (0.0, 0.0)  # on the climb
         assert abs(sp.velocity_enu_m_s[2] - last.velocity_enu_m_s[2]) < 0.1  # no step
         assert sp.position_enu_m[2] >= last.position_enu_m[2] - 1e-12  # up only

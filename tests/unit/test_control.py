@@ -69,11 +69,13 @@ def _paper_u(state: np.ndarray, r_d: np.ndarray, v_d: np.ndarray, a_d: np.ndarra
     """U = acc_d + kv (v_d - v) + kp (r_d - r) (paper Section VIII-A), gains per axis."""
     kp = np.array([GAINS.position_kp_xy_per_s2] * 2 + [GAINS.position_kp_z_per_s2])
     kv = np.array([GAINS.velocity_kv_xy_per_s] * 2 + [GAINS.velocity_kv_z_per_s])
-    return a_d + kv * (v_d - state[IX_VEL]) + kp * (r_d - state[IX_POS])
+    return np.asarray(a_d + kv * (v_d - state[IX_VEL]) + kp * (r_d - state[IX_POS]))
 
 
 def _thrust_accel(cmd: AttitudeCommand, psi: float) -> np.ndarray:
-    return cmd.thrust_per_mass_mps2 * np.array(thrust_direction(cmd.roll_rad, cmd.pitch_rad, psi))
+    return np.asarray(
+        cmd.thrust_per_mass_mps2 * np.array(thrust_direction(cmd.roll_rad, cmd.pitch_rad, psi))
+    )
 
 
 def _fly(
@@ -174,7 +176,8 @@ def test_commands_respect_tilt_thrust_and_acceleration_limits(
 ) -> None:
     state = fc.hover_state((0.0, 0.0, 10.0), psi)
     state[IX_VEL] = v
-    cmd = attitude_command(state, state[IX_POS] + dr, (0, 0, 0), a_d, airframe, GAINS)
+    accel = np.asarray(a_d, dtype=np.float64)  # what attitude_command makes of the list
+    cmd = attitude_command(state, state[IX_POS] + dr, (0, 0, 0), accel, airframe, GAINS)
     tilt = airframe.max_tilt_rad
     assert abs(cmd.roll_rad) <= tilt + 1e-12
     assert abs(cmd.pitch_rad) <= tilt + 1e-12

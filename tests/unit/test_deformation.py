@@ -64,7 +64,7 @@ def interior_weights(draw: st.DrawFn, n_max: int = 8, lo: float = 0.02) -> np.nd
     raw = np.array(
         [[draw(st.floats(lo, 1.0)) for _ in range(3)] for _ in range(n)], dtype=np.float64
     )
-    return raw / raw.sum(axis=1, keepdims=True)
+    return np.asarray(raw / raw.sum(axis=1, keepdims=True))
 
 
 @st.composite
@@ -254,7 +254,7 @@ def _signed_lambda1(q: np.ndarray) -> np.ndarray:
 
 def _rotation(theta: float, scale: float = 1.0) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
-    return scale * np.array([[c, -s], [s, c]])
+    return np.asarray(scale * np.array([[c, -s], [s, c]]))
 
 
 @st.composite

@@ -7,6 +7,7 @@ integrator, the batch flight core's helpers and the airframe configuration.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -71,7 +72,9 @@ def _one(x: np.ndarray) -> np.ndarray:
     return x.reshape(1, STATE_SIZE)
 
 
-def _hold(state: np.ndarray, position: tuple[float, float, float], armed: bool, t_s: float):
+def _hold(
+    state: np.ndarray, position: tuple[float, float, float], armed: bool, t_s: float
+) -> Iterator[np.ndarray]:
     """Advance one vehicle for t_s holding a fixed position setpoint; yields every period."""
     x = _one(state.copy())
     pos = np.array([position])
@@ -191,7 +194,9 @@ def test_thrust_is_kept_within_the_actuator_range() -> None:
 # --- integrator ----------------------------------------------------------------------------
 
 
-def _min_jerk(t_s: float, start: np.ndarray, end: np.ndarray, duration_s: float):
+def _min_jerk(
+    t_s: float, start: np.ndarray, end: np.ndarray, duration_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = min(max(t_s / duration_s, 0.0), 1.0)
     beta = 10 * s**3 - 15 * s**4 + 6 * s**5
     beta_dot = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s

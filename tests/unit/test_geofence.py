@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon
 
 from fleet_wire.mission_items import FencePolygon, FenceSpec
+from tests.fresh import mode_of
 from vehicle.autopilot import Autopilot, AutopilotConfig, FailsafeAction, FlightMode
 from vehicle.errors import VehicleConfigError
 from vehicle.geofence import Geofence
@@ -211,7 +212,7 @@ def _follower_stops_at(horizon_s: float) -> tuple[float, str]:
     assert ap.start_mission(t, _state(t, here), t).accepted
     t0 = t
     ap.drain_events()
-    while ap.mode is FlightMode.MISSION:
+    while mode_of(ap) is FlightMode.MISSION:
         t += 0.02
         x = 5.0 + (t - t0)
         leaders = {
@@ -230,7 +231,7 @@ def _follower_stops_at(horizon_s: float) -> tuple[float, str]:
         sp = ap.update(t, _state(t, here), {})
         assert sp is not None
         here = sp.position_enu_m
-    assert sp.velocity_enu_m_s == (0.0, 0.0, 0.0)
+    assert sp is not None and sp.velocity_enu_m_s == (0.0, 0.0, 0.0)
     return here[0], text
 
 

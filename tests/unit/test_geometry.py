@@ -65,7 +65,11 @@ BETAS = np.linspace(0.0, 1.0, 401)
     r=st.floats(0.0, 3.0),
 )
 def test_swept_hull_never_misses_a_sampled_uav(
-    start: np.ndarray, end: np.ndarray, zone: np.ndarray, weights: list, r: float
+    start: np.ndarray,
+    end: np.ndarray,
+    zone: np.ndarray,
+    weights: list[tuple[float, float, float]],
+    r: float,
 ) -> None:
     if np.sign(_area(start)) != np.sign(_area(end)):
         end = end[[0, 2, 1]]

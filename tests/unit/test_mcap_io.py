@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -184,7 +185,7 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     run = rec.metadata["run"]
     assert run["scenario"] == "small" and run["sysids"] == "1,2,3,4,5,6"
     assert float(run["lambda_min"]) == pytest.approx(ctx.monitor.lambda_min)
-    by_topic: dict[str, list[dict[str, object]]] = {}
+    by_topic: dict[str, list[dict[str, Any]]] = {}  # decoded JSON
     for m in rec.messages:
         if m.message_encoding == "json":
             by_topic.setdefault(m.topic, []).append(json.loads(m.data))
@@ -202,7 +203,7 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     assert g["fields"] == [{"name": "presence", "offset": 0, "type": 7}]
     scenes = by_topic["cdf/fleet/scene"]
     assert len(scenes) == 31  # the first tick, then every 0.1 s
-    ids = {e["id"] for e in scenes[-1]["entities"]}  # type: ignore[attr-defined]
+    ids = {e["id"] for e in scenes[-1]["entities"]}
     assert ids == {"leaders", "nfz/0", "person/0"}
     schemas = {m.topic: m.schema_name for m in rec.messages}
     assert schemas["cdf/fleet/scene"] == "foxglove.SceneUpdate"

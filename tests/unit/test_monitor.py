@@ -140,7 +140,7 @@ def test_one_report_gives_the_vehicle_deviation_a_fleet_sample_would() -> None:
 def test_final_position_error() -> None:
     _, cfg, _, _ = _setup()
     scenario = load_scenario(CASE1)
-    targets = targets_enu_m(cfg, scenario.leaders_target)
+    targets = targets_enu_m(cfg, scenario.leaders_target.tolist())  # as missions.py calls it
     at = dict(targets)
     assert final_position_error_m(at, targets) == 0.0
     at[3] = (at[3][0] + 0.1, at[3][1], at[3][2])

@@ -77,7 +77,9 @@ def test_every_step_is_logged_with_commands_and_events(tmp_path: Path) -> None:
             p = param_vector(host.airframe, host.gains)
             x = cmd_check[0][1].copy()
             pd, vd, ad = cmd_check[1][1], cmd_check[2][1], cmd_check[3][1]
-            f_d, phi_d, theta_d = outer_loop(x, *pd, *vd, *ad, p)
+            f_d, phi_d, theta_d = outer_loop(
+                x, pd[0], pd[1], pd[2], vd[0], vd[1], vd[2], ad[0], ad[1], ad[2], p
+            )
             u = inner_loop(x, f_d, phi_d, theta_d, cmd_check[4][1], p)
             expected_cmd = np.array([f_d, phi_d, theta_d, *u])
     log.close()

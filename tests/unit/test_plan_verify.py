@@ -67,7 +67,8 @@ def planned_document(name: str) -> Doc:
     )
     result = plan_deformation(scenario, progress=False)
     trajectory = build_leader_trajectory(result, scenario)
-    return json.loads(json.dumps(build_plan_document(scenario, result, trajectory)))
+    doc: Doc = json.loads(json.dumps(build_plan_document(scenario, result, trajectory)))
+    return doc
 
 
 @pytest.fixture
@@ -388,7 +389,8 @@ def test_segment_duration_verdict_matches_the_quintic_peaks(k: int, duration_s: 
 def test_planner_plans_always_verify(dx: int, dy: int, with_zone: bool, merge: bool) -> None:
     """A plan from the planner passes every check (small scenario, targets moved on the grid)."""
     base = small_scenario()
-    target = tuple((x + dx, y + dy) for x, y in base.leaders_target_xy_m)
+    (x1, y1), (x2, y2), (x3, y3) = base.leaders_target_xy_m
+    target = ((x1 + dx, y1 + dy), (x2 + dx, y2 + dy), (x3 + dx, y3 + dy))
     scenario = dataclasses.replace(
         base,
         leaders_target_xy_m=target,

@@ -9,6 +9,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from ground_station.deformation import (
@@ -27,6 +28,7 @@ from ground_station.planner.astar import (
 )
 from ground_station.presence import PresenceBump, PresenceField
 from ground_station.scenario import (
+    XY,
     Airframe,
     Bounds,
     Home,
@@ -42,6 +44,18 @@ UCS_NODE_LIMIT = 3000
 SCENARIOS = Path(__file__).resolve().parents[2] / "sim" / "scenarios"
 
 
+def _xy(p: npt.NDArray[np.float64]) -> tuple[float, float]:
+    """One (x, y) row as a scenario point."""
+    x, y = p
+    return (float(x), float(y))
+
+
+def _triangle(t: npt.NDArray[np.float64]) -> tuple[XY, XY, XY]:
+    """The three leader rows of a (3, 2) array as a scenario triangle."""
+    a, b, c = t
+    return (_xy(a), _xy(b), _xy(c))
+
+
 def small_scenario(
     seed: int, cost_model: str = "exposure", zone: bool = False, bump: str | None = None
 ) -> Scenario:
@@ -50,10 +64,10 @@ def small_scenario(
     eps = 0.05
     rng = np.random.default_rng(seed)
     lead = np.array([[1.0, 1.0], [3.0, 1.0], [1.0, 3.0]]) + rng.integers(0, 2, size=2)
-    fol = []
+    fol: list[XY] = []
     for _ in range(2):
         w = 0.2 + 0.5 * rng.dirichlet([4, 4, 4])
-        fol.append(tuple(float(v) for v in (w / w.sum()) @ lead))
+        fol.append(_xy((w / w.sum()) @ lead))
     b0 = safety_bounds(lead, np.array(fol), eps, 0.0)
     lam = rng.uniform(0.45, 0.7)
     delta = lam * (b0.delta_max_m + eps) - eps
@@ -101,8 +115,8 @@ def small_scenario(
         )
     return Scenario(
         name=f"small{seed}",
-        leaders_initial_xy_m=tuple(tuple(float(v) for v in p) for p in lead),  # type: ignore[arg-type]
-        leaders_target_xy_m=tuple(tuple(float(v) for v in p) for p in target),  # type: ignore[arg-type]
+        leaders_initial_xy_m=_triangle(lead),
+        leaders_target_xy_m=_triangle(target),
         followers_initial_xy_m=tuple(fol),
         z_m=10.0,
         epsilon_m=eps,

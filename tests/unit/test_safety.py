@@ -61,7 +61,9 @@ def _lambdas(tri: np.ndarray) -> tuple[float, float]:
     return math.copysign(float(s[1]), float(np.linalg.det(q))), float(s[0])
 
 
-def _reference(model: SafetyModel, t_s: np.ndarray, p: np.ndarray, start: float, end: float):
+def _reference(
+    model: SafetyModel, t_s: np.ndarray, p: np.ndarray, start: float, end: float
+) -> list[tuple[float, float, float, list[float], list[float]]]:
     rows = []
     n = p.shape[1]
     for k, t in enumerate(t_s):

@@ -75,7 +75,7 @@ def test_merge_groups_same_direction_and_stays() -> None:
     b = (1, 0, 0, 0, -1, 1)
     stay = (0,) * 6
     conf = _configs_from_moves([a, a, a, b, stay, stay, a, a])
-    times = DT_S * np.arange(conf.shape[0])
+    times = DT_S * np.arange(conf.shape[0], dtype=np.float64)
     wp, ts = merge_collinear(conf, times)
     np.testing.assert_array_equal(ts, DT_S * np.array([0, 3, 4, 6, 8]))
     np.testing.assert_array_equal(wp, conf[[0, 3, 4, 6, 8]])
@@ -85,7 +85,7 @@ def test_merge_distinguishes_opposite_directions() -> None:
     a = (1, 0, 1, 0, 1, 0)
     minus_a = tuple(-x for x in a)
     conf = _configs_from_moves([a, minus_a, a])
-    wp, _ts = merge_collinear(conf, DT_S * np.arange(4))
+    wp, _ts = merge_collinear(conf, DT_S * np.arange(4, dtype=np.float64))
     assert wp.shape[0] == 4  # nothing merged
 
 
@@ -106,7 +106,7 @@ def test_merge_keeps_every_configuration_and_its_time(
     moves: list[tuple[int, ...]], dp_m: float
 ) -> None:
     conf = _configs_from_moves(moves, dp_m)
-    times = DT_S * np.arange(conf.shape[0])
+    times = DT_S * np.arange(conf.shape[0], dtype=np.float64)
     wp, ts = merge_collinear(conf, times)
     # waypoints are configurations of the search, reached at the search's time
     idx = np.rint(ts / DT_S).astype(int)
@@ -136,7 +136,7 @@ def _traj() -> LeaderTrajectory:
     a = (1, 0, 1, 1, 0, 1)
     b = (1, 1, 0, 0, -1, 1)
     conf = _configs_from_moves([a, a, b, (0,) * 6, b, a])
-    wp, ts = merge_collinear(conf, DT_S * np.arange(conf.shape[0]))
+    wp, ts = merge_collinear(conf, DT_S * np.arange(conf.shape[0], dtype=np.float64))
     return LeaderTrajectory(wp, ts, merged=True)
 
 
