@@ -25,6 +25,7 @@ a clock stop or SIGTERM/SIGINT; 2 bad input (one line "error: <message>" on stde
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 
@@ -111,6 +112,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # (SigningError), --name (BusKeyError), --bus-auth-stdin (BusAccessError)
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    # human messages (kernel loading, ...) on stderr: the launcher keeps it as the process's log
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s", stream=sys.stderr)
     return main_loop(fleet, config)
 
 

@@ -54,6 +54,7 @@ The process holds a liveliness token `cdf/sim/participant/<name>` and prints one
 from __future__ import annotations
 
 import json
+import logging
 import math
 import queue
 import signal
@@ -83,6 +84,8 @@ MISSION_POLL_WALL_S = 0.25
 re-requests that are due (the spec's item timeout): without it a lost request or item was
 asked again only when the next frame from the ground station arrived, about once a second."""
 """While no tick arrives for this long (wall s), every vehicle sends a HEARTBEAT."""
+_LOG = logging.getLogger(__name__)
+
 GCS_LINK_TIMEOUT_S = 5.0
 """Ground-station link loss (simulated s, the autopilots' timer) that sends the vehicles to
 FAILSAFE, counted once the ground station has been silent for the wall stall guard."""
@@ -243,8 +246,13 @@ class BusLink:
         self._queue.put(("wake", None, b""))
 
     def run(self) -> int:
-        """Serve until stopped; returns the exit status (0)."""
+        """Serve until stopped; returns the exit status (0).
+
+        The compiled kernels are loaded (or compiled, on a cold cache: 20-40 s on a loaded
+        2-core machine) before the session opens, so that a vehicle the bus has seen never
+        goes silent for that long in its first lockstep step (`warm_up_kernels`)."""
         cfg = self._config
+        warm_up_kernels(self._fleet)
         # onboard log (vehicle.onboard_log): opened before the session, closed after it
         if cfg.log_dir is not None:
             from pathlib import Path
@@ -512,6 +520,25 @@ def install_signal_handlers(link: BusLink) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+def warm_up_kernels(fleet: FleetConfig) -> float:
+    """Load or compile the vehicle's numba kernels now; returns the wall seconds it took.
+
+    A scratch host of one vehicle of the fleet (same airframe, same autopilot settings, so
+    the same kernel signatures as the flight's) takes one guidance step; numba compiles on
+    the first call (or loads its on-disk cache, `vehicle._jit`). Done before a process
+    announces itself on the bus (session, liveliness token, ready line): a vehicle that
+    compiled during its first lockstep step used to be silent for tens of wall seconds
+    right after the ground station had seen it (issue 13, point 1)."""
+    t0 = time.perf_counter()
+    first = fleet.vehicles[0].sysid
+    _LOG.info("vehicle kernels: loading (compiling on a cold cache, up to a minute)")
+    scratch = build_host(fleet, (first,))
+    scratch.step(fleet.period_s)
+    wall_s = time.perf_counter() - t0
+    _LOG.info("vehicle kernels: ready in %.1f s", wall_s)
+    return wall_s
 
 
 def main_loop(fleet: FleetConfig, config: BusLinkConfig) -> int:

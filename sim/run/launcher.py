@@ -397,8 +397,15 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 if a <= d.sysid <= b:
                     vehicle_argv += ["--disturbance", format_disturbance(d)]
             children.start(name, [*vehicle_argv, *auth], stdin_line=line_of(name))
+        log.info(
+            "waiting for %d vehicle process(es): they load their compiled kernels before "
+            "joining the bus (a cold cache compiles them: up to a minute)",
+            len(names),
+        )
+        wait0 = time.monotonic()
         for name in names:
             children.wait_ready(name, name, READY_TIMEOUT_S)  # its role: its participant name
+        log.info("vehicle processes ready in %.1f s", time.monotonic() - wait0)
         write_json_atomic(
             out / "processes.json",
             {name: c.proc.pid for name, c in children.children.items()},
