@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import time
@@ -90,6 +91,7 @@ if TYPE_CHECKING:
     from vehicle.host import VehicleHost
 
 FloatArray = npt.NDArray[np.float64]
+_LOG = logging.getLogger(__name__)
 
 # The run's constants have one source each: the guidance period (50 Hz; physics substeps at
 # the flight core's 200 Hz inside it) is the vehicles' (`vehicle.host`), the gate margins
@@ -120,7 +122,18 @@ def resolve_plan(
     if scenario_path is None:
         raise SimError("scenario: give a scenario file or --plan plan.json")
     scenario = load_scenario(scenario_path)
+    _LOG.info(
+        "planning %s (the first plan on a machine compiles the planner's kernels: 20-40 s)",
+        scenario_path,
+    )
+    t0 = time.perf_counter()
     result = plan_deformation(scenario)
+    _LOG.info(
+        "planned in %.1f s (%.2f s of search, cost %.3f)",
+        time.perf_counter() - t0,
+        result.planning_time_s,
+        result.cost,
+    )
     trajectory = build_leader_trajectory(result, scenario)
     return scenario, trajectory, build_plan_document(scenario, result, trajectory)
 
