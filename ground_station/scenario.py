@@ -154,7 +154,8 @@ class Scenario:
 # A scenario file has one table per concern (see sim/scenarios/case1.toml):
 #
 #   name, description                   top-level strings
-#   [formation]   leaders_initial_xy_m, leaders_target_xy_m, followers_initial_xy_m, z_m
+#   [formation]   leaders_initial_xy_m, leaders_target_xy_m, z_m, and either
+#                 followers_initial_xy_m or followers_lattice = n (`follower_lattice`)
 #   [safety]      epsilon_m, delta_m
 #   [grid]        dp_m, x_min_m, x_max_m, y_min_m, y_max_m
 #   [timing]      dt_s
@@ -203,11 +204,48 @@ class _Table(BaseModel):
 _T = TypeVar("_T", bound=_Table)
 
 
+LATTICE_MAX = 100
+"""Largest `followers_lattice` denominator (4,851 followers)."""
+
+
 class _Formation(_Table):
     leaders_initial_xy_m: Triangle
     leaders_target_xy_m: Triangle
-    followers_initial_xy_m: list[Pair]
+    followers_initial_xy_m: list[Pair] | None = None
+    followers_lattice: Annotated[int, Field(strict=True, ge=3, le=LATTICE_MAX)] | None = None
     z_m: Positive
+
+    def followers_xy_m(self) -> list[Pair]:
+        """The followers' initial positions (m): the given list, or the lattice's points
+        (none when neither or both are given: the semantic check reports that)."""
+        if (self.followers_initial_xy_m is None) == (self.followers_lattice is None):
+            return []
+        if self.followers_initial_xy_m is not None:
+            return self.followers_initial_xy_m
+        assert self.followers_lattice is not None
+        tri0 = np.asarray(self.leaders_initial_xy_m, dtype=np.float64)
+        return [(float(x), float(y)) for x, y in follower_lattice(tri0, self.followers_lattice)]
+
+
+def follower_lattice(tri0_xy_m: FloatArray, n: int) -> FloatArray:
+    """The interior points of the barycentric lattice of denominator `n` of a triangle.
+
+    Every alpha = (i, j, k) / n with i, j, k >= 1 and i + j + k = n, in the order i
+    descending, then j descending; position = sum_l alpha_l P_l (m), rounded to 4 decimals
+    (a tenth of a millimetre, below every tolerance of the method). (n - 1)(n - 2) / 2 points,
+    each strictly inside (smallest alpha-weight 1/n) and evenly spread: the follower
+    placement of case 1 (n = 7, 15 followers). Whether Theorem 1's bounds still hold for the
+    spacing is the semantic check's to say (denser lattices need smaller epsilon, delta).
+    """
+    if n < 3:
+        raise ValueError(f"lattice denominator must be >= 3, got {n}")
+    rows = [
+        (i / n, j / n, (n - i - j) / n)
+        for i in range(n - 2, 0, -1)
+        for j in range(n - i - 1, 0, -1)
+    ]
+    alphas = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    return np.round(alphas @ np.asarray(tri0_xy_m, dtype=np.float64), 4) + 0.0
 
 
 class _Safety(_Table):
@@ -646,7 +684,17 @@ def _semantic_problems(
 
     tri0 = np.asarray(formation.leaders_initial_xy_m, dtype=np.float64)
     tri_t = np.asarray(formation.leaders_target_xy_m, dtype=np.float64)
-    followers = np.asarray(formation.followers_initial_xy_m, dtype=np.float64).reshape(-1, 2)
+    if (formation.followers_initial_xy_m is None) == (formation.followers_lattice is None):
+        both = formation.followers_lattice is not None
+        problems.append(
+            FieldProblem(
+                "formation.followers_lattice",
+                formation.followers_lattice,
+                "give either followers_initial_xy_m (a list of [x, y]) or followers_lattice "
+                f"(a lattice denominator n >= 3), {'not both' if both else 'one is required'}",
+            )
+        )
+    followers = np.asarray(formation.followers_xy_m(), dtype=np.float64).reshape(-1, 2)
     area0 = _signed_area_m2(tri0)
     area_t = _signed_area_m2(tri_t)
     initial_ok = abs(area0) > AREA_TOLERANCE_M2
@@ -770,7 +818,7 @@ def parse_scenario(data: Mapping[str, Any], source: str) -> Scenario:
             _xy(f.formation.leaders_target_xy_m[1]),
             _xy(f.formation.leaders_target_xy_m[2]),
         ),
-        followers_initial_xy_m=tuple(_xy(p) for p in f.formation.followers_initial_xy_m),
+        followers_initial_xy_m=tuple(_xy(p) for p in f.formation.followers_xy_m()),
         z_m=float(f.formation.z_m),
         epsilon_m=float(f.safety.epsilon_m),
         delta_m=float(f.safety.delta_m),

@@ -459,3 +459,71 @@ def test_binary_file(tmp_path: Path) -> None:
 def test_load_equals_parse(tmp_path: Path) -> None:
     s = load_scenario(SCENARIOS / "case1.toml")
     assert parse_scenario(copy.deepcopy(CASE1), str(SCENARIOS / "case1.toml")) == s
+
+
+# ---- followers_lattice: the follower placement generated from the leaders ----------------
+
+
+def test_lattice_7_is_case1s_own_follower_list() -> None:
+    data = copy.deepcopy(CASE1)
+    explicit = load_scenario(SCENARIOS / "case1.toml").followers_initial_xy_m
+    del data["formation"]["followers_initial_xy_m"]
+    data["formation"]["followers_lattice"] = 7
+    assert parse_scenario(data, "lattice").followers_initial_xy_m == explicit
+
+
+@pytest.mark.parametrize("n", [3, 4, 7, 12, 30])
+def test_lattice_points_are_inside_evenly_weighted_and_counted(n: int) -> None:
+    from ground_station.scenario import follower_lattice
+
+    tri = np.asarray(CASE1["formation"]["leaders_initial_xy_m"], dtype=np.float64)
+    points = follower_lattice(tri, n)
+    assert points.shape == ((n - 1) * (n - 2) // 2, 2)
+    alphas = alpha_weights(tri, points)
+    np.testing.assert_allclose(alphas.sum(axis=1), 1.0, atol=1e-9)
+    # every alpha-weight a multiple of 1/n (to the 4-decimal rounding), the smallest 1/n
+    assert np.all(np.abs(alphas * n - np.round(alphas * n)) < 1e-3 * n)
+    assert alphas.min() > 1.0 / n - 1e-3
+    assert len({tuple(p) for p in points.tolist()}) == len(points)  # no two alike
+
+
+@pytest.mark.parametrize(
+    ("formation_edit", "message"),
+    [
+        ({"followers_lattice": 7}, "not both"),
+        ({"followers_initial_xy_m": None}, "one is required"),
+        ({"followers_initial_xy_m": None, "followers_lattice": 2}, "greater than or equal to 3"),
+        ({"followers_initial_xy_m": None, "followers_lattice": 7.0}, "valid integer"),
+        ({"followers_initial_xy_m": None, "followers_lattice": "7"}, "valid integer"),
+    ],
+)
+def test_lattice_bad_values_name_the_field(formation_edit: dict[str, Any], message: str) -> None:
+    data = copy.deepcopy(CASE1)
+    for key, value in formation_edit.items():
+        if value is None:
+            del data["formation"][key]
+        else:
+            data["formation"][key] = value
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, "s.toml")
+    text = str(info.value)
+    assert "formation.followers_lattice" in text and message in text, text
+
+
+def test_a_lattice_too_dense_for_the_safety_bounds_is_refused_by_theorem_1() -> None:
+    data = copy.deepcopy(CASE1)
+    del data["formation"]["followers_initial_xy_m"]
+    data["formation"]["followers_lattice"] = 12  # d_s 1.5 m: case1's delta 0.5 m is too big
+    with pytest.raises(ScenarioError, match=r"safety\.delta_m"):
+        parse_scenario(data, "s.toml")
+
+
+@pytest.mark.slow
+def test_the_shipped_lattice_scenario_validates_and_plans() -> None:
+    """sim/scenarios/case1_lattice10.toml, the README's "your own scenario with N UAVs"."""
+    from ground_station.planner.astar import plan_deformation
+
+    scenario = load_scenario(SCENARIOS / "case1_lattice10.toml")
+    assert len(scenario.followers_initial_xy_m) == 36
+    result = plan_deformation(scenario, progress=False)
+    assert result.cost > 0 and result.configurations_xy_m.shape[0] > 2
