@@ -35,13 +35,13 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from sim.errors import SimError
-from sim.record.topics import SCHEMA_ENCODING, ChannelSpec
+from sim.record.topics import ChannelSpec
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CHUNK_SIZE_BYTES = 256 * 1024
 DEFAULT_FLUSH_INTERVAL_NS = 1_000_000_000
 PROFILE = "cdf"
-"""The MCAP header's profile: the project's own (raw MAVLink 2 and JSON channels)."""
+"""The MCAP header's profile: the project's own (raw MAVLink 2, protobuf and JSON channels)."""
 
 _RECORD_PREFIX = struct.Struct("<BQ")
 
@@ -109,7 +109,7 @@ class RecordWriter:
             schema_id = self._schemas.get(key, 0)
             if not schema_id:
                 schema_id = self._writer.register_schema(
-                    spec.schema_name, SCHEMA_ENCODING, spec.schema_data
+                    spec.schema_name, spec.schema_encoding, spec.schema_data
                 )
                 self._schemas[key] = schema_id
         channel_id = self._writer.register_channel(spec.topic, spec.message_encoding, schema_id)

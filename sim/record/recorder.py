@@ -38,7 +38,6 @@ own); `run_recorder` is the shell.
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import math
 import os
@@ -50,6 +49,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
+
+import foxglove.messages as fm
 
 from fleet_wire.bus import RECORDER_ROLE, decode_sent_time_ns, observer_key
 from fleet_wire.bus_access import (
@@ -114,7 +115,9 @@ _WANTED_OUT = frozenset(
 """GLOBAL_POSITION_INT is not decoded into a channel: its time_boot_ms only updates the
 vehicle's last known time (what STATUSTEXT, which has none, is stamped with)."""
 _WANTED_IN = frozenset({_ID_COMMAND_LONG, _ID_COMMAND_INT})
-_LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
+_LOG_LEVEL = {0: fm.LogLevel.Fatal, 1: fm.LogLevel.Fatal, 2: fm.LogLevel.Fatal,
+              3: fm.LogLevel.Error, 4: fm.LogLevel.Warning, 5: fm.LogLevel.Info,
+              6: fm.LogLevel.Info, 7: fm.LogLevel.Debug}  # fmt: skip
 """MAV_SEVERITY -> foxglove.Log level (EMERGENCY..CRITICAL: FATAL, ERROR, WARNING, NOTICE and
 INFO: INFO, DEBUG)."""
 
@@ -239,6 +242,11 @@ def _stamp_s(t_s: float) -> dict[str, int]:
     return {"sec": ns // _NS, "nsec": ns % _NS}
 
 
+def _timestamp_s(t_s: float) -> fm.Timestamp:
+    ns = round(t_s * _NS)
+    return fm.Timestamp(ns // _NS, ns % _NS)
+
+
 def _num(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
@@ -261,14 +269,17 @@ def quaternion_xyzw(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[
     )
 
 
-def _pose_json(t_ms: int, p: Sequence[float], q: Sequence[float]) -> bytes:
-    """foxglove.PoseInFrame JSON, formatted directly (the recorder's hottest path)."""
+def _pose_pb(t_ms: int, p: Sequence[float], q: Sequence[float]) -> bytes:
+    """foxglove.PoseInFrame, protobuf (the recorder's hottest path)."""
     x, y, z = p
     qx, qy, qz, qw = q
-    return (
-        f'{{"timestamp":{{"sec":{t_ms // 1000},"nsec":{(t_ms % 1000) * 1_000_000}}},'
-        f'"frame_id":"world","pose":{{"position":{{"x":{x!r},"y":{y!r},"z":{z!r}}},'
-        f'"orientation":{{"x":{qx!r},"y":{qy!r},"z":{qz!r},"w":{qw!r}}}}}}}'
+    return fm.PoseInFrame(
+        timestamp=fm.Timestamp(t_ms // 1000, (t_ms % 1000) * 1_000_000),
+        frame_id=tp.WORLD_FRAME,
+        pose=fm.Pose(
+            position=fm.Vector3(x=x, y=y, z=z),
+            orientation=fm.Quaternion(x=qx, y=qy, z=qz, w=qw),
+        ),
     ).encode()
 
 
@@ -276,14 +287,34 @@ def _dumps(doc: Any) -> bytes:
     return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _point(x: float, y: float, z: float) -> dict[str, float]:
-    return {"x": x, "y": y, "z": z}
+def _point(x: float, y: float, z: float) -> fm.Point3:
+    return fm.Point3(x=x, y=y, z=z)
 
 
-_IDENTITY_POSE = {
-    "position": _point(0.0, 0.0, 0.0),
-    "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
-}
+def _color(r: float, g: float, b: float, a: float) -> fm.Color:
+    return fm.Color(r=r, g=g, b=b, a=a)
+
+
+def _at(x: float, y: float, z: float) -> fm.Pose:
+    """The pose at (x, y, z) with the identity orientation."""
+    return fm.Pose(position=fm.Vector3(x=x, y=y, z=z), orientation=fm.Quaternion(w=1.0))
+
+
+_IDENTITY_POSE = _at(0.0, 0.0, 0.0)
+_LEADERS_RGBA = (0.1, 0.4, 1.0, 1.0)
+_NFZ_RGBA = (1.0, 0.1, 0.1, 1.0)
+_NFZ_FILL = _color(1.0, 0.1, 0.1, 0.3)
+_PERSON_COLOR = _color(1.0, 0.8, 0.0, 0.8)
+
+
+def _line(points: list[fm.Point3], rgba: tuple[float, float, float, float]) -> fm.LinePrimitive:
+    return fm.LinePrimitive(
+        type=fm.LinePrimitiveLineType.LineLoop,
+        pose=_IDENTITY_POSE,
+        thickness=0.1,
+        points=points,
+        color=_color(*rgba),
+    )
 
 
 class FlightRecorder:
@@ -328,6 +359,7 @@ class FlightRecorder:
         self._monitor: FleetMonitor | None = None
         self._leaders: tuple[int, ...] = LEADER_SYSIDS
         self._bump_sizes_m: list[float] = []
+        self._zones: list[tuple[str, dict[str, Any]]] | None = None
         if context is not None:
             from ground_station.monitor import FleetMonitor
 
@@ -506,7 +538,7 @@ class FlightRecorder:
                 self._on_leader_position(sysid, t_ms, p, wall_ns)
             roll, pitch, yaw = self._attitude.get(sysid, (0.0, 0.0, 0.0))
             q = quaternion_xyzw(roll, pitch, yaw)
-            self._emit(tp.pose_topic(sysid), _pose_json(t_ms, p, q), wall_ns, t_ms * 1_000_000)
+            self._emit(tp.pose_topic(sysid), _pose_pb(t_ms, p, q), wall_ns, t_ms * 1_000_000)
             if self._monitor is not None:
                 self._on_position(sysid, t_ms / 1000.0, p, wall_ns)
         elif msgid == _ID_GLOBAL_POSITION_INT:
@@ -530,7 +562,7 @@ class FlightRecorder:
             if all(math.isfinite(x) for x in p):
                 q = quaternion_xyzw(0.0, 0.0, yaw)
                 self._emit(
-                    tp.setpoint_topic(sysid), _pose_json(t_ms, p, q), wall_ns, t_ms * 1_000_000
+                    tp.setpoint_topic(sysid), _pose_pb(t_ms, p, q), wall_ns, t_ms * 1_000_000
                 )
             doc = {
                 "timestamp": _stamp(t_ms),
@@ -546,15 +578,13 @@ class FlightRecorder:
             # the last tick's (which may depend on arrival order, see sim.record.topics)
             t_ms = self._vehicle_t_ms.get(sysid, round(self.t_s * 1000))
             for text in self._statustexts.feed(sysid, f[1], f[2], f[3]):  # chunks joined
-                doc = {
-                    "timestamp": _stamp(t_ms),
-                    "level": _LOG_LEVEL.get(f[0], 0),
-                    "message": text,
-                    "name": str(sysid),
-                    "file": "",
-                    "line": 0,
-                }
-                self._emit(tp.EVENTS_TOPIC, _dumps(doc), wall_ns, t_ms * 1_000_000)
+                log = fm.Log(
+                    timestamp=fm.Timestamp(t_ms // 1000, (t_ms % 1000) * 1_000_000),
+                    level=_LOG_LEVEL.get(f[0], fm.LogLevel.Unknown),
+                    message=text,
+                    name=str(sysid),
+                )
+                self._emit(tp.EVENTS_TOPIC, log.encode(), wall_ns, t_ms * 1_000_000)
 
     def _on_leader_position(
         self, sysid: int, t_ms: int, p: tuple[float, float, float], wall_ns: int
@@ -570,7 +600,8 @@ class FlightRecorder:
         if t_s + 1e-9 >= self._next_scene_s:
             self._next_scene_s = (math.floor(t_s / SCENE_PERIOD_S + 1e-6) + 1) * SCENE_PERIOD_S
             triangle = [(float(x), float(y), float(z)) for x, y, z in sample.positions_enu_m]
-            self._emit(tp.SCENE_TOPIC, _dumps(self.scene(t_s, triangle)), wall_ns, t_ms * 1_000_000)
+            scene = self.scene(t_s, triangle).encode()
+            self._emit(tp.SCENE_TOPIC, scene, wall_ns, t_ms * 1_000_000)
 
     def _on_position(
         self, sysid: int, t_s: float, p: tuple[float, float, float], wall_ns: int
@@ -605,7 +636,7 @@ class FlightRecorder:
         if not self._scene_from_leaders and t + 1e-9 >= self._next_scene_s:
             # no leader triangle heard yet: zones and people on the clock
             self._next_scene_s = (math.floor(t / SCENE_PERIOD_S + 1e-6) + 1) * SCENE_PERIOD_S
-            self._emit(tp.SCENE_TOPIC, _dumps(self.scene(t, None)), wall_ns)
+            self._emit(tp.SCENE_TOPIC, self.scene(t, None).encode(), wall_ns)
         ctx = self.context
         if ctx is None or t + 1e-9 < self._next_presence_s:
             return
@@ -614,64 +645,59 @@ class FlightRecorder:
             return
         self._next_presence_s = (math.floor(t / PRESENCE_PERIOD_S + 1e-6) + 1) * PRESENCE_PERIOD_S
         self._presence_done = True
-        self._emit(tp.PRESENCE_TOPIC, _dumps(presence_grid(ctx.scenario, t)), wall_ns)
+        self._emit(tp.PRESENCE_TOPIC, presence_grid(ctx.scenario, t).encode(), wall_ns)
 
     def scene(
         self, t_s: float, leaders: Sequence[tuple[float, float, float]] | None
-    ) -> dict[str, Any]:
+    ) -> fm.SceneUpdate:
         """foxglove.SceneUpdate at t_s: the leading triangle (if given), no-fly zones, people.
 
         People: with a plan, the scenario's moving presence bumps at t_s (what the world
         publishes, computed here so that the scene is the same in every run); without one,
         the last `cdf/sim/world` message."""
-        stamp = _stamp_s(t_s)
-        entities: list[dict[str, Any]] = []
+        stamp = _timestamp_s(t_s)
 
-        def entity(eid: str, **prims: Any) -> dict[str, Any]:
-            base: dict[str, Any] = {
-                "timestamp": stamp, "frame_id": tp.WORLD_FRAME, "id": eid,
-                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-                "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
-                "triangles": [], "texts": [], "models": [],
-            }  # fmt: skip
-            base.update(prims)
-            return base
+        def entity(eid: str, **prims: Any) -> fm.SceneEntity:
+            return fm.SceneEntity(timestamp=stamp, frame_id=tp.WORLD_FRAME, id=eid, **prims)
 
-        def line(points: list[dict[str, float]], rgba: tuple[float, ...]) -> dict[str, Any]:
-            return {
-                "type": 1, "pose": _IDENTITY_POSE, "thickness": 0.1, "scale_invariant": False,
-                "points": points, "color": dict(zip("rgba", rgba, strict=True)), "colors": [],
-                "indices": [],
-            }  # fmt: skip
-
+        entities: list[fm.SceneEntity] = []
         if leaders is not None:
             pts = [_point(*p) for p in leaders]
-            entities.append(entity("leaders", lines=[line(pts, (0.1, 0.4, 1.0, 1.0))]))
-        if self.context is not None:
-            for k, zone in enumerate(self.context.scenario.no_fly_zones):
-                pts = [_point(float(x), float(y), 0.0) for x, y in zone]
-                tris = [
-                    {"pose": _IDENTITY_POSE, "points": [pts[0], pts[j], pts[j + 1]],
-                     "color": {"r": 1.0, "g": 0.1, "b": 0.1, "a": 0.3}, "colors": [],
-                     "indices": []}
-                    for j in range(1, len(pts) - 1)
-                ]  # fmt: skip
-                entities.append(
-                    entity(f"nfz/{k}", lines=[line(pts, (1.0, 0.1, 0.1, 1.0))], triangles=tris)
-                )
+            entities.append(entity("leaders", lines=[_line(pts, _LEADERS_RGBA)]))
+        for eid, prims in self._zone_primitives():
+            entities.append(entity(eid, **prims))
         people = self._people
         if self.context is not None and self._bump_sizes_m:
             people = [b.centre_at(t_s) for b in self.context.scenario.presence.bumps if b.moving]
         for k, (x, y) in enumerate(people):
             size = self._bump_sizes_m[k] if k < len(self._bump_sizes_m) else 2.0
-            pose = {"position": _point(x, y, 0.0), "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}
-            sphere = {"pose": pose, "size": _point(size, size, size),
-                      "color": {"r": 1.0, "g": 0.8, "b": 0.0, "a": 0.8}}  # fmt: skip
+            sphere = fm.SpherePrimitive(
+                pose=_at(x, y, 0.0), size=fm.Vector3(x=size, y=size, z=size), color=_PERSON_COLOR
+            )
             entities.append(entity(f"person/{k}", spheres=[sphere]))
-        return {"deletions": [], "entities": entities}
+        return fm.SceneUpdate(entities=entities)
+
+    def _zone_primitives(self) -> list[tuple[str, dict[str, Any]]]:
+        """The no-fly zones' entity ids and primitives (outline, filled triangles): the same
+        in every scene, built once."""
+        if self._zones is None:
+            self._zones = []
+            zones = () if self.context is None else self.context.scenario.no_fly_zones
+            for k, zone in enumerate(zones):
+                pts = [_point(float(x), float(y), 0.0) for x, y in zone]
+                tris = [
+                    fm.TriangleListPrimitive(
+                        pose=_IDENTITY_POSE, points=[pts[0], pts[j], pts[j + 1]], color=_NFZ_FILL
+                    )
+                    for j in range(1, len(pts) - 1)
+                ]
+                self._zones.append(
+                    (f"nfz/{k}", {"lines": [_line(pts, _NFZ_RGBA)], "triangles": tris})
+                )
+        return self._zones
 
 
-def presence_grid(scenario: Scenario, t_s: float) -> dict[str, Any]:
+def presence_grid(scenario: Scenario, t_s: float) -> fm.Grid:
     """foxglove.Grid of Pr(Human) over the scenario's bounds at t_s (float32 cells, rows along
     y from y_min, columns along x from x_min, cell centres sampled)."""
     import numpy as np
@@ -684,21 +710,21 @@ def presence_grid(scenario: Scenario, t_s: float) -> dict[str, Any]:
     ys = b.y_min_m + (np.arange(rows) + 0.5) * cell
     gx, gy = np.meshgrid(xs, ys)
     values: npt.NDArray[np.float64] = scenario.presence.evaluate(gx, gy, t_s)
-    data = np.ascontiguousarray(values, dtype="<f4").tobytes()
-    return {
-        "timestamp": _stamp_s(t_s),
-        "frame_id": tp.WORLD_FRAME,
-        "pose": {
-            "position": _point(b.x_min_m, b.y_min_m, 0.0),
-            "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
-        },
-        "column_count": cols,
-        "cell_size": {"x": cell, "y": cell},
-        "row_stride": cols * 4,
-        "cell_stride": 4,
-        "fields": [{"name": "presence", "offset": 0, "type": 7}],
-        "data": base64.b64encode(data).decode(),
-    }
+    return fm.Grid(
+        timestamp=_timestamp_s(t_s),
+        frame_id=tp.WORLD_FRAME,
+        pose=_at(b.x_min_m, b.y_min_m, 0.0),
+        column_count=cols,
+        cell_size=fm.Vector2(x=cell, y=cell),
+        row_stride=cols * 4,
+        cell_stride=4,
+        fields=[
+            fm.PackedElementField(
+                name="presence", offset=0, type=fm.PackedElementFieldNumericType.Float32
+            )
+        ],
+        data=np.ascontiguousarray(values, dtype="<f4").tobytes(),
+    )
 
 
 # ---- the shell -----------------------------------------------------------------------------

@@ -47,14 +47,18 @@ Decoded timestamps (`timestamp` fields) are the vehicles' own `time_boot_ms` (si
 
 from __future__ import annotations
 
+import functools
 import json
+import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 RAW_ENCODING = "mavlink2"
 CLOCK_ENCODING = "cdf.clock"
 JSON_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
+PROTOBUF_ENCODING = "protobuf"
 WORLD_FRAME = "world"
 
 CLOCK_TOPIC = "cdf/sim/clock"
@@ -87,19 +91,48 @@ def deviation_topic(sysid: int) -> str:
 
 @dataclass(frozen=True)
 class ChannelSpec:
-    """One MCAP channel: topic, message encoding and (optional) schema name and JSON schema."""
+    """One MCAP channel: topic, message encoding and (optional) schema name and schema: a
+    JSON schema (a dict, schema encoding `jsonschema`) or a protobuf FileDescriptorSet (bytes,
+    schema encoding `protobuf`)."""
 
     topic: str
     message_encoding: str
     schema_name: str = ""
-    schema: dict[str, Any] | None = None
+    schema: dict[str, Any] | bytes | None = None
+
+    @property
+    def schema_encoding(self) -> str:
+        if self.schema is None:
+            return ""
+        return PROTOBUF_ENCODING if isinstance(self.schema, bytes) else SCHEMA_ENCODING
 
     @property
     def schema_data(self) -> bytes:
-        return b"" if self.schema is None else json.dumps(self.schema).encode()
+        if self.schema is None:
+            return b""
+        return self.schema if isinstance(self.schema, bytes) else json.dumps(self.schema).encode()
 
 
-# ---- JSON schemas (Foxglove well-known types: same names and fields; custom: cdf.*) -----
+@functools.cache
+def foxglove_schema(name: str) -> bytes:
+    """The FileDescriptorSet of the Foxglove well-known type `name` (e.g. "foxglove.Log"), as
+    foxglove-sdk encodes it (the messages the recorder writes are encoded by the same SDK)."""
+    import foxglove.messages as fm
+
+    package, _, type_name = name.partition(".")
+    cls = getattr(fm, type_name, None) if package == "foxglove" else None
+    if cls is None:
+        raise ValueError(f"not a Foxglove well-known type: {name!r}")
+    schema = cls.get_schema()
+    assert schema.encoding == PROTOBUF_ENCODING and schema.name == name
+    return bytes(schema.data)
+
+
+def _foxglove(topic: str, name: str) -> ChannelSpec:
+    return ChannelSpec(topic, PROTOBUF_ENCODING, name, foxglove_schema(name))
+
+
+# ---- JSON schemas of the project's own types (cdf.*) ----------------------------------------
 
 _NUM: dict[str, Any] = {"type": "number"}
 _TIME: dict[str, Any] = {
@@ -111,140 +144,6 @@ _VEC3: dict[str, Any] = {
     "type": "object",
     "title": "foxglove.Vector3",
     "properties": {"x": _NUM, "y": _NUM, "z": _NUM},
-}
-_POINT3 = {**_VEC3, "title": "foxglove.Point3"}
-_QUAT: dict[str, Any] = {
-    "type": "object",
-    "title": "foxglove.Quaternion",
-    "properties": {"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM},
-}
-_POSE: dict[str, Any] = {
-    "type": "object",
-    "title": "foxglove.Pose",
-    "properties": {"position": _VEC3, "orientation": _QUAT},
-}
-_COLOR: dict[str, Any] = {
-    "type": "object",
-    "title": "foxglove.Color",
-    "properties": {"r": _NUM, "g": _NUM, "b": _NUM, "a": _NUM},
-}
-
-POSE_IN_FRAME_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.PoseInFrame",
-    "description": "A timestamped pose for an object or reference frame in 3D space",
-    "type": "object",
-    "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
-}
-LOG_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.Log",
-    "description": "A log message",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "level": {
-            "type": "integer",
-            "description": "0 UNKNOWN 1 DEBUG 2 INFO 3 WARNING 4 ERROR 5 FATAL",
-            "oneOf": [{"const": v} for v in range(6)],
-        },
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer", "minimum": 0},
-    },
-}
-GRID_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.Grid",
-    "description": "A 2D grid of data",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "pose": _POSE,
-        "column_count": {"type": "integer", "minimum": 0},
-        "cell_size": {
-            "type": "object",
-            "title": "foxglove.Vector2",
-            "properties": {"x": _NUM, "y": _NUM},
-        },
-        "row_stride": {"type": "integer", "minimum": 0},
-        "cell_stride": {"type": "integer", "minimum": 0},
-        "fields": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "title": "foxglove.PackedElementField",
-                "properties": {
-                    "name": {"type": "string"},
-                    "offset": {"type": "integer", "minimum": 0},
-                    "type": {"type": "integer", "description": "7 FLOAT32, 8 FLOAT64"},
-                },
-            },
-        },
-        "data": {"type": "string", "contentEncoding": "base64"},
-    },
-}
-_POINTS = {"type": "array", "items": _POINT3}
-_LINE: dict[str, Any] = {
-    "type": "object",
-    "title": "foxglove.LinePrimitive",
-    "properties": {
-        "type": {"type": "integer", "description": "0 LINE_STRIP 1 LINE_LOOP 2 LINE_LIST"},
-        "pose": _POSE,
-        "thickness": _NUM,
-        "scale_invariant": {"type": "boolean"},
-        "points": _POINTS,
-        "color": _COLOR,
-        "colors": {"type": "array", "items": _COLOR},
-        "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-    },
-}
-_TRIANGLES: dict[str, Any] = {
-    "type": "object",
-    "title": "foxglove.TriangleListPrimitive",
-    "properties": {
-        "pose": _POSE,
-        "points": _POINTS,
-        "color": _COLOR,
-        "colors": {"type": "array", "items": _COLOR},
-        "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-    },
-}
-_SPHERE: dict[str, Any] = {
-    "type": "object",
-    "title": "foxglove.SpherePrimitive",
-    "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
-}
-_ANY_ARRAY: dict[str, Any] = {"type": "array", "items": {"type": "object"}}
-SCENE_UPDATE_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.SceneUpdate",
-    "description": "An update to the entities displayed in a 3D scene",
-    "type": "object",
-    "properties": {
-        "deletions": _ANY_ARRAY,
-        "entities": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "title": "foxglove.SceneEntity",
-                "properties": {
-                    "timestamp": _TIME,
-                    "frame_id": {"type": "string"},
-                    "id": {"type": "string"},
-                    "lifetime": {**_TIME, "title": "duration"},
-                    "frame_locked": {"type": "boolean"},
-                    "metadata": _ANY_ARRAY,
-                    "arrows": _ANY_ARRAY,
-                    "cubes": _ANY_ARRAY,
-                    "spheres": {"type": "array", "items": _SPHERE},
-                    "cylinders": _ANY_ARRAY,
-                    "lines": {"type": "array", "items": _LINE},
-                    "triangles": {"type": "array", "items": _TRIANGLES},
-                    "texts": _ANY_ARRAY,
-                    "models": _ANY_ARRAY,
-                },
-            },
-        },
-    },
 }
 
 
@@ -298,16 +197,16 @@ def raw_channel(key: str) -> ChannelSpec:
 def decoded_channel(topic: str) -> ChannelSpec:
     """The channel of a decoded topic (by its last path element)."""
     if topic == SCENE_TOPIC:
-        return ChannelSpec(topic, JSON_ENCODING, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)
+        return _foxglove(topic, "foxglove.SceneUpdate")
     if topic == PRESENCE_TOPIC:
-        return ChannelSpec(topic, JSON_ENCODING, "foxglove.Grid", GRID_SCHEMA)
+        return _foxglove(topic, "foxglove.Grid")
     if topic == SAFETY_TOPIC:
         return ChannelSpec(topic, JSON_ENCODING, "cdf.Safety", SAFETY_SCHEMA)
     if topic == EVENTS_TOPIC:
-        return ChannelSpec(topic, JSON_ENCODING, "foxglove.Log", LOG_SCHEMA)
+        return _foxglove(topic, "foxglove.Log")
     leaf = topic.rsplit("/", 1)[-1]
     if leaf in ("pose", "setpoint"):
-        return ChannelSpec(topic, JSON_ENCODING, "foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA)
+        return _foxglove(topic, "foxglove.PoseInFrame")
     if leaf == "attitude":
         return ChannelSpec(topic, JSON_ENCODING, "cdf.Attitude", ATTITUDE_SCHEMA)
     if leaf == "setpoint_full":
@@ -315,3 +214,204 @@ def decoded_channel(topic: str) -> ChannelSpec:
     if leaf == "deviation":
         return ChannelSpec(topic, JSON_ENCODING, "cdf.Deviation", DEVIATION_SCHEMA)
     raise ValueError(f"not a decoded topic: {topic!r}")
+
+
+# ---- reading the decoded channels back ------------------------------------------------------
+
+
+class DecodedMessage(Protocol):
+    """What `decoded` needs of a message (e.g. `sim.record.mcap_io.RecordedMessage`)."""
+
+    @property
+    def message_encoding(self) -> str: ...
+    @property
+    def schema_name(self) -> str: ...
+    @property
+    def data(self) -> bytes: ...
+
+
+def decoded(message: DecodedMessage) -> dict[str, Any]:
+    """A decoded channel's message as a dict (`decode_message`, the Foxglove types' schemas)."""
+    return decode_message(message.message_encoding, message.schema_name, message.data)
+
+
+def decode_message(
+    message_encoding: str, schema_name: str, data: bytes, schema_data: bytes | None = None
+) -> dict[str, Any]:
+    """A decoded channel's message as a dict, whatever its encoding.
+
+    `json`: the document. `protobuf`: decoded against its schema (schema_data: the channel's
+    FileDescriptorSet as the file holds it; None: the Foxglove type's own, `foxglove_schema`),
+    every field of the type by name (proto3 defaults for the absent ones, None for an absent
+    message), google.protobuf.Timestamp and Duration as {"sec", "nsec"} (as Foxglove shows
+    them, and as the JSON channels write them), enums as ints, bytes as bytes. Strict: a field
+    the type does not have, a wrong wire type, bad UTF-8 or a truncated message raise
+    ValueError (so that it doubles as the check that a message matches its schema)."""
+    if message_encoding == JSON_ENCODING:
+        doc = json.loads(data)
+        if not isinstance(doc, dict):
+            raise ValueError(f"{schema_name or 'json'}: not a JSON object")
+        return doc
+    if message_encoding != PROTOBUF_ENCODING:
+        raise ValueError(f"not a decoded channel's encoding: {message_encoding!r}")
+    types = _descriptor_types(foxglove_schema(schema_name) if schema_data is None else schema_data)
+    if "." + schema_name not in types:
+        raise ValueError(f"{schema_name}: not in its schema's FileDescriptorSet")
+    return _decode(types, "." + schema_name, bytes(data))
+
+
+@dataclass(frozen=True)
+class _Field:
+    name: str
+    type: int  # FieldDescriptorProto.Type
+    type_name: str  # fully qualified (".foxglove.Pose") for messages and enums
+    repeated: bool
+
+
+_WIRE_TYPE = {1: 1, 2: 5, 3: 0, 4: 0, 5: 0, 6: 1, 7: 5, 8: 0, 9: 2, 11: 2, 12: 2, 13: 0, 14: 0,
+              15: 5, 16: 1, 17: 0, 18: 0}  # fmt: skip
+"""Field type -> wire type (0 varint, 1 64-bit, 2 length-delimited, 5 32-bit; no groups)."""
+_FIXED = {1: "<d", 2: "<f", 6: "<Q", 7: "<I", 15: "<i", 16: "<q"}
+_TIME_TYPES = (".google.protobuf.Timestamp", ".google.protobuf.Duration")
+
+
+def _varint(buf: bytes, i: int) -> tuple[int, int]:
+    result = shift = 0
+    while True:
+        if i >= len(buf) or shift > 63:
+            raise ValueError("truncated or overlong varint")
+        b = buf[i]
+        i += 1
+        result |= (b & 0x7F) << shift
+        if b < 0x80:
+            return result, i
+        shift += 7
+
+
+def _wire(buf: bytes) -> Iterator[tuple[int, int, Any]]:
+    """(field number, wire type, value: int for varints, bytes otherwise) of a message."""
+    i, n = 0, len(buf)
+    while i < n:
+        key, i = _varint(buf, i)
+        number, wire = key >> 3, key & 7
+        value: Any
+        if wire == 0:
+            value, i = _varint(buf, i)
+        elif wire in (1, 5):
+            size = 8 if wire == 1 else 4
+            value, i = buf[i : i + size], i + size
+        elif wire == 2:
+            size, i = _varint(buf, i)
+            value, i = buf[i : i + size], i + size
+        else:
+            raise ValueError(f"unsupported wire type {wire}")
+        if i > n or number == 0:
+            raise ValueError("truncated message" if i > n else "field number 0")
+        yield number, wire, value
+
+
+@functools.lru_cache(maxsize=32)
+def _descriptor_types(fds: bytes) -> dict[str, dict[int, _Field]]:
+    """{".package.Message": {field number: field}} of a FileDescriptorSet (nested types too)."""
+    types: dict[str, dict[int, _Field]] = {}
+
+    def message(prefix: str, buf: bytes) -> None:
+        name, fields, nested = "", [], []
+        for number, wire, value in _wire(buf):  # DescriptorProto: 1 name, 2 field, 3 nested
+            if wire == 2 and number == 1:
+                name = value.decode()
+            elif wire == 2 and number == 2:
+                fields.append(value)
+            elif wire == 2 and number == 3:
+                nested.append(value)
+        full = f"{prefix}.{name}"
+        out = types[full] = {}
+        for fb in fields:  # FieldDescriptorProto: 1 name, 3 number, 4 label, 5 type, 6 type_name
+            f: dict[int, Any] = {n: v for n, _, v in _wire(fb)}
+            type_name = f[6].decode() if 6 in f else ""
+            if type_name and not type_name.startswith("."):
+                raise ValueError(f"{full}: relative type name {type_name!r}")
+            out[f[3]] = _Field(f[1].decode(), f[5], type_name, f.get(4) == 3)
+        for nb in nested:
+            message(full, nb)
+
+    for number, wire, file in _wire(fds):  # FileDescriptorSet: 1 file
+        if number != 1 or wire != 2:
+            continue
+        package, messages = "", []
+        for n, w, value in _wire(file):  # FileDescriptorProto: 2 package, 4 message_type
+            if w == 2 and n == 2:
+                package = value.decode()
+            elif w == 2 and n == 4:
+                messages.append(value)
+        for m in messages:
+            message(f".{package}" if package else "", m)
+    return types
+
+
+def _signed(v: int) -> int:
+    return v - (1 << 64) if v >= 1 << 63 else v
+
+
+def _value(types: dict[str, dict[int, _Field]], f: _Field, v: Any) -> Any:
+    t = f.type
+    if t in _FIXED:
+        return struct.unpack(_FIXED[t], v)[0]
+    if t in (3, 5, 14):  # int64, int32, enum: two's complement on 64 bits
+        return _signed(v)
+    if t in (4, 13):
+        return v
+    if t in (17, 18):  # zigzag
+        return (v >> 1) ^ -(v & 1)
+    if t == 8:
+        return bool(v)
+    if t == 9:
+        return v.decode("utf-8")
+    if t == 12:
+        return bytes(v)
+    if t == 11:
+        return _decode(types, f.type_name, v)
+    raise ValueError(f"{f.name}: unsupported field type {t}")
+
+
+def _packed(f: _Field, buf: bytes) -> list[Any]:
+    if f.type in _FIXED:
+        return [x for (x,) in struct.iter_unpack(_FIXED[f.type], buf)]
+    out, i = [], 0
+    while i < len(buf):
+        v, i = _varint(buf, i)
+        out.append(_value({}, f, v))
+    return out
+
+
+def _default(f: _Field) -> Any:
+    if f.repeated:
+        return []
+    if f.type == 11:
+        return None
+    return {8: False, 9: "", 12: b""}.get(f.type, 0.0 if f.type in (1, 2) else 0)
+
+
+def _decode(types: dict[str, dict[int, _Field]], type_name: str, buf: bytes) -> dict[str, Any]:
+    fields = types.get(type_name)
+    if fields is None:
+        raise ValueError(f"type {type_name} is not in the schema")
+    out = {f.name: _default(f) for f in fields.values()}
+    for number, wire, v in _wire(buf):
+        f = fields.get(number)
+        if f is None:
+            raise ValueError(f"{type_name}: no field number {number} in the schema")
+        expected = _WIRE_TYPE.get(f.type)
+        if f.repeated and wire == 2 and expected != 2:
+            out[f.name].extend(_packed(f, v))
+            continue
+        if wire != expected:
+            raise ValueError(f"{type_name}.{f.name}: wire type {wire}, expected {expected}")
+        value = _value(types, f, v)
+        if f.repeated:
+            out[f.name].append(value)
+        else:
+            out[f.name] = value
+    if type_name in _TIME_TYPES:
+        return {"sec": out["seconds"], "nsec": out["nanos"]}
+    return out

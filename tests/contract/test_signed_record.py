@@ -22,6 +22,7 @@ from sim.bus.verdicts import VERDICT_TOPIC, RecordedVerdicts, SampleVerifier, ve
 from sim.record.mcap_io import RecordWriter, read_record
 from sim.record.recorder import FlightRecorder
 from sim.record.replay import read_run
+from sim.record.topics import decoded
 
 KEY = SigningKey(bytes(range(32)))
 OTHER = SigningKey(bytes(32))
@@ -143,7 +144,7 @@ def test_the_record_keeps_forgeries_raw_and_decodes_own_frames_only(tmp_path: Pa
     ]
     raw = [m.data for m in rec.messages if m.topic == "cdf/mav/7/out"]
     assert raw[1].startswith(_position(7, 200, 24.0))  # the evidence is kept
-    poses = [json.loads(m.data) for m in rec.messages if m.topic == "cdf/uav/7/pose"]
+    poses = [decoded(m) for m in rec.messages if m.topic == "cdf/uav/7/pose"]
     xs = [p["pose"]["position"]["y"] for p in poses]  # NED north -> ENU y
     assert xs == [1.0, 2.0, 3.0]  # not the forged 24 m
     # the replay's filtering (no key) gives the accepted frames: the forgery left out
@@ -165,7 +166,7 @@ def test_without_a_key_nothing_is_judged(tmp_path: Path) -> None:
     rec = read_record(path)
     assert "signing" not in rec.metadata["run"]
     assert VERDICT_TOPIC not in {m.topic for m in rec.messages}
-    poses = [json.loads(m.data) for m in rec.messages if m.topic == "cdf/uav/7/pose"]
+    poses = [decoded(m) for m in rec.messages if m.topic == "cdf/uav/7/pose"]
     assert len(poses) == 4  # the forgery decoded too: without a key nothing tells it apart
 
 

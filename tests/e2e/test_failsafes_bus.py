@@ -49,13 +49,14 @@ def _launch(tmp_path: Path, endpoint: str, *extra: str) -> tuple[subprocess.Pope
 
 def _events(out: Path) -> list[tuple[float, str]]:
     from sim.record.mcap_io import read_record
+    from sim.record.topics import decoded
 
     path = out / "run.mcap"
     rec = read_record(path if path.exists() else out / "run.mcap.part")
     found = []
     for m in rec.messages:
         if m.topic == "cdf/events":
-            doc = json.loads(m.data)
+            doc = decoded(m)
             found.append((m.log_time_ns / 1e9, f"uav {doc['name']}: {doc['message']}"))
     return found
 

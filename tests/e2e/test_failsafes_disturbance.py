@@ -57,11 +57,12 @@ def _fly(tmp_path: Path, scenario: Path, *disturbances: str) -> tuple[Path, str,
 
 
 def _channel(out: Path, topic: str) -> list[tuple[float, dict[str, Any]]]:
-    """(simulated time s, decoded JSON) of every message of one channel of run.mcap."""
+    """(simulated time s, decoded message) of every message of one channel of run.mcap."""
     from sim.record.mcap_io import read_record
+    from sim.record.topics import decoded
 
     rec = read_record(out / "run.mcap")
-    return [(m.log_time_ns / 1e9, json.loads(m.data)) for m in rec.messages if m.topic == topic]
+    return [(m.log_time_ns / 1e9, decoded(m)) for m in rec.messages if m.topic == topic]
 
 
 def _events(out: Path, sysid: int) -> list[tuple[float, str]]:

@@ -216,6 +216,7 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
     from mcap.reader import make_reader
 
     from sim.record.mcap_io import read_messages, read_record
+    from sim.record.topics import decoded
 
     ep, start, tmp = fleet["endpoint"], fleet["start"], fleet["dir"]
     clean, killed = tmp / "clean.mcap", tmp / "killed.mcap"
@@ -270,7 +271,7 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
     assert "0 sequence gaps" in rec.expect("record stopped")
     # 2. decoded channels agree with the raw frames (pymavlink decodes them here)
     positions = [f for f in frames[2] if f.get_type() == "LOCAL_POSITION_NED"]
-    poses = [json.loads(m.data) for m in messages if m.topic == "cdf/uav/2/pose"]
+    poses = [decoded(m) for m in messages if m.topic == "cdf/uav/2/pose"]
     assert len(poses) == len(positions) > 100
     for f, p in zip(positions, poses, strict=True):
         assert p["frame_id"] == "world"
@@ -281,7 +282,7 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
         assert (pos["x"], pos["y"], pos["z"]) == pytest.approx((f.y, f.x, -f.z), abs=1e-6)
     pose_log_ns = [m.log_time_ns for m in messages if m.topic == "cdf/uav/2/pose"]
     assert pose_log_ns == [f.time_boot_ms * 1_000_000 for f in positions]
-    events = [json.loads(m.data) for m in messages if m.topic == "cdf/events"]
+    events = [decoded(m) for m in messages if m.topic == "cdf/events"]
     assert {e["name"] for e in events} == {"1", "2", "3", "4"}
     assert all(e["message"].startswith("step ") and e["level"] == 2 for e in events)
     setpoints = [json.loads(m.data) for m in messages if m.topic == "cdf/uav/3/setpoint_full"]

@@ -106,6 +106,7 @@ def test_mcap_safety_channel_and_rerun_plots_are_the_same_figures(run: Path) -> 
 def test_summary_json_agrees_with_the_channels(run: Path) -> None:
     from ground_station.plan_io import load_plan, plan_alphas
     from sim.record.mcap_io import read_messages
+    from sim.record.topics import decoded
     from sim.run.metrics import flight_metrics
 
     summary = json.loads((run / "summary.json").read_text())
@@ -127,7 +128,7 @@ def test_summary_json_agrees_with_the_channels(run: Path) -> None:
     poses: dict[int, dict[int, list[float]]] = {}
     for m in read_messages(run / "run.mcap"):
         if m.topic.startswith("cdf/uav/") and m.topic.endswith("/pose"):
-            p = json.loads(m.data)["pose"]["position"]
+            p = decoded(m)["pose"]["position"]
             poses.setdefault(m.log_time_ns, {})[int(m.topic.split("/")[2])] = [
                 p["x"],
                 p["y"],

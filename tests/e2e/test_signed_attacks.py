@@ -179,6 +179,7 @@ def _assert_the_record_keeps_forgeries_raw_only(path: Path) -> None:
     setpoints never the forged one)."""
     from sim.bus.verdicts import VERDICT_TOPIC
     from sim.record.mcap_io import read_record
+    from sim.record.topics import decoded
 
     rec = read_record(path)
     assert rec.metadata["run"]["signing"].startswith("key ")
@@ -191,7 +192,7 @@ def _assert_the_record_keeps_forgeries_raw_only(path: Path) -> None:
     assert refused.get((ATTACKER, "unsigned"), 0) > 0, refused  # the disarms
     assert refused.get((3, "unsigned"), 0) > 0, refused  # the false track and CRITICAL
     assert refused.get((245, "bad_signature"), 0) > 0, refused  # LAND with another key
-    poses = [json.loads(m.data) for m in rec.messages if m.topic == "cdf/uav/3/pose"]
+    poses = [decoded(m) for m in rec.messages if m.topic == "cdf/uav/3/pose"]
     assert poses and all(abs(p["pose"]["position"]["x"]) < 20.0 for p in poses)
     assert refused.get((1, "unsigned"), 0) > 0, refused  # the forged leader setpoint
     # ... which is stamped t = 0 at 10 m up: at t = 0 leader 1 is on the ground

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -15,7 +16,7 @@ from sim.record.mcap_io import (
     read_messages,
     read_record,
 )
-from sim.record.topics import ChannelSpec, decoded_channel, raw_channel
+from sim.record.topics import ChannelSpec, decoded, decoded_channel, raw_channel
 
 pytestmark = pytest.mark.unit
 
@@ -55,7 +56,7 @@ def test_round_trip_with_summary(tmp_path: Path) -> None:
     assert rec.complete and rec.attachments == {"plan.json": b"{}"}
     assert rec.metadata == {"run": {"scenario": "test"}}
     pose = next(m for m in got if m.topic == "cdf/uav/1/pose")
-    assert pose.schema_name == "foxglove.PoseInFrame" and pose.message_encoding == "json"
+    assert pose.schema_name == "foxglove.PoseInFrame" and pose.message_encoding == "protobuf"
     raw = next(m for m in got if m.topic == "cdf/mav/1/out")
     assert raw.schema_name == "" and raw.message_encoding == "mavlink2"
     # mcap's own seeking reader agrees and finds the summary
@@ -65,6 +66,10 @@ def test_round_trip_with_summary(tmp_path: Path) -> None:
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == 1000
         assert len(summary.chunk_indexes) > 10  # bounded chunks
+        schemas = {s.name: s for s in summary.schemas.values()}
+        pose_schema = schemas["foxglove.PoseInFrame"]
+        assert pose_schema.encoding == "protobuf"
+        assert pose_schema.data == decoded_channel("cdf/uav/1/pose").schema_data
         ours = [(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages()]
     assert ours == sent
 
@@ -184,10 +189,10 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     run = rec.metadata["run"]
     assert run["scenario"] == "small" and run["sysids"] == "1,2,3,4,5,6"
     assert float(run["lambda_min"]) == pytest.approx(ctx.monitor.lambda_min)
-    by_topic: dict[str, list[dict[str, object]]] = {}
+    by_topic: dict[str, list[dict[str, Any]]] = {}
     for m in rec.messages:
-        if m.message_encoding == "json":
-            by_topic.setdefault(m.topic, []).append(json.loads(m.data))
+        if m.topic.startswith(("cdf/uav/", "cdf/fleet/", "cdf/world/", "cdf/events")):
+            by_topic.setdefault(m.topic, []).append(decoded(m))
     safety = by_topic["cdf/fleet/safety"]
     assert len(safety) == 30  # every fleet sample (10 Hz)
     assert safety[0]["required_separation_m"] == pytest.approx(0.6)
@@ -198,12 +203,18 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     grids = by_topic["cdf/world/presence"]
     assert len(grids) == 1  # a static field: once
     g = grids[0]
-    assert isinstance(g["column_count"], int) and isinstance(g["data"], str)
-    assert g["fields"] == [{"name": "presence", "offset": 0, "type": 7}]
+    assert isinstance(g["column_count"], int) and isinstance(g["data"], bytes)
+    assert g["fields"] == [{"name": "presence", "offset": 0, "type": 7}]  # FLOAT32
+    assert len(g["data"]) == g["row_stride"] * (len(g["data"]) // g["row_stride"]) > 0
     scenes = by_topic["cdf/fleet/scene"]
     assert len(scenes) == 31  # the first tick, then every 0.1 s
-    ids = {e["id"] for e in scenes[-1]["entities"]}  # type: ignore[attr-defined]
+    ids = {e["id"] for e in scenes[-1]["entities"]}
     assert ids == {"leaders", "nfz/0", "person/0"}
+    person = next(e for e in scenes[-1]["entities"] if e["id"] == "person/0")
+    assert person["spheres"][0]["pose"]["orientation"]["w"] == 1.0
+    encodings = {m.topic: m.message_encoding for m in rec.messages}
+    assert encodings["cdf/fleet/scene"] == encodings["cdf/uav/2/pose"] == "protobuf"
+    assert encodings["cdf/fleet/safety"] == encodings["cdf/uav/4/deviation"] == "json"
     schemas = {m.topic: m.schema_name for m in rec.messages}
     assert schemas["cdf/fleet/scene"] == "foxglove.SceneUpdate"
     assert schemas["cdf/world/presence"] == "foxglove.Grid"
