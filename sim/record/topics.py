@@ -16,15 +16,23 @@ arrival.
 | `cdf/mav/<sysid>/in` | `mavlink2` | none (id 0) | bus sample bytes, unchanged |
 | `cdf/sim/clock` | `cdf.clock` | none (id 0) | `fleet_wire.clock.ClockTick` bytes |
 | `cdf/sim/world` | `json` | none (id 0) | `{"t_s", "people": [{"x_m", "y_m"}]}` |
-| `cdf/uav/<sysid>/pose` | `json` | `foxglove.PoseInFrame` | LOCAL_POSITION_NED + ATTITUDE |
+| `cdf/uav/<sysid>/pose` | `protobuf` | `foxglove.PoseInFrame` | LOCAL_POSITION_NED + ATTITUDE |
 | `cdf/uav/<sysid>/attitude` | `json` | `cdf.Attitude` | roll, pitch, yaw (rad, ENU) |
-| `cdf/uav/<sysid>/setpoint` | `json` | `foxglove.PoseInFrame` | POSITION_TARGET_LOCAL_NED |
+| `cdf/uav/<sysid>/setpoint` | `protobuf` | `foxglove.PoseInFrame` | POSITION_TARGET_LOCAL_NED |
 | `cdf/uav/<sysid>/setpoint_full` | `json` | `cdf.Setpoint` | position, velocity, accel |
 | `cdf/uav/<sysid>/deviation` | `json` | `cdf.Deviation` | abs(r_i - r_i,HT) vs delta |
-| `cdf/fleet/scene` | `json` | `foxglove.SceneUpdate` | triangle, no-fly zones, people |
-| `cdf/world/presence` | `json` | `foxglove.Grid` | Pr(Human) on the scenario's bounds |
+| `cdf/fleet/scene` | `protobuf` | `foxglove.SceneUpdate` | triangle, no-fly zones, people |
+| `cdf/world/presence` | `protobuf` | `foxglove.Grid` | Pr(Human) on the scenario's bounds |
 | `cdf/fleet/safety` | `json` | `cdf.Safety` | separation, lambdas, NFZ clearance |
-| `cdf/events` | `json` | `foxglove.Log` | STATUSTEXT, name = sysid |
+| `cdf/events` | `protobuf` | `foxglove.Log` | STATUSTEXT, name = sysid |
+
+**protobuf**: the Foxglove well-known types, encoded by foxglove-sdk (`foxglove.messages`);
+the schema (encoding `protobuf`) is the type's FileDescriptorSet as the SDK gives it. Foxglove
+and rerun's MCAP importer read them as data: `rerun mcap convert` turns the poses into
+InstancePoses3D (translations, quaternions) and the events into TextLog. **json** (schema
+encoding `jsonschema`): the project's own types `cdf.*`, for which no Foxglove type fits:
+Foxglove opens them (plots of any field); rerun's importer keeps them as raw message blobs.
+`decoded(message)` reads a message of either kind back as a dict.
 
 **mavlink2**: a message's data is the bus sample's payload unchanged: one or more MAVLink 2
 frames, which may be split or merged across messages exactly as on the bus; a reader runs one
