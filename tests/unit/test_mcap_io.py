@@ -205,7 +205,7 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     g = grids[0]
     assert isinstance(g["column_count"], int) and isinstance(g["data"], bytes)
     assert g["fields"] == [{"name": "presence", "offset": 0, "type": 7}]  # FLOAT32
-    assert len(g["data"]) == g["row_stride"] * (len(g["data"]) // g["row_stride"]) > 0
+    assert g["data"] and len(g["data"]) % g["row_stride"] == 0  # whole rows of float32
     scenes = by_topic["cdf/fleet/scene"]
     assert len(scenes) == 31  # the first tick, then every 0.1 s
     ids = {e["id"] for e in scenes[-1]["entities"]}
