@@ -1,25 +1,24 @@
 """Onboard logs merged into a replay (`python -m sim replay RUN.mcap --onboard FILE...`).
 
-A vehicle's onboard log (`vehicle-<sysid>.mcap`, `vehicle.onboard_log`) holds what never
-crosses the link: the 14-state, the autopilot's desired state, the outer loop's command and
-the inner loop's inputs at the 50 Hz control rate, and every autopilot event. A replay that
-is given these files adds them to the rerun recording it rebuilds from the bus record, on the
-same `sim_time` timeline (both use simulated time since the run's start), and lays them out in
-a second blueprint tab, "onboard":
+A vehicle's onboard log (`vehicle-<sysid>.ulg`, a ULog written by `vehicle.onboard_log`)
+holds what never crosses the link: the 14-state, the autopilot's desired state, the outer
+loop's command and the inner loop's inputs at the 50 Hz control rate, and every autopilot
+event. A replay that is given these files reads them with pyulog
+(`vehicle.onboard_log.read_onboard_ulog`), adds them to the rerun recording it rebuilds from
+the bus record, on the same `sim_time` timeline (both use simulated time since the run's
+start), and lays them out in a second blueprint tab, "onboard":
 
 | entity | what (units) |
 |---|---|
 | `cdf/uav/<sysid>/onboard/<column>` | one scalar series per column of `ONBOARD_VIEWS` |
-| `cdf/uav/<sysid>/onboard/events` | the autopilot's events (mode changes, items, rejections) |
+| `cdf/uav/<sysid>/onboard/events` | the autopilot's events (modes, items, rejections), leveled |
 
-Foxglove opens the bus record and the onboard logs together natively (several MCAP files
-at once); this is the same merge for rerun.
+PX4's own tools open the onboard logs directly (PlotJuggler, Flight Review, pyulog); this is
+the merge with the bus record for rerun.
 """
 
 from __future__ import annotations
 
-import json
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +27,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sim.errors import SimError
-from sim.record.mcap_io import McapFileError, read_record
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -54,8 +52,6 @@ ONBOARD_VIEWS: dict[str, tuple[str, ...]] = {
 }
 """Blueprint view name -> the onboard columns (`vehicle.onboard_log.ROW_COLUMNS`) it plots."""
 
-_NAME = re.compile(r"vehicle-(\d+)\.mcap(\.part)?$")
-
 
 class OnboardLogError(SimError, ValueError):
     """An onboard log that cannot be merged (one line naming the file and what is wrong)."""
@@ -63,11 +59,12 @@ class OnboardLogError(SimError, ValueError):
 
 @dataclass(frozen=True)
 class OnboardLog:
-    """One vehicle's onboard log, read: rows (n, ROW_SIZE) in time order, and its events."""
+    """One vehicle's onboard log, read: rows (n, ROW_SIZE) in time order, and its events;
+    truncated: the .part of a run that did not close it."""
 
     sysid: int
     rows: np.ndarray
-    events: tuple[tuple[float, str, str], ...]  # (t_s, kind, text)
+    events: tuple[tuple[float, str, str, str], ...]  # (t_s, kind, text, ULog level name)
     truncated: bool
 
 
@@ -76,40 +73,31 @@ def onboard_path(sysid: int) -> str:
 
 
 def read_onboard_log(path: str | Path) -> OnboardLog:
-    """A `vehicle-<sysid>.mcap` (or the `.part` of a killed run, up to its last chunk)."""
-    from vehicle.onboard_log import decode_rows, events_topic, state_topic
+    """A `vehicle-<sysid>.ulg` (or the `.part` of a killed run, up to its last whole message)."""
+    from vehicle.onboard_log import read_onboard_ulog, sysid_of_name
 
     p = Path(path)
-    match = _NAME.search(p.name)
-    if match is None:
-        raise OnboardLogError(f"--onboard {p}: expected a file named vehicle-<sysid>.mcap")
-    sysid = int(match.group(1))
+    sysid = sysid_of_name(p.name)
+    if sysid is None:
+        raise OnboardLogError(f"--onboard {p}: expected a file named vehicle-<sysid>.ulg")
     try:
-        record = read_record(p)
-    except McapFileError as exc:
-        raise OnboardLogError(f"--onboard {p}: {exc}") from exc
+        table = read_onboard_ulog(p)
     except OSError as exc:
         raise OnboardLogError(f"--onboard {p}: cannot read: {exc.strerror or exc}") from exc
-    state, events_key = state_topic(sysid), events_topic(sysid)
-    blocks: list[np.ndarray] = []
-    events: list[tuple[float, str, str]] = []
-    for m in record.messages:
-        if m.topic == state:
-            try:
-                blocks.append(decode_rows(bytes(m.data)))
-            except ValueError as exc:
-                raise OnboardLogError(f"--onboard {p}: {exc}") from exc
-        elif m.topic == events_key:
-            try:
-                doc = json.loads(m.data)
-                events.append((float(doc["t_s"]), str(doc["kind"]), str(doc.get("text", ""))))
-            except (ValueError, KeyError, TypeError) as exc:
-                raise OnboardLogError(f"--onboard {p}: bad event message ({exc})") from exc
-    if not blocks:
-        raise OnboardLogError(f"--onboard {p}: no {state} messages (not vehicle {sysid}'s log)")
-    rows = np.concatenate(blocks)
-    rows = rows[np.argsort(rows[:, 0], kind="stable")]
-    return OnboardLog(sysid, rows, tuple(events), not record.complete)
+    except ValueError as exc:
+        raise OnboardLogError(f"--onboard {p}: {exc}") from exc
+    if table.sysid != sysid:
+        raise OnboardLogError(
+            f"--onboard {p}: the log of vehicle {table.sysid} (MAV_SYS_ID), not of vehicle {sysid}"
+        )
+    if not len(table.rows):
+        raise OnboardLogError(f"--onboard {p}: no logged steps")
+    return OnboardLog(sysid, table.rows, table.events, p.name.endswith(".part"))
+
+
+_RERUN_LEVELS = {"EMERGENCY": "CRITICAL", "ALERT": "CRITICAL", "CRITICAL": "CRITICAL",
+                 "ERROR": "ERROR", "WARNING": "WARN", "DEBUG": "DEBUG"}  # fmt: skip
+"""rerun's TextLog level of a ULog level (INFO for NOTICE, INFO and unknown ones)."""
 
 
 def log_onboard(rec: rr.RecordingStream, logs: Sequence[OnboardLog]) -> int:
@@ -140,8 +128,8 @@ def log_onboard(rec: rr.RecordingStream, logs: Sequence[OnboardLog]) -> int:
                 f"{base}/events",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                 columns=rr.TextLog.columns(
-                    text=[f"UAV {log.sysid} {kind}: {text}" for _, kind, text in log.events],
-                    level=["WARN" if kind == "rejected" else "INFO" for _, kind, _ in log.events],
+                    text=[f"UAV {log.sysid} {e[1]}: {e[2]}" for e in log.events],
+                    level=[_RERUN_LEVELS.get(e[3], "INFO") for e in log.events],
                 ),
                 recording=rec,
             )
