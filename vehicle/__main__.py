@@ -8,7 +8,7 @@
 
 hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
 own MAVLink system, in one process (`vehicle.bus_link`); with --log-dir each vehicle writes
-its onboard log DIR/vehicle-<sysid>.mcap (`vehicle.onboard_log`). Each --disturbance
+its onboard log DIR/vehicle-<sysid>.ulg (`vehicle.onboard_log`). Each --disturbance
 (repeatable) pushes hosted vehicle SYSID with the acceleration (AE east, AN north, AU up,
 m/s^2) during [T_S, T_S + DURATION_S) of simulated time, a gust its autopilot does not know
 of (`vehicle.disturbance`). With --key-file (the fleet's MAVLink signing key, 64 hex digits
@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--name", help="lockstep participant name (default: vehicles-<ids>)")
     parser.add_argument("--connect", action="append", default=None,
                         help="zenoh router endpoint (default tcp/127.0.0.1:7447)")  # fmt: skip
-    parser.add_argument("--log-dir", help="write the onboard logs DIR/vehicle-<sysid>.mcap")
+    parser.add_argument("--log-dir", help="write the onboard logs DIR/vehicle-<sysid>.ulg")
     parser.add_argument("--period-s", type=float, default=None,
                         help="lockstep period (simulated s per step; default 0.1)")  # fmt: skip
     parser.add_argument("--gcs-link-wall-s", type=float, default=None,

@@ -6,7 +6,7 @@ encoding "mavlink2"; `cdf/sim/clock`; `cdf/sim/world`) are fed, in log-time orde
 `sim.view.pipeline.RerunFleetView` the live view uses, with t_s = log time (simulated ns since
 the run start). The decoded Foxglove channels are not read: the raw bytes are the record.
 
-With --onboard the vehicles' onboard logs (DIR/vehicle-<sysid>.mcap) are merged in as well
+With --onboard the vehicles' onboard logs (DIR/vehicle-<sysid>.ulg) are merged in as well
 (`sim.record.onboard`: state, commands and autopilot events on the same timeline, in an
 "onboard" blueprint tab). Without --save the recording goes to a spawned viewer.
 
@@ -198,7 +198,7 @@ def replay(
 ) -> int:
     """Rebuild the recording of RUN.mcap (to `save`, else a spawned viewer); 0 on success.
 
-    onboard: vehicles' onboard logs (vehicle-<sysid>.mcap) to merge in (`sim.record.onboard`).
+    onboard: vehicles' onboard logs (vehicle-<sysid>.ulg) to merge in (`sim.record.onboard`).
     """
     from sim.record.onboard import log_onboard, merged_blueprint, read_onboard_log
     from sim.view.pipeline import (
@@ -262,8 +262,8 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: spawn a rerun viewer)")  # fmt: skip
     parser.add_argument("--export-tlog", metavar="FILE.tlog",
                         help="also write the MAVLink frames as a telemetry log")  # fmt: skip
-    parser.add_argument("--onboard", nargs="+", default=[], metavar="VEHICLE.mcap",
-                        help="merge these onboard logs (DIR/vehicle-<sysid>.mcap) into the "
+    parser.add_argument("--onboard", nargs="+", default=[], metavar="VEHICLE.ulg",
+                        help="merge these onboard logs (DIR/vehicle-<sysid>.ulg) into the "
                         "recording, in an 'onboard' blueprint tab")  # fmt: skip
 
 

@@ -37,7 +37,7 @@ flight, and the bus run's recorder is its own process too); the flight is this p
 
 Vehicle and ground samples carry their simulated send time (`sent_t_ns`: t_k, or t = 0 at
 the gate); publish times are wall ns. With `record`, each vehicle's onboard log
-(`vehicle.onboard_log`, DIR/vehicle-<sysid>.mcap) is written too, as the vehicle processes
+(`vehicle.onboard_log`, DIR/vehicle-<sysid>.ulg) is written too, as the vehicle processes
 write it.
 
 Measured against the plan (not against the vehicles' own guidance), from the true states
@@ -448,7 +448,7 @@ def run_in_process(
     Writes LOG_DIR/plan.json, the plan's figures (unless figures=False), LOG_DIR/events.jsonl
     (every autopilot event, one JSON object per line, in simulated time), with `record`
     LOG_DIR/run.mcap (what would have crossed the bus, as the recorder writes it: plan.json
-    and the scenario file attached) and the onboard logs LOG_DIR/vehicle-<sysid>.mcap,
+    and the scenario file attached) and the onboard logs LOG_DIR/vehicle-<sysid>.ulg,
     LOG_DIR/ground_station.json (`procedure_report`) and LOG_DIR/summary.json (atomically,
     last).
     """

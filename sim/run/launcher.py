@@ -124,7 +124,7 @@ class LaunchConfig:
     figures: bool = True
     status: bool | None = None  # the ground station's live status (None: if a terminal)
     rerun: tuple[str, ...] = ("save",)  # spawn | connect [URL] | save [FILE] | off
-    record: bool = True  # DIR/run.mcap and DIR/vehicle-<sysid>.mcap
+    record: bool = True  # DIR/run.mcap and DIR/vehicle-<sysid>.ulg
     step_deadline_s: float | None = None  # the world's --step-deadline-s (None: its default)
     link_loss: LinkLossConfig | None = None  # a lossy ground-station link (the fly options)
     disturbances: tuple[Disturbance, ...] = ()  # simulated pushes (vehicle.disturbance)

@@ -175,14 +175,31 @@ def test_bad_input_is_one_line_exit_2(tmp_path: Path) -> None:
     assert len(bad.stderr.splitlines()) == 1 and "Traceback" not in bad.stderr
 
 
+def _onboard_log(tmp_path: Path, sysid: int) -> Path:
+    """A few steps of vehicle `sysid`'s onboard log, written in tmp_path/onboard."""
+    from vehicle.host import VehicleConfig, VehicleHost
+    from vehicle.onboard_log import OnboardLog, OnboardLogConfig, log_path
+
+    host = VehicleHost([VehicleConfig(sysid=sysid)])
+    log = OnboardLog(OnboardLogConfig(tmp_path / "onboard"), host)
+    for k in range(1, 4):
+        host.step(k * 0.02)
+        log.after_step(k * 0.02)
+    log.close()
+    return log_path(tmp_path / "onboard", sysid)
+
+
 def test_bad_onboard_logs_are_one_line_exit_2(run_mcap: Path, tmp_path: Path) -> None:
     """A missing, misnamed or foreign onboard log: exit 2 naming it, and no .rrd written."""
-    foreign = tmp_path / "vehicle-99.mcap"
-    foreign.write_bytes(run_mcap.read_bytes())  # an MCAP, but not vehicle 99's onboard log
+    not_ulog = tmp_path / "vehicle-98.ulg"
+    not_ulog.write_bytes(run_mcap.read_bytes())  # an MCAP, not a ULog
+    foreign = tmp_path / "vehicle-99.ulg"
+    foreign.write_bytes(_onboard_log(tmp_path, 2).read_bytes())  # vehicle 2's, renamed
     for onboard, expected in (
-        (tmp_path / "vehicle-3.mcap", "vehicle-3.mcap: cannot read"),
-        (run_mcap, "expected a file named vehicle-<sysid>.mcap"),
-        (foreign, "no cdf/uav/99/onboard/state messages"),
+        (tmp_path / "vehicle-3.ulg", "vehicle-3.ulg: cannot read"),
+        (run_mcap, "expected a file named vehicle-<sysid>.ulg"),
+        (not_ulog, "vehicle-98.ulg: not a ULog file"),
+        (foreign, "the log of vehicle 2 (MAV_SYS_ID), not of vehicle 99"),
     ):
         rrd = tmp_path / "o.rrd"
         proc = _run(sys.executable, "-m", "sim", "replay", run_mcap, "--save", rrd,

@@ -127,7 +127,7 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
         gs = json.loads((out / "ground_station.json").read_text())
         assert gs["gate"]["honoured"], (gs["gate"], gs["supervision"])
         n = summary["vehicles"]
-        assert {f"vehicle-{i}.mcap" for i in range(1, n + 1)} <= {p.name for p in out.iterdir()}
+        assert {f"vehicle-{i}.ulg" for i in range(1, n + 1)} <= {p.name for p in out.iterdir()}
         assert (out / "run.rrd").stat().st_size > 0
         records.append(_decoded_messages(out / "run.mcap"))
         # every frame a vehicle sent is in the record: sequence numbers without gaps
@@ -148,7 +148,7 @@ def test_small_scenario_flies_twice_with_identical_telemetry(tmp_path: Path) -> 
     # a replay merges the onboard logs in: every row at the 50 Hz control rate, every event
     from sim.record.onboard import read_onboard_log
 
-    onboard = sorted((tmp_path / "run0").glob("vehicle-*.mcap"))
+    onboard = sorted((tmp_path / "run0").glob("vehicle-*.ulg"))
     merged = tmp_path / "merged.rrd"
     proc = subprocess.run(
         [sys.executable, "-m", "sim", "replay", tmp_path / "run0" / "run.mcap",

@@ -182,11 +182,11 @@ def test_case_flies_within_theorem_bounds(case: str, tmp_path: Path) -> None:
     if case == "case1":
         counts = _check_record(out, 18, scenario_toml=(SCENARIOS / "case1.toml").read_bytes())
         assert "cdf/sim/world" not in counts  # nobody walks in case 1
-        assert sorted(p.name for p in out.glob("vehicle-*.mcap")) == sorted(
-            f"vehicle-{s}.mcap" for s in range(1, 19)
+        assert sorted(p.name for p in out.glob("vehicle-*.ulg")) == sorted(
+            f"vehicle-{s}.ulg" for s in range(1, 19)
         )
     else:
-        assert not list(out.glob("*.mcap*"))
+        assert not list(out.glob("*.mcap*")) and not list(out.glob("*.ulg*"))
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +210,7 @@ def small_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Pa
 def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Path]) -> None:
     from fleet_wire.mavlink import CMD_START_MISSION_AT, MavlinkCodec, decode_start_at
     from sim.record.mcap_io import read_messages
-    from vehicle.onboard_log import decode_rows, state_topic
+    from vehicle.onboard_log import log_path, read_onboard_ulog
 
     toml, out, _ = small_runs
     summary = json.loads((out / "summary.json").read_text())
@@ -238,9 +238,7 @@ def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Pat
     assert starts == {s: (245, 25_000_000_000, 26.0) for s in range(1, 7)}
     # the onboard logs: every control step of every vehicle
     for s in range(1, 7):
-        rows = [decode_rows(m.data) for m in read_messages(out / f"vehicle-{s}.mcap")
-                if m.topic == state_topic(s)]  # fmt: skip
-        n = sum(len(r) for r in rows)
+        n = len(read_onboard_ulog(log_path(out, s)).rows)
         assert n == round(summary["sim_time_s"] / 0.02), (s, n)
 
 
