@@ -20,7 +20,8 @@
         [--key-file K] [--bus-credentials FILE | --bus-auth-stdin]
     python -m sim view --plan PLAN.json [--connect EP] [--rerun spawn|connect|save|off]
                        [--rerun-target URL|FILE]
-    python -m sim replay RUN.mcap [--save FILE.rrd] [--export-tlog FILE.tlog]
+    python -m sim replay RUN.mcap [--rerun spawn|connect|save|off [--rerun-target URL|FILE]]
+                         [--save FILE.rrd] [--export-tlog FILE.tlog] [--onboard F ...]
     python -m sim record --out FILE.mcap [--connect EP] [--plan PLAN.json] [--scenario S.toml]
                          [--rerun spawn|connect|save|off [--rerun-target URL|FILE]]
 
@@ -29,7 +30,9 @@ fewer human messages: `logging` DEBUG or WARNING instead of INFO, on stderr) may
 after the command, and `sim run` passes them on to the world, recorder and view it starts.
 Machine-read lines (ready lines, `fleet_wire.readiness`; JSON counts lines) stay on stdout
 whatever the level. `--rerun MODE` takes one word; the viewer's URL (connect) or the .rrd
-file (save) is `--rerun-target`.
+file (save) is `--rerun-target`. No command spawns a viewer unless asked (`--rerun spawn`:
+the rerun executable beside the interpreter; on a headless host, exit 2 with the recipe of
+the web viewer).
 
 Exit status: 0 success (for `run`: the mission completed within every safety bound); 1 the
 mission flew but did not complete or broke a bound (see DIR/summary.json), or a run that
@@ -222,13 +225,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim.run.inprocess import run_in_process
-    from sim.view.pipeline import parse_rerun_sink, rerun_words
+    from sim.view.pipeline import check_spawn, parse_rerun_sink, rerun_words
     from vehicle.disturbance import parse_disturbances
 
     rerun = rerun_words(args.rerun, args.rerun_target, save_needs_target=False)
     assert rerun is not None  # `run` has a default mode
-    if rerun != ["save"]:  # `save` alone: DIR/run.rrd
-        parse_rerun_sink(rerun)  # ViewInputError (exit 2) before anything runs
+    # ViewInputError (exit 2) before anything runs (`save` alone: DIR/run.rrd); a spawn on
+    # a headless host or without a rerun executable too
+    if rerun != ["save"] and parse_rerun_sink(rerun).mode == "spawn":
+        check_spawn()
     disturbances = parse_disturbances(args.disturbance)  # VehicleConfigError: exit 2
     if args.in_process:
         if disturbances:

@@ -8,9 +8,11 @@
 --no-figures --no-status --rerun off`, in-process with `--telemetry-digest`) and keeps, per
 run: the deterministic figures of summary.json (separation, deviation, clearance, mission
 times, failsafes, the telemetry digests), and a digest of every decoded MCAP channel (the
-`cdf/uav/...`, `cdf/fleet/...` and `cdf/events` topics) per `BUCKET_S` of log time: the SHA-256
-of (log_time_ns, data) of its messages in file order, or for `cdf/events` of the sorted
-messages (STATUSTEXTs at one instant arrive in wall-time order). Raw channels (`cdf/mav/...`,
+`cdf/uav/...`, `cdf/fleet/...` and `cdf/events` topics) per `BUCKET_S` of simulated time: the
+SHA-256 of (t_ns, data) of its messages in file order, or for `cdf/events` of the sorted
+messages (STATUSTEXTs at one instant arrive in wall-time order). t_ns is the simulated time,
+log_time - the run's epoch recorded in the file (`sim.record.mcap_io`, "Time base": 0 in a
+record from before the epoch), so that runs with different epochs compare. Raw channels (`cdf/mav/...`,
 `cdf/sim/...`) are left out: their log time of the ground station's and the clock's samples
 is the last tick seen, which zenoh may deliver after the frames it caused (`sim.record.topics`).
 
@@ -37,7 +39,7 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 BUCKET_S = 10.0
-"""Log-time bucket of the channel digests (simulated s)."""
+"""Simulated-time bucket of the channel digests (s)."""
 SUMMARY_KEYS = (
     "vehicles", "delta_m", "required_separation_m", "max_deviation_m", "min_separation_m",
     "min_nfz_clearance_m", "nfz_violations", "mission_complete", "mission_start_s",
@@ -51,7 +53,7 @@ UNORDERED_TOPICS = ("cdf/events",)
 
 def fly(scenario: str, mode: str, out: Path) -> dict[str, Any]:
     """One run's record (module doc)."""
-    from sim.record.mcap_io import read_messages
+    from sim.record.mcap_io import read_record
 
     cmd = [sys.executable, "-m", "sim", "run", str(REPO / "sim" / "scenarios" / f"{scenario}.toml"),
            "--log-dir", str(out), "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
@@ -63,12 +65,15 @@ def fly(scenario: str, mode: str, out: Path) -> dict[str, Any]:
     summary = json.loads((out / "summary.json").read_text())
     buckets: dict[str, dict[int, list[bytes]]] = defaultdict(lambda: defaultdict(list))
     end_ns = 0
-    for m in read_messages(out / "run.mcap"):
+    rec = read_record(out / "run.mcap")
+    epoch_ns = rec.epoch_ns
+    for m in rec.messages:
         if not m.topic.startswith(DECODED_PREFIXES):
             continue
-        end_ns = max(end_ns, m.log_time_ns)
-        k = int(m.log_time_ns // int(BUCKET_S * 1e9))
-        buckets[m.topic][k].append(m.log_time_ns.to_bytes(8, "little") + m.data)
+        t_ns = m.log_time_ns - epoch_ns  # simulated
+        end_ns = max(end_ns, t_ns)
+        k = int(t_ns // int(BUCKET_S * 1e9))
+        buckets[m.topic][k].append(t_ns.to_bytes(8, "little") + m.data)
     channels: dict[str, dict[str, str]] = {}
     for topic, by_bucket in sorted(buckets.items()):
         digests = {}

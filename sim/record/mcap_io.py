@@ -18,6 +18,12 @@ fails on it. `read_record(path)` first walks the record framing (opcode, length)
 end of the last complete record, then runs mcap's `StreamReader` over that prefix only (with
 chunk CRCs checked) and stops quietly at the first record it cannot read: it returns every
 message of every complete chunk, in file order, and never raises on a truncated tail.
+
+**Time base.** A flight record's log times are the run's epoch (UTC wall time in ns at the
+start of the run, decided once per run and recorded as `epoch_ns` in the `run` metadata
+record) plus simulated time, so that viewers show real dates and every file of a run shares
+one timeline. A reader gets simulated time back as log_time - epoch (`run_epoch_ns`,
+`RecoveredRecord.epoch_ns` and `sim_time_ns`; a record without an epoch has 0).
 """
 
 from __future__ import annotations
@@ -185,6 +191,36 @@ class RecoveredRecord:
     attachments: Mapping[str, bytes] = field(default_factory=dict)
     metadata: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
     complete: bool = False
+
+    @property
+    def epoch_ns(self) -> int:
+        """The run's epoch (`run_epoch_ns` of the file's metadata)."""
+        return run_epoch_ns(self.metadata)
+
+    def sim_time_ns(self, message: RecordedMessage) -> int:
+        """A message's simulated time: its log time minus the run's epoch (ns)."""
+        return message.log_time_ns - self.epoch_ns
+
+
+EPOCH_KEY = "epoch_ns"
+"""The key of the run's epoch in the `run` metadata record (decimal ns since the Unix epoch)."""
+
+
+def run_epoch_ns(metadata: Mapping[str, Mapping[str, str]]) -> int:
+    """The run's epoch (ns since the Unix epoch, UTC) of a record's metadata: every log time
+    is epoch + simulated ns since the run's start. 0 for a record without one (written
+    before the epoch was recorded: its log times are simulated time). McapFileError if the
+    value is not a non-negative integer."""
+    text = metadata.get("run", {}).get(EPOCH_KEY)
+    if text is None:
+        return 0
+    try:
+        epoch = int(text)
+    except ValueError:
+        raise McapFileError(f"metadata run.{EPOCH_KEY}: not an integer ({text!r})") from None
+    if epoch < 0:
+        raise McapFileError(f"metadata run.{EPOCH_KEY}: negative ({epoch})")
+    return epoch
 
 
 def complete_prefix_bytes(stream: IO[bytes], size: int) -> int:

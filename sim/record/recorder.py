@@ -1,20 +1,28 @@
 """The recorder (`python -m sim record`): every bus sample into one MCAP, raw and decoded.
 
     python -m sim record --connect EP --out FILE.mcap [--plan plan.json] [--scenario S.toml]
+        [--epoch-ns NS]
 
 It subscribes `cdf/**` on the fleet's router and writes
 
 - every sample **raw**, on a channel named by its key (`sim.record.topics`: MAVLink bytes unchanged,
   clock ticks, world JSON; the lockstep control keys `cdf/sim/done/*`, start, pause, stop are
-  kept too, encoding `cdf.clock`), log_time = simulated time (ns) the vehicle attached to
-  its sample (`fleet_wire.bus`), or that of the last clock tick seen for samples without one,
-  publish_time = wall time at arrival (ns since the Unix epoch);
+  kept too, encoding `cdf.clock`), log_time = the run's epoch + the simulated time (ns) the
+  vehicle attached to its sample (`fleet_wire.bus`), or that of the last clock tick seen for
+  samples without one, publish_time = wall time at arrival (ns since the Unix epoch);
 - the **decoded** channels of `sim.record.topics` (poses, attitudes, setpoints, STATUSTEXT events
   from the vehicles' frames; with a plan also deviations, fleet safety, the scene and the
   presence grid), computed here from the frames with the wire-layout decoder (the message id
   read from the MAVLink 2 header, only the wanted payloads unpacked with `struct`): pymavlink's
   Python parser per frame would not keep up with 18 vehicles at 10x real time;
-- attachments `plan.json` and `scenario.toml` (when given) and a metadata record `run`;
+- attachments `plan.json` and `scenario.toml` (when given) and a metadata record `run`
+  (with `epoch_ns`, the run's epoch: `sim.record.mcap_io`, "Time base").
+
+The epoch (UTC wall ns at the start of the run) is decided once per run, by `sim run` (the
+launcher, for every record segment) or the in-process run, and given with `--epoch-ns`; a
+recorder started by hand without it takes its own start time. Every log time is epoch +
+simulated ns, so viewers show real dates and the files of a run share one timeline; a reader
+subtracts the recorded epoch to get simulated time back.
 - with the fleet key (`--key-file`), every vehicle-key frame judged on the signing bus rule
   (`sim.bus.verdicts`): the raw channels keep every sample, the refused frames are named on
   `cdf/signing/rejected` just before their sample, and the decoded channels and the live
@@ -76,7 +84,7 @@ from sim.bus.verdicts import (
 )
 from sim.errors import SimError
 from sim.record import topics as tp
-from sim.record.mcap_io import RecordWriter, WriterConfig
+from sim.record.mcap_io import EPOCH_KEY, RecordWriter, WriterConfig
 
 if TYPE_CHECKING:
     import numpy as np
@@ -230,6 +238,14 @@ class RecorderCounts:
         )
 
 
+def _utc_text(epoch_ns: int) -> str:
+    """ISO 8601 UTC text of ns since the Unix epoch (the `epoch_utc` metadata, for people)."""
+    import datetime as dt
+
+    t = dt.datetime.fromtimestamp(epoch_ns // _NS, dt.UTC)
+    return f"{t:%Y-%m-%dT%H:%M:%S}.{epoch_ns % _NS:09d}Z"
+
+
 def _stamp(t_ms: int) -> dict[str, int]:
     return {"sec": t_ms // 1000, "nsec": (t_ms % 1000) * 1_000_000}
 
@@ -298,8 +314,14 @@ class FlightRecorder:
         writer: RecordWriter,
         context: RunContext | None = None,
         key: SigningKey | None = None,
+        epoch_ns: int = 0,
     ) -> None:
+        if epoch_ns < 0:
+            raise RecordError(f"epoch_ns: must be >= 0 ns since the Unix epoch (got {epoch_ns})")
         self.writer = writer
+        self.epoch_ns = epoch_ns
+        """The run's epoch (UTC ns): every log_time is epoch_ns + simulated ns (0: simulated
+        time alone, the pure core's default)."""
         self.context = context
         self.counts = RecorderCounts()
         self.verifier = None if key is None else SampleVerifier(key)
@@ -344,9 +366,11 @@ class FlightRecorder:
         """Attachments and the `run` metadata record (call once, first)."""
         ctx = self.context
         meta = {
-            "clock": "log_time: simulated ns since the run's start (a vehicle sample's "
-            "attached send time, else the last cdf/sim/clock tick); "
+            "clock": f"log_time: {EPOCH_KEY} + simulated ns since the run's start (a vehicle "
+            "sample's attached send time, else the last cdf/sim/clock tick); "
             "publish_time: wall ns since the Unix epoch at arrival",
+            EPOCH_KEY: str(self.epoch_ns),
+            "epoch_utc": _utc_text(self.epoch_ns),
             "frame": "world: x east, y north, z up (m from the fleet's home)",
         }
         if self.verifier is not None:
@@ -372,7 +396,8 @@ class FlightRecorder:
         w = self.writer
         if not w.has_channel(topic):
             w.declare(tp.decoded_channel(topic))
-        w.write(topic, self.t_ns if log_time_ns is None else log_time_ns, wall_ns, data)
+        sim_ns = self.t_ns if log_time_ns is None else log_time_ns
+        w.write(topic, self.epoch_ns + sim_ns, wall_ns, data)
         self.counts.decoded += 1
 
     # ---- samples ---------------------------------------------------------------------------
@@ -381,7 +406,8 @@ class FlightRecorder:
         self.writer.maybe_flush(wall_ns)
 
     def on_sample(self, key: str, data: bytes, wall_ns: int, sent_t_ns: int | None = None) -> int:
-        """One bus sample (any key under cdf/), in arrival order; returns its log_time (ns).
+        """One bus sample (any key under cdf/), in arrival order; returns its simulated time
+        (ns; its log_time is epoch_ns + that).
 
         sent_t_ns: the simulated time (ns) at which the sender sent it (a vehicle sample's
         attachment, `fleet_wire.bus.decode_sent_time_ns`); the raw channel's log_time. Without
@@ -411,7 +437,8 @@ class FlightRecorder:
             if spec.message_encoding == tp.RAW_ENCODING and not key.startswith("cdf/mav/"):
                 spec = tp.ChannelSpec(key, tp.CLOCK_ENCODING)
             w.declare(spec)
-        log_ns = self.t_ns if sent_t_ns is None else sent_t_ns
+        log_ns = self.t_ns if sent_t_ns is None else sent_t_ns  # simulated
+        log_time = self.epoch_ns + log_ns
         self.view_data = data
         verdict = None if self.verifier is None else self.verifier.judge(key, data)
         if verdict is not None:
@@ -422,14 +449,14 @@ class FlightRecorder:
                             VERDICT_TOPIC, tp.JSON_ENCODING, "cdf.SigningVerdict", VERDICT_SCHEMA
                         )
                     )
-                w.write(VERDICT_TOPIC, log_ns, wall_ns, verdict_json(key, log_ns, verdict))
+                w.write(VERDICT_TOPIC, log_time, wall_ns, verdict_json(key, log_ns, verdict))
             self.view_data = verdict.genuine
         is_mav = key.startswith("cdf/mav/")
         if is_mav and key.endswith("/in"):  # the ground station's SETUP_SIGNING goes in only:
             # judged as it came; written (and shown) without a rotation's new key
             data = redact_sample(data)
             self.view_data = redact_sample(self.view_data)
-        w.write(key, log_ns, wall_ns, data)
+        w.write(key, log_time, wall_ns, data)
         if is_mav:
             self._on_frames(key, self.view_data, wall_ns)
         elif key == tp.WORLD_TOPIC:
@@ -736,14 +763,18 @@ class RecordConfig:
     falls behind (`fleet_wire.bus`, "Delivery"); one per bus at a time (zenoh refuses a second
     session with the same id). False: an attached recorder, given best effort like any
     observer (what the router drops shows as sequence gaps in the stopped line)."""
+    epoch_ns: int | None = None
+    """The run's epoch (UTC ns since the Unix epoch; log_time = epoch + simulated ns): the
+    launcher's, the same for every segment of a run; None: the recorder's own start time."""
 
 
 class LiveView:
     """The live rerun view inside a recorder: the same samples, read once (from the bus, or
     from the in-process flight's pipe).
 
-    Every sample goes to `sim.view.pipeline.RerunFleetView` with t_s = its raw log time (what
-    `python -m sim replay` feeds from the MCAP, so a replay rebuilds the same recording);
+    Every sample goes to `sim.view.pipeline.RerunFleetView` with t_s = its simulated time
+    (raw log time - epoch: what `python -m sim replay` feeds from the MCAP, so a replay
+    rebuilds the same recording);
     batches go to rerun every flush_wall_s of wall time (the viewer's latency, whatever the
     simulation speed). `cpu_s` is the recorder thread's CPU time spent in the view (feeding,
     batching, logging); rerun's own encoder and sink threads are not in it.
@@ -828,8 +859,10 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     wall0 = time.perf_counter()
     try:
         writer = RecordWriter(stream, config.writer)
-        core = FlightRecorder(writer, config.context, config.key)
-        core.write_header(time.time_ns())
+        start_ns = time.time_ns()
+        epoch_ns = start_ns if config.epoch_ns is None else config.epoch_ns
+        core = FlightRecorder(writer, config.context, config.key, epoch_ns=epoch_ns)
+        core.write_header(start_ns)
         if config.segment_note is not None:
             writer.metadata("segment", {"note": config.segment_note})
         writer.flush(time.time_ns())
@@ -960,6 +993,10 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     add_rerun_arguments(parser, None, "also stream into rerun (default off; needs --plan)")
     parser.add_argument("--keep-running", dest="exit_on_stop", action="store_false",
                         help="do not end at the world's stop tick (only on a signal)")  # fmt: skip
+    parser.add_argument("--epoch-ns", type=int, metavar="NS",
+                        help="the run's epoch: UTC wall ns since the Unix epoch at its start "
+                        "(log_time = epoch + simulated ns; `sim run` gives every segment the "
+                        "same; default: this recorder's start time)")  # fmt: skip
     parser.add_argument("--segment-note", help="this record continues a run after a gap: why "
                         "(a `segment` metadata record)")  # fmt: skip
     parser.add_argument(
@@ -992,6 +1029,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         out = Path(args.out)
         if out.suffix != ".mcap":
             raise RecordError(f"--out: expected a file name ending in .mcap, got {args.out!r}")
+        if args.epoch_ns is not None and args.epoch_ns < 0:
+            raise RecordError(f"--epoch-ns: must be >= 0 (ns since the Unix epoch), got "
+                              f"{args.epoch_ns}")  # fmt: skip
         context = load_context(args.plan, args.scenario)
         rerun: tuple[str, ...] | None = None
         words = rerun_words(args.rerun, args.rerun_target)
@@ -1009,6 +1049,7 @@ def cmd_record(args: argparse.Namespace) -> int:
             key=None if args.key_file is None else read_key_file(args.key_file),
             credentials=read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None,
             fleet_recorder=args.fleet_recorder,
+            epoch_ns=args.epoch_ns,
         )
         return run_recorder(config)
     except (BusArgumentError, BusAccessError, RecordError, ViewInputError, SigningError) as exc:

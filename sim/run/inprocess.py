@@ -36,9 +36,10 @@ flight, and the bus run's recorder is its own process too); the flight is this p
   station's frames at t_k and the answers to them.
 
 Vehicle and ground samples carry their simulated send time (`sent_t_ns`: t_k, or t = 0 at
-the gate); publish times are wall ns. With `record`, each vehicle's onboard log
-(`vehicle.onboard_log`, DIR/vehicle-<sysid>.mcap) is written too, as the vehicle processes
-write it.
+the gate); log times are the run's epoch (UTC ns when the run starts, `epoch_ns` in the
+`run` metadata and summary.json) + that; publish times are wall ns. With `record`, each
+vehicle's onboard log (`vehicle.onboard_log`, DIR/vehicle-<sysid>.mcap) is written too, as
+the vehicle processes write it.
 
 Measured against the plan (not against the vehicles' own guidance), from the true states
 sampled every guidance period: the desired position of UAV i by the homogeneous
@@ -455,6 +456,7 @@ def run_in_process(
     scenario, trajectory, doc = resolve_plan(scenario_path, plan_path)
     out = Path(log_dir)
     out.mkdir(parents=True, exist_ok=True)
+    epoch_ns = time.time_ns()  # the run's epoch: run.mcap's log times are epoch + simulated
     plan_file = write_json_atomic(out / "plan.json", doc)
     if figures:
         from ground_station.figures import write_figures
@@ -476,7 +478,7 @@ def run_in_process(
             view = run_folder_sink(rerun, out)
             summary = _fly_recorded(
                 scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event,
-                view, telemetry_digest, procedures.append,
+                view, telemetry_digest, procedures.append, epoch_ns,
             )  # fmt: skip
         else:
             summary = fly_in_process(
@@ -490,6 +492,7 @@ def run_in_process(
     doc_out["scenario"] = scenario.name
     doc_out["period_s"] = PERIOD_S
     doc_out["epsilon_m"] = scenario.epsilon_m
+    doc_out["epoch_ns"] = epoch_ns if record else None
     write_json_atomic(out / "summary.json", doc_out)
     return summary
 
@@ -505,10 +508,11 @@ def _fly_recorded(
     rerun: tuple[str, ...] | None = None,
     telemetry_digest: bool = False,
     on_procedure: Callable[[Procedure], None] | None = None,
+    epoch_ns: int = 0,
 ) -> FlightSummary:
     """fly_in_process recording DIR/run.mcap (in a recorder process, with the live rerun view
-    if `rerun` names a sink) and the onboard logs."""
-    recorder = RecorderProcess(out / "run.mcap", plan_path, scenario_path, rerun)
+    if `rerun` names a sink; log times epoch_ns + simulated ns) and the onboard logs."""
+    recorder = RecorderProcess(out / "run.mcap", plan_path, scenario_path, rerun, epoch_ns)
     try:
         summary = fly_in_process(
             scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out,
@@ -536,7 +540,8 @@ class RecorderProcess:
     its own process in the bus run. Samples go in batches of RECORDER_BATCH_SAMPLES, in
     order; a full pipe makes the flight wait (nothing is dropped). The child writes
     MCAP_PATH.part (plan.json and the scenario file attached,
-    `sim.record.recorder.load_context`) and renames it to MCAP_PATH after `close()`; after
+    `sim.record.recorder.load_context`; log times epoch_ns, the run's epoch, + simulated
+    ns) and renames it to MCAP_PATH after `close()`; after
     `abort()` (an interrupted or failed flight) the .part file stays, complete up to its last
     chunk, as a killed recorder's.
     """
@@ -547,6 +552,7 @@ class RecorderProcess:
         plan_path: str,
         scenario_path: str | None,
         rerun: tuple[str, ...] | None = None,
+        epoch_ns: int = 0,
     ) -> None:
         import multiprocessing
 
@@ -554,7 +560,7 @@ class RecorderProcess:
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_recorder_main,
-            args=(child, str(mcap_path), plan_path, scenario_path, rerun),
+            args=(child, str(mcap_path), plan_path, scenario_path, rerun, epoch_ns),
             name="recorder",
             daemon=True,
         )
@@ -618,6 +624,7 @@ def _recorder_main(
     plan_path: str,
     scenario_path: str | None,
     rerun: tuple[str, ...] | None,
+    epoch_ns: int = 0,
 ) -> None:
     """The recorder process: batches of samples in, DIR/run.mcap out (see RecorderProcess);
     with `rerun`, the same samples also stream into rerun (`sim.record.recorder.LiveView`)."""
@@ -637,7 +644,7 @@ def _recorder_main(
         complete = False
         with part.open("wb") as stream:
             writer = RecordWriter(stream, WriterConfig())
-            core = FlightRecorder(writer, context)
+            core = FlightRecorder(writer, context, epoch_ns=epoch_ns)
             core.write_header(time.time_ns())
             writer.flush(time.time_ns())
             on_sample = core.on_sample

@@ -8,7 +8,9 @@ never fork: the launcher itself holds a zenoh session):
    participants are the vehicle processes;
    then the recorder (`python -m sim record`: run.mcap, and the live rerun view unless
    `--rerun off`), or with `--no-record` the view alone (`python -m sim view`), each ready
-   once it has printed that it subscribed;
+   once it has printed that it subscribed; the run's epoch (UTC ns when the launcher
+   starts, `epoch_ns` in summary.json) goes to every record segment (`--epoch-ns`), whose
+   log times are epoch + simulated ns (`sim.record.mcap_io`, "Time base");
 2. the vehicle processes (`python -m vehicle`), `--vehicle-processes` of them, each hosting a
    contiguous block of system ids (leaders first);
 3. once every vehicle's HEARTBEAT has been seen on the bus (readiness by heartbeat, never by
@@ -286,6 +288,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
     observer_kind = "recorder" if config.record else "view" if rerun_mode else None
     credentials = _run_credentials(config, names, blocks, observer_kind)  # bad input: exit 2
     out.mkdir(parents=True, exist_ok=True)
+    epoch_ns = time.time_ns()  # the run's epoch, once: every record segment's log times
     plan_path = write_json_atomic(out / "plan.json", doc)
     if config.figures:
         from ground_station.figures import write_figures
@@ -375,7 +378,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         observer_token = session.liveliness().declare_token(bus.observer_key(launcher_name))
         observers: list[str] = []
         observer_argv = _observer_argv_builder(
-            config, sim_cmd, endpoint, plan_path, rerun_mode, auth
+            config, sim_cmd, endpoint, plan_path, rerun_mode, auth, epoch_ns
         )
         observer_line = None if observer_kind is None else line_of(observer_kind)
         if observer_kind is not None:
@@ -520,6 +523,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         record_segments=[_segment_file(out, k + 1) for k in range(len(segments))]
         if config.record
         else [],
+        epoch_ns=epoch_ns if config.record else None,
         disturbances=[d.as_dict() for d in config.disturbances],
         signing=None if key_id is None else {"key_id": key_id},
         bus_auth=None
@@ -601,8 +605,10 @@ def _observer_argv_builder(
     plan_path: Path,
     rerun_mode: Any,
     auth: Sequence[str] = (),
+    epoch_ns: int | None = None,
 ) -> Any:
-    """argv(k, note) of record segment k: the recorder (or, without a record, the view)."""
+    """argv(k, note) of record segment k: the recorder (or, without a record, the view);
+    every segment's recorder gets the run's epoch (`--epoch-ns`: one timeline per run)."""
     out = config.log_dir
 
     def argv(k: int, note: str | None) -> list[str]:
@@ -616,6 +622,8 @@ def _observer_argv_builder(
         cmd = [*sim_cmd, "record", "--connect", endpoint, "--fleet-recorder",
                "--out", str(out / _segment_file(out, k)), "--plan", str(plan_path),
                *keyed]  # fmt: skip
+        if epoch_ns is not None:
+            cmd += ["--epoch-ns", str(epoch_ns)]
         if config.scenario_path is not None:
             cmd += ["--scenario", str(config.scenario_path)]
         if mode is not None:

@@ -48,9 +48,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import sys
 import tempfile
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -839,9 +842,58 @@ def run_folder_sink(words: Sequence[str], run_dir: Path) -> tuple[str, ...] | No
     return tuple(resolved)
 
 
+class RerunSpawnError(ViewInputError):
+    """`--rerun spawn` where no viewer can be spawned (no display, no rerun executable)."""
+
+
+HEADLESS_RECIPE = (
+    "run `rerun --web-viewer` (it prints the URL to open in a browser) and use --rerun "
+    "connect, or --rerun save --rerun-target FILE.rrd"
+)
+
+
+def has_display(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether a native viewer window can open: on Linux and the other X11/Wayland systems,
+    DISPLAY or WAYLAND_DISPLAY set; macOS and Windows always have one."""
+    if sys.platform == "darwin" or sys.platform.startswith("win"):
+        return True
+    env = os.environ if environ is None else environ
+    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
+
+
+def rerun_executable() -> Path | None:
+    """The rerun viewer beside the running interpreter (Path(sys.executable).with_name:
+    the venv's own, so that an unactivated venv works), else the first on PATH; None."""
+    beside = Path(sys.executable).with_name("rerun.exe" if os.name == "nt" else "rerun")
+    if beside.is_file() and os.access(beside, os.X_OK):
+        return beside
+    found = shutil.which("rerun")
+    return None if found is None else Path(found)
+
+
+def check_spawn(option: str = "--rerun spawn") -> Path:
+    """The rerun executable a spawn would start; RerunSpawnError (one line: the cause and the
+    web-viewer recipe; exit 2) on a headless host or without one."""
+    if not has_display():
+        raise RerunSpawnError(
+            f"{option}: no display to open a viewer on (DISPLAY and WAYLAND_DISPLAY are "
+            f"unset); on a headless host {HEADLESS_RECIPE}"
+        )
+    exe = rerun_executable()
+    if exe is None:
+        raise RerunSpawnError(
+            f"{option}: no rerun executable beside {sys.executable} nor on PATH (install "
+            f"rerun-sdk), or {HEADLESS_RECIPE}"
+        )
+    return exe
+
+
 def open_recording(sink: RerunSink, recording_id: str | None = None) -> rr.RecordingStream:
-    """A recording stream with its sink attached (before anything is logged)."""
+    """A recording stream with its sink attached (before anything is logged); `spawn` starts
+    the viewer beside the interpreter (`check_spawn`: RerunSpawnError where none can)."""
     import rerun as rr
+
+    exe = check_spawn() if sink.mode == "spawn" else None
 
     rec = rr.RecordingStream(
         APPLICATION_ID, recording_id=recording_id, default_enabled=sink.mode != "off"
@@ -852,7 +904,7 @@ def open_recording(sink: RerunSink, recording_id: str | None = None) -> rr.Recor
     elif sink.mode == "connect":
         rec.connect_grpc(sink.target)
     elif sink.mode == "spawn":
-        rec.spawn()
+        rr.spawn(executable_path=str(exe), recording=rec)
     return rec
 
 
