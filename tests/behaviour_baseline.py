@@ -12,9 +12,10 @@ times, failsafes, the telemetry digests), and a digest of every decoded MCAP cha
 SHA-256 of (t_ns, data) of its messages in file order, or for `cdf/events` of the sorted
 messages (STATUSTEXTs at one instant arrive in wall-time order). t_ns is the simulated time,
 log_time - the run's epoch recorded in the file (`sim.record.mcap_io`, "Time base": 0 in a
-record from before the epoch), so that runs with different epochs compare. Raw channels (`cdf/mav/...`,
-`cdf/sim/...`) are left out: their log time of the ground station's and the clock's samples
-is the last tick seen, which zenoh may deliver after the frames it caused (`sim.record.topics`).
+record from before the epoch), so that runs with different epochs compare. Raw channels
+(`cdf/mav/...`, `cdf/sim/...`) are left out: their log time of the ground station's and the
+clock's samples is the last tick seen, which zenoh may deliver after the frames it caused
+(`sim.record.topics`).
 
 `tests/baselines/behaviour-67beacc.json` is the record at the start of issue 12 (the layout
 refactor): recorded twice at 67beacc, 0 differences between the two (2.6 min each).
@@ -53,8 +54,6 @@ UNORDERED_TOPICS = ("cdf/events",)
 
 def fly(scenario: str, mode: str, out: Path) -> dict[str, Any]:
     """One run's record (module doc)."""
-    from sim.record.mcap_io import read_record
-
     cmd = [sys.executable, "-m", "sim", "run", str(REPO / "sim" / "scenarios" / f"{scenario}.toml"),
            "--log-dir", str(out), "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
     if mode == "in-process":
@@ -63,9 +62,22 @@ def fly(scenario: str, mode: str, out: Path) -> dict[str, Any]:
     if proc.returncode != 0:
         raise SystemExit(f"{scenario} {mode}: exit {proc.returncode}\n{proc.stdout}{proc.stderr}")
     summary = json.loads((out / "summary.json").read_text())
+    end_s, channels = channel_digests(out / "run.mcap")
+    return {
+        "summary": {k: summary.get(k) for k in SUMMARY_KEYS},
+        "decoded_end_s": end_s,
+        "channels": channels,
+    }
+
+
+def channel_digests(path: Path) -> tuple[float, dict[str, dict[str, str]]]:
+    """(the last decoded message's simulated time in s, topic -> bucket -> digest) of a run's
+    MCAP (module doc): the same for two runs that differ only in their epochs."""
+    from sim.record.mcap_io import read_record
+
     buckets: dict[str, dict[int, list[bytes]]] = defaultdict(lambda: defaultdict(list))
     end_ns = 0
-    rec = read_record(out / "run.mcap")
+    rec = read_record(path)
     epoch_ns = rec.epoch_ns
     for m in rec.messages:
         if not m.topic.startswith(DECODED_PREFIXES):
@@ -85,11 +97,7 @@ def fly(scenario: str, mode: str, out: Path) -> dict[str, Any]:
                 h.update(len(item).to_bytes(4, "little") + item)
             digests[str(k)] = h.hexdigest()[:16]
         channels[topic] = digests
-    return {
-        "summary": {k: summary.get(k) for k in SUMMARY_KEYS},
-        "decoded_end_s": end_ns / 1e9,
-        "channels": channels,
-    }
+    return end_ns / 1e9, channels
 
 
 def record(scenarios: list[str], modes: list[str], out_file: Path) -> int:

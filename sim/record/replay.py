@@ -20,8 +20,8 @@ commands (`spawn`, `connect [--rerun-target URL]`, `save --rerun-target FILE.rrd
 telemetry log, the format of MAVProxy and QGroundControl that pymavlink's
 `mavutil.mavlink_connection` reads: per frame, an 8-byte big-endian time stamp (microseconds
 since the Unix epoch: the run's epoch + the message's simulated time, i.e. its log time, so
-the stamps never step back and span the simulated duration; a record without an epoch takes
-its first message's publish time - log time as one) and the frame's bytes.
+the stamps never step back and span the simulated duration; a record without an epoch, or
+with 0, takes its first message's publish time - log time as one) and the frame's bytes.
 
 A keyed record (its `run` metadata names a signing key) is replayed as its live view saw it:
 the raw samples keep every frame, and the frames its verdicts (`cdf/signing/rejected`,
@@ -91,9 +91,10 @@ class RunRecord:
     """The run's epoch recorded in the file (`run` metadata `epoch_ns`); None: none."""
 
     def tlog_epoch_ns(self) -> int:
-        """The epoch of the tlog's stamps: the recorded one, else (an older record, log time
-        = simulated time) the first message's publish time - log time, else 0."""
-        if self.epoch_ns is not None:
+        """The epoch of the tlog's stamps: the recorded one, else (an older record, or the
+        pure core's 0: log time = simulated time) the first message's publish time - log
+        time, else 0."""
+        if self.epoch_ns:
             return self.epoch_ns
         for m in self.messages:
             if m.publish_time_ns:
@@ -239,7 +240,7 @@ def replay(
     path: str | Path,
     sink: RerunSink | None,
     tlog: str | None,
-    out: IO[str] = sys.stdout,
+    out: IO[str] | None = None,
     onboard: Sequence[str | Path] = (),
 ) -> int:
     """Rebuild the recording of RUN.mcap into `sink` (None: off, nowhere; a viewer only with
@@ -258,6 +259,8 @@ def replay(
         view_plan_from_bytes,
     )
 
+    if out is None:
+        out = sys.stdout  # at call time (not the stdout of import time)
     if sink is None:
         sink = RerunSink("off")
     if sink.mode == "spawn":

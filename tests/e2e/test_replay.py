@@ -329,3 +329,115 @@ def test_view_bad_input_is_one_line_exit_2(small_plan_path: Path, tmp_path: Path
         proc = _run(sys.executable, "-m", "sim", "view", *args)
         assert proc.returncode == 2, (args, proc.stderr)
         assert proc.stderr.startswith("error: ") and len(proc.stderr.splitlines()) == 1
+
+
+# ---- viewers only when asked (issue 13, point 6) -----------------------------------------
+
+
+def _headless_env(*, venv_on_path: bool = False) -> dict[str, str]:
+    """This environment without a display, and (unless venv_on_path) without the venv's bin
+    on PATH: an unactivated venv, as `.venv/bin/python -m sim ...` runs it."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    if not venv_on_path:
+        venv_bin = str(Path(sys.executable).parent)
+        env["PATH"] = (
+            os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if p and p != venv_bin)
+            or "/usr/bin:/bin"
+        )
+    env.pop("VIRTUAL_ENV", None)
+    return env
+
+
+def _run_env(env: dict[str, str], *args: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(a) for a in args], capture_output=True, text=True, timeout=TIMEOUT_S, check=False,
+        env=env,
+    )  # fmt: skip
+
+
+def _spy_on_spawns(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, object]]:
+    """Every way rerun could spawn a viewer, recorded instead (no process is started)."""
+    import rerun as rr
+
+    calls: list[dict[str, object]] = []
+    monkeypatch.setattr(rr, "spawn", lambda **kw: calls.append(kw))
+    monkeypatch.setattr(rr.RecordingStream, "spawn", lambda self, **kw: calls.append(kw))
+    return calls
+
+
+def test_export_and_replay_never_spawn_a_viewer_unless_asked(
+    run_mcap: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`sim replay RUN.mcap --export-tlog F` writes the tlog and nothing else; a bare replay
+    and `--save` spawn nothing either (a display is there: only the request is missing)."""
+    from sim.cli import main
+
+    monkeypatch.setenv("DISPLAY", ":0")
+    calls = _spy_on_spawns(monkeypatch)
+    tlog = tmp_path / "run.tlog"
+    assert main(["replay", str(run_mcap), "--export-tlog", str(tlog)]) == 0
+    assert tlog.stat().st_size > 0
+    assert main(["replay", str(run_mcap)]) == 0
+    assert main(["replay", str(run_mcap), "--rerun", "off"]) == 0
+    assert main(["replay", str(run_mcap), "--save", str(tmp_path / "a.rrd")]) == 0
+    assert main(["replay", str(run_mcap), "--rerun", "save", "--rerun-target",
+                 str(tmp_path / "b.rrd")]) == 0  # fmt: skip
+    assert calls == []
+    assert rrd_entity_times(tmp_path / "a.rrd") == rrd_entity_times(tmp_path / "b.rrd")
+
+
+def test_rerun_spawn_starts_the_viewer_beside_the_interpreter(
+    run_mcap: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    from sim.cli import main
+
+    if not RERUN.exists():
+        pytest.skip("rerun CLI not installed in the venv")
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")  # an unactivated venv
+    calls = _spy_on_spawns(monkeypatch)
+    assert main(["replay", str(run_mcap), "--rerun", "spawn"]) == 0
+    assert [c.get("executable_path") for c in calls] == [str(RERUN)]
+    assert "-> viewer" in capfd.readouterr().out
+
+
+def test_rerun_executable_is_found_without_an_activated_venv() -> None:
+    if not RERUN.exists():
+        pytest.skip("rerun CLI not installed in the venv")
+    code = "from sim.view.pipeline import rerun_executable; print(rerun_executable())"
+    proc = _run_env(_headless_env(), sys.executable, "-c", code)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == str(RERUN)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["replay", "RUN", "--rerun", "spawn"],
+        ["replay", "RUN", "--rerun", "spawn", "--export-tlog", "OUT"],
+        ["run", "--in-process", "--log-dir", "OUT", "--rerun", "spawn", "SCENARIO"],
+        ["view", "--plan", "PLAN", "--rerun", "spawn", "--connect", "tcp/127.0.0.1:1"],
+    ],
+)
+def test_spawn_on_a_headless_host_is_one_line_exit_2(
+    args: list[str], run_mcap: Path, small_plan_path: Path, tmp_path: Path
+) -> None:
+    """No DISPLAY nor WAYLAND_DISPLAY (and the venv not activated): one line naming the
+    cause and the web viewer's recipe, exit 2, before anything is written; no traceback,
+    no hang (the subprocess timeout)."""
+    from tests.scenarios_small import small_scenario_toml
+
+    scenario = tmp_path / "small.toml"
+    scenario.write_text(small_scenario_toml())
+    out = tmp_path / "out"
+    names = {"RUN": run_mcap, "OUT": out, "SCENARIO": scenario, "PLAN": small_plan_path}
+    argv = [str(names.get(a, a)) for a in args]
+    proc = _run_env(_headless_env(), sys.executable, "-m", "sim", *argv)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --rerun spawn: no display"), lines
+    assert "DISPLAY" in lines[0] and "rerun --web-viewer" in lines[0]
+    assert "--rerun connect" in lines[0] and "Traceback" not in proc.stderr
+    assert not out.exists()
