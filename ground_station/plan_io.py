@@ -8,7 +8,8 @@ segment, the smallest no-fly-zone clearance of the swept formation). Units are i
 names (m, s); frame x east, y north.
 
 Files are written atomically (temporary file in the same folder, fsync, os.replace): a reader
-sees the old file or the new one, never half of one. `load_plan` checks the structure and
+sees the old file or the new one, never half of one; an output is mode 0666 & ~umask (0644
+under the usual umask), a secret 0600 (`write_bytes_atomic`). `load_plan` checks the structure and
 raises `PlanFileError` with one line naming the first bad field, then verifies what the plan
 would fly (`ground_station.plan_verify`) and raises `PlanVerificationError` (a PlanFileError)
 naming the first failing check, where, and the value.
@@ -22,7 +23,7 @@ import contextlib
 import json
 import math
 import os
-import tempfile
+import secrets
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
@@ -137,13 +138,37 @@ def build_plan_document(
 # ---- atomic writes ----------------------------------------------------------------------------
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
-    """Write bytes to path atomically: temp file in the same folder, fsync, os.replace."""
+OUTPUT_MODE = 0o666
+"""The mode an output file is created with, before the umask (0644 under the usual 022), as
+any program's output: not mkstemp's 0600, which is for secrets."""
+SECRET_MODE = 0o600
+"""A secret's file (signing key, credentials): its owner only, whatever the umask."""
+
+
+def _create_temp(target: Path, mode: int) -> tuple[int, str]:
+    """A new temporary file beside target, created with `mode` (the kernel applies the
+    umask, as for any file a program creates): (fd, name)."""
+    for _ in range(100):
+        name = str(target.parent / f".{target.name}.{secrets.token_hex(4)}.tmp")
+        try:
+            return os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode), name
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {target}")
+
+
+def write_bytes_atomic(path: str | Path, data: bytes, mode: int = OUTPUT_MODE) -> Path:
+    """Write bytes to path atomically: temp file in the same folder, fsync, os.replace.
+
+    The file's mode is `mode & ~umask` (OUTPUT_MODE: 0644 under umask 022); SECRET_MODE (or
+    any mode without group and other bits) is set exactly, whatever the umask."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp_name = _create_temp(target, mode)
     try:
         with os.fdopen(fd, "wb") as fh:
+            if not mode & 0o077:  # a secret's: exactly, never narrowed by the umask
+                os.fchmod(fh.fileno(), mode)
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())

@@ -56,7 +56,7 @@ def _events(out: Path) -> list[tuple[float, str]]:
     for m in rec.messages:
         if m.topic == "cdf/events":
             doc = json.loads(m.data)
-            found.append((m.log_time_ns / 1e9, f"uav {doc['name']}: {doc['message']}"))
+            found.append((rec.sim_time_ns(m) / 1e9, f"uav {doc['name']}: {doc['message']}"))
     return found
 
 

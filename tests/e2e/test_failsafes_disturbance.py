@@ -61,7 +61,8 @@ def _channel(out: Path, topic: str) -> list[tuple[float, dict[str, Any]]]:
     from sim.record.mcap_io import read_record
 
     rec = read_record(out / "run.mcap")
-    return [(m.log_time_ns / 1e9, json.loads(m.data)) for m in rec.messages if m.topic == topic]
+    return [(rec.sim_time_ns(m) / 1e9, json.loads(m.data)) for m in rec.messages
+            if m.topic == topic]  # fmt: skip
 
 
 def _events(out: Path, sysid: int) -> list[tuple[float, str]]:

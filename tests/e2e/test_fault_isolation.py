@@ -56,6 +56,8 @@ def test_killed_recorder_is_restarted_and_the_flight_goes_on(
     assert any(m.topic.endswith("/pose") for m in second.messages)
     first = read_record(out / "run.mcap.part")  # what the killed recorder had flushed
     assert first.metadata["run"]["scenario"] == "small"
+    # one timeline for the run: both segments carry the launcher's epoch (summary.json's)
+    assert first.epoch_ns == second.epoch_ns == summary["epoch_ns"] > 0
     assert not [name for name, pid in pids.items() if _alive(pid)]
 
 

@@ -27,6 +27,7 @@ import math
 import os
 import queue
 import signal
+import stat
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -243,8 +244,18 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
     rec.popen.send_signal(signal.SIGTERM)
     assert rec.wait() == 0, rec.stderr()
     assert clean.exists() and not clean.with_name("clean.mcap.part").exists()
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert stat.S_IMODE(clean.stat().st_mode) == 0o666 & ~umask  # an output, not a secret
 
-    messages = read_messages(clean)
+    clean_record = read_record(clean)
+    messages = clean_record.messages
+    # the record's timeline: its epoch (a recorder started by hand: its own start time, UTC
+    # wall ns, in the `run` metadata) + simulated time
+    epoch = clean_record.epoch_ns
+    assert 0 < epoch <= min(m.publish_time_ns for m in messages)
+    assert all(m.log_time_ns >= epoch for m in messages)
+    sim_ns = clean_record.sim_time_ns
     # 1. every frame sent is in the file: per-system sequence numbers without gaps
     frames = _frames_by_system(messages)
     for sysid, count in report["sent"].items():
@@ -258,15 +269,15 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
     assert sum(1 for m in raw) == report["samples"]
     # raw log_time: a vehicle sample's attached send time (the tick it answers: a multiple
     # of the 0.1 s step), the last tick seen for the others; each clock message its own t_s
-    log_ns = [m.log_time_ns for m in messages if m.topic.startswith(("cdf/mav/", "cdf/sim/"))]
+    log_ns = [sim_ns(m) for m in messages if m.topic.startswith(("cdf/mav/", "cdf/sim/"))]
     assert log_ns[-1] >= 29_000_000_000
-    timed = [m.log_time_ns for m in messages if m.topic.endswith("/out") or "clock" in m.topic]
+    timed = [sim_ns(m) for m in messages if m.topic.endswith("/out") or "clock" in m.topic]
     assert timed == sorted(timed)  # a step's frames come after the tick before it
     outs = [m for m in raw if m.topic.endswith("/out")]
-    assert all(m.log_time_ns % 100_000_000 == 0 and m.log_time_ns > 0 for m in outs)
+    assert all(sim_ns(m) % 100_000_000 == 0 and sim_ns(m) > 0 for m in outs)
     for m in messages:
         if m.topic == "cdf/sim/clock":
-            assert m.log_time_ns == round(ClockTick.decode(m.data).t_s * 1e9)
+            assert sim_ns(m) == round(ClockTick.decode(m.data).t_s * 1e9)
     assert "0 sequence gaps" in rec.expect("record stopped")
     # 2. decoded channels agree with the raw frames (pymavlink decodes them here)
     positions = [f for f in frames[2] if f.get_type() == "LOCAL_POSITION_NED"]
@@ -279,7 +290,7 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
         )
         pos = p["pose"]["position"]
         assert (pos["x"], pos["y"], pos["z"]) == pytest.approx((f.y, f.x, -f.z), abs=1e-6)
-    pose_log_ns = [m.log_time_ns for m in messages if m.topic == "cdf/uav/2/pose"]
+    pose_log_ns = [sim_ns(m) for m in messages if m.topic == "cdf/uav/2/pose"]
     assert pose_log_ns == [f.time_boot_ms * 1_000_000 for f in positions]
     events = [json.loads(m.data) for m in messages if m.topic == "cdf/events"]
     assert {e["name"] for e in events} == {"1", "2", "3", "4"}
@@ -304,7 +315,7 @@ def test_every_frame_is_recorded_decoded_and_recoverable(fleet: dict[str, Any]) 
         assert {"cdf/sim/clock", "cdf/mav/1/out", "cdf/mav/4/in", "cdf/uav/1/pose",
                 "cdf/uav/1/attitude", "cdf/uav/1/setpoint", "cdf/events"} <= topics  # fmt: skip
         assert sum(1 for _ in reader.iter_messages()) == len(messages)
-    assert read_record(clean).metadata["run"]["clock"].startswith("log_time: simulated")
+    assert clean_record.metadata["run"]["clock"].startswith("log_time: epoch_ns + simulated")
 
 
 def test_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
@@ -316,6 +327,7 @@ def test_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
         (["--out", str(tmp_path / "x.txt")], "--out"),
         (["--out", str(tmp_path / "x.mcap"), "--connect", "nonsense"], "--connect"),
         (["--out", str(tmp_path / "x.mcap"), "--plan", str(tmp_path / "none.json")], "--plan"),
+        (["--out", str(tmp_path / "x.mcap"), "--epoch-ns", "-1"], "--epoch-ns"),
     ):
         proc = subprocess.run(
             [sys.executable, "-m", "sim", "record", *args],
@@ -332,7 +344,11 @@ if __name__ == "__main__":
 
 
 def _record_once(fleet: dict[str, Any], out: Path) -> list[Any]:
-    from sim.record.mcap_io import read_messages
+    """The record's messages, each with its simulated time (log_time - the record's epoch:
+    a recorder started by hand takes its own start time) as log_time_ns."""
+    import dataclasses
+
+    from sim.record.mcap_io import read_record
     from tests.e2e.test_world_clock import free_port
 
     ep, start = f"tcp/127.0.0.1:{free_port()}", fleet["start"]
@@ -348,7 +364,8 @@ def _record_once(fleet: dict[str, Any], out: Path) -> list[Any]:
     assert rec.wait() == 0, rec.stderr()
     assert pub.wait() == 0 and world.wait() == 0
     assert "0 sequence gaps" in rec.expect("record stopped")
-    return read_messages(out)
+    record = read_record(out)
+    return [dataclasses.replace(m, log_time_ns=record.sim_time_ns(m)) for m in record.messages]
 
 
 def test_the_same_run_twice_gives_the_same_messages(fleet: dict[str, Any]) -> None:

@@ -67,17 +67,20 @@ def _rrd_scalars(path: Path) -> dict[str, dict[int, float]]:
 
 
 def _channels(path: Path) -> tuple[dict[int, dict[str, Any]], dict[int, dict[int, float]]]:
-    """({log time ns: cdf/fleet/safety doc}, {sysid: {log time ns: deviation_m}})."""
-    from sim.record.mcap_io import read_messages
+    """({simulated ns: cdf/fleet/safety doc}, {sysid: {simulated ns: deviation_m}}); simulated
+    time: log time - the run's epoch."""
+    from sim.record.mcap_io import read_record
 
     safety: dict[int, dict[str, Any]] = {}
     deviation: dict[int, dict[int, float]] = {}
-    for m in read_messages(path):
+    record = read_record(path)
+    for m in record.messages:
+        t_ns = record.sim_time_ns(m)
         if m.topic == "cdf/fleet/safety":
-            safety[m.log_time_ns] = json.loads(m.data)
+            safety[t_ns] = json.loads(m.data)
         elif m.topic.startswith("cdf/uav/") and m.topic.endswith("/deviation"):
             sysid = int(m.topic.split("/")[2])
-            deviation.setdefault(sysid, {})[m.log_time_ns] = json.loads(m.data)["deviation_m"]
+            deviation.setdefault(sysid, {})[t_ns] = json.loads(m.data)["deviation_m"]
     return safety, deviation
 
 
@@ -105,7 +108,7 @@ def test_mcap_safety_channel_and_rerun_plots_are_the_same_figures(run: Path) -> 
 
 def test_summary_json_agrees_with_the_channels(run: Path) -> None:
     from ground_station.plan_io import load_plan, plan_alphas
-    from sim.record.mcap_io import read_messages
+    from sim.record.mcap_io import read_record
     from sim.run.metrics import flight_metrics
 
     summary = json.loads((run / "summary.json").read_text())
@@ -125,10 +128,11 @@ def test_summary_json_agrees_with_the_channels(run: Path) -> None:
     # flight_metrics on the downlinked poses of the record: the channels' figures exactly
     scenario, trajectory, _ = load_plan(run / "plan.json", verify=False)
     poses: dict[int, dict[int, list[float]]] = {}
-    for m in read_messages(run / "run.mcap"):
+    record = read_record(run / "run.mcap")
+    for m in record.messages:
         if m.topic.startswith("cdf/uav/") and m.topic.endswith("/pose"):
             p = json.loads(m.data)["pose"]["position"]
-            poses.setdefault(m.log_time_ns, {})[int(m.topic.split("/")[2])] = [
+            poses.setdefault(record.sim_time_ns(m), {})[int(m.topic.split("/")[2])] = [
                 p["x"],
                 p["y"],
                 p["z"],

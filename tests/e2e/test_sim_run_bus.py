@@ -75,13 +75,15 @@ DECODED_PREFIXES = ("cdf/uav/", "cdf/fleet/")
 
 
 def _decoded_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
-    """Decoded channels of a run's MCAP: topic -> [(log_time_ns, data)] (no wall times)."""
-    from sim.record.mcap_io import read_messages
+    """Decoded channels of a run's MCAP: topic -> [(simulated ns, data)] (no wall times, no
+    epoch: log_time - the run's epoch)."""
+    from sim.record.mcap_io import read_record
 
     out: dict[str, list[tuple[int, bytes]]] = {}
-    for m in read_messages(path):
+    record = read_record(path)
+    for m in record.messages:
         if m.topic.startswith(DECODED_PREFIXES):
-            out.setdefault(m.topic, []).append((m.log_time_ns, m.data))
+            out.setdefault(m.topic, []).append((record.sim_time_ns(m), m.data))
     return out
 
 

@@ -5,6 +5,8 @@ the record of what would have crossed the bus (issue 5): DIR/run.mcap and the on
 from __future__ import annotations
 
 import json
+import os
+import stat
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -114,6 +116,10 @@ def _check_record(out: Path, vehicles: int, *, scenario_toml: bytes | None) -> d
 
     mcap = out / "run.mcap"
     assert mcap.is_file() and not (out / "run.mcap.part").exists()
+    # the run's timeline: its epoch (summary.json's, in the `run` metadata) + simulated time
+    record = read_record(mcap)
+    epoch = record.epoch_ns
+    assert epoch > 0 and epoch == json.loads((out / "summary.json").read_text())["epoch_ns"]
     with mcap.open("rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
@@ -131,11 +137,12 @@ def _check_record(out: Path, vehicles: int, *, scenario_toml: bytes | None) -> d
             if channel.topic == "cdf/sim/clock":
                 tick = ClockTick.decode(message.data)
                 ticks.append((tick.step, tick.t_s))
-                assert message.log_time == round(tick.t_s * 1e9)
+                assert message.log_time - epoch == round(tick.t_s * 1e9)
                 continue
             # a vehicle's sample: stamped with the simulated time it was sent (a tick's)
-            assert message.log_time >= last_log_ns and message.log_time % 100_000_000 == 0
-            last_log_ns = message.log_time
+            t_ns = message.log_time - epoch
+            assert t_ns >= last_log_ns and t_ns % 100_000_000 == 0
+            last_log_ns = t_ns
             sysid = int(channel.topic.split("/")[2])
             for seq, src, _ in _frames(message.data):
                 assert src == sysid
@@ -148,7 +155,6 @@ def _check_record(out: Path, vehicles: int, *, scenario_toml: bytes | None) -> d
         # one tick per 0.1 s of simulated time, none skipped
         assert [k for k, _ in ticks] == list(range(1, len(ticks) + 1))
         assert all(t == pytest.approx(0.1 * k, abs=1e-9) for k, t in ticks)
-    record = read_record(mcap)
     assert record.complete
     assert len(record.messages) == sum(counts.values())
     assert record.attachments["plan.json"] == (out / "plan.json").read_bytes()
@@ -209,16 +215,22 @@ def small_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Pa
 
 def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Path]) -> None:
     from fleet_wire.mavlink import CMD_START_MISSION_AT, MavlinkCodec, decode_start_at
-    from sim.record.mcap_io import read_messages
+    from sim.record.mcap_io import read_messages, read_record
     from vehicle.onboard_log import decode_rows, state_topic
 
     toml, out, _ = small_runs
     summary = json.loads((out / "summary.json").read_text())
     _assert_flight_within_bounds(summary, 6)
+    # the run folder's outputs: mode 0666 & ~umask (the run inherited this one), not 0600
+    umask = os.umask(0o022)
+    os.umask(umask)
+    for name in ("plan.json", "summary.json", "ground_station.json", "events.jsonl", "run.mcap"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o666 & ~umask, name
     plan = json.loads((out / "plan.json").read_text())
     _assert_events(out, 6, len(plan["leader_waypoints"]))
     counts = _check_record(out, 6, scenario_toml=toml.read_bytes())
-    messages = read_messages(out / "run.mcap")
+    record = read_record(out / "run.mcap")
+    messages = record.messages
     # the walking person: one world document per tick (and step 0's), one person in each
     world = [json.loads(m.data) for m in messages if m.topic == "cdf/sim/world"]
     assert len(world) == counts["cdf/sim/clock"] + 1
@@ -234,7 +246,7 @@ def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Pat
             for msg in parser.decode(m.data):
                 if msg.get_type() == "COMMAND_LONG" and msg.command == CMD_START_MISSION_AT:
                     at = decode_start_at(msg.param1, msg.param2, msg.param3)
-                    starts[s] = (msg.get_srcSystem(), m.log_time_ns, at)
+                    starts[s] = (msg.get_srcSystem(), record.sim_time_ns(m), at)
     assert starts == {s: (245, 25_000_000_000, 26.0) for s in range(1, 7)}
     # the onboard logs: every control step of every vehicle
     for s in range(1, 7):
@@ -247,13 +259,15 @@ def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Pat
 def test_two_in_process_runs_record_the_same_messages(
     small_runs: tuple[Path, Path, Path],
 ) -> None:
-    """Deterministic: every message (topic, log time, data) the same; only publish times
-    (wall clock) differ."""
-    from sim.record.mcap_io import read_messages
+    """Deterministic: every message (topic, simulated time, data) the same; only publish
+    times (wall clock) and the epoch (each run's own start) differ."""
+    from sim.record.mcap_io import read_record
 
     _, a, b = small_runs
-    ma = [(m.topic, m.log_time_ns, m.data) for m in read_messages(a / "run.mcap")]
-    mb = [(m.topic, m.log_time_ns, m.data) for m in read_messages(b / "run.mcap")]
+    ra, rb = read_record(a / "run.mcap"), read_record(b / "run.mcap")
+    assert 0 < ra.epoch_ns < rb.epoch_ns  # b flew after a
+    ma = [(m.topic, ra.sim_time_ns(m), m.data) for m in ra.messages]
+    mb = [(m.topic, rb.sim_time_ns(m), m.data) for m in rb.messages]
     assert len(ma) == len(mb) > 10_000
     assert ma == mb
     assert (a / "events.jsonl").read_bytes() == (b / "events.jsonl").read_bytes()
@@ -290,14 +304,34 @@ def test_replay_of_the_in_process_record(
     conn = mavutil.mavlink_connection(str(tlog))
     senders: set[int] = set()
     commands = 0
+    stamps: list[float] = []
     while (msg := conn.recv_match()) is not None:
         if msg.get_type() == "BAD_DATA":
             continue
         senders.add(msg.get_srcSystem())
         commands += msg.get_type() == "COMMAND_LONG"
+        stamps.append(msg._timestamp)
     conn.close()
     assert senders == {1, 2, 3, 4, 5, 6, 245}
     assert commands == 6 * 4  # arm, take-off, start-at, land per vehicle
+    # one timeline: the MCAP's log times and the tlog's stamps are the run's epoch +
+    # simulated time, never stepping back, spanning the simulated duration
+    from sim.record.mcap_io import read_record
+
+    record = read_record(out / "run.mcap")
+    epoch_s = record.epoch_ns / 1e9
+    assert record.epoch_ns == summary["epoch_ns"]
+    clock = [m.log_time_ns for m in record.messages if m.topic == "cdf/sim/clock"]
+    assert clock == sorted(clock) and len(set(clock)) == len(clock)
+    for topic in ("cdf/mav/1/out", "cdf/uav/1/pose", "cdf/fleet/safety"):
+        times = [m.log_time_ns for m in record.messages if m.topic == topic]
+        assert times == sorted(times), topic
+    span_ns = max(m.log_time_ns for m in record.messages) - record.epoch_ns
+    assert min(m.log_time_ns for m in record.messages) == record.epoch_ns  # t = 0
+    assert span_ns / 1e9 == pytest.approx(summary["sim_time_s"], abs=1e-6)
+    assert stamps == sorted(stamps)
+    assert stamps[0] == pytest.approx(epoch_s, abs=1e-6)
+    assert stamps[-1] - stamps[0] == pytest.approx(summary["sim_time_s"], abs=0.11)
 
 
 def test_flies_a_given_plan(tmp_path: Path) -> None:
