@@ -780,7 +780,13 @@ class LiveView:
     batching, logging); rerun's own encoder and sink threads are not in it.
     """
 
-    def __init__(self, context: RunContext, words: tuple[str, ...], flush_wall_s: float) -> None:
+    def __init__(
+        self,
+        context: RunContext,
+        words: tuple[str, ...],
+        flush_wall_s: float,
+        epoch_ns: int | None = None,
+    ) -> None:
         from sim.view.pipeline import (
             RerunFleetView,
             ViewOptions,
@@ -792,7 +798,8 @@ class LiveView:
         self.sink = parse_rerun_sink(list(words))
         plan = view_plan_from_bytes(context.plan_json)
         self.recording = open_recording(self.sink)
-        self.view = RerunFleetView(plan, self.recording, ViewOptions(batch_sim_s=math.inf))
+        options = ViewOptions(batch_sim_s=math.inf, epoch_ns=epoch_ns)  # + the UTC timeline
+        self.view = RerunFleetView(plan, self.recording, options)
         self.flush_wall_s = flush_wall_s
         self.cpu_s = 0.0
         self._next_send = time.monotonic() + flush_wall_s
@@ -841,11 +848,13 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     from sim.bus.session import BusSession, install_stop_signals
 
     live: LiveView | None = None
+    start_ns = time.time_ns()
+    epoch_ns = start_ns if config.epoch_ns is None else config.epoch_ns
     if config.rerun is not None:  # before the MCAP is opened: a bad view leaves no file
         if config.context is None:
             raise RecordError("--rerun: needs --plan (the view draws the plan)")
         try:
-            live = LiveView(config.context, config.rerun, config.rerun_flush_wall_s)
+            live = LiveView(config.context, config.rerun, config.rerun_flush_wall_s, epoch_ns)
         except GroundStationError as exc:
             raise RecordError(f"--plan: {' '.join(str(exc).split())}") from exc
     part = part_path(config.out)
@@ -859,8 +868,6 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
     wall0 = time.perf_counter()
     try:
         writer = RecordWriter(stream, config.writer)
-        start_ns = time.time_ns()
-        epoch_ns = start_ns if config.epoch_ns is None else config.epoch_ns
         core = FlightRecorder(writer, config.context, config.key, epoch_ns=epoch_ns)
         core.write_header(start_ns)
         if config.segment_note is not None:

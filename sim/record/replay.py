@@ -283,7 +283,9 @@ def replay(
     rec = open_recording(sink)
     try:
         # offline: few large chunks (as the live view's wall-clock batches); same content
-        view = RerunFleetView(plan, rec, ViewOptions(batch_sim_s=REPLAY_BATCH_SIM_S))
+        # the UTC timeline with the recorded epoch, as the live view drew it
+        options = ViewOptions(batch_sim_s=REPLAY_BATCH_SIM_S, epoch_ns=run.epoch_ns or None)
+        view = RerunFleetView(plan, rec, options)
         for m in run.messages:
             view.feed(m.topic, m.data, m.t_s)
         view.close()

@@ -638,7 +638,7 @@ def _recorder_main(
     try:
         context = load_context(plan_path, scenario_path)
         if rerun is not None and context is not None:
-            live = LiveView(context, rerun, 1.0)
+            live = LiveView(context, rerun, 1.0, epoch_ns or None)
         final = Path(mcap_path)
         part = part_path(final)
         complete = False

@@ -87,6 +87,9 @@ FloatArray = npt.NDArray[np.float64]
 APPLICATION_ID = "cdflight"
 TIMELINE = "sim_time"
 """The duration timeline (seconds of simulated time since the run start)."""
+UTC_TIMELINE = "utc_time"
+"""With the run's epoch (`ViewOptions.epoch_ns`): the timestamp timeline of the same rows,
+epoch + simulated time (the MCAP's log times: real dates, the run's one timeline)."""
 EVENTS = "cdf/events"
 SCENE = "cdf/fleet/scene"
 SAFETY = "cdf/fleet/safety"
@@ -206,7 +209,9 @@ class ViewOptions:
     since the last send, or this many rows are waiting (a shell may also call `send()` on its
     own schedule: the content does not depend on where batches are cut); trail_s: length of
     the trails (s of path); trail_step_s: spacing of trail points; trail_period_s: simulated
-    time between two trail rows; presence_cell_m: heat-map mesh cell (m).
+    time between two trail rows; presence_cell_m: heat-map mesh cell (m); epoch_ns: the
+    run's epoch (UTC ns): every row also on the UTC_TIMELINE at epoch + its simulated time
+    (None: the simulated timeline only).
     """
 
     batch_sim_s: float = 0.5
@@ -215,6 +220,7 @@ class ViewOptions:
     trail_step_s: float = 0.5
     trail_period_s: float = 1.0
     presence_cell_m: float = 1.0
+    epoch_ns: int | None = None
 
 
 @dataclass
@@ -507,14 +513,19 @@ class RerunFleetView:
         import rerun as rr
 
         rec = self.recording
-        time_columns: dict[bytes, rr.TimeColumn] = {}
+        time_columns: dict[bytes, list[rr.TimeColumn]] = {}
+        epoch_ns = self.options.epoch_ns
 
         def send(path: str, t: FloatArray, columns: Any) -> None:
             ns = np.round(t * 1e9).astype("timedelta64[ns]")
-            index = time_columns.get(ns.tobytes())  # the vehicles share their time stamps
-            if index is None:
-                index = time_columns[ns.tobytes()] = rr.TimeColumn(TIMELINE, duration=ns)
-            rr.send_columns(path, indexes=[index], columns=columns, recording=rec)
+            indexes = time_columns.get(ns.tobytes())  # the vehicles share their time stamps
+            if indexes is None:
+                indexes = [rr.TimeColumn(TIMELINE, duration=ns)]
+                if epoch_ns is not None:
+                    utc = np.datetime64(epoch_ns, "ns") + ns
+                    indexes.append(rr.TimeColumn(UTC_TIMELINE, timestamp=utc))
+                time_columns[ns.tobytes()] = indexes
+            rr.send_columns(path, indexes=indexes, columns=columns, recording=rec)
             self.stats.rows_sent += len(t)
 
         for s, flat in self._pose.items():

@@ -332,6 +332,28 @@ def test_replay_of_the_in_process_record(
     assert stamps == sorted(stamps)
     assert stamps[0] == pytest.approx(epoch_s, abs=1e-6)
     assert stamps[-1] - stamps[0] == pytest.approx(summary["sim_time_s"], abs=0.11)
+    # rerun: besides the simulated timeline, the UTC one at epoch + simulated time, the same
+    # in the live recording and the replay
+    for path in (rrd, out / "run.rrd"):
+        offsets = _utc_minus_sim_ns(path, "cdf/uav/1/pose")
+        assert offsets == {record.epoch_ns}, path
+
+
+def _utc_minus_sim_ns(path: Path, entity: str) -> set[int]:
+    """{utc_time - sim_time (ns)} over the rows of one entity of a .rrd."""
+    import numpy as np
+    from rerun.chunk import RrdReader
+
+    out: set[int] = set()
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.lstrip("/") != entity or chunk.is_static:
+            continue
+        assert {"sim_time", "utc_time"} <= set(chunk.timeline_names)
+        batch = chunk.to_record_batch()
+        sim = batch.column("sim_time").cast("int64").to_numpy(zero_copy_only=False)
+        utc = batch.column("utc_time").cast("int64").to_numpy(zero_copy_only=False)
+        out |= {int(x) for x in np.unique(np.asarray(utc) - np.asarray(sim))}
+    return out
 
 
 def test_flies_a_given_plan(tmp_path: Path) -> None:
