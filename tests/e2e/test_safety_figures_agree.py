@@ -40,7 +40,8 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = base / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "sim", "run", str(toml), "--in-process", "--log-dir", str(out),
-         "--no-figures", "--no-status", "--rerun", "save", str(out / "view.rrd")],
+         "--no-figures", "--no-status", "--rerun", "save", "--rerun-target",
+         str(out / "view.rrd")],
         cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S, check=False,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
