@@ -16,17 +16,17 @@ It subscribes `cdf/**` on the fleet's router and writes
   read from the MAVLink 2 header, only the wanted payloads unpacked with `struct`): pymavlink's
   Python parser per frame would not keep up with 18 vehicles at 10x real time;
 - attachments `plan.json` and `scenario.toml` (when given) and a metadata record `run`
-  (with `epoch_ns`, the run's epoch: `sim.record.mcap_io`, "Time base").
+  (with `epoch_ns`, the run's epoch: `sim.record.mcap_io`, "Time base");
+- with the fleet key (`--key-file`), every vehicle-key frame judged on the signing bus rule
+  (`sim.bus.verdicts`): the raw channels keep every sample, the refused frames are named on
+  `cdf/signing/rejected` just before their sample, and the decoded channels and the live
+  view see the vehicles' and the ground station's own frames only.
 
 The epoch (UTC wall ns at the start of the run) is decided once per run, by `sim run` (the
 launcher, for every record segment) or the in-process run, and given with `--epoch-ns`; a
 recorder started by hand without it takes its own start time. Every log time is epoch +
 simulated ns, so viewers show real dates and the files of a run share one timeline; a reader
 subtracts the recorded epoch to get simulated time back.
-- with the fleet key (`--key-file`), every vehicle-key frame judged on the signing bus rule
-  (`sim.bus.verdicts`): the raw channels keep every sample, the refused frames are named on
-  `cdf/signing/rejected` just before their sample, and the decoded channels and the live
-  view see the vehicles' and the ground station's own frames only.
 
 While it runs the file is `FILE.mcap.part`, flushed in complete chunks at least once a wall
 second (`sim.record.mcap_io`; a killed recorder's `.part` file is read back by
