@@ -48,9 +48,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import sys
 import tempfile
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -84,6 +87,9 @@ FloatArray = npt.NDArray[np.float64]
 APPLICATION_ID = "cdflight"
 TIMELINE = "sim_time"
 """The duration timeline (seconds of simulated time since the run start)."""
+UTC_TIMELINE = "utc_time"
+"""With the run's epoch (`ViewOptions.epoch_ns`): the timestamp timeline of the same rows,
+epoch + simulated time (the MCAP's log times: real dates, the run's one timeline)."""
 EVENTS = "cdf/events"
 SCENE = "cdf/fleet/scene"
 SAFETY = "cdf/fleet/safety"
@@ -203,7 +209,9 @@ class ViewOptions:
     since the last send, or this many rows are waiting (a shell may also call `send()` on its
     own schedule: the content does not depend on where batches are cut); trail_s: length of
     the trails (s of path); trail_step_s: spacing of trail points; trail_period_s: simulated
-    time between two trail rows; presence_cell_m: heat-map mesh cell (m).
+    time between two trail rows; presence_cell_m: heat-map mesh cell (m); epoch_ns: the
+    run's epoch (UTC ns): every row also on the UTC_TIMELINE at epoch + its simulated time
+    (None: the simulated timeline only).
     """
 
     batch_sim_s: float = 0.5
@@ -212,6 +220,7 @@ class ViewOptions:
     trail_step_s: float = 0.5
     trail_period_s: float = 1.0
     presence_cell_m: float = 1.0
+    epoch_ns: int | None = None
 
 
 @dataclass
@@ -504,14 +513,19 @@ class RerunFleetView:
         import rerun as rr
 
         rec = self.recording
-        time_columns: dict[bytes, rr.TimeColumn] = {}
+        time_columns: dict[bytes, list[rr.TimeColumn]] = {}
+        epoch_ns = self.options.epoch_ns
 
         def send(path: str, t: FloatArray, columns: Any) -> None:
             ns = np.round(t * 1e9).astype("timedelta64[ns]")
-            index = time_columns.get(ns.tobytes())  # the vehicles share their time stamps
-            if index is None:
-                index = time_columns[ns.tobytes()] = rr.TimeColumn(TIMELINE, duration=ns)
-            rr.send_columns(path, indexes=[index], columns=columns, recording=rec)
+            indexes = time_columns.get(ns.tobytes())  # the vehicles share their time stamps
+            if indexes is None:
+                indexes = [rr.TimeColumn(TIMELINE, duration=ns)]
+                if epoch_ns is not None:
+                    utc = np.datetime64(epoch_ns, "ns") + ns
+                    indexes.append(rr.TimeColumn(UTC_TIMELINE, timestamp=utc))
+                time_columns[ns.tobytes()] = indexes
+            rr.send_columns(path, indexes=indexes, columns=columns, recording=rec)
             self.stats.rows_sent += len(t)
 
         for s, flat in self._pose.items():
@@ -839,9 +853,58 @@ def run_folder_sink(words: Sequence[str], run_dir: Path) -> tuple[str, ...] | No
     return tuple(resolved)
 
 
+class RerunSpawnError(ViewInputError):
+    """`--rerun spawn` where no viewer can be spawned (no display, no rerun executable)."""
+
+
+HEADLESS_RECIPE = (
+    "run `rerun --web-viewer` (it prints the URL to open in a browser) and use --rerun "
+    "connect, or --rerun save --rerun-target FILE.rrd"
+)
+
+
+def has_display(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether a native viewer window can open: on Linux and the other X11/Wayland systems,
+    DISPLAY or WAYLAND_DISPLAY set; macOS and Windows always have one."""
+    if sys.platform == "darwin" or sys.platform.startswith("win"):
+        return True
+    env = os.environ if environ is None else environ
+    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
+
+
+def rerun_executable() -> Path | None:
+    """The rerun viewer beside the running interpreter (Path(sys.executable).with_name:
+    the venv's own, so that an unactivated venv works), else the first on PATH; None."""
+    beside = Path(sys.executable).with_name("rerun.exe" if os.name == "nt" else "rerun")
+    if beside.is_file() and os.access(beside, os.X_OK):
+        return beside
+    found = shutil.which("rerun")
+    return None if found is None else Path(found)
+
+
+def check_spawn(option: str = "--rerun spawn") -> Path:
+    """The rerun executable a spawn would start; RerunSpawnError (one line: the cause and the
+    web-viewer recipe; exit 2) on a headless host or without one."""
+    if not has_display():
+        raise RerunSpawnError(
+            f"{option}: no display to open a viewer on (DISPLAY and WAYLAND_DISPLAY are "
+            f"unset); on a headless host {HEADLESS_RECIPE}"
+        )
+    exe = rerun_executable()
+    if exe is None:
+        raise RerunSpawnError(
+            f"{option}: no rerun executable beside {sys.executable} nor on PATH (install "
+            f"rerun-sdk), or {HEADLESS_RECIPE}"
+        )
+    return exe
+
+
 def open_recording(sink: RerunSink, recording_id: str | None = None) -> rr.RecordingStream:
-    """A recording stream with its sink attached (before anything is logged)."""
+    """A recording stream with its sink attached (before anything is logged); `spawn` starts
+    the viewer beside the interpreter (`check_spawn`: RerunSpawnError where none can)."""
     import rerun as rr
+
+    exe = check_spawn() if sink.mode == "spawn" else None
 
     rec = rr.RecordingStream(
         APPLICATION_ID, recording_id=recording_id, default_enabled=sink.mode != "off"
@@ -852,7 +915,7 @@ def open_recording(sink: RerunSink, recording_id: str | None = None) -> rr.Recor
     elif sink.mode == "connect":
         rec.connect_grpc(sink.target)
     elif sink.mode == "spawn":
-        rec.spawn()
+        rr.spawn(executable_path=str(exe), recording=rec)
     return rec
 
 

@@ -59,7 +59,8 @@ def _fly(log_dir: Path, **config: object) -> tuple[VehicleHost, dict[int, np.nda
         for i, s in enumerate(host.sysids):
             x = states[i].copy()
             if armed[i]:
-                f_d, phi_d, theta_d = outer_loop(x, *pos_d[i], *vel_d[i], *acc_d[i], p)
+                (rx, ry, rz), (vx, vy, vz), (ax, ay, az) = pos_d[i], vel_d[i], acc_d[i]
+                f_d, phi_d, theta_d = outer_loop(x, rx, ry, rz, vx, vy, vz, ax, ay, az, p)
                 u = inner_loop(x, f_d, phi_d, theta_d, yaw_d[i], p)
                 cmd = [f_d, phi_d, theta_d, *u]
             else:
@@ -84,7 +85,7 @@ def _rotation_enu(phi: float, theta: float, psi: float) -> np.ndarray:
     rz = np.array([[c(psi), -s(psi), 0], [s(psi), c(psi), 0], [0, 0, 1]])
     ry = np.array([[c(theta), 0, s(theta)], [0, 1, 0], [-s(theta), 0, c(theta)]])
     rx = np.array([[1, 0, 0], [0, c(phi), -s(phi)], [0, s(phi), c(phi)]])
-    return rz @ ry @ rx
+    return np.asarray(rz @ ry @ rx)
 
 
 def _rotation_of_quaternion(q: np.ndarray) -> np.ndarray:
