@@ -46,6 +46,8 @@ from typing import Any, NamedTuple
 import fastcrc
 from pymavlink.dialects.v20 import common as mav  # the dialect `fleet_wire.mavlink` exports
 
+import fleet_wire.protocol_version  # noqa: F401  (registers PROTOCOL_VERSION in the dialect)
+
 __all__ = [
     "LAYOUTS",
     "DecodeCounts",

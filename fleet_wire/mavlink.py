@@ -117,14 +117,18 @@ FLEET_MODE_NAMES: dict[tuple[int, int], str] = {
     (PX4_MAIN_MODE_AUTO, PX4_AUTO_MISSION): "MISSION",
     (PX4_MAIN_MODE_AUTO, PX4_AUTO_LAND): "LAND",
 }
-"""The fleet's autopilot modes by their PX4 (main, sub) custom modes (fleet_wire/README.md)."""
+"""The fleet's autopilot modes by their PX4 (main, sub) custom modes (fleet_wire/README.md);
+AUTO.LOITER is STANDBY with MAV_STATE_STANDBY (`fleet_mode_name`)."""
 
 
 def fleet_mode_name(custom_mode: int, system_status: int) -> str:
-    """The autopilot mode a HEARTBEAT reports: FAILSAFE is HOLD (braking, holding) or LAND
-    (landing) with MAV_STATE_CRITICAL."""
+    """The autopilot mode a HEARTBEAT reports: STANDBY is AUTO.LOITER with MAV_STATE_STANDBY
+    (on the ground, as PX4 shows it; AUTO.READY, which vehicles before this sent, still names
+    STANDBY); FAILSAFE is HOLD (braking, holding) or LAND (landing) with MAV_STATE_CRITICAL."""
     main, sub = decode_px4_custom_mode(custom_mode)
     name = FLEET_MODE_NAMES.get((main, sub), f"PX4 {main}/{sub}")
+    if name == "HOLD" and system_status == mav.MAV_STATE_STANDBY:
+        return "STANDBY"
     if system_status == mav.MAV_STATE_CRITICAL and name in ("HOLD", "LAND"):
         return "FAILSAFE"
     return name

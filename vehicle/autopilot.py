@@ -87,6 +87,10 @@ Design choices (see also AutopilotConfig):
     predicted breach; an instant hold at speed v would overshoot by about 0.5 v s) and
     holds there; with fence_horizon_s = 0 it holds at once.
   - The host's fail_safe() (a vehicle whose own guidance failed): lands in place at once.
+  - Battery (`battery_state`, told by the host at each change of the pack's charge state,
+    `vehicle.battery`): LOW is a warning; CRITICAL or EMERGENCY lands in place at once, as
+    PX4 with COM_LOW_BAT_ACT = 2 (land at critical), once per change (the operator may
+    take over with hold or land afterwards), and arming is refused from then on.
 - Fence: set_fence() stores it; a leader mission whose straight segments between waypoints
   enter an exclusion polygon or leave the inclusion polygon is refused (set_mission), and so
   is a fence that the stored leader mission would violate (set_fence); followers' paths
@@ -389,6 +393,7 @@ class Autopilot:
         # braking too, are at rest; until then it keeps its alpha combination of them.
         self._hold_stop: _Stop | None = None
         self._hold_follow_rest_t_s: float | None = None
+        self._battery_critical = False  # arming refused (battery CRITICAL or below)
 
     # ----------------------------------------------------------------------------------------
     # Read-only state
@@ -783,6 +788,8 @@ class Autopilot:
         cfg = self._config
         if cfg.require_mission_to_arm and self._mission is None:
             return self._refuse(t_s, "Arming refused: no mission")
+        if self._battery_critical:
+            return self._refuse(t_s, "Arming refused: battery critical")
         if self._leader_guidance is not None:
             first = self._leader_guidance.positions_enu_m[0]
             d_m = math.hypot(first[0] - pos[0], first[1] - pos[1])
@@ -970,6 +977,28 @@ class Autopilot:
             self._transfer = None
             self._takeoff = None
             self._failsafe(t_s, state, why)
+
+    def battery_state(
+        self, t_s: float, state: KinematicState, charge_state: int, remaining: float
+    ) -> None:
+        """The battery's charge state changed (`vehicle.battery` CHARGE_*: 1 OK, 2 LOW,
+        3 CRITICAL, 4 EMERGENCY; remaining 0..1): LOW is a warning, CRITICAL or worse lands
+        in place now when flying (`fail_safe`) and refuses arming from then on."""
+        pct = 100.0 * remaining
+        if charge_state <= 1:
+            self._battery_critical = False
+            return
+        if charge_state == 2:
+            self._emit(t_s, "warning", f"Battery low: {pct:.0f} % remaining")
+            return
+        self._battery_critical = True
+        level = "critical" if charge_state == 3 else "emergency"
+        if self._mode in LINK_LOSS_MODES or (
+            self._mode is FlightMode.FAILSAFE and self._fs_action is not FailsafeAction.LAND
+        ):
+            self.fail_safe(t_s, state, f"battery {level} ({pct:.0f} % remaining)")
+        else:
+            self._emit(t_s, "warning", f"Battery {level}: {pct:.0f} % remaining")
 
     def set_fence(self, fence: FenceSpec | None, t_s: float) -> CommandResult:
         """Replace the fence (None or no polygons clears it).

@@ -78,7 +78,6 @@ from fleet_wire.mavlink import (
     PX4_AUTO_LAND,
     PX4_AUTO_LOITER,
     PX4_AUTO_MISSION,
-    PX4_AUTO_READY,
     PX4_AUTO_TAKEOFF,
     PX4_MAIN_MODE_AUTO,
     GeodeticHome,
@@ -97,7 +96,12 @@ from fleet_wire.mission_items import (
     MissionItemInt,
     decode_fence,
 )
+from fleet_wire.protocol_version import (
+    MAVLINK_MSG_ID_PROTOCOL_VERSION,
+    MAVLink_protocol_version_message,
+)
 from vehicle.autopilot import AutopilotEvent, CommandResult, FailsafeAction, FlightMode
+from vehicle.battery import CHARGE_OK, BatteryReading
 from vehicle.guidance import MotionLimits
 from vehicle.mission import Mission
 from vehicle.mission_protocol import (
@@ -112,7 +116,10 @@ FORCE_MAGIC = 21196.0
 """MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming/disarming (PX4, ArduPilot)."""
 
 MODE_TO_PX4: dict[FlightMode, tuple[int, int]] = {
-    FlightMode.STANDBY: (PX4_MAIN_MODE_AUTO, PX4_AUTO_READY),
+    # On the ground PX4 shows Hold (AUTO.LOITER) with MAV_STATE_STANDBY: it no longer sends
+    # AUTO.READY, which pymavlink and MAVProxy name "UNKNOWN". STANDBY is told from HOLD by
+    # system_status (STANDBY here, armed or not; ACTIVE in HOLD): `fleet_mode_name`.
+    FlightMode.STANDBY: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER),
     FlightMode.TAKEOFF: (PX4_MAIN_MODE_AUTO, PX4_AUTO_TAKEOFF),
     FlightMode.HOLD: (PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER),
     FlightMode.MISSION: (PX4_MAIN_MODE_AUTO, PX4_AUTO_MISSION),
@@ -171,14 +178,43 @@ _ID_POSITION_TARGET_LOCAL_NED: int = _MSG.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_N
 _ID_MISSION_CURRENT: int = _MSG.MAVLINK_MSG_ID_MISSION_CURRENT
 _ID_HOME_POSITION: int = _MSG.MAVLINK_MSG_ID_HOME_POSITION
 _ID_AUTOPILOT_VERSION: int = _MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+_ID_SYSTEM_TIME: int = _MSG.MAVLINK_MSG_ID_SYSTEM_TIME
+_ID_GPS_RAW_INT: int = _MSG.MAVLINK_MSG_ID_GPS_RAW_INT
+_ID_VFR_HUD: int = _MSG.MAVLINK_MSG_ID_VFR_HUD
+_ID_BATTERY_STATUS: int = _MSG.MAVLINK_MSG_ID_BATTERY_STATUS
+_ID_PROTOCOL_VERSION: int = MAVLINK_MSG_ID_PROTOCOL_VERSION
+
+MAVLINK_VERSION = 200
+"""PROTOCOL_VERSION.version and max_version: MAVLink 2 (min_version 100: MAVLink 1 frames are
+understood, as by PX4; the vehicle itself sends MAVLink 2 only)."""
+
+VENDOR_ID = 0x1209
+"""AUTOPILOT_VERSION.vendor_id: pid.codes, the USB vendor id shared by open-source projects
+(PX4 SITL sends 0: no board)."""
+
+PRODUCT_ID = 0x0001
+"""AUTOPILOT_VERSION.product_id: pid.codes' test product id 0x0001 (not an allocation of
+this project's own; replace before anything depends on it)."""
+
+GPS_SATELLITES = 12
+GPS_EPH_CM = 80
+"""GPS_RAW_INT.eph, HDOP x 100 (0.8: a good open-sky fix)."""
+GPS_EPV_CM = 120
+"""GPS_RAW_INT.epv, VDOP x 100."""
+GPS_H_ACC_MM = 500
+GPS_V_ACC_MM = 800
+GPS_VEL_ACC_MM_S = 200
 
 _CAPABILITIES: int = (
     _MSG.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | _MSG.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | _MSG.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | _MSG.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | _MSG.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
 )
+"""What the endpoint really does: MISSION_ITEM_INT missions, COMMAND_INT, MAVLink 2, integer
+parameters sent byte-wise (as PX4). Not SET_POSITION_TARGET_*: the vehicle takes no offboard
+setpoints; not MISSION_FLOAT (MISSION_ITEM), FTP, terrain, rally or flight termination.
+MISSION_FENCE is added when the autopilot stores fences (`set_fence`)."""
 _SENSORS: int = (
     _MSG.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | _MSG.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -192,6 +228,19 @@ _SENSORS: int = (
     | _MSG.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | _MSG.MAV_SYS_STATUS_PREARM_CHECK
 )
+"""SYS_STATUS sensors present: the ideal IMU, magnetometer and barometer whose product is the
+simulated state (ATTITUDE, LOCAL_POSITION_NED, altitude), the GPS whose fix GPS_RAW_INT
+reports, the controllers and the motors; MAV_SYS_STATUS_SENSOR_BATTERY is added with a
+battery (BATTERY_STATUS)."""
+_CONTROLLERS: int = (
+    _MSG.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | _MSG.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | _MSG.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | _MSG.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | _MSG.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+)
+"""Enabled only while armed (the motors and the loops run then), as PX4."""
+_BATTERY_SENSOR: int = _MSG.MAV_SYS_STATUS_SENSOR_BATTERY
 # POSITION_TARGET_LOCAL_NED type_mask: position, velocity, acceleration and yaw are set; the
 # acceleration is an acceleration (not a force); yaw rate is not set.
 POSITION_TARGET_TYPE_MASK: int = _MSG.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
@@ -259,6 +308,10 @@ class StreamRates:
     position_target_local_ned_hz: float = 10.0
     mission_current_hz: float = 1.0
     home_position_hz: float = 0.2
+    system_time_hz: float = 1.0
+    gps_raw_int_hz: float = 1.0
+    vfr_hud_hz: float = 4.0
+    battery_status_hz: float = 0.5
 
     def by_message_id(self) -> dict[int, float]:
         """Rate (Hz) for each streamed message id."""
@@ -272,6 +325,10 @@ class StreamRates:
             _ID_POSITION_TARGET_LOCAL_NED: self.position_target_local_ned_hz,
             _ID_MISSION_CURRENT: self.mission_current_hz,
             _ID_HOME_POSITION: self.home_position_hz,
+            _ID_SYSTEM_TIME: self.system_time_hz,
+            _ID_GPS_RAW_INT: self.gps_raw_int_hz,
+            _ID_VFR_HUD: self.vfr_hud_hz,
+            _ID_BATTERY_STATUS: self.battery_status_hz,
         }
 
     def __post_init__(self) -> None:
@@ -296,6 +353,12 @@ class EndpointConfig:
     mission: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
     flight_sw_version: int = 0x01000000
     uid: int = 0
+    vendor_id: int = VENDOR_ID
+    product_id: int = PRODUCT_ID
+    unix_time_offset_s: float | None = None
+    """SYSTEM_TIME.time_unix_usec = (t_s + this) s when the vehicle's clock has a known UNIX
+    epoch; None (lockstep sim time, the default): 0, "unknown", as the MAVLink spec allows
+    and as PX4 does before it has a GPS time."""
     command_replay_window_s: float = 3.0
     """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
     change_heartbeat_repeats: int = 3
@@ -356,8 +419,10 @@ class VehicleEndpoint:
         initial_state: KinematicState,
         on_gcs_heartbeat: Callable[[float], None] | None = None,
         on_leader_mission_complete: Callable[[float, int], None] | None = None,
+        battery: Callable[[], BatteryReading] | None = None,
     ) -> None:
         self.config = config
+        self._battery = battery
         self.autopilot = autopilot
         self._state = initial_state
         self._setpoint: Setpoint | None = None
@@ -396,6 +461,10 @@ class VehicleEndpoint:
             autopilot, "set_fence", None
         )
         fences = self._set_fence is not None
+        self._capabilities = _CAPABILITIES | (
+            _MSG.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE if fences else 0
+        )
+        self._sensors_present = _SENSORS | (_BATTERY_SENSOR if battery is not None else 0)
         self.missions = MissionProtocol(
             config.system_id,
             config.component_id,
@@ -498,6 +567,8 @@ class VehicleEndpoint:
             return [self._mission_current_message()]
         if kind == "PING":
             return self._on_ping(message)
+        if kind == "TIMESYNC":
+            return self._on_timesync(message, t_s)
         if kind == "PARAM_REQUEST_LIST":
             return self._param_values(message, list(self._params))
         if kind == "PARAM_REQUEST_READ":
@@ -585,6 +656,12 @@ class VehicleEndpoint:
                 int(message.get_srcComponent()),
             )
         ]
+
+    def _on_timesync(self, message: MavlinkMessage, t_s: float) -> list[MavlinkMessage]:
+        if int(message.tc1) != 0:
+            return []  # a reply (to someone else's request: the vehicle sends none)
+        now_ns = max(0, round((t_s - self._boot_t_s) * 1e9))
+        return [mav.MAVLink_timesync_message(now_ns, int(message.ts1))]
 
     # --- parameters --------------------------------------------------------------------------
 
@@ -739,6 +816,8 @@ class VehicleEndpoint:
             return self._request_message(command, _message_id(p[0]))
         if c == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return [self._ack(command, mav.MAV_RESULT_ACCEPTED), self._autopilot_version()]
+        if c == mav.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED), _protocol_version()]
         return [self._ack(command, mav.MAV_RESULT_UNSUPPORTED)]
 
     def _result(self, command: _Command, result: CommandResult) -> list[MavlinkMessage]:
@@ -862,6 +941,8 @@ class VehicleEndpoint:
     def _request_message(self, command: _Command, message_id: int) -> list[MavlinkMessage]:
         if message_id == _ID_AUTOPILOT_VERSION:
             return [self._ack(command, mav.MAV_RESULT_ACCEPTED), self._autopilot_version()]
+        if message_id == _ID_PROTOCOL_VERSION:
+            return [self._ack(command, mav.MAV_RESULT_ACCEPTED), _protocol_version()]
         if message_id in self._streams:
             built = self._build(message_id)
             if built is None:
@@ -992,9 +1073,7 @@ class VehicleEndpoint:
         if message_id == _ID_HEARTBEAT:
             return self._heartbeat()
         if message_id == _ID_SYS_STATUS:
-            return mav.MAVLink_sys_status_message(
-                _SENSORS, _SENSORS, _SENSORS, 0, 16000, -1, -1, 0, 0, 0, 0, 0, 0
-            )
+            return self._sys_status()
         if message_id == _ID_EXTENDED_SYS_STATE:
             return mav.MAVLink_extended_sys_state_message(
                 mav.MAV_VTOL_STATE_UNDEFINED, self._landed_state()
@@ -1018,6 +1097,14 @@ class VehicleEndpoint:
             return self._mission_current_message()
         if message_id == _ID_HOME_POSITION:
             return self._home_position()
+        if message_id == _ID_SYSTEM_TIME:
+            return self._system_time()
+        if message_id == _ID_GPS_RAW_INT:
+            return self._gps_raw_int()
+        if message_id == _ID_VFR_HUD:
+            return self._vfr_hud()
+        if message_id == _ID_BATTERY_STATUS:
+            return self._battery_status()
         return None
 
     def heartbeat(self) -> MavlinkMessage:
@@ -1041,6 +1128,8 @@ class VehicleEndpoint:
             base_mode |= mav.MAV_MODE_FLAG_SAFETY_ARMED
         if mode is FlightMode.FAILSAFE:
             system_status = mav.MAV_STATE_CRITICAL
+        elif mode is FlightMode.STANDBY:  # on the ground: told from HOLD by this alone
+            system_status = mav.MAV_STATE_STANDBY
         elif self.autopilot.armed:
             system_status = mav.MAV_STATE_ACTIVE
         else:
@@ -1141,19 +1230,104 @@ class VehicleEndpoint:
 
     def _autopilot_version(self) -> MavlinkMessage:
         return mav.MAVLink_autopilot_version_message(
-            _CAPABILITIES,
+            self._capabilities,
             self.config.flight_sw_version,
-            0,
+            self.config.flight_sw_version,  # middleware: the same software, as PX4
             0,
             0,
             b"\x00" * 8,
             b"\x00" * 8,
             b"\x00" * 8,
-            0,
-            0,
+            self.config.vendor_id,
+            self.config.product_id,
             self.config.uid,
             [0] * 18,
         )
+
+    def _sys_status(self) -> MavlinkMessage:
+        present = self._sensors_present
+        enabled = present if self.autopilot.armed else present & ~_CONTROLLERS
+        health = present
+        battery = self._battery() if self._battery is not None else None
+        if battery is None:
+            voltage_mv, current_ca, remaining = 0xFFFF, -1, -1
+        else:
+            voltage_mv = min(0xFFFE, round(battery.voltage_v * 1000.0))
+            current_ca = min(0x7FFF, round(battery.current_a * 100.0))
+            remaining = round(battery.remaining * 100.0)
+            if battery.charge_state != CHARGE_OK:
+                health &= ~_BATTERY_SENSOR
+        return mav.MAVLink_sys_status_message(
+            present, enabled, health, 0, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0
+        )
+
+    def _system_time(self) -> MavlinkMessage:
+        offset = self.config.unix_time_offset_s
+        unix_us = 0 if offset is None else max(0, round((self._state.t_s + offset) * 1e6))
+        return mav.MAVLink_system_time_message(unix_us, self._time_boot_ms())
+
+    def _gps_raw_int(self) -> MavlinkMessage:
+        s = self._state
+        lat_deg, lon_deg, alt_m = enu_to_geodetic(self.config.home, s.position_enu_m)
+        ve, vn = s.velocity_enu_m_s[0], s.velocity_enu_m_s[1]
+        speed = math.hypot(ve, vn)
+        # course over ground; unknown (UINT16_MAX) at rest, where it has no direction
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000
+        alt_mm = round(alt_m * 1000.0)
+        return mav.MAVLink_gps_raw_int_message(
+            max(0, round((s.t_s - self._boot_t_s) * 1e6)),
+            mav.GPS_FIX_TYPE_3D_FIX,
+            round(lat_deg * 1e7),
+            round(lon_deg * 1e7),
+            alt_mm,
+            GPS_EPH_CM,
+            GPS_EPV_CM,
+            min(0xFFFE, round(speed * 100.0)),
+            cog if speed >= 0.1 else 0xFFFF,
+            GPS_SATELLITES,
+            alt_ellipsoid=alt_mm,  # the home altitude is taken as ellipsoidal (no geoid)
+            h_acc=GPS_H_ACC_MM,
+            v_acc=GPS_V_ACC_MM,
+            vel_acc=GPS_VEL_ACC_MM_S,
+            hdg_acc=0,
+            yaw=0,  # no GPS heading
+        )
+
+    def _vfr_hud(self) -> MavlinkMessage:
+        s = self._state
+        speed = math.hypot(s.velocity_enu_m_s[0], s.velocity_enu_m_s[1])
+        heading = round(math.degrees(_ned_yaw(s.yaw_rad)) % 360.0) % 360
+        battery = self._battery() if self._battery is not None else None
+        throttle = 0 if battery is None else round(battery.throttle * 100.0)
+        alt_m = self.config.home.altitude_m + s.position_enu_m[2]
+        # no wind in the model: airspeed is the ground speed
+        return mav.MAVLink_vfr_hud_message(
+            speed, speed, heading, throttle, alt_m, s.velocity_enu_m_s[2]
+        )
+
+    def _battery_status(self) -> MavlinkMessage | None:
+        if self._battery is None:
+            return None
+        b = self._battery()
+        cell_mv = min(0xFFFE, round(b.cell_voltage_v * 1000.0))
+        voltages = [cell_mv if k < b.cells else 0xFFFF for k in range(10)]
+        return mav.MAVLink_battery_status_message(
+            0,
+            mav.MAV_BATTERY_FUNCTION_ALL,
+            mav.MAV_BATTERY_TYPE_LIPO,
+            0x7FFF,  # temperature unknown
+            voltages,
+            min(0x7FFF, round(b.current_a * 100.0)),
+            round(b.consumed_mah),
+            round(b.energy_j / 100.0),  # hJ
+            round(b.remaining * 100.0),
+            time_remaining=round(b.time_remaining_s),
+            charge_state=b.charge_state,
+        )
+
+
+def _protocol_version() -> MavlinkMessage:
+    return MAVLink_protocol_version_message(MAVLINK_VERSION, 100, MAVLINK_VERSION, [0] * 8, [0] * 8)
 
 
 _COMMAND_REJECTIONS: dict[int, str] = {

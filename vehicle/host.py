@@ -39,6 +39,11 @@ raises, is put in FAILSAFE (lands in place) and counted, the others fly on; `adv
 sees a non-finite setpoint. Only misuse by the shell raises HostError (an unknown sysid, a step
 back in time or to a non-finite time).
 
+Batteries (`vehicle.battery`): one pack per vehicle, drained once per step by the thrust of
+the state the physics reached (one vectorised update for the host); the endpoints report it
+(SYS_STATUS, BATTERY_STATUS, VFR_HUD throttle) and each change of a pack's charge state is
+told to its autopilot (`Autopilot.battery_state`: LOW warns, CRITICAL lands in place).
+
 Simulated disturbances (`vehicle.disturbance`, wind gusts): pushes given to the constructor
 are added to the pushed vehicles' states after each batch physics call, outside the compiled
 kernel; the autopilots do not know of them. With none configured a step does no extra work.
@@ -62,12 +67,14 @@ from numpy.typing import NDArray
 
 from fleet_wire.ids import VEHICLE_COMPONENT_ID
 from fleet_wire.mavlink import GeodeticHome, MavlinkCodec, MavlinkMessage
-from vehicle.airframe import AirframeParams, ControlGains
+from vehicle.airframe import GRAVITY_MPS2, AirframeParams, ControlGains
 from vehicle.autopilot import Autopilot, AutopilotConfig, AutopilotEvent
+from vehicle.battery import BatteryBank, BatteryParams, BatteryReading
 from vehicle.disturbance import Disturbance
 from vehicle.endpoint import EndpointConfig, StreamRates, VehicleEndpoint
 from vehicle.errors import VehicleError
 from vehicle.flight_core import (
+    I_F,
     I_PHI,
     I_PSI,
     I_THETA,
@@ -182,6 +189,7 @@ class VehicleHost:
     disturbances: simulated pushes on hosted vehicles (`vehicle.disturbance`), applied to
         the states after each batch physics call; unknown to the autopilots. Each one's sysid
         must be hosted here. None configured (the default): nothing is added to a step.
+    battery: every hosted vehicle's pack (`vehicle.battery.BatteryParams`; None: defaults).
     """
 
     def __init__(
@@ -192,6 +200,7 @@ class VehicleHost:
         period_s: float = GUIDANCE_PERIOD_S,
         t0_s: float = 0.0,
         disturbances: Sequence[Disturbance] = (),
+        battery: BatteryParams | None = None,
     ) -> None:
         if not configs:
             raise HostError("a host needs at least one vehicle")
@@ -217,6 +226,14 @@ class VehicleHost:
         self._gcs_heartbeats = 0
         self._rejected: Counter[str] = Counter()
         limits = MotionLimits.from_airframe(self.airframe)
+        self._mass_kg = self.airframe.mass_kg
+        self.batteries = BatteryBank(
+            n,
+            battery if battery is not None else BatteryParams(),
+            hover_thrust_n=self._mass_kg * GRAVITY_MPS2,
+            max_thrust_n=self.airframe.max_thrust_n,
+        )
+        """The hosted vehicles' packs (row = the vehicle's index)."""
         for index, cfg in enumerate(configs):
             self._states[index] = hover_state(cfg.initial_position_enu_m, cfg.initial_yaw_rad)
             autopilot = _LoggedAutopilot(cfg.sysid, cfg.takeoff_altitude_m, cfg.autopilot)
@@ -235,6 +252,7 @@ class VehicleHost:
                 kinematic_state(self._states[index], self._t_s),
                 on_gcs_heartbeat=self._gcs_heartbeat_hook(autopilot),
                 on_leader_mission_complete=autopilot.leader_mission_complete,
+                battery=self._battery_reader(index),
             )
             hosted = _Hosted(index, cfg, autopilot, endpoint)
             self._vehicles.append(hosted)
@@ -352,6 +370,10 @@ class VehicleHost:
             raise HostError(f"vehicle {sysid} is not hosted here (hosted: {list(self._by_sysid)})")
         return hosted
 
+    def _battery_reader(self, row: int) -> Callable[[], BatteryReading]:
+        bank = self.batteries
+        return lambda: bank.reading(row)
+
     def _gcs_heartbeat_hook(self, autopilot: Autopilot) -> Callable[[float], None]:
         """The endpoint's on_gcs_heartbeat: count it, then refresh the autopilot's link clock."""
 
@@ -432,10 +454,14 @@ class VehicleHost:
         dt_s = t_s - self._t_s
         if dt_s < -1e-9:
             raise HostError(f"step to t = {t_s} s is before the host's t = {self._t_s} s")
+        battery_changed: set[int] = set()
         if dt_s > 1e-9:
             self._advance(dt_s)
             if self._disturbances:  # only when some are configured: none costs nothing
                 self._disturb(self._t_s, t_s)
+            changed = self.batteries.update(dt_s, self._states[:, I_F] * self._mass_kg)
+            if changed.size:
+                battery_changed = set(changed.tolist())
         self._t_s = t_s
         out: dict[int, bytes] = {}
         rows = self._states.tolist()  # one conversion for all vehicles (hot path)
@@ -453,6 +479,8 @@ class VehicleHost:
                 r[I_PSI],
                 r[I_Z] <= ON_GROUND_HEIGHT_M,
             )
+            if battery_changed and hosted.index in battery_changed:
+                self._battery_changed(hosted, t_s, state)
             sp = self._update_vehicle(hosted, t_s, state)
             hosted.setpoint = sp
             if sp is None:  # motors off; the setpoint rows are not used
@@ -475,6 +503,15 @@ class VehicleHost:
         self._acc_d[:] = acc_d
         self._yaw_d[:] = yaw_d
         return out
+
+    def _battery_changed(self, hosted: _Hosted, t_s: float, state: KinematicState) -> None:
+        """Tell the autopilot its pack's new charge state (an error is logged and counted)."""
+        bank, row = self.batteries, hosted.index
+        try:
+            hosted.autopilot.battery_state(t_s, state, bank.charge_state(row), bank.remaining(row))
+        except Exception:
+            self._rejected["vehicle_fault"] += 1
+            _LOG.exception("vehicle %d: battery failsafe failed", hosted.config.sysid)
 
     def _advance(self, dt_s: float) -> None:
         """The batch physics over dt_s (s). The setpoint rows are finite by construction

@@ -67,7 +67,9 @@ def test_heartbeat_at_1_hz_declares_px4_quadrotor() -> None:
     assert (hb.type, hb.autopilot) == (VEHICLE_MAV_TYPE, VEHICLE_MAV_AUTOPILOT)
     assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
-    assert decode_px4_custom_mode(hb.custom_mode) == (4, 1)  # AUTO / READY
+    # on the ground: AUTO.LOITER (Hold, as PX4 shows it) with MAV_STATE_STANDBY
+    assert decode_px4_custom_mode(hb.custom_mode) == (4, 3)
+    assert hb.system_status == mav.MAV_STATE_STANDBY
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     counts = {kind: len(of_type(out, kind)) for kind in ("ATTITUDE", "LOCAL_POSITION_NED")}
     assert counts == {"ATTITUDE": 100, "LOCAL_POSITION_NED": 100}

@@ -168,7 +168,8 @@ def test_host_flies_three_leaders_and_a_follower() -> None:
     )
     for sysid in host.sysids:
         assert host.position_enu_m(sysid)[2] < 0.05
-        assert gcs.modes[sysid] == [1, 2, 3, 4, 3, 6, 1]  # Ready Takeoff Hold Mission Hold Land
+        # Hold (on the ground: MAV_STATE_STANDBY) Takeoff Hold Mission Hold Land Hold (landed)
+        assert gcs.modes[sysid] == [3, 2, 3, 4, 3, 6, 3]
 
 
 def test_leader_setpoints_from_another_host_reach_the_follower() -> None:

@@ -1,0 +1,189 @@
+"""A simple battery model driven by the thrust: what SYS_STATUS and BATTERY_STATUS report and
+what the low-battery failsafe reads (pure, vectorised over a host's vehicles).
+
+Model (one LiPo pack per vehicle, `BatteryParams`):
+
+- Current: i = idle_current_a + hover_current_a * (T / T_hover) ** 1.5 while the motors run
+  (thrust T > 0; momentum theory: rotor power grows as thrust^1.5), idle_current_a alone
+  when they are off (the avionics). T_hover is the vehicle's weight (mass * g).
+- Charge: coulomb counting, consumed_mah += i * dt / 3.6; remaining = 1 - consumed /
+  capacity, clamped to [0, 1] (PX4 estimates it from voltage and consumed charge; here the
+  consumed charge is exact, so it is the estimate).
+- Voltage: cells * (open-circuit voltage of the remaining charge, piecewise linear between
+  `OCV_CURVE` points: 4.20 V full, 3.50 V empty) - i * internal_resistance_ohm (sag).
+- Charge state: OK, LOW below low_threshold (PX4 BAT_LOW_THR, 15 %), CRITICAL below
+  critical_threshold (BAT_CRIT_THR, 7 %), EMERGENCY below emergency_threshold
+  (BAT_EMERGEN_THR, 5 %). The host tells the autopilot each change
+  (`vehicle.autopilot.Autopilot.battery_state`): LOW is a warning, CRITICAL and below land
+  in place (PX4 COM_LOW_BAT_ACT = 2, "land at critical") and refuse arming.
+
+Defaults: a 4S 5000 mAh pack, 10 A at hover for the default 1.5 kg airframe (about 150 W):
+about 28 minutes of hover to the critical level, so the fleet's missions (a few minutes)
+never reach it; a test with a small capacity does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vehicle.errors import VehicleConfigError
+
+OCV_CURVE: tuple[tuple[float, float], ...] = (
+    (0.0, 3.50),
+    (0.05, 3.60),
+    (0.10, 3.68),
+    (0.20, 3.73),
+    (0.50, 3.82),
+    (0.80, 3.98),
+    (0.95, 4.12),
+    (1.0, 4.20),
+)
+"""(remaining fraction, open-circuit cell voltage V) of a LiPo cell, ascending."""
+
+_OCV_X = np.array([p[0] for p in OCV_CURVE])
+_OCV_Y = np.array([p[1] for p in OCV_CURVE])
+
+# Charge states (the values of MAVLink's MAV_BATTERY_CHARGE_STATE).
+CHARGE_OK = 1
+CHARGE_LOW = 2
+CHARGE_CRITICAL = 3
+CHARGE_EMERGENCY = 4
+
+
+@dataclass(frozen=True)
+class BatteryParams:
+    """One pack (see the module docstring for the model)."""
+
+    capacity_mah: float = 5000.0
+    cells: int = 4
+    hover_current_a: float = 10.0
+    idle_current_a: float = 0.5
+    internal_resistance_ohm: float = 0.02
+    low_threshold: float = 0.15
+    critical_threshold: float = 0.07
+    emergency_threshold: float = 0.05
+    initial_remaining: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not math.isfinite(value) or value < 0.0:
+                raise VehicleConfigError(f.name, value, "must be a finite number >= 0")
+        if self.capacity_mah <= 0.0:
+            raise VehicleConfigError("capacity_mah", self.capacity_mah, "must be > 0")
+        if not isinstance(self.cells, int) or not 1 <= self.cells <= 10:
+            raise VehicleConfigError("cells", self.cells, "must be a whole number 1..10")
+        if not (
+            0.0 <= self.emergency_threshold <= self.critical_threshold <= self.low_threshold < 1.0
+        ):
+            raise VehicleConfigError(
+                "low_threshold",
+                self.low_threshold,
+                "thresholds must be emergency <= critical <= low < 1",
+            )
+        if self.initial_remaining > 1.0:
+            raise VehicleConfigError("initial_remaining", self.initial_remaining, "must be <= 1")
+
+
+@dataclass(frozen=True)
+class BatteryReading:
+    """One vehicle's battery now (what the endpoint sends)."""
+
+    voltage_v: float
+    current_a: float
+    consumed_mah: float
+    energy_j: float
+    remaining: float  # 0..1
+    charge_state: int  # CHARGE_*
+    cells: int
+    cell_voltage_v: float
+    throttle: float  # thrust / max thrust, 0..1 (VFR_HUD)
+    time_remaining_s: float  # at the present current
+
+
+class BatteryBank:
+    """The batteries of n vehicles, advanced together once per guidance period."""
+
+    def __init__(
+        self, n: int, params: BatteryParams, hover_thrust_n: float, max_thrust_n: float
+    ) -> None:
+        if not (math.isfinite(hover_thrust_n) and 0.0 < hover_thrust_n <= max_thrust_n):
+            raise VehicleConfigError("hover_thrust_n", hover_thrust_n, "must be in (0, max]")
+        self.params = params
+        self._hover_n = float(hover_thrust_n)
+        self._max_n = float(max_thrust_n)
+        self._consumed_mah = np.full(n, (1.0 - params.initial_remaining) * params.capacity_mah)
+        self._energy_j = np.zeros(n)
+        self._current_a = np.full(n, params.idle_current_a)
+        self._throttle = np.zeros(n)
+        self._state = self._charge_states()
+
+    def update(self, dt_s: float, thrust_n: NDArray[np.float64]) -> NDArray[np.intp]:
+        """Drain over dt_s under each vehicle's thrust (N, held for the period); returns the
+        rows whose charge state changed (usually none)."""
+        p = self.params
+        ratio = np.maximum(thrust_n, 0.0) / self._hover_n
+        current = p.idle_current_a + p.hover_current_a * ratio * np.sqrt(ratio)
+        self._current_a = current
+        self._throttle = np.minimum(thrust_n / self._max_n, 1.0)
+        self._consumed_mah += current * (dt_s / 3.6)
+        self._energy_j += current * self._voltage(current) * dt_s
+        state = self._charge_states()
+        changed = np.flatnonzero(state != self._state)
+        self._state = state
+        return changed
+
+    def _remaining(self) -> NDArray[np.float64]:
+        result: NDArray[np.float64] = np.clip(
+            1.0 - self._consumed_mah / self.params.capacity_mah, 0.0, 1.0
+        )
+        return result
+
+    def _voltage(self, current_a: NDArray[np.float64]) -> NDArray[np.float64]:
+        p = self.params
+        ocv = np.interp(self._remaining(), _OCV_X, _OCV_Y)
+        result: NDArray[np.float64] = np.maximum(
+            p.cells * ocv - current_a * p.internal_resistance_ohm, 0.0
+        )
+        return result
+
+    def _charge_states(self) -> NDArray[np.int64]:
+        p = self.params
+        r = self._remaining()
+        state = np.full(r.shape, CHARGE_OK, dtype=np.int64)
+        state[r < p.low_threshold] = CHARGE_LOW
+        state[r < p.critical_threshold] = CHARGE_CRITICAL
+        state[r < p.emergency_threshold] = CHARGE_EMERGENCY
+        return state
+
+    def charge_state(self, row: int) -> int:
+        """CHARGE_* of one vehicle."""
+        return int(self._state[row])
+
+    def remaining(self, row: int) -> float:
+        """Remaining charge (0..1) of one vehicle."""
+        return float(self._remaining()[row])
+
+    def reading(self, row: int) -> BatteryReading:
+        """One vehicle's battery now."""
+        p = self.params
+        remaining = float(self._remaining()[row])
+        current = float(self._current_a[row])
+        voltage = float(self._voltage(self._current_a)[row])
+        left_mah = remaining * p.capacity_mah
+        return BatteryReading(
+            voltage_v=voltage,
+            current_a=current,
+            consumed_mah=float(self._consumed_mah[row]),
+            energy_j=float(self._energy_j[row]),
+            remaining=remaining,
+            charge_state=int(self._state[row]),
+            cells=p.cells,
+            cell_voltage_v=voltage / p.cells,
+            throttle=float(self._throttle[row]),
+            time_remaining_s=left_mah * 3.6 / current if current > 0.0 else 0.0,
+        )
