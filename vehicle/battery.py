@@ -9,6 +9,7 @@ Model (one LiPo pack per vehicle, `BatteryParams`):
 - Charge: coulomb counting, consumed_mah += i * dt / 3.6; remaining = 1 - consumed /
   capacity, clamped to [0, 1] (PX4 estimates it from voltage and consumed charge; here the
   consumed charge is exact, so it is the estimate).
+- Energy: cells * the open-circuit voltage integrated over the charge drawn (no sag loss).
 - Voltage: cells * (open-circuit voltage of the remaining charge, piecewise linear between
   `OCV_CURVE` points: 4.20 V full, 3.50 V empty) - i * internal_resistance_ohm (sag).
 - Charge state: OK, LOW below low_threshold (PX4 BAT_LOW_THR, 15 %), CRITICAL below
@@ -24,6 +25,7 @@ never reach it; a test with a small capacity does.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, fields
 
@@ -44,8 +46,27 @@ OCV_CURVE: tuple[tuple[float, float], ...] = (
 )
 """(remaining fraction, open-circuit cell voltage V) of a LiPo cell, ascending."""
 
-_OCV_X = np.array([p[0] for p in OCV_CURVE])
-_OCV_Y = np.array([p[1] for p in OCV_CURVE])
+
+_NONE: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+
+
+def _ocv(remaining: float) -> float:
+    """Open-circuit cell voltage (V) of a remaining fraction (`OCV_CURVE`, linear between)."""
+    x0, y0 = OCV_CURVE[0]
+    for x1, y1 in OCV_CURVE[1:]:
+        if remaining <= x1:
+            return y0 + (y1 - y0) * (remaining - x0) / (x1 - x0)
+        x0, y0 = x1, y1
+    return OCV_CURVE[-1][1]
+
+
+def _ocv_mean(a: float, b: float) -> float:
+    """Mean open-circuit cell voltage (V) over remaining fractions a < b (exact for the
+    piecewise-linear curve: trapezoids between the breakpoints within [a, b])."""
+    xs = [a] + [x for x, _ in OCV_CURVE if a < x < b] + [b]
+    area = sum(0.5 * (_ocv(x0) + _ocv(x1)) * (x1 - x0) for x0, x1 in itertools.pairwise(xs))
+    return area / (b - a)
+
 
 # Charge states (the values of MAVLink's MAV_BATTERY_CHARGE_STATE).
 CHARGE_OK = 1
@@ -117,10 +138,11 @@ class BatteryBank:
         self._hover_n = float(hover_thrust_n)
         self._max_n = float(max_thrust_n)
         self._consumed_mah = np.full(n, (1.0 - params.initial_remaining) * params.capacity_mah)
-        self._energy_j = np.zeros(n)
         self._current_a = np.full(n, params.idle_current_a)
         self._throttle = np.zeros(n)
         self._state = self._charge_states()
+        self._all_ok = bool((self._state == CHARGE_OK).all())
+        self._low_consumed_mah = (1.0 - params.low_threshold) * params.capacity_mah
 
     def update(self, dt_s: float, thrust_n: NDArray[np.float64]) -> NDArray[np.intp]:
         """Drain over dt_s under each vehicle's thrust (N, held for the period); returns the
@@ -131,23 +153,17 @@ class BatteryBank:
         self._current_a = current
         self._throttle = np.minimum(thrust_n / self._max_n, 1.0)
         self._consumed_mah += current * (dt_s / 3.6)
-        self._energy_j += current * self._voltage(current) * dt_s
+        if self._all_ok and self._consumed_mah.max() < self._low_consumed_mah:
+            return _NONE  # every pack above the low threshold (the common case): no change
         state = self._charge_states()
         changed = np.flatnonzero(state != self._state)
         self._state = state
+        self._all_ok = bool((state == CHARGE_OK).all())
         return changed
 
     def _remaining(self) -> NDArray[np.float64]:
         result: NDArray[np.float64] = np.clip(
             1.0 - self._consumed_mah / self.params.capacity_mah, 0.0, 1.0
-        )
-        return result
-
-    def _voltage(self, current_a: NDArray[np.float64]) -> NDArray[np.float64]:
-        p = self.params
-        ocv = np.interp(self._remaining(), _OCV_X, _OCV_Y)
-        result: NDArray[np.float64] = np.maximum(
-            p.cells * ocv - current_a * p.internal_resistance_ohm, 0.0
         )
         return result
 
@@ -166,20 +182,26 @@ class BatteryBank:
 
     def remaining(self, row: int) -> float:
         """Remaining charge (0..1) of one vehicle."""
-        return float(self._remaining()[row])
+        return min(1.0, max(0.0, 1.0 - float(self._consumed_mah[row]) / self.params.capacity_mah))
 
     def reading(self, row: int) -> BatteryReading:
-        """One vehicle's battery now."""
+        """One vehicle's battery now (scalar arithmetic: one row, a few times a second)."""
         p = self.params
-        remaining = float(self._remaining()[row])
+        remaining = self.remaining(row)
         current = float(self._current_a[row])
-        voltage = float(self._voltage(self._current_a)[row])
+        voltage = max(0.0, p.cells * _ocv(remaining) - current * p.internal_resistance_ohm)
         left_mah = remaining * p.capacity_mah
+        # energy delivered: cells x the open-circuit voltage integrated over the charge drawn
+        # (the sag's i^2 R loss, a few per cent, left out)
+        drawn_as = (p.initial_remaining - remaining) * p.capacity_mah * 3.6
+        span = p.initial_remaining - remaining
+        mean_ocv = _ocv_mean(remaining, p.initial_remaining) if span > 0.0 else 0.0
+        energy_j = p.cells * mean_ocv * drawn_as
         return BatteryReading(
             voltage_v=voltage,
             current_a=current,
             consumed_mah=float(self._consumed_mah[row]),
-            energy_j=float(self._energy_j[row]),
+            energy_j=energy_j,
             remaining=remaining,
             charge_state=int(self._state[row]),
             cells=p.cells,

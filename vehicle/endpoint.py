@@ -438,6 +438,9 @@ class VehicleEndpoint:
         for msg_id, rate_hz in config.rates.by_message_id().items():
             interval = _interval_s(rate_hz)
             self._streams[msg_id] = _Stream(interval, interval, initial_state.t_s)
+        self._streams_due_t_s = -math.inf
+        """The earliest next_due_t_s of the streams that are on (inf: none): `tick` looks at
+        the streams only from then on (most guidance steps have no telemetry due)."""
         self._params: dict[str, tuple[float, int]] = {
             "MIS_TAKEOFF_ALT": (config.takeoff_altitude_m, mav.MAV_PARAM_TYPE_REAL32),
             "MAV_SYS_ID": (float(config.system_id), mav.MAV_PARAM_TYPE_INT32),
@@ -915,6 +918,7 @@ class VehicleEndpoint:
             # phase must not depend on it (lockstep runs stay identical); the same interval
             # again leaves the schedule alone.
             stream.interval_s = interval_s
+            self._streams_due_t_s = -math.inf  # look at every stream at the next tick
             if interval_s > 0.0:
                 k = math.ceil((t_s - self._boot_t_s) / interval_s - 1e-9)
                 stream.next_due_t_s = self._boot_t_s + k * interval_s
@@ -1006,17 +1010,24 @@ class VehicleEndpoint:
         out = self._event_messages()
         out += self._change_heartbeat(t_s)
         out += self.missions.tick(t_s)
+        # (1e-9 s: next_due_t_s is a running sum of intervals, which drifts off the exact
+        # step times in floating point, and a due message must not slip to the next step)
+        if t_s < self._streams_due_t_s - 1e-9:
+            return out
+        due = math.inf
         for message_id, stream in self._streams.items():
-            # (1e-9 s: next_due_t_s is a running sum of intervals, which drifts off the exact
-            # step times in floating point, and a due message must not slip to the next step)
-            if stream.interval_s <= 0.0 or t_s < stream.next_due_t_s - 1e-9:
+            if stream.interval_s <= 0.0:
                 continue
-            stream.next_due_t_s += stream.interval_s
-            if stream.next_due_t_s <= t_s:  # fell behind (a pause): do not burst
-                stream.next_due_t_s = t_s + stream.interval_s
-            built = self._build(message_id)
-            if built is not None:
-                out.append(built)
+            if t_s >= stream.next_due_t_s - 1e-9:
+                stream.next_due_t_s += stream.interval_s
+                if stream.next_due_t_s <= t_s:  # fell behind (a pause): do not burst
+                    stream.next_due_t_s = t_s + stream.interval_s
+                built = self._build(message_id)
+                if built is not None:
+                    out.append(built)
+            if stream.next_due_t_s < due:
+                due = stream.next_due_t_s
+        self._streams_due_t_s = due
         return out
 
     def _state_at(self, t_s: float) -> KinematicState:
