@@ -8,20 +8,31 @@ autopilot's events. The I/O shell packs the returned messages with a
 `fleet_wire.mavlink.MavlinkCodec` for this vehicle and sends the frames.
 
 What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle, works):
-- HEARTBEAT (1 Hz): MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode with CUSTOM_MODE_ENABLED,
-  the AUTO/GUIDED/STABILIZE flags and SAFETY_ARMED when armed; custom_mode is PX4's encoding of
-  the flight mode (`MODE_TO_PX4`; a FAILSAFE shows the mode of what it does now: AUTO.LOITER
-  while it brakes, holds or keeps formation, AUTO.LAND once it lands, `px4_mode`);
-  system_status STANDBY / ACTIVE / CRITICAL (failsafe). An extra HEARTBEAT goes out right
-  after a mode, failsafe action or arming change, and is repeated `change_heartbeat_repeats`
-  times `change_heartbeat_interval_s` apart (3 at 0.1 s: the 10 Hz telemetry instants), so
-  that a lossy radio loses the change only if it loses every copy (0.3**4 < 1% at 30%
-  loss; the 1 Hz schedule would otherwise bring it up to 1 s later, or 2 s).
+- HEARTBEAT (1 Hz): MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode with CUSTOM_MODE_ENABLED, the
+  AUTO/GUIDED/STABILIZE flags and SAFETY_ARMED when armed; custom_mode is PX4's encoding of the
+  flight mode (`MODE_TO_PX4`; STANDBY, on the ground, is AUTO.LOITER as PX4 shows it; a FAILSAFE
+  shows the mode of what it does now: AUTO.LOITER while it brakes, holds or keeps formation,
+  AUTO.LAND once it lands, `px4_mode`); system_status STANDBY in STANDBY (armed or not: what tells
+  it from HOLD), ACTIVE when flying, CRITICAL in a failsafe. An extra HEARTBEAT goes out right after
+  a mode, failsafe action or arming change, and is repeated `change_heartbeat_repeats` times
+  `change_heartbeat_interval_s` apart (3 at 0.1 s: the 10 Hz telemetry instants), so that a lossy
+  radio loses the change only if it loses every copy (0.3**4 < 1% at 30% loss; the 1 Hz schedule
+  would otherwise bring it up to 1 s later, or 2 s).
 - streams with configurable rates (`StreamRates`, changed at run time by
   MAV_CMD_SET_MESSAGE_INTERVAL): SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, LOCAL_POSITION_NED,
   GLOBAL_POSITION_INT (exact geodetic conversion from the configured home),
   POSITION_TARGET_LOCAL_NED (the autopilot's setpoint: position, velocity and acceleration;
-  followers read it from their leaders), MISSION_CURRENT, HOME_POSITION.
+  followers read it from their leaders), MISSION_CURRENT, HOME_POSITION, SYSTEM_TIME
+  (time_boot_ms; time_unix_usec 0 unless `EndpointConfig.unix_time_offset_s`), GPS_RAW_INT
+  (a 3-D fix of 12 satellites at the true position), VFR_HUD (airspeed = ground speed: no
+  wind), BATTERY_STATUS (with a battery: `vehicle.battery`; SYS_STATUS then carries its
+  voltage, current and remaining charge). Rates against PX4 SITL's: README "The MAVLink
+  surface".
+- answered: TIMESYNC requests (tc1 = 0: tc1 = ns since boot, ts1 echoed), PING,
+  MAV_CMD_REQUEST_PROTOCOL_VERSION (PROTOCOL_VERSION 200, min 100, max 200;
+  `fleet_wire.protocol_version`), and REQUEST_MESSAGE for every message above, for
+  AUTOPILOT_VERSION and PROTOCOL_VERSION (DENIED for anything the vehicle never sends, and
+  for POSITION_TARGET_LOCAL_NED or BATTERY_STATUS when it has no setpoint or no battery).
 - events: STATUSTEXT for every mode change, rejection and notice of the autopilot (severity
   CRITICAL for a failsafe, WARNING for a rejection or a link notice, INFO otherwise), and
   MISSION_ITEM_REACHED for reached items.
@@ -31,14 +42,15 @@ What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle
   mission would violate it) is MAV_MISSION_DENIED with a STATUSTEXT, the previous fence
   kept.
 - commands (COMMAND_LONG and COMMAND_INT, answered by COMMAND_ACK addressed to the sender):
-  COMPONENT_ARM_DISARM (param2 21196 forces), NAV_TAKEOFF, NAV_LAND, MISSION_START,
-  DO_SET_MODE (PX4 main/sub modes), the fleet's CMD_START_MISSION_AT (MAV_CMD_USER_1: start at
-  a common time of the shared clock), REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES,
+  COMPONENT_ARM_DISARM (param2 21196 forces), NAV_TAKEOFF, NAV_LAND, MISSION_START, DO_SET_MODE (PX4
+  main/sub modes), the fleet's CMD_START_MISSION_AT (MAV_CMD_USER_1: start at a common time of the
+  shared clock), REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, REQUEST_PROTOCOL_VERSION,
   SET_/GET_MESSAGE_INTERVAL; anything else is MAV_RESULT_UNSUPPORTED. A command the autopilot
-  refuses is MAV_RESULT_TEMPORARILY_REJECTED, one with invalid params MAV_RESULT_DENIED, both
-  with a STATUSTEXT saying why.
-- AUTOPILOT_VERSION declares MISSION_INT, COMMAND_INT, MAVLINK2, SET_POSITION_TARGET_LOCAL_NED
-  and PARAM_ENCODE_BYTEWISE: MAVSDK refuses mission uploads if MISSION_INT is missing.
+  refuses is MAV_RESULT_TEMPORARILY_REJECTED, one with invalid params MAV_RESULT_DENIED, both with a
+  STATUSTEXT saying why.
+- AUTOPILOT_VERSION declares MISSION_INT, COMMAND_INT, MAVLINK2 and PARAM_ENCODE_BYTEWISE,
+  and MISSION_FENCE with an autopilot that stores fences (MAVSDK refuses mission uploads if
+  MISSION_INT is missing); vendor/product id 0x1209/0x0001 (`VENDOR_ID`, `PRODUCT_ID`).
 - parameters: a small PX4-named table (MIS_TAKEOFF_ALT, MAV_SYS_ID, MAV_TYPE) for
   PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET.
 - link loss: every HEARTBEAT from a ground station (MAV_TYPE_GCS) updates

@@ -63,8 +63,10 @@ SHIFTS_M = ((0.0, 0.0, 0.0), (6.0, 0.0, 8.0), (6.0, 4.0, 14.0))
 SPEED = 2.0  # sim seconds per wall second in the vehicle shell
 CLIENT_TIMEOUT_S = 150.0  # wall time for the whole client run
 FOLLOWER_TOLERANCE_M = 0.35
-# MAVSDK FlightMode values (mavsdk.plugins.telemetry.FlightMode)
-READY, TAKEOFF, HOLD, MISSION, LAND = 1, 2, 3, 4, 6
+# MAVSDK FlightMode values (mavsdk.plugins.telemetry.FlightMode); on the ground the vehicles
+# show Hold (AUTO.LOITER with MAV_STATE_STANDBY), as PX4 does
+TAKEOFF, HOLD, MISSION, LAND = 2, 3, 4, 6
+FIX_3D = 3  # mavsdk.plugins.telemetry.FixType.FIX_3D
 
 
 def leader_waypoints(k: int) -> list[TimedWaypointSpec]:
@@ -270,21 +272,45 @@ def run_client(port: int) -> dict[str, Any]:
         report["download_equal"] = downloaded
 
         watch.wait(  # both callbacks heard (they may come in either order), before arming
-            "flight mode Ready and disarmed from every vehicle",
+            "flight mode Hold and disarmed from every vehicle",
             lambda: all(
-                watch.last(watch.modes, s) == READY and watch.last(watch.armed, s) is False
+                watch.last(watch.modes, s) == HOLD and watch.last(watch.armed, s) is False
                 for s in sysids
             ),
             10.0,
         )
+        # What MAVSDK's health and pre-take-off checks read: GPS_RAW_INT, BATTERY_STATUS and
+        # SYS_STATUS (streamed at 1 Hz and 0.5 Hz: wait for a first one)
+        preflight: dict[str, Any] = {}
+        deadline = time.monotonic() + 10.0
+        for sid in sysids:
+            while True:
+                gps, battery, health = tel[sid].gps_info(), tel[sid].battery(), tel[sid].health()
+                if (int(gps.fix_type) == FIX_3D and battery.remaining_percent > 0) or (
+                    time.monotonic() > deadline
+                ):
+                    break
+                time.sleep(0.1)
+            preflight[str(sid)] = {
+                "fix_type": int(gps.fix_type),
+                "satellites": int(gps.num_satellites),
+                "battery_percent": float(battery.remaining_percent),
+                "battery_v": float(battery.voltage_v),
+                "global_position_ok": bool(health.is_global_position_ok),
+                "home_position_ok": bool(health.is_home_position_ok),
+                "armable": bool(health.is_armable),
+            }
+        report["preflight"] = preflight
         for sid in sysids:
             act[sid].arm()
         watch.wait("armed", lambda: all(watch.last(watch.armed, s) for s in sysids), 10.0)
         for sid in sysids:
             act[sid].takeoff()
-        watch.wait(
+        watch.wait(  # (Hold again: the vehicles showed Hold on the ground too)
             "Hold after take-off",
-            lambda: all(watch.last(watch.modes, s) == HOLD for s in sysids),
+            lambda: all(
+                TAKEOFF in watch.modes[s] and watch.last(watch.modes, s) == HOLD for s in sysids
+            ),
             40.0,
         )
         report["altitude_after_takeoff_m"] = {
@@ -338,9 +364,12 @@ def run_client(port: int) -> dict[str, Any]:
         # armed and flight mode come from one HEARTBEAT but through two MAVSDK callbacks,
         # which may run in either order: wait for both
         watch.wait(
-            "disarmed and ready after landing",
+            "disarmed and Hold after landing",
             lambda: all(
-                watch.armed[s][-1] is False and watch.last(watch.modes, s) == READY for s in sysids
+                watch.armed[s][-1] is False
+                and LAND in watch.modes[s]
+                and watch.last(watch.modes, s) == HOLD
+                for s in sysids
             ),
             40.0,
         )
@@ -434,7 +463,11 @@ def test_mavsdk_flies_three_leaders_and_a_follower() -> None:
     assert set(report["start_at_acks"].values()) == {0}  # MAV_RESULT_ACCEPTED
     for s in sysids:
         assert report["armed"][str(s)] == [False, True, False]
-        assert report["modes"][str(s)] == [READY, TAKEOFF, HOLD, MISSION, HOLD, LAND, READY]
+        assert report["modes"][str(s)] == [HOLD, TAKEOFF, HOLD, MISSION, HOLD, LAND, HOLD]
+        pre = report["preflight"][str(s)]
+        assert (pre["fix_type"], pre["satellites"]) == (FIX_3D, 12), pre
+        assert pre["battery_percent"] > 90.0 and 15.0 < pre["battery_v"] < 17.0, pre
+        assert pre["global_position_ok"] and pre["home_position_ok"], pre
         assert abs(report["altitude_after_takeoff_m"][str(s)] - ALTITUDE_M) < 0.6
     for k, s in enumerate(LEADERS):
         final = leader_waypoints(k)[-1].position_enu_m
