@@ -113,7 +113,7 @@ from fleet_wire.protocol_version import (
     MAVLink_protocol_version_message,
 )
 from vehicle.autopilot import AutopilotEvent, CommandResult, FailsafeAction, FlightMode
-from vehicle.battery import CHARGE_OK, BatteryReading
+from vehicle.battery import CHARGE_CRITICAL, CHARGE_OK, BatteryReading
 from vehicle.guidance import MotionLimits
 from vehicle.mission import Mission
 from vehicle.mission_protocol import (
@@ -1280,6 +1280,8 @@ class VehicleEndpoint:
             remaining = round(battery.remaining * 100.0)
             if battery.charge_state != CHARGE_OK:
                 health &= ~_BATTERY_SENSOR
+            if battery.charge_state >= CHARGE_CRITICAL:  # the autopilot refuses to arm
+                health &= ~_MSG.MAV_SYS_STATUS_PREARM_CHECK
         return mav.MAVLink_sys_status_message(
             present, enabled, health, 0, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0
         )

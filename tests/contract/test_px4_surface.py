@@ -318,4 +318,8 @@ def test_critical_battery_lands_the_vehicle_and_refuses_arming() -> None:
     host.run(20.0)
     assert not ap.armed and host.position_enu_m(1)[2] < 0.05
     assert not ap.arm(host.t_s, host.state(1)).accepted  # "battery critical"
+    status = host.endpoint(1)._sys_status()
+    assert not status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_BATTERY
+    assert not status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert status.battery_remaining < 7
     assert CHARGE_LOW < CHARGE_CRITICAL
