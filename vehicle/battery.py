@@ -209,3 +209,21 @@ class BatteryBank:
             throttle=float(self._throttle[row]),
             time_remaining_s=left_mah * 3.6 / current if current > 0.0 else 0.0,
         )
+
+
+class BatteryView:
+    """One row of a `BatteryBank`: what a vehicle's endpoint reads."""
+
+    __slots__ = ("_bank", "_row")
+
+    def __init__(self, bank: BatteryBank, row: int) -> None:
+        self._bank = bank
+        self._row = row
+
+    def reading(self) -> BatteryReading:
+        """The pack now."""
+        return self._bank.reading(self._row)
+
+    def throttle(self) -> float:
+        """Thrust / max thrust (0..1) of the last step."""
+        return float(self._bank._throttle[self._row])

@@ -122,7 +122,7 @@ from vehicle.mission_protocol import (
     MissionVerdict,
     mission_from_items,
 )
-from vehicle.setpoint import KinematicState, Setpoint
+from vehicle.setpoint import KinematicState, Setpoint, Vec3
 
 FORCE_MAGIC = 21196.0
 """MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming/disarming (PX4, ArduPilot)."""
@@ -272,6 +272,14 @@ _TYPEMASK_ACCEL: int = (
     | _MSG.POSITION_TARGET_TYPEMASK_AZ_IGNORE
     | _MSG.POSITION_TARGET_TYPEMASK_FORCE_SET
 )
+
+
+class BatterySource(Protocol):
+    """One vehicle's battery as the endpoint reads it (`vehicle.battery.BatteryView`)."""
+
+    def reading(self) -> BatteryReading: ...
+
+    def throttle(self) -> float: ...
 
 
 class AutopilotLike(Protocol):
@@ -431,10 +439,11 @@ class VehicleEndpoint:
         initial_state: KinematicState,
         on_gcs_heartbeat: Callable[[float], None] | None = None,
         on_leader_mission_complete: Callable[[float, int], None] | None = None,
-        battery: Callable[[], BatteryReading] | None = None,
+        battery: BatterySource | None = None,
     ) -> None:
         self.config = config
         self._battery = battery
+        self._geodetic_cache: tuple[Vec3, tuple[float, float, float]] | None = None
         self.autopilot = autopilot
         self._state = initial_state
         self._setpoint: Setpoint | None = None
@@ -1089,6 +1098,17 @@ class VehicleEndpoint:
 
     # --- message builders --------------------------------------------------------------------
 
+    def _geodetic(self) -> tuple[float, float, float]:
+        """The state's latitude, longitude (deg) and altitude (m AMSL), computed once per
+        state (GLOBAL_POSITION_INT and GPS_RAW_INT are due at the same steps)."""
+        position = self._state.position_enu_m
+        cached = self._geodetic_cache
+        if cached is not None and cached[0] is position:
+            return cached[1]
+        result = enu_to_geodetic(self.config.home, position)
+        self._geodetic_cache = (position, result)
+        return result
+
     def _time_boot_ms(self) -> int:
         return max(0, round((self._state.t_s - self._boot_t_s) * 1000.0)) & 0xFFFFFFFF
 
@@ -1178,7 +1198,7 @@ class VehicleEndpoint:
 
     def _global_position_int(self) -> MavlinkMessage:
         s = self._state
-        lat_deg, lon_deg, alt_m = enu_to_geodetic(self.config.home, s.position_enu_m)
+        lat_deg, lon_deg, alt_m = self._geodetic()
         vn, ve, vd = enu_to_ned(*s.velocity_enu_m_s)
         heading_cdeg = round(math.degrees(_ned_yaw(s.yaw_rad)) % 360.0 * 100.0) % 36000
         return mav.MAVLink_global_position_int_message(
@@ -1271,7 +1291,7 @@ class VehicleEndpoint:
         present = self._sensors_present
         enabled = present if self.autopilot.armed else present & ~_CONTROLLERS
         health = present
-        battery = self._battery() if self._battery is not None else None
+        battery = self._battery.reading() if self._battery is not None else None
         if battery is None:
             voltage_mv, current_ca, remaining = 0xFFFF, -1, -1
         else:
@@ -1293,7 +1313,7 @@ class VehicleEndpoint:
 
     def _gps_raw_int(self) -> MavlinkMessage:
         s = self._state
-        lat_deg, lon_deg, alt_m = enu_to_geodetic(self.config.home, s.position_enu_m)
+        lat_deg, lon_deg, alt_m = self._geodetic()
         ve, vn = s.velocity_enu_m_s[0], s.velocity_enu_m_s[1]
         speed = math.hypot(ve, vn)
         # course over ground; unknown (UINT16_MAX) at rest, where it has no direction
@@ -1322,8 +1342,7 @@ class VehicleEndpoint:
         s = self._state
         speed = math.hypot(s.velocity_enu_m_s[0], s.velocity_enu_m_s[1])
         heading = round(math.degrees(_ned_yaw(s.yaw_rad)) % 360.0) % 360
-        battery = self._battery() if self._battery is not None else None
-        throttle = 0 if battery is None else round(battery.throttle * 100.0)
+        throttle = 0 if self._battery is None else round(self._battery.throttle() * 100.0)
         alt_m = self.config.home.altitude_m + s.position_enu_m[2]
         # no wind in the model: airspeed is the ground speed
         return mav.MAVLink_vfr_hud_message(
@@ -1333,7 +1352,7 @@ class VehicleEndpoint:
     def _battery_status(self) -> MavlinkMessage | None:
         if self._battery is None:
             return None
-        b = self._battery()
+        b = self._battery.reading()
         cell_mv = min(0xFFFE, round(b.cell_voltage_v * 1000.0))
         voltages = [cell_mv if k < b.cells else 0xFFFF for k in range(10)]
         return mav.MAVLink_battery_status_message(

@@ -69,7 +69,7 @@ from fleet_wire.ids import VEHICLE_COMPONENT_ID
 from fleet_wire.mavlink import GeodeticHome, MavlinkCodec, MavlinkMessage
 from vehicle.airframe import GRAVITY_MPS2, AirframeParams, ControlGains
 from vehicle.autopilot import Autopilot, AutopilotConfig, AutopilotEvent
-from vehicle.battery import BatteryBank, BatteryParams, BatteryReading
+from vehicle.battery import BatteryBank, BatteryParams, BatteryView
 from vehicle.disturbance import Disturbance
 from vehicle.endpoint import EndpointConfig, StreamRates, VehicleEndpoint
 from vehicle.errors import VehicleError
@@ -252,7 +252,7 @@ class VehicleHost:
                 kinematic_state(self._states[index], self._t_s),
                 on_gcs_heartbeat=self._gcs_heartbeat_hook(autopilot),
                 on_leader_mission_complete=autopilot.leader_mission_complete,
-                battery=self._battery_reader(index),
+                battery=BatteryView(self.batteries, index),
             )
             hosted = _Hosted(index, cfg, autopilot, endpoint)
             self._vehicles.append(hosted)
@@ -369,10 +369,6 @@ class VehicleHost:
         if hosted is None:
             raise HostError(f"vehicle {sysid} is not hosted here (hosted: {list(self._by_sysid)})")
         return hosted
-
-    def _battery_reader(self, row: int) -> Callable[[], BatteryReading]:
-        bank = self.batteries
-        return lambda: bank.reading(row)
 
     def _gcs_heartbeat_hook(self, autopilot: Autopilot) -> Callable[[float], None]:
         """The endpoint's on_gcs_heartbeat: count it, then refresh the autopilot's link clock."""

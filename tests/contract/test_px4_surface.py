@@ -33,6 +33,7 @@ from vehicle.battery import (
     CHARGE_OK,
     BatteryBank,
     BatteryParams,
+    BatteryView,
 )
 from vehicle.endpoint import (
     MODE_TO_PX4,
@@ -51,7 +52,7 @@ def battery_endpoint(**config: object) -> tuple[VehicleEndpoint, Rig, BatteryBan
     endpoint, ap = make_endpoint(**config)
     bank = BatteryBank(1, BatteryParams(), HOVER_N, 30.0)
     with_battery = VehicleEndpoint(
-        endpoint.config, ap, endpoint._state, battery=lambda: bank.reading(0)
+        endpoint.config, ap, endpoint._state, battery=BatteryView(bank, 0)
     )
     return with_battery, Rig(with_battery), bank
 
