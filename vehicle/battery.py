@@ -139,7 +139,10 @@ class BatteryBank:
         self._max_n = float(max_thrust_n)
         self._consumed_mah = np.full(n, (1.0 - params.initial_remaining) * params.capacity_mah)
         self._current_a = np.full(n, params.idle_current_a)
-        self._throttle = np.zeros(n)
+        self._thrust_n = np.zeros(n)
+        self._per_hover = 1.0 / self._hover_n
+        self._idle_a = params.idle_current_a
+        self._hover_a = params.hover_current_a
         self._state = self._charge_states()
         self._all_ok = bool((self._state == CHARGE_OK).all())
         self._low_consumed_mah = (1.0 - params.low_threshold) * params.capacity_mah
@@ -147,11 +150,11 @@ class BatteryBank:
     def update(self, dt_s: float, thrust_n: NDArray[np.float64]) -> NDArray[np.intp]:
         """Drain over dt_s under each vehicle's thrust (N, held for the period); returns the
         rows whose charge state changed (usually none)."""
-        p = self.params
-        ratio = np.maximum(thrust_n, 0.0) / self._hover_n
-        current = p.idle_current_a + p.hover_current_a * ratio * np.sqrt(ratio)
+        # (thrust is within [0, max] by the dynamics' limits; throttle() divides lazily)
+        ratio = thrust_n * self._per_hover
+        current = self._idle_a + self._hover_a * ratio * np.sqrt(ratio)
         self._current_a = current
-        self._throttle = np.minimum(thrust_n / self._max_n, 1.0)
+        self._thrust_n = thrust_n
         self._consumed_mah += current * (dt_s / 3.6)
         if self._all_ok and self._consumed_mah.max() < self._low_consumed_mah:
             return _NONE  # every pack above the low threshold (the common case): no change
@@ -184,6 +187,10 @@ class BatteryBank:
         """Remaining charge (0..1) of one vehicle."""
         return min(1.0, max(0.0, 1.0 - float(self._consumed_mah[row]) / self.params.capacity_mah))
 
+    def throttle(self, row: int) -> float:
+        """Thrust / max thrust (0..1) of one vehicle in the last step."""
+        return min(1.0, max(0.0, float(self._thrust_n[row]) / self._max_n))
+
     def reading(self, row: int) -> BatteryReading:
         """One vehicle's battery now (scalar arithmetic: one row, a few times a second)."""
         p = self.params
@@ -206,7 +213,7 @@ class BatteryBank:
             charge_state=int(self._state[row]),
             cells=p.cells,
             cell_voltage_v=voltage / p.cells,
-            throttle=float(self._throttle[row]),
+            throttle=self.throttle(row),
             time_remaining_s=left_mah * 3.6 / current if current > 0.0 else 0.0,
         )
 
@@ -226,4 +233,4 @@ class BatteryView:
 
     def throttle(self) -> float:
         """Thrust / max thrust (0..1) of the last step."""
-        return float(self._bank._throttle[self._row])
+        return self._bank.throttle(self._row)
