@@ -459,6 +459,7 @@ def test_mavsdk_flies_three_leaders_and_a_follower() -> None:
     assert client.returncode == 0, f"client exited {client.returncode}: {client.stderr[-3000:]}"
     assert shell_rc == 0
     sysids = (*LEADERS, FOLLOWER)
+    print(f"MAVSDK before arming (vehicle 1): {report['preflight']['1']}")
     assert all(report["download_equal"].values()), report.get("download_diff")
     assert set(report["start_at_acks"].values()) == {0}  # MAV_RESULT_ACCEPTED
     for s in sysids:
