@@ -2,8 +2,10 @@
 
 Topic names are the same strings as the zenoh keys they come from (raw channels) and as the
 rerun entity paths of the same data (decoded channels), so that one name finds the data in
-every tool. Every message's **log_time** is simulated time in nanoseconds since the run's
-start (t = 0 is the lockstep clock's first tick, the ground station's gate): for a vehicle's
+every tool. Every message's **log_time** is the run's epoch (UTC ns at its start, `epoch_ns`
+in the `run` metadata record, the same for every file and segment of the run) plus simulated
+time in nanoseconds since the run's start (t = 0 is the lockstep clock's first tick, the
+ground station's gate; `RecoveredRecord.sim_time_ns` takes the epoch off): for a vehicle's
 samples the send time the vehicle attached (`fleet_wire.bus`: in lockstep a vehicle publishes
 the frames of step k after tick k, stamped t_k), for the others (a ground station has no
 simulation clock; ticks, world) the `t_s` of the last `cdf/sim/clock` tick the recorder had
