@@ -26,6 +26,7 @@ from fleet_wire.mavlink import (
 from fleet_wire.protocol_version import MAVLINK_MSG_ID_PROTOCOL_VERSION
 from tests.contract.test_endpoint import acks_of, command, of_type, tick_for
 from tests.contract.test_mission_protocol import HOME, Rig, make_endpoint
+from tests.fresh import mode_of
 from vehicle.autopilot import Autopilot, AutopilotConfig, FailsafeAction, FlightMode
 from vehicle.battery import (
     CHARGE_CRITICAL,
@@ -48,8 +49,8 @@ pytestmark = pytest.mark.contract
 HOVER_N = 1.5 * 9.81
 
 
-def battery_endpoint(**config: object) -> tuple[VehicleEndpoint, Rig, BatteryBank]:
-    endpoint, ap = make_endpoint(**config)
+def battery_endpoint() -> tuple[VehicleEndpoint, Rig, BatteryBank]:
+    endpoint, ap = make_endpoint()
     bank = BatteryBank(1, BatteryParams(), HOVER_N, 30.0)
     with_battery = VehicleEndpoint(
         endpoint.config, ap, endpoint._state, battery=BatteryView(bank, 0)
@@ -312,7 +313,7 @@ def test_critical_battery_lands_the_vehicle_and_refuses_arming() -> None:
     assert ap.mode is FlightMode.HOLD and host.batteries.charge_state(0) == CHARGE_OK
     host.run(20.0)
     assert host.batteries.charge_state(0) >= CHARGE_CRITICAL
-    assert ap.mode is FlightMode.FAILSAFE and ap.failsafe_action is FailsafeAction.LAND
+    assert mode_of(ap) is FlightMode.FAILSAFE and ap.failsafe_action is FailsafeAction.LAND
     texts = [e.text for _, e in host.drain_logged_events()]
     assert any(t.startswith("Battery low") for t in texts)
     assert any("battery critical" in t for t in texts)
