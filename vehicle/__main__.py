@@ -47,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--connect", action="append", default=None,
                         help="zenoh router endpoint (default tcp/127.0.0.1:7447)")  # fmt: skip
     parser.add_argument("--log-dir", help="write the onboard logs DIR/vehicle-<sysid>.ulg")
+    parser.add_argument("--epoch-ns", type=int, default=None, metavar="NS",
+                        help="the run's epoch (UTC ns of simulated time 0; `sim run` passes "
+                        "its own): the onboard logs' time reference")  # fmt: skip
     parser.add_argument("--period-s", type=float, default=None,
                         help="lockstep period (simulated s per step; default 0.1)")  # fmt: skip
     parser.add_argument("--gcs-link-wall-s", type=float, default=None,
@@ -105,6 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             disturbances=disturbances,
             key=key,
             credentials=credentials,
+            epoch_ns=args.epoch_ns,
         )
     except (VehicleError, FleetWireError) as exc:
         # bad input: VehicleConfigError, BusLinkConfig's checks (HostError) of --period-s /

@@ -103,7 +103,9 @@ class BusLinkConfig:
     disturbances: simulated pushes on hosted vehicles (`vehicle.disturbance`);
     key: the fleet's signing key (None: nothing signed or verified; module docstring);
     credentials: the host's own on an authenticated bus (`fleet_wire.bus_access`, user name
-    = `name`; None: the plain bus; the repr shows no password)."""
+    = `name`; None: the plain bus; the repr shows no password);
+    epoch_ns: the run's epoch (UTC ns of simulated time 0, as the recorder's log times), for
+    the onboard logs' time reference (None: the logs carry simulated time only)."""
 
     name: str
     sysids: tuple[int, ...]
@@ -114,8 +116,11 @@ class BusLinkConfig:
     disturbances: tuple[Disturbance, ...] = ()
     key: SigningKey | None = None  # its repr shows the key id only
     credentials: BusCredentials | None = None
+    epoch_ns: int | None = None
 
     def __post_init__(self) -> None:
+        if self.epoch_ns is not None and self.epoch_ns < 0:
+            raise HostError(f"--epoch-ns: must be >= 0 (ns since 1970), got {self.epoch_ns}")
         creds = self.credentials
         hosted = sorted(self.sysids)
         if creds is not None and (creds.username, sorted(creds.sysids)) != (self.name, hosted):
@@ -259,7 +264,10 @@ class BusLink:
 
             from vehicle.onboard_log import OnboardLog, OnboardLogConfig
 
-            self._onboard_log = OnboardLog(OnboardLogConfig(Path(cfg.log_dir)), self._host)
+            epoch_us = None if cfg.epoch_ns is None else cfg.epoch_ns // 1000
+            self._onboard_log = OnboardLog(
+                OnboardLogConfig(Path(cfg.log_dir), run_epoch_utc_us=epoch_us), self._host
+            )
         try:
             return self._run_session()
         finally:

@@ -262,6 +262,7 @@ def fly_in_process(
     onboard_log_dir: Path | None = None,
     telemetry_digest: bool = False,
     on_procedure: Callable[[Procedure], None] | None = None,
+    epoch_ns: int | None = None,
 ) -> FlightSummary:
     """Fly every UAV of a plan in simulated time (see the module docstring).
 
@@ -269,7 +270,8 @@ def fly_in_process(
     sink: gets every sample that would have crossed the bus, in arrival order (None: none);
     onboard_log_dir: where the vehicles' onboard logs go (None: none);
     telemetry_digest: take the bus run's digest of the vehicles' frames for the summary;
-    on_procedure: called with the ground station's procedure once the flight has ended.
+    on_procedure: called with the ground station's procedure once the flight has ended;
+    epoch_ns: the run's epoch (UTC ns of t = 0), the onboard logs' time reference.
     """
     from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, MemoryShell
     from ground_station.fleet.procedure import Phase, Procedure
@@ -295,7 +297,10 @@ def fly_in_process(
     if onboard_log_dir is not None:
         from vehicle.onboard_log import OnboardLog, OnboardLogConfig
 
-        onboard = OnboardLog(OnboardLogConfig(onboard_log_dir), cast("VehicleHost", tee))
+        epoch_us = None if epoch_ns is None else epoch_ns // 1000
+        onboard = OnboardLog(
+            OnboardLogConfig(onboard_log_dir, run_epoch_utc_us=epoch_us), cast("VehicleHost", tee)
+        )
     record = _Recorder(n)
     states = host.control_arrays()[0]  # live (k, 14) array, row order of sysids
     failsafes = 0
@@ -530,7 +535,7 @@ def _fly_recorded(
     try:
         summary = fly_in_process(
             scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out,
-            telemetry_digest=telemetry_digest, on_procedure=on_procedure,
+            telemetry_digest=telemetry_digest, on_procedure=on_procedure, epoch_ns=epoch_ns,
         )  # fmt: skip
     except BaseException:
         recorder.abort()

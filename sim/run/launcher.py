@@ -393,7 +393,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
             vehicle_argv = [py, "-m", "vehicle", "--config", str(fleet_path), "--sysids",
                             f"{a}-{b}", "--name", name, "--connect", endpoint]  # fmt: skip
             if config.record:
-                vehicle_argv += ["--log-dir", str(out)]
+                vehicle_argv += ["--log-dir", str(out), "--epoch-ns", str(epoch_ns)]
             if config.key_file is not None:
                 vehicle_argv += ["--key-file", str(config.key_file)]
             for d in config.disturbances:  # each to the process hosting its vehicle

@@ -249,9 +249,14 @@ def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Pat
                     starts[s] = (msg.get_srcSystem(), record.sim_time_ns(m), at)
     assert starts == {s: (245, 25_000_000_000, 26.0) for s in range(1, 7)}
     # the onboard logs: every control step of every vehicle
+    from pyulog import ULog
+
     for s in range(1, 7):
         n = len(read_onboard_ulog(log_path(out, s)).rows)
         assert n == round(summary["sim_time_s"] / 0.02), (s, n)
+        # ... on the run's timeline: the same epoch as run.mcap's log times
+        info = ULog(str(log_path(out, s))).msg_info_dict
+        assert info["cdf_run_epoch_utc_us"] == summary["epoch_ns"] // 1000
 
 
 def test_two_in_process_runs_record_the_same_messages(
