@@ -84,6 +84,7 @@ from sim.run.metrics import (
     flight_metrics,
     scenario_targets,
 )
+from sim.run.progress import progress
 from vehicle.host import GUIDANCE_PERIOD_S
 
 if TYPE_CHECKING:
@@ -124,13 +125,15 @@ def resolve_plan(
     if scenario_path is None:
         raise SimError("scenario: give a scenario file or --plan plan.json")
     scenario = load_scenario(scenario_path)
-    _LOG.info(
+    progress(
+        _LOG,
         "planning %s (the first plan on a machine compiles the planner's kernels: 20-40 s)",
         scenario_path,
     )
     t0 = time.perf_counter()
     result = plan_deformation(scenario)
-    _LOG.info(
+    progress(
+        _LOG,
         "planned in %.1f s (%.2f s of search, cost %.3f)",
         time.perf_counter() - t0,
         result.planning_time_s,

@@ -92,6 +92,7 @@ from sim.errors import SimError, SimRunError
 from sim.run.files import fleet_file
 from sim.run.inprocess import resolve_plan
 from sim.run.metrics import FlightSummary, flight_metrics, scenario_targets
+from sim.run.progress import progress
 from sim.run.telemetry import FleetTelemetry
 from sim.view.pipeline import rerun_argv, run_folder_sink
 from vehicle.disturbance import Disturbance, format_disturbance
@@ -400,7 +401,8 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 if a <= d.sysid <= b:
                     vehicle_argv += ["--disturbance", format_disturbance(d)]
             children.start(name, [*vehicle_argv, *auth], stdin_line=line_of(name))
-        log.info(
+        progress(
+            log,
             "waiting for %d vehicle process(es): they load their compiled kernels before "
             "joining the bus (a cold cache compiles them: up to a minute)",
             len(names),
@@ -408,7 +410,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
         wait0 = time.monotonic()
         for name in names:
             children.wait_ready(name, name, READY_TIMEOUT_S)  # its role: its participant name
-        log.info("vehicle processes ready in %.1f s", time.monotonic() - wait0)
+        progress(log, "vehicle processes ready in %.1f s", time.monotonic() - wait0)
         write_json_atomic(
             out / "processes.json",
             {name: c.proc.pid for name, c in children.children.items()},
