@@ -48,6 +48,22 @@ through it, the fleet (a client that took one sample per wall second stalled all
 The router tells the two apart by zenoh id: each fleet process opens its session with the id
 `fleet_zid(role)` (`session_config(role=...)`), and the router's configuration
 (`delivery_config`) overwrites the congestion control of what it sends to everyone else.
+
+**Namespace.** `--namespace NS` (every process of a run takes it; `session_config(namespace=)`)
+puts the whole fleet under a bus key prefix with zenoh's session `namespace`: every key a
+session declares, puts or subscribes (liveliness tokens included) goes on the wire as
+`NS/cdf/...` and comes back stripped, so the code above never sees it and two fleets with
+different namespaces share one zenoh network without crosstalk. What the router filters on
+the wire (its interceptors: the delivery rules, the ACL of `fleet_wire.bus_access`) sees the
+prefixed keys (`wire_key`), and a fleet's zenoh ids depend on its namespace (`fleet_zid`), as
+zenoh refuses a second session with an id already connected. No namespace: the keys above,
+exactly. How a second fleet joins the first one's router: its world, a router too, connects
+to it (`sim world --router-connect EP`, `sim run --router-connect EP`; see `sim.run.launcher`).
+
+**Encoding.** Every sample the fleet puts declares what it holds (`zenoh.Encoding`, built from
+the strings below by `encoding`): MAVLink 2 frames `application/mavlink2`, the lockstep
+messages of `fleet_wire.clock` `application/cdf-clock`, the world state `application/json`.
+Receivers never depend on it (they know each key's payload); it is for third-party tools.
 """
 
 from __future__ import annotations
@@ -102,8 +118,61 @@ FLEET_SERVICE_ROLES = (GROUND_STATION_ROLE, RECORDER_ROLE, LAUNCHER_ROLE)
 """The fleet's processes other than the lockstep participants that are sent every sample."""
 
 
+MAVLINK_ENCODING = "application/mavlink2"
+"""Declared encoding of the samples on `cdf/mav/*/out|in`: MAVLink 2 frames (whole or partial)."""
+CLOCK_ENCODING = "application/cdf-clock"
+"""Declared encoding of the lockstep messages (`fleet_wire.clock`: ticks, step done, gate)."""
+JSON_ENCODING = "application/json"
+"""Declared encoding of the world state on `cdf/sim/world`."""
+
+
 class BusKeyError(FleetWireError):
     """A key expression that is not one of the fleet's."""
+
+
+def encoding(name: str) -> zenoh.Encoding:
+    """The `zenoh.Encoding` of one of the encoding strings above."""
+    import zenoh
+
+    return zenoh.Encoding(name)
+
+
+def check_namespace(namespace: str, option: str = "--namespace") -> str:
+    """A bus namespace: a zenoh key of plain chunks (`fleetA`, `site1/fleetA`), no wildcard,
+    no `$`, `?` or `#`, no empty chunk, no leading or trailing slash; BusKeyError naming
+    `option` and the value otherwise."""
+    chunks = namespace.split("/") if isinstance(namespace, str) else [""]
+    bad = [c for c in chunks if not c or c != c.strip() or any(ch in c for ch in "*$?#")]
+    if bad:
+        raise BusKeyError(
+            f"{option + ': ' if option else ''}expected a zenoh key of plain chunks such as "
+            f"fleetA or site1/fleetA (no wildcard, no empty chunk, no leading or trailing '/'), "
+            f"got {namespace!r}"
+        )
+    return namespace
+
+
+NAMESPACE_HELP = (
+    "bus key prefix of the fleet (zenoh namespace): every key goes on the wire as NS/cdf/..., "
+    "so fleets with different namespaces share one router without crosstalk; every process "
+    "of a run must be given the same (default: none, the plain cdf/... keys)"
+)
+
+
+def namespace_argument(text: str) -> str:
+    """argparse type of `--namespace NS` (argparse names the option: "argument --namespace")."""
+    import argparse
+
+    try:
+        return check_namespace(text, option="")
+    except BusKeyError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def wire_key(key: str, namespace: str | None = None) -> str:
+    """The key expression `key` as it travels on the wire (what the router's interceptors see)
+    for a session with `namespace`: `namespace/key`; `key` itself without a namespace."""
+    return key if namespace is None else f"{check_namespace(namespace)}/{key}"
 
 
 def vehicle_out_key(sysid: int) -> str:
@@ -176,28 +245,34 @@ def _name(name: str) -> str:
     return name
 
 
-def fleet_zid(role: str) -> str:
+def fleet_zid(role: str, namespace: str | None = None) -> str:
     """The zenoh id of the fleet's process `role` (a participant name or a
-    `FLEET_SERVICE_ROLES` entry): `cdf` and 28 hex digits of the name's BLAKE2b digest.
+    `FLEET_SERVICE_ROLES` entry): `cdf` and 28 hex digits of the name's BLAKE2b digest
+    (with a namespace, of `namespace` NUL `role`: two fleets on one router never share an id).
 
     Stable across runs and restarts, so that the router, configured before any client
     connects, knows which sessions are the fleet's (`delivery_config`). Zenoh refuses a
     second session with an id already connected; a restarted process reconnects once the
     router has seen the old one go (at once for a process that ended or was killed).
     """
-    return PREFIX + hashlib.blake2b(_name(role).encode(), digest_size=14).hexdigest()
+    name = _name(role) if namespace is None else f"{check_namespace(namespace)}\0{_name(role)}"
+    return PREFIX + hashlib.blake2b(name.encode(), digest_size=14).hexdigest()
 
 
-def delivery_config(reliable_roles: Iterable[str]) -> dict[str, Any]:
+def delivery_config(reliable_roles: Iterable[str], namespace: str | None = None) -> dict[str, Any]:
     """The router's configuration entries (path -> JSON value) for the delivery rule above.
 
     Two QoS overwrite rules on what the router sends (egress) on `cdf/**`, applied in order:
     everything is made droppable (congestion control DROP), then what goes to the sessions of
     `reliable_roles` (by `fleet_zid`) is made blocking again (BLOCK, as published). A dropped
     sample waits at most `wait_before_drop` (zenoh's default, 1 ms) for room in the queue.
+    With a namespace the rules cover the fleet's own wire keys (`NS/cdf/**`, `wire_key`: the
+    router's interceptors see the prefixed keys) and the ids of its own roles only: another
+    fleet's samples crossing this router keep the congestion control they were sent with.
     """
-    zids = sorted({fleet_zid(role) for role in reliable_roles})
-    base = {"messages": ["put", "delete"], "flows": ["egress"], "key_exprs": [f"{PREFIX}/**"]}
+    zids = sorted({fleet_zid(role, namespace) for role in reliable_roles})
+    keys = [wire_key(f"{PREFIX}/**", namespace)]
+    base = {"messages": ["put", "delete"], "flows": ["egress"], "key_exprs": keys}
     rules: list[dict[str, Any]] = [
         {"id": "best-effort-for-others", **base, "overwrite": {"congestion_control": "drop"}}
     ]
@@ -215,26 +290,32 @@ def session_config(
     connect: Sequence[str] = (DEFAULT_ROUTER_ENDPOINT,),
     listen: Sequence[str] = (),
     role: str | None = None,
+    namespace: str | None = None,
 ) -> zenoh.Config:
     """A zenoh configuration with explicit endpoints and no scouting.
 
     mode: "client" (every process but the router) or "router" (the world process);
     connect / listen: zenoh endpoints such as `tcp/127.0.0.1:7447`; role: the fleet process
     this session belongs to (its zenoh id is then `fleet_zid(role)`, and the router sends it
-    every sample); None: a random id and best-effort delivery.
+    every sample); None: a random id and best-effort delivery. namespace: the bus key prefix
+    of the session (zenoh's `namespace`, module docstring; `check_namespace`); None: none.
     """
     import zenoh
 
     if mode not in ("client", "router", "peer"):
         raise BusKeyError(f"zenoh mode must be client, router or peer, got {mode!r}")
+    if namespace is not None:
+        check_namespace(namespace)
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
+    if namespace is not None:
+        config.insert_json5("namespace", json.dumps(namespace))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if role is not None:
-        config.insert_json5("id", json.dumps(fleet_zid(role)))
+        config.insert_json5("id", json.dumps(fleet_zid(role, namespace)))
     if mode == "client":
         # Keep retrying the router instead of failing at open: processes start in any order.
         config.insert_json5("connect/timeout_ms", "-1")

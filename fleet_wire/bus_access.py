@@ -67,6 +67,11 @@ Roles (one set of credentials each, generated per run by `generate_credentials`)
 
 Every role that puts also receives subscriber declarations on `cdf/**` (declared publishers).
 
+With a bus namespace (`--namespace NS`, `fleet_wire.bus`), zenoh's ACL sees the keys as they
+travel, prefixed (`NS/cdf/...`; checked on zenoh 1.x: a rule on `cdf/**` lets nothing of a
+namespaced client through), so every rule's key expressions are prefixed too
+(`access_control_json(..., namespace=NS)`); the keys above are the ones the processes use.
+
 The passwords are secrets: `BusCredentials` never shows one in its repr or str, and the
 dictionaries this module returns (`router_access_config`, `client_auth_config`,
 `dictionary_file_text`) hold them in clear: write them to 0600 files or pass them straight to
@@ -385,14 +390,24 @@ def role_rules(cred: BusCredentials) -> tuple[AclRule, ...]:
     )
 
 
-def access_control_json(credentials: FleetCredentials) -> dict[str, Any]:
+def namespaced_rule(rule: AclRule, namespace: str | None) -> AclRule:
+    """`rule` on the wire keys of a session with bus namespace `namespace` (module docstring)."""
+    if namespace is None:
+        return rule
+    keys = tuple(bus.wire_key(k, namespace) for k in rule.key_exprs)
+    return AclRule(rule.id, rule.flows, rule.messages, keys)
+
+
+def access_control_json(
+    credentials: FleetCredentials, namespace: str | None = None
+) -> dict[str, Any]:
     """zenoh's `access_control` object: default deny, one subject (by user name) and one
-    policy per client role."""
+    policy per client role; with a namespace, on the prefixed wire keys."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for cred in credentials.clients():
-        own = role_rules(cred)
+        own = tuple(namespaced_rule(r, namespace) for r in role_rules(cred))
         rules.extend(r.to_json() for r in own)
         subjects.append({"id": cred.username, "usernames": [cred.username]})
         policies.append(
@@ -407,17 +422,20 @@ def access_control_json(credentials: FleetCredentials) -> dict[str, Any]:
     }
 
 
-def router_access_config(credentials: FleetCredentials, dictionary_file: str) -> dict[str, Any]:
+def router_access_config(
+    credentials: FleetCredentials, dictionary_file: str, namespace: str | None = None
+) -> dict[str, Any]:
     """The router's configuration entries, path -> JSON value: `transport/auth/usrpwd` (the
     world's user and password, and the dictionary file with every client's, see
-    `dictionary_file_text`) and `access_control`. Holds a password: never log it."""
+    `dictionary_file_text`) and `access_control` (on the wire keys of bus namespace
+    `namespace`, when given). Holds a password: never log it."""
     return {
         "transport/auth/usrpwd": {
             "user": credentials.world.username,
             "password": credentials.world.password,
             "dictionary_file": str(dictionary_file),
         },
-        "access_control": access_control_json(credentials),
+        "access_control": access_control_json(credentials, namespace),
     }
 
 

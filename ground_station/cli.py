@@ -54,6 +54,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fleet_wire.bus import NAMESPACE_HELP, namespace_argument
 from fleet_wire.version import version_text
 from ground_station.errors import GroundStationError, NoValidDeformationError
 
@@ -213,7 +214,7 @@ def cmd_rotate_key(args: argparse.Namespace) -> int:
         )
     except (SigningError, KeyRotationError, BusAccessError) as exc:
         return report_error(exc)
-    result = rotate_keys(core, (args.connect,), credentials)
+    result = rotate_keys(core, (args.connect,), credentials, namespace=args.namespace)
     ids = ",".join(map(str, result.confirmed)) or "none"
     print(
         f"rotate-key: key {old.key_id} -> {new.key_id}: vehicles {ids} confirmed in "
@@ -261,6 +262,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             link_loss=link_loss_from_args(args),
             key_file=args.key_file,
             credentials=credentials,
+            namespace=args.namespace,
         )
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
@@ -350,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--bus-auth-stdin", action="store_true",
                      help="read the ground station's bus credentials as one JSON line on "
                      "stdin (as `sim run --bus-auth` writes it) and log in with them")  # fmt: skip
+    fly.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
     add_link_loss_arguments(fly)
     fly.set_defaults(func=cmd_fly)
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")
@@ -370,6 +373,8 @@ def build_parser() -> argparse.ArgumentParser:
     rotate.add_argument("--bus-auth-stdin", action="store_true",
                         help="log in with the ground station's bus credentials read as one "
                         "JSON line on stdin")  # fmt: skip
+    rotate.add_argument("--namespace", type=namespace_argument, metavar="NS",
+                        help=NAMESPACE_HELP)  # fmt: skip
     rotate.set_defaults(func=cmd_rotate_key)
     return parser
 

@@ -72,8 +72,11 @@ from typing import TYPE_CHECKING, TextIO
 
 from fleet_wire.bus import (
     DEFAULT_ROUTER_ENDPOINT,
+    MAVLINK_ENCODING,
+    NAMESPACE_HELP,
     VEHICLE_OUT_ALL,
     BusKeyError,
+    namespace_argument,
     parse_vehicle_key,
     vehicle_in_key,
 )
@@ -274,7 +277,7 @@ class BridgeConfig:
     """udp_peer: the ground station's address; bind: the bridge's own UDP address;
     connect: the zenoh router endpoints; uplink: one of `UPLINK_POLICIES`; key: the fleet
     key (None: none given); credentials: the bridge's observer login on an authenticated bus
-    (None: the plain bus)."""
+    (None: the plain bus); namespace: the bus key prefix of the fleet (None: none)."""
 
     udp_peer: Address
     bind: Address
@@ -282,6 +285,7 @@ class BridgeConfig:
     uplink: str = READ_ONLY
     key: SigningKey | None = field(default=None, repr=False)
     credentials: BusCredentials | None = field(default=None, repr=False)
+    namespace: str | None = None
 
     def __post_init__(self) -> None:
         if self.credentials is not None and self.uplink != READ_ONLY:
@@ -341,7 +345,9 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
         sock.settimeout(0.2)
         creds = config.credentials
         access = None if creds is None else client_auth_config(creds)
-        bus = BusSession(mode="client", connect=config.connect, access=access)
+        bus = BusSession(
+            mode="client", connect=config.connect, access=access, namespace=config.namespace
+        )
         publishers: dict[str, zenoh.Publisher] = {}
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -380,7 +386,7 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
                 for key, data in core.from_udp(event.address, event.data):
                     pub = publishers.get(key)
                     if pub is None:
-                        pub = publishers[key] = bus.publisher(key)
+                        pub = publishers[key] = bus.publisher(key, encoding=MAVLINK_ENCODING)
                     pub.put(data)
         finally:
             restore()
@@ -426,6 +432,7 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
     )
+    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
     parser.add_argument(
         "--allow-commands",
         action="store_true",
@@ -504,6 +511,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
             uplink=uplink,
             key=key,
             credentials=credentials,
+            namespace=args.namespace,
         )
         if config.udp_peer[1] == 0:
             raise BusArgumentError(f"--udp: the port must be 1..65535, got {args.udp!r}")

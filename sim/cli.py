@@ -14,8 +14,10 @@
                       [--bus tcp/HOST:PORT] [--vehicle-processes K] [--realtime [--speed X]]
                       [--disturbance SYSID:T_S:DURATION_S:AE,AN,AU ...]
                       [--key-file PATH] [--bus-auth [--bus-credentials FILE]]
+                      [--namespace NS] [--router-connect EP]
     python -m sim world [--listen EP] [--participants A,B] [--period-s S] [--realtime]
-                        [--speed X] [--max-sim-s T] [--scenario FILE]
+                        [--speed X] [--max-sim-s T] [--scenario FILE] [--namespace NS]
+                        [--router-connect EP]
     python -m sim bridge [--udp HOST:PORT] [--bind HOST:PORT] [--connect EP] [--allow-commands]
         [--key-file K] [--bus-credentials FILE | --bus-auth-stdin]
     python -m sim view --plan PLAN.json [--connect EP] [--rerun spawn|connect|save|off]
@@ -24,6 +26,9 @@
                          [--save FILE.rrd] [--export-tlog FILE.tlog] [--onboard F ...]
     python -m sim record --out FILE.mcap [--connect EP] [--plan PLAN.json] [--scenario S.toml]
                          [--rerun spawn|connect|save|off [--rerun-target URL|FILE]]
+
+Every command that opens the bus (fuzz --connect, run, world, bridge, view, record) takes
+`--namespace NS`: the fleet's keys under the bus prefix NS (`fleet_wire.bus`).
 
 Options may come in any order, before or after positional arguments; `-v`/`-q` (more or
 fewer human messages: `logging` DEBUG or WARNING instead of INFO, on stderr) may also come
@@ -53,6 +58,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 
+from fleet_wire.bus import NAMESPACE_HELP, namespace_argument
 from fleet_wire.errors import FleetWireError
 from fleet_wire.version import version_text
 from ground_station.cli import add_link_loss_arguments, link_loss_from_args, report_error
@@ -148,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     fuzz.add_argument("--role", metavar="NAME",
                       help="with --bus-credentials: the user to log in as (its entry "
                       "in FILE): the fuzzer attacks as an insider with its rights")  # fmt: skip
+    fuzz.add_argument("--namespace", type=namespace_argument, metavar="NS",
+                      help="with --connect: " + NAMESPACE_HELP)  # fmt: skip
     fuzz.add_argument("--targets", default=None,
                       help="comma-separated receive paths (default: all of them)")  # fmt: skip
     rel = sub.add_parser("reliability", help="the README's reliability figures, regenerated")
@@ -197,6 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
                      "{user: password} (world, ground_station, launcher, each "
                      "vehicles-A-B, recorder or view; more names: read-only "
                      "observers)")  # fmt: skip
+    run.add_argument("--namespace", type=namespace_argument, metavar="NS",
+                     help="bus runs: " + NAMESPACE_HELP)  # fmt: skip
+    run.add_argument("--router-connect", action="append", default=[], metavar="ENDPOINT",
+                     help="bus runs: the world's router also connects to this router (another "
+                     "fleet's --bus, on another --namespace): two fleets on one router; "
+                     "repeatable")  # fmt: skip
     run.add_argument("--telemetry-digest", action="store_true",
                      help="in-process runs: summary.json's telemetry_digest too, as a bus "
                      "run's (costs about 10%% of the run's CPU)")  # fmt: skip
@@ -244,6 +258,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise SimUsageError("--key-file: only on the bus (the in-process run has no link)")
         if args.bus_auth or args.bus_credentials is not None:
             raise SimUsageError("--bus-auth: only on the bus (the in-process run has none)")
+        if args.namespace is not None or args.router_connect:
+            raise SimUsageError("--namespace: only on the bus (the in-process run has none)")
         summary = run_in_process(
             args.scenario,
             args.plan,
@@ -263,6 +279,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         if args.bus is not None:
             check_endpoint("--bus", args.bus)
+        for other in args.router_connect:
+            check_endpoint("--router-connect", other)
+        if args.router_connect and (args.bus_auth or args.bus_credentials is not None):
+            raise SimUsageError("--router-connect: only on the plain bus (not with --bus-auth)")
         if not (args.speed > 0 and args.speed < float("inf")):
             raise SimUsageError(f"--speed: must be a number > 0 (got {args.speed!r})")
         if not args.timeout_s > 0:
@@ -308,6 +328,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 bus_credentials_file=None
                 if args.bus_credentials is None
                 else Path(args.bus_credentials),
+                namespace=args.namespace,
+                router_connect=tuple(args.router_connect),
             )
         )
     ok = (
@@ -426,6 +448,9 @@ def _dispatch(args: argparse.Namespace) -> int:
         from sim.fuzz import fuzz_credentials
 
         credentials = fuzz_credentials(args.connect, args.bus_credentials, args.role)
+        if args.namespace is not None and args.connect is None:
+            print("error: --namespace: only with --connect (no bus otherwise)", file=sys.stderr)
+            return 2
         if args.connect is not None:
             import json
 
@@ -439,7 +464,13 @@ def _dispatch(args: argparse.Namespace) -> int:
                 )
                 return 2
             result = publish_campaign(
-                args.connect, args.inputs, args.seed, args.rate, not args.valid_frames, credentials
+                args.connect,
+                args.inputs,
+                args.seed,
+                args.rate,
+                not args.valid_frames,
+                credentials,
+                namespace=args.namespace,
             )
             print(json.dumps(result), flush=True)
             return 0

@@ -564,6 +564,8 @@ def publish_campaign(
     rate_hz: float,
     invalid_only: bool,
     credentials: BusCredentials | None = None,
+    *,
+    namespace: str | None = None,
 ) -> dict[str, Any]:
     """Publish `inputs` fuzzed samples on a running bus (a zenoh client of `connect`), at most
     `rate_hz` a wall second, or until SIGTERM/SIGINT; returns what was sent (`stopped_by`:
@@ -572,7 +574,8 @@ def publish_campaign(
     credentials: on an authenticated bus (`sim fuzz --connect EP --bus-credentials FILE --role
     NAME`, `fleet_wire.bus_access.login_from_passwords`), the login of the insider the
     fuzzer plays: its puts outside that role's ACL are dropped by the router (silently: zenoh's
-    put succeeds, so `inputs` counts what was sent, not what passed); None: the plain bus."""
+    put succeeds, so `inputs` counts what was sent, not what passed); None: the plain bus.
+    namespace: the bus key prefix of the fleet attacked (`--namespace`; None: none)."""
     import signal
 
     import zenoh
@@ -582,7 +585,7 @@ def publish_campaign(
 
     fuzzer = SampleFuzzer(seed, invalid_only=invalid_only)
     access = None if credentials is None else client_auth_config(credentials)
-    bus = BusSession(mode="client", connect=(connect,), access=access)
+    bus = BusSession(mode="client", connect=(connect,), access=access, namespace=namespace)
     stop: list[int] = []  # SIGTERM / SIGINT: stop publishing, report what was sent
     previous = {  # after the session is open (zenoh's start-up may install its own)
         sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))

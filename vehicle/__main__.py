@@ -4,7 +4,7 @@
                       [--connect tcp/127.0.0.1:7447 ...] [--log-dir DIR]
                       [--period-s S] [--gcs-link-wall-s S]
                       [--disturbance SYSID:T_S:DURATION_S:AE,AN,AU ...]
-                      [--key-file PATH] [--bus-auth-stdin]
+                      [--key-file PATH] [--bus-auth-stdin] [--namespace NS]
 
 hosts the vehicles with these system ids of the fleet file (`vehicle.fleet_config`), each its
 own MAVLink system, in one process (`vehicle.bus_link`); with --log-dir each vehicle writes
@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--bus-auth-stdin", action="store_true",
                         help="read this host's bus credentials as one JSON line on stdin "
                         "(as `sim run --bus-auth` writes it) and log in with them")  # fmt: skip
+    from fleet_wire.bus import NAMESPACE_HELP, namespace_argument
+
+    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
     return parser
 
 
@@ -109,6 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             key=key,
             credentials=credentials,
             epoch_ns=args.epoch_ns,
+            namespace=args.namespace,
         )
     except (VehicleError, FleetWireError) as exc:
         # bad input: VehicleConfigError, BusLinkConfig's checks (HostError) of --period-s /

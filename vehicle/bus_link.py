@@ -105,7 +105,8 @@ class BusLinkConfig:
     credentials: the host's own on an authenticated bus (`fleet_wire.bus_access`, user name
     = `name`; None: the plain bus; the repr shows no password);
     epoch_ns: the run's epoch (UTC ns of simulated time 0, as the recorder's log times), for
-    the onboard logs' time reference (None: the logs carry simulated time only)."""
+    the onboard logs' time reference (None: the logs carry simulated time only);
+    namespace: the bus key prefix of the fleet (`fleet_wire.bus`; None: none)."""
 
     name: str
     sysids: tuple[int, ...]
@@ -117,6 +118,7 @@ class BusLinkConfig:
     key: SigningKey | None = None  # its repr shows the key id only
     credentials: BusCredentials | None = None
     epoch_ns: int | None = None
+    namespace: str | None = None
 
     def __post_init__(self) -> None:
         if self.epoch_ns is not None and self.epoch_ns < 0:
@@ -279,7 +281,9 @@ class BusLink:
 
         cfg = self._config
         hosted = set(cfg.sysids)
-        config = bus.session_config(mode="client", connect=cfg.connect, role=cfg.name)
+        config = bus.session_config(
+            mode="client", connect=cfg.connect, role=cfg.name, namespace=cfg.namespace
+        )
         if cfg.credentials is not None:
             insert_config(config, client_auth_config(cfg.credentials))
         session = zenoh.open(config)
@@ -346,14 +350,20 @@ class BusLink:
 
             # Reliable, never dropped (BLOCK), and express like the world's ticks: a batched
             # frame could otherwise be overtaken by an express tick on the router's way out.
-            def publisher(key: str) -> Any:
+            # Declared encodings (`fleet_wire.bus`): MAVLink frames, lockstep messages.
+            def publisher(key: str, encoding: str) -> Any:
                 return session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                    key,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    express=True,
+                    encoding=bus.encoding(encoding),
                 )
 
-            publishers = {s: publisher(bus.vehicle_out_key(s)) for s in cfg.sysids}
+            publishers = {
+                s: publisher(bus.vehicle_out_key(s), bus.MAVLINK_ENCODING) for s in cfg.sysids
+            }
             declared.extend(publishers.values())
-            done_pub = publisher(bus.done_key(cfg.name))
+            done_pub = publisher(bus.done_key(cfg.name), bus.CLOCK_ENCODING)
             declared.append(done_pub)
             token = session.liveliness().declare_token(bus.participant_key(cfg.name))
             declared.append(token)

@@ -149,6 +149,7 @@ def fly(
     link_loss: LinkLossConfig | None = None,
     key_file: str | None = None,
     credentials: BusCredentials | None = None,
+    namespace: str | None = None,
 ) -> int:
     """Fly a plan (or a scenario, planned first); returns the exit status (0 or 1).
 
@@ -162,7 +163,8 @@ def fly(
     (`ground_station.fleet.link_signing`); None: nothing is signed or verified.
 
     credentials: the ground station's own on an authenticated bus (`fleet_wire.bus_access`):
-    the link logs in with them; None: the plain bus.
+    the link logs in with them; None: the plain bus. namespace: the fleet's bus key prefix
+    (`fleet_wire.bus`, `--namespace`); None: none.
 
     Raises FleetInputError / PlanFileError / ScenarioError (exit 2) and
     NoValidDeformationError (exit 3) before anything is sent.
@@ -208,6 +210,7 @@ def fly(
         link_loss=link_loss,
         key=key,
         credentials=credentials,
+        namespace=namespace,
     )
     supervisor = Supervisor(
         plan.sysids,

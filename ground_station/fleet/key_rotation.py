@@ -140,14 +140,19 @@ class RotationResult:
 
 
 def rotate_keys(
-    core: RotationCore, connect: Sequence[str], credentials: object | None = None
+    core: RotationCore,
+    connect: Sequence[str],
+    credentials: object | None = None,
+    *,
+    namespace: str | None = None,
 ) -> RotationResult:
-    """Run the rotation on the bus until every vehicle confirmed or the timeout."""
+    """Run the rotation on the bus until every vehicle confirmed or the timeout (namespace:
+    the fleet's bus key prefix, `fleet_wire.bus`; None: none)."""
     import zenoh
 
-    from fleet_wire.bus import session_config
+    from fleet_wire.bus import MAVLINK_ENCODING, session_config
 
-    config = session_config(mode="client", connect=tuple(connect))
+    config = session_config(mode="client", connect=tuple(connect), namespace=namespace)
     if credentials is not None:
         from fleet_wire.bus_access import BusCredentials, client_auth_config, insert_config
 
@@ -167,7 +172,7 @@ def rotate_keys(
         try:
             while not core.done() and time.monotonic() - t0 < core.config.timeout_s:
                 for key, frame in core.requests(time.monotonic()):
-                    session.put(key, frame)
+                    session.put(key, frame, encoding=zenoh.Encoding(MAVLINK_ENCODING))
                 try:
                     key, data = samples.get(timeout=0.05)
                 except queue.Empty:

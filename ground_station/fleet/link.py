@@ -67,9 +67,11 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from fleet_wire.bus import (
+    CLOCK_ENCODING,
     CLOCK_KEY,
     GROUND_STATION_ROLE,
     GROUND_STATION_TOKEN_KEY,
+    MAVLINK_ENCODING,
     PACE_KEY,
     PARTICIPANT_ALL,
     PAUSE_KEY,
@@ -455,8 +457,11 @@ class FleetLink:
         retry: RetryPolicy | None = None,
         key: SigningKey | None = None,
         credentials: BusCredentials | None = None,
+        namespace: str | None = None,
     ) -> None:
         self.sysids = tuple(sysids)
+        self.namespace = namespace
+        """The fleet's bus key prefix (`fleet_wire.bus`); None: none."""
         self.credentials = credentials
         """The ground station's own on an authenticated bus (`fleet_wire.bus_access`; the
         session logs in with them); None: the plain bus."""
@@ -538,7 +543,12 @@ class FleetLink:
         import zenoh
         from mavsdk import ComponentType, Configuration, Mavsdk
 
-        config = session_config(mode="client", connect=(self.connect,), role=GROUND_STATION_ROLE)
+        config = session_config(
+            mode="client",
+            connect=(self.connect,),
+            role=GROUND_STATION_ROLE,
+            namespace=self.namespace,
+        )
         config.insert_json5("connect/timeout_ms", json.dumps(int(self.open_timeout_s * 1000)))
         if self.credentials is not None:
             from fleet_wire.bus_access import client_auth_config, insert_config
@@ -584,7 +594,9 @@ class FleetLink:
         )
         for key in (START_KEY, PAUSE_KEY, PACE_KEY):
             self._publishers[key] = session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                encoding=zenoh.Encoding(CLOCK_ENCODING),
             )
         # held while the link is open: the vehicles see the ground station go at once
         self._subscribers.append(session.liveliness().declare_token(GROUND_STATION_TOKEN_KEY))
@@ -826,7 +838,9 @@ class FleetLink:
                     import zenoh
 
                     pub = session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK
+                        key,
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        encoding=zenoh.Encoding(MAVLINK_ENCODING),
                     )
                     self._publishers[key] = pub
                 pub.put(frame)

@@ -65,6 +65,8 @@ class BusSession:
     passwords, never log them); None: the plain bus. role: the fleet process this session
     belongs to (`fleet_wire.bus.fleet_zid`; None: a best-effort observer). reliable_roles
     (router only): the roles the router sends every sample (`fleet_wire.bus.delivery_config`).
+    namespace: the bus key prefix (`fleet_wire.bus`, `--namespace`); None: none. For the
+    router, `access` must have been made for the same namespace.
     """
 
     def __init__(
@@ -76,14 +78,17 @@ class BusSession:
         access: Mapping[str, Any] | None = None,
         role: str | None = None,
         reliable_roles: Sequence[str] | None = None,
+        namespace: str | None = None,
     ) -> None:
         import zenoh
 
         from fleet_wire.bus_access import insert_config
 
-        config = session_config(mode=mode, connect=connect, listen=listen, role=role)
+        config = session_config(
+            mode=mode, connect=connect, listen=listen, role=role, namespace=namespace
+        )
         if reliable_roles is not None:
-            insert_config(config, delivery_config(reliable_roles))
+            insert_config(config, delivery_config(reliable_roles, namespace))
         if access is not None:
             insert_config(config, access)
         self.session = zenoh.open(config)
@@ -112,12 +117,18 @@ class BusSession:
             self.session.liveliness().declare_subscriber(key, handler, history=True)
         )
 
-    def publisher(self, key: str, *, express: bool = False) -> zenoh.Publisher:
-        """A reliable publisher on `key` that blocks rather than drops when congested."""
+    def publisher(
+        self, key: str, *, express: bool = False, encoding: str | None = None
+    ) -> zenoh.Publisher:
+        """A reliable publisher on `key` that blocks rather than drops when congested; its
+        samples declare `encoding` (`fleet_wire.bus`: MAVLINK_ENCODING, ...) when given."""
         import zenoh
 
         pub = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, express=express
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            express=express,
+            encoding=None if encoding is None else zenoh.Encoding(encoding),
         )
         self._declared.append(pub)
         return pub

@@ -779,6 +779,9 @@ class RecordConfig:
     `segment` metadata record, so that a reader knows the record has a gap before it."""
     key: SigningKey | None = field(default=None, repr=False)
     """The fleet's signing key (`sim.bus.verdicts`); None: frames are not judged."""
+    namespace: str | None = None
+    """The bus key prefix of the fleet recorded (`fleet_wire.bus`, `--namespace`); None: none.
+    The MCAP's topics are the keys without it (`cdf/...`), as every process sees them."""
     credentials: BusCredentials | None = None
     """The recorder's observer credentials on an authenticated bus (`fleet_wire.bus_access`;
     its token is then `cdf/sim/observer/<username>`, the name its ACL allows); None: the
@@ -903,7 +906,13 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
         creds = config.credentials
         access = None if creds is None else client_auth_config(creds)
         role = RECORDER_ROLE if config.fleet_recorder else None
-        bus = BusSession(mode="client", connect=config.connect, access=access, role=role)
+        bus = BusSession(
+            mode="client",
+            connect=config.connect,
+            access=access,
+            role=role,
+            namespace=config.namespace,
+        )
 
         def record(key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
             # Last line of defence: the core drops and counts invalid input itself (the fuzz
@@ -1018,6 +1027,9 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
     )
+    from fleet_wire.bus import NAMESPACE_HELP, namespace_argument
+
+    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
     parser.add_argument("--out", required=True, help="the MCAP file to write")
     parser.add_argument("--plan", help="plan.json of the run (decoded safety channels, attached)")
     parser.add_argument("--scenario", help="scenario TOML (attached; needs --plan)")
@@ -1083,6 +1095,7 @@ def cmd_record(args: argparse.Namespace) -> int:
             credentials=read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None,
             fleet_recorder=args.fleet_recorder,
             epoch_ns=args.epoch_ns,
+            namespace=args.namespace,
         )
         return run_recorder(config)
     except (BusArgumentError, BusAccessError, RecordError, ViewInputError, SigningError) as exc:

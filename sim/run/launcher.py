@@ -53,6 +53,17 @@ than the run's roles are further read-only observers). Each child is started wit
 its stdin, which the launcher then closes: no password is ever on a command line, in the
 environment, in a log, in the MCAP or in a file of the run folder; summary.json says only
 that the bus was authenticated and who the users were ("bus_auth").
+
+`--namespace NS` (`fleet_wire.bus`): the run's bus keys are all under the prefix NS; every
+child is started with `--namespace NS`. Two fleets share one router thus: the first runs as
+usual (`sim run A.toml --bus tcp/127.0.0.1:7447 --namespace fleetA`), the second gets its own
+world (its own clock and router, on another port) whose router connects to the first's
+(`sim run B.toml --bus tcp/127.0.0.1:7448 --router-connect tcp/127.0.0.1:7447 --namespace
+fleetB`). Each fleet's processes connect to their own world; the two routers form one zenoh
+network, where each fleet sees only its own keys. The second world must not end before the
+first (its router forwards nothing the first fleet needs, but a raw `**` subscriber on the
+first router would lose the second fleet). `--router-connect` is for the plain bus: with
+`--bus-auth` the other router would refuse this world.
 """
 
 from __future__ import annotations
@@ -134,6 +145,8 @@ class LaunchConfig:
     bus_auth: bool = False  # authenticated, access-controlled bus (module docstring)
     bus_credentials_file: Path | None = None  # given passwords (0600 JSON); implies bus_auth
     verbosity: int = 0  # -v (1) / -q (-1) of `python -m sim`, passed on to the sim children
+    namespace: str | None = None  # bus key prefix (fleet_wire.bus), passed on to every child
+    router_connect: tuple[str, ...] = ()  # other routers the world's router joins (module doc)
 
 
 def free_tcp_endpoint() -> str:
@@ -300,6 +313,9 @@ def launch(config: LaunchConfig) -> FlightSummary:
     py = sys.executable
     sim_cmd = [py, "-m", "sim", *_verbosity_argv(config.verbosity)]  # the sim children
     auth = [] if credentials is None else ["--bus-auth-stdin"]
+    if config.namespace is not None:
+        # every child's bus options: the namespace goes with the credentials' flag
+        auth = [*auth, "--namespace", config.namespace]
 
     def line_of(username: str) -> str | None:
         """The child's credentials line (None on the plain bus)."""
@@ -339,11 +355,15 @@ def launch(config: LaunchConfig) -> FlightSummary:
             world_argv += ["--realtime", "--speed", f"{config.speed:g}"]
         if config.step_deadline_s is not None:
             world_argv += ["--step-deadline-s", f"{config.step_deadline_s:g}"]
+        for other in config.router_connect:
+            world_argv += ["--router-connect", other]
         world_line = None if credentials is None else ba.fleet_credentials_line(credentials)
         children.start("world", [*world_argv, *auth], stdin_line=world_line)
         children.wait_ready("world", "world", READY_TIMEOUT_S)
         # A client session blocks until its router exists: open it once the world is up.
-        zconfig = bus.session_config(mode="client", connect=(endpoint,), role=bus.LAUNCHER_ROLE)
+        zconfig = bus.session_config(
+            mode="client", connect=(endpoint,), role=bus.LAUNCHER_ROLE, namespace=config.namespace
+        )
         if credentials is not None:
             ba.insert_config(zconfig, ba.client_auth_config(credentials.launcher))
         session = zenoh.open(zconfig)
@@ -466,7 +486,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
                     failure += f"; the fleet was not down {LANDING_WAIT_S:g} s later"
                     break
         run_wall_s = tick_wall[1] - tick_wall[0]
-        session.put(STOP_KEY, StopRequest().encode())
+        session.put(STOP_KEY, StopRequest().encode(), encoding=bus.encoding(bus.CLOCK_ENCODING))
         _drain_to_the_end(samples, telemetry, stop_seen)
         observer_token.undeclare()
         for name in ["world", *names]:
@@ -515,6 +535,8 @@ def launch(config: LaunchConfig) -> FlightSummary:
     record.update(
         scenario=scenario.name,
         bus_endpoint=endpoint,
+        bus_namespace=config.namespace,
+        router_connect=list(config.router_connect),
         vehicle_processes=len(names),
         ground_station_status=gs_status,
         failure=failure or None,

@@ -38,10 +38,12 @@ from typing import Any, TextIO
 from fleet_wire.bus import (
     CLOCK_KEY,
     DEFAULT_ROUTER_ENDPOINT,
+    NAMESPACE_HELP,
     VEHICLE_IN_ALL,
     VEHICLE_OUT_ALL,
     WORLD_KEY,
     decode_sent_time_ns,
+    namespace_argument,
     observer_key,
 )
 from fleet_wire.bus_access import (
@@ -77,6 +79,7 @@ class ViewConfig:
     key: SigningKey | None = field(default=None, repr=False)
     """The fleet's signing key: only verified frames are shown (None: every frame)."""
     credentials: BusCredentials | None = None  # an observer's, on an authenticated bus
+    namespace: str | None = None  # the bus key prefix of the fleet shown (fleet_wire.bus)
 
 
 def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
@@ -107,7 +110,9 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
         view = RerunFleetView(plan, rec, ViewOptions(batch_sim_s=math.inf))
         creds = config.credentials
         access = None if creds is None else client_auth_config(creds)
-        bus = BusSession(mode="client", connect=config.connect, access=access)
+        bus = BusSession(
+            mode="client", connect=config.connect, access=access, namespace=config.namespace
+        )
 
         def on_sample(sample: Any) -> None:
             att = sample.attachment
@@ -195,6 +200,7 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", action="append", metavar="ENDPOINT",
                         help=f"zenoh router endpoint, repeatable "
                         f"(default {DEFAULT_ROUTER_ENDPOINT})")  # fmt: skip
+    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
     parser.add_argument("--plan", required=True, help="the plan.json being flown")
     from sim.view.pipeline import add_rerun_arguments
 
@@ -226,7 +232,9 @@ def cmd_view(args: argparse.Namespace) -> int:
             raise ViewInputError(f"--flush-s: must be a number > 0 (got {args.flush_s!r})")
         key = None if args.key_file is None else read_key_file(args.key_file)
         creds = read_role_credentials(sys.stdin, OBSERVER) if args.bus_auth_stdin else None
-        config = ViewConfig(connect, args.plan, words, args.exit_on_stop, args.flush_s, key, creds)
+        config = ViewConfig(
+            connect, args.plan, words, args.exit_on_stop, args.flush_s, key, creds, args.namespace
+        )
         return run_view(config)
     except (BusArgumentError, BusAccessError, ViewInputError, PlanFileError, SigningError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)

@@ -40,6 +40,16 @@ run folder), writes zenoh's user/password dictionary into a private temporary fo
 time it takes its router session to open, then removes it; zenoh then refuses every client
 that does not log in, and its ACL lets each role do only what the role needs.
 
+With `--namespace NS` every key of the world's session is under the bus prefix NS
+(`fleet_wire.bus`), its delivery rules and ACL cover `NS/cdf/**` only, and the fleet's zenoh
+ids are NS's. `--router-connect EP` makes the world's router also connect to another zenoh
+router (typically another fleet's world, with another namespace): that is how two fleets
+share one router. The second fleet's clients still connect to their own world, whose router
+forwards to the first router whatever a session there subscribes to (a raw `**` subscriber on
+either sees both fleets), and each world runs its own clock. With `--bus-auth-stdin` the
+other router would have to accept this world's credentials, which it does not: join only
+plain routers.
+
 stdout carries one readiness line (`world ready: listening on ...`) once every subscriber is
 declared, and one line of statistics at the end (`WorldStats.line`). The shell follows one
 concurrency model: zenoh callbacks and signal handlers push events into a queue; the main
@@ -56,14 +66,17 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from fleet_wire.bus import (
+    CLOCK_ENCODING,
     CLOCK_KEY,
     DEFAULT_ROUTER_ENDPOINT,
     DONE_ALL,
     FLEET_SERVICE_ROLES,
     GROUND_STATION_TOKEN_KEY,
+    JSON_ENCODING,
+    NAMESPACE_HELP,
     OBSERVER_ALL,
     PACE_KEY,
     PARTICIPANT_ALL,
@@ -72,6 +85,7 @@ from fleet_wire.bus import (
     STOP_KEY,
     WORLD_KEY,
     BusKeyError,
+    namespace_argument,
     participant_key,
     participant_of,
 )
@@ -125,7 +139,9 @@ class WorldConfig:
     seconds to wait after the stop tick for the participants to leave; observer_grace_s:
     wall seconds to wait, after that, for the observers (recorder, view) to drain and leave;
     credentials: every role's (`fleet_wire.bus_access`): the router then requires them and
-    enforces the roles' ACL (None: the plain bus; its repr shows no password).
+    enforces the roles' ACL (None: the plain bus; its repr shows no password); namespace:
+    the bus key prefix (None: none); router_connect: zenoh endpoints of other routers the
+    world's router connects to (module docstring).
     """
 
     listen: tuple[str, ...]
@@ -135,6 +151,8 @@ class WorldConfig:
     stop_grace_s: float = 5.0
     observer_grace_s: float = 60.0
     credentials: FleetCredentials | None = None
+    namespace: str | None = None
+    router_connect: tuple[str, ...] = ()
 
 
 # ---- events (pushed by zenoh callbacks and signal handlers, consumed by the main thread) ----
@@ -268,8 +286,8 @@ class _World:
         self.events: queue.SimpleQueue[_Event] = queue.SimpleQueue()
         self.clock = LockstepClock(config.clock)
         self.every = world_every_steps(config.world_period_s, config.clock.period_s)
-        self.clock_pub = bus.publisher(CLOCK_KEY, express=True)
-        self.world_pub = bus.publisher(WORLD_KEY)
+        self.clock_pub = bus.publisher(CLOCK_KEY, express=True, encoding=CLOCK_ENCODING)
+        self.world_pub = bus.publisher(WORLD_KEY, encoding=JSON_ENCODING)
         self.warned: set[str] = set()
         self.bad_messages: dict[str, int] = {}
         """Samples that were not valid messages, by key kind (done, start, pause, pace, stop)."""
@@ -505,18 +523,27 @@ def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.s
     # Every sample for the fleet's own processes, best effort for any other subscriber
     # (fleet_wire.bus, "Delivery"): a stalled observer cannot hold the router back.
     reliable = (*config.clock.participants, *FLEET_SERVICE_ROLES)
+
+    def open_router(access: dict[str, Any] | None = None) -> BusSession:
+        return BusSession(
+            mode="router",
+            listen=config.listen,
+            connect=config.router_connect,
+            access=access,
+            reliable_roles=reliable,
+            namespace=config.namespace,
+        )
+
     if creds is None:
-        bus = BusSession(mode="router", listen=config.listen, reliable_roles=reliable)
+        bus = open_router()
     else:
         # The dictionary file exists only while the session opens (zenoh reads it then); a
         # SIGTERM meanwhile is held, so that the file is removed, and acted on below.
         restore_early = install_stop_signals(early, True)
         try:
             with router_dictionary(creds) as dictionary:
-                access = router_access_config(creds, str(dictionary))
-                bus = BusSession(
-                    mode="router", listen=config.listen, access=access, reliable_roles=reliable
-                )
+                access = router_access_config(creds, str(dictionary), config.namespace)
+                bus = open_router(access)
         finally:
             restore_early()
     restore: Callable[[], None] | None = None
@@ -529,6 +556,10 @@ def run_world(config: WorldConfig, out: TextIO = sys.stdout, err: TextIO = sys.s
         if creds is not None:
             auth = f" (authenticated: {len(creds.clients())} users, access control by role)"
         detail = f"listening on {', '.join(config.listen)}{auth}"
+        if config.namespace is not None:
+            detail += f", namespace {config.namespace}"
+        if config.router_connect:
+            detail += f", connected to router {', '.join(config.router_connect)}"
         print(ready_line("world", detail), file=out, flush=True)
         status, stats = world.run()
         print(stats.line(), file=out, flush=True)
@@ -573,6 +604,15 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"zenoh endpoint the router listens on, repeatable "
         f"(default {DEFAULT_ROUTER_ENDPOINT})",
     )
+    parser.add_argument(
+        "--router-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint of another router (another fleet's world) this world's router "
+        "also connects to, so that two fleets share a router; repeatable (default: none)",
+    )
+    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
     parser.add_argument(
         "--participants",
         type=_participant_list,
@@ -622,6 +662,9 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
     listen = tuple(args.listen or (DEFAULT_ROUTER_ENDPOINT,))
     for endpoint in listen:
         check_endpoint("--listen", endpoint)
+    router_connect = tuple(args.router_connect)
+    for endpoint in router_connect:
+        check_endpoint("--router-connect", endpoint)
     people: tuple[PresenceBump, ...] = ()
     if args.scenario is not None:
         from ground_station.scenario import load_scenario
@@ -642,7 +685,14 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
             credentials = fleet_credentials_from_json(doc)
         except BusAccessError as exc:
             raise BusAccessError(f"--bus-auth-stdin: {exc}") from None
-    return WorldConfig(listen=listen, clock=clock, people=people, credentials=credentials)
+    return WorldConfig(
+        listen=listen,
+        clock=clock,
+        people=people,
+        credentials=credentials,
+        namespace=args.namespace,
+        router_connect=router_connect,
+    )
 
 
 def cmd_world(args: argparse.Namespace) -> int:
