@@ -73,10 +73,8 @@ from typing import TYPE_CHECKING, TextIO
 from fleet_wire.bus import (
     DEFAULT_ROUTER_ENDPOINT,
     MAVLINK_ENCODING,
-    NAMESPACE_HELP,
     VEHICLE_OUT_ALL,
     BusKeyError,
-    namespace_argument,
     parse_vehicle_key,
     vehicle_in_key,
 )
@@ -97,6 +95,7 @@ from ground_station.fleet.link_signing import UplinkSigner
 from sim.bus.session import (
     BusArgumentError,
     BusSession,
+    add_bus_client_arguments,
     check_endpoint,
     install_stop_signals,
     parse_host_port,
@@ -426,13 +425,7 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="HOST:PORT",
         help="the bridge's own UDP address (default 0.0.0.0:0, any port)",
     )
-    parser.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
-    )
-    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
+    add_bus_client_arguments(parser)
     parser.add_argument(
         "--allow-commands",
         action="store_true",

@@ -19,7 +19,13 @@ from dataclasses import dataclass
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from fleet_wire.bus import delivery_config, session_config
+from fleet_wire.bus import (
+    DEFAULT_ROUTER_ENDPOINT,
+    NAMESPACE_HELP,
+    delivery_config,
+    namespace_argument,
+    session_config,
+)
 from sim.errors import SimError
 
 if TYPE_CHECKING:
@@ -30,6 +36,18 @@ _ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 class BusArgumentError(SimError, ValueError):
     """A bad endpoint or address on the command line (names the option and the value)."""
+
+
+def add_bus_client_arguments(parser: Any) -> None:
+    """`--connect ENDPOINT` (repeatable) and `--namespace NS`: where a bus client (the
+    recorder, the live view, the bridge) finds the router and which fleet's keys it uses."""
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
+    )
+    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
 
 
 def check_endpoint(option: str, endpoint: str) -> str:

@@ -1019,17 +1019,9 @@ def run_recorder(config: RecordConfig, stdout: IO[str] = sys.stdout) -> int:
 
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `python -m sim record`."""
-    from fleet_wire.bus import DEFAULT_ROUTER_ENDPOINT
+    from sim.bus.session import add_bus_client_arguments
 
-    parser.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"zenoh router endpoint, repeatable (default {DEFAULT_ROUTER_ENDPOINT})",
-    )
-    from fleet_wire.bus import NAMESPACE_HELP, namespace_argument
-
-    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
+    add_bus_client_arguments(parser)
     parser.add_argument("--out", required=True, help="the MCAP file to write")
     parser.add_argument("--plan", help="plan.json of the run (decoded safety channels, attached)")
     parser.add_argument("--scenario", help="scenario TOML (attached; needs --plan)")

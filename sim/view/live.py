@@ -38,12 +38,10 @@ from typing import Any, TextIO
 from fleet_wire.bus import (
     CLOCK_KEY,
     DEFAULT_ROUTER_ENDPOINT,
-    NAMESPACE_HELP,
     VEHICLE_IN_ALL,
     VEHICLE_OUT_ALL,
     WORLD_KEY,
     decode_sent_time_ns,
-    namespace_argument,
     observer_key,
 )
 from fleet_wire.bus_access import (
@@ -60,6 +58,7 @@ from sim.bus.session import (
     BusArgumentError,
     BusSession,
     StopDrain,
+    add_bus_client_arguments,
     check_endpoint,
     install_stop_signals,
 )
@@ -197,10 +196,7 @@ def run_view(config: ViewConfig, out: TextIO = sys.stdout) -> int:
 
 def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `python -m sim view`."""
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help=f"zenoh router endpoint, repeatable "
-                        f"(default {DEFAULT_ROUTER_ENDPOINT})")  # fmt: skip
-    parser.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
+    add_bus_client_arguments(parser)
     parser.add_argument("--plan", required=True, help="the plan.json being flown")
     from sim.view.pipeline import add_rerun_arguments
 
