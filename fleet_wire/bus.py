@@ -281,7 +281,7 @@ def delivery_config(reliable_roles: Iterable[str], namespace: str | None = None)
             {"id": "every-sample-for-the-fleet", "zids": zids, **base,
              "overwrite": {"congestion_control": "block"}}
         )  # fmt: skip
-    return {"qos/network": rules}
+    return {"qos/network": rules, "transport/link/tx/queue/size/data": 16}
 
 
 def session_config(
