@@ -63,6 +63,7 @@ __all__ = [
     "frame_sequence",
     "frame_system_id",
     "frame_target_system",
+    "geodetic_step_m",
     "geodetic_to_enu",
     "mav",
     "split_frames",
@@ -527,6 +528,23 @@ def geodetic_to_enu(
     north_m = -sl * co * dx - sl * so * dy + cl * dz
     up_m = cl * co * dx + cl * so * dy + sl * dz
     return east_m, north_m, up_m
+
+
+def geodetic_step_m(latitude_deg: float, step_deg: float) -> tuple[float, float]:
+    """(east m, north m) spanned by `step_deg` of longitude and of latitude at this latitude.
+
+    The WGS-84 radii of curvature: north = M(lat) * step, east = N(lat) * cos(lat) * step
+    (step in radians), with M = a (1 - e^2) / W^3 and N = a / W, W = sqrt(1 - e^2 sin^2 lat).
+    At 42 deg N one 1e-7 deg step (MISSION_ITEM_INT's lat/lon unit) is 1.111 cm north and
+    0.829 cm east.
+    """
+    lat_rad = math.radians(latitude_deg)
+    sin_lat = math.sin(lat_rad)
+    w_val = math.sqrt(1.0 - _WGS84_E2 * sin_lat * sin_lat)
+    step_rad = math.radians(step_deg)
+    north_m = _WGS84_A_M * (1.0 - _WGS84_E2) / w_val**3 * step_rad
+    east_m = _WGS84_A_M / w_val * math.cos(lat_rad) * step_rad
+    return east_m, north_m
 
 
 # --- STATUSTEXT -------------------------------------------------------------------------------

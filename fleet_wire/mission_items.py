@@ -34,19 +34,46 @@ from dataclasses import dataclass, fields
 
 from fleet_wire.errors import FleetWireError
 from fleet_wire.frames import enu_to_ned, ned_to_enu
-from fleet_wire.mavlink import MavlinkMessage, f32, mav
+from fleet_wire.mavlink import (
+    GeodeticHome,
+    MavlinkMessage,
+    enu_to_geodetic,
+    f32,
+    geodetic_step_m,
+    geodetic_to_enu,
+    mav,
+)
 
 LEADER_WAYPOINT_COMMAND: int = mav.MAV_CMD_NAV_WAYPOINT
 LEADER_WAYPOINT_FRAME: int = mav.MAV_FRAME_LOCAL_NED
+"""The local frame of leader waypoints (`encode_leader_mission` without a home)."""
+GLOBAL_WAYPOINT_FRAME: int = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+"""The global frame of leader waypoints (`encode_leader_mission` with a home): what PX4 flies
+and every GCS map shows."""
+GLOBAL_RELATIVE_ALT_FRAMES: frozenset[int] = frozenset(
+    {mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT}
+)
+"""Global frames whose z is the altitude above home (m, up). In MISSION_ITEM_INT the
+non-INT variants carry x/y as deg * 1e7 too (the spec; QGroundControl sends frame 3)."""
+GLOBAL_AMSL_FRAMES: frozenset[int] = frozenset({mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL})
+"""Global frames whose z is the altitude above mean sea level (m)."""
+GLOBAL_FRAMES: frozenset[int] = GLOBAL_RELATIVE_ALT_FRAMES | GLOBAL_AMSL_FRAMES
+LEADER_WAYPOINT_FRAMES: frozenset[int] = frozenset({LEADER_WAYPOINT_FRAME}) | GLOBAL_FRAMES
+"""Every frame a leader waypoint may be in (decoding)."""
 FORMATION_COMMAND: int = mav.MAV_CMD_WAYPOINT_USER_1
 FORMATION_FRAME: int = mav.MAV_FRAME_MISSION
 LOCAL_XY_SCALE = 1e4
 """MISSION_ITEM_INT x/y in local frames are metres * 1e4 (0.1 mm resolution, +-214 km)."""
+GLOBAL_LATLON_SCALE = 1e7
+"""MISSION_ITEM_INT x/y in global frames are degrees * 1e7 (about 1.1 cm)."""
 ALPHA_SUM_TOLERANCE = 1e-5
 """The alpha-weights must sum to 1 within this (they travel as float32)."""
 
 _INT32_MIN = -(2**31)
 _INT32_MAX = 2**31 - 1
+LOCAL_RANGE_M = _INT32_MAX / LOCAL_XY_SCALE
+"""How far north / east of home (m) a position may be in any frame: the local frame's int32
+range (214.7 km), so that a mission decodes to the same set of positions in every frame."""
 
 R_ACCEPTED: int = mav.MAV_MISSION_ACCEPTED
 R_ERROR: int = mav.MAV_MISSION_ERROR
@@ -183,17 +210,48 @@ def _to_local_int(value_m: float, what: str) -> int:
     return int(scaled)
 
 
-def encode_leader_mission(waypoints: Sequence[TimedWaypointSpec]) -> list[MissionItemInt]:
-    """MISSION_ITEM_INT fields for a leader's timed waypoints (seq 0 is current)."""
+def _to_global_ints(
+    home: GeodeticHome, east_m: float, north_m: float, up_m: float, what: str
+) -> tuple[int, int, float]:
+    """(x = lat * 1e7, y = lon * 1e7, altitude above home m) of a paper-frame position."""
+    _to_local_int(north_m, f"{what} north")  # the same range as the local frame's
+    _to_local_int(east_m, f"{what} east")
+    lat_deg, lon_deg, alt_amsl_m = enu_to_geodetic(home, (east_m, north_m, up_m))
+    return (
+        round(lat_deg * GLOBAL_LATLON_SCALE),
+        round(lon_deg * GLOBAL_LATLON_SCALE),
+        alt_amsl_m - home.altitude_m,
+    )
+
+
+def encode_leader_mission(
+    waypoints: Sequence[TimedWaypointSpec], home: GeodeticHome | None = None
+) -> list[MissionItemInt]:
+    """MISSION_ITEM_INT fields for a leader's timed waypoints (seq 0 is current).
+
+    Without a home: frame LOCAL_NED (x/y = north/east m * 1e4, z = down m; bit-exact to
+    0.1 mm). With the vehicle's home: frame GLOBAL_RELATIVE_ALT_INT (x/y = lat/lon deg * 1e7,
+    z = altitude above home m, up), through the exact geodesy of `fleet_wire.mavlink`; the
+    positions are then rounded to 1e-7 deg (`global_rounding_bound_m`). Raises ValueError for a
+    non-finite value or a position beyond +-214 km of home.
+    """
     items: list[MissionItemInt] = []
     for seq, wp in enumerate(waypoints):
         north_m, east_m, down_m = enu_to_ned(*wp.position_enu_m)
         if not (math.isfinite(wp.t_s) and math.isfinite(down_m)):
             raise ValueError(f"waypoint {seq} has a non-finite value {wp}")
+        if home is None:
+            frame = LEADER_WAYPOINT_FRAME
+            x = _to_local_int(north_m, f"waypoint {seq} north")
+            y = _to_local_int(east_m, f"waypoint {seq} east")
+            z = down_m
+        else:
+            frame = GLOBAL_WAYPOINT_FRAME
+            x, y, z = _to_global_ints(home, east_m, north_m, -down_m, f"waypoint {seq}")
         items.append(
             MissionItemInt(
                 seq=seq,
-                frame=LEADER_WAYPOINT_FRAME,
+                frame=frame,
                 command=LEADER_WAYPOINT_COMMAND,
                 current=1 if seq == 0 else 0,
                 autocontinue=1,
@@ -201,12 +259,30 @@ def encode_leader_mission(waypoints: Sequence[TimedWaypointSpec]) -> list[Missio
                 param2=0.0,
                 param3=0.0,
                 param4=math.nan,
-                x=_to_local_int(north_m, f"waypoint {seq} north"),
-                y=_to_local_int(east_m, f"waypoint {seq} east"),
-                z=f32(down_m),
+                x=x,
+                y=y,
+                z=f32(z),
             )
         )
     return items
+
+
+def global_rounding_bound_m(
+    home: GeodeticHome, position_enu_m: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """The largest (east, north, up) error (m) of a position's trip through a global item.
+
+    x/y round to 1e-7 deg: at most half a step of latitude (north) and of longitude (east) at
+    the position's latitude (`geodetic_step_m`); z rounds to float32: at most half an ulp of the
+    altitude above home (|z| * 2^-24). The geodesy itself is exact to far below these (a
+    micrometre is added for it). At 42 deg N: 5.6 mm north, 4.1 mm east (6.9 mm horizontally),
+    against the local frame's 0.05 mm.
+    """
+    lat_deg, _lon_deg, alt_m = enu_to_geodetic(home, position_enu_m)
+    east_m, north_m = geodetic_step_m(lat_deg, 1.0 / GLOBAL_LATLON_SCALE)
+    up_m = abs(alt_m - home.altitude_m) * 2.0**-24
+    slack_m = 1e-6
+    return 0.5 * east_m + slack_m, 0.5 * north_m + slack_m, up_m + slack_m
 
 
 def encode_follower_mission(formation: FormationSpec) -> list[MissionItemInt]:
@@ -231,29 +307,79 @@ def encode_follower_mission(formation: FormationSpec) -> list[MissionItemInt]:
     ]
 
 
-def encode_mission(spec: MissionSpec) -> list[MissionItemInt]:
-    """MISSION_ITEM_INT fields for either kind of mission."""
+def encode_mission(spec: MissionSpec, home: GeodeticHome | None = None) -> list[MissionItemInt]:
+    """MISSION_ITEM_INT fields for either kind of mission (`home`: a leader's waypoints in
+    the global frame, see `encode_leader_mission`; a formation item has no position)."""
     if isinstance(spec, FormationSpec):
         return encode_follower_mission(spec)
-    return encode_leader_mission(spec)
+    return encode_leader_mission(spec, home)
 
 
-def _check_item_kind(item: MissionItemInt) -> None:
+def _check_item_kind(item: MissionItemInt, home: GeodeticHome | None) -> None:
     if item.command not in (LEADER_WAYPOINT_COMMAND, FORMATION_COMMAND):
         raise MissionItemError(R_UNSUPPORTED, item.seq, f"command {item.command} is not supported")
-    expected_frame = (
-        LEADER_WAYPOINT_FRAME if item.command == LEADER_WAYPOINT_COMMAND else FORMATION_FRAME
-    )
-    if item.frame != expected_frame:
-        raise MissionItemError(
-            R_UNSUPPORTED_FRAME,
-            item.seq,
-            f"frame {item.frame} is not supported for command {item.command} "
-            f"(use frame {expected_frame})",
+    if item.command == LEADER_WAYPOINT_COMMAND:
+        frames = LEADER_WAYPOINT_FRAMES if home is not None else {LEADER_WAYPOINT_FRAME}
+        if item.frame in frames:
+            return
+        if item.frame in GLOBAL_FRAMES:
+            raise MissionItemError(
+                R_UNSUPPORTED_FRAME,
+                item.seq,
+                f"global frame {item.frame} needs the vehicle's home, which is not set "
+                f"(use frame {LEADER_WAYPOINT_FRAME})",
+            )
+        use = f"frame {LEADER_WAYPOINT_FRAME}" + (
+            f" or {GLOBAL_WAYPOINT_FRAME}" if home is not None else ""
         )
+    else:
+        if item.frame == FORMATION_FRAME:
+            return
+        use = f"frame {FORMATION_FRAME}"
+    raise MissionItemError(
+        R_UNSUPPORTED_FRAME,
+        item.seq,
+        f"frame {item.frame} is not supported for command {item.command} (use {use})",
+    )
 
 
-def _decode_waypoint(item: MissionItemInt) -> TimedWaypointSpec:
+def _global_to_enu(
+    item: MissionItemInt, home: GeodeticHome, altitude_m: float | None
+) -> tuple[float, float, float]:
+    """The paper-frame position of a global item's x/y (lat/lon * 1e7) at this altitude
+    (m AMSL; None: home's); raises MissionItemError for an impossible or too far position."""
+    seq = item.seq
+    lat_deg = item.x / GLOBAL_LATLON_SCALE
+    if not -90.0 <= lat_deg <= 90.0:
+        raise MissionItemError(
+            R_INVALID_PARAM5_X,
+            seq,
+            f"latitude {lat_deg:.7f} deg (x = {item.x}) is outside -90..90 deg",
+        )
+    lon_deg = item.y / GLOBAL_LATLON_SCALE
+    if not -180.0 <= lon_deg <= 180.0:
+        raise MissionItemError(
+            R_INVALID_PARAM6_Y,
+            seq,
+            f"longitude {lon_deg:.7f} deg (y = {item.y}) is outside -180..180 deg",
+        )
+    alt_m = home.altitude_m if altitude_m is None else altitude_m
+    east_m, north_m, up_m = geodetic_to_enu(home, lat_deg, lon_deg, alt_m)
+    for value_m, name, result in (
+        (north_m, "north", R_INVALID_PARAM5_X),
+        (east_m, "east", R_INVALID_PARAM6_Y),
+    ):
+        if not abs(value_m) <= LOCAL_RANGE_M:
+            raise MissionItemError(
+                result,
+                seq,
+                f"lat {lat_deg:.7f} lon {lon_deg:.7f} deg is {value_m:.6g} m {name} of home "
+                f"(beyond +-{LOCAL_RANGE_M / 1e3:.1f} km)",
+            )
+    return east_m, north_m, up_m
+
+
+def _decode_waypoint(item: MissionItemInt, home: GeodeticHome | None) -> TimedWaypointSpec:
     seq = item.seq
     if not math.isfinite(item.param1) or item.param1 < 0.0:
         raise MissionItemError(
@@ -271,7 +397,13 @@ def _decode_waypoint(item: MissionItemInt) -> TimedWaypointSpec:
         raise MissionItemError(R_INVALID_PARAM4, seq, f"yaw {item.param4!r} unsupported (use NaN)")
     if not math.isfinite(item.z):
         raise MissionItemError(R_INVALID_PARAM7, seq, f"altitude z {item.z!r} is not finite")
-    position_enu_m = ned_to_enu(item.x / LOCAL_XY_SCALE, item.y / LOCAL_XY_SCALE, item.z)
+    if item.frame == LEADER_WAYPOINT_FRAME:
+        position_enu_m = ned_to_enu(item.x / LOCAL_XY_SCALE, item.y / LOCAL_XY_SCALE, item.z)
+    else:
+        assert home is not None  # _check_item_kind
+        relative = item.frame in GLOBAL_RELATIVE_ALT_FRAMES
+        altitude_m = home.altitude_m + item.z if relative else item.z
+        position_enu_m = _global_to_enu(item, home, altitude_m)
     return TimedWaypointSpec(t_s=item.param1, position_enu_m=position_enu_m)
 
 
@@ -306,12 +438,21 @@ def _decode_formation(item: MissionItemInt) -> FormationSpec:
     )
 
 
-def decode_mission(items: Sequence[MissionItemInt]) -> MissionSpec:
+def decode_mission(
+    items: Sequence[MissionItemInt], home: GeodeticHome | None = None
+) -> MissionSpec:
     """The mission carried by a complete, ordered item list; raises MissionItemError.
 
     Checks: seq numbers 0..n-1, one mission type, supported commands and frames, each field
     (see the table), waypoint times starting at 0 and strictly increasing, and that a follower
     mission is exactly one formation item.
+
+    `home` is the vehicle's home: with it, leader waypoints may also be in the global frames
+    GLOBAL_RELATIVE_ALT(_INT) (3, 6: z above home) and GLOBAL(_INT) (0, 5: z AMSL), x/y =
+    lat/lon deg * 1e7, converted exactly (`geodetic_to_enu`); without it a global item is
+    MAV_MISSION_UNSUPPORTED_FRAME. Latitude outside +-90 is INVALID_PARAM5_X, longitude outside
+    +-180 INVALID_PARAM6_Y, and the position must be within the local frame's +-214 km of home
+    (same results). Frames may be mixed within a mission: each item converts on its own.
     """
     if not items:
         raise MissionItemError(R_INVALID, -1, "mission has no items")
@@ -320,7 +461,7 @@ def decode_mission(items: Sequence[MissionItemInt]) -> MissionSpec:
             raise MissionItemError(
                 R_INVALID_SEQUENCE, item.seq, f"item at position {k} has seq {item.seq}"
             )
-        _check_item_kind(item)
+        _check_item_kind(item, home)
     commands = {item.command for item in items}
     if FORMATION_COMMAND in commands:
         if len(items) != 1:
@@ -331,7 +472,7 @@ def decode_mission(items: Sequence[MissionItemInt]) -> MissionSpec:
                 f"({'mixed with waypoints' if len(commands) > 1 else 'repeated'})",
             )
         return _decode_formation(items[0])
-    waypoints = tuple(_decode_waypoint(item) for item in items)
+    waypoints = tuple(_decode_waypoint(item, home) for item in items)
     if waypoints[0].t_s != 0.0:
         raise MissionItemError(
             R_INVALID_PARAM1, 0, f"first waypoint time must be 0 s, got {waypoints[0].t_s:g}"
@@ -351,6 +492,9 @@ def decode_mission(items: Sequence[MissionItemInt]) -> MissionSpec:
 
 FENCE_MISSION_TYPE: int = mav.MAV_MISSION_TYPE_FENCE
 FENCE_FRAME: int = mav.MAV_FRAME_LOCAL_NED
+"""The local frame of fence vertices (`encode_fence` without a home)."""
+FENCE_FRAMES: frozenset[int] = frozenset({FENCE_FRAME}) | GLOBAL_FRAMES
+"""Every frame a fence vertex may be in with a home (global: x/y = lat/lon * 1e7, z ignored)."""
 FENCE_INCLUSION_COMMAND: int = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
 FENCE_EXCLUSION_COMMAND: int = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
 FENCE_INCLUSION_GROUP = 0
@@ -391,14 +535,15 @@ class FenceSpec:
         return tuple(p for p in self.polygons if not p.inclusion)
 
 
-def encode_fence(spec: FenceSpec) -> list[MissionItemInt]:
+def encode_fence(spec: FenceSpec, home: GeodeticHome | None = None) -> list[MissionItemInt]:
     """MISSION_ITEM_INT fields (mission_type FENCE) for a fence, seq 0..N-1 across polygons.
 
     Each polygon is consecutive vertex items (inclusion 5001 or exclusion 5002), frame
     LOCAL_NED, param1 = the polygon's vertex count, param2 = inclusion group 0 (0 for
     exclusion vertices too), param3 = param4 = 0, x = north_m * 1e4, y = east_m * 1e4, z = 0;
-    current = 0, autocontinue = 0. Raises ValueError for a polygon of fewer than 3 vertices
-    or a vertex that is not finite or beyond +-214 km.
+    current = 0, autocontinue = 0. With a home: frame GLOBAL_RELATIVE_ALT_INT, x/y = the
+    vertex's lat/lon (at home's altitude) * 1e7. Raises ValueError for a polygon of fewer than
+    3 vertices or a vertex that is not finite or beyond +-214 km.
     """
     items: list[MissionItemInt] = []
     for k, polygon in enumerate(spec.polygons):
@@ -407,10 +552,18 @@ def encode_fence(spec: FenceSpec) -> list[MissionItemInt]:
             raise ValueError(f"fence polygon {k} has {count} vertices (at least 3)")
         command = FENCE_INCLUSION_COMMAND if polygon.inclusion else FENCE_EXCLUSION_COMMAND
         for v, (east_m, north_m) in enumerate(polygon.vertices_enu_m):
+            what = f"fence polygon {k} vertex {v}"
+            if home is None:
+                frame = FENCE_FRAME
+                x = _to_local_int(north_m, f"{what} north")
+                y = _to_local_int(east_m, f"{what} east")
+            else:
+                frame = GLOBAL_WAYPOINT_FRAME
+                x, y, _up = _to_global_ints(home, east_m, north_m, 0.0, what)
             items.append(
                 MissionItemInt(
                     seq=len(items),
-                    frame=FENCE_FRAME,
+                    frame=frame,
                     command=command,
                     current=0,
                     autocontinue=0,
@@ -418,8 +571,8 @@ def encode_fence(spec: FenceSpec) -> list[MissionItemInt]:
                     param2=float(FENCE_INCLUSION_GROUP),
                     param3=0.0,
                     param4=0.0,
-                    x=_to_local_int(north_m, f"fence polygon {k} vertex {v} north"),
-                    y=_to_local_int(east_m, f"fence polygon {k} vertex {v} east"),
+                    x=x,
+                    y=y,
                     z=0.0,
                     mission_type=FENCE_MISSION_TYPE,
                 )
@@ -427,7 +580,7 @@ def encode_fence(spec: FenceSpec) -> list[MissionItemInt]:
     return items
 
 
-def _check_fence_item(item: MissionItemInt) -> None:
+def _check_fence_item(item: MissionItemInt, home: GeodeticHome | None) -> None:
     seq = item.seq
     if item.mission_type != FENCE_MISSION_TYPE:
         raise MissionItemError(
@@ -441,11 +594,13 @@ def _check_fence_item(item: MissionItemInt) -> None:
             seq,
             f"fence command {item.command} is not supported (polygon vertices 5001/5002 only)",
         )
-    if item.frame != FENCE_FRAME:
+    if item.frame != FENCE_FRAME and not (home is not None and item.frame in FENCE_FRAMES):
+        why = " without the vehicle's home" if item.frame in GLOBAL_FRAMES else ""
+        use = f"{FENCE_FRAME}" + ("" if home is None else f" or {sorted(GLOBAL_FRAMES)}")
         raise MissionItemError(
             R_UNSUPPORTED_FRAME,
             seq,
-            f"fence frame {item.frame} is not supported (use frame {FENCE_FRAME})",
+            f"fence frame {item.frame} is not supported{why} (use frame {use})",
         )
     count = item.param1
     if not (math.isfinite(count) and count == math.floor(count) and count >= FENCE_MIN_VERTICES):
@@ -468,11 +623,13 @@ def _check_fence_item(item: MissionItemInt) -> None:
         )
 
 
-def decode_fence(items: Sequence[MissionItemInt]) -> FenceSpec:
+def decode_fence(items: Sequence[MissionItemInt], home: GeodeticHome | None = None) -> FenceSpec:
     """The fence carried by a complete, ordered FENCE item list; raises MissionItemError.
 
     Checks: seq numbers 0..n-1 (INVALID_SEQUENCE), every item of mission_type FENCE (INVALID),
-    polygon vertex commands only (UNSUPPORTED), frame LOCAL_NED (UNSUPPORTED_FRAME), vertex
+    polygon vertex commands only (UNSUPPORTED), frame LOCAL_NED or, with the vehicle's `home`,
+    a global frame 0/3/5/6 (QGroundControl's fences; x/y = lat/lon * 1e7, z not used; lat/lon
+    range and +-214 km as for waypoints: INVALID_PARAM5_X / PARAM6_Y) (UNSUPPORTED_FRAME), vertex
     count an integer >= 3 and equal on every item of a polygon, with exactly that many
     consecutive items of one command (INVALID_PARAM1), finite params and z (INVALID_PARAM2/3/4,
     PARAM7), inclusion group 0 (INVALID_PARAM2). The empty list is the empty fence.
@@ -482,7 +639,7 @@ def decode_fence(items: Sequence[MissionItemInt]) -> FenceSpec:
             raise MissionItemError(
                 R_INVALID_SEQUENCE, item.seq, f"fence item at position {k} has seq {item.seq}"
             )
-        _check_fence_item(item)
+        _check_fence_item(item, home)
     polygons: list[FencePolygon] = []
     k = 0
     while k < len(items):
@@ -511,7 +668,12 @@ def decode_fence(items: Sequence[MissionItemInt]) -> FenceSpec:
                     f"fence vertex count {item.param1:g} differs from its polygon's "
                     f"{first.param1:g} (item {first.seq})",
                 )
-            vertices.append((item.y / LOCAL_XY_SCALE, item.x / LOCAL_XY_SCALE))
+            if item.frame == FENCE_FRAME:
+                vertices.append((item.y / LOCAL_XY_SCALE, item.x / LOCAL_XY_SCALE))
+            else:
+                assert home is not None  # _check_fence_item
+                east_m, north_m, _up_m = _global_to_enu(item, home, None)
+                vertices.append((east_m, north_m))
         polygons.append(
             FencePolygon(
                 vertices_enu_m=tuple(vertices),

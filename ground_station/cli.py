@@ -263,6 +263,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             key_file=args.key_file,
             credentials=credentials,
             namespace=args.namespace,
+            mission_frame=args.mission_frame,
         )
     except FlightFailedError as exc:
         print(f"error: {_one_line(exc.reason)}", file=sys.stderr)
@@ -270,6 +271,19 @@ def cmd_fly(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("error: interrupted; the fleet was left as it was", file=sys.stderr)
         return 130
+
+
+def add_mission_frame_argument(parser: argparse.ArgumentParser) -> None:
+    """--mission-frame {global,local}: the frame of the leaders' waypoints (the values of
+    `ground_station.fleet.missions.MissionFrame`, not imported here: the parser stays light)."""
+    parser.add_argument(
+        "--mission-frame",
+        choices=("global", "local"),
+        default="global",
+        help="frame of the leaders' waypoints: global (GLOBAL_RELATIVE_ALT_INT, lat/lon to "
+        "1e-7 deg from the scenario's home, what PX4 flies and GCS maps show; default) or "
+        "local (LOCAL_NED, bit-exact to 0.1 mm)",
+    )
 
 
 def add_link_loss_arguments(parser: argparse.ArgumentParser) -> None:
@@ -353,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="read the ground station's bus credentials as one JSON line on "
                      "stdin (as `sim run --bus-auth` writes it) and log in with them")  # fmt: skip
     fly.add_argument("--namespace", type=namespace_argument, metavar="NS", help=NAMESPACE_HELP)
+    add_mission_frame_argument(fly)
     add_link_loss_arguments(fly)
     fly.set_defaults(func=cmd_fly)
     verify = sub.add_parser("verify", help="verify a plan.json before it flies (exit 2: refused)")

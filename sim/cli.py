@@ -61,7 +61,12 @@ from collections.abc import Sequence
 from fleet_wire.bus import NAMESPACE_HELP, namespace_argument
 from fleet_wire.errors import FleetWireError
 from fleet_wire.version import version_text
-from ground_station.cli import add_link_loss_arguments, link_loss_from_args, report_error
+from ground_station.cli import (
+    add_link_loss_arguments,
+    add_mission_frame_argument,
+    link_loss_from_args,
+    report_error,
+)
 from ground_station.errors import GroundStationError
 from sim.errors import SimError, SimInputError
 from vehicle.errors import VehicleError
@@ -182,6 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--timeout-s", type=float, default=1800.0,
                      help="wall-time limit of the run (default 1800 s)")  # fmt: skip
     add_link_loss_arguments(run)  # the ground station's, passed on to it (bus runs)
+    add_mission_frame_argument(run)  # the ground station's, on the bus and in-process
     run.add_argument("--step-deadline-s", type=float, default=None,
                      help="wall s a vehicle process may take for one lockstep step before "
                      "the world drops it and flies on (default 60)")  # fmt: skip
@@ -268,6 +274,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             record=args.record,
             rerun=tuple(rerun),
             telemetry_digest=args.telemetry_digest,
+            mission_frame=args.mission_frame,
         )
         if summary.failure:
             log.error("%s", summary.failure)
@@ -330,6 +337,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 else Path(args.bus_credentials),
                 namespace=args.namespace,
                 router_connect=tuple(args.router_connect),
+                mission_frame=args.mission_frame,
             )
         )
     ok = (

@@ -980,7 +980,11 @@ class VehicleEndpoint:
     def _decide_items(self, items: tuple[MissionItemInt, ...], t_s: float) -> MissionVerdict:
         try:
             mission = mission_from_items(
-                items, self.config.system_id, self.config.leader_sysids, self.config.limits
+                items,
+                self.config.system_id,
+                self.config.leader_sysids,
+                self.config.limits,
+                self.config.home,
             )
         except MissionItemError as exc:
             return MissionVerdict(exc.result, str(exc))
@@ -1000,7 +1004,7 @@ class VehicleEndpoint:
         set_fence = self._set_fence
         assert set_fence is not None  # only given to the protocol with it
         try:
-            spec = decode_fence(items)
+            spec = decode_fence(items, self.config.home)
         except MissionItemError as exc:
             return MissionVerdict(exc.result, str(exc))
         result = set_fence(spec, t_s)

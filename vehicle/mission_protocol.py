@@ -49,8 +49,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from fleet_wire.mavlink import MavlinkMessage, StatustextSource, mav
+from fleet_wire.mavlink import GeodeticHome, MavlinkMessage, StatustextSource, mav
 from fleet_wire.mission_items import (
+    GLOBAL_LATLON_SCALE,
     LOCAL_XY_SCALE,
     R_ACCEPTED,
     R_ERROR,
@@ -518,15 +519,27 @@ def _float_to_int32(value: float, scale: float) -> int:
     return int(max(-limit - 1, min(limit, round(value * scale))))
 
 
+_FLOAT_TO_INT_FRAME: dict[int, int] = {
+    mav.MAV_FRAME_GLOBAL: mav.MAV_FRAME_GLOBAL_INT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT: mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT: mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+"""The global frames of MISSION_ITEM (float degrees) and their MISSION_ITEM_INT frames."""
+
+
 def _item_from_float_message(message: MavlinkMessage) -> MissionItemInt:
-    """MISSION_ITEM (float x/y, deprecated) as MISSION_ITEM_INT fields (local: m -> m*1e4)."""
+    """MISSION_ITEM (float x/y, deprecated) as MISSION_ITEM_INT fields: local frames m -> m*1e4,
+    global frames deg -> deg*1e7 in their _INT frame (GLOBAL 0 -> GLOBAL_INT 5,
+    GLOBAL_RELATIVE_ALT 3 -> GLOBAL_RELATIVE_ALT_INT 6), as PX4 stores them. (A float32
+    latitude is only good to about 4e-6 deg, 0.4 m: the reason MISSION_ITEM is deprecated.)"""
     frame = int(message.frame)
     if frame in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_ENU, mav.MAV_FRAME_LOCAL_OFFSET_NED):
         scale = LOCAL_XY_SCALE
     elif frame == mav.MAV_FRAME_MISSION:
         scale = 1.0
     else:
-        scale = 1e7
+        scale = GLOBAL_LATLON_SCALE
+        frame = _FLOAT_TO_INT_FRAME.get(frame, frame)
     return MissionItemInt(
         seq=int(message.seq),
         frame=frame,
@@ -608,15 +621,18 @@ def mission_from_items(
     own_sysid: int,
     leader_sysids: frozenset[int] | None = None,
     limits: MotionLimits | None = None,
+    home: GeodeticHome | None = None,
 ) -> Mission:
     """The validated mission carried by a complete item list; raises MissionItemError.
 
     `leader_sysids` are the system ids a follower may follow (None: any id but its own).
     Field checks are `fleet_wire.mission_items.decode_mission`'s; the mission-level checks of
     `vehicle.mission` are applied on top (a failure there is MAV_MISSION_INVALID). With
-    `limits`, a leader's waypoints must also be flyable (`check_waypoint_motion`).
+    `limits`, a leader's waypoints must also be flyable (`check_waypoint_motion`). `home` is
+    the vehicle's home: with it, leader waypoints may be in a global frame (lat/lon, converted
+    to the paper frame before any of these checks); without it they must be local.
     """
-    spec = decode_mission(items)
+    spec = decode_mission(items, home)
     if limits is not None and not isinstance(spec, FormationSpec):
         check_waypoint_motion(spec, limits)
     try:
@@ -639,10 +655,11 @@ def mission_from_items(
         raise MissionItemError(R_INVALID, -1, exc.reason) from exc
 
 
-def items_from_mission(mission: Mission) -> list[MissionItemInt]:
-    """MISSION_ITEM_INT fields of a mission (what the ground station's builder sends)."""
+def items_from_mission(mission: Mission, home: GeodeticHome | None = None) -> list[MissionItemInt]:
+    """MISSION_ITEM_INT fields of a mission (what the ground station's builder sends; with a
+    home, leader waypoints in GLOBAL_RELATIVE_ALT_INT)."""
     if isinstance(mission, FollowerMission):
         return encode_mission(FormationSpec(mission.leader_sysids, mission.alphas))
     return encode_mission(
-        tuple(TimedWaypointSpec(wp.t_s, wp.position_enu_m) for wp in mission.waypoints)
+        tuple(TimedWaypointSpec(wp.t_s, wp.position_enu_m) for wp in mission.waypoints), home
     )

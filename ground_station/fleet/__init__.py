@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from fleet_wire.bus_access import BusCredentials
     from fleet_wire.signing import SigningKey
     from ground_station.fleet.link import FleetLink
-    from ground_station.fleet.missions import FlightPlan
+    from ground_station.fleet.missions import FlightPlan, MissionFrame
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -49,9 +49,10 @@ def check_connect(endpoint: str) -> str:
     return endpoint
 
 
-def load_flight_plan(source: str | Path) -> FlightPlan:
+def load_flight_plan(source: str | Path, mission_frame: MissionFrame = "global") -> FlightPlan:
     """The FlightPlan of a scenario .toml (planned now, A*, then verified as every loaded
-    plan is: `ground_station.plan_verify`) or of a plan.json (verified by `load_plan`).
+    plan is: `ground_station.plan_verify`) or of a plan.json (verified by `load_plan`), the
+    leaders' waypoints in `mission_frame` (`ground_station.fleet.missions`).
     A refused plan raises PlanVerificationError (exit 2) before anything is sent."""
     from ground_station.fleet.missions import flight_plan
     from ground_station.plan_io import load_plan, plan_alphas
@@ -68,9 +69,10 @@ def load_flight_plan(source: str | Path) -> FlightPlan:
         trajectory = build_leader_trajectory(result, scenario)
         alphas = plan_alphas(scenario)
         verify_plan(scenario, trajectory, alphas).raise_if_refused(str(path))
-        return flight_plan(scenario, trajectory, alphas)
+        return flight_plan(scenario, trajectory, alphas, mission_frame)
     scenario, trajectory, doc = load_plan(path)
-    return flight_plan(scenario, trajectory, np.asarray(doc["alphas"], dtype=np.float64))
+    alphas = np.asarray(doc["alphas"], dtype=np.float64)
+    return flight_plan(scenario, trajectory, alphas, mission_frame)
 
 
 def _clean(value: Any) -> Any:
@@ -150,8 +152,12 @@ def fly(
     key_file: str | None = None,
     credentials: BusCredentials | None = None,
     namespace: str | None = None,
+    mission_frame: MissionFrame = "global",
 ) -> int:
     """Fly a plan (or a scenario, planned first); returns the exit status (0 or 1).
+
+    mission_frame: the frame of the leaders' waypoints ("global": GLOBAL_RELATIVE_ALT_INT
+    with the scenario's home, "local": LOCAL_NED; `ground_station.fleet.missions`).
 
     The mission is supervised live (`ground_station.fleet.supervision`): a vehicle that
     disarms, leaves the mission, stops reporting or deviates beyond delta makes the ground
@@ -187,7 +193,7 @@ def fly(
     if not (math.isfinite(fault_hold_s) and fault_hold_s > 0):
         raise FleetInputError(f"--fault-hold-s: expected a positive number, got {fault_hold_s!r}")
     wall0 = time.monotonic()
-    plan = load_flight_plan(source)
+    plan = load_flight_plan(source, mission_frame)
     monitor = FleetMonitor(plan.monitor, plan.trajectory)
     config = ProcedureConfig(
         sysids=plan.sysids,

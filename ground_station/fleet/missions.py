@@ -7,6 +7,19 @@ first waypoint (item 0 is the initial position, at t = 0). A follower's mission 
 formation item carrying its alpha row and the leaders' system ids 1, 2, 3. The field mapping
 is `fleet_wire.mission_items` (table in fleet_wire/README.md).
 
+Mission frame (`MissionFrame`, `--mission-frame` of `fly` and `sim run`): by default
+("global") a leader's waypoints go as MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, lat/lon deg * 1e7 and
+the altitude above home, converted exactly from the paper frame with the scenario's home (the
+home every vehicle is given, `sim.run.files.fleet_config`). PX4 flies only global-frame
+missions, and every GCS map and log tool (QGroundControl, MAVProxy `wp list`) shows them where
+they are; a local mission shows as degrees near (0, 0). The cost is MAVLink's 1e-7 deg
+resolution: a step is 1.11 cm north and 0.83 cm east at 42 deg N, so a waypoint moves by at
+most 5.6 mm north and 4.1 mm east (`global_rounding_bound_m`), against the local frame's
+0.05 mm, far below the formation's tracking error and the planner's epsilon margins. "local"
+(MAV_FRAME_LOCAL_NED, metres * 1e4) keeps the plan bit-exact. The follower items
+(MAV_FRAME_MISSION) and the fence (LOCAL_NED: its vertices are the planner's exact bounds)
+are the same in both.
+
 MAVSDK's `mission_raw.MissionItem` has the same thirteen fields as `MissionItemInt`; the
 conversions below copy them field by field. A downloaded mission equals the uploaded one when
 every field is equal, NaN params counting as equal (`MissionItemInt.__eq__`).
@@ -16,12 +29,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 
 from fleet_wire.ids import vehicle_sysid
+from fleet_wire.mavlink import GeodeticHome
 from fleet_wire.mission_items import (
     FencePolygon,
     FenceSpec,
@@ -42,6 +56,18 @@ Vec3 = tuple[float, float, float]
 
 LEADER_SYSIDS: tuple[int, int, int] = (1, 2, 3)
 """System ids of the three leaders (vehicles 0, 1, 2 of every plan)."""
+
+MissionFrame = Literal["global", "local"]
+"""The frame of the leaders' waypoints: GLOBAL_RELATIVE_ALT_INT or LOCAL_NED (module doc)."""
+MISSION_FRAMES: tuple[MissionFrame, ...] = get_args(MissionFrame)
+DEFAULT_MISSION_FRAME: MissionFrame = "global"
+
+
+def scenario_home(scenario: Scenario) -> GeodeticHome:
+    """The scenario's home as the vehicles get it (`sim.run.files.fleet_config`)."""
+    h = scenario.home
+    return GeodeticHome(h.lat_deg, h.lon_deg, h.alt_m)
+
 
 _ITEM_FIELDS = tuple(f.name for f in fields(MissionItemInt))
 
@@ -89,9 +115,14 @@ def leader_waypoints(
 
 
 def fleet_missions(
-    trajectory: LeaderTrajectory, alphas: FloatArray, z_m: float
+    trajectory: LeaderTrajectory,
+    alphas: FloatArray,
+    z_m: float,
+    home: GeodeticHome | None = None,
 ) -> dict[int, tuple[MissionItemInt, ...]]:
-    """Every vehicle's MISSION_ITEM_INT list by system id (leaders 1..3, then followers)."""
+    """Every vehicle's MISSION_ITEM_INT list by system id (leaders 1..3, then followers).
+
+    With `home` the leaders' waypoints are in GLOBAL_RELATIVE_ALT_INT, else LOCAL_NED."""
     a = np.asarray(alphas, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 3:
         raise PlanFileError(f"alphas: expected (N >= 3, 3) weights, got shape {a.shape}")
@@ -99,7 +130,7 @@ def fleet_missions(
     for i in range(a.shape[0]):
         sysid = vehicle_sysid(i)
         if i < 3:
-            items = encode_leader_mission(leader_waypoints(trajectory, i, z_m))
+            items = encode_leader_mission(leader_waypoints(trajectory, i, z_m), home)
         else:
             row = (float(a[i, 0]), float(a[i, 1]), float(a[i, 2]))
             items = encode_follower_mission(FormationSpec(LEADER_SYSIDS, row))
@@ -152,14 +183,23 @@ def _lambda_min(scenario: Scenario) -> float:
     return float(bounds.lambda_min)
 
 
-def flight_plan(scenario: Scenario, trajectory: LeaderTrajectory, alphas: FloatArray) -> FlightPlan:
-    """The flight plan of a planned (or loaded) deformation."""
+def flight_plan(
+    scenario: Scenario,
+    trajectory: LeaderTrajectory,
+    alphas: FloatArray,
+    mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
+) -> FlightPlan:
+    """The flight plan of a planned (or loaded) deformation; the leaders' waypoints in
+    `mission_frame` (global: with the scenario's home; see the module docstring)."""
     a = np.asarray(alphas, dtype=np.float64)
     if a.shape != (scenario.n_uavs, 3):
         raise PlanFileError(
             f"alphas: expected {scenario.n_uavs} rows of 3 weights, got shape {a.shape}"
         )
-    missions = fleet_missions(trajectory, a, scenario.z_m)
+    if mission_frame not in MISSION_FRAMES:
+        raise ValueError(f"mission frame: expected one of {MISSION_FRAMES}, got {mission_frame!r}")
+    home = scenario_home(scenario) if mission_frame == "global" else None
+    missions = fleet_missions(trajectory, a, scenario.z_m, home)
     config = monitor_config(scenario, a)
     return FlightPlan(
         scenario=scenario,

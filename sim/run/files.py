@@ -11,8 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fleet_wire.mavlink import GeodeticHome
-from ground_station.fleet.missions import LEADER_SYSIDS
+from ground_station.fleet.missions import LEADER_SYSIDS, scenario_home
 from ground_station.scenario import Scenario
 from vehicle.airframe import AirframeParams
 from vehicle.fleet_config import FleetConfig, FleetVehicle
@@ -25,7 +24,7 @@ def fleet_config(scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S) -> Fle
     station's (`LEADER_SYSIDS`), stepped at `period_s` (the guidance period)."""
     af = scenario.airframe
     return FleetConfig(
-        home=GeodeticHome(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m),
+        home=scenario_home(scenario),
         airframe=AirframeParams(
             mass_kg=af.mass_kg,
             max_thrust_n=af.max_thrust_n,

@@ -71,6 +71,7 @@ import numpy.typing as npt
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, vehicle_in_key, vehicle_out_key
 from fleet_wire.clock import DEFAULT_PERIOD_S as CLOCK_PERIOD_S
 from fleet_wire.clock import ClockTick, step_time_s
+from ground_station.fleet.missions import DEFAULT_MISSION_FRAME, MissionFrame
 from ground_station.fleet.procedure import HOLD_AFTER_S, LAND_TIMEOUT_S, START_MARGIN_S
 from ground_station.plan_io import build_plan_document, load_plan, write_json_atomic
 from ground_station.planner.astar import plan_deformation
@@ -230,15 +231,19 @@ class InProcessFleet:
 
 
 def in_process_fleet(
-    scenario: Scenario, trajectory: LeaderTrajectory, alphas: FloatArray
+    scenario: Scenario,
+    trajectory: LeaderTrajectory,
+    alphas: FloatArray,
+    mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
 ) -> InProcessFleet:
-    """The vehicles and the ground station of an in-process run, as they are at t = 0."""
+    """The vehicles and the ground station of an in-process run, as they are at t = 0
+    (the leaders' waypoints in `mission_frame`, as `fly --mission-frame` sends them)."""
     from ground_station.fleet.missions import flight_plan
     from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
     from vehicle.bus_link import build_host
     from vehicle.fleet_config import fleet_config_from_mapping
 
-    plan = flight_plan(scenario, trajectory, alphas)
+    plan = flight_plan(scenario, trajectory, alphas, mission_frame)
     fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S))
     host = build_host(fleet, tuple(v.sysid for v in fleet.vehicles))
     config = ProcedureConfig(
@@ -266,6 +271,7 @@ def fly_in_process(
     telemetry_digest: bool = False,
     on_procedure: Callable[[Procedure], None] | None = None,
     epoch_ns: int | None = None,
+    mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
 ) -> FlightSummary:
     """Fly every UAV of a plan in simulated time (see the module docstring).
 
@@ -274,7 +280,8 @@ def fly_in_process(
     onboard_log_dir: where the vehicles' onboard logs go (None: none);
     telemetry_digest: take the bus run's digest of the vehicles' frames for the summary;
     on_procedure: called with the ground station's procedure once the flight has ended;
-    epoch_ns: the run's epoch (UTC ns of t = 0), the onboard logs' time reference.
+    epoch_ns: the run's epoch (UTC ns of t = 0), the onboard logs' time reference;
+    mission_frame: the frame of the leaders' waypoints (`ground_station.fleet.missions`).
     """
     from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, MemoryShell
     from ground_station.fleet.procedure import Phase, Procedure
@@ -283,7 +290,7 @@ def fly_in_process(
 
     wall0 = time.perf_counter()
     n = scenario.n_uavs
-    fleet = in_process_fleet(scenario, trajectory, alphas)
+    fleet = in_process_fleet(scenario, trajectory, alphas, mission_frame)
     plan, host, schedule = fleet.plan, fleet.host, fleet.schedule
     procedure = Procedure(fleet.config)
     sysids = host.sysids
@@ -462,11 +469,13 @@ def run_in_process(
     record: bool = True,
     rerun: Sequence[str] = ("save",),
     telemetry_digest: bool = False,
+    mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
 ) -> FlightSummary:
     """`sim run --in-process`: plan (or load the plan), fly, write the run folder.
 
     rerun: the live view's sink, as `sim run --rerun` (`save` alone: LOG_DIR/run.rrd; `off`);
-    it runs inside the recorder process, so only with `record`.
+    it runs inside the recorder process, so only with `record`. mission_frame: the frame of
+    the leaders' waypoints (`sim run --mission-frame`).
 
     Writes LOG_DIR/plan.json, the plan's figures (unless figures=False), LOG_DIR/events.jsonl
     (every autopilot event, one JSON object per line, in simulated time), with `record`
@@ -500,12 +509,13 @@ def run_in_process(
             view = run_folder_sink(rerun, out)
             summary = _fly_recorded(
                 scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event,
-                view, telemetry_digest, procedures.append, epoch_ns,
+                view, telemetry_digest, procedures.append, epoch_ns, mission_frame,
             )  # fmt: skip
         else:
             summary = fly_in_process(
                 scenario, trajectory, alphas, on_event=write_event,
                 telemetry_digest=telemetry_digest, on_procedure=procedures.append,
+                mission_frame=mission_frame,
             )  # fmt: skip
     tmp.replace(events_path)
     if procedures:
@@ -531,6 +541,7 @@ def _fly_recorded(
     telemetry_digest: bool = False,
     on_procedure: Callable[[Procedure], None] | None = None,
     epoch_ns: int = 0,
+    mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
 ) -> FlightSummary:
     """fly_in_process recording DIR/run.mcap (in a recorder process, with the live rerun view
     if `rerun` names a sink; log times epoch_ns + simulated ns) and the onboard logs."""
@@ -539,6 +550,7 @@ def _fly_recorded(
         summary = fly_in_process(
             scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out,
             telemetry_digest=telemetry_digest, on_procedure=on_procedure, epoch_ns=epoch_ns,
+            mission_frame=mission_frame,
         )  # fmt: skip
     except BaseException:
         recorder.abort()

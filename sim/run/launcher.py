@@ -93,7 +93,7 @@ from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
 from fleet_wire.readiness import ready_role
 from ground_station.fleet.link_loss import LinkLossConfig
-from ground_station.fleet.missions import LEADER_SYSIDS
+from ground_station.fleet.missions import DEFAULT_MISSION_FRAME, LEADER_SYSIDS, MissionFrame
 from ground_station.fleet.procedure import HOLD_AFTER_S
 from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
@@ -148,6 +148,7 @@ class LaunchConfig:
     verbosity: int = 0  # -v (1) / -q (-1) of `python -m sim`, passed on to the sim children
     namespace: str | None = None  # bus key prefix (fleet_wire.bus), passed on to every child
     router_connect: tuple[str, ...] = ()  # other routers the world's router joins (module doc)
+    mission_frame: MissionFrame = DEFAULT_MISSION_FRAME  # the ground station's --mission-frame
 
 
 def free_tcp_endpoint() -> str:
@@ -444,7 +445,7 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 missing = [s for s in sysids if telemetry.links[s].heartbeats == 0]
                 raise SimRunError(f"no HEARTBEAT from vehicles {missing} in {READY_TIMEOUT_S:g} s")
         gs_argv = [py, "-m", "ground_station", "fly", str(plan_path), "--connect", endpoint,
-                   "--log-dir", str(out)]  # fmt: skip
+                   "--log-dir", str(out), "--mission-frame", config.mission_frame]  # fmt: skip
         if config.status is not None:
             gs_argv.append("--status" if config.status else "--no-status")
         if config.key_file is not None:

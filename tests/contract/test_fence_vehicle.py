@@ -106,7 +106,7 @@ def test_a_bad_fence_item_is_refused_and_the_previous_fence_kept() -> None:
     good = encode_fence(FENCE)
     assert ground.upload(4, good, FENCE_TYPE) == R_ACCEPTED
     bad = list(good)
-    bad[2] = dataclasses.replace(bad[2], frame=mav.MAV_FRAME_GLOBAL_INT)
+    bad[2] = dataclasses.replace(bad[2], frame=mav.MAV_FRAME_BODY_FRD)
     assert ground.upload(4, bad, FENCE_TYPE) == R_UNSUPPORTED_FRAME
     warnings = ground.texts(4, mav.MAV_SEVERITY_WARNING)
     assert any("Fence rejected: item 2" in t and "previous fence kept" in t for t in warnings)

@@ -410,7 +410,7 @@ def test_follower_mission_and_leader_checks() -> None:
             "not supported",
         ),
         (
-            [dataclasses.replace(leader_items(1)[0], frame=mav.MAV_FRAME_GLOBAL_INT)],
+            [dataclasses.replace(leader_items(1)[0], frame=mav.MAV_FRAME_BODY_FRD)],
             mav.MAV_MISSION_UNSUPPORTED_FRAME,
             "frame",
         ),
