@@ -55,6 +55,7 @@ __all__ = [
     "decode_start_at",
     "encode_px4_custom_mode",
     "encode_start_at",
+    "enu_error_bound_m",
     "enu_to_geodetic",
     "f32",
     "frame_component_id",
@@ -545,6 +546,48 @@ def geodetic_step_m(latitude_deg: float, step_deg: float) -> tuple[float, float]
     north_m = _WGS84_A_M * (1.0 - _WGS84_E2) / w_val**3 * step_rad
     east_m = _WGS84_A_M / w_val * math.cos(lat_rad) * step_rad
     return east_m, north_m
+
+
+def enu_error_bound_m(
+    home: GeodeticHome,
+    geodetic: tuple[float, float, float],
+    errors: tuple[float, float, float],
+) -> tuple[float, float, float]:
+    """First-order bound of the paper-frame (east, north, up) error, m, at a geodetic position.
+
+    `geodetic` is (latitude deg, longitude deg, altitude m), `errors` the largest absolute
+    errors of the three (deg, deg, m). A latitude error moves the position along its own
+    local north by (M + h) dlat, a longitude error along its local east by (N + h) cos(lat)
+    dlon, an altitude error along its local up; each home axis gets the sum of their absolute
+    projections onto it (the waypoint's tangent frame is turned against home's by the
+    meridian convergence and the Earth's curvature, a few 1e-4 rad per km). The second-order
+    terms are below 1e-12 m for errors of 1e-7 deg.
+    """
+    lat_deg, lon_deg, h_m = geodetic
+    dlat_deg, dlon_deg, dh_m = errors
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    sin_lat = math.sin(lat)
+    w_val = math.sqrt(1.0 - _WGS84_E2 * sin_lat * sin_lat)
+    m_m = _WGS84_A_M * (1.0 - _WGS84_E2) / w_val**3 + h_m
+    n_m = (_WGS84_A_M / w_val + h_m) * math.cos(lat)
+
+    def frame(phi: float, lam: float) -> tuple[tuple[float, float, float], ...]:
+        sp, cp, sl, cl = math.sin(phi), math.cos(phi), math.sin(lam), math.cos(lam)
+        return ((-sl, cl, 0.0), (-sp * cl, -sp * sl, cp), (cp * cl, cp * sl, sp))
+
+    east_p, north_p, up_p = frame(lat, lon)
+    home_axes = frame(math.radians(home.latitude_deg), math.radians(home.longitude_deg))
+    moves = (
+        (north_p, m_m * math.radians(dlat_deg)),
+        (east_p, n_m * math.radians(dlon_deg)),
+        (up_p, dh_m),
+    )
+    bound = [
+        math.fsum(abs(length * math.fsum(a * b for a, b in zip(axis, d, strict=True)))
+                  for d, length in moves)
+        for axis in home_axes
+    ]  # fmt: skip
+    return bound[0], bound[1], bound[2]
 
 
 # --- STATUSTEXT -------------------------------------------------------------------------------

@@ -37,9 +37,9 @@ from fleet_wire.frames import enu_to_ned, ned_to_enu
 from fleet_wire.mavlink import (
     GeodeticHome,
     MavlinkMessage,
+    enu_error_bound_m,
     enu_to_geodetic,
     f32,
-    geodetic_step_m,
     geodetic_to_enu,
     mav,
 )
@@ -272,17 +272,21 @@ def global_rounding_bound_m(
 ) -> tuple[float, float, float]:
     """The largest (east, north, up) error (m) of a position's trip through a global item.
 
-    x/y round to 1e-7 deg: at most half a step of latitude (north) and of longitude (east) at
-    the position's latitude (`geodetic_step_m`); z rounds to float32: at most half an ulp of the
-    altitude above home (|z| * 2^-24). The geodesy itself is exact to far below these (a
-    micrometre is added for it). At 42 deg N: 5.6 mm north, 4.1 mm east (6.9 mm horizontally),
-    against the local frame's 0.05 mm.
+    x/y round to 1e-7 deg, z (altitude above home) to float32: errors of at most half a step,
+    0.5e-7 deg of latitude and of longitude, and half an ulp of z (<= |z| * 2^-24), mapped to
+    the paper frame to first order (`fleet_wire.mavlink.enu_error_bound_m`: near home, half
+    a latitude step north and half a longitude step east at home's latitude,
+    `geodetic_step_m`). A micrometre is added for the float64 geodesy. At 42 deg N: 5.55 mm
+    north, 4.14 mm east (6.9 mm horizontally), against the local frame's 0.05 mm.
     """
-    lat_deg, _lon_deg, alt_m = enu_to_geodetic(home, position_enu_m)
-    east_m, north_m = geodetic_step_m(lat_deg, 1.0 / GLOBAL_LATLON_SCALE)
-    up_m = abs(alt_m - home.altitude_m) * 2.0**-24
+    geodetic = enu_to_geodetic(home, position_enu_m)
+    half_step_deg = 0.5 / GLOBAL_LATLON_SCALE
+    z_error_m = abs(geodetic[2] - home.altitude_m) * 2.0**-24
+    east_m, north_m, up_m = enu_error_bound_m(
+        home, geodetic, (half_step_deg, half_step_deg, z_error_m)
+    )
     slack_m = 1e-6
-    return 0.5 * east_m + slack_m, 0.5 * north_m + slack_m, up_m + slack_m
+    return east_m + slack_m, north_m + slack_m, up_m + slack_m
 
 
 def encode_follower_mission(formation: FormationSpec) -> list[MissionItemInt]:
