@@ -6,22 +6,37 @@ MAV_CMD_WAYPOINT_USER_1 in MAV_FRAME_MISSION, carrying its three leaders' system
 alpha-weights. The full table (which param carries what, units, scaling, and which
 MAV_MISSION_RESULT a bad value earns) is in fleet_wire/README.md; in short:
 
-  leader waypoint   frame LOCAL_NED (1), command NAV_WAYPOINT (16)
+  leader waypoint   frame LOCAL_NED (1) or GLOBAL_RELATIVE_ALT_INT (6), command NAV_WAYPOINT (16)
                     param1 = t_s (arrival time after mission start, s; float32)
                     param2 = 0 (acceptance radius: vehicle default), param3 = 0 (pass radius)
                     param4 = NaN (yaw: not controlled by the mission)
-                    x = north_m * 1e4, y = east_m * 1e4 (int32, spec scaling of local frames)
-                    z = down_m (float32) = -z_up_m
+                    local:  x = north_m * 1e4, y = east_m * 1e4 (int32, spec scaling)
+                            z = down_m (float32) = -z_up_m
+                    global: x = round(lat_deg * 1e7), y = round(lon_deg * 1e7) (int32)
+                            z = altitude above home (m, up; float32); decoding also takes
+                            frame 3 (the same) and 5 / 0 (z = AMSL altitude, m)
   follower item     frame MISSION (2), command WAYPOINT_USER_1 (31000)
                     param1..3 = alpha_1..3 (float32, >= 0, sum 1 within 1e-5), param4 = 0
                     x, y = leader sysid 1, 2 (int32), z = leader sysid 3 (float32, whole)
+
+Global frames: `encode_leader_mission(waypoints, home)` and `decode_mission(items, home)`
+convert with the exact geodesy of `fleet_wire.mavlink` (`enu_to_geodetic`, `geodetic_to_enu`)
+from the vehicle's home; without a home a global item is MAV_MISSION_UNSUPPORTED_FRAME. Why
+the ground station sends global by default: PX4 flies only global-frame missions, and every
+GCS map and log tool shows them where they are (a local mission shows as degrees near
+(0, 0)). The cost is MAVLink's 1e-7 deg resolution, about 1.11 cm north and 0.83 cm east at
+42 deg N: rounding moves a waypoint by at most 5.6 mm north and 4.1 mm east
+(`global_rounding_bound_m`), against the local frame's 0.05 mm, far below the formation's
+tracking error and the planner's epsilon margins; the local frame keeps plans bit-exact.
+Frames may be mixed within one mission (each item converts on its own).
 
 Decoding checks every field it can check without knowing the fleet (the vehicle also checks
 the leader ids against the fleet and the mission as a whole) and raises `MissionItemError`
 with the MAV_MISSION_RESULT to send back and a one-line reason for STATUSTEXT.
 
 A fence (mission_type FENCE) is polygon vertex items: `FenceSpec` of `FencePolygon`s,
-`encode_fence` / `decode_fence` (bottom of this module, table in fleet_wire/README.md).
+`encode_fence` / `decode_fence` (bottom of this module, table in fleet_wire/README.md); with a
+home the vertices may be in the global frames 0/3/5/6 too (QGroundControl's fences).
 
 Nothing here imports the vehicle: missions are plain `TimedWaypointSpec` / `FormationSpec`.
 """
