@@ -1,7 +1,7 @@
 """A record of what the stack does, to prove that a refactor keeps it (issue 12, point 11).
 
     python -m tests.behaviour_baseline record --out F.json [--scenarios case1,case2]
-        [--modes in-process,bus]
+        [--modes in-process,bus] [--mission-frame local|global]
     python -m tests.behaviour_baseline compare BEFORE.json AFTER.json
 
 `record` flies each scenario in each mode (`python -m sim run SCENARIO --log-dir D
@@ -18,7 +18,9 @@ clock's samples is the last tick seen, which zenoh may deliver after the frames 
 (`sim.record.topics`).
 
 `tests/baselines/behaviour-67beacc.json` is the record at the start of issue 12 (the layout
-refactor): recorded twice at 67beacc, 0 differences between the two (2.6 min each).
+refactor): recorded twice at 67beacc, 0 differences between the two (2.6 min each). It
+predates global-frame missions, so `record` flies `--mission-frame local` by default (the
+global default moves waypoints by up to 5.6 mm, which changes every digest).
 
 `compare` prints one line per difference and exits 1 if there is any. A run's tail (after
 the fleet has landed, until the stop the launcher requests once everything is down) depends
@@ -52,10 +54,11 @@ DECODED_PREFIXES = ("cdf/uav/", "cdf/fleet/", "cdf/events")
 UNORDERED_TOPICS = ("cdf/events",)
 
 
-def fly(scenario: str, mode: str, out: Path) -> dict[str, Any]:
+def fly(scenario: str, mode: str, out: Path, mission_frame: str = "local") -> dict[str, Any]:
     """One run's record (module doc)."""
     cmd = [sys.executable, "-m", "sim", "run", str(REPO / "sim" / "scenarios" / f"{scenario}.toml"),
-           "--log-dir", str(out), "--no-figures", "--no-status", "--rerun", "off"]  # fmt: skip
+           "--log-dir", str(out), "--no-figures", "--no-status", "--rerun", "off",
+           "--mission-frame", mission_frame]  # fmt: skip
     if mode == "in-process":
         cmd += ["--in-process", "--telemetry-digest"]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
@@ -100,7 +103,9 @@ def channel_digests(path: Path) -> tuple[float, dict[str, dict[str, str]]]:
     return end_ns / 1e9, channels
 
 
-def record(scenarios: list[str], modes: list[str], out_file: Path) -> int:
+def record(
+    scenarios: list[str], modes: list[str], out_file: Path, mission_frame: str = "local"
+) -> int:
     from importlib.metadata import version
 
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
@@ -110,7 +115,7 @@ def record(scenarios: list[str], modes: list[str], out_file: Path) -> int:
         for scenario in scenarios:
             for mode in modes:
                 name = f"{scenario}/{mode}"
-                doc["runs"][name] = fly(scenario, mode, Path(tmp) / scenario / mode)
+                doc["runs"][name] = fly(scenario, mode, Path(tmp) / scenario / mode, mission_frame)
                 s = doc["runs"][name]["summary"]
                 print(f"{name}: separation {s['min_separation_m']}, deviation "
                       f"{s['max_deviation_m']}, {len(doc['runs'][name]['channels'])} channels",
@@ -153,12 +158,14 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--out", type=Path, required=True)
     rec.add_argument("--scenarios", default="case1,case2")
     rec.add_argument("--modes", default="in-process,bus")
+    rec.add_argument("--mission-frame", choices=("local", "global"), default="local")
     cmp_ = sub.add_parser("compare")
     cmp_.add_argument("before", type=Path)
     cmp_.add_argument("after", type=Path)
     args = parser.parse_args(argv)
     if args.cmd == "record":
-        return record(args.scenarios.split(","), args.modes.split(","), args.out)
+        scenarios, modes = args.scenarios.split(","), args.modes.split(",")
+        return record(scenarios, modes, args.out, args.mission_frame)
     return compare(args.before, args.after)
 
 
