@@ -90,7 +90,10 @@ Design choices (see also AutopilotConfig):
   - Battery (`battery_state`, told by the host at each change of the pack's charge state,
     `vehicle.battery`): LOW is a warning; CRITICAL or EMERGENCY lands in place at once, as
     PX4 with COM_LOW_BAT_ACT = 2 (land at critical), once per change (the operator may
-    take over with hold or land afterwards), and arming is refused from then on.
+    take over with hold or land afterwards), or only warns with critical_battery_lands
+    False (COM_LOW_BAT_ACT = 0); arming is refused from then on either way.
+- Reconfiguration (`reconfigure`, a ground station's PARAM_SET, `vehicle.parameters`): the
+  new limits and timeouts apply to what is planned or timed from then on.
 - Fence: set_fence() stores it; a leader mission whose straight segments between waypoints
   enter an exclusion polygon or leave the inclusion polygon is refused (set_mission), and so
   is a fence that the stored leader mission would violate (set_fence); followers' paths
@@ -236,6 +239,9 @@ class AutopilotConfig:
         the latest.
     preflight_disarm_timeout_s: an armed vehicle that does not take off within this time (s)
         disarms (PX4 COM_DISARM_PRFLT); None disables.
+    critical_battery_lands: at the battery's CRITICAL (or EMERGENCY) level a flying vehicle
+        lands in place (PX4 COM_LOW_BAT_ACT = 2); False: a warning only (COM_LOW_BAT_ACT =
+        0). Arming is refused at those levels either way (PX4's pre-arm battery check).
     max_late_start_s: start_mission refuses a start_at_s more than this far in the past (s):
         the setpoint would jump to mid-trajectory.
     mission_yaw_rad: yaw (rad, from east toward north) every vehicle flies in MISSION.
@@ -263,6 +269,7 @@ class AutopilotConfig:
     fence_inclusion_tolerance_m: float = 0.5
     fence_check_period_s: float = 0.1
     preflight_disarm_timeout_s: float | None = 60.0
+    critical_battery_lands: bool = True
     max_late_start_s: float = 0.5
     mission_yaw_rad: float = 0.0
     require_mission_to_arm: bool = True
@@ -352,7 +359,7 @@ class Autopilot:
         base = config if config is not None else AutopilotConfig()
         self._config = dataclasses.replace(base, takeoff_altitude_m=float(takeoff_altitude_m))
         self._limits = self._config.limits
-        # Hot-path copies of configuration values.
+        # Hot-path copies of configuration values (`reconfigure` refreshes them all).
         self._mission_yaw_rad = self._config.mission_yaw_rad
         self._leader_timeout_s = self._config.leader_timeout_s
         self._link_timeout_s = self._config.gcs_link_timeout_s
@@ -394,6 +401,43 @@ class Autopilot:
         self._hold_stop: _Stop | None = None
         self._hold_follow_rest_t_s: float | None = None
         self._battery_critical = False  # arming refused (battery CRITICAL or below)
+
+    def reconfigure(self, config: AutopilotConfig, t_s: float) -> None:
+        """Apply a new configuration from now on (a parameter set, `vehicle.parameters`).
+
+        config is validated by its own construction (AutopilotConfig.__post_init__). Every
+        copy of a configuration value made at construction is refreshed: the guidance
+        limits, the leader-loss and link-loss timeouts, the fence's horizon, check period and
+        inclusion tolerance, the mission yaw, the event queue's length. Moves already in
+        flight (a take-off climb, a landing, a transfer, a failsafe's stop) keep the profile
+        they were planned with; moves planned from now on use the new limits. A timer
+        already running keeps its start (the pre-flight disarm counts from the arming, the
+        link loss from the last heartbeat, the failsafe's landing time is kept); the next
+        update() compares them with the new timeouts.
+        """
+        old = self._config
+        if config == old:
+            return
+        self._config = config
+        self._limits = config.limits
+        self._mission_yaw_rad = config.mission_yaw_rad
+        self._leader_timeout_s = config.leader_timeout_s
+        self._link_timeout_s = config.gcs_link_timeout_s
+        self._fence_horizon_s = config.fence_horizon_s
+        self._fence_period_s = config.fence_check_period_s
+        fence = self._fence
+        if fence is not None and config.fence_inclusion_tolerance_m != fence.inclusion_tolerance_m:
+            self._fence = Geofence(fence.spec, config.fence_inclusion_tolerance_m)
+        if (
+            config.fence_check_period_s != old.fence_check_period_s
+            or config.fence_horizon_s != old.fence_horizon_s
+            or config.fence_inclusion_tolerance_m != old.fence_inclusion_tolerance_m
+        ):
+            self._fence_next_s = -math.inf  # the changed check runs at the next update
+        if config.event_queue_length != old.event_queue_length:
+            self._events = deque(self._events, maxlen=config.event_queue_length)
+        if config.gcs_link_timeout_s is None:
+            self._link_lost = False  # (no link-loss failsafe: nothing to report regained)
 
     # ----------------------------------------------------------------------------------------
     # Read-only state
@@ -983,7 +1027,8 @@ class Autopilot:
     ) -> None:
         """The battery's charge state changed (`vehicle.battery` CHARGE_*: 1 OK, 2 LOW,
         3 CRITICAL, 4 EMERGENCY; remaining 0..1): LOW is a warning, CRITICAL or worse lands
-        in place now when flying (`fail_safe`) and refuses arming from then on."""
+        in place now when flying (`fail_safe`; only a warning without
+        config.critical_battery_lands) and refuses arming from then on."""
         pct = 100.0 * remaining
         if charge_state <= 1:
             self._battery_critical = False
@@ -993,7 +1038,9 @@ class Autopilot:
             return
         self._battery_critical = True
         level = "critical" if charge_state == 3 else "emergency"
-        if self._mode in LINK_LOSS_MODES or (
+        if not self._config.critical_battery_lands:  # PX4 COM_LOW_BAT_ACT = 0: warn only
+            self._emit(t_s, "warning", f"Battery {level}: {pct:.0f} % remaining (no action)")
+        elif self._mode in LINK_LOSS_MODES or (
             self._mode is FlightMode.FAILSAFE and self._fs_action is not FailsafeAction.LAND
         ):
             self.fail_safe(t_s, state, f"battery {level} ({pct:.0f} % remaining)")

@@ -14,7 +14,9 @@ Model (one LiPo pack per vehicle, `BatteryParams`):
   `OCV_CURVE` points: 4.20 V full, 3.50 V empty) - i * internal_resistance_ohm (sag).
 - Charge state: OK, LOW below low_threshold (PX4 BAT_LOW_THR, 15 %), CRITICAL below
   critical_threshold (BAT_CRIT_THR, 7 %), EMERGENCY below emergency_threshold
-  (BAT_EMERGEN_THR, 5 %). The host tells the autopilot each change
+  (BAT_EMERGEN_THR, 5 %): BatteryParams' values for every pack at the start, then each
+  vehicle's own (`BatteryBank.set_thresholds`, a ground station's PARAM_SET of the BAT_*_THR
+  parameters, `vehicle.parameters`). The host tells the autopilot each change
   (`vehicle.autopilot.Autopilot.battery_state`): LOW is a warning, CRITICAL and below land
   in place (PX4 COM_LOW_BAT_ACT = 2, "land at critical") and refuse arming.
 
@@ -143,9 +145,44 @@ class BatteryBank:
         self._per_hover = 1.0 / self._hover_n
         self._idle_a = params.idle_current_a
         self._hover_a = params.hover_current_a
+        # Per-vehicle charge-state thresholds (fractions; `set_thresholds`, PX4 BAT_*_THR).
+        self._low = np.full(n, params.low_threshold)
+        self._critical = np.full(n, params.critical_threshold)
+        self._emergency = np.full(n, params.emergency_threshold)
+        self._low_consumed_mah = 0.0
+        self._refresh_low_consumed()
         self._state = self._charge_states()
         self._all_ok = bool((self._state == CHARGE_OK).all())
-        self._low_consumed_mah = (1.0 - params.low_threshold) * params.capacity_mah
+
+    def _refresh_low_consumed(self) -> None:
+        """The fast path's bound: below this consumed charge (mAh) every pack is above its
+        own low threshold (the highest threshold of them all sets it)."""
+        highest = float(self._low.max()) if self._low.size else 0.0
+        self._low_consumed_mah = (1.0 - highest) * self.params.capacity_mah
+
+    def thresholds(self, row: int) -> tuple[float, float, float]:
+        """(low, critical, emergency) thresholds (fractions of the capacity) of one vehicle."""
+        return float(self._low[row]), float(self._critical[row]), float(self._emergency[row])
+
+    def set_thresholds(self, row: int, low: float, critical: float, emergency: float) -> None:
+        """Change one vehicle's thresholds (fractions; PX4 BAT_LOW_THR, BAT_CRIT_THR,
+        BAT_EMERGEN_THR), the others' unchanged. Raises VehicleConfigError unless
+        0 <= emergency <= critical <= low < 1. A charge state they change is reported by
+        the next `update` (its changed rows), as any other change."""
+        for name, value in (("low", low), ("critical", critical), ("emergency", emergency)):
+            if isinstance(value, bool) or not math.isfinite(value):
+                raise VehicleConfigError(f"{name}_threshold", value, "must be a finite number")
+        if not 0.0 <= emergency <= critical <= low < 1.0:
+            raise VehicleConfigError(
+                "thresholds",
+                (low, critical, emergency),
+                "must be emergency <= critical <= low < 1",
+            )
+        self._low[row] = low
+        self._critical[row] = critical
+        self._emergency[row] = emergency
+        self._refresh_low_consumed()
+        self._all_ok = False  # the next update compares every pack with its thresholds
 
     def update(self, dt_s: float, thrust_n: NDArray[np.float64]) -> NDArray[np.intp]:
         """Drain over dt_s under each vehicle's thrust (N, held for the period); returns the
@@ -171,12 +208,11 @@ class BatteryBank:
         return result
 
     def _charge_states(self) -> NDArray[np.int64]:
-        p = self.params
         r = self._remaining()
         state = np.full(r.shape, CHARGE_OK, dtype=np.int64)
-        state[r < p.low_threshold] = CHARGE_LOW
-        state[r < p.critical_threshold] = CHARGE_CRITICAL
-        state[r < p.emergency_threshold] = CHARGE_EMERGENCY
+        state[r < self._low] = CHARGE_LOW
+        state[r < self._critical] = CHARGE_CRITICAL
+        state[r < self._emergency] = CHARGE_EMERGENCY
         return state
 
     def charge_state(self, row: int) -> int:
@@ -234,3 +270,11 @@ class BatteryView:
     def throttle(self) -> float:
         """Thrust / max thrust (0..1) of the last step."""
         return self._bank.throttle(self._row)
+
+    def thresholds(self) -> tuple[float, float, float]:
+        """(low, critical, emergency) charge-state thresholds (fractions) of this pack."""
+        return self._bank.thresholds(self._row)
+
+    def set_thresholds(self, low: float, critical: float, emergency: float) -> None:
+        """Change this pack's thresholds only (`BatteryBank.set_thresholds`)."""
+        self._bank.set_thresholds(self._row, low, critical, emergency)

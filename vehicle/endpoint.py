@@ -77,7 +77,6 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -112,8 +111,15 @@ from fleet_wire.protocol_version import (
     MAVLINK_MSG_ID_PROTOCOL_VERSION,
     MAVLink_protocol_version_message,
 )
-from vehicle.autopilot import AutopilotEvent, CommandResult, FailsafeAction, FlightMode
+from vehicle.autopilot import (
+    AutopilotConfig,
+    AutopilotEvent,
+    CommandResult,
+    FailsafeAction,
+    FlightMode,
+)
 from vehicle.battery import CHARGE_CRITICAL, CHARGE_OK, BatteryReading
+from vehicle.errors import VehicleConfigError
 from vehicle.guidance import MotionLimits
 from vehicle.mission import Mission
 from vehicle.mission_protocol import (
@@ -121,6 +127,23 @@ from vehicle.mission_protocol import (
     MissionProtocolConfig,
     MissionVerdict,
     mission_from_items,
+)
+from vehicle.parameters import (
+    GROUP_AUTOPILOT,
+    GROUP_BATTERY,
+    GROUP_ENDPOINT,
+    GROUP_IDENTITY,
+    PARAM_TYPE_INT32,
+    ParameterStore,
+    airframe_ceilings,
+    autopilot_config,
+    autopilot_values,
+    battery_thresholds,
+    battery_values,
+    int32_from_wire,
+    int32_to_wire,
+    mission_limits,
+    offered,
 )
 from vehicle.setpoint import KinematicState, Setpoint, Vec3
 
@@ -275,11 +298,16 @@ _TYPEMASK_ACCEL: int = (
 
 
 class BatterySource(Protocol):
-    """One vehicle's battery as the endpoint reads it (`vehicle.battery.BatteryView`)."""
+    """One vehicle's battery as the endpoint reads it (`vehicle.battery.BatteryView`), and
+    its charge-state thresholds, which the BAT_*_THR parameters set for this pack only."""
 
     def reading(self) -> BatteryReading: ...
 
     def throttle(self) -> float: ...
+
+    def thresholds(self) -> tuple[float, float, float]: ...
+
+    def set_thresholds(self, low: float, critical: float, emergency: float) -> None: ...
 
 
 class AutopilotLike(Protocol):
@@ -462,11 +490,19 @@ class VehicleEndpoint:
         self._streams_due_t_s = -math.inf
         """The earliest next_due_t_s of the streams that are on (inf: none): `tick` looks at
         the streams only from then on (most guidance steps have no telemetry due)."""
-        self._params: dict[str, tuple[float, int]] = {
-            "MIS_TAKEOFF_ALT": (config.takeoff_altitude_m, mav.MAV_PARAM_TYPE_REAL32),
-            "MAV_SYS_ID": (float(config.system_id), mav.MAV_PARAM_TYPE_INT32),
-            "MAV_TYPE": (float(VEHICLE_MAV_TYPE), mav.MAV_PARAM_TYPE_INT32),
-        }
+        # Parameters (`vehicle.parameters`): the autopilot's only with an autopilot whose
+        # configuration can change (test fakes may have none), the battery's with a battery.
+        config_of = getattr(autopilot, "config", None)
+        self._reconfigure: Callable[[AutopilotConfig, float], None] | None = (
+            getattr(autopilot, "reconfigure", None)
+            if isinstance(config_of, AutopilotConfig)
+            else None
+        )
+        self._params = self._parameter_store(config_of if self._reconfigure else None, battery)
+        self._mission_limits = config.limits
+        """What uploaded waypoints are checked against: the MPC_* parameters, never above
+        the airframe's limits (config.limits, which leaders' setpoints keep being checked
+        against)."""
         self._recent_commands: dict[tuple[int, int, int], tuple[float, _Command, int]] = {}
         self._rejected: Counter[str] = Counter()
         limits = config.limits
@@ -500,6 +536,32 @@ class VehicleEndpoint:
             decide_fence=self._decide_fence if fences else None,
             clear_fence=self._clear_fence if fences else None,
         )
+
+    def _parameter_store(
+        self, autopilot_config: AutopilotConfig | None, battery: BatterySource | None
+    ) -> ParameterStore:
+        """The vehicle's parameters, initialised from its configuration."""
+        config = self.config
+        values: dict[str, float] = {
+            "MIS_TAKEOFF_ALT": config.takeoff_altitude_m,
+            "MAV_SYS_ID": float(config.system_id),
+            "MAV_TYPE": float(VEHICLE_MAV_TYPE),
+            "MPC_XY_VEL_MAX": config.limits.max_speed_mps,
+            "MPC_Z_VEL_MAX_UP": config.limits.max_climb_mps,
+            "MPC_ACC_HOR": config.limits.max_accel_mps2,
+        }
+        groups = {GROUP_ENDPOINT, GROUP_IDENTITY}
+        altitudes = autopilot_config if autopilot_config is not None else AutopilotConfig()
+        if autopilot_config is not None:
+            groups.add(GROUP_AUTOPILOT)
+            values.update(autopilot_values(autopilot_config))
+            values["MIS_TAKEOFF_ALT"] = config.takeoff_altitude_m
+        if battery is not None:
+            groups.add(GROUP_BATTERY)
+            values.update(battery_values(battery.thresholds()))
+        bounds = airframe_ceilings(config.limits)
+        bounds["MIS_TAKEOFF_ALT"] = (altitudes.min_altitude_m, altitudes.max_altitude_m)
+        return ParameterStore(offered(frozenset(groups)), values, bounds)
 
     # --- state read by the shell -------------------------------------------------------------
 
@@ -594,11 +656,11 @@ class VehicleEndpoint:
         if kind == "TIMESYNC":
             return self._on_timesync(message, t_s)
         if kind == "PARAM_REQUEST_LIST":
-            return self._param_values(message, list(self._params))
+            return [self._param_value_message(name) for name in self._params.names]
         if kind == "PARAM_REQUEST_READ":
             return self._on_param_read(message)
         if kind == "PARAM_SET":
-            return self._on_param_set(message)
+            return self._on_param_set(message, t_s)
         return []
 
     def _addressed_to_me(self, message: MavlinkMessage) -> bool:
@@ -689,52 +751,78 @@ class VehicleEndpoint:
 
     # --- parameters --------------------------------------------------------------------------
 
-    def _param_value_message(self, name: str, index: int) -> MavlinkMessage:
-        value, param_type = self._params[name]
-        if param_type == mav.MAV_PARAM_TYPE_INT32:
-            # PX4 sends integers byte-wise: the int32's bytes reinterpreted as a float32.
-            wire_value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        else:
-            wire_value = value
+    @property
+    def parameters(self) -> Mapping[str, float]:
+        """The current parameter values, by name (a copy; `vehicle.parameters`)."""
+        return self._params.values()
+
+    def _param_value_message(self, name: str) -> MavlinkMessage:
+        params = self._params
+        value = params.value(name)
+        param_type = params.spec(name).param_type
+        # PX4 sends integers byte-wise: the int32's bytes reinterpreted as a float32.
+        integer = param_type == PARAM_TYPE_INT32
+        wire_value = int32_to_wire(round(value)) if integer else value
         return mav.MAVLink_param_value_message(
-            name.encode("ascii"), wire_value, param_type, len(self._params), index
+            name.encode("ascii"), wire_value, param_type, len(params), params.index(name)
         )
 
-    def _param_values(self, message: MavlinkMessage, names: list[str]) -> list[MavlinkMessage]:
-        order = list(self._params)
-        return [self._param_value_message(name, order.index(name)) for name in names]
-
     def _on_param_read(self, message: MavlinkMessage) -> list[MavlinkMessage]:
-        order = list(self._params)
+        names = self._params.names
         index = int(message.param_index)
         name = str(message.param_id).rstrip("\x00")
         if index >= 0:
-            if index >= len(order):
+            if index >= len(names):
                 self._reject("param_unknown")
                 return []
-            name = order[index]
+            name = names[index]
         if name not in self._params:
             self._reject("param_unknown")
             return []  # unknown parameter: no answer, as PX4
-        return self._param_values(message, [name])
+        return [self._param_value_message(name)]
 
-    def _on_param_set(self, message: MavlinkMessage) -> list[MavlinkMessage]:
+    def _on_param_set(self, message: MavlinkMessage, t_s: float) -> list[MavlinkMessage]:
         name = str(message.param_id).rstrip("\x00")
-        if name not in self._params:
+        params = self._params
+        if name not in params:
             self._reject("param_unknown")
             return self._statustext(mav.MAV_SEVERITY_WARNING, f"Unknown parameter {name!r}")
-        if name != "MIS_TAKEOFF_ALT":
-            # read-only here; answer with the unchanged value, as PX4 does for a refused set
+        raw = float(message.param_value)
+        if params.spec(name).is_integer and int(message.param_type) == mav.MAV_PARAM_TYPE_INT32:
+            value = float(int32_from_wire(raw))  # sent byte-wise, as PX4 expects
+        else:
+            value = raw  # a REAL32 (or an INT32 sent as a plain float, as some tools do)
+        before = params.value(name)
+        reason = params.set(name, value)
+        if reason is None and value != before:
+            reason = self._apply_parameters(name, before, t_s)
+        if reason is not None:
+            # refused: the unchanged value, as PX4 answers a refused set, and why
             self._reject("param_invalid")
-            return self._param_values(message, [name])
-        value = float(message.param_value)
-        if not (math.isfinite(value) and value > 0.0):
-            self._reject("param_invalid")
-            return self._param_values(message, [name]) + self._statustext(
-                mav.MAV_SEVERITY_WARNING, f"MIS_TAKEOFF_ALT must be > 0 m, got {value!r}"
-            )
-        self._params[name] = (value, self._params[name][1])
-        return self._param_values(message, [name])
+            notice = self._statustext(mav.MAV_SEVERITY_WARNING, reason)
+            return [self._param_value_message(name), *notice]
+        return [self._param_value_message(name)]
+
+    def _apply_parameters(self, name: str, before: float, t_s: float) -> str | None:
+        """Make the vehicle honour the parameters after `name` changed (from `before`);
+        a reason (and the old value restored) when the vehicle cannot."""
+        params = self._params
+        values = params.values()
+        group = params.spec(name).group
+        try:
+            if group == GROUP_BATTERY:
+                battery = self._battery
+                assert battery is not None  # the group is offered only with a battery
+                battery.set_thresholds(*battery_thresholds(values))
+            reconfigure = self._reconfigure
+            if reconfigure is not None and group in (GROUP_AUTOPILOT, GROUP_ENDPOINT):
+                current = getattr(self.autopilot, "config")  # noqa: B009 (checked at init)
+                reconfigure(autopilot_config(current, values), t_s)
+        except VehicleConfigError as exc:
+            params.restore(name, before)
+            return f"{name} {values[name]:g} refused: {exc}"
+        self._mission_limits = mission_limits(values, self.config.limits)
+        return None
 
     # --- commands ----------------------------------------------------------------------------
 
@@ -868,7 +956,7 @@ class VehicleEndpoint:
         """Takeoff height above home (m), or a reason to deny."""
         z = command.params[6]
         if math.isnan(z):
-            return self._params["MIS_TAKEOFF_ALT"][0]
+            return self._params.value("MIS_TAKEOFF_ALT")
         if not math.isfinite(z):
             return f"takeoff altitude {z!r} is not finite"
         relative_frames = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
@@ -905,7 +993,7 @@ class VehicleEndpoint:
             if sub == PX4_AUTO_LAND:
                 return self._result(command, ap.land(t_s, state))
             if sub == PX4_AUTO_TAKEOFF:
-                altitude = self._params["MIS_TAKEOFF_ALT"][0]
+                altitude = self._params.value("MIS_TAKEOFF_ALT")
                 return self._result(command, ap.takeoff(t_s, state, altitude))
         return self._denied(command, f"PX4 mode {main}/{sub} is not supported")
 
@@ -980,7 +1068,7 @@ class VehicleEndpoint:
     def _decide_items(self, items: tuple[MissionItemInt, ...], t_s: float) -> MissionVerdict:
         try:
             mission = mission_from_items(
-                items, self.config.system_id, self.config.leader_sysids, self.config.limits
+                items, self.config.system_id, self.config.leader_sysids, self._mission_limits
             )
         except MissionItemError as exc:
             return MissionVerdict(exc.result, str(exc))

@@ -174,7 +174,10 @@ def test_mavsdk_connection_sequence() -> None:
     rig.send(mav.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 15.0, 9))
     params = of_type(rig.step(0.6), "PARAM_VALUE")
     assert [p.param_id for p in params][:1] == ["MIS_TAKEOFF_ALT"]
-    assert len(params) == 1 + 3 + 1 and params[-1].param_value == 15.0
+    listed = params[1:-1]  # a fake autopilot: the endpoint's and the identity parameters
+    assert [p.param_id for p in listed] == list(endpoint._params.names)
+    assert [(p.param_index, p.param_count) for p in listed] == [(k, 6) for k in range(6)]
+    assert params[-1].param_value == 15.0
     rig.send(command(mav.MAV_CMD_DO_FLIGHTTERMINATION, 1.0))
     assert acks_of(rig.step(0.7)) == [
         (mav.MAV_CMD_DO_FLIGHTTERMINATION, mav.MAV_RESULT_UNSUPPORTED)
