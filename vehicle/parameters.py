@@ -434,8 +434,10 @@ class ParameterStore:
 
 def int32_to_wire(value: int) -> float:
     """An INT32 parameter's param_value, byte-wise (PX4, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_
-    BYTEWISE): the int32's four bytes read as a float32 (a NaN for some values: carried as
-    is). value must fit an int32 (ValueError otherwise)."""
+    BYTEWISE): the int32's four bytes read as a float32 (a NaN for some values). value must
+    fit an int32 (ValueError otherwise). The bit patterns of a float32 signaling NaN
+    (magnitudes above 2 139 095 040, no parameter's value) do not survive a Python float,
+    which quiets them: pymavlink's param_value is one."""
     if not -(2**31) <= value < 2**31:
         raise ValueError(f"{value} does not fit an int32")
     result: float = struct.unpack("<f", struct.pack("<i", value))[0]
