@@ -51,8 +51,16 @@ What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle
 - AUTOPILOT_VERSION declares MISSION_INT, COMMAND_INT, MAVLINK2 and PARAM_ENCODE_BYTEWISE,
   and MISSION_FENCE with an autopilot that stores fences (MAVSDK refuses mission uploads if
   MISSION_INT is missing); vendor/product id 0x1209/0x0001 (`VENDOR_ID`, `PRODUCT_ID`).
-- parameters: a small PX4-named table (MIS_TAKEOFF_ALT, MAV_SYS_ID, MAV_TYPE) for
-  PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET.
+- parameters (`vehicle.parameters`): PX4's names and types for what the vehicle uses
+  (MIS_TAKEOFF_ALT, the MPC_* guidance limits, COM_DL_LOSS_T / NAV_DLL_ACT, MPC_LAND_SPEED,
+  NAV_ACC_RAD, COM_DISARM_PRFLT, COM_LOW_BAT_ACT, the BAT_*_THR thresholds, CDF_LDR_LOSS_T;
+  MAV_SYS_ID and MAV_TYPE read only) for PARAM_REQUEST_LIST / PARAM_REQUEST_READ /
+  PARAM_SET, initialised from the vehicle's configuration. An accepted set is applied at
+  once: the autopilot's configuration (`Autopilot.reconfigure`, with an autopilot that has
+  one), this vehicle's battery thresholds (`BatterySource.set_thresholds`), the limits
+  uploaded waypoints are checked against (the MPC_* limits, never above config.limits);
+  PARAM_VALUE answers with the new value. A refused set answers the unchanged value and a
+  STATUSTEXT saying why.
 - link loss: every HEARTBEAT from a ground station (MAV_TYPE_GCS) updates
   `last_gcs_heartbeat_t_s` and calls `on_gcs_heartbeat(t_s)` (pass `Autopilot.gcs_heartbeat`).
 - other vehicles: their POSITION_TARGET_LOCAL_NED is kept in `leader_setpoints` (for the
@@ -68,9 +76,10 @@ PEER_SETPOINT_TOLERANCE of slack) is not stored, so the follower keeps the last 
 its leader-loss failsafe takes over if no valid one follows; a command with invalid params is
 MAV_RESULT_DENIED, an unknown one UNSUPPORTED, one whose handling failed FAILED; a mission
 whose waypoints the airframe cannot fly (`vehicle.mission_protocol.check_waypoint_motion`) is
-refused with its MAV_MISSION_RESULT and a STATUSTEXT naming the item; a PARAM_SET with a
-non-finite or out-of-range value answers the unchanged value. `handle` never raises: an
-unexpected error in a handler is logged and counted ("handler_error") and the message dropped.
+refused with its MAV_MISSION_RESULT and a STATUSTEXT naming the item; a PARAM_SET with an
+invalid value (`vehicle.parameters.ParameterStore.check`) answers the unchanged value.
+`handle` never raises: an unexpected error in a handler is logged and counted
+("handler_error") and the message dropped.
 """
 
 from __future__ import annotations
@@ -415,9 +424,9 @@ class EndpointConfig:
     change_heartbeat_interval_s: float = 0.1
     """Seconds (the vehicle's clock) between those repeats: the 10 Hz telemetry period."""
     limits: MotionLimits = field(default_factory=MotionLimits)
-    """What received motion is checked against: leaders' setpoints (with
-    PEER_SETPOINT_TOLERANCE) and uploaded waypoints (the airframe's limits:
-    `MotionLimits.from_airframe`)."""
+    """What received motion is checked against (the airframe's limits:
+    `MotionLimits.from_airframe`): leaders' setpoints (with PEER_SETPOINT_TOLERANCE) and
+    uploaded waypoints (those within the MPC_* parameters, which may not exceed these)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255:
