@@ -42,7 +42,9 @@ back in time or to a non-finite time).
 Batteries (`vehicle.battery`): one pack per vehicle, drained once per step by the thrust of
 the state the physics reached (one vectorised update for the host); the endpoints report it
 (SYS_STATUS, BATTERY_STATUS, VFR_HUD throttle) and each change of a pack's charge state is
-told to its autopilot (`Autopilot.battery_state`: LOW warns, CRITICAL lands in place).
+told to its autopilot (`Autopilot.battery_state`: LOW warns, CRITICAL lands in place, or
+only warns with COM_LOW_BAT_ACT = 0). Each vehicle's charge-state thresholds are its own
+(its endpoint's BAT_*_THR parameters, `vehicle.parameters`, set that row only).
 
 Simulated disturbances (`vehicle.disturbance`, wind gusts): pushes given to the constructor
 are added to the pushed vehicles' states after each batch physics call, outside the compiled
