@@ -49,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-dir", help="write the onboard logs DIR/vehicle-<sysid>.ulg")
     parser.add_argument("--epoch-ns", type=int, default=None, metavar="NS",
                         help="the run's epoch (UTC ns of simulated time 0; `sim run` passes "
-                        "its own): the onboard logs' time reference")  # fmt: skip
+                        "its own): SYSTEM_TIME's UNIX time and the onboard logs' time "
+                        "reference")  # fmt: skip
     parser.add_argument("--period-s", type=float, default=None,
                         help="lockstep period (simulated s per step; default 0.1)")  # fmt: skip
     parser.add_argument("--gcs-link-wall-s", type=float, default=None,

@@ -144,10 +144,14 @@ class BusLinkConfig:
 
 
 def build_host(
-    fleet: FleetConfig, sysids: Sequence[int], disturbances: Sequence[Disturbance] = ()
+    fleet: FleetConfig,
+    sysids: Sequence[int],
+    disturbances: Sequence[Disturbance] = (),
+    epoch_ns: int | None = None,
 ) -> VehicleHost:
     """The host of these vehicles of the fleet (link-loss failsafe left to the shell), with
-    the simulated disturbances of hosted vehicles (`vehicle.disturbance`)."""
+    the simulated disturbances of hosted vehicles (`vehicle.disturbance`); epoch_ns: the
+    run's epoch (UTC ns of simulated time 0), SYSTEM_TIME's UNIX time (None: 0, unknown)."""
     af = fleet.airframe
     autopilot = AutopilotConfig(
         takeoff_altitude_m=fleet.takeoff_altitude_m,
@@ -176,7 +180,11 @@ def build_host(
         for s in sysids
     ]
     return VehicleHost(
-        configs, airframe=af, period_s=fleet.period_s, disturbances=tuple(disturbances)
+        configs,
+        airframe=af,
+        period_s=fleet.period_s,
+        disturbances=tuple(disturbances),
+        epoch_ns=epoch_ns,
     )
 
 
@@ -186,7 +194,7 @@ class BusLink:
     def __init__(self, fleet: FleetConfig, config: BusLinkConfig) -> None:
         self._fleet = fleet
         self._config = config
-        self._host = build_host(fleet, config.sysids, config.disturbances)
+        self._host = build_host(fleet, config.sysids, config.disturbances, config.epoch_ns)
         # SimpleQueue: its put() is reentrant, so the signal handler may call it while the
         # main thread is inside get() (a queue.Queue could deadlock on its own lock).
         self._queue: queue.SimpleQueue[tuple[str, Any, bytes]] = queue.SimpleQueue()  # kind, who

@@ -414,8 +414,9 @@ class EndpointConfig:
     product_id: int = PRODUCT_ID
     unix_time_offset_s: float | None = None
     """SYSTEM_TIME.time_unix_usec = (t_s + this) s when the vehicle's clock has a known UNIX
-    epoch; None (lockstep sim time, the default): 0, "unknown", as the MAVLink spec allows
-    and as PX4 does before it has a GPS time."""
+    epoch (a `sim run` vehicle: the run's epoch, so a GCS reads the same dates as the run's
+    MCAP); None (a host without one): 0, "unknown", as the MAVLink spec allows and as PX4
+    does before it has a GPS time."""
     command_replay_window_s: float = 3.0
     """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
     change_heartbeat_repeats: int = 3

@@ -192,6 +192,9 @@ class VehicleHost:
         the states after each batch physics call; unknown to the autopilots. Each one's sysid
         must be hosted here. None configured (the default): nothing is added to a step.
     battery: every hosted vehicle's pack (`vehicle.battery.BatteryParams`; None: defaults).
+    epoch_ns: the run's epoch, UTC ns at simulated time 0 (`sim run` passes the one of its
+        record's log times): SYSTEM_TIME then tells epoch + simulated time, the timebase of
+        the run's MCAP, tlog and ULog; None: time_unix_usec 0 ("unknown").
     """
 
     def __init__(
@@ -203,6 +206,7 @@ class VehicleHost:
         t0_s: float = 0.0,
         disturbances: Sequence[Disturbance] = (),
         battery: BatteryParams | None = None,
+        epoch_ns: int | None = None,
     ) -> None:
         if not configs:
             raise HostError("a host needs at least one vehicle")
@@ -249,6 +253,7 @@ class VehicleHost:
                     mission=cfg.mission,
                     uid=cfg.sysid,
                     limits=limits,
+                    unix_time_offset_s=None if epoch_ns is None else epoch_ns / 1e9,
                 ),
                 autopilot,
                 kinematic_state(self._states[index], self._t_s),

@@ -612,7 +612,7 @@ def check_waypoint_motion(
                     k,
                     f"{math.dist(a.position_enu_m, b.position_enu_m):.6g} m from waypoint "
                     f"{k - 1} in {duration_s:.6g} s needs a peak {what} of {peak:.4g} {unit}, "
-                    f"above the airframe's {limit:g} {unit} (needs >= {needed_s:.4g} s)",
+                    f"above the vehicle's limit {limit:g} {unit} (needs >= {needed_s:.4g} s)",
                 )
 
 

@@ -235,9 +235,11 @@ def in_process_fleet(
     trajectory: LeaderTrajectory,
     alphas: FloatArray,
     mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
+    epoch_ns: int | None = None,
 ) -> InProcessFleet:
     """The vehicles and the ground station of an in-process run, as they are at t = 0
-    (the leaders' waypoints in `mission_frame`, as `fly --mission-frame` sends them)."""
+    (the leaders' waypoints in `mission_frame`, as `fly --mission-frame` sends them; the
+    vehicles' SYSTEM_TIME tells epoch_ns + simulated time, as on the bus)."""
     from ground_station.fleet.missions import flight_plan
     from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
     from vehicle.bus_link import build_host
@@ -245,7 +247,7 @@ def in_process_fleet(
 
     plan = flight_plan(scenario, trajectory, alphas, mission_frame)
     fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S))
-    host = build_host(fleet, tuple(v.sysid for v in fleet.vehicles))
+    host = build_host(fleet, tuple(v.sysid for v in fleet.vehicles), epoch_ns=epoch_ns)
     config = ProcedureConfig(
         sysids=plan.sysids,
         leader_sysids=plan.leader_sysids,
@@ -290,7 +292,7 @@ def fly_in_process(
 
     wall0 = time.perf_counter()
     n = scenario.n_uavs
-    fleet = in_process_fleet(scenario, trajectory, alphas, mission_frame)
+    fleet = in_process_fleet(scenario, trajectory, alphas, mission_frame, epoch_ns)
     plan, host, schedule = fleet.plan, fleet.host, fleet.schedule
     procedure = Procedure(fleet.config)
     sysids = host.sysids

@@ -413,9 +413,10 @@ def launch(config: LaunchConfig) -> FlightSummary:
             segments.append(observer_kind)
         for name, (a, b) in zip(names, blocks, strict=True):
             vehicle_argv = [py, "-m", "vehicle", "--config", str(fleet_path), "--sysids",
-                            f"{a}-{b}", "--name", name, "--connect", endpoint]  # fmt: skip
+                            f"{a}-{b}", "--name", name, "--connect", endpoint,
+                            "--epoch-ns", str(epoch_ns)]  # fmt: skip (SYSTEM_TIME, ULog)
             if config.record:
-                vehicle_argv += ["--log-dir", str(out), "--epoch-ns", str(epoch_ns)]
+                vehicle_argv += ["--log-dir", str(out)]
             if config.key_file is not None:
                 vehicle_argv += ["--key-file", str(config.key_file)]
             for d in config.disturbances:  # each to the process hosting its vehicle

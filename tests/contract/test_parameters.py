@@ -109,7 +109,7 @@ def test_a_lower_mpc_xy_vel_max_refuses_a_mission_accepted_before() -> None:
     assert set_param(gcs, 1, "MPC_XY_VEL_MAX", 1.0) == (1.0, [])
     result, texts = gcs.upload(1, items)
     assert result == R_INVALID_PARAM1
-    assert "peak horizontal speed of 1.406 m/s, above the airframe's 1 m/s" in "".join(texts)
+    assert "peak horizontal speed of 1.406 m/s, above the vehicle's limit 1 m/s" in "".join(texts)
     assert host.autopilot(1).config.max_speed_mps == 1.0  # the guidance limits too
     # never above the airframe's limits; the peers' setpoints are still checked against them
     value, texts = set_param(gcs, 1, "MPC_XY_VEL_MAX", 6.0)
