@@ -8,7 +8,13 @@ whole fleet:
   peers: the configured `--udp HOST:PORT` and every address that sent a datagram to the
   bridge's own socket within `peer_timeout_s` (so a GCS that connects to the bridge, like
   `udpout:` to a PX4, is answered too). Samples are re-framed with one stream parser per key,
-  so every datagram holds whole frames (the frames of one sample, in order).
+  so every datagram holds whole frames, in order. What arrives together goes out together
+  (`DatagramPacker`): the samples waiting in the bridge's queue are packed into datagrams of
+  at most `MAX_DATAGRAM_BYTES` (no IP fragmentation on an Ethernet path), one sample per
+  datagram when they come one by one. The fleet's samples come in bursts (every vehicle
+  publishes at the same simulated step): one datagram a sample filled a GCS's socket buffer
+  with small datagrams faster than MAVProxy read them, which lost 6-24 % of the frames of 18
+  vehicles at 4x real time, where packed datagrams lose none.
 - **UDP -> bus**, only when asked (`--allow-commands`): datagrams are parsed with one stream
   parser per sending address (MAVLink 2 and 1; a frame may be split over datagrams and a
   datagram may hold several frames); each frame goes to `cdf/mav/<target_system>/in` if the
@@ -108,6 +114,10 @@ Address = tuple[str, int]
 
 DEFAULT_GCS_UDP = "127.0.0.1:14550"
 """Where a ground station listens by default (QGroundControl, MAVProxy, MAVSDK udpin)."""
+
+MAX_DATAGRAM_BYTES = 1472
+"""Largest datagram the bridge packs samples into: an Ethernet MTU (1500) less the IPv4 and
+UDP headers. A single sample longer than this still goes whole, alone."""
 
 READ_ONLY = "read-only"
 UNSIGNED = "unsigned"
@@ -268,6 +278,40 @@ class BridgeCore:
         return out
 
 
+class DatagramPacker:
+    """Whole-frame byte strings packed, in order, into datagrams of at most `max_bytes`.
+
+    `add` returns the datagrams that are full (usually none); `flush` the one being filled
+    (None: nothing pending). A string longer than `max_bytes` becomes a datagram of its own.
+    """
+
+    def __init__(self, max_bytes: int = MAX_DATAGRAM_BYTES) -> None:
+        if max_bytes < 1:
+            raise ValueError(f"max_bytes: must be >= 1, got {max_bytes}")
+        self.max_bytes = max_bytes
+        self._pending = bytearray()
+
+    def add(self, frames: bytes) -> list[bytes]:
+        """Queue `frames` (whole frames); the datagrams completed by it."""
+        out: list[bytes] = []
+        if self._pending and len(self._pending) + len(frames) > self.max_bytes:
+            out.append(bytes(self._pending))
+            self._pending.clear()
+        if len(frames) >= self.max_bytes:
+            out.append(frames)
+        else:
+            self._pending += frames
+        return out
+
+    def flush(self) -> bytes | None:
+        """The datagram being filled, if any (the packer is then empty)."""
+        if not self._pending:
+            return None
+        datagram = bytes(self._pending)
+        self._pending.clear()
+        return datagram
+
+
 # ---- the shell ---------------------------------------------------------------------------
 
 
@@ -368,25 +412,43 @@ def run_bridge(config: BridgeConfig, out: TextIO = sys.stdout) -> int:
             file=out,
             flush=True,
         )
+        packer = DatagramPacker()
+
+        def send(datagram: bytes) -> None:
+            for peer in core.peers(time.monotonic()):
+                # A peer that is gone: UDP has no delivery promise.
+                with contextlib.suppress(OSError):
+                    sock.sendto(datagram, peer)
+
         try:
-            while True:
-                event = events.get()
-                if isinstance(event, _Stop):
-                    break
-                if isinstance(event, _BusSample):
-                    frames = core.from_bus(event.key, event.data)
-                    if frames:
-                        for peer in core.peers(time.monotonic()):
-                            # A peer that is gone: UDP has no delivery promise.
-                            with contextlib.suppress(OSError):
-                                sock.sendto(frames, peer)
-                    continue
-                core.heard_from(event.address, time.monotonic())
-                for key, data in core.from_udp(event.address, event.data):
-                    pub = publishers.get(key)
-                    if pub is None:
-                        pub = publishers[key] = bus.publisher(key, encoding=MAVLINK_ENCODING)
-                    pub.put(data)
+            stopping = False
+            while not stopping:
+                event: _Event | None = events.get()
+                while event is not None:  # this event, then every one already waiting
+                    if isinstance(event, _Stop):
+                        stopping = True
+                        break
+                    if isinstance(event, _BusSample):
+                        frames = core.from_bus(event.key, event.data)
+                        if frames:
+                            for datagram in packer.add(frames):
+                                send(datagram)
+                    else:
+                        core.heard_from(event.address, time.monotonic())
+                        for key, data in core.from_udp(event.address, event.data):
+                            pub = publishers.get(key)
+                            if pub is None:
+                                pub = publishers[key] = bus.publisher(
+                                    key, encoding=MAVLINK_ENCODING
+                                )
+                            pub.put(data)
+                    try:
+                        event = events.get_nowait()
+                    except queue.Empty:
+                        event = None
+                last = packer.flush()  # the queue is empty: what is packed goes now
+                if last is not None:
+                    send(last)
         finally:
             restore()
     finally:
