@@ -129,6 +129,7 @@ from vehicle.autopilot import (
 )
 from vehicle.battery import CHARGE_CRITICAL, CHARGE_OK, BatteryReading
 from vehicle.errors import VehicleConfigError
+from vehicle.ftp import ftp_reply
 from vehicle.guidance import MotionLimits
 from vehicle.mission import Mission
 from vehicle.mission_protocol import (
@@ -671,6 +672,8 @@ class VehicleEndpoint:
             return self._on_param_read(message)
         if kind == "PARAM_SET":
             return self._on_param_set(message, t_s)
+        if kind == "FILE_TRANSFER_PROTOCOL":
+            return self._on_ftp(message)
         return []
 
     def _addressed_to_me(self, message: MavlinkMessage) -> bool:
@@ -750,6 +753,18 @@ class VehicleEndpoint:
                 int(message.seq),
                 int(message.get_srcSystem()),
                 int(message.get_srcComponent()),
+            )
+        ]
+
+    def _on_ftp(self, message: MavlinkMessage) -> list[MavlinkMessage]:
+        if int(message.target_network) != 0:
+            return []  # for a network behind this system: there is none
+        reply = ftp_reply(bytes(message.payload))
+        if reply is None:
+            return []
+        return [
+            mav.MAVLink_file_transfer_protocol_message(
+                0, int(message.get_srcSystem()), int(message.get_srcComponent()), reply
             )
         ]
 

@@ -38,6 +38,9 @@ from fleet_wire.mavlink import GeodeticHome, enu_to_geodetic
 from fleet_wire.signing import SigningKey, write_key_file
 from tests.e2e.test_world_clock import Proc, free_port
 from tests.scenarios_small import small_scenario_toml
+from vehicle.parameters import PARAMETERS
+
+PARAMETER_NAMES = tuple(spec.name for spec in PARAMETERS)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -227,12 +230,14 @@ def test_mavproxy_shows_the_flight_through_the_bridges(
             assert float(t_s) == pytest.approx(wp["t_s"], abs=0.05)  # printed with one decimal
         trusted.expect(r"Saved \d+ waypoints")
 
-        # Every parameter, fetched (MAVProxy tries MAVLink FTP first, then PARAM_REQUEST_LIST).
+        # Every parameter, fetched: MAVProxy tries MAVLink FTP first, the vehicle NAKs it at
+        # once (no files: vehicle/ftp.py), and MAVProxy falls back to PARAM_REQUEST_LIST.
         trusted.send("param fetch")
         count = int(trusted.expect(r"Received (\d+) parameters").group(1))
         trusted.send("param show *")
         shown = {m.split()[-2] for m in trusted.collect(r"\b[A-Z][A-Z0-9_]+\s+-?[\d.]+\s*$", count)}
-        assert {"MIS_TAKEOFF_ALT", "MAV_SYS_ID", "MAV_TYPE"} <= shown, shown
+        assert set(PARAMETER_NAMES) <= shown, set(PARAMETER_NAMES) - shown
+        assert not any("FTP: request timed out" in line for line in trusted.console)
 
         # SYSTEM_TIME: the run's epoch + simulated time, which real time keeps near the clock
         trusted.send("time")
