@@ -412,9 +412,10 @@ def launch(config: LaunchConfig) -> FlightSummary:
             observers.append(observer_kind)
             segments.append(observer_kind)
         for name, (a, b) in zip(names, blocks, strict=True):
+            # the epoch: SYSTEM_TIME's UNIX time, and the onboard logs' with a record
             vehicle_argv = [py, "-m", "vehicle", "--config", str(fleet_path), "--sysids",
                             f"{a}-{b}", "--name", name, "--connect", endpoint,
-                            "--epoch-ns", str(epoch_ns)]  # fmt: skip (SYSTEM_TIME, ULog)
+                            "--epoch-ns", str(epoch_ns)]  # fmt: skip
             if config.record:
                 vehicle_argv += ["--log-dir", str(out)]
             if config.key_file is not None:
