@@ -1239,9 +1239,11 @@ class VehicleEndpoint:
                 mav.MAV_VTOL_STATE_UNDEFINED, self._landed_state()
             )
         if message_id == _ID_ATTITUDE:
+            # The paper's ZYX angles are of body FLU in ENU; MAVLink's of body FRD in NED:
+            # roll the same, pitch negated (nose up positive), yaw from north (as the ULog).
             s = self._state
             return mav.MAVLink_attitude_message(
-                self._time_boot_ms(), s.roll_rad, s.pitch_rad, _ned_yaw(s.yaw_rad), 0.0, 0.0, 0.0
+                self._time_boot_ms(), s.roll_rad, -s.pitch_rad, _ned_yaw(s.yaw_rad), 0.0, 0.0, 0.0
             )
         if message_id == _ID_LOCAL_POSITION_NED:
             north, east, down = enu_to_ned(*self._state.position_enu_m)

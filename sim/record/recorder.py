@@ -575,7 +575,7 @@ class FlightRecorder:
                 self.counts.invalid_fields += 1
                 return
             self._vehicle_t_ms[sysid] = f[0]
-            att = (f[1], f[2], _enu_yaw(f[3]))
+            att = (f[1], -f[2], _enu_yaw(f[3]))  # FRD/NED -> the paper's FLU/ENU angles
             self._attitude[sysid] = att
             doc = {"timestamp": _stamp(f[0]), "roll_rad": att[0], "pitch_rad": att[1],
                    "yaw_rad": att[2]}  # fmt: skip

@@ -168,7 +168,8 @@ def _custom(title: str, description: str, fields: dict[str, Any]) -> dict[str, A
 
 ATTITUDE_SCHEMA = _custom(
     "cdf.Attitude",
-    "Euler angles of one UAV (rad): roll, pitch as sent in ATTITUDE, yaw from east to north",
+    "ZYX Euler angles of one UAV (rad), body FLU in ENU (the paper's): roll as in ATTITUDE, "
+    "pitch = -ATTITUDE.pitch (positive nose down), yaw from east to north",
     {"roll_rad": _NUM, "pitch_rad": _NUM, "yaw_rad": _NUM},
 )
 SETPOINT_SCHEMA = _custom(

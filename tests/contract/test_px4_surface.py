@@ -12,6 +12,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from numpy.typing import NDArray
 from pymavlink import mavutil
 
 from fleet_wire.decoder import WireDecoder
@@ -36,12 +39,14 @@ from vehicle.battery import (
     BatteryParams,
     BatteryView,
 )
+from vehicle.dynamics import thrust_direction
 from vehicle.endpoint import (
     MODE_TO_PX4,
     EndpointConfig,
     VehicleEndpoint,
 )
 from vehicle.host import VehicleConfig, VehicleHost
+from vehicle.onboard_log import quaternion_ned
 from vehicle.setpoint import KinematicState
 
 pytestmark = pytest.mark.contract
@@ -325,3 +330,38 @@ def test_critical_battery_lands_the_vehicle_and_refuses_arming() -> None:
     assert not status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
     assert status.battery_remaining < 7
     assert CHARGE_LOW < CHARGE_CRITICAL
+
+
+def _zyx_quaternion_wxyz(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+    ])  # fmt: skip
+
+
+@given(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-math.pi + 1e-3, math.pi - 1e-3))
+def test_attitude_is_px4s_body_frd_in_ned(roll: float, pitch: float, yaw: float) -> None:
+    """ATTITUDE's Euler angles are of body FRD in NED, as PX4's (and the ULog's
+    vehicle_attitude.q, `quaternion_ned`): the paper's angles are of body FLU in ENU, so the
+    pitch changes sign (nose up positive) and the yaw is taken from north."""
+    endpoint, _ = make_endpoint()
+    state = KinematicState(1.0, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0), roll, pitch, yaw, False)
+    (att,) = of_type(endpoint.tick(1.0, state, None), "ATTITUDE")
+    got = _zyx_quaternion_wxyz(att.roll, att.pitch, att.yaw)
+    want = quaternion_ned(np.array(roll), np.array(pitch), np.array(yaw))
+    assert min(np.abs(got - want).max(), np.abs(got + want).max()) < 1e-6  # float32 angles
+
+
+def test_a_vehicle_accelerating_forward_pitches_nose_down_in_attitude() -> None:
+    """Thrust tilted towards +x (east) at yaw 0 (facing east) is the paper's pitch > 0: the
+    nose is down, which MAVLink (FRD, nose up positive) reports as a negative pitch."""
+    pitch = 0.2
+    assert thrust_direction(0.0, pitch, 0.0)[0] > 0.0  # the thrust pushes forward
+    endpoint, _ = make_endpoint()
+    state = KinematicState(1.0, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0), 0.0, pitch, 0.0, False)
+    (att,) = of_type(endpoint.tick(1.0, state, None), "ATTITUDE")
+    assert att.pitch == pytest.approx(-pitch, abs=1e-6)
+    assert att.yaw == pytest.approx(math.pi / 2, abs=1e-6)  # facing east: heading 90 deg
