@@ -269,6 +269,10 @@ def delivery_config(reliable_roles: Iterable[str], namespace: str | None = None)
     With a namespace the rules cover the fleet's own wire keys (`NS/cdf/**`, `wire_key`: the
     router's interceptors see the prefixed keys) and the ids of its own roles only: another
     fleet's samples crossing this router keep the congestion control they were sent with.
+
+    The router's links also get 16 batches of queue for the data priority (zenoh's default,
+    2, made a best-effort subscriber lose whole samples whenever the router's send task
+    waited over 1 ms for the CPU: a subscriber that reads must not lose anything on loopback).
     """
     zids = sorted({fleet_zid(role, namespace) for role in reliable_roles})
     keys = [wire_key(f"{PREFIX}/**", namespace)]
