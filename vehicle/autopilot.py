@@ -387,6 +387,7 @@ class Autopilot:
         self._link_lost = False  # the link-loss timeout passed since the last heartbeat
         # Fence and failsafe state.
         self._fence: Geofence | None = None
+        self._fence_breached = False  # a breach (or predicted one) stopped the vehicle
         self._fence_horizon_s = self._config.fence_horizon_s
         self._fence_period_s = self._config.fence_check_period_s
         self._fence_next_s = -math.inf  # vehicle time of the next fence check (s)
@@ -484,6 +485,12 @@ class Autopilot:
         return self._fence
 
     @property
+    def fence_breached(self) -> bool:
+        """A fence breach, measured or predicted, started a failsafe since the fence was set
+        or the vehicle last disarmed (SYS_STATUS reports the geofence unhealthy)."""
+        return self._fence_breached
+
+    @property
     def failsafe_action(self) -> FailsafeAction | None:
         """What the vehicle does in FAILSAFE (None in any other mode)."""
         return self._fs_action if self._mode is FlightMode.FAILSAFE else None
@@ -573,6 +580,7 @@ class Autopilot:
 
     def _do_disarm(self, t_s: float, why: str) -> None:
         self._armed = False
+        self._fence_breached = False
         self._takeoff = None
         self._landing = None
         self._transfer = None
@@ -761,6 +769,7 @@ class Autopilot:
         # hold at speed v overshoots by about 0.5 v s, beyond the plan's delta at 1-2 m/s.
         brake_s = min(self._config.failsafe_brake_s, h)
         stop: _Stop = _Hold(p) if brake_s <= 0.0 else BrakeToRest(t_s, sp, brake_s)
+        self._fence_breached = True
         return self._failsafe_stop(t_s, stop, sp.yaw_rad, why)
 
     # ----------------------------------------------------------------------------------------
@@ -1073,6 +1082,7 @@ class Autopilot:
                     f"violates it ({violation.reason})",
                 )
         self._fence = geofence
+        self._fence_breached = False
         self._fence_next_s = -math.inf
         n_in = len(fence.inclusions)
         self._emit(

@@ -260,6 +260,7 @@ _CAPABILITIES: int = (
 parameters sent byte-wise (as PX4). Not SET_POSITION_TARGET_*: the vehicle takes no offboard
 setpoints; not MISSION_FLOAT (MISSION_ITEM), FTP, terrain, rally or flight termination.
 MISSION_FENCE is added when the autopilot stores fences (`set_fence`)."""
+_GEOFENCE: int = _MSG.MAV_SYS_STATUS_GEOFENCE
 _SENSORS: int = (
     _MSG.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | _MSG.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -1408,8 +1409,14 @@ class VehicleEndpoint:
 
     def _sys_status(self) -> MavlinkMessage:
         present = self._sensors_present
+        # the geofence, as PX4 reports it: present and enabled while a fence is stored
+        # (the vehicle enforces it), unhealthy after a breach until disarmed or replaced
+        if getattr(self.autopilot, "fence", None) is not None:
+            present |= _GEOFENCE
         enabled = present if self.autopilot.armed else present & ~_CONTROLLERS
         health = present
+        if getattr(self.autopilot, "fence_breached", False):
+            health &= ~_GEOFENCE
         battery = self._battery.reading() if self._battery is not None else None
         if battery is None:
             voltage_mv, current_ca, remaining = 0xFFFF, -1, -1

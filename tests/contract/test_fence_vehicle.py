@@ -198,6 +198,17 @@ def test_a_predicted_breach_holds_before_the_zone_and_reports_it() -> None:
         "fence exclusion polygon 0 breach predicted" in t and "in 1 s" in t for t in critical
     ), critical
     assert sorted(held) == [s for s in sysids if s != 5]
+    # SYS_STATUS, as PX4's: the geofence present and enabled on every vehicle with a fence,
+    # unhealthy on the one that breached it (MAVProxy says "fence breach" then, not before)
+    for s in (4, 5):
+        ground.inbox[s].clear()
+    ground.run(1.1)
+    for s, healthy in ((4, True), (5, False)):
+        status = [m for m in ground.inbox[s] if m.get_type() == "SYS_STATUS"][-1]
+        bit = mav.MAV_SYS_STATUS_GEOFENCE
+        assert status.onboard_control_sensors_present & bit
+        assert status.onboard_control_sensors_enabled & bit
+        assert bool(status.onboard_control_sensors_health & bit) is healthy, s
     ground.run(5.0)
     assert ground.mode(5) is FlightMode.FAILSAFE
     desired = autopilot.current_setpoint

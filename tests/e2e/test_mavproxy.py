@@ -57,6 +57,8 @@ class Mavproxy:
     def __init__(self, udp_port: int, state_dir: Path) -> None:
         state_dir.mkdir(parents=True)
         self.tlog = state_dir / "mav.tlog"
+        self.console_file = state_dir / "console.txt"
+        """What MAVProxy printed, written at `exit` (for a failing run's reader)."""
         self.popen = subprocess.Popen(
             [sys.executable, "-m", "MAVProxy.mavproxy",
              f"--master=udpin:127.0.0.1:{udp_port}", f"--source-system={GCS_SYSID}",
@@ -119,6 +121,7 @@ class Mavproxy:
             self.popen.wait(timeout=10)
             pytest.fail(f"MAVProxy did not exit: {''.join(self.console[-20:])}")
         self._reader.join(timeout=5.0)
+        self.console_file.write_text("".join(self.console))
         tail = "".join(self.console[-20:])
         assert rc == 1 and "Unloading module" in tail, f"exit {rc}: {tail}"
 
