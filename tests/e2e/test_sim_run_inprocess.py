@@ -15,6 +15,9 @@ from typing import Any
 
 import pytest
 
+from fleet_wire.mavlink import mav
+from sim.record.mcap_io import RecoveredRecord
+
 pytestmark = pytest.mark.e2e
 
 REPO = Path(__file__).resolve().parents[2]
@@ -259,19 +262,48 @@ def test_small_run_folder_holds_the_bus_record(small_runs: tuple[Path, Path, Pat
         assert info["cdf_run_epoch_utc_us"] == summary["epoch_ns"] // 1000
 
 
+def _without_the_epoch(record: RecoveredRecord) -> list[tuple[str, int, object]]:
+    """(topic, simulated ns, data) of every message of a record, with each SYSTEM_TIME frame
+    of the vehicles' samples (its UNIX time is the run's epoch + simulated time) replaced by
+    (its UNIX time - the epoch, its time_boot_ms), after checking that the two agree."""
+    from fleet_wire.decoder import WireDecoder
+
+    system_time = mav.MAVLINK_MSG_ID_SYSTEM_TIME
+    epoch_us = record.epoch_ns // 1000
+    decoder = WireDecoder()
+    out: list[tuple[str, int, object]] = []
+    for m in record.messages:
+        t_ns = record.sim_time_ns(m)
+        if not m.topic.startswith("cdf/mav/"):
+            out.append((m.topic, t_ns, m.data))
+            continue
+        buf, frames = decoder.frames(m.topic, m.data, {system_time})
+        parts: list[object] = []
+        for f in frames:
+            if f.message_id == system_time and f.fields is not None:
+                unix_us, boot_ms = int(f.fields[0]), int(f.fields[1])
+                assert abs((unix_us - epoch_us) - boot_ms * 1000) <= 1000  # the one timebase
+                parts.append((unix_us - epoch_us, boot_ms))
+            else:
+                parts.append(buf[f.start : f.end])
+        out.append((m.topic, t_ns, tuple(parts)))
+    return out
+
+
 def test_two_in_process_runs_record_the_same_messages(
     small_runs: tuple[Path, Path, Path],
 ) -> None:
     """Deterministic: every message (topic, simulated time, data) the same; only publish
-    times (wall clock) and the epoch (each run's own start) differ."""
+    times (wall clock) and the epoch (each run's own start, which the vehicles' SYSTEM_TIME
+    tells too) differ."""
     from sim.record.mcap_io import read_record
 
     _, a, b = small_runs
     ra, rb = read_record(a / "run.mcap"), read_record(b / "run.mcap")
     assert 0 < ra.epoch_ns < rb.epoch_ns  # b flew after a
-    ma = [(m.topic, ra.sim_time_ns(m), m.data) for m in ra.messages]
-    mb = [(m.topic, rb.sim_time_ns(m), m.data) for m in rb.messages]
+    ma, mb = _without_the_epoch(ra), _without_the_epoch(rb)
     assert len(ma) == len(mb) > 10_000
+    assert any(isinstance(p, tuple) for _, _, d in ma if isinstance(d, tuple) for p in d)
     assert ma == mb
     assert (a / "events.jsonl").read_bytes() == (b / "events.jsonl").read_bytes()
 
