@@ -129,8 +129,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"planning time {result.planning_time_s:.3f} s",
         f"lambda_min    {_fmt(safety['lambda_min'], '.4f')}, "
         f"min lambda_1 along plan {_fmt(safety['min_lambda1_along_plan'], '.4f')}",
-        f"clearance     min {_fmt(safety['min_nfz_clearance_m'], '.3f')} m swept triangle "
-        f"(per grid step), {_fmt(safety['min_uav_nfz_clearance_m'], '.3f')} m UAVs "
+        f"clearance     min {_fmt(safety['min_nfz_clearance_m'], '.3f')} m leading triangle, "
+        f"{_fmt(safety['min_uav_nfz_clearance_m'], '.3f')} m UAVs, as flown "
         f"(required {safety['required_clearance_m']:.3f} m)",
         f"verified      {len(verification.checks)} checks in "
         f"{verification.wall_time_s * 1e3:.1f} ms ({', '.join(CHECKS)})",

@@ -4,7 +4,8 @@ A plan holds the resolved scenario (so the plan can be flown without the TOML fi
 alpha-weights of every UAV, the leaders' merged waypoints (the trajectory the vehicles fly),
 the unmerged search steps, the cost and its breakdown, search statistics and the safety
 certificate of the plan (Theorem 1 quantities, the exact smallest lambda_1 of U_CD along every
-segment, the smallest no-fly-zone clearance of the swept formation). Units are in the key
+flown segment, the exact smallest no-fly-zone clearance of the flown leading triangle and of
+every UAV). Units are in the key
 names (m, s); frame x east, y north.
 
 Files are written atomically (temporary file in the same folder, fsync, os.replace): a reader
@@ -40,7 +41,11 @@ from ground_station.deformation import (
     segment_min_lambda1,
 )
 from ground_station.errors import PlanFileError, ScenarioError
-from ground_station.plan_verify import formation_clearance_m, uav_zone_clearance_m, verify_plan
+from ground_station.plan_verify import (
+    flown_triangle_clearance_m,
+    uav_zone_clearance_m,
+    verify_plan,
+)
 from ground_station.planner.result import SearchResult
 from ground_station.scenario import Scenario, scenario_from_dict, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory
@@ -64,14 +69,18 @@ def plan_alphas(scenario: Scenario) -> FloatArray:
 def plan_safety(scenario: Scenario, trajectory: LeaderTrajectory) -> dict[str, float | None]:
     """Safety certificate of a trajectory: Theorem 1 bounds and what the plan achieves.
 
-    min_lambda1_along_plan is exact over every segment (paper notes 3). min_nfz_clearance_m
-    is the swept leading triangle's distance (m) to the zones, step by step: the hull of each
-    grid step's two triangles (paper notes 4, `plan_verify.formation_clearance_m`; not the
-    hull of a merged segment's end triangles, which is far larger than the area swept and
-    cuts building corners). min_uav_nfz_clearance_m is the exact distance (m) of every UAV's
-    desired path, followers included, to the zones (condition con3,
-    `plan_verify.uav_zone_clearance_m`); it is >= min_nfz_clearance_m. Both are None without
-    zones; required_clearance_m = epsilon + delta.
+    Every figure is measured exactly on what the vehicles fly: the merged minimum-jerk segments
+    of `trajectory`, not the search steps. min_lambda1_along_plan is the exact minimum over every
+    segment (paper notes 3). min_nfz_clearance_m is the exact distance (m) to the zones of every
+    leading triangle flown (`plan_verify.flown_triangle_clearance_m`; the triangle holds every
+    UAV); min_uav_nfz_clearance_m the exact distance (m) of every UAV's desired path, followers
+    included (condition con3, `plan_verify.uav_zone_clearance_m`), >= min_nfz_clearance_m.
+    Both are None without zones. required_clearance_m = epsilon + delta, what con3 asks of
+    every UAV. A planned plan meets it with the triangle too: the planner's test (the hull of
+    every grid step's two triangles, paper notes 4, `plan_verify.formation_clearance_m`)
+    contains every triangle flown, so min_nfz_clearance_m >= that test's value >= epsilon +
+    delta. (The hull of a merged segment's end triangles is not what is flown: it cuts
+    building corners, 0.499 m on case 2 where the flown triangles clear 0.905 m.)
     """
     bounds = safety_bounds(
         scenario.leaders_initial, scenario.followers_initial, scenario.epsilon_m, scenario.delta_m
@@ -85,7 +94,7 @@ def plan_safety(scenario: Scenario, trajectory: LeaderTrajectory) -> dict[str, f
     clearance: float | None = None
     uav_clearance: float | None = None
     if scenario.zones:
-        clearance = formation_clearance_m(scenario, trajectory)[0]
+        clearance = flown_triangle_clearance_m(scenario, trajectory)[0]
         uav_clearance = uav_zone_clearance_m(scenario, trajectory, plan_alphas(scenario))[0]
     return {
         "d_s_m": _finite_or_none(bounds.d_s_m),

@@ -35,11 +35,12 @@ uses that structure to be exact along the whole segment, not sampled:
 bound, where and wall time); `PlanVerification.raise_if_refused` raises `PlanVerificationError`
 with one line naming the first failing check, where and the value.
 
-`formation_clearance_m` is the swept leading triangle's clearance (the planner's own test,
-paper notes 4): the hull of the triangles at the ends of every grid step (a merged segment is cut
-back into steps of at most dp_m per coordinate), which contains every triangle between them. The
-hull of a merged segment's end triangles alone is far larger than the area swept, and cuts
-building corners (case 2: 0.499 m against 0.868 m per step).
+`flown_triangle_clearance_m` is the exact clearance of every leading triangle flown (the figure
+of plan.json's certificate, `plan_io.plan_safety`). `formation_clearance_m` is the planner's own,
+conservative test (paper notes 4): the hull of the triangles at the ends of every grid step (a
+merged segment is cut back into steps of at most dp_m per coordinate), which contains every
+triangle between them. The hull of a merged segment's end triangles alone is far larger than
+the area swept, and cuts building corners (case 2: 0.499 m; per step 0.868 m; flown 0.905 m).
 
 These checks go beyond the paper (paper notes 21).
 "paper notes N" cites entry N of docs/paper_notes.md, the project's notes on the paper.
@@ -47,6 +48,7 @@ These checks go beyond the paper (paper notes 21).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -63,7 +65,7 @@ from ground_station.deformation import (
     segment_min_lambda1,
 )
 from ground_station.errors import PlanVerificationError
-from ground_station.geometry import hull_zones_clearance_m
+from ground_station.geometry import hull_zone_distance, hull_zones_clearance_m
 from ground_station.scenario import MIN_JERK_PEAK_ACCEL, MIN_JERK_PEAK_SPEED, Scenario
 from ground_station.trajectory import LIMIT_TOLERANCE, LeaderTrajectory
 
@@ -579,3 +581,90 @@ def formation_clearance_m(scenario: Scenario, trajectory: LeaderTrajectory) -> t
         if c < best:
             best, where = c, seg_of[s]
     return best, where
+
+
+# ---- the flown leading triangle's clearance, exact (plan.json's safety certificate) -----------
+
+
+def _zone_vertex_edge_candidates(
+    z: FloatArray, a_c: FloatArray, a_n: FloatArray, b_c: FloatArray, b_n: FloatArray
+) -> FloatArray:
+    """The betas where zone vertex z (2,) can be closest to the moving edge A(beta)-B(beta).
+
+    A(beta) = a_c + beta (a_n - a_c), B likewise (common beta, paper notes 3). The distance of z
+    to the edge's line is |q(beta)| / sqrt(r(beta)) with q = cross(B - A, z - A) quadratic and
+    r = |B - A|^2 quadratic in beta, so its interior minima are the roots of q (the edge sweeps
+    over z) and of 2 q' r - q r' (a cubic). Returns those roots' real parts clipped to [0, 1],
+    plus 0 and 1; a spurious candidate is harmless (each is evaluated as a true distance).
+    """
+    pp = np.polynomial.polynomial
+    e0, e1 = b_c - a_c, (b_n - b_c) - (a_n - a_c)
+    w0, w1 = z - a_c, -(a_n - a_c)
+
+    def cross(u: FloatArray, v: FloatArray) -> float:
+        return float(u[0] * v[1] - u[1] * v[0])
+
+    q = np.array([cross(e0, w0), cross(e0, w1) + cross(e1, w0), cross(e1, w1)])
+    r = np.array([float(e0 @ e0), 2.0 * float(e0 @ e1), float(e1 @ e1)])
+    crit = pp.polysub(2.0 * pp.polymul(pp.polyder(q), r), pp.polymul(q, pp.polyder(r)))
+    out = [0.0, 1.0]
+    for poly in (q, crit):
+        scale = float(np.abs(poly).max())
+        if scale == 0.0:
+            continue
+        trimmed = pp.polytrim(poly / scale, 1e-14)
+        if trimmed.shape[0] > 1:
+            out.extend(float(x) for x in np.real(pp.polyroots(trimmed)))
+    return np.clip(np.asarray(out, dtype=np.float64), 0.0, 1.0)
+
+
+def segment_triangle_clearance_m(
+    triangle_start_xy_m: FloatArray, triangle_end_xy_m: FloatArray, zone_xy_m: FloatArray
+) -> float:
+    """Exact smallest distance (m) of the flown leading triangle T(beta) to one convex zone.
+
+    T(beta) = (1 - beta) T_c + beta T_n, beta in [0, 1] (the shared time law moves all three
+    leaders on their straight segments, paper notes 6), whatever the timing, so this is the
+    clearance of every triangle a merged segment flies through. The smallest distance of two
+    moving convex polygons is reached at beta = 0 or 1, or while a triangle vertex is closest
+    to the zone (the exact distance of that vertex's straight path, `segments_zone_distance_m`),
+    or while a zone vertex is closest to a triangle edge (`_zone_vertex_edge_candidates`);
+    every candidate is the distance of a flown triangle, so the minimum is exact. A triangle
+    that touches or overlaps the zone gives 0 (its first contact is one of those cases).
+    """
+    tc = np.asarray(triangle_start_xy_m, dtype=np.float64)
+    tn = np.asarray(triangle_end_xy_m, dtype=np.float64)
+    zone = np.ascontiguousarray(zone_xy_m, dtype=np.float64)
+    best = min(float(hull_zone_distance(np.ascontiguousarray(t), zone)) for t in (tc, tn))
+    # triangle vertices (leaders) against the zone: exact distance of their straight paths
+    best = min(best, float(segments_zone_distance_m(tc, tn, zone).min()))
+    # zone vertices against the moving triangle edges
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        for z in zone:
+            betas = _zone_vertex_edge_candidates(z, tc[a], tn[a], tc[b], tn[b])
+            pa = tc[a] + betas[:, None] * (tn[a] - tc[a])
+            pb = tc[b] + betas[:, None] * (tn[b] - tc[b])
+            best = min(best, float(point_segment_distance_m(z, pa, pb).min()))
+    return best
+
+
+def flown_triangle_clearance_m(
+    scenario: Scenario, trajectory: LeaderTrajectory
+) -> tuple[float, int, int]:
+    """Exact clearance (m) from the zones of the leading triangle as flown, segment by segment.
+
+    Every triangle the leaders fly through on every (merged) segment is measured
+    (`segment_triangle_clearance_m`); every UAV is inside its triangle (followers strictly), so
+    this is a lower bound of `uav_zone_clearance_m`, and at least `formation_clearance_m` (the
+    planner's per-step hull contains the triangles). Returns (clearance, segment, zone index);
+    (inf, -1, -1) without zones.
+    """
+    wp = trajectory.waypoints_xy_m
+    pairs = [(wp[0], wp[0])] if trajectory.n_segments == 0 else list(itertools.pairwise(wp))
+    best = (math.inf, -1, -1)
+    for z, zone in enumerate(scenario.zones):
+        for k, (tc, tn) in enumerate(pairs):
+            d = segment_triangle_clearance_m(tc, tn, zone)
+            if d < best[0]:
+                best = (d, k, z)
+    return best

@@ -16,13 +16,14 @@ from ground_station.deformation import (
     safety_bounds,
 )
 from ground_station.errors import PlanFileError
-from ground_station.geometry import segment_clearance_m
+from ground_station.geometry import hull_zones_clearance_m, segment_clearance_m
 from ground_station.plan_io import (
     PLAN_FORMAT,
     build_plan_document,
     load_plan,
     write_json_atomic,
 )
+from ground_station.plan_verify import formation_clearance_m
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
@@ -64,7 +65,7 @@ def test_document_content(plan: tuple[Scenario, LeaderTrajectory, dict[str, Any]
     assert s["lambda_min"] == pytest.approx(bounds.lambda_min)
     assert s["required_clearance_m"] == pytest.approx(scenario.epsilon_m + scenario.delta_m)
     # the plan is safe: lambda_1 stays above lambda_min along every segment, zones are cleared
-    # by the swept triangle step by step, and by every UAV's path (a point of that triangle)
+    # by every flown triangle, and by every UAV's path (a point of that triangle)
     assert s["min_lambda1_along_plan"] >= s["lambda_min"] - 1e-12
     assert s["min_nfz_clearance_m"] >= s["required_clearance_m"] - 1e-9
     assert s["min_uav_nfz_clearance_m"] >= s["min_nfz_clearance_m"] - 1e-12
@@ -85,21 +86,28 @@ def test_no_zones_gives_null_clearance() -> None:
 
 
 def test_case2_clearance_is_what_is_flown() -> None:
-    """Case 2's certificate: the swept triangle step by step (0.868 m) clears the required
-    0.85 m. It used to report the hull of each merged segment's end triangles (0.499 m), an
-    area the formation never sweeps, which made a valid plan look unsafe."""
+    """Case 2's certificate is the flown leading triangles' exact clearance (0.905 m), above the
+    required 0.85 m. It used to report the hull of each merged segment's end triangles
+    (0.499 m), an area the formation never sweeps, which made a valid plan look unsafe, and
+    then the planner's per-step hull (0.868 m), a bound and not what is flown."""
     scenario = load_scenario(Path(__file__).resolve().parents[2] / "sim/scenarios/case2.toml")
     result = plan_deformation(scenario, progress=False)
     traj = build_leader_trajectory(result, scenario)
     s = build_plan_document(scenario, result, traj)["safety"]
-    assert s["min_nfz_clearance_m"] == pytest.approx(0.868, abs=1e-3)
+    assert s["min_nfz_clearance_m"] == pytest.approx(0.905, abs=1e-3)
     assert s["min_nfz_clearance_m"] >= s["required_clearance_m"]
     assert s["min_uav_nfz_clearance_m"] >= s["min_nfz_clearance_m"]
     merged_hull = min(
         segment_clearance_m(a, b, scenario.zones)
         for a, b in zip(traj.waypoints_xy_m[:-1], traj.waypoints_xy_m[1:], strict=True)
     )
-    assert merged_hull < s["required_clearance_m"] < s["min_nfz_clearance_m"]
+    per_step, _ = formation_clearance_m(scenario, traj)
+    assert merged_hull < s["required_clearance_m"] < per_step < s["min_nfz_clearance_m"]
+    # the figure is the flown one: the densely sampled triangles agree
+    pos, _, _ = traj.sample(np.linspace(0.0, traj.times_s[-1], 20001))
+    sampled = min(hull_zones_clearance_m(p, scenario.zones) for p in pos)
+    assert s["min_nfz_clearance_m"] == pytest.approx(sampled, abs=1e-3)
+    assert s["min_nfz_clearance_m"] <= sampled + 1e-12
 
 
 def test_round_trip(

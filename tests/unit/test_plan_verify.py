@@ -26,19 +26,22 @@ from hypothesis import strategies as st
 
 from ground_station.deformation import deformation_eigenvalues, jacobian_and_displacement
 from ground_station.errors import NoValidDeformationError, PlanFileError, PlanVerificationError
-from ground_station.geometry import segment_clearance_m
+from ground_station.geometry import hull_zones_clearance_m, segment_clearance_m
 from ground_station.plan_io import build_plan_document, load_plan, plan_alphas, write_json_atomic
 from ground_station.plan_verify import (
     ALPHA_TOLERANCE,
     CHECK_NAMES,
     PlanVerification,
+    flown_triangle_clearance_m,
     formation_clearance_m,
     grid_steps,
+    segment_triangle_clearance_m,
     segments_zone_distance_m,
     uav_waypoints_xy_m,
     verify_plan,
 )
 from ground_station.planner.astar import plan_deformation
+from ground_station.planner.result import SearchResult
 from ground_station.scenario import (
     MIN_JERK_PEAK_SPEED,
     Scenario,
@@ -208,8 +211,10 @@ def test_case2_swept_clearance_is_per_step_not_merged_hull(case2_doc: Doc, tmp_p
     per_step, _ = formation_clearance_m(scenario, trajectory)
     assert per_step == pytest.approx(0.868, abs=1e-3)
     assert per_step >= scenario.epsilon_m + scenario.delta_m
-    assert case2_doc["safety"]["min_nfz_clearance_m"] == pytest.approx(per_step)
-    assert report.check("nfz").value >= per_step  # every UAV lies in the swept triangle
+    flown, _, _ = flown_triangle_clearance_m(scenario, trajectory)
+    assert flown == pytest.approx(0.905, abs=1e-3)  # the triangles flown
+    assert case2_doc["safety"]["min_nfz_clearance_m"] == pytest.approx(flown)
+    assert per_step <= flown <= report.check("nfz").value  # hull >= triangle >= its UAVs
 
 
 @pytest.mark.parametrize("name", ["case1", "case2"])
@@ -295,6 +300,63 @@ def test_segment_zone_distance_equals_shapely(
     got = float(segments_zone_distance_m(np.asarray([a]), np.asarray([b]), zone)[0])
     line = shapely.LineString([a, b]) if a != b else shapely.Point(a)
     assert got == pytest.approx(line.distance(hull), abs=1e-9)
+
+
+_tri_coord = st.floats(-6.0, 6.0, allow_nan=False, allow_infinity=False)
+_triangle = st.tuples(*[st.tuples(_tri_coord, _tri_coord)] * 3)
+
+
+@settings(max_examples=150, deadline=None)
+@given(tc=_triangle, tn=_triangle, pts=st.lists(st.tuples(_coord, _coord), min_size=3, max_size=6))
+def test_flown_triangle_clearance_is_exact(
+    tc: tuple[tuple[float, float], ...],
+    tn: tuple[tuple[float, float], ...],
+    pts: list[tuple[float, float]],
+) -> None:
+    """The exact clearance of T(beta) = (1 - beta) T_c + beta T_n equals shapely's distance of
+    densely sampled triangles, within how far a vertex moves between two samples."""
+    hull = shapely.MultiPoint(pts).convex_hull
+    assume(isinstance(hull, shapely.Polygon) and hull.area > 1e-3)
+    zone = np.asarray(shapely.geometry.polygon.orient(hull, 1.0).exterior.coords[:-1])
+    a, b = np.asarray(tc), np.asarray(tn)
+    got = segment_triangle_clearance_m(a, b, zone)
+    betas = np.linspace(0.0, 1.0, 2001)
+    tris = a[None] + betas[:, None, None] * (b - a)[None]
+    sampled = min(
+        hull.distance(shapely.MultiPoint(t.tolist()).convex_hull) for t in tris
+    )  # a degenerate triangle is a segment or a point
+    assert got <= sampled + 1e-9
+    assert sampled - got <= float(np.linalg.norm(b - a, axis=-1).max()) / 2000 + 1e-9
+
+
+_SQUARE = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
+_DIAMOND = [[0.8, -0.8], [1.1, -0.5], [0.8, -0.2], [0.5, -0.5]]
+
+
+@pytest.mark.parametrize(
+    ("tc", "tn", "zone"),
+    [  # an edge turns about its midpoint across the diamond's corner (true clearance 0)
+        ([[-2.0, 0.0], [2.0, 0.0], [-1.0, 3.0]], [[0.0, 2.0], [0.0, -2.0], [-3.0, -1.0]], _DIAMOND),
+        # an edge's envelope passes the square's corner at 0.48 m
+        ([[-2.3, 0.0], [-3.2, 0.1], [2.3, 4.0]], [[-0.2, -1.6], [0.6, -1.0], [-3.1, 0.2]], _SQUARE),
+    ],
+)  # fmt: skip
+def test_flown_triangle_clearance_in_mid_segment(
+    tc: list[list[float]], tn: list[list[float]], zone: list[list[float]]
+) -> None:
+    """A triangle's edge sweeps past a zone's corner: the closest approach is in mid-segment,
+    nearer than either end triangle and than any vertex's path, and the exact figure has it."""
+    a, b, z = np.asarray(tc), np.asarray(tn), np.asarray(zone)
+    got = segment_triangle_clearance_m(a, b, z)
+    poly = shapely.Polygon(z)
+    sampled = min(
+        poly.distance(shapely.Polygon(a + beta * (b - a))) for beta in np.linspace(0.0, 1.0, 4001)
+    )
+    assert got <= sampled + 1e-12
+    assert got == pytest.approx(sampled, abs=2e-3)
+    ends = min(poly.distance(shapely.Polygon(a)), poly.distance(shapely.Polygon(b)))
+    paths = float(segments_zone_distance_m(a, b, z).min())
+    assert got < min(ends, paths) - 0.15
 
 
 # ---- property tests of the verdicts ---------------------------------------------------------
@@ -408,6 +470,31 @@ def test_planner_plans_always_verify(dx: int, dy: int, with_zone: bool, merge: b
         swept, _ = formation_clearance_m(scenario, trajectory)
         assert swept >= scenario.epsilon_m + scenario.delta_m - 1e-9
         assert report.check("nfz").value >= swept - 1e-9
+        _assert_certificate_is_the_flown_truth(scenario, trajectory, result)
+
+
+def _assert_certificate_is_the_flown_truth(
+    scenario: Scenario, trajectory: LeaderTrajectory, result: SearchResult
+) -> None:
+    """plan.json's clearances are those of the flown trajectory (densely sampled in time on
+    the merged quintic segments) and never below the requirement epsilon + delta."""
+    safety = build_plan_document(scenario, result, trajectory)["safety"]
+    required = safety["required_clearance_m"]
+    assert safety["min_nfz_clearance_m"] >= required - 1e-9
+    assert safety["min_uav_nfz_clearance_m"] >= required - 1e-9
+    ts = np.linspace(trajectory.times_s[0], trajectory.times_s[-1], 4001)
+    pos, _, _ = uav_desired_states(trajectory, plan_alphas(scenario), ts)  # (T, N, 2)
+    tri = min(hull_zones_clearance_m(p[:3], scenario.zones) for p in pos)
+    uavs = min(
+        float(shapely.distance(shapely.Polygon(z), shapely.points(pos.reshape(-1, 2))).min())
+        for z in scenario.zones
+    )
+    # exact <= sampled; sampled - exact <= how far a UAV moves between two samples
+    step_m = float(np.linalg.norm(np.diff(pos, axis=0), axis=-1).max())
+    assert safety["min_nfz_clearance_m"] <= tri + 1e-9
+    assert tri - safety["min_nfz_clearance_m"] <= step_m + 1e-9
+    assert safety["min_uav_nfz_clearance_m"] <= uavs + 1e-9
+    assert uavs - safety["min_uav_nfz_clearance_m"] <= step_m + 1e-9
 
 
 def test_waypoint_outside_the_motion_space(case1_doc: Doc) -> None:
