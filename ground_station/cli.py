@@ -125,6 +125,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"({'merged' if trajectory.merged else 'unmerged'}), duration {trajectory.duration_s:g} s",
         f"cost          {cost['total']:.4f} = distance {cost['distance']:.4f}"
         f" + presence {cost['presence']:.4f}",
+        f"flown cost    {cost['flown']['total']:.4f} = distance {cost['flown']['distance']:.4f}"
+        f" + presence {cost['flown']['presence']:.4f} (the merged trajectory, re-costed)",
         f"expansions    {result.expansions} ({result.successors_validated} successors validated)",
         f"planning time {result.planning_time_s:.3f} s",
         f"lambda_min    {_fmt(safety['lambda_min'], '.4f')}, "

@@ -41,6 +41,7 @@ from ground_station.deformation import (
     segment_min_lambda1,
 )
 from ground_station.errors import PlanFileError, ScenarioError
+from ground_station.flown_cost import flown_cost
 from ground_station.plan_verify import (
     flown_triangle_clearance_m,
     uav_zone_clearance_m,
@@ -113,8 +114,15 @@ def plan_safety(scenario: Scenario, trajectory: LeaderTrajectory) -> dict[str, f
 def build_plan_document(
     scenario: Scenario, result: SearchResult, trajectory: LeaderTrajectory
 ) -> dict[str, Any]:
-    """The plan.json content (JSON-ready dict) of one planned deformation."""
+    """The plan.json content (JSON-ready dict) of one planned deformation.
+
+    cost holds the search's cost (total = distance + presence) and, under "flown", the same
+    cost model applied to the trajectory the vehicles fly (`flown_cost.flown_cost`: merged
+    segments, re-timed); with time-varying presence merging keeps them within quadrature
+    error (`trajectory.build_leader_trajectory`).
+    """
     alphas = plan_alphas(scenario)
+    flown = flown_cost(scenario, trajectory, alphas)
     return {
         "format": PLAN_FORMAT,
         "scenario": scenario_to_dict(scenario),
@@ -134,6 +142,7 @@ def build_plan_document(
             "total": float(result.cost),
             "distance": float(result.cost_distance),
             "presence": float(result.cost_presence),
+            "flown": {"total": flown.total, "distance": flown.distance, "presence": flown.presence},
         },
         "expansions": int(result.expansions),
         "successors_validated": int(result.successors_validated),

@@ -21,7 +21,9 @@ never move farther than the farthest leader.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,7 +96,9 @@ def _step_directions(steps: FloatArray) -> list[tuple[int, ...] | tuple[float, .
 
 
 def merge_collinear(
-    configurations_xy_m: FloatArray, step_times_s: FloatArray
+    configurations_xy_m: FloatArray,
+    step_times_s: FloatArray,
+    may_retime: Callable[[int, int], bool] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Merge consecutive search steps with the same 6-D leader direction into one segment.
 
@@ -103,6 +107,12 @@ def merge_collinear(
     point the same way become one segment, and consecutive "stay" steps (all leaders still,
     time-varying searches) one hold segment. Returns (waypoints (M + 1, 3, 2), times (M + 1,)):
     a subset of the configurations, start and target kept, each at its search time.
+
+    A merged run of k moving steps is one quintic over k dt from rest to rest, so at the
+    intermediate step times the leaders are not where the search put them (beta(j / k) !=
+    j / k). may_retime(a, b), if given, is asked for every moving run of configurations a..b
+    (b - a >= 2 steps); a run it refuses stays step by step. A hold is always merged: the
+    leaders stand still, whatever the timing.
     """
     conf = np.asarray(configurations_xy_m, dtype=np.float64)
     times = np.asarray(step_times_s, dtype=np.float64)
@@ -118,6 +128,15 @@ def merge_collinear(
         if keys[k] != keys[k - 1]:
             keep.append(k)
     keep.append(conf.shape[0] - 1)
+    if may_retime is not None:
+        split: list[int] = []
+        for a, b in itertools.pairwise(keep):
+            moving = keys[a] != ()
+            if moving and b - a >= 2 and not may_retime(a, b):
+                split.extend(range(a, b))
+            else:
+                split.append(a)
+        keep = [*split, keep[-1]]
     idx = np.asarray(keep, dtype=np.int64)
     return conf[idx].copy(), times[idx].copy()
 
@@ -196,8 +215,41 @@ class LeaderTrajectory:
         )
 
 
+def _presence_free_run(
+    scenario: Scenario, conf: FloatArray, times: FloatArray
+) -> Callable[[int, int], bool]:
+    """may_retime for `merge_collinear`: whether no presence bump can reach the formation
+    during the run a..b, so re-timing it changes no cost (the presence under it is 0 both ways).
+
+    Every UAV of a collinear run stays in the hull of the run's end triangles (one straight
+    6-D segment, common beta), inside their bounding box; a bump is exactly 0 beyond
+    cutoff_sigmas * sigma_m of its centre, which moves on a straight segment during [t_a, t_b]
+    (its positions at t_a and t_b bound it). The run is presence-free if every bump's centre
+    box is that far from the formation's box on x or on y (a conservative test).
+    """
+    bumps = scenario.presence.bumps
+
+    def free(a: int, b: int) -> bool:
+        pts = np.vstack([conf[a], conf[b]])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        for bump in bumps:
+            reach = bump.cutoff_sigmas * bump.sigma_m
+            c = np.array([bump.centre_at(float(times[a])), bump.centre_at(float(times[b]))])
+            gap = np.maximum(c.min(axis=0) - hi, lo - c.max(axis=0))
+            if not np.any(gap >= reach):
+                return False
+        return True
+
+    return free
+
+
 def build_leader_trajectory(result: SearchResult, scenario: Scenario) -> LeaderTrajectory:
     """The leaders' trajectory of a search result, merged if scenario.planner.merge_collinear.
+
+    With time-varying presence (and zeta_h > 0) a collinear run is merged only if no presence
+    bump can reach the formation during it (`_presence_free_run`): a merged run is re-timed
+    (one quintic over k dt), which would move the formation relative to a walker and change the
+    cost the search paid. With time-invariant presence every collinear run is merged.
 
     Raises PlanningError if a segment's peak speed or acceleration exceeds the airframe's
     max_speed_mps / max_accel_mps2.
@@ -206,7 +258,10 @@ def build_leader_trajectory(result: SearchResult, scenario: Scenario) -> LeaderT
     times = np.asarray(result.step_times_s, dtype=np.float64)
     merged = bool(scenario.planner.merge_collinear)
     if merged:
-        wp, ts = merge_collinear(conf, times)
+        retime = None
+        if scenario.presence.time_varying and scenario.zeta_h > 0.0:
+            retime = _presence_free_run(scenario, conf, times)
+        wp, ts = merge_collinear(conf, times, retime)
     else:
         wp, ts = conf.copy(), times.copy()
     traj = LeaderTrajectory(waypoints_xy_m=wp, times_s=ts, merged=merged)

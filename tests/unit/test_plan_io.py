@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from ground_station.plan_io import (
 from ground_station.plan_verify import formation_clearance_m
 from ground_station.planner.astar import plan_deformation
 from ground_station.scenario import Scenario, load_scenario
-from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
+from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory, merge_collinear
 from tests.scenarios_small import small_scenario
 
 pytestmark = pytest.mark.unit
@@ -97,9 +98,9 @@ def test_case2_clearance_is_what_is_flown() -> None:
     assert s["min_nfz_clearance_m"] == pytest.approx(0.905, abs=1e-3)
     assert s["min_nfz_clearance_m"] >= s["required_clearance_m"]
     assert s["min_uav_nfz_clearance_m"] >= s["min_nfz_clearance_m"]
+    all_runs, _ = merge_collinear(result.configurations_xy_m, result.step_times_s)  # old rule
     merged_hull = min(
-        segment_clearance_m(a, b, scenario.zones)
-        for a, b in zip(traj.waypoints_xy_m[:-1], traj.waypoints_xy_m[1:], strict=True)
+        segment_clearance_m(a, b, scenario.zones) for a, b in itertools.pairwise(all_runs)
     )
     per_step, _ = formation_clearance_m(scenario, traj)
     assert merged_hull < s["required_clearance_m"] < per_step < s["min_nfz_clearance_m"]

@@ -51,6 +51,7 @@ from ground_station.scenario import (
 from ground_station.trajectory import (
     LeaderTrajectory,
     build_leader_trajectory,
+    merge_collinear,
     uav_desired_states,
 )
 from tests.plan_edits import EDITS, Doc, edited, too_fast
@@ -201,11 +202,15 @@ def _timed(fn: Callable[[], object]) -> float:
 
 
 def test_case2_swept_clearance_is_per_step_not_merged_hull(case2_doc: Doc, tmp_path: Path) -> None:
-    """The merged segment's end-triangle hull cuts a building corner; the steps do not."""
+    """A merged segment's end-triangle hull cuts a building corner; the steps do not. (Every
+    collinear run merged, as before the walker rule of `build_leader_trajectory`.)"""
     scenario, trajectory, report = _report(case2_doc, tmp_path)
+    steps = case2_doc["search_steps"]
+    all_runs, _ = merge_collinear(
+        np.asarray([s["leaders_xy_m"] for s in steps]), np.asarray([s["t_s"] for s in steps])
+    )
     merged_hull = min(
-        segment_clearance_m(a, b, scenario.zones)
-        for a, b in itertools.pairwise(trajectory.waypoints_xy_m)
+        segment_clearance_m(a, b, scenario.zones) for a, b in itertools.pairwise(all_runs)
     )
     assert merged_hull == pytest.approx(0.499, abs=1e-3)  # the old, wrong figure
     per_step, _ = formation_clearance_m(scenario, trajectory)
