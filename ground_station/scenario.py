@@ -159,7 +159,7 @@ class Scenario:
 #   [safety]      epsilon_m, delta_m
 #   [grid]        dp_m, x_min_m, x_max_m, y_min_m, y_max_m
 #   [timing]      dt_s
-#   [cost]        model, zeta_s, zeta_h
+#   [cost]        model (optional, default "exposure"), zeta_s, zeta_h
 #   [[no_fly_zones]]    name, vertices_xy_m                        (optional, any number)
 #   [presence]    [[presence.bumps]] name, peak, centre_xy_m, sigma_m, cutoff_sigmas,
 #                 velocity_xy_mps, t_start_s, t_end_s               (optional, any number)
@@ -266,7 +266,7 @@ class _Timing(_Table):
 
 
 class _Cost(_Table):
-    model: CostModel
+    model: CostModel = "exposure"  # the default README and the case files document
     zeta_s: Positive
     zeta_h: NonNegative
 

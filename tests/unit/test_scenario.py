@@ -158,6 +158,15 @@ def test_optional_tables_default() -> None:
     assert s.no_fly_zones == ()
 
 
+def test_cost_model_defaults_to_exposure() -> None:
+    """README and the case files say `exposure` is the model when cost.model is omitted."""
+    data = fresh()
+    data["cost"]["model"] = "paper"
+    assert parse_scenario(data, "test").cost_model == "paper"
+    del data["cost"]["model"]
+    assert parse_scenario(data, "test").cost_model == "exposure"
+
+
 # ---- bad scenarios: one mutation each ----------------------------------------------------------
 
 
