@@ -21,6 +21,10 @@ clock's samples is the last tick seen, which zenoh may deliver after the frames 
 refactor): recorded twice at 67beacc, 0 differences between the two (2.6 min each). It
 predates global-frame missions, so `record` flies `--mission-frame local` by default (the
 global default moves waypoints by up to 5.6 mm, which changes every digest).
+`tests/baselines/behaviour-a23f397.json` is the record at the end of issue 13 (global-frame
+missions, ATTITUDE pitch in FRD/NED, PX4 parameters, case 2's walker-aware merging), flown
+with `--mission-frame global`: the one to compare a later refactor with (`record
+--mission-frame global`).
 
 `compare` prints one line per difference and exits 1 if there is any. A run's tail (after
 the fleet has landed, until the stop the launcher requests once everything is down) depends
