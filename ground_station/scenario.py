@@ -73,12 +73,19 @@ class Airframe:
 class PlannerLimits:
     """Bounds on the A* search and trajectory options.
 
-    max_expansions: node limit; time_limit_s: wall-time limit of one search;
+    max_expansions: node limit, the primary and deterministic one (the same file stops at the
+    same expansion with the same partial result on any machine, loaded or not);
+    time_limit_s: CPU-time limit of one search, in CPU seconds of the planning thread
+    (time.thread_time, not wall time, so a loaded machine does not hit it sooner; the key
+    keeps its historical name); max_memory_mb: limit on the estimated storage of the open
+    list and node table (astar.search_memory_bytes, entries times bytes per entry, 1 MB =
+    2**20 bytes; default 2048), so a search stops with exit 3 instead of exhausting memory;
     merge_collinear: merge consecutive steps with the same 6-D direction into one segment.
     """
 
     max_expansions: int = 2_000_000
     time_limit_s: float = 60.0
+    max_memory_mb: float = 2048.0
     merge_collinear: bool = True
 
 
@@ -166,7 +173,9 @@ class Scenario:
 #   [airframe]    mass_kg, max_thrust_n, max_tilt_deg, max_speed_mps, max_accel_mps2,
 #                 max_climb_mps
 #   [home]        lat_deg, lon_deg, alt_m
-#   [planner]     max_expansions, time_limit_s, merge_collinear     (optional, defaults)
+#   [planner]     max_expansions (node limit), time_limit_s (CPU seconds, not wall time),
+#                 max_memory_mb (search storage, default 2048), merge_collinear
+#                                                                   (optional, defaults)
 #
 # Validation has two stages. The structural stage (pydantic, unknown keys forbidden, a string
 # is never a number, ints are accepted for floats, no inf/nan) runs on the whole file and then,
@@ -308,7 +317,8 @@ class _Home(_Table):
 
 class _Planner(_Table):
     max_expansions: Annotated[int, Field(strict=True, ge=1)] = PlannerLimits.max_expansions
-    time_limit_s: Positive = PlannerLimits.time_limit_s
+    time_limit_s: Positive = PlannerLimits.time_limit_s  # CPU seconds (time.thread_time)
+    max_memory_mb: Positive = PlannerLimits.max_memory_mb
     merge_collinear: Annotated[bool, Field(strict=True)] = PlannerLimits.merge_collinear
 
 
@@ -864,6 +874,7 @@ def parse_scenario(data: Mapping[str, Any], source: str) -> Scenario:
         planner=PlannerLimits(
             max_expansions=int(f.planner.max_expansions),
             time_limit_s=float(f.planner.time_limit_s),
+            max_memory_mb=float(f.planner.max_memory_mb),
             merge_collinear=bool(f.planner.merge_collinear),
         ),
     )

@@ -1,7 +1,13 @@
 """A* driver: builds the search problem from a Scenario, runs the compiled kernel, explains failure.
 
-The search is bounded by the scenario's node limit (planner.max_expansions) and wall-time
-limit (planner.time_limit_s); it never hangs. A search that cannot succeed ends with
+The search is bounded by the scenario's node limit (planner.max_expansions), its memory limit
+(planner.max_memory_mb, on the estimated size of the open list and node table) and its CPU
+time limit (planner.time_limit_s, CPU seconds of the planning thread, `time.thread_time`: the
+compiled kernel runs in the calling thread, so other load on the machine does not count);
+it never hangs. The node limit is the deterministic one: the same file hits it at the same
+expansion, with the same partial result, on any machine; the CPU time limit is
+load-independent but not bit-for-bit reproducible across machines. All three are checked
+between kernel slices (every CHUNK_EXPANSIONS expansions). A search that cannot succeed ends with
 `NoValidDeformationError` saying why: the target violates lambda_min, the target (or start)
 is inside an inflated no-fly zone, the reachable space is exhausted, or a limit was hit (with
 the best partial progress: the configuration closest to the target by the heuristic).
@@ -42,6 +48,22 @@ IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
 CHUNK_EXPANSIONS = 2000
+
+BYTES_PER_NODE = 128
+"""Upper estimate of one node-table entry (numba typed Dict int64 -> (g, F, parent, closed)):
+hash, key and the padded 32-byte value, plus the index table and the capacity slack of its
+doubling growth (measured: about 100 bytes per entry in RSS at 1.5 to 4 million entries)."""
+
+BYTES_PER_OPEN_ENTRY = 48
+"""Upper estimate of one open-list entry (typed List of (F, h, key) tuples: 24 bytes, up to
+twice that with the list's growth slack; measured 24 to 45 bytes per entry)."""
+
+PlanClock = Callable[[], float]
+
+
+def search_memory_bytes(n_nodes: int, n_open: int) -> int:
+    """Estimated storage of the search state: node-table and open-list entries times bytes."""
+    return n_nodes * BYTES_PER_NODE + n_open * BYTES_PER_OPEN_ENTRY
 
 
 @dataclass(frozen=True)
@@ -249,10 +271,18 @@ def search(
     *,
     max_expansions: int,
     time_limit_s: float,
+    max_memory_mb: float = 2048.0,
     progress: bool | None = None,
     cost_model_name: str = "exposure",
+    clock: PlanClock | None = None,
 ) -> SearchResult:
-    """Run A* on a built problem. progress=None shows a line only on a terminal."""
+    """Run A* on a built problem. progress=None shows a line only on a terminal.
+
+    time_limit_s is CPU seconds of this thread (`clock`, default time.thread_time, looked up at
+    each call); max_memory_mb
+    bounds `search_memory_bytes` of the node table and open list (1 MB = 2**20 bytes).
+    planning_time_s of the result stays the search's wall time.
+    """
     p = problem
     heap, nodes, counters, best_h_seen = _new_state()
     h0 = float(kernel.heuristic(p.h_tables, p.start_idx))
@@ -275,8 +305,13 @@ def search(
         dynamic_ncols=True,
         leave=False,
     )
-    t0 = time.perf_counter()
+    if clock is None:
+        clock = time.thread_time
+    t0 = clock()
+    t0_wall = time.perf_counter()
     status = kernel.RUNNING
+    memory_limit_bytes = max_memory_mb * 2**20
+    memory_bytes = 0
     try:
         while True:
             chunk = min(CHUNK_EXPANSIONS, max_expansions - int(counters[kernel.C_EXPANSIONS]))
@@ -284,25 +319,30 @@ def search(
                 break
             before = int(counters[kernel.C_EXPANSIONS])
             status = _run_kernel(p, heap, nodes, counters, best_h_seen, chunk)
-            elapsed = time.perf_counter() - t0
+            elapsed = clock() - t0
+            memory_bytes = search_memory_bytes(len(nodes), int(counters[kernel.C_OPEN]))
             bar.update(int(counters[kernel.C_EXPANSIONS]) - before)
             bar.set_postfix_str(
                 f"best f={best_h_seen[1]:.3f} open={int(counters[kernel.C_OPEN])}", refresh=False
             )
             if status != kernel.RUNNING or elapsed > time_limit_s:
                 break
+            if memory_bytes > memory_limit_bytes:
+                break
     finally:
         bar.close()
-    elapsed = time.perf_counter() - t0
+    elapsed = clock() - t0
+    wall = time.perf_counter() - t0_wall
     if status == kernel.FOUND:
-        return _result(p, nodes, counters, elapsed, h0, cost_model_name)
+        return _result(p, nodes, counters, wall, h0, cost_model_name)
     best_idx = np.empty(6, dtype=np.int64)
     kernel.decode(int(counters[kernel.C_BEST_H_KEY]), p.nx, p.ny, p.nt, best_idx)
     best_h = float(kernel.heuristic(p.h_tables, best_idx))
     partial = (
         f"closest configuration reached: leaders at {p.positions(best_idx).round(3).tolist()} "
         f"with cost-to-go >= {best_h:.3f} of {h0:.3f} at the start; "
-        f"{int(counters[kernel.C_EXPANSIONS])} expansions in {elapsed:.2f} s"
+        f"{int(counters[kernel.C_EXPANSIONS])} expansions in {elapsed:.2f} s CPU "
+        f"({wall:.2f} s wall)"
     )
     if status == kernel.EXHAUSTED:
         raise NoValidDeformationError(
@@ -312,7 +352,16 @@ def search(
         )
     if int(counters[kernel.C_EXPANSIONS]) >= max_expansions:
         raise NoValidDeformationError("node_limit", f"node limit {max_expansions} hit; {partial}")
-    raise NoValidDeformationError("time_limit", f"time limit {time_limit_s} s hit; {partial}")
+    if memory_bytes > memory_limit_bytes:
+        raise NoValidDeformationError(
+            "memory_limit",
+            f"memory limit {max_memory_mb:g} MB (planner.max_memory_mb) hit: the open list and "
+            f"node table hold an estimated {memory_bytes / 2**20:.1f} MB ({len(nodes)} nodes, "
+            f"{int(counters[kernel.C_OPEN])} open entries); {partial}",
+        )
+    raise NoValidDeformationError(
+        "time_limit", f"CPU time limit {time_limit_s:g} s (planner.time_limit_s) hit; {partial}"
+    )
 
 
 def _result(
@@ -358,6 +407,7 @@ def plan_deformation(scenario: Scenario, *, progress: bool | None = None) -> Sea
         problem,
         max_expansions=scenario.planner.max_expansions,
         time_limit_s=scenario.planner.time_limit_s,
+        max_memory_mb=scenario.planner.max_memory_mb,
         progress=progress,
         cost_model_name=scenario.cost_model,
     )

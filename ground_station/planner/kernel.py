@@ -1,9 +1,9 @@
 """Compiled A* kernel (numba, nopython, cached on disk).
 
 One call of `astar_run` expands up to `max_expansions` nodes and returns, so that the Python
-driver can print progress and enforce its node and time limits between calls; the open list
-(a binary heap of (f, h, key) tuples), the best-g table, the parents and the closed set live
-in numba typed containers that persist across calls.
+driver can print progress and enforce its node, memory and CPU time limits between calls; the
+open list (a binary heap of (f, h, key) tuples), the best-g table, the parents and the closed
+set live in numba typed containers that persist across calls.
 
 State key: the six leader grid indices and (only when the presence field moves) the step
 index k, packed in mixed radix into one int64. Every expansion generates the paper's

@@ -154,6 +154,7 @@ def test_optional_tables_default() -> None:
     del data["no_fly_zones"]
     s = parse_scenario(data, "test")
     assert s.planner.max_expansions == 2_000_000 and s.planner.merge_collinear
+    assert s.planner.time_limit_s == 60.0 and s.planner.max_memory_mb == 2048.0
     assert s.presence.bumps == ()
     assert s.no_fly_zones == ()
 
@@ -359,6 +360,9 @@ BAD: list[tuple[str, Callable[[dict[str, Any]], None], str, str]] = [
     ("zero_expansions", _set("planner.max_expansions", 0), "planner.max_expansions", "0"),
     ("float_expansions", _set("planner.max_expansions", 2.5), "planner.max_expansions", "2.5"),
     ("zero_time_limit", _set("planner.time_limit_s", 0.0), "planner.time_limit_s", "0.0"),
+    ("zero_memory_limit", _set("planner.max_memory_mb", 0), "planner.max_memory_mb", "0"),
+    ("negative_memory_limit", _set("planner.max_memory_mb", -1.5), "planner.max_memory_mb", "-1.5"),
+    ("string_memory_limit", _set("planner.max_memory_mb", "2GB"), "planner.max_memory_mb", "'2GB'"),
     ("latitude", _set("home.lat_deg", 95.0), "home.lat_deg", "95.0"),
     ("empty_name", _set("name", ""), "name", "''"),
 ]
