@@ -116,3 +116,48 @@ def test_exhausted_search_exit_3(tmp_path: Path) -> None:
     )
     line = _assert_one_line_error(_run("plan", _write(tmp_path, text), "--out", tmp_path), 3)
     assert "no valid deformation" in line
+
+
+def _through_a_gap(extra_planner: str) -> str:
+    """The target 8 m east behind a wall whose 2 m gap each leader fits through but the
+    triangle does not: the search expands thousands of nodes (several kernel slices)."""
+    walls = (
+        '\n[[no_fly_zones]]\nname = "wall_south"\n'
+        "vertices_xy_m = [[12.0, -1.0], [12.5, -1.0], [12.5, 5.0], [12.0, 5.0]]\n"
+        '\n[[no_fly_zones]]\nname = "wall_north"\n'
+        "vertices_xy_m = [[12.0, 7.0], [12.5, 7.0], [12.5, 13.0], [12.0, 13.0]]\n"
+    )
+    return (
+        small_scenario_toml(with_zone=False)
+        .replace(
+            "leaders_target_xy_m = [[14.0, 3.0], [14.0, 9.0], [9.0, 6.0]]",
+            "leaders_target_xy_m = [[22.0, 3.0], [22.0, 9.0], [17.0, 6.0]]",
+        )
+        .replace("x_max_m = 16.0", "x_max_m = 24.0")
+        .replace("[[presence.bumps]]", walls + "\n[[presence.bumps]]")
+        .replace("merge_collinear = true", "merge_collinear = true\n" + extra_planner)
+    )
+
+
+def test_memory_limit_exit_3_names_the_limit(tmp_path: Path) -> None:
+    text = _through_a_gap("max_memory_mb = 0.1")
+    line = _assert_one_line_error(_run("plan", _write(tmp_path, text), "--out", tmp_path), 3)
+    assert (
+        "no valid deformation (memory_limit): memory limit 0.1 MB (planner.max_memory_mb) hit"
+        in line
+    )
+    assert "closest configuration reached" in line
+    assert not (tmp_path / "plan.json").exists()
+
+
+def test_bad_memory_limit_exit_2_names_field_and_value(tmp_path: Path) -> None:
+    text = _through_a_gap("max_memory_mb = -5")
+    line = _assert_one_line_error(_run("plan", _write(tmp_path, text), "--out", tmp_path), 2)
+    assert "planner.max_memory_mb" in line and "-5" in line
+
+
+def test_cpu_time_limit_exit_3_says_cpu(tmp_path: Path) -> None:
+    text = _through_a_gap("").replace("time_limit_s = 30.0", "time_limit_s = 0.001")
+    line = _assert_one_line_error(_run("plan", _write(tmp_path, text), "--out", tmp_path), 3)
+    assert "(time_limit): CPU time limit 0.001 s (planner.time_limit_s) hit" in line
+    assert "s CPU (" in line and "s wall)" in line
