@@ -85,8 +85,8 @@ class PlannerLimits:
 
     max_expansions: int = 2_000_000
     time_limit_s: float = 60.0
-    max_memory_mb: float = 2048.0
     merge_collinear: bool = True
+    max_memory_mb: float = 2048.0  # last, so positional PlannerLimits(n, t, merge) still works
 
 
 @dataclass(frozen=True)
