@@ -43,8 +43,8 @@ class NoValidDeformationError(PlanningError):
     """The search ended without reaching the target configuration.
 
     `reason` is one of: "target_violates_lambda_min", "target_in_no_fly_zone",
-    "start_invalid", "search_exhausted", "node_limit", "memory_limit", "time_limit"
-    (the CPU time limit).
+    "start_invalid", "infeasible" (proved before the search), "search_exhausted",
+    "node_limit", "memory_limit", "time_limit" (the CPU time limit).
     """
 
     def __init__(self, reason: str, detail: str) -> None:

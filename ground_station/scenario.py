@@ -121,6 +121,8 @@ class Scenario:
     home: Home
     planner: PlannerLimits = field(default_factory=PlannerLimits)
     description: str = ""
+    no_fly_zone_names: tuple[str, ...] = ()
+    """The zones' names in file order ("" for an unnamed zone; may be empty)."""
 
     # ---- array views used by the numerical cores -------------------------------------------
 
@@ -844,6 +846,7 @@ def parse_scenario(data: Mapping[str, Any], source: str) -> Scenario:
             y_max_m=float(f.grid.y_max_m),
         ),
         no_fly_zones=normalised_zones,
+        no_fly_zone_names=tuple(z.name for z in f.no_fly_zones),
         presence=PresenceField(
             bumps=tuple(
                 PresenceBump(

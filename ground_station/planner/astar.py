@@ -9,7 +9,9 @@ expansion, with the same partial result, on any machine; the CPU time limit is
 load-independent but not bit-for-bit reproducible across machines. All three are checked
 between kernel slices (every CHUNK_EXPANSIONS expansions). A search that cannot succeed ends with
 `NoValidDeformationError` saying why: the target violates lambda_min, the target (or start)
-is inside an inflated no-fly zone, the reachable space is exhausted, or a limit was hit (with
+is inside an inflated no-fly zone, no formation that lambda_min allows can get from start to
+target (proved before the search by planner.feasibility, naming the blocking zones), the
+reachable space is exhausted, or a limit was hit (with
 the best partial progress: the configuration closest to the target by the heuristic).
 On a terminal, searches longer than a second show a progress line (expansions, best f,
 open-list size, elapsed).
@@ -39,6 +41,7 @@ from ground_station.deformation import (
 from ground_station.errors import NoValidDeformationError
 from ground_station.geometry import hull_zones_clearance_m
 from ground_station.planner import kernel
+from ground_station.planner.feasibility import prove_infeasible
 from ground_station.planner.heuristic import blocked_points, leader_cost_to_go
 from ground_station.planner.result import SearchResult
 from ground_station.scenario import Scenario
@@ -154,6 +157,10 @@ def build_problem(scenario: Scenario) -> SearchProblem:
                 f"the {name} triangle is {c:.3f} m from a no-fly zone, "
                 f"closer than epsilon + delta = {clearance:.3f} m",
             )
+
+    proof = prove_infeasible(s, bounds.lambda_min)
+    if proof is not None:
+        raise NoValidDeformationError("infeasible", proof.message())
 
     bumps = s.presence.packed()
     time_varying = bool(s.presence.time_varying and s.zeta_h > 0.0)

@@ -119,13 +119,15 @@ def test_exhausted_search_exit_3(tmp_path: Path) -> None:
 
 
 def _through_a_gap(extra_planner: str) -> str:
-    """The target 8 m east behind a wall whose 2 m gap each leader fits through but the
-    triangle does not: the search expands thousands of nodes (several kernel slices)."""
+    """The target 8 m east behind a wall with a 5 m gap: wide enough that the proofs before
+    the search cannot refuse it (planner.feasibility: 3.8 m clear against a 3.58 m narrowest
+    triangle), hard enough that the search expands thousands of nodes (200,000 without a
+    plan), so the limits are what stops it. (A 2 or 4 m gap is refused before the search.)"""
     walls = (
         '\n[[no_fly_zones]]\nname = "wall_south"\n'
-        "vertices_xy_m = [[12.0, -1.0], [12.5, -1.0], [12.5, 5.0], [12.0, 5.0]]\n"
+        "vertices_xy_m = [[12.0, -1.0], [12.5, -1.0], [12.5, 3.5], [12.0, 3.5]]\n"
         '\n[[no_fly_zones]]\nname = "wall_north"\n'
-        "vertices_xy_m = [[12.0, 7.0], [12.5, 7.0], [12.5, 13.0], [12.0, 13.0]]\n"
+        "vertices_xy_m = [[12.0, 8.5], [12.5, 8.5], [12.5, 13.0], [12.0, 13.0]]\n"
     )
     return (
         small_scenario_toml(with_zone=False)
@@ -161,3 +163,18 @@ def test_cpu_time_limit_exit_3_says_cpu(tmp_path: Path) -> None:
     line = _assert_one_line_error(_run("plan", _write(tmp_path, text), "--out", tmp_path), 3)
     assert "(time_limit): CPU time limit 0.001 s (planner.time_limit_s) hit" in line
     assert "s CPU (" in line and "s wall)" in line
+
+
+def test_a_gate_too_narrow_is_refused_before_the_search(tmp_path: Path) -> None:
+    """Issue 14, point 2: the same wall with a 4 m gap is proved impassable, naming both walls
+    and the lambda_1 passing would need, with no search (no expansions reported)."""
+    text = (
+        _through_a_gap("")
+        .replace("12.5, 3.5], [12.0, 3.5]", "12.5, 4.0], [12.0, 4.0]")
+        .replace("[[12.0, 8.5], [12.5, 8.5]", "[[12.0, 8.0], [12.5, 8.0]")
+    )
+    line = _assert_one_line_error(_run("plan", _write(tmp_path, text), "--out", tmp_path), 3)
+    assert "no valid deformation (infeasible):" in line
+    assert "'wall_south'" in line and "'wall_north'" in line and "4.00 m wide" in line
+    assert "passing would need lambda_1 <=" in line and "expansions" not in line
+    assert not (tmp_path / "plan.json").exists()

@@ -19,7 +19,7 @@ from ground_station.deformation import (
 )
 from ground_station.errors import NoValidDeformationError
 from ground_station.geometry import hull_zones_clearance_m
-from ground_station.planner import kernel
+from ground_station.planner import astar, kernel
 from ground_station.planner.astar import (
     build_problem,
     grid_indices,
@@ -215,7 +215,9 @@ def test_node_limit_five_on_harder_instance() -> None:
 
 
 @pytest.mark.slow
-def test_zone_wall_exhausts_search() -> None:
+def test_zone_wall_is_proved_infeasible_and_exhausts_search(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     base = small_scenario(4, "exposure", False, None)
     lead = base.leaders_initial
     wall = ((-1.0, 4.6), (7.0, 4.6), (7.0, 4.9), (-1.0, 4.9))
@@ -229,6 +231,12 @@ def test_zone_wall_exhausts_search() -> None:
     clear = scenario.epsilon_m + scenario.delta_m
     assert hull_zones_clearance_m(scenario.leaders_initial, scenario.zones) >= clear
     assert hull_zones_clearance_m(scenario.leaders_target, scenario.zones) >= clear
+    # refused before the search (planner.feasibility: the wall cuts the map in two) ...
+    with pytest.raises(NoValidDeformationError) as info:
+        build_problem(scenario)
+    assert info.value.reason == "infeasible"
+    # ... and rightly: with the proof bypassed the search exhausts the reachable space
+    monkeypatch.setattr(astar, "prove_infeasible", lambda *_: None)
     with pytest.raises(NoValidDeformationError) as info:
         search(build_problem(scenario), max_expansions=400_000, time_limit_s=120.0, progress=False)
     assert info.value.reason == "search_exhausted"
