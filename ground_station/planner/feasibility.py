@@ -306,7 +306,7 @@ def gate_proof(scenario: Scenario, lambda_min: float) -> InfeasibilityProof | No
         if clear_m < needed - 1e-9:
             candidates.append((clear_m, name_a, name_b, gate))
     for clear_m, name_a, name_b, gate in sorted(candidates, key=lambda c: c[0]):
-        cut = shapely.ops.split(free, _extended(gate, required + 1e-6))
+        cut = shapely.ops.split(free, _extended(gate, 1e-6))
         pieces = [g for g in getattr(cut, "geoms", [cut]) if isinstance(g, shapely.Polygon)]
         if start.intersects(gate) or target.intersects(gate):
             continue
