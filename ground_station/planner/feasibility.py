@@ -66,6 +66,9 @@ BoolArray = npt.NDArray[np.bool_]
 MAX_CELLS = 400_000
 """Cells of the clearance grid at most; the side h is dp / 4 or larger to stay within this."""
 
+COARSE_CELLS = 20_000
+"""Cells at most of the coarse grid that accepts a clearly passable map quickly (side >= dp)."""
+
 _EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
 
 
@@ -193,24 +196,38 @@ def prove_infeasible(scenario: Scenario, lambda_min: float) -> InfeasibilityProo
     return disk_proof(scenario, lambda_min) or gate_proof(scenario, lambda_min)
 
 
+def _cell_grid(scenario: Scenario, side_m: float) -> tuple[FloatArray, FloatArray, float]:
+    """Cell centres (xs, ys) covering the bounds at a side of at least side_m, and the margin
+    h / sqrt(2) (+ 1e-9) within which a cell's points lie of its centre."""
+    b = scenario.bounds
+    width_m, height_m = b.x_max_m - b.x_min_m, b.y_max_m - b.y_min_m
+    nx, ny = math.ceil(width_m / side_m) + 1, math.ceil(height_m / side_m) + 1
+    h = max(width_m / (nx - 1), height_m / (ny - 1))
+    xs: FloatArray = b.x_min_m + h * np.arange(nx, dtype=np.float64)
+    ys: FloatArray = b.y_min_m + h * np.arange(ny, dtype=np.float64)
+    return xs, ys, h / math.sqrt(2.0) + 1e-9
+
+
 def disk_proof(scenario: Scenario, lambda_min: float) -> InfeasibilityProof | None:
     """No passage from start to target admits the disk every valid triangle contains."""
     s = scenario
     b = s.bounds
-    width_m, height_m = b.x_max_m - b.x_min_m, b.y_max_m - b.y_min_m
-    h = max(s.dp_m / 4.0, math.sqrt(width_m * height_m / MAX_CELLS))
-    nx, ny = math.ceil(width_m / h) + 1, math.ceil(height_m / h) + 1
-    h = max(width_m / (nx - 1), height_m / (ny - 1))
-    xs: FloatArray = b.x_min_m + h * np.arange(nx, dtype=np.float64)
-    ys: FloatArray = b.y_min_m + h * np.arange(ny, dtype=np.float64)
-    margin = h / math.sqrt(2.0) + 1e-9
+    area_m2 = (b.x_max_m - b.x_min_m) * (b.y_max_m - b.y_min_m)
     circle = incircle(s.leaders_initial)
     rho = lambda_min * circle.radius_m
     required = s.epsilon_m + s.delta_m
+    centres = (circle.centre_of(s.leaders_initial), circle.centre_of(s.leaders_target))
+    # Quick acceptance on a coarse grid: cells whose every point clears rho (centre clearance
+    # >= rho + margin) joining the two centres are a real passage, so no proof can exist.
+    xs, ys, margin = _cell_grid(s, max(s.dp_m, math.sqrt(area_m2 / COARSE_CELLS)))
+    clearance = np.min(np.stack([o.clearance_m for o in _obstacles(s, xs, ys, required)]), axis=0)
+    start, goal = (_cell(xs, ys, c) for c in centres)
+    if _connected(clearance >= rho + margin, start, goal):
+        return None
+    xs, ys, margin = _cell_grid(s, max(s.dp_m / 4.0, math.sqrt(area_m2 / MAX_CELLS)))
     obstacles = _obstacles(s, xs, ys, required)
     clearance = np.min(np.stack([o.clearance_m for o in obstacles]), axis=0)
-    start = _cell(xs, ys, circle.centre_of(s.leaders_initial))
-    goal = _cell(xs, ys, circle.centre_of(s.leaders_target))
+    start, goal = (_cell(xs, ys, c) for c in centres)
     if _connected(clearance >= rho - margin, start, goal):
         return None
     # Widest passage: the largest threshold t at which the kept cells (clearance >= t - margin)
@@ -283,23 +300,31 @@ def gate_proof(scenario: Scenario, lambda_min: float) -> InfeasibilityProof | No
     b = s.bounds
     required = s.epsilon_m + s.delta_m
     zones = [shapely.Polygon(z) for z in s.zones]
+    width0 = triangle_width_m(s.leaders_initial)
+    needed = lambda_min * width0
+    named = [(_zone_label(s, k), z) for k, z in enumerate(zones)]
+    # (label a, label b, gate, zone ends): a gate's clear part is at most its length less
+    # epsilon + delta at each end on a zone (a bounds edge needs no clearance)
+    gates = [
+        (a, b_, shapely.shortest_line(za, zb), 2)
+        for (a, za), (b_, zb) in itertools.combinations(named, 2)
+    ]
+    gates += [
+        (a, e, shapely.shortest_line(za, edge), 1)
+        for a, za in named
+        for e, edge in _bounds_edges(s)
+    ]
+    gates = [g for g in gates if g[2] is not None and g[2].length > 0.0]
+    gates = [g for g in gates if g[2].length - required * g[3] < needed]
+    if not gates:
+        return None
     free = shapely.box(b.x_min_m, b.y_min_m, b.x_max_m, b.y_max_m).difference(
         shapely.union_all([z.buffer(required) for z in zones])
     )
-    width0 = triangle_width_m(s.leaders_initial)
-    needed = lambda_min * width0
     start = shapely.Polygon(s.leaders_initial)
     target = shapely.Polygon(s.leaders_target)
-    labelled: list[tuple[str, shapely.Geometry]] = [
-        (_zone_label(s, k), z) for k, z in enumerate(zones)
-    ]
-    pairs = list(itertools.combinations(labelled, 2))
-    pairs += [(zone, edge) for zone in labelled for edge in _bounds_edges(s)]
     candidates = []
-    for (name_a, geom_a), (name_b, geom_b) in pairs:
-        gate = shapely.shortest_line(geom_a, geom_b)
-        if gate is None or gate.length <= 0.0:
-            continue
+    for name_a, name_b, gate, _ in gates:
         clear = shapely.intersection(gate, free)
         parts = list(getattr(clear, "geoms", [clear]))
         clear_m = max((part.length for part in parts), default=0.0)
