@@ -5,16 +5,20 @@ vehicles in one `VehicleHost`: wall ms per simulated second, `bench_host`).
 
 Planner:
 
-For each scenario file (default: sim/scenarios/case1.toml and case2.toml) one warm-up search
-compiles/loads the numba kernels, then N timed searches run. Planning time is the search's own
-wall time (SearchResult.planning_time_s, compilation excluded). One JSON object per scenario is
-printed on stdout:
-    scenario, cost_model, runs, planning_time_s_median, planning_time_s_all, expansions,
+For each scenario file (default: sim/scenarios/case1.toml, case2.toml and the suite in
+sim/scenarios/bench/) one warm-up plan compiles/loads the numba kernels, then N timed plans
+run. Planning time is the search's own wall time (SearchResult.planning_time_s, compilation
+excluded); plan_wall_s adds building the problem (the proofs of infeasibility, the heuristic
+tables). One JSON object per scenario is printed on stdout:
+    scenario, cost_model, n_uavs, dp_m, outcome ("optimal", or the refusal's reason with
+    plan_wall_s and detail, timed once), runs, plan_wall_s_median, planning_time_s_median,
+    planning_time_s_all, expansions, expansions_per_s, search_memory_mb (estimated node table
+    and open list at the end), heuristic_start, bound (1: exact),
     successors_validated, successors_validated_per_s (median over runs), successors_generated,
     successors_generated_per_s (every generated move decided: off-grid, closed, pruned by the
     f-bound, or validated in full), batch_validated_per_s (the validity test alone: all 729
     moves of every configuration of the optimal path validated in full as one batch per
-    configuration, repeated for BATCH_MIN_S seconds, median over runs), cost, dp_m.
+    configuration, repeated for BATCH_MIN_S seconds, median over runs), cost.
 """
 
 from __future__ import annotations
@@ -27,43 +31,74 @@ from pathlib import Path
 from typing import Any
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-DEFAULT_SCENARIOS = (SCENARIO_DIR / "case1.toml", SCENARIO_DIR / "case2.toml")
+DEFAULT_SCENARIOS = (
+    SCENARIO_DIR / "case1.toml",
+    SCENARIO_DIR / "case2.toml",
+    *sorted((SCENARIO_DIR / "bench").glob("*.toml")),
+)
 # Shortest wall time of one batch-validation measurement (s).
 BATCH_MIN_S = 0.2
 
 
 def bench_planner(scenario_path: str | Path, runs: int) -> dict[str, Any]:
-    """Warm up once, then time `runs` searches of one scenario; returns the JSON record."""
+    """Warm up once, then time `runs` plans of one scenario; returns the JSON record.
+
+    A scenario the planner refuses (proved infeasible, or a limit hit) is timed once and
+    reported with its outcome (the NoValidDeformationError reason) instead of a cost.
+    """
+    from ground_station.errors import NoValidDeformationError
     from ground_station.planner.astar import build_problem, grid_indices, plan_deformation
     from ground_station.scenario import load_scenario
 
     if runs < 1:
         raise ValueError(f"runs must be >= 1 (got {runs})")
     scenario = load_scenario(scenario_path)
-    plan_deformation(scenario, progress=False)  # warm-up: compilation / cache load
-    results = [plan_deformation(scenario, progress=False) for _ in range(runs)]
+    record: dict[str, Any] = {
+        "scenario": str(scenario_path),
+        "cost_model": scenario.cost_model,
+        "n_uavs": scenario.n_uavs,
+        "dp_m": scenario.dp_m,
+    }
+    t0 = time.perf_counter()
+    try:
+        plan_deformation(scenario, progress=False)  # warm-up: compilation / cache load
+    except NoValidDeformationError as exc:
+        record.update(
+            outcome=exc.reason, plan_wall_s=time.perf_counter() - t0, detail=exc.detail[:300]
+        )
+        return record
+    results, walls = [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        results.append(plan_deformation(scenario, progress=False))
+        walls.append(time.perf_counter() - t0)
     times = [r.planning_time_s for r in results]
     rates = [r.successors_validated / max(r.planning_time_s, 1e-12) for r in results]
     gen_rates = [r.successors_generated / max(r.planning_time_s, 1e-12) for r in results]
+    exp_rates = [r.expansions / max(r.planning_time_s, 1e-12) for r in results]
     last = results[-1]
     problem = build_problem(scenario)
     states = grid_indices(problem, last.configurations_xy_m)
     batch_rates = [_batch_validation_rate(problem, states) for _ in range(runs)]
-    return {
-        "scenario": str(scenario_path),
-        "cost_model": last.cost_model,
-        "runs": runs,
-        "planning_time_s_median": statistics.median(times),
-        "planning_time_s_all": times,
-        "expansions": last.expansions,
-        "successors_validated": last.successors_validated,
-        "successors_validated_per_s": statistics.median(rates),
-        "successors_generated": last.successors_generated,
-        "successors_generated_per_s": statistics.median(gen_rates),
-        "batch_validated_per_s": statistics.median(batch_rates),
-        "cost": last.cost,
-        "dp_m": scenario.dp_m,
-    }
+    record.update(
+        outcome="optimal",
+        runs=runs,
+        plan_wall_s_median=statistics.median(walls),
+        planning_time_s_median=statistics.median(times),
+        planning_time_s_all=times,
+        expansions=last.expansions,
+        expansions_per_s=statistics.median(exp_rates),
+        successors_validated=last.successors_validated,
+        successors_validated_per_s=statistics.median(rates),
+        successors_generated=last.successors_generated,
+        successors_generated_per_s=statistics.median(gen_rates),
+        batch_validated_per_s=statistics.median(batch_rates),
+        search_memory_mb=last.search_memory_bytes / 2**20,
+        cost=last.cost,
+        heuristic_start=last.heuristic_start,
+        bound=1.0,  # exact A*: the cost is proven optimal (cost / lower bound = 1)
+    )
+    return record
 
 
 def _batch_validation_rate(problem: Any, states: Any) -> float:

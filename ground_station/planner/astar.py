@@ -404,6 +404,7 @@ def _result(
         successors_generated=int(counters[kernel.C_GENERATED]),
         planning_time_s=elapsed,
         heuristic_start=h0,
+        search_memory_bytes=search_memory_bytes(len(nodes), int(counters[kernel.C_OPEN])),
     )
 
 

@@ -23,6 +23,8 @@ class SearchResult:
     f-bound, or validated); successors_validated: those that went through the full validity
     checks (lambda_1 at the end and along the segment, swept-hull clearance);
     planning_time_s: wall time of the search (excluding one-off compilation).
+    search_memory_bytes: the estimated storage of the node table and open list at the end
+    (astar.search_memory_bytes, the figure planner.max_memory_mb bounds).
     """
 
     cost_model: str
@@ -36,6 +38,7 @@ class SearchResult:
     planning_time_s: float
     heuristic_start: float
     successors_generated: int = 0
+    search_memory_bytes: int = 0
 
     @property
     def n_steps(self) -> int:

@@ -28,6 +28,13 @@ KEYS = {
     "batch_validated_per_s",
     "cost",
     "dp_m",
+    "n_uavs",
+    "outcome",
+    "plan_wall_s_median",
+    "expansions_per_s",
+    "search_memory_mb",
+    "heuristic_start",
+    "bound",
 }
 
 
@@ -62,6 +69,19 @@ def test_bench_one_run_per_scenario(tmp_path: Path) -> None:
         assert r["expansions"] > 0 and r["successors_validated"] >= r["expansions"]
         assert r["successors_validated_per_s"] > 0
         assert r["cost"] == pytest.approx(28.727922061357855, rel=1e-9)  # zeta_h = 0: distance
+        assert r["outcome"] == "optimal" and r["bound"] == 1.0
+        assert r["heuristic_start"] <= r["cost"] + 1e-9
+        assert r["plan_wall_s_median"] >= r["planning_time_s_median"] > 0
+        assert r["expansions_per_s"] > 0 and r["search_memory_mb"] > 0
+
+
+def test_bench_reports_a_refused_instance_with_its_reason() -> None:
+    gate = REPO / "sim" / "scenarios" / "bench" / "gate_infeasible.toml"
+    proc = _run("--runs", "1", gate)
+    assert proc.returncode == 0, proc.stderr
+    (record,) = [json.loads(line) for line in proc.stdout.strip().splitlines()]
+    assert record["outcome"] == "infeasible" and record["n_uavs"] == 18
+    assert "north-block" in record["detail"] and record["plan_wall_s"] > 0
 
 
 def test_bench_errors_are_one_line(tmp_path: Path) -> None:
