@@ -23,7 +23,7 @@ What a ground station sees (chosen so that MAVSDK 4.x, which reads a PX4 vehicle
   GLOBAL_POSITION_INT (exact geodetic conversion from the configured home),
   POSITION_TARGET_LOCAL_NED (the autopilot's setpoint: position, velocity and acceleration;
   followers read it from their leaders), MISSION_CURRENT, HOME_POSITION, SYSTEM_TIME
-  (time_boot_ms; time_unix_usec 0 unless `EndpointConfig.unix_time_offset_s`), GPS_RAW_INT
+  (time_boot_ms; time_unix_usec 0 unless `EndpointConfig.unix_epoch_us`), GPS_RAW_INT
   (a 3-D fix of 12 satellites at the true position), VFR_HUD (airspeed = ground speed: no
   wind), BATTERY_STATUS (with a battery: `vehicle.battery`; SYS_STATUS then carries its
   voltage, current and remaining charge). Rates against PX4 SITL's: README "The MAVLink
@@ -414,11 +414,12 @@ class EndpointConfig:
     uid: int = 0
     vendor_id: int = VENDOR_ID
     product_id: int = PRODUCT_ID
-    unix_time_offset_s: float | None = None
-    """SYSTEM_TIME.time_unix_usec = (t_s + this) s when the vehicle's clock has a known UNIX
-    epoch (a `sim run` vehicle: the run's epoch, so a GCS reads the same dates as the run's
-    MCAP); None (a host without one): 0, "unknown", as the MAVLink spec allows and as PX4
-    does before it has a GPS time."""
+    unix_epoch_us: int | None = None
+    """SYSTEM_TIME.time_unix_usec = this + round(t_s * 1e6), in integer microseconds, when
+    the vehicle's clock has a known UNIX epoch (a `sim run` vehicle: the run's epoch // 1000,
+    so a GCS reads the same dates as the run's MCAP; integers, because a float sum with a
+    1.7e15 us epoch rounds differently from run to run); None (a host without one): 0,
+    "unknown", as the MAVLink spec allows and as PX4 does before it has a GPS time."""
     command_replay_window_s: float = 3.0
     """A retransmitted command (confirmation > 0) within this window is answered, not redone."""
     change_heartbeat_repeats: int = 3
@@ -1433,8 +1434,8 @@ class VehicleEndpoint:
         )
 
     def _system_time(self) -> MavlinkMessage:
-        offset = self.config.unix_time_offset_s
-        unix_us = 0 if offset is None else max(0, round((self._state.t_s + offset) * 1e6))
+        epoch_us = self.config.unix_epoch_us
+        unix_us = 0 if epoch_us is None else max(0, epoch_us + round(self._state.t_s * 1e6))
         return mav.MAVLink_system_time_message(unix_us, self._time_boot_ms())
 
     def _gps_raw_int(self) -> MavlinkMessage:

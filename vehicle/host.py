@@ -253,7 +253,7 @@ class VehicleHost:
                     mission=cfg.mission,
                     uid=cfg.sysid,
                     limits=limits,
-                    unix_time_offset_s=None if epoch_ns is None else epoch_ns / 1e9,
+                    unix_epoch_us=None if epoch_ns is None else epoch_ns // 1000,
                 ),
                 autopilot,
                 kinematic_state(self._states[index], self._t_s),

@@ -215,10 +215,20 @@ def test_added_streams_and_their_default_rates() -> None:
 
 
 def test_system_time_with_a_known_epoch() -> None:
-    endpoint, _ = make_endpoint(unix_time_offset_s=1_700_000_000.0)
+    endpoint, _ = make_endpoint(unix_epoch_us=1_700_000_000_000_000)
     rig = Rig(endpoint)
     st = of_type(rig.step(0.0), "SYSTEM_TIME")[0]
     assert st.time_unix_usec == 1_700_000_000_000_000
+    # integer microseconds: every epoch exactly (a float sum (t_s + epoch_s) * 1e6 rounds
+    # some epochs off by 1 us, so two runs' SYSTEM_TIME minus their epochs differed)
+    for epoch_us in (1_766_700_336_781_679, 1_766_400_987_654_321, 1_766_399_999_999_999):
+        endpoint, _ = make_endpoint(unix_epoch_us=epoch_us)
+        rig = Rig(endpoint)
+        times = [round(0.1 * k, 1) for k in range(0, 80)]
+        sent = [(t, m) for t in times for m in of_type(rig.step(t), "SYSTEM_TIME")]
+        assert len(sent) >= 7
+        for t, m in sent:
+            assert m.time_unix_usec - epoch_us == round(t * 1e6)
 
 
 def test_gps_raw_int_is_a_3d_fix_at_the_true_position() -> None:
@@ -365,3 +375,16 @@ def test_a_vehicle_accelerating_forward_pitches_nose_down_in_attitude() -> None:
     (att,) = of_type(endpoint.tick(1.0, state, None), "ATTITUDE")
     assert att.pitch == pytest.approx(-pitch, abs=1e-6)
     assert att.yaw == pytest.approx(math.pi / 2, abs=1e-6)  # facing east: heading 90 deg
+
+
+@pytest.mark.parametrize("sub_us_ns", [0, 499, 500, 999])
+def test_a_host_system_time_is_the_epoch_plus_simulated_time_exactly(sub_us_ns: int) -> None:
+    """SYSTEM_TIME = epoch_ns // 1000 + simulated us, whatever the epoch's sub-microsecond
+    part (a float sum rounded it up half the time, so two runs' SYSTEM_TIME minus their
+    epochs differed by 1 us and the deterministic-record test failed on fresh clones)."""
+    epoch_ns = 1_766_400_123_456_789_000 + sub_us_ns
+    host = VehicleHost([VehicleConfig(1)], epoch_ns=epoch_ns)
+    for _ in range(30):
+        host.run(0.1)
+        st = host.endpoint(1)._system_time()
+        assert st.time_unix_usec - epoch_ns // 1000 == round(host.t_s * 1e6)
