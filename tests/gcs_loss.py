@@ -23,11 +23,11 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 from tests.e2e.test_mavproxy import sequence_gaps, tlog_by_vehicle
+from tests.ports import tcp_port_accepts
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -46,15 +46,8 @@ def _udp_rcvbuf_errors() -> int:
 
 
 def _wait_for_port(port: int, timeout_s: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
-                return
-        except OSError:
-            if time.monotonic() > deadline:
-                raise SystemExit(f"error: no router on port {port} in {timeout_s} s") from None
-            time.sleep(0.1)
+    if not tcp_port_accepts(port, timeout_s):
+        raise SystemExit(f"error: no router on port {port} in {timeout_s} s")
 
 
 def one_run(scenario: Path, speed: float, work: Path) -> dict[str, Any]:

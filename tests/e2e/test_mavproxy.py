@@ -22,7 +22,6 @@ import itertools
 import json
 import queue
 import re
-import socket
 import subprocess
 import sys
 import threading
@@ -37,6 +36,7 @@ from pymavlink import mavutil
 from fleet_wire.mavlink import GeodeticHome, enu_to_geodetic
 from fleet_wire.signing import SigningKey, write_key_file
 from tests.e2e.test_world_clock import Proc, free_port
+from tests.ports import tcp_port_accepts
 from tests.scenarios_small import small_scenario_toml
 from vehicle.parameters import PARAMETERS
 
@@ -128,15 +128,8 @@ class Mavproxy:
 
 def wait_for_router(port: int) -> None:
     """Until the run's zenoh router accepts TCP connections on 127.0.0.1:port."""
-    deadline = time.monotonic() + TIMEOUT_S
-    while True:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
-                return
-        except OSError:
-            if time.monotonic() > deadline:
-                pytest.fail(f"no router on port {port} within {TIMEOUT_S} s")
-            time.sleep(0.1)  # polling a port for readiness (no process to ask yet)
+    if not tcp_port_accepts(port, TIMEOUT_S):
+        pytest.fail(f"no router on port {port} within {TIMEOUT_S} s")
 
 
 def tlog_by_vehicle(path: Path, n: int) -> dict[int, list[Any]]:
