@@ -71,6 +71,14 @@ COARSE_CELLS = 20_000
 
 _EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
 
+WEST, EAST, SOUTH, NORTH = (
+    "the bounds' west edge x_min_m",
+    "the bounds' east edge x_max_m",
+    "the bounds' south edge y_min_m",
+    "the bounds' north edge y_max_m",
+)
+"""How a refusal names the edges of the bounds (the disk and the gate proofs alike)."""
+
 
 @dataclass(frozen=True)
 class Incircle:
@@ -84,6 +92,12 @@ class Incircle:
         return np.asarray(self.weights @ triangle_xy_m, dtype=np.float64)
 
 
+def _area_m2(p: FloatArray) -> float:
+    """Area of the triangle p (3, 2), m^2."""
+    e1, e2 = p[1] - p[0], p[2] - p[0]
+    return 0.5 * abs(float(e1[0] * e2[1] - e1[1] * e2[0]))
+
+
 def incircle(triangle_xy_m: FloatArray) -> Incircle:
     """Incentre weights (side lengths opposite each vertex, normalised) and inradius 2A / P."""
     p = np.asarray(triangle_xy_m, dtype=np.float64)
@@ -94,10 +108,8 @@ def incircle(triangle_xy_m: FloatArray) -> Incircle:
             np.linalg.norm(p[0] - p[1]),
         ]
     )
-    e1, e2 = p[1] - p[0], p[2] - p[0]
-    area = 0.5 * abs(float(e1[0] * e2[1] - e1[1] * e2[0]))
     perimeter = float(sides.sum())
-    return Incircle(weights=sides / perimeter, radius_m=2.0 * area / perimeter)
+    return Incircle(weights=sides / perimeter, radius_m=2.0 * _area_m2(p) / perimeter)
 
 
 @dataclass(frozen=True)
@@ -142,10 +154,8 @@ class InfeasibilityProof:
 def triangle_width_m(triangle_xy_m: FloatArray) -> float:
     """Smallest altitude of a triangle (its minimum width), 2 A / longest side (m)."""
     p = np.asarray(triangle_xy_m, dtype=np.float64)
-    e1, e2 = p[1] - p[0], p[2] - p[0]
-    area = 0.5 * abs(float(e1[0] * e2[1] - e1[1] * e2[0]))
     longest = max(float(np.linalg.norm(p[i] - p[(i + 1) % 3])) for i in range(3))
-    return 2.0 * area / longest
+    return 2.0 * _area_m2(p) / longest
 
 
 def _zone_label(scenario: Scenario, index: int) -> str:
@@ -162,10 +172,10 @@ def _obstacles(
     points = shapely.points(gx.ravel(), gy.ravel())
     b = scenario.bounds
     out = [
-        Obstacle("the bounds' west edge x_min_m", gx - b.x_min_m, 0.0),
-        Obstacle("the bounds' east edge x_max_m", b.x_max_m - gx, 0.0),
-        Obstacle("the bounds' south edge y_min_m", gy - b.y_min_m, 0.0),
-        Obstacle("the bounds' north edge y_max_m", b.y_max_m - gy, 0.0),
+        Obstacle(WEST, gx - b.x_min_m, 0.0),
+        Obstacle(EAST, b.x_max_m - gx, 0.0),
+        Obstacle(SOUTH, gy - b.y_min_m, 0.0),
+        Obstacle(NORTH, b.y_max_m - gy, 0.0),
     ]
     for k, zone in enumerate(scenario.zones):
         d = shapely.distance(points, shapely.Polygon(zone)).reshape(gx.shape)
@@ -268,10 +278,10 @@ def _bounds_edges(scenario: Scenario) -> list[tuple[str, shapely.LineString]]:
     b = scenario.bounds
     x0, x1, y0, y1 = b.x_min_m, b.x_max_m, b.y_min_m, b.y_max_m
     return [
-        ("the bounds' west edge x_min_m", shapely.LineString([(x0, y0), (x0, y1)])),
-        ("the bounds' east edge x_max_m", shapely.LineString([(x1, y0), (x1, y1)])),
-        ("the bounds' south edge y_min_m", shapely.LineString([(x0, y0), (x1, y0)])),
-        ("the bounds' north edge y_max_m", shapely.LineString([(x0, y1), (x1, y1)])),
+        (WEST, shapely.LineString([(x0, y0), (x0, y1)])),
+        (EAST, shapely.LineString([(x1, y0), (x1, y1)])),
+        (SOUTH, shapely.LineString([(x0, y0), (x1, y0)])),
+        (NORTH, shapely.LineString([(x0, y1), (x1, y1)])),
     ]
 
 
@@ -331,10 +341,10 @@ def gate_proof(scenario: Scenario, lambda_min: float) -> InfeasibilityProof | No
         if clear_m < needed - 1e-9:
             candidates.append((clear_m, name_a, name_b, gate))
     for clear_m, name_a, name_b, gate in sorted(candidates, key=lambda c: c[0]):
-        cut = shapely.ops.split(free, _extended(gate, 1e-6))
-        pieces = [g for g in getattr(cut, "geoms", [cut]) if isinstance(g, shapely.Polygon)]
         if start.intersects(gate) or target.intersects(gate):
             continue
+        cut = shapely.ops.split(free, _extended(gate, 1e-6))
+        pieces = [g for g in getattr(cut, "geoms", [cut]) if isinstance(g, shapely.Polygon)]
         k_start, k_target = _piece_of(pieces, start), _piece_of(pieces, target)
         if k_start < 0 or k_target < 0 or k_start == k_target:
             continue

@@ -99,21 +99,29 @@ def test_missing_file_and_bad_arguments_exit_2(tmp_path: Path) -> None:
     _assert_one_line_error(_run("fly"), 2)
 
 
-def test_exhausted_search_exit_3(tmp_path: Path) -> None:
-    # the target moved 8 m east on a wider grid, behind a wall across the whole grid
-    wall = (
-        '\n[[no_fly_zones]]\nname = "wall"\n'
-        "vertices_xy_m = [[12.0, -1.0], [12.5, -1.0], [12.5, 13.0], [12.0, 13.0]]\n"
-    )
-    text = (
+def _east_behind(walls: str, extra_planner: str = "") -> str:
+    """The small scenario with its target moved 8 m east on a wider grid, behind `walls`
+    (TOML no-fly-zone tables), with `extra_planner` lines added to its [planner] table."""
+    return (
         small_scenario_toml(with_zone=False)
         .replace(
             "leaders_target_xy_m = [[14.0, 3.0], [14.0, 9.0], [9.0, 6.0]]",
             "leaders_target_xy_m = [[22.0, 3.0], [22.0, 9.0], [17.0, 6.0]]",
         )
         .replace("x_max_m = 16.0", "x_max_m = 24.0")
-        .replace("[[presence.bumps]]", wall + "\n[[presence.bumps]]")
+        .replace("[[presence.bumps]]", walls + "\n[[presence.bumps]]")
+        .replace("merge_collinear = true", "merge_collinear = true\n" + extra_planner)
     )
+
+
+def test_exhausted_search_exit_3(tmp_path: Path) -> None:
+    # behind a wall across the whole grid (refused before the search by planner.feasibility;
+    # the search itself would exhaust, see test_planner_optimality)
+    wall = (
+        '\n[[no_fly_zones]]\nname = "wall"\n'
+        "vertices_xy_m = [[12.0, -1.0], [12.5, -1.0], [12.5, 13.0], [12.0, 13.0]]\n"
+    )
+    text = _east_behind(wall)
     line = _assert_one_line_error(_run("plan", _write(tmp_path, text), "--out", tmp_path), 3)
     assert "no valid deformation" in line
 
@@ -129,16 +137,7 @@ def _through_a_gap(extra_planner: str) -> str:
         '\n[[no_fly_zones]]\nname = "wall_north"\n'
         "vertices_xy_m = [[12.0, 8.5], [12.5, 8.5], [12.5, 13.0], [12.0, 13.0]]\n"
     )
-    return (
-        small_scenario_toml(with_zone=False)
-        .replace(
-            "leaders_target_xy_m = [[14.0, 3.0], [14.0, 9.0], [9.0, 6.0]]",
-            "leaders_target_xy_m = [[22.0, 3.0], [22.0, 9.0], [17.0, 6.0]]",
-        )
-        .replace("x_max_m = 16.0", "x_max_m = 24.0")
-        .replace("[[presence.bumps]]", walls + "\n[[presence.bumps]]")
-        .replace("merge_collinear = true", "merge_collinear = true\n" + extra_planner)
-    )
+    return _east_behind(walls, extra_planner)
 
 
 def test_memory_limit_exit_3_names_the_limit(tmp_path: Path) -> None:
