@@ -60,6 +60,7 @@ from ground_station.errors import GroundStationError, NoValidDeformationError
 
 if TYPE_CHECKING:
     from ground_station.fleet.link_loss import LinkLossConfig
+    from ground_station.planner.result import SearchResult
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -89,6 +90,17 @@ def report_error(exc: BaseException) -> int:
 
 def _fmt(value: object, spec: str = ".4g") -> str:
     return "none" if value is None else format(value, spec)
+
+
+def _optimality(result: SearchResult) -> str:
+    """How good the plan is proven to be: optimal, or within cost / lower bound of it."""
+    if result.optimal:
+        return f"optimal ({result.mode} mode)"
+    return (
+        f"within {result.suboptimality_bound:.4f} x the optimum (cost / proven lower bound "
+        f"{result.proven_lower_bound:.4f}, anytime mode; first plan after "
+        f"{result.first_plan_s or 0.0:.3f} s)"
+    )
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -129,6 +141,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f" + presence {cost['flown']['presence']:.4f} (the merged trajectory, re-costed)",
         f"expansions    {result.expansions} ({result.successors_validated} successors validated)",
         f"planning time {result.planning_time_s:.3f} s",
+        f"optimality    {_optimality(result)}",
         f"lambda_min    {_fmt(safety['lambda_min'], '.4f')}, "
         f"min lambda_1 along plan {_fmt(safety['min_lambda1_along_plan'], '.4f')}",
         f"clearance     min {_fmt(safety['min_nfz_clearance_m'], '.3f')} m leading triangle, "

@@ -144,6 +144,12 @@ def build_plan_document(
             "presence": float(result.cost_presence),
             "flown": {"total": flown.total, "distance": flown.distance, "presence": flown.presence},
         },
+        "planner": {
+            "mode": result.mode,
+            "optimal": result.optimal,
+            "lower_bound": float(result.proven_lower_bound),
+            "suboptimality_bound": float(result.suboptimality_bound),
+        },
         "expansions": int(result.expansions),
         "successors_validated": int(result.successors_validated),
         "planning_time_s": float(result.planning_time_s),

@@ -80,13 +80,17 @@ class PlannerLimits:
     keeps its historical name); max_memory_mb: limit on the estimated storage of the open
     list and node table (astar.search_memory_bytes, entries times bytes per entry, 1 MB =
     2**20 bytes; default 2048), so a search stops with exit 3 instead of exhausting memory;
-    merge_collinear: merge consecutive steps with the same 6-D direction into one segment.
+    merge_collinear: merge consecutive steps with the same 6-D direction into one segment;
+    mode: "exact" (A*: the optimal plan or a refusal) or "anytime" (a valid plan within
+    anytime_budget_s CPU seconds with a proven bound cost / lower bound, planner.anytime).
     """
 
     max_expansions: int = 2_000_000
     time_limit_s: float = 60.0
     merge_collinear: bool = True
-    max_memory_mb: float = 2048.0  # last, so positional PlannerLimits(n, t, merge) still works
+    max_memory_mb: float = 2048.0  # after merge_collinear: positional PlannerLimits(n, t, merge)
+    mode: str = "exact"
+    anytime_budget_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -176,8 +180,8 @@ class Scenario:
 #                 max_climb_mps
 #   [home]        lat_deg, lon_deg, alt_m
 #   [planner]     max_expansions (node limit), time_limit_s (CPU seconds, not wall time),
-#                 max_memory_mb (search storage, default 2048), merge_collinear
-#                                                                   (optional, defaults)
+#                 max_memory_mb (search storage, default 2048), merge_collinear,
+#                 mode ("exact" or "anytime"), anytime_budget_s (CPU s)  (optional, defaults)
 #
 # Validation has two stages. The structural stage (pydantic, unknown keys forbidden, a string
 # is never a number, ints are accepted for floats, no inf/nan) runs on the whole file and then,
@@ -322,6 +326,8 @@ class _Planner(_Table):
     time_limit_s: Positive = PlannerLimits.time_limit_s  # CPU seconds (time.thread_time)
     max_memory_mb: Positive = PlannerLimits.max_memory_mb
     merge_collinear: Annotated[bool, Field(strict=True)] = PlannerLimits.merge_collinear
+    mode: Literal["exact", "anytime"] = "exact"
+    anytime_budget_s: Positive = PlannerLimits.anytime_budget_s  # CPU seconds
 
 
 class _File(_Table):
@@ -879,6 +885,8 @@ def parse_scenario(data: Mapping[str, Any], source: str) -> Scenario:
             time_limit_s=float(f.planner.time_limit_s),
             max_memory_mb=float(f.planner.max_memory_mb),
             merge_collinear=bool(f.planner.merge_collinear),
+            mode=str(f.planner.mode),
+            anytime_budget_s=float(f.planner.anytime_budget_s),
         ),
     )
 

@@ -10,15 +10,19 @@ sim/scenarios/bench/) one warm-up plan compiles/loads the numba kernels, then N 
 run. Planning time is the search's own wall time (SearchResult.planning_time_s, compilation
 excluded); plan_wall_s adds building the problem (the proofs of infeasibility, the heuristic
 tables). One JSON object per scenario is printed on stdout:
-    scenario, cost_model, n_uavs, dp_m, outcome ("optimal", or the refusal's reason with
-    plan_wall_s and detail, timed once), runs, plan_wall_s_median, planning_time_s_median,
-    planning_time_s_all, expansions, expansions_per_s, search_memory_mb (estimated node table
-    and open list at the end), heuristic_start, bound (1: exact),
+    scenario, cost_model, n_uavs, dp_m, mode (planner.mode: the file's, or --mode), outcome
+    ("optimal"; "bounded": an anytime plan not proven optimal within its budget; or the
+    refusal's reason with plan_wall_s and detail, timed once), runs, plan_wall_s_median,
+    planning_time_s_median, planning_time_s_all, first_plan_s_median (until the first valid
+    plan), expansions, expansions_per_s, search_memory_mb (estimated node table and open list
+    at the end), heuristic_start, lower_bound (proven), bound (cost / lower_bound, 1: optimal),
     successors_validated, successors_validated_per_s (median over runs), successors_generated,
     successors_generated_per_s (every generated move decided: off-grid, closed, pruned by the
     f-bound, or validated in full), batch_validated_per_s (the validity test alone: all 729
     moves of every configuration of the optimal path validated in full as one batch per
     configuration, repeated for BATCH_MIN_S seconds, median over runs), cost.
+With --baseline: baseline_outcome, baseline_wall_s (or baseline_wall_at_least_s when the
+uniform-cost search hit a limit), baseline_expansions, baseline_cost, speedup_vs_baseline.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import json
 import statistics
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -40,11 +45,15 @@ DEFAULT_SCENARIOS = (
 BATCH_MIN_S = 0.2
 
 
-def bench_planner(scenario_path: str | Path, runs: int) -> dict[str, Any]:
+def bench_planner(
+    scenario_path: str | Path, runs: int, mode: str | None = None, baseline: bool = False
+) -> dict[str, Any]:
     """Warm up once, then time `runs` plans of one scenario; returns the JSON record.
 
-    A scenario the planner refuses (proved infeasible, or a limit hit) is timed once and
-    reported with its outcome (the NoValidDeformationError reason) instead of a cost.
+    mode: planner.mode for the plans (None: the file's). A scenario the planner refuses
+    (proved infeasible, or a limit hit) is timed once and reported with its outcome (the
+    NoValidDeformationError reason) instead of a cost. baseline: also time one plain
+    uniform-cost search (`uniform_cost_baseline`).
     """
     from ground_station.errors import NoValidDeformationError
     from ground_station.planner.astar import build_problem, grid_indices, plan_deformation
@@ -53,12 +62,17 @@ def bench_planner(scenario_path: str | Path, runs: int) -> dict[str, Any]:
     if runs < 1:
         raise ValueError(f"runs must be >= 1 (got {runs})")
     scenario = load_scenario(scenario_path)
+    if mode is not None:
+        scenario = replace(scenario, planner=replace(scenario.planner, mode=mode))
     record: dict[str, Any] = {
         "scenario": str(scenario_path),
         "cost_model": scenario.cost_model,
         "n_uavs": scenario.n_uavs,
         "dp_m": scenario.dp_m,
+        "mode": scenario.planner.mode,
     }
+    if baseline:
+        record.update(uniform_cost_baseline(scenario))
     t0 = time.perf_counter()
     try:
         plan_deformation(scenario, progress=False)  # warm-up: compilation / cache load
@@ -81,11 +95,14 @@ def bench_planner(scenario_path: str | Path, runs: int) -> dict[str, Any]:
     states = grid_indices(problem, last.configurations_xy_m)
     batch_rates = [_batch_validation_rate(problem, states) for _ in range(runs)]
     record.update(
-        outcome="optimal",
+        outcome="optimal" if last.optimal else "bounded",
         runs=runs,
         plan_wall_s_median=statistics.median(walls),
         planning_time_s_median=statistics.median(times),
         planning_time_s_all=times,
+        first_plan_s_median=statistics.median(
+            r.planning_time_s if r.first_plan_s is None else r.first_plan_s for r in results
+        ),
         expansions=last.expansions,
         expansions_per_s=statistics.median(exp_rates),
         successors_validated=last.successors_validated,
@@ -96,9 +113,47 @@ def bench_planner(scenario_path: str | Path, runs: int) -> dict[str, Any]:
         search_memory_mb=last.search_memory_bytes / 2**20,
         cost=last.cost,
         heuristic_start=last.heuristic_start,
-        bound=1.0,  # exact A*: the cost is proven optimal (cost / lower bound = 1)
+        lower_bound=last.proven_lower_bound,
+        bound=last.suboptimality_bound,  # cost / proven lower bound: 1 when optimal
     )
+    if baseline and "baseline_wall_s" in record:
+        record["speedup_vs_baseline"] = record["baseline_wall_s"] / record["plan_wall_s_median"]
     return record
+
+
+def uniform_cost_baseline(scenario: Any) -> dict[str, Any]:
+    """One plain uniform-cost search (Dijkstra: the same search with h = 0, same moves, checks
+    and limits as the scenario's planner table): the straightforward baseline's outcome,
+    wall time, expansions and cost."""
+    import numpy as np
+
+    from ground_station.errors import NoValidDeformationError
+    from ground_station.planner.astar import build_problem, search
+
+    problem = build_problem(scenario)
+    blind = replace(problem, h_tables=np.zeros_like(problem.h_tables))
+    limits = scenario.planner
+    t0 = time.perf_counter()
+    try:
+        result = search(
+            blind,
+            max_expansions=limits.max_expansions,
+            time_limit_s=limits.time_limit_s,
+            max_memory_mb=limits.max_memory_mb,
+            progress=False,
+            cost_model_name=scenario.cost_model,
+        )
+    except NoValidDeformationError as exc:
+        return {
+            "baseline_outcome": exc.reason,
+            "baseline_wall_at_least_s": time.perf_counter() - t0,
+        }
+    return {
+        "baseline_outcome": "optimal",
+        "baseline_wall_s": time.perf_counter() - t0,
+        "baseline_expansions": result.expansions,
+        "baseline_cost": result.cost,
+    }
 
 
 def _batch_validation_rate(problem: Any, states: Any) -> float:
@@ -115,10 +170,12 @@ def _batch_validation_rate(problem: Any, states: Any) -> float:
             return n_done / elapsed
 
 
-def run_bench_planner(scenarios: Sequence[str | Path], runs: int) -> int:
+def run_bench_planner(
+    scenarios: Sequence[str | Path], runs: int, mode: str | None = None, baseline: bool = False
+) -> int:
     """Benchmark every scenario, one JSON line each on stdout; returns exit status 0."""
     for path in scenarios or DEFAULT_SCENARIOS:
-        print(json.dumps(bench_planner(path, runs)), flush=True)
+        print(json.dumps(bench_planner(path, runs, mode, baseline)), flush=True)
     return 0
 
 

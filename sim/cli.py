@@ -130,7 +130,20 @@ def build_parser() -> argparse.ArgumentParser:
     what = bench.add_subparsers(dest="target", required=True, parser_class=_SubParser)
     planner = what.add_parser("planner", help="A* planning time per scenario (JSON lines)")
     planner.add_argument("--runs", type=_positive_int, default=5, help="timed runs per scenario")
-    planner.add_argument("scenarios", nargs="*", help="scenario TOML files (default: case1, case2)")
+    planner.add_argument(
+        "--mode",
+        choices=("exact", "anytime"),
+        default=None,
+        help="planner.mode for every scenario (default: each file's own)",
+    )
+    planner.add_argument(
+        "--baseline",
+        action="store_true",
+        help="also time a plain uniform-cost search (h = 0, same limits) once per scenario",
+    )
+    planner.add_argument(
+        "scenarios", nargs="*", help="scenario TOML files (default: case1, case2, the suite)"
+    )
     decoder = what.add_parser("decoder", help="bus decoder frames/s against pymavlink's parser")
     decoder.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
     signing = what.add_parser(
@@ -497,4 +510,4 @@ def _dispatch(args: argparse.Namespace) -> int:
         return run_bench_signing(args.runs)
     if args.target == "host":
         return run_bench_host(args.runs)
-    return run_bench_planner(args.scenarios, args.runs)
+    return run_bench_planner(args.scenarios, args.runs, args.mode, args.baseline)

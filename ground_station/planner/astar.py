@@ -259,6 +259,7 @@ def _run_kernel(
     counters: IntArray,
     best_h_seen: FloatArray,
     max_expansions: int,
+    f_prune: float = math.inf,
 ) -> int:
     """One bounded call of the compiled search (see kernel.astar_run)."""
     return int(
@@ -268,35 +269,53 @@ def _run_kernel(
             float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
             p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
             p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA,
-            p.h_tables, max_expansions,
+            p.h_tables, max_expansions, f_prune,
         )
     )  # fmt: skip
 
 
-def search(
-    problem: SearchProblem,
-    *,
-    max_expansions: int,
-    time_limit_s: float,
-    max_memory_mb: float = 2048.0,
-    progress: bool | None = None,
-    cost_model_name: str = "exposure",
-    clock: PlanClock | None = None,
-) -> SearchResult:
-    """Run A* on a built problem. progress=None shows a line only on a terminal.
+@dataclass(frozen=True)
+class BoundedRun:
+    """How one bounded A* run ended: status (kernel.FOUND, EXHAUSTED, or RUNNING when a limit
+    stopped it), the node table and counters, cpu_s and wall_s of the search, the estimated
+    memory_bytes at the end, h0 = h(start), and lower_bound: the F of the last node expanded
+    (with a consistent heuristic every plan costs at least that, and at least h0)."""
 
-    time_limit_s is CPU seconds of this thread (`clock`, default time.thread_time, looked up at
-    each call); max_memory_mb
-    bounds `search_memory_bytes` of the node table and open list (1 MB = 2**20 bytes).
-    planning_time_s of the result stays the search's wall time.
-    """
-    p = problem
-    heap, nodes, counters, best_h_seen = _new_state()
+    status: int
+    nodes: Dict
+    counters: IntArray
+    cpu_s: float
+    wall_s: float
+    memory_bytes: int
+    h0: float
+    lower_bound: float
+
+
+def start_heuristic(p: SearchProblem) -> float:
+    """h(start); a search cannot succeed when it is infinite (a leader is walled in)."""
     h0 = float(kernel.heuristic(p.h_tables, p.start_idx))
     if not np.isfinite(h0):
         raise NoValidDeformationError(
             "search_exhausted", "a leader cannot reach its target around the no-fly zones"
         )
+    return h0
+
+
+def bounded_search(
+    problem: SearchProblem,
+    *,
+    max_expansions: int,
+    time_limit_s: float,
+    max_memory_mb: float,
+    progress: bool | None = None,
+    clock: PlanClock | None = None,
+    f_prune: float = math.inf,
+) -> BoundedRun:
+    """Run A* until it finds the target, exhausts the open list or hits a limit (the node
+    limit, the CPU seconds of `clock`, the estimated memory); f_prune: see kernel.astar_run."""
+    p = problem
+    heap, nodes, counters, best_h_seen = _new_state()
+    h0 = start_heuristic(p)
     start_key = int(kernel.encode(p.start_idx, 0, p.nx, p.ny, p.nt))
     nodes[start_key] = (0.0, h0, np.int64(-1), False)
     kernel.heap_push(heap, h0, h0, start_key)
@@ -325,7 +344,7 @@ def search(
             if chunk <= 0:
                 break
             before = int(counters[kernel.C_EXPANSIONS])
-            status = _run_kernel(p, heap, nodes, counters, best_h_seen, chunk)
+            status = _run_kernel(p, heap, nodes, counters, best_h_seen, chunk, f_prune)
             elapsed = clock() - t0
             memory_bytes = search_memory_bytes(len(nodes), int(counters[kernel.C_OPEN]))
             bar.update(int(counters[kernel.C_EXPANSIONS]) - before)
@@ -338,40 +357,88 @@ def search(
                 break
     finally:
         bar.close()
-    elapsed = clock() - t0
-    wall = time.perf_counter() - t0_wall
-    if status == kernel.FOUND:
-        return _result(p, nodes, counters, wall, h0, cost_model_name)
+    return BoundedRun(
+        status=status,
+        nodes=nodes,
+        counters=counters,
+        cpu_s=clock() - t0,
+        wall_s=time.perf_counter() - t0_wall,
+        memory_bytes=memory_bytes,
+        h0=h0,
+        lower_bound=max(h0, float(best_h_seen[1])),
+    )
+
+
+def search(
+    problem: SearchProblem,
+    *,
+    max_expansions: int,
+    time_limit_s: float,
+    max_memory_mb: float = 2048.0,
+    progress: bool | None = None,
+    cost_model_name: str = "exposure",
+    clock: PlanClock | None = None,
+) -> SearchResult:
+    """Run A* on a built problem. progress=None shows a line only on a terminal.
+
+    time_limit_s is CPU seconds of this thread (`clock`, default time.thread_time, looked up at
+    each call); max_memory_mb
+    bounds `search_memory_bytes` of the node table and open list (1 MB = 2**20 bytes).
+    planning_time_s of the result stays the search's wall time.
+    """
+    p = problem
+    run = bounded_search(
+        p,
+        max_expansions=max_expansions,
+        time_limit_s=time_limit_s,
+        max_memory_mb=max_memory_mb,
+        progress=progress,
+        clock=clock,
+    )
+    if run.status == kernel.FOUND:
+        return result_from_nodes(p, run.nodes, run.counters, run.wall_s, run.h0, cost_model_name)
+    raise limit_error(p, run, max_expansions, time_limit_s, max_memory_mb)
+
+
+def limit_error(
+    p: SearchProblem,
+    run: BoundedRun,
+    max_expansions: int,
+    time_limit_s: float,
+    max_memory_mb: float,
+) -> NoValidDeformationError:
+    """Why a bounded run ended without a plan, with its best partial progress."""
+    counters = run.counters
     best_idx = np.empty(6, dtype=np.int64)
     kernel.decode(int(counters[kernel.C_BEST_H_KEY]), p.nx, p.ny, p.nt, best_idx)
     best_h = float(kernel.heuristic(p.h_tables, best_idx))
     partial = (
         f"closest configuration reached: leaders at {p.positions(best_idx).round(3).tolist()} "
-        f"with cost-to-go >= {best_h:.3f} of {h0:.3f} at the start; "
-        f"{int(counters[kernel.C_EXPANSIONS])} expansions in {elapsed:.2f} s CPU "
-        f"({wall:.2f} s wall)"
+        f"with cost-to-go >= {best_h:.3f} of {run.h0:.3f} at the start; "
+        f"{int(counters[kernel.C_EXPANSIONS])} expansions in {run.cpu_s:.2f} s CPU "
+        f"({run.wall_s:.2f} s wall)"
     )
-    if status == kernel.EXHAUSTED:
-        raise NoValidDeformationError(
+    if run.status == kernel.EXHAUSTED:
+        return NoValidDeformationError(
             "search_exhausted",
             "every reachable valid configuration was expanded without reaching the target; "
             + partial,
         )
     if int(counters[kernel.C_EXPANSIONS]) >= max_expansions:
-        raise NoValidDeformationError("node_limit", f"node limit {max_expansions} hit; {partial}")
-    if memory_bytes > memory_limit_bytes:
-        raise NoValidDeformationError(
+        return NoValidDeformationError("node_limit", f"node limit {max_expansions} hit; {partial}")
+    if run.memory_bytes > max_memory_mb * 2**20:
+        return NoValidDeformationError(
             "memory_limit",
             f"memory limit {max_memory_mb:g} MB (planner.max_memory_mb) hit: the open list and "
-            f"node table hold an estimated {memory_bytes / 2**20:.1f} MB ({len(nodes)} nodes, "
-            f"{int(counters[kernel.C_OPEN])} open entries); {partial}",
+            f"node table hold an estimated {run.memory_bytes / 2**20:.1f} MB ({len(run.nodes)} "
+            f"nodes, {int(counters[kernel.C_OPEN])} open entries); {partial}",
         )
-    raise NoValidDeformationError(
+    return NoValidDeformationError(
         "time_limit", f"CPU time limit {time_limit_s:g} s (planner.time_limit_s) hit; {partial}"
     )
 
 
-def _result(
+def result_from_nodes(
     p: SearchProblem,
     nodes: Dict,
     counters: IntArray,
@@ -409,8 +476,21 @@ def _result(
 
 
 def plan_deformation(scenario: Scenario, *, progress: bool | None = None) -> SearchResult:
-    """Optimal leader-configuration sequence for a scenario (A*, bounded, never hangs)."""
+    """Optimal leader-configuration sequence for a scenario (A*, bounded, never hangs), or in
+    planner.mode "anytime" a valid one with a proven bound within the budget (planner.anytime)."""
     problem = build_problem(scenario)
+    if scenario.planner.mode == "anytime":
+        from ground_station.planner.anytime import plan_anytime
+
+        return plan_anytime(
+            problem,
+            budget_s=scenario.planner.anytime_budget_s,
+            max_expansions=scenario.planner.max_expansions,
+            time_limit_s=scenario.planner.time_limit_s,
+            max_memory_mb=scenario.planner.max_memory_mb,
+            progress=progress,
+            cost_model_name=scenario.cost_model,
+        )
     return search(
         problem,
         max_expansions=scenario.planner.max_expansions,

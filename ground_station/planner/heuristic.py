@@ -123,3 +123,86 @@ def leader_cost_to_go(
     goals = [int(node[i, j]) for i, j in goals_idx]
     dist = dijkstra(graph, directed=False, indices=goals)
     return np.ascontiguousarray(np.asarray(dist, dtype=np.float64).reshape(3, nx, ny))
+
+
+def follower_exposure_lower_bound(
+    xs_m: FloatArray,
+    ys_m: FloatArray,
+    zones: tuple[FloatArray, ...],
+    clearance_m: float,
+    alphas: FloatArray,
+    leaders_start_xy_m: FloatArray,
+    leaders_goal_xy_m: FloatArray,
+    bumps: FloatArray,
+    *,
+    zeta_h: float,
+    dt_s: float,
+) -> float:
+    """A lower bound of the followers' exposure cost over any valid plan (exposure model).
+
+    The search's heuristic drops the followers' share of the cost; for the anytime bound this
+    adds it back, one follower at a time (each is relaxed apart from the others). A follower
+    with weights alpha_i >= 0 (inside the leaders' triangle) moves at most one grid step dp
+    per axis per step, so its nearest grid node walks the 8-connected grid (rounding is
+    monotone); its segment of each step lies in the box of half-width 1.5 dp about that node,
+    so the step costs at least zeta_h dt times the least presence in the box (each bump at
+    its farthest corner, from either end of its path, as it is radially decreasing). Its
+    node stays clear of the zones by clearance - dp / sqrt(2) (the follower is inside the
+    hull, which clears them). A Dijkstra from every follower's target then bounds its cost to
+    go; the sum over followers is the bound (the leaders' own exposure is in h).
+    """
+    n_leaders = 3
+    followers = [i for i in range(n_leaders, alphas.shape[0]) if np.all(alphas[i] >= -1e-12)]
+    if not followers or bumps.shape[0] == 0 or zeta_h <= 0.0:
+        return 0.0
+    dp = float(xs_m[1] - xs_m[0])
+    nx, ny = xs_m.size, ys_m.size
+    gx, gy = np.meshgrid(xs_m, ys_m, indexing="ij")
+    floor = np.zeros((nx, ny))
+    r = 1.5 * dp
+    for k in range(bumps.shape[0]):
+        peak, x0, y0, vx, vy, sigma, cutoff, t0, t1 = bumps[k]
+        d_max = np.zeros((nx, ny))
+        for cx, cy in ((x0, y0), (x0 + vx * (t1 - t0), y0 + vy * (t1 - t0))):
+            for sx in (-r, r):
+                for sy in (-r, r):
+                    d_max = np.maximum(d_max, np.hypot(gx + sx - cx, gy + sy - cy))
+        s2 = (d_max / sigma) ** 2
+        cut = np.exp(-0.5 * cutoff**2)
+        floor += np.where(s2 < cutoff**2, peak * (np.exp(-0.5 * s2) - cut) / (1.0 - cut), 0.0)
+    step_cost = zeta_h * dt_s * np.minimum(floor, 1.0)
+    blocked = blocked_points(xs_m, ys_m, zones, max(clearance_m - dp / np.sqrt(2.0), 0.0))
+    node = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, weights = [], [], []
+    eps = 1e-9  # scipy's sparse graphs drop zero weights: every edge gets eps, removed below
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di == 0 and dj == 0:
+                continue
+            ia, ja = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+            ib, jb = ia + di, ja + dj
+            ok = (ib >= 0) & (ib < nx) & (jb >= 0) & (jb < ny)
+            ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
+            ok = ~blocked[ia, ja] & ~blocked[ib, jb]
+            ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
+            rows.append(node[ia, ja])
+            cols.append(node[ib, jb])
+            weights.append(step_cost[ia, ja] + eps)  # a step from a pays a's floor
+    graph = coo_matrix(
+        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(nx * ny, nx * ny),
+    ).tocsr()
+    starts = alphas[followers] @ leaders_start_xy_m
+    goals = alphas[followers] @ leaders_goal_xy_m
+
+    def nearest(xy: FloatArray) -> npt.NDArray[np.int64]:
+        i = np.clip(np.rint((xy[:, 0] - xs_m[0]) / dp), 0, nx - 1).astype(np.int64)
+        j = np.clip(np.rint((xy[:, 1] - ys_m[0]) / dp), 0, ny - 1).astype(np.int64)
+        return np.asarray(node[i, j], dtype=np.int64)
+
+    start_nodes, goal_nodes = nearest(starts), nearest(goals)
+    # distances to each target: Dijkstra from it on the reversed graph
+    dist = dijkstra(graph.T.tocsr(), directed=True, indices=goal_nodes)
+    to_go = dist[np.arange(len(followers)), start_nodes]
+    to_go = np.where(np.isfinite(to_go), to_go, 0.0)  # walled in: no claim (no bound)
+    return float(np.maximum(to_go - eps * nx * ny, 0.0).sum())

@@ -330,6 +330,83 @@ def validate_successors(
 
 
 @njit(cache=True)
+def bumps_near(
+    pc: FloatArray, dp: float, bump_reach: FloatArray, near_bump: npt.NDArray[np.bool_]
+) -> bool:  # pragma: no cover - compiled
+    """Which presence bumps can matter during one step from the triangle pc (3, 2): a box
+    test of each bump's reach against the area the leaders can reach in one grid step."""
+    bx0 = pc[:, 0].min() - dp
+    bx1 = pc[:, 0].max() + dp
+    by0 = pc[:, 1].min() - dp
+    by1 = pc[:, 1].max() + dp
+    any_bump = False
+    for b in range(bump_reach.shape[0]):
+        near_bump[b] = not (
+            bump_reach[b, 0] > bx1
+            or bump_reach[b, 1] < bx0
+            or bump_reach[b, 2] > by1
+            or bump_reach[b, 3] < by0
+        )
+        if near_bump[b]:
+            any_bump = True
+    return any_bump
+
+
+@njit(cache=True)
+def uav_positions(alphas: FloatArray, p: FloatArray, out: FloatArray) -> None:  # pragma: no cover
+    """out (N, 2): every UAV's position r_i = sum_l alpha_il P_l of leader positions p (3, 2)."""
+    for i in range(alphas.shape[0]):
+        out[i, 0] = alphas[i, 0] * p[0, 0] + alphas[i, 1] * p[1, 0] + alphas[i, 2] * p[2, 0]
+        out[i, 1] = alphas[i, 0] * p[0, 1] + alphas[i, 1] * p[1, 1] + alphas[i, 2] * p[2, 1]
+
+
+@njit(cache=True)
+def presence_step_cost(
+    pn: FloatArray,
+    rc: FloatArray,
+    pr_c0: float,
+    pr_c1: float,
+    pr_c2: float,
+    t_c: float,
+    alphas: FloatArray,
+    bumps: FloatArray,
+    cost_model: int,
+    zeta_h: float,
+    dt: float,
+    gl_s: FloatArray,
+    gl_w: FloatArray,
+    gl_beta: FloatArray,
+) -> float:  # pragma: no cover - compiled
+    """The human-presence part of one step's edge cost (paper notes 7), from the current UAV
+    positions rc (N, 2) at t_c to the leaders pn (3, 2) at t_c + dt.
+
+    exposure: zeta_h * dt * sum over UAVs of the time-average presence under it (3-point
+    Gauss-Legendre in s, positions at beta(s)); paper: zeta_h * sum_l |Pr(P_l,n, t_n) -
+    Pr(P_l,c, t_c)| with the current leaders' presence pr_c0..2 given.
+    """
+    if cost_model == COST_EXPOSURE:
+        exposure = 0.0
+        for q in range(gl_s.shape[0]):
+            beta = gl_beta[q]
+            tq = t_c + gl_s[q] * dt
+            acc = 0.0
+            for i in range(alphas.shape[0]):
+                xn = alphas[i, 0] * pn[0, 0] + alphas[i, 1] * pn[1, 0] + alphas[i, 2] * pn[2, 0]
+                yn = alphas[i, 0] * pn[0, 1] + alphas[i, 1] * pn[1, 1] + alphas[i, 2] * pn[2, 1]
+                xq = (1.0 - beta) * rc[i, 0] + beta * xn
+                yq = (1.0 - beta) * rc[i, 1] + beta * yn
+                acc += presence_at(bumps, xq, yq, tq)
+            exposure += gl_w[q] * acc
+        return zeta_h * dt * exposure
+    t_n = t_c + dt
+    return zeta_h * (
+        abs(presence_at(bumps, pn[0, 0], pn[0, 1], t_n) - pr_c0)
+        + abs(presence_at(bumps, pn[1, 0], pn[1, 1], t_n) - pr_c1)
+        + abs(presence_at(bumps, pn[2, 0], pn[2, 1], t_n) - pr_c2)
+    )
+
+
+@njit(cache=True)
 def astar_run(
     # search state (mutated across calls)
     heap: list[tuple[float, float, int]],  # numba typed List: the open list (F, h, key)
@@ -364,6 +441,7 @@ def astar_run(
     gl_beta: FloatArray,
     h_tables: FloatArray,
     max_expansions: int,
+    f_prune: float,
 ) -> int:  # pragma: no cover - compiled
     """Partial-expansion A* (Yoshizumi, Miura and Ishida, AAAI 2000).
 
@@ -376,6 +454,10 @@ def astar_run(
     order and the optimal cost are those of A*. The band bounds how many times a node is
     re-expanded (about (max f - F) / band) where exact withheld levels would re-expand it
     once per distinct successor f.
+
+    f_prune: the cost of a plan already known (anytime mode; inf: none). A successor whose
+    f (or lower bound f_lo) reaches it cannot lead to a cheaper plan and is dropped, so an
+    open list that empties proves that plan optimal.
     """
     n_uav = alphas.shape[0]
     n_bumps = bumps.shape[0]
@@ -429,29 +511,9 @@ def astar_run(
         lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
 
         # Which presence bumps can matter during this step (box test on the reachable area).
-        any_bump = False
-        if zeta_h > 0.0:
-            bx0 = pc[:, 0].min() - dp
-            bx1 = pc[:, 0].max() + dp
-            by0 = pc[:, 1].min() - dp
-            by1 = pc[:, 1].max() + dp
-            for b in range(n_bumps):
-                near_bump[b] = not (
-                    bump_reach[b, 0] > bx1
-                    or bump_reach[b, 1] < bx0
-                    or bump_reach[b, 2] > by1
-                    or bump_reach[b, 3] < by0
-                )
-                if near_bump[b]:
-                    any_bump = True
+        any_bump = zeta_h > 0.0 and bumps_near(pc, dp, bump_reach, near_bump)
         if any_bump:
-            for i in range(n_uav):
-                rc[i, 0] = (
-                    alphas[i, 0] * pc[0, 0] + alphas[i, 1] * pc[1, 0] + alphas[i, 2] * pc[2, 0]
-                )
-                rc[i, 1] = (
-                    alphas[i, 0] * pc[0, 1] + alphas[i, 1] * pc[1, 1] + alphas[i, 2] * pc[2, 1]
-                )
+            uav_positions(alphas, pc, rc)
         pr_c0 = 0.0
         pr_c1 = 0.0
         pr_c2 = 0.0
@@ -484,6 +546,8 @@ def astar_run(
                 dist += step_len[(moves[m, 2 * l] + 1) * 3 + (moves[m, 2 * l + 1] + 1)]
             g_lo = g_c + zeta_s * dp * dist  # presence cost >= 0
             f_lo = g_lo + h_n
+            if f_lo >= f_prune - tol:
+                continue  # no cheaper than the known plan, whatever its presence cost
             if f_lo > f_bound:
                 # Withheld whatever its presence cost. Its lower bound f_lo is enough to
                 # re-queue the parent no later than needed, so it is not validated now.
@@ -520,39 +584,16 @@ def astar_run(
             # ---- edge cost (paper notes 7) ---------------------------------------------
             cost = zeta_s * dp * dist
             if any_bump:
-                if cost_model == COST_EXPOSURE:
-                    exposure = 0.0
-                    for q in range(gl_s.shape[0]):
-                        beta = gl_beta[q]
-                        tq = t_c + gl_s[q] * dt
-                        acc = 0.0
-                        for i in range(n_uav):
-                            xn = (
-                                alphas[i, 0] * pn[0, 0]
-                                + alphas[i, 1] * pn[1, 0]
-                                + alphas[i, 2] * pn[2, 0]
-                            )
-                            yn = (
-                                alphas[i, 0] * pn[0, 1]
-                                + alphas[i, 1] * pn[1, 1]
-                                + alphas[i, 2] * pn[2, 1]
-                            )
-                            xq = (1.0 - beta) * rc[i, 0] + beta * xn
-                            yq = (1.0 - beta) * rc[i, 1] + beta * yn
-                            acc += presence_at(bumps, xq, yq, tq)
-                        exposure += gl_w[q] * acc
-                    cost += zeta_h * dt * exposure
-                else:
-                    t_n = t_c + dt
-                    cost += zeta_h * (
-                        abs(presence_at(bumps, pn[0, 0], pn[0, 1], t_n) - pr_c0)
-                        + abs(presence_at(bumps, pn[1, 0], pn[1, 1], t_n) - pr_c1)
-                        + abs(presence_at(bumps, pn[2, 0], pn[2, 1], t_n) - pr_c2)
-                    )
+                cost += presence_step_cost(
+                    pn, rc, pr_c0, pr_c1, pr_c2, t_c, alphas, bumps, cost_model, zeta_h, dt,
+                    gl_s, gl_w, gl_beta,
+                )  # fmt: skip
             g_n = g_c + cost
             if g_n >= g_old - tol:
                 continue
             f_n = g_n + h_n
+            if f_n >= f_prune - tol:
+                continue
             if f_n > f_bound:
                 withheld = min(withheld, f_n)
                 continue

@@ -35,6 +35,9 @@ KEYS = {
     "search_memory_mb",
     "heuristic_start",
     "bound",
+    "mode",
+    "first_plan_s_median",
+    "lower_bound",
 }
 
 

@@ -91,7 +91,9 @@ class Mavproxy:
             try:
                 line = self.lines.get(timeout=max(0.0, deadline - time.monotonic()))
             except queue.Empty:
-                pytest.fail(f"MAVProxy: no line matching {pattern!r} in {timeout_s} s")
+                tail = "".join(self.console[-30:])
+                pytest.fail(f"MAVProxy: no line matching {pattern!r} in {timeout_s} s; last "
+                            f"lines:\n{tail}")  # fmt: skip
             if line is None:
                 pytest.fail(f"MAVProxy exited before {pattern!r}: {''.join(self.console)}")
             match = re.search(pattern, line)
@@ -191,6 +193,10 @@ def flight(procs: list[Proc], tmp_path: Path) -> Iterator[tuple[Path, int, int, 
     yield log_dir, trusted_port, read_only_port, run, bridges[1]
 
 
+TIME_ANSWER = r"(\w{3} \w{3} [ \d]\d \d\d:\d\d:\d\d \d{4}) \((.+)\)|(No SYSTEM_TIME)"
+"""MAVProxy's answer to `time`: "<SYSTEM_TIME as ctime> (<its own clock>)", or that it has none."""
+
+
 def test_mavproxy_shows_the_flight_through_the_bridges(
     flight: tuple[Path, int, int, Proc, Proc], tmp_path: Path
 ) -> None:
@@ -236,11 +242,19 @@ def test_mavproxy_shows_the_flight_through_the_bridges(
         assert not any("FTP: request timed out" in line for line in trusted.console)
 
         # SYSTEM_TIME: the run's epoch + simulated time, which real time keeps near the clock
-        trusted.send("time")
-        told = trusted.expect(r"(\w{3} \w{3} [ \d]\d \d\d:\d\d:\d\d \d{4}) \((.+)\)")
-        vehicle_s, gcs_s = (time.mktime(time.strptime(t, "%c")) for t in told.groups())
+        # `time` reads the last SYSTEM_TIME (1 Hz of simulated time) of the vehicle MAVProxy
+        # locked onto: typed right after attaching it can come before the first one ("No
+        # SYSTEM_TIME time available", seen in CI), so it is asked again, once a second, until
+        # SYSTEM_TIME has arrived.
+        for _ in range(30):
+            trusted.send("time")
+            told = trusted.expect(TIME_ANSWER)
+            if told.group(3) is None:
+                break
+            time.sleep(1.0)
+        assert told.group(3) is None, "MAVProxy never had a SYSTEM_TIME in 30 s"
+        vehicle_s, gcs_s = (time.mktime(time.strptime(t, "%c")) for t in told.groups()[:2])
         assert abs(vehicle_s - gcs_s) < 60.0, told.group(0)
-        assert not any("No SYSTEM_TIME" in line for line in trusted.console)
 
         assert run.wait(TIMEOUT_S * 2) == 0, run.stderr()  # mission complete, landed
         assert any(line.startswith("fly: OK") for line in run.stdout), run.stdout

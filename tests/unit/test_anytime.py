@@ -1,0 +1,155 @@
+"""The anytime mode (planner.anytime, planner.shape_family): every plan valid, every bound proven.
+
+Against the independent uniform-cost search of tests.reference_planner on instances small
+enough for it: the shape family's plan passes the reference's own move checks and costs what
+the reference says, never less than the optimum; the anytime result's lower bound never
+exceeds the optimum; the followers' exposure bound plus h0 never exceeds it either. On the
+suite's hard instances the anytime mode returns a valid plan within its budget.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground_station.errors import NoValidDeformationError
+from ground_station.planner import kernel
+from ground_station.planner.anytime import followers_lower_bound, plan_anytime
+from ground_station.planner.astar import build_problem, grid_indices, search
+from ground_station.planner.shape_family import build_family, family_plan
+from ground_station.scenario import load_scenario
+from tests.reference_planner import Reference, uniform_cost_search
+from tests.unit.test_planner_optimality import INSTANCES, UCS_NODE_LIMIT, small_scenario
+
+pytestmark = pytest.mark.unit
+
+BENCH = Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "bench"
+
+
+def test_family_holds_the_exact_start_and_target_shapes() -> None:
+    start = np.array([0, 0, 15, 10, 0, 20], dtype=np.int64)
+    goal = np.array([70, 5, 85, 15, 70, 25], dtype=np.int64)
+    family = build_family(start, goal, lambda_min=0.6)
+    s = family.shapes[family.start_shape].reshape(3, 2) + family.start_ref
+    g = family.shapes[family.goal_shape].reshape(3, 2) + family.goal_ref
+    np.testing.assert_array_equal(s.ravel(), start)
+    np.testing.assert_array_equal(g.ravel(), goal)
+    # neighbours are symmetric: a move and its reverse
+    for i, row in enumerate(family.neighbours):
+        for j in row[row >= 0]:
+            assert i in family.neighbours[j]
+
+
+@pytest.mark.parametrize(("seed", "cost_model", "zone", "bump"), INSTANCES)
+def test_anytime_plans_and_bounds_are_true_on_small_instances(
+    seed: int, cost_model: str, zone: bool, bump: str | None
+) -> None:
+    scenario = small_scenario(seed, cost_model, zone, bump)
+    ref = Reference(scenario)
+    optimum, _ = uniform_cost_search(ref, UCS_NODE_LIMIT)
+    problem = build_problem(scenario)
+    plan = family_plan(problem)
+    if plan is not None:
+        conf = np.array([problem.positions(idx) for idx in plan.configurations_idx])
+        np.testing.assert_allclose(conf[0], scenario.leaders_initial, atol=1e-9)
+        np.testing.assert_allclose(conf[-1], scenario.leaders_target, atol=1e-9)
+        # every move re-checked by the reference, and costed the same
+        assert ref.path_cost(conf) == pytest.approx(plan.cost, rel=1e-9, abs=1e-12)
+        assert plan.cost >= optimum - 1e-9
+    # a budget of no time at all: the result is the family's plan or the exact one, and its
+    # lower bound is a lower bound
+    result = plan_anytime(
+        problem,
+        budget_s=0.0,
+        max_expansions=100_000,
+        time_limit_s=60.0,
+        max_memory_mb=512.0,
+        progress=False,
+        cost_model_name=cost_model,
+    )
+    assert result.mode == "anytime"
+    assert result.proven_lower_bound <= optimum + 1e-9
+    assert result.cost >= optimum - 1e-9
+    assert ref.path_cost(result.configurations_xy_m) == pytest.approx(result.cost, rel=1e-9)
+    # with the budget to finish, the anytime mode is exact
+    full = plan_anytime(
+        problem,
+        budget_s=60.0,
+        max_expansions=100_000,
+        time_limit_s=60.0,
+        max_memory_mb=512.0,
+        progress=False,
+        cost_model_name=cost_model,
+    )
+    assert full.optimal and full.suboptimality_bound == 1.0
+    assert full.cost == pytest.approx(optimum, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", [1, 3, 5, 11])
+def test_followers_exposure_bound_is_admissible(seed: int) -> None:
+    scenario = small_scenario(seed, "exposure", zone=seed % 2 == 1, bump="static")
+    scenario = dataclasses.replace(scenario, zeta_h=5.0)
+    problem = build_problem(scenario)
+    exact = search(problem, max_expansions=100_000, time_limit_s=60.0, progress=False)
+    lower = followers_lower_bound(problem)
+    assert lower > 0.0 if seed in (1, 11) else lower >= 0.0  # seeds 1, 11: a follower must pay
+    assert exact.heuristic_start + lower <= exact.cost + 1e-9
+
+
+def test_followers_bound_is_zero_for_the_paper_model() -> None:
+    problem = build_problem(small_scenario(3, "paper", True, "static"))
+    assert problem.cost_model == kernel.COST_PAPER
+    assert followers_lower_bound(problem) == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["gate31_paper", "gate58_exposure", "walkers2_exposure"])
+def test_hard_instances_get_a_valid_plan_within_the_budget(name: str) -> None:
+    """The suite's hard instances: a plan, valid move by move (the batch validity test of the
+    search itself), from start to target, with cost >= lower bound >= h0."""
+    scenario = load_scenario(BENCH / f"{name}.toml")
+    assert scenario.planner.mode == "anytime"
+    problem = build_problem(scenario)
+    result = plan_anytime(
+        problem,
+        budget_s=scenario.planner.anytime_budget_s,
+        max_expansions=scenario.planner.max_expansions,
+        time_limit_s=scenario.planner.time_limit_s,
+        max_memory_mb=scenario.planner.max_memory_mb,
+        progress=False,
+        cost_model_name=scenario.cost_model,
+    )
+    idx = grid_indices(problem, result.configurations_xy_m)
+    np.testing.assert_array_equal(idx[0], problem.start_idx)
+    np.testing.assert_array_equal(idx[-1], problem.goal_idx)
+    moves = {tuple(m): k for k, m in enumerate(problem.moves)}
+    from ground_station.planner.astar import validate_all_successors
+
+    valid = validate_all_successors(problem, idx[:-1])
+    for k, (a, b) in enumerate(itertools.pairwise(idx)):
+        assert valid[k, moves[tuple(b - a)]], f"step {k} invalid"
+    assert result.cost >= result.proven_lower_bound >= result.heuristic_start - 1e-9
+    assert np.isfinite(result.suboptimality_bound)
+
+
+def test_anytime_without_any_plan_is_refused_like_exact(monkeypatch: pytest.MonkeyPatch) -> None:
+    """When the family has no plan and the exact search hits a limit, the anytime mode refuses
+    with the exact search's reason, it does not return a partial plan."""
+    import ground_station.planner.anytime as anytime
+
+    monkeypatch.setattr(anytime, "family_plan", lambda problem: None)
+    problem = build_problem(small_scenario(4, "exposure", False, None))
+    with pytest.raises(NoValidDeformationError) as err:
+        plan_anytime(
+            problem,
+            budget_s=0.0,
+            max_expansions=1,
+            time_limit_s=60.0,
+            max_memory_mb=512.0,
+            progress=False,
+        )
+    assert err.value.reason == "node_limit"
