@@ -7,12 +7,12 @@ compiled kernel runs in the calling thread, so other load on the machine does no
 it never hangs. The node limit is the deterministic one: the same file hits it at the same
 expansion, with the same partial result, on any machine; the CPU time limit is
 load-independent but not bit-for-bit reproducible across machines. All three are checked
-between kernel slices (every CHUNK_EXPANSIONS expansions). A search that cannot succeed ends with
-`NoValidDeformationError` saying why: the target violates lambda_min, the target (or start)
-is inside an inflated no-fly zone, no formation that lambda_min allows can get from start to
-target (proved before the search by planner.feasibility, naming the blocking zones), the
-reachable space is exhausted, or a limit was hit (with
-the best partial progress: the configuration closest to the target by the heuristic).
+between kernel slices (32 expansions, doubling up to CHUNK_EXPANSIONS). A search that cannot
+succeed ends with `NoValidDeformationError` saying why: the target violates lambda_min, the
+target (or start) is inside an inflated no-fly zone, no formation that lambda_min allows can
+get from start to target (proved before the search by planner.feasibility, naming the
+blocking zones), the reachable space is exhausted, or a limit was hit (with the best partial
+progress: the configuration closest to the target by the heuristic).
 On a terminal, searches longer than a second show a progress line (expansions, best f,
 open-list size, elapsed).
 """
@@ -51,6 +51,12 @@ IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
 CHUNK_EXPANSIONS = 2000
+"""Expansions per kernel call between two limit checks, once the search is under way."""
+
+FIRST_CHUNK_EXPANSIONS = 32
+"""The first call's expansions; each later call doubles it up to CHUNK_EXPANSIONS, so a short
+CPU budget (the anytime mode's) is checked within a few ms even where expansions are slow
+(the expansion order, and so the result, does not depend on the slicing)."""
 
 BYTES_PER_NODE = 128
 """Upper estimate of one node-table entry (numba typed Dict int64 -> (g, F, parent, closed)):
@@ -338,9 +344,12 @@ def bounded_search(
     status = kernel.RUNNING
     memory_limit_bytes = max_memory_mb * 2**20
     memory_bytes = 0
+    slice_size = FIRST_CHUNK_EXPANSIONS
     try:
         while True:
-            chunk = min(CHUNK_EXPANSIONS, max_expansions - int(counters[kernel.C_EXPANSIONS]))
+            done = int(counters[kernel.C_EXPANSIONS])
+            chunk = min(slice_size, CHUNK_EXPANSIONS, max_expansions - done)
+            slice_size *= 2
             if chunk <= 0:
                 break
             before = int(counters[kernel.C_EXPANSIONS])

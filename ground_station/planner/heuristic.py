@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -146,10 +147,11 @@ def follower_exposure_lower_bound(
     per axis per step, so its nearest grid node walks the 8-connected grid (rounding is
     monotone); its segment of each step lies in the box of half-width 1.5 dp about that node,
     so the step costs at least zeta_h dt times the least presence in the box (each bump at
-    its farthest corner, from either end of its path, as it is radially decreasing). Its
-    node stays clear of the zones by clearance - dp / sqrt(2) (the follower is inside the
-    hull, which clears them). A Dijkstra from every follower's target then bounds its cost to
-    go; the sum over followers is the bound (the leaders' own exposure is in h).
+    its farthest corner, from either end of its path, as it is radially decreasing). The
+    node's cell must hold a point epsilon + delta from every zone and inside the bounds (the
+    follower is inside the leaders' hull, which clears the zones: `_follower_blocked`). A
+    Dijkstra from every follower's target then bounds its cost to go; the sum over the
+    followers is the bound (the leaders' own exposure is in h).
     """
     n_leaders = 3
     followers = [i for i in range(n_leaders, alphas.shape[0]) if np.all(alphas[i] >= -1e-12)]
@@ -171,7 +173,7 @@ def follower_exposure_lower_bound(
         cut = np.exp(-0.5 * cutoff**2)
         floor += np.where(s2 < cutoff**2, peak * (np.exp(-0.5 * s2) - cut) / (1.0 - cut), 0.0)
     step_cost = zeta_h * dt_s * np.minimum(floor, 1.0)
-    blocked = blocked_points(xs_m, ys_m, zones, max(clearance_m - dp / np.sqrt(2.0), 0.0))
+    blocked = _follower_blocked(xs_m, ys_m, zones, clearance_m)
     node = np.arange(nx * ny).reshape(nx, ny)
     rows, cols, weights = [], [], []
     eps = 1e-9  # scipy's sparse graphs drop zero weights: every edge gets eps, removed below
@@ -206,3 +208,23 @@ def follower_exposure_lower_bound(
     to_go = dist[np.arange(len(followers)), start_nodes]
     to_go = np.where(np.isfinite(to_go), to_go, 0.0)  # walled in: no claim (no bound)
     return float(np.maximum(to_go - eps * nx * ny, 0.0).sum())
+
+
+def _follower_blocked(
+    xs_m: FloatArray, ys_m: FloatArray, zones: tuple[FloatArray, ...], clearance_m: float
+) -> npt.NDArray[np.bool_]:
+    """(nx, ny) grid points that cannot be a follower's nearest node: every point of the
+    node's cell (half-width dp / 2, clipped to the grid's bounds, where the leaders' hull and
+    so every follower stays) is closer than clearance_m to the no-fly zones."""
+    nx, ny = xs_m.size, ys_m.size
+    if not zones:
+        return np.zeros((nx, ny), dtype=bool)
+    half = 0.5 * float(xs_m[1] - xs_m[0])
+    gx, gy = np.meshgrid(xs_m, ys_m, indexing="ij")
+    x0 = np.maximum(gx - half, xs_m[0])
+    x1 = np.minimum(gx + half, xs_m[-1])
+    y0 = np.maximum(gy - half, ys_m[0])
+    y1 = np.minimum(gy + half, ys_m[-1])
+    cells = shapely.box(x0.ravel(), y0.ravel(), x1.ravel(), y1.ravel())
+    keep_out = shapely.union_all([shapely.Polygon(z).buffer(clearance_m) for z in zones])
+    return np.asarray(shapely.covers(keep_out, cells).reshape(nx, ny), dtype=bool)

@@ -15,10 +15,10 @@ lambda_1 = s times the blend's, Theorem 1's con2). Two kinds of move:
 
 Every unit move is validated and costed exactly as in the full search (kernel._segment_valid,
 kernel.presence_step_cost), so a path found here is a valid plan of the full problem and its
-cost an upper bound of the optimum. A* over the slice, with the full problem's admissible
-heuristic, returns the family's cheapest plan when presence is static; with moving presence
-each step is costed at the time the path reaches it (label-setting over (cell, shape): valid,
-not always the family's best, and it never waits).
+cost an upper bound of the optimum. Weighted A* over the slice (f = g + FAMILY_WEIGHT h, with
+the full problem's admissible heuristic h) returns a plan within FAMILY_WEIGHT of the family's
+cheapest when presence is static; with moving presence each step is costed at the time the
+path reaches it (label-setting over (cell, shape): valid, and it never waits).
 
 This is what makes narrow gates fast: the exact search's open list fills with configurations
 that each leader reaches optimally alone but that the gate blocks jointly; the family cannot
@@ -51,7 +51,7 @@ IntArray = npt.NDArray[np.int64]
 MAX_BLENDS = 8
 """At most this many blend steps from the start shape to the target shape."""
 
-N_ROTATIONS = 16
+N_ROTATIONS = 8
 """Rotations of the shape about its centroid, in steps of 360 / N_ROTATIONS degrees."""
 
 MAX_COMPRESSIONS = 6
@@ -59,6 +59,10 @@ MAX_COMPRESSIONS = 6
 
 FAMILY_EXPANSION_LIMIT = 400_000
 """Node limit of the family search."""
+
+FAMILY_WEIGHT = 1.5
+"""Weight w of the heuristic in the family search's f = g + w h: 1.5 finds the plans of the
+suite 1.5-6x faster than 1 (the family's best plan) at costs 0-6% higher (measured)."""
 
 
 @dataclass(frozen=True)
@@ -181,6 +185,7 @@ def family_astar(
     gl_beta: FloatArray,
     h_tables: FloatArray,
     max_expansions: int,
+    weight: float,
 ) -> tuple[IntArray, float, int]:  # pragma: no cover - compiled
     """A* over (reference cell, shape) states; state = (i * ny + j) * n_shapes + shape.
 
@@ -314,7 +319,7 @@ def family_astar(
             if h_new == np.inf:
                 continue
             table[new_state] = (g_new, np.int64(state), np.int64(steps_c + n_sub), False)
-            heapq.heappush(heap, (g_new + h_new, h_new, new_state))
+            heapq.heappush(heap, (g_new + weight * h_new, h_new, new_state))
     return np.zeros(0, dtype=np.int64), np.inf, expansions
 
 
@@ -338,7 +343,7 @@ def family_plan(problem: SearchProblem) -> FamilyPlan | None:
         float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
         p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
         p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA, p.h_tables,
-        FAMILY_EXPANSION_LIMIT,
+        FAMILY_EXPANSION_LIMIT, FAMILY_WEIGHT,
     )  # fmt: skip
     if chain_arr.size == 0:
         return None

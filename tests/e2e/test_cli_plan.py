@@ -177,3 +177,24 @@ def test_a_gate_too_narrow_is_refused_before_the_search(tmp_path: Path) -> None:
     assert "'wall_south'" in line and "'wall_north'" in line and "4.00 m wide" in line
     assert "passing would need lambda_1 <=" in line and "expansions" not in line
     assert not (tmp_path / "plan.json").exists()
+
+
+def test_anytime_plan_prints_and_writes_its_proven_bound(tmp_path: Path) -> None:
+    """A suite instance in anytime mode: a verified plan, and its bound on the terminal and in
+    plan.json (cost / lower bound >= 1, the lower bound at least h0)."""
+    scenario = REPO / "sim" / "scenarios" / "bench" / "gate31_paper.toml"
+    out = tmp_path / "out"
+    proc = _run("plan", scenario, "--out", out, "--no-figures", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "plan.json").read_text())
+    planner = doc["planner"]
+    assert planner["mode"] == "anytime"
+    assert planner["lower_bound"] <= doc["cost"]["total"] + 1e-9
+    assert planner["suboptimality_bound"] == pytest.approx(
+        doc["cost"]["total"] / planner["lower_bound"]
+    )
+    if planner["optimal"]:
+        assert "optimality    optimal (anytime mode)" in proc.stdout
+    else:
+        assert f"within {planner['suboptimality_bound']:.4f} x the optimum" in proc.stdout
+    assert doc["safety"]["min_lambda1_along_plan"] >= doc["safety"]["lambda_min"]

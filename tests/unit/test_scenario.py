@@ -155,6 +155,7 @@ def test_optional_tables_default() -> None:
     s = parse_scenario(data, "test")
     assert s.planner.max_expansions == 2_000_000 and s.planner.merge_collinear
     assert s.planner.time_limit_s == 60.0 and s.planner.max_memory_mb == 2048.0
+    assert s.planner.mode == "exact" and s.planner.anytime_budget_s == 1.0
     assert s.presence.bumps == ()
     assert s.no_fly_zones == ()
 
@@ -363,6 +364,8 @@ BAD: list[tuple[str, Callable[[dict[str, Any]], None], str, str]] = [
     ("zero_memory_limit", _set("planner.max_memory_mb", 0), "planner.max_memory_mb", "0"),
     ("negative_memory_limit", _set("planner.max_memory_mb", -1.5), "planner.max_memory_mb", "-1.5"),
     ("string_memory_limit", _set("planner.max_memory_mb", "2GB"), "planner.max_memory_mb", "'2GB'"),
+    ("unknown_planner_mode", _set("planner.mode", "fast"), "planner.mode", "'fast'"),
+    ("zero_anytime_budget", _set("planner.anytime_budget_s", 0), "planner.anytime_budget_s", "0"),
     ("latitude", _set("home.lat_deg", 95.0), "home.lat_deg", "95.0"),
     ("empty_name", _set("name", ""), "name", "''"),
 ]
