@@ -27,19 +27,38 @@ import time
 from dataclasses import replace
 
 import numpy as np
+import numpy.typing as npt
 
 from ground_station.planner import kernel
 from ground_station.planner.astar import (
     PlanClock,
     SearchProblem,
     bounded_search,
+    grid_indices,
     limit_error,
     result_from_nodes,
     search_memory_bytes,
 )
-from ground_station.planner.heuristic import follower_exposure_lower_bound
+from ground_station.planner.heuristic import FollowersToGo, follower_cost_to_go
 from ground_station.planner.result import SearchResult
 from ground_station.planner.shape_family import family_plan
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+SQRT2 = math.sqrt(2.0)
+
+PROOF_SHARE = 0.3
+"""Share of the budget the exact search has to find the optimum before the windows start."""
+
+WINDOW_STEPS = 8
+"""Steps of the plan one local search replaces (the windows overlap by half)."""
+
+WINDOW_EXPANSIONS = 3000
+"""Node limit of one window's search."""
+
+WINDOW_MEMORY_MB = 256.0
+"""Memory limit of one window's search."""
 
 
 def plan_anytime(
@@ -61,46 +80,59 @@ def plan_anytime(
         clock = time.thread_time
     t0 = clock()
     t0_wall = time.perf_counter()
-    first = family_plan(p)
+    to_go = followers_to_go(p)
+    first = family_plan(p, to_go)
     first_plan_s = time.perf_counter() - t0_wall
     upper = math.inf if first is None else first.cost
-    # with a plan in hand the exact search only tightens the bound, within the budget; without
-    # one it is the only way to a plan, up to the scenario's own CPU time limit
-    limit_s = min(budget_s, time_limit_s) if first is not None else time_limit_s
-    remaining_s = max(0.0, limit_s - (clock() - t0))
+    # With a plan in hand the exact search tries for the optimum with a share of the budget
+    # (all of it under moving presence, where the windows below do not apply), the windows
+    # improve the plan with the rest; without a plan the exact search is the only way to one,
+    # up to the scenario's own CPU time limit.
+    budget_s = min(budget_s, time_limit_s)
+    if first is None:
+        proof_s = time_limit_s
+    elif p.time_varying:
+        proof_s = budget_s
+    else:
+        proof_s = PROOF_SHARE * budget_s
     run = bounded_search(
         p,
         max_expansions=max_expansions,
-        time_limit_s=remaining_s,
+        time_limit_s=max(0.0, proof_s - (clock() - t0)),
         max_memory_mb=max_memory_mb,
         progress=progress,
         clock=clock,
         f_prune=upper,
     )
-    wall_s = time.perf_counter() - t0_wall
     family_expansions = 0 if first is None else first.expansions
     if run.status == kernel.FOUND:
+        wall_s = time.perf_counter() - t0_wall
         exact = result_from_nodes(p, run.nodes, run.counters, wall_s, run.h0, cost_model_name)
         return _as_anytime(exact, family_expansions, first_plan_s if first else wall_s)
     if first is None:
         raise limit_error(p, run, max_expansions, time_limit_s, max_memory_mb)
+    configs, cost, window_expansions = first.configurations_idx, first.cost, 0
     if run.status == kernel.EXHAUSTED:
         lower = upper  # nothing cheaper than the family's plan exists
     else:
-        lower = min(upper, max(run.lower_bound, run.h0 + followers_lower_bound(p)))
-    conf = np.array([p.positions(idx) for idx in first.configurations_idx])
+        if not p.time_varying:
+            configs, cost, window_expansions = improve_by_windows(
+                p, configs, deadline_s=t0 + budget_s, clock=clock
+            )
+        lower = min(cost, max(run.lower_bound, run.h0 + followers_lower_bound(p, to_go)))
+    conf = np.array([p.positions(idx) for idx in configs])
     distance = float(p.zeta_s * np.linalg.norm(np.diff(conf, axis=0), axis=-1).sum())
     return SearchResult(
         cost_model=cost_model_name,
         configurations_xy_m=conf,
         step_times_s=p.dt_s * np.arange(conf.shape[0], dtype=np.float64),
-        cost=first.cost,
+        cost=cost,
         cost_distance=distance,
-        cost_presence=max(first.cost - distance, 0.0),
-        expansions=family_expansions + int(run.counters[kernel.C_EXPANSIONS]),
+        cost_presence=max(cost - distance, 0.0),
+        expansions=family_expansions + window_expansions + int(run.counters[kernel.C_EXPANSIONS]),
         successors_validated=int(run.counters[kernel.C_VALIDATED]),
         successors_generated=int(run.counters[kernel.C_GENERATED]),
-        planning_time_s=wall_s,
+        planning_time_s=time.perf_counter() - t0_wall,
         heuristic_start=run.h0,
         search_memory_bytes=search_memory_bytes(len(run.nodes), int(run.counters[kernel.C_OPEN])),
         mode="anytime",
@@ -109,19 +141,94 @@ def plan_anytime(
     )
 
 
-def followers_lower_bound(p: SearchProblem) -> float:
-    """The followers' exposure that every plan pays (heuristic.follower_exposure_lower_bound;
-    0 for the paper cost model, which counts only the leaders)."""
-    if p.cost_model != kernel.COST_EXPOSURE:
-        return 0.0
-    zones = tuple(
-        p.zones_xy[p.zone_offsets[z] : p.zone_offsets[z + 1]]
-        for z in range(p.zone_offsets.size - 1)
-    )
-    return follower_exposure_lower_bound(
-        p.xs_m, p.ys_m, zones, p.clearance_m, p.alphas, p.positions(p.start_idx),
-        p.positions(p.goal_idx), p.bumps, zeta_h=p.zeta_h, dt_s=p.dt_s,
+def step_costs(p: SearchProblem, configs: IntArray, k0: int = 0) -> FloatArray:
+    """The search's edge cost of every step of a path (K + 1, 6) of grid configurations whose
+    first is at step index k0; raises ValueError naming the first invalid step."""
+    out = np.zeros(max(configs.shape[0] - 1, 0))
+    bad = kernel.path_step_costs(
+        np.ascontiguousarray(configs, dtype=np.int64), k0, p.time_varying, float(p.xs_m[0]),
+        float(p.ys_m[0]), float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min,
+        p.zones_xy, p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach,
+        p.cost_model, p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA, out,
     )  # fmt: skip
+    if bad >= 0:
+        raise ValueError(f"step {bad} of the path is not a valid move: {configs[bad : bad + 2]}")
+    return out
+
+
+def octile_tables(p: SearchProblem, goal_idx: IntArray) -> FloatArray:
+    """(3, nx, ny) zeta_s times each leader's octile grid distance to its goal cell: an
+    admissible, consistent heuristic for any goal (presence >= 0, zones ignored)."""
+    i = np.arange(p.nx)[:, None]
+    j = np.arange(p.ny)[None, :]
+    dp = float(p.xs_m[1] - p.xs_m[0])
+    tables = np.empty((3, p.nx, p.ny))
+    for l in range(3):
+        di = np.abs(i - goal_idx[2 * l])
+        dj = np.abs(j - goal_idx[2 * l + 1])
+        tables[l] = p.zeta_s * dp * (np.maximum(di, dj) + (SQRT2 - 1.0) * np.minimum(di, dj))
+    return tables
+
+
+def improve_by_windows(
+    p: SearchProblem, configs: IntArray, *, deadline_s: float, clock: PlanClock
+) -> tuple[IntArray, float, int]:
+    """Improve a valid path (static presence) window by window until the CPU deadline: the
+    exact A* from the configuration at step a to the one at step a + WINDOW_STEPS (octile
+    heuristic, WINDOW_EXPANSIONS nodes at most, pruned at the window's present cost) replaces
+    the window when it finds a cheaper way; windows overlap by half. Returns the path, its
+    cost (re-costed step by step) and the expansions spent."""
+    costs = step_costs(p, configs)
+    expansions = 0
+    a = 0
+    while a < configs.shape[0] - 1 and clock() < deadline_s:
+        b = min(a + WINDOW_STEPS, configs.shape[0] - 1)
+        window = replace(
+            p,
+            start_idx=configs[a].copy(),
+            goal_idx=configs[b].copy(),
+            h_tables=octile_tables(p, configs[b]),
+        )
+        run = bounded_search(
+            window,
+            max_expansions=WINDOW_EXPANSIONS,
+            time_limit_s=max(0.0, deadline_s - clock()),
+            max_memory_mb=WINDOW_MEMORY_MB,
+            progress=False,
+            clock=clock,
+            f_prune=float(costs[a:b].sum()),
+        )
+        expansions += int(run.counters[kernel.C_EXPANSIONS])
+        if run.status == kernel.FOUND:
+            found = result_from_nodes(window, run.nodes, run.counters, 0.0, run.h0, "")
+            middle = grid_indices(p, found.configurations_xy_m)
+            configs = np.concatenate([configs[:a], middle, configs[b + 1 :]])
+            costs = step_costs(p, configs)
+        a += WINDOW_STEPS // 2
+    return configs, float(costs.sum()), expansions
+
+
+def followers_to_go(p: SearchProblem) -> FollowersToGo | None:
+    """The followers' relaxed exposure cost to go (heuristic.follower_cost_to_go); None for
+    the paper cost model, which counts only the leaders."""
+    if p.cost_model != kernel.COST_EXPOSURE:
+        return None
+    bounds = p.zone_offsets
+    zones = tuple(p.zones_xy[bounds[z] : bounds[z + 1]] for z in range(bounds.size - 1))
+    return follower_cost_to_go(
+        p.xs_m, p.ys_m, zones, p.clearance_m, p.alphas, p.positions(p.start_idx),
+        p.positions(p.goal_idx), p.bumps, zeta_h=p.zeta_h, dt_s=p.dt_s, gl_w=kernel.GL_W,
+        gl_beta=kernel.GL_BETA,
+    )  # fmt: skip
+
+
+def followers_lower_bound(p: SearchProblem, to_go: FollowersToGo | None = None) -> float:
+    """The followers' exposure that every plan pays at least (0 for the paper cost model)."""
+    to_go = followers_to_go(p) if to_go is None else to_go
+    if to_go is None:
+        return 0.0
+    dp = float(p.xs_m[1] - p.xs_m[0])
+    return to_go.lower_bound(p.alphas, p.positions(p.start_idx), p.xs_m[0], p.ys_m[0], dp)
 
 
 def _as_anytime(exact: SearchResult, family_expansions: int, first_plan_s: float) -> SearchResult:

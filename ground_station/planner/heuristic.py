@@ -16,6 +16,8 @@ and it is consistent because each H_l satisfies the triangle inequality on every
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 import shapely
@@ -126,7 +128,32 @@ def leader_cost_to_go(
     return np.ascontiguousarray(np.asarray(dist, dtype=np.float64).reshape(3, nx, ny))
 
 
-def follower_exposure_lower_bound(
+@dataclass(frozen=True)
+class FollowersToGo:
+    """rows: (n_f,) the followers' rows of the alpha matrix; tables: (n_f, nx, ny) each one's
+    relaxed exposure cost to go from every grid node (inf: walled in)."""
+
+    rows: npt.NDArray[np.int64]
+    tables: FloatArray
+
+    def at(self, alphas: FloatArray, leaders_xy_m: FloatArray, x0_m: float, y0_m: float,
+           dp_m: float) -> FloatArray:  # fmt: skip
+        """(n_f,) each follower's cost to go from its nearest node, for leaders (3, 2)."""
+        xy = alphas[self.rows] @ leaders_xy_m
+        nx, ny = self.tables.shape[1:]
+        i = np.clip(np.rint((xy[:, 0] - x0_m) / dp_m), 0, nx - 1).astype(np.int64)
+        j = np.clip(np.rint((xy[:, 1] - y0_m) / dp_m), 0, ny - 1).astype(np.int64)
+        return np.asarray(self.tables[np.arange(self.rows.size), i, j], dtype=np.float64)
+
+    def lower_bound(self, alphas: FloatArray, leaders_xy_m: FloatArray, x0_m: float,
+                    y0_m: float, dp_m: float) -> float:  # fmt: skip
+        """The followers' exposure every plan from the leaders (3, 2) pays at least: the sum
+        of `at` (a walled-in follower counts 0: no claim)."""
+        to_go = self.at(alphas, leaders_xy_m, x0_m, y0_m, dp_m)
+        return float(np.where(np.isfinite(to_go), to_go, 0.0).sum())
+
+
+def follower_cost_to_go(
     xs_m: FloatArray,
     ys_m: FloatArray,
     zones: tuple[FloatArray, ...],
@@ -138,41 +165,45 @@ def follower_exposure_lower_bound(
     *,
     zeta_h: float,
     dt_s: float,
-) -> float:
-    """A lower bound of the followers' exposure cost over any valid plan (exposure model).
+    gl_w: FloatArray,
+    gl_beta: FloatArray,
+) -> FollowersToGo:
+    """Each follower's relaxed exposure cost to go (FollowersToGo; none without followers
+    inside the triangle or without presence).
 
     The search's heuristic drops the followers' share of the cost; for the anytime bound this
     adds it back, one follower at a time (each is relaxed apart from the others). A follower
     with weights alpha_i >= 0 (inside the leaders' triangle) moves at most one grid step dp
     per axis per step, so its nearest grid node walks the 8-connected grid (rounding is
-    monotone); its segment of each step lies in the box of half-width 1.5 dp about that node,
-    so the step costs at least zeta_h dt times the least presence in the box (each bump at
-    its farthest corner, from either end of its path, as it is radially decreasing). The
+    monotone). A step's exposure is zeta_h dt sum_q w_q Pr at three Gauss-Legendre points at
+    beta(s_q) of the way (kernel.GL_S, GL_BETA): the first within beta(s_1) dp of the step's
+    start, so within dp (1/2 + beta(s_1)) of its node per axis, the last as close to its end,
+    the middle one within dp / 2 of the middle of the two nodes; each point costs at least
+    the least presence in its box (`presence_floor`). The
     node's cell must hold a point epsilon + delta from every zone and inside the bounds (the
     follower is inside the leaders' hull, which clears the zones: `_follower_blocked`). A
-    Dijkstra from every follower's target then bounds its cost to go; the sum over the
-    followers is the bound (the leaders' own exposure is in h).
+    Dijkstra from every follower's target then bounds its cost to go from any node (inf:
+    walled in, 0 for a follower with a negative weight, which this does not bound); the sum
+    over the followers from their start is the bound (the leaders' own exposure is in h).
     """
     n_leaders = 3
     followers = [i for i in range(n_leaders, alphas.shape[0]) if np.all(alphas[i] >= -1e-12)]
     if not followers or bumps.shape[0] == 0 or zeta_h <= 0.0:
-        return 0.0
+        return FollowersToGo(np.zeros(0, dtype=np.int64), np.zeros((0, xs_m.size, ys_m.size)))
     dp = float(xs_m[1] - xs_m[0])
     nx, ny = xs_m.size, ys_m.size
     gx, gy = np.meshgrid(xs_m, ys_m, indexing="ij")
-    floor = np.zeros((nx, ny))
-    r = 1.5 * dp
-    for k in range(bumps.shape[0]):
-        peak, x0, y0, vx, vy, sigma, cutoff, t0, t1 = bumps[k]
-        d_max = np.zeros((nx, ny))
-        for cx, cy in ((x0, y0), (x0 + vx * (t1 - t0), y0 + vy * (t1 - t0))):
-            for sx in (-r, r):
-                for sy in (-r, r):
-                    d_max = np.maximum(d_max, np.hypot(gx + sx - cx, gy + sy - cy))
-        s2 = (d_max / sigma) ** 2
-        cut = np.exp(-0.5 * cutoff**2)
-        floor += np.where(s2 < cutoff**2, peak * (np.exp(-0.5 * s2) - cut) / (1.0 - cut), 0.0)
-    step_cost = zeta_h * dt_s * np.minimum(floor, 1.0)
+    # Gauss-Legendre nodes of the step's exposure (kernel.GL_S): at beta(s) of the way, so the
+    # first and last lie within beta(s_1) dp of the step's ends, the middle one at its middle.
+    w_end, w_mid = float(gl_w[0]), float(gl_w[1])
+    end_half_m = dp * (0.5 + float(gl_beta[0]))
+    node_floor = presence_floor(gx, gy, end_half_m, bumps)
+    hx, hy = np.meshgrid(
+        xs_m[0] + 0.5 * dp * np.arange(2 * nx - 1),
+        ys_m[0] + 0.5 * dp * np.arange(2 * ny - 1),
+        indexing="ij",
+    )
+    mid_floor = presence_floor(hx, hy, 0.5 * dp, bumps)
     blocked = _follower_blocked(xs_m, ys_m, zones, clearance_m)
     node = np.arange(nx * ny).reshape(nx, ny)
     rows, cols, weights = [], [], []
@@ -189,7 +220,12 @@ def follower_exposure_lower_bound(
             ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
             rows.append(node[ia, ja])
             cols.append(node[ib, jb])
-            weights.append(step_cost[ia, ja] + eps)  # a step from a pays a's floor
+            presence = (
+                w_end * node_floor[ia, ja]
+                + w_mid * mid_floor[ia + ib, ja + jb]
+                + w_end * node_floor[ib, jb]
+            )
+            weights.append(zeta_h * dt_s * presence + eps)
     graph = coo_matrix(
         (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
         shape=(nx * ny, nx * ny),
@@ -205,9 +241,9 @@ def follower_exposure_lower_bound(
     start_nodes, goal_nodes = nearest(starts), nearest(goals)
     # distances to each target: Dijkstra from it on the reversed graph
     dist = dijkstra(graph.T.tocsr(), directed=True, indices=goal_nodes)
-    to_go = dist[np.arange(len(followers)), start_nodes]
-    to_go = np.where(np.isfinite(to_go), to_go, 0.0)  # walled in: no claim (no bound)
-    return float(np.maximum(to_go - eps * nx * ny, 0.0).sum())
+    dist = np.maximum(dist - eps * nx * ny, 0.0)  # the eps of at most nx * ny edges
+    del start_nodes
+    return FollowersToGo(np.array(followers, dtype=np.int64), dist.reshape(len(followers), nx, ny))
 
 
 def _follower_blocked(
@@ -228,3 +264,24 @@ def _follower_blocked(
     cells = shapely.box(x0.ravel(), y0.ravel(), x1.ravel(), y1.ravel())
     keep_out = shapely.union_all([shapely.Polygon(z).buffer(clearance_m) for z in zones])
     return np.asarray(shapely.covers(keep_out, cells).reshape(nx, ny), dtype=bool)
+
+
+def presence_floor(
+    x_m: FloatArray, y_m: FloatArray, half_width_m: float, bumps: FloatArray
+) -> FloatArray:
+    """A lower bound of Pr over the boxes of half-width half_width_m about (x_m, y_m), at any
+    time: each bump is radially decreasing, so it is least at the box corner farthest from
+    its centre, and its centre moves on a segment, farthest at one of its ends (distance to
+    a segment is convex); the sum is capped at 1 as presence_at does."""
+    floor = np.zeros(np.shape(x_m))
+    h = half_width_m
+    for peak, x0, y0, vx, vy, sigma, cutoff, t0, t1 in bumps:
+        d_max = np.zeros(np.shape(x_m))
+        for cx, cy in ((x0, y0), (x0 + vx * (t1 - t0), y0 + vy * (t1 - t0))):
+            for sx in (-h, h):
+                for sy in (-h, h):
+                    d_max = np.maximum(d_max, np.hypot(x_m + sx - cx, y_m + sy - cy))
+        s2 = (d_max / sigma) ** 2
+        cut = np.exp(-0.5 * cutoff**2)
+        floor += np.where(s2 < cutoff**2, peak * (np.exp(-0.5 * s2) - cut) / (1.0 - cut), 0.0)
+    return np.asarray(np.minimum(floor, 1.0), dtype=np.float64)

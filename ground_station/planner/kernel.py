@@ -614,3 +614,85 @@ def heap_push(
 ) -> None:  # pragma: no cover
     """Push onto the typed-list heap (the stdlib heapq does not accept numba typed lists)."""
     heapq.heappush(heap, (f, h, int(np.int64(key))))
+
+
+@njit(cache=True)
+def path_step_costs(
+    configs: IntArray,
+    k0: int,
+    time_varying: bool,
+    x_min: float,
+    y_min: float,
+    dp: float,
+    e0_inv: FloatArray,
+    alphas: FloatArray,
+    lambda_min: float,
+    zones_xy: FloatArray,
+    zone_offsets: IntArray,
+    zone_boxes: FloatArray,
+    clearance: float,
+    bumps: FloatArray,
+    bump_reach: FloatArray,
+    cost_model: int,
+    zeta_s: float,
+    zeta_h: float,
+    dt: float,
+    gl_s: FloatArray,
+    gl_w: FloatArray,
+    gl_beta: FloatArray,
+    out_cost: FloatArray,
+) -> int:  # pragma: no cover - compiled
+    """The search's edge cost of every step of a path of grid configurations (K + 1, 6),
+    its first at step index k0 (the time of a moving presence field): out_cost[k] for step
+    k -> k + 1. Returns the index of the first step that is not a valid move of the search
+    (a leader moving more than one grid step per axis, or failing _segment_valid), or -1."""
+    step_len = np.array(
+        [np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)]
+    )
+    pc = np.empty((3, 2))
+    pn = np.empty((3, 2))
+    six = np.empty((6, 2))
+    rc = np.empty((alphas.shape[0], 2))
+    near_bump = np.zeros(bumps.shape[0], dtype=np.bool_)
+    for k in range(configs.shape[0] - 1):
+        dist = 0.0
+        for l in range(3):
+            ddx = configs[k + 1, 2 * l] - configs[k, 2 * l]
+            ddy = configs[k + 1, 2 * l + 1] - configs[k, 2 * l + 1]
+            if abs(ddx) > 1 or abs(ddy) > 1:
+                return k
+            dist += step_len[(ddx + 1) * 3 + (ddy + 1)]
+            pc[l, 0] = x_min + configs[k, 2 * l] * dp
+            pc[l, 1] = y_min + configs[k, 2 * l + 1] * dp
+            six[l, 0] = pc[l, 0]
+            six[l, 1] = pc[l, 1]
+            pn[l, 0] = x_min + configs[k + 1, 2 * l] * dp
+            pn[l, 1] = y_min + configs[k + 1, 2 * l + 1] * dp
+        qc00, qc01, qc10, qc11 = _q_cd(pc, e0_inv)
+        lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
+        check_zones = _successors_need_zone_test(
+            pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
+        )
+        if not _segment_valid(
+            qc00, qc01, qc10, qc11, lam_c, pn, e0_inv, lambda_min, check_zones, six, zones_xy,
+            zone_offsets, zone_boxes, clearance,
+        ):  # fmt: skip
+            return k
+        cost = zeta_s * dp * dist
+        if zeta_h > 0.0 and bumps_near(pc, dp, bump_reach, near_bump):
+            t_c = (k0 + k) * dt if time_varying else 0.0
+            pr0 = 0.0
+            pr1 = 0.0
+            pr2 = 0.0
+            if cost_model == COST_PAPER:
+                pr0 = presence_at(bumps, pc[0, 0], pc[0, 1], t_c)
+                pr1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
+                pr2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
+            else:
+                uav_positions(alphas, pc, rc)
+            cost += presence_step_cost(
+                pn, rc, pr0, pr1, pr2, t_c, alphas, bumps, cost_model, zeta_h, dt, gl_s, gl_w,
+                gl_beta,
+            )  # fmt: skip
+        out_cost[k] = cost
+    return -1

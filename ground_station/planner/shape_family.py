@@ -44,6 +44,7 @@ from ground_station.presence import presence_at
 
 if TYPE_CHECKING:
     from ground_station.planner.astar import SearchProblem
+    from ground_station.planner.heuristic import FollowersToGo
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -184,11 +185,16 @@ def family_astar(
     gl_w: FloatArray,
     gl_beta: FloatArray,
     h_tables: FloatArray,
+    follower_rows: IntArray,
+    follower_tables: FloatArray,
     max_expansions: int,
     weight: float,
 ) -> tuple[IntArray, float, int]:  # pragma: no cover - compiled
     """A* over (reference cell, shape) states; state = (i * ny + j) * n_shapes + shape.
 
+    The search is guided by h (the leaders' tables) plus the followers' relaxed exposure to
+    go (follower_tables (n_f, nx, ny) of the alpha rows follower_rows, at each follower's
+    nearest node; inf counts 0), weighted: f = g + weight (h + followers).
     Returns the states from start to target (empty: none found within max_expansions), the
     plan's cost and the expansions. A state's time index is the number of unit grid steps
     on its path from the start (the moving presence is costed at that time).
@@ -318,6 +324,15 @@ def family_astar(
             h_new = kernel.heuristic(h_tables, cur)
             if h_new == np.inf:
                 continue
+            for f in range(follower_rows.shape[0]):
+                a = alphas[follower_rows[f]]
+                fx = a[0] * pn[0, 0] + a[1] * pn[1, 0] + a[2] * pn[2, 0]
+                fy = a[0] * pn[0, 1] + a[1] * pn[1, 1] + a[2] * pn[2, 1]
+                fi = min(max(int(np.floor((fx - x_min) / dp + 0.5)), 0), nx - 1)
+                fj = min(max(int(np.floor((fy - y_min) / dp + 0.5)), 0), ny - 1)
+                to_go = follower_tables[f, fi, fj]
+                if to_go < np.inf:
+                    h_new += to_go
             table[new_state] = (g_new, np.int64(state), np.int64(steps_c + n_sub), False)
             heapq.heappush(heap, (g_new + weight * h_new, h_new, new_state))
     return np.zeros(0, dtype=np.int64), np.inf, expansions
@@ -333,9 +348,17 @@ class FamilyPlan:
     expansions: int
 
 
-def family_plan(problem: SearchProblem) -> FamilyPlan | None:
-    """The cheapest plan of the shape family (module doc), or None when the family has none."""
+def family_plan(
+    problem: SearchProblem, followers: FollowersToGo | None = None
+) -> FamilyPlan | None:
+    """A plan of the shape family (module doc), or None when the family has none; followers:
+    their relaxed exposure to go, which guides the search (heuristic.follower_cost_to_go)."""
     p = problem
+    if followers is None:
+        rows = np.zeros(0, dtype=np.int64)
+        tables = np.zeros((0, 1, 1))
+    else:
+        rows, tables = followers.rows, followers.tables
     family = build_family(p.start_idx, p.goal_idx, p.lambda_min)
     chain_arr, cost, expansions = family_astar(
         family.shapes, family.neighbours, family.start_shape, family.goal_shape,
@@ -343,7 +366,7 @@ def family_plan(problem: SearchProblem) -> FamilyPlan | None:
         float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
         p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
         p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA, p.h_tables,
-        FAMILY_EXPANSION_LIMIT, FAMILY_WEIGHT,
+        rows, tables, FAMILY_EXPANSION_LIMIT, FAMILY_WEIGHT,
     )  # fmt: skip
     if chain_arr.size == 0:
         return None

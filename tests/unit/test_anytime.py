@@ -89,15 +89,23 @@ def test_anytime_plans_and_bounds_are_true_on_small_instances(
     assert full.cost == pytest.approx(optimum, rel=1e-9, abs=1e-12)
 
 
-@pytest.mark.parametrize("seed", [1, 3, 5, 11])
-def test_followers_exposure_bound_is_admissible(seed: int) -> None:
-    scenario = small_scenario(seed, "exposure", zone=seed % 2 == 1, bump="static")
-    scenario = dataclasses.replace(scenario, zeta_h=5.0)
-    problem = build_problem(scenario)
-    exact = search(problem, max_expansions=100_000, time_limit_s=60.0, progress=False)
-    lower = followers_lower_bound(problem)
-    assert lower > 0.0 if seed in (1, 11) else lower >= 0.0  # seeds 1, 11: a follower must pay
-    assert exact.heuristic_start + lower <= exact.cost + 1e-9
+def test_followers_exposure_bound_is_admissible() -> None:
+    """h0 + the followers' bound <= the optimum, on 24 random small exposure instances (with
+    and without a zone, a static or a moving bump, a strong presence weight)."""
+    positive = checked = 0
+    for seed in range(24):
+        bump = "moving" if seed % 3 == 0 else "static"
+        try:
+            scenario = small_scenario(seed, "exposure", zone=seed % 2 == 1, bump=bump)
+            problem = build_problem(dataclasses.replace(scenario, zeta_h=5.0))
+        except NoValidDeformationError:
+            continue  # a random instance without a valid start
+        exact = search(problem, max_expansions=100_000, time_limit_s=60.0, progress=False)
+        lower = followers_lower_bound(problem)
+        assert lower >= 0.0 and exact.heuristic_start + lower <= exact.cost + 1e-9, seed
+        checked += 1
+        positive += lower > 0.0
+    assert checked >= 18 and positive >= 4, (checked, positive)
 
 
 def test_followers_bound_is_zero_for_the_paper_model() -> None:
@@ -141,7 +149,7 @@ def test_anytime_without_any_plan_is_refused_like_exact(monkeypatch: pytest.Monk
     with the exact search's reason, it does not return a partial plan."""
     import ground_station.planner.anytime as anytime
 
-    monkeypatch.setattr(anytime, "family_plan", lambda problem: None)
+    monkeypatch.setattr(anytime, "family_plan", lambda problem, followers=None: None)
     problem = build_problem(small_scenario(4, "exposure", False, None))
     with pytest.raises(NoValidDeformationError) as err:
         plan_anytime(
