@@ -42,6 +42,7 @@ from ground_station.planner.astar import (
 from ground_station.planner.heuristic import FollowersToGo, follower_cost_to_go
 from ground_station.planner.result import SearchResult
 from ground_station.planner.shape_family import family_plan
+from ground_station.presence import T0, T1
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -51,11 +52,11 @@ SQRT2 = math.sqrt(2.0)
 PROOF_SHARE = 0.3
 """Share of the budget the exact search has to find the optimum before the windows start."""
 
-WINDOW_STEPS = 8
-"""Steps of the plan one local search replaces (the windows overlap by half)."""
-
-WINDOW_EXPANSIONS = 3000
-"""Node limit of one window's search."""
+WINDOWS = ((12, 20_000), (8, 3_000), (6, 10_000))
+"""(steps, node limit) of the windows of successive passes (one local search replaces that
+many steps of the plan; windows overlap by half). Of single sizes 4 / 3,000, 6 / 10,000,
+8 / 3,000 and 12 / 20,000, 12 helped the walker instance most and 8 the paper-cost gate
+(measured on the suite, 3 s each); the passes take them in turn."""
 
 WINDOW_MEMORY_MB = 256.0
 """Memory limit of one window's search."""
@@ -84,17 +85,11 @@ def plan_anytime(
     first = family_plan(p, to_go)
     first_plan_s = time.perf_counter() - t0_wall
     upper = math.inf if first is None else first.cost
-    # With a plan in hand the exact search tries for the optimum with a share of the budget
-    # (all of it under moving presence, where the windows below do not apply), the windows
-    # improve the plan with the rest; without a plan the exact search is the only way to one,
-    # up to the scenario's own CPU time limit.
+    # With a plan in hand the exact search tries for the optimum with a share of the budget and
+    # the windows improve the plan with the rest; without a plan the exact search is the only
+    # way to one, up to the scenario's own CPU time limit.
     budget_s = min(budget_s, time_limit_s)
-    if first is None:
-        proof_s = time_limit_s
-    elif p.time_varying:
-        proof_s = budget_s
-    else:
-        proof_s = PROOF_SHARE * budget_s
+    proof_s = time_limit_s if first is None else PROOF_SHARE * budget_s
     run = bounded_search(
         p,
         max_expansions=max_expansions,
@@ -115,10 +110,9 @@ def plan_anytime(
     if run.status == kernel.EXHAUSTED:
         lower = upper  # nothing cheaper than the family's plan exists
     else:
-        if not p.time_varying:
-            configs, cost, window_expansions = improve_by_windows(
-                p, configs, deadline_s=t0 + budget_s, clock=clock
-            )
+        configs, cost, window_expansions = improve_by_windows(
+            p, configs, deadline_s=t0 + budget_s, clock=clock
+        )
         lower = min(cost, max(run.lower_bound, run.h0 + followers_lower_bound(p, to_go)))
     conf = np.array([p.positions(idx) for idx in configs])
     distance = float(p.zeta_s * np.linalg.norm(np.diff(conf, axis=0), axis=-1).sum())
@@ -173,25 +167,36 @@ def octile_tables(p: SearchProblem, goal_idx: IntArray) -> FloatArray:
 def improve_by_windows(
     p: SearchProblem, configs: IntArray, *, deadline_s: float, clock: PlanClock
 ) -> tuple[IntArray, float, int]:
-    """Improve a valid path (static presence) window by window until the CPU deadline: the
-    exact A* from the configuration at step a to the one at step a + WINDOW_STEPS (octile
-    heuristic, WINDOW_EXPANSIONS nodes at most, pruned at the window's present cost) replaces
-    the window when it finds a cheaper way; windows overlap by half. Returns the path, its
-    cost (re-costed step by step) and the expansions spent."""
+    """Improve a valid path window by window until the CPU deadline: the exact A* from the
+    configuration at step a to the one at step a + n (octile heuristic, a node limit, pruned
+    at the window's present cost) replaces the window when it finds a cheaper way; windows
+    overlap by half. Passes over the plan take the window sizes of WINDOWS in turn and stop
+    when a whole round of them improves nothing. Returns the path, its cost (re-costed step
+    by step) and the expansions spent."""
     costs = step_costs(p, configs)
     expansions = 0
-    a = 0
-    while a < configs.shape[0] - 1 and clock() < deadline_s:
-        b = min(a + WINDOW_STEPS, configs.shape[0] - 1)
+    a, n_pass, idle_passes = 0, 0, 0
+    pass_start_cost = float(costs.sum())
+    while clock() < deadline_s:
+        if a >= configs.shape[0] - 1:  # one pass over the plan done
+            improved = float(costs.sum()) < pass_start_cost
+            idle_passes = 0 if improved else idle_passes + 1
+            if idle_passes >= len(WINDOWS):
+                break
+            a, n_pass, pass_start_cost = 0, n_pass + 1, float(costs.sum())
+        steps, node_limit = WINDOWS[n_pass % len(WINDOWS)]
+        b = min(a + steps, configs.shape[0] - 1)
         window = replace(
             p,
             start_idx=configs[a].copy(),
             goal_idx=configs[b].copy(),
             h_tables=octile_tables(p, configs[b]),
+            bumps=_bumps_from_step(p, a),
+            nt=max(1, p.nt - a) if p.time_varying else 1,
         )
         run = bounded_search(
             window,
-            max_expansions=WINDOW_EXPANSIONS,
+            max_expansions=node_limit,
             time_limit_s=max(0.0, deadline_s - clock()),
             max_memory_mb=WINDOW_MEMORY_MB,
             progress=False,
@@ -202,10 +207,25 @@ def improve_by_windows(
         if run.status == kernel.FOUND:
             found = result_from_nodes(window, run.nodes, run.counters, 0.0, run.h0, "")
             middle = grid_indices(p, found.configurations_xy_m)
-            configs = np.concatenate([configs[:a], middle, configs[b + 1 :]])
-            costs = step_costs(p, configs)
-        a += WINDOW_STEPS // 2
+            spliced = np.concatenate([configs[:a], middle, configs[b + 1 :]])
+            spliced_costs = step_costs(p, spliced)
+            # under moving presence a window of another length re-times the rest of the plan
+            if spliced_costs.sum() < costs.sum():
+                configs, costs = spliced, spliced_costs
+        a += steps // 2
     return configs, float(costs.sum()), expansions
+
+
+def _bumps_from_step(p: SearchProblem, k0: int) -> FloatArray:
+    """The presence field of a problem that starts at step k0 instead of 0: a moving field
+    shifted k0 dt earlier (each bump's start and end times: Pr(x, t + k0 dt) of the original
+    is Pr(x, t) of the shifted one); a static one as it is."""
+    if not p.time_varying:
+        return p.bumps
+    bumps = p.bumps.copy()
+    bumps[:, T0] -= k0 * p.dt_s
+    bumps[:, T1] -= k0 * p.dt_s
+    return np.ascontiguousarray(bumps)
 
 
 def followers_to_go(p: SearchProblem) -> FollowersToGo | None:

@@ -54,9 +54,10 @@ CHUNK_EXPANSIONS = 2000
 """Expansions per kernel call between two limit checks, once the search is under way."""
 
 FIRST_CHUNK_EXPANSIONS = 32
-"""The first call's expansions; each later call doubles it up to CHUNK_EXPANSIONS, so a short
-CPU budget (the anytime mode's) is checked within a few ms even where expansions are slow
-(the expansion order, and so the result, does not depend on the slicing)."""
+"""The first call's expansions; each later call doubles it up to CHUNK_EXPANSIONS, and none
+is longer than the time left at the rate so far, so a short CPU budget (the anytime mode's) is
+kept within a few ms even where expansions are slow (the expansion order, and so the result,
+does not depend on the slicing)."""
 
 BYTES_PER_NODE = 128
 """Upper estimate of one node-table entry (numba typed Dict int64 -> (g, F, parent, closed)):
@@ -350,6 +351,10 @@ def bounded_search(
             done = int(counters[kernel.C_EXPANSIONS])
             chunk = min(slice_size, CHUNK_EXPANSIONS, max_expansions - done)
             slice_size *= 2
+            spent = clock() - t0
+            if done > 0 and spent > 0.0:  # no slice much past the time limit
+                rate = done / spent
+                chunk = min(chunk, max(FIRST_CHUNK_EXPANSIONS, int(rate * (time_limit_s - spent))))
             if chunk <= 0:
                 break
             before = int(counters[kernel.C_EXPANSIONS])

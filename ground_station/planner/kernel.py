@@ -168,7 +168,7 @@ def _convexity_bound(
 
 
 @njit(cache=True)
-def _successors_need_zone_test(
+def successors_need_zone_test(
     pc: FloatArray,
     zones_xy: FloatArray,
     zone_offsets: IntArray,
@@ -189,7 +189,7 @@ def _successors_need_zone_test(
 
 
 @njit(cache=True)
-def _q_cd(
+def q_cd(
     p: FloatArray, e0_inv: FloatArray
 ) -> tuple[float, float, float, float]:  # pragma: no cover
     """Q_CD = [P2 - P1, P3 - P1] E0^-1 of leader positions p (3, 2) (paper notes 1), row-major."""
@@ -206,7 +206,7 @@ def _q_cd(
 
 
 @njit(cache=True)
-def _segment_valid(
+def segment_valid(
     qc00: float,
     qc01: float,
     qc10: float,
@@ -229,7 +229,7 @@ def _segment_valid(
     whole segment (paper notes 3: Weyl bound, then the convexity bound, then the exact
     minimum), and, if check_zones, the swept hull against every inflated zone (paper notes 4).
     """
-    qn00, qn01, qn10, qn11 = _q_cd(pn, e0_inv)
+    qn00, qn01, qn10, qn11 = q_cd(pn, e0_inv)
     un0 = qn00 + qn11
     un1 = qn10 - qn01
     wn0 = qn00 - qn11
@@ -281,7 +281,7 @@ def validate_successors(
     """Validate every move of every state as one batch: out_valid[s, m]; returns the count.
 
     states: (S, 6) grid indices of valid configurations. The same checks as the search
-    (_segment_valid), without pruning: this is the planner's validation throughput.
+    (segment_valid), without pruning: this is the planner's validation throughput.
     """
     pc = np.empty((3, 2))
     pn = np.empty((3, 2))
@@ -293,9 +293,9 @@ def validate_successors(
             pc[l, 1] = y_min + states[s, 2 * l + 1] * dp
             six[l, 0] = pc[l, 0]
             six[l, 1] = pc[l, 1]
-        qc00, qc01, qc10, qc11 = _q_cd(pc, e0_inv)
+        qc00, qc01, qc10, qc11 = q_cd(pc, e0_inv)
         lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
-        check_zones = _successors_need_zone_test(
+        check_zones = successors_need_zone_test(
             pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
         )
         for m in range(moves.shape[0]):
@@ -307,7 +307,7 @@ def validate_successors(
                     inside = False
                 pn[l, 0] = x_min + ix * dp
                 pn[l, 1] = y_min + iy * dp
-            ok = inside and _segment_valid(
+            ok = inside and segment_valid(
                 qc00,
                 qc01,
                 qc10,
@@ -507,7 +507,7 @@ def astar_run(
             pc[l, 1] = y_min + cur[2 * l + 1] * dp
             six[l, 0] = pc[l, 0]
             six[l, 1] = pc[l, 1]
-        qc00, qc01, qc10, qc11 = _q_cd(pc, e0_inv)
+        qc00, qc01, qc10, qc11 = q_cd(pc, e0_inv)
         lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
 
         # Which presence bumps can matter during this step (box test on the reachable area).
@@ -522,7 +522,7 @@ def astar_run(
             pr_c1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
             pr_c2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
 
-        check_zones = _successors_need_zone_test(
+        check_zones = successors_need_zone_test(
             pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
         )
 
@@ -563,7 +563,7 @@ def astar_run(
             for l in range(3):
                 pn[l, 0] = x_min + nxt[2 * l] * dp
                 pn[l, 1] = y_min + nxt[2 * l + 1] * dp
-            if not _segment_valid(
+            if not segment_valid(
                 qc00,
                 qc01,
                 qc10,
@@ -645,7 +645,7 @@ def path_step_costs(
     """The search's edge cost of every step of a path of grid configurations (K + 1, 6),
     its first at step index k0 (the time of a moving presence field): out_cost[k] for step
     k -> k + 1. Returns the index of the first step that is not a valid move of the search
-    (a leader moving more than one grid step per axis, or failing _segment_valid), or -1."""
+    (a leader moving more than one grid step per axis, or failing segment_valid), or -1."""
     step_len = np.array(
         [np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)]
     )
@@ -668,12 +668,12 @@ def path_step_costs(
             six[l, 1] = pc[l, 1]
             pn[l, 0] = x_min + configs[k + 1, 2 * l] * dp
             pn[l, 1] = y_min + configs[k + 1, 2 * l + 1] * dp
-        qc00, qc01, qc10, qc11 = _q_cd(pc, e0_inv)
+        qc00, qc01, qc10, qc11 = q_cd(pc, e0_inv)
         lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
-        check_zones = _successors_need_zone_test(
+        check_zones = successors_need_zone_test(
             pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
         )
-        if not _segment_valid(
+        if not segment_valid(
             qc00, qc01, qc10, qc11, lam_c, pn, e0_inv, lambda_min, check_zones, six, zones_xy,
             zone_offsets, zone_boxes, clearance,
         ):  # fmt: skip

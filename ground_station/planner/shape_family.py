@@ -13,7 +13,7 @@ lambda_1 = s times the blend's, Theorem 1's con2). Two kinds of move:
   offset difference, split into unit grid moves (each leader at most one grid step per axis
   per step, as in the full search).
 
-Every unit move is validated and costed exactly as in the full search (kernel._segment_valid,
+Every unit move is validated and costed exactly as in the full search (kernel.segment_valid,
 kernel.presence_step_cost), so a path found here is a valid plan of the full problem and its
 cost an upper bound of the optimum. Weighted A* over the slice (f = g + FAMILY_WEIGHT h, with
 the full problem's admissible heuristic h) returns a plan within FAMILY_WEIGHT of the family's
@@ -282,12 +282,12 @@ def family_astar(
                     six[l, 1] = pc[l, 1]
                     pn[l, 0] = x_min + nxt[2 * l] * dp
                     pn[l, 1] = y_min + nxt[2 * l + 1] * dp
-                qc00, qc01, qc10, qc11 = kernel._q_cd(pc, e0_inv)
+                qc00, qc01, qc10, qc11 = kernel.q_cd(pc, e0_inv)
                 lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
-                check_zones = kernel._successors_need_zone_test(
+                check_zones = kernel.successors_need_zone_test(
                     pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
                 )
-                if not kernel._segment_valid(
+                if not kernel.segment_valid(
                     qc00, qc01, qc10, qc11, lam_c, pn, e0_inv, lambda_min, check_zones, six,
                     zones_xy, zone_offsets, zone_boxes, clearance,
                 ):  # fmt: skip

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,11 @@ import pytest
 
 from ground_station.errors import NoValidDeformationError
 from ground_station.planner import kernel
-from ground_station.planner.anytime import followers_lower_bound, plan_anytime
+from ground_station.planner.anytime import (
+    followers_lower_bound,
+    improve_by_windows,
+    plan_anytime,
+)
 from ground_station.planner.astar import build_problem, grid_indices, search
 from ground_station.planner.shape_family import build_family, family_plan
 from ground_station.scenario import load_scenario
@@ -60,6 +66,14 @@ def test_anytime_plans_and_bounds_are_true_on_small_instances(
         # every move re-checked by the reference, and costed the same
         assert ref.path_cost(conf) == pytest.approx(plan.cost, rel=1e-9, abs=1e-12)
         assert plan.cost >= optimum - 1e-9
+        # the windows (moving presence too: the field shifted to each window's start time)
+        better, cost, _ = improve_by_windows(
+            problem, plan.configurations_idx, deadline_s=math.inf, clock=time.thread_time
+        )
+        improved = np.array([problem.positions(idx) for idx in better])
+        assert ref.path_cost(improved) == pytest.approx(cost, rel=1e-9, abs=1e-12)
+        assert optimum - 1e-9 <= cost <= plan.cost + 1e-9
+        np.testing.assert_array_equal(better[-1], problem.goal_idx)
     # a budget of no time at all: the result is the family's plan or the exact one, and its
     # lower bound is a lower bound
     result = plan_anytime(
