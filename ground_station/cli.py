@@ -108,7 +108,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     # Imported here so that argument errors and --help stay fast (no numba import).
     from ground_station.plan_io import build_plan_document, plan_alphas, write_json_atomic
     from ground_station.plan_verify import verify_plan
-    from ground_station.planner.astar import plan_deformation
+    from ground_station.planner.planning import plan_deformation
     from ground_station.scenario import load_scenario
     from ground_station.trajectory import build_leader_trajectory
 

@@ -56,7 +56,8 @@ def bench_planner(
     uniform-cost search (`uniform_cost_baseline`).
     """
     from ground_station.errors import NoValidDeformationError
-    from ground_station.planner.astar import build_problem, grid_indices, plan_deformation
+    from ground_station.planner.astar import build_problem, grid_indices
+    from ground_station.planner.planning import plan_deformation
     from ground_station.scenario import load_scenario
 
     if runs < 1:

@@ -15,7 +15,7 @@ import pytest
 def small_plan_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """plan.json of the six-UAV test scenario (planned once per session)."""
     from ground_station.plan_io import build_plan_document, write_json_atomic
-    from ground_station.planner.astar import plan_deformation
+    from ground_station.planner.planning import plan_deformation
     from ground_station.trajectory import build_leader_trajectory
     from tests.scenarios_small import small_scenario
 

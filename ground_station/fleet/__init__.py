@@ -60,7 +60,7 @@ def load_flight_plan(source: str | Path, mission_frame: MissionFrame = "global")
 
     path = Path(source)
     if path.suffix.lower() == ".toml":
-        from ground_station.planner.astar import plan_deformation
+        from ground_station.planner.planning import plan_deformation
         from ground_station.scenario import load_scenario
         from ground_station.trajectory import build_leader_trajectory
 

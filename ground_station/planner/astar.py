@@ -346,15 +346,17 @@ def bounded_search(
     memory_limit_bytes = max_memory_mb * 2**20
     memory_bytes = 0
     slice_size = FIRST_CHUNK_EXPANSIONS
+    elapsed = 0.0
     try:
         while True:
             done = int(counters[kernel.C_EXPANSIONS])
             chunk = min(slice_size, CHUNK_EXPANSIONS, max_expansions - done)
             slice_size *= 2
-            spent = clock() - t0
-            if done > 0 and spent > 0.0:  # no slice much past the time limit
-                rate = done / spent
-                chunk = min(chunk, max(FIRST_CHUNK_EXPANSIONS, int(rate * (time_limit_s - spent))))
+            if done > 0 and elapsed > 0.0:  # no slice much past the time limit
+                rate = done / elapsed
+                chunk = min(
+                    chunk, max(FIRST_CHUNK_EXPANSIONS, int(rate * (time_limit_s - elapsed)))
+                )
             if chunk <= 0:
                 break
             before = int(counters[kernel.C_EXPANSIONS])
@@ -486,32 +488,6 @@ def result_from_nodes(
         planning_time_s=elapsed,
         heuristic_start=h0,
         search_memory_bytes=search_memory_bytes(len(nodes), int(counters[kernel.C_OPEN])),
-    )
-
-
-def plan_deformation(scenario: Scenario, *, progress: bool | None = None) -> SearchResult:
-    """Optimal leader-configuration sequence for a scenario (A*, bounded, never hangs), or in
-    planner.mode "anytime" a valid one with a proven bound within the budget (planner.anytime)."""
-    problem = build_problem(scenario)
-    if scenario.planner.mode == "anytime":
-        from ground_station.planner.anytime import plan_anytime
-
-        return plan_anytime(
-            problem,
-            budget_s=scenario.planner.anytime_budget_s,
-            max_expansions=scenario.planner.max_expansions,
-            time_limit_s=scenario.planner.time_limit_s,
-            max_memory_mb=scenario.planner.max_memory_mb,
-            progress=progress,
-            cost_model_name=scenario.cost_model,
-        )
-    return search(
-        problem,
-        max_expansions=scenario.planner.max_expansions,
-        time_limit_s=scenario.planner.time_limit_s,
-        max_memory_mb=scenario.planner.max_memory_mb,
-        progress=progress,
-        cost_model_name=scenario.cost_model,
     )
 
 

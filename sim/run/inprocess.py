@@ -74,7 +74,7 @@ from fleet_wire.clock import ClockTick, step_time_s
 from ground_station.fleet.missions import DEFAULT_MISSION_FRAME, MissionFrame
 from ground_station.fleet.procedure import HOLD_AFTER_S, LAND_TIMEOUT_S, START_MARGIN_S
 from ground_station.plan_io import build_plan_document, load_plan, write_json_atomic
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
 from sim.errors import SimError as SimError  # re-exported (sim.run.inprocess.SimError)

@@ -25,7 +25,7 @@ from fleet_wire.mission_items import (
 from ground_station.fleet.link import FleetLink
 from ground_station.fleet.missions import fleet_fence, flight_plan, from_mavsdk_items
 from ground_station.plan_io import plan_alphas
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.trajectory import build_leader_trajectory
 from tests.scenarios_small import small_scenario
 

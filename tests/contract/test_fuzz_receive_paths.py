@@ -32,7 +32,7 @@ SHORT_FRAME = b"\xfe\0\0\0\0\0\0\0"
 @pytest.fixture(scope="module")
 def small_plan(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from ground_station.plan_io import build_plan_document, write_json_atomic
-    from ground_station.planner.astar import plan_deformation
+    from ground_station.planner.planning import plan_deformation
     from ground_station.trajectory import build_leader_trajectory
     from tests.scenarios_small import small_scenario
 

@@ -51,7 +51,7 @@ from fleet_wire.mission_items import (
 )
 from ground_station.fleet.missions import LEADER_SYSIDS, flight_plan, scenario_home
 from ground_station.plan_io import plan_alphas
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.scenario import Scenario, load_scenario
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
 from tests.contract.test_mission_protocol import (

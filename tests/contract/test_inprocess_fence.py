@@ -34,7 +34,7 @@ from fleet_wire.mission_items import (
 from ground_station.fleet.missions import fleet_fence
 from ground_station.fleet.procedure import Phase
 from ground_station.plan_io import plan_alphas
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
 from sim.run.inprocess import InProcessFleet, in_process_fleet

@@ -11,7 +11,7 @@ import pytest
 import shapely
 
 from ground_station.deformation import alpha_weights, safety_bounds
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.planner.result import SearchResult
 from ground_station.scenario import Scenario, load_scenario
 

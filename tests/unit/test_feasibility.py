@@ -16,7 +16,7 @@ import pytest
 
 from ground_station.deformation import safety_bounds
 from ground_station.errors import NoValidDeformationError
-from ground_station.planner import astar
+from ground_station.planner import astar, planning
 from ground_station.planner.feasibility import (
     incircle,
     prove_infeasible,
@@ -137,7 +137,7 @@ def test_the_exhaustive_search_confirms_every_refusal(
     240,000) and finds none at the target: the refusal was right."""
     monkeypatch.setattr(astar, "prove_infeasible", lambda *_: None)
     with pytest.raises(NoValidDeformationError) as err:
-        astar.plan_deformation(_small_gate(gap_m), progress=False)
+        planning.plan_deformation(_small_gate(gap_m), progress=False)
     assert err.value.reason == "search_exhausted"
 
 
@@ -145,7 +145,7 @@ def test_the_exhaustive_search_confirms_every_refusal(
 def test_small_gates_the_formation_can_pass_are_planned(gap_m: float) -> None:
     s = _small_gate(gap_m)
     assert prove_infeasible(s, _lambda_min(s)) is None
-    result = astar.plan_deformation(s, progress=False)
+    result = planning.plan_deformation(s, progress=False)
     np.testing.assert_allclose(result.configurations_xy_m[-1], s.leaders_target)
 
 
@@ -168,7 +168,7 @@ def _bench_gate(gap_m: float) -> Scenario:
 def test_the_bench_gate_names_its_blocks_and_the_lambda_needed() -> None:
     s = load_scenario(SCENARIOS / "bench" / "gate_infeasible.toml")
     with pytest.raises(NoValidDeformationError) as err:
-        astar.plan_deformation(s, progress=False)
+        planning.plan_deformation(s, progress=False)
     text = str(err.value)
     assert err.value.reason == "infeasible"
     assert "'south-block'" in text and "'north-block'" in text

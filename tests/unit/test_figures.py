@@ -11,7 +11,7 @@ import pytest
 
 from ground_station.figures import write_figures
 from ground_station.plan_io import build_plan_document
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.trajectory import build_leader_trajectory
 from tests.scenarios_small import small_scenario, walker_presence
 

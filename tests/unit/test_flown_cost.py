@@ -14,7 +14,7 @@ import pytest
 
 from ground_station.flown_cost import flown_cost
 from ground_station.plan_io import build_plan_document, plan_alphas
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.planner.result import SearchResult
 from ground_station.presence import PresenceBump, PresenceField
 from ground_station.scenario import CostModel, Scenario

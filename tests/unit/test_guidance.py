@@ -341,7 +341,7 @@ def test_formation_state_needs_three_leaders() -> None:
 def test_leader_guidance_matches_a_planned_small_scenario() -> None:
     # The planner's own output (A* on the small test scenario, collinear steps merged): each
     # leader's mission, evaluated on the vehicle, equals the ground station's trajectory.
-    from ground_station.planner.astar import plan_deformation
+    from ground_station.planner.planning import plan_deformation
     from ground_station.trajectory import build_leader_trajectory
     from tests.scenarios_small import small_scenario
 

@@ -147,7 +147,7 @@ def test_recorder_core_decodes_safety_scene_presence_with_a_plan(tmp_path: Path)
     from fleet_wire.clock import ClockTick
     from fleet_wire.mavlink import CMD_START_MISSION_AT, encode_start_at, mav
     from ground_station.plan_io import build_plan_document, write_json_atomic
-    from ground_station.planner.astar import plan_deformation
+    from ground_station.planner.planning import plan_deformation
     from ground_station.trajectory import build_leader_trajectory
     from sim.record.recorder import FlightRecorder, load_context
     from tests.e2e.test_recorder import SyntheticVehicle, _pack

@@ -30,7 +30,7 @@ from fleet_wire.mission_items import (
 )
 from ground_station.deformation import alpha_weights
 from ground_station.fleet.missions import fleet_missions
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.scenario import load_scenario
 from ground_station.trajectory import build_leader_trajectory
 from tests.contract.test_vehicle_robustness import Gcs

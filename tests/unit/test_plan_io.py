@@ -25,7 +25,7 @@ from ground_station.plan_io import (
     write_json_atomic,
 )
 from ground_station.plan_verify import formation_clearance_m
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.scenario import Scenario, load_scenario
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory, merge_collinear
 from tests.scenarios_small import small_scenario

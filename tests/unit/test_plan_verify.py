@@ -40,7 +40,7 @@ from ground_station.plan_verify import (
     uav_waypoints_xy_m,
     verify_plan,
 )
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.planner.result import SearchResult
 from ground_station.scenario import (
     MIN_JERK_PEAK_SPEED,

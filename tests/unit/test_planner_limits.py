@@ -22,10 +22,10 @@ from ground_station.planner.astar import (
     BYTES_PER_OPEN_ENTRY,
     SearchProblem,
     build_problem,
-    plan_deformation,
     search,
     search_memory_bytes,
 )
+from ground_station.planner.planning import plan_deformation
 from ground_station.scenario import Bounds, PlannerLimits, Scenario
 from tests.unit.test_planner_optimality import small_scenario
 

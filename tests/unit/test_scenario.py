@@ -537,7 +537,7 @@ def test_a_lattice_too_dense_for_the_safety_bounds_is_refused_by_theorem_1() -> 
 @pytest.mark.slow
 def test_the_shipped_lattice_scenario_validates_and_plans() -> None:
     """sim/scenarios/case1_lattice10.toml, the README's "your own scenario with N UAVs"."""
-    from ground_station.planner.astar import plan_deformation
+    from ground_station.planner.planning import plan_deformation
 
     scenario = load_scenario(SCENARIOS / "case1_lattice10.toml")
     assert len(scenario.followers_initial_xy_m) == 36

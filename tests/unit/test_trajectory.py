@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ground_station.errors import PlanningError
-from ground_station.planner.astar import plan_deformation
+from ground_station.planner.planning import plan_deformation
 from ground_station.planner.result import SearchResult
 from ground_station.scenario import Scenario
 from ground_station.trajectory import (
