@@ -55,7 +55,7 @@ MAX_BLENDS = 8
 N_ROTATIONS = 8
 """Rotations of the shape about its centroid, in steps of 360 / N_ROTATIONS degrees."""
 
-MAX_COMPRESSIONS = 6
+MAX_COMPRESSIONS = 4
 """At most this many compression levels below 1 along each world axis."""
 
 FAMILY_EXPANSION_LIMIT = 400_000
