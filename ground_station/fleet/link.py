@@ -101,6 +101,7 @@ from fleet_wire.mavlink import (
     StatustextAssembler,
     encode_start_at,
     fleet_mode_name,
+    frame_message_id,
     frame_target_system,
     mav,
 )
@@ -133,14 +134,24 @@ class InconsistentTransferError(LinkError):
     """A mission or fence download that came back with its items out of sequence."""
 
 
+PING_ID: int = mav.MAVLINK_MSG_ID_PING
+
+
 class OutgoingRouter:
     """Routes MAVSDK's outgoing bytes to the vehicles' `in` keys (pure).
 
-    `sysids` are the plan's vehicles: broadcast frames (target 0 or no target) go to each.
+    `sysids` are the plan's vehicles: broadcast frames (target 0 or no target) go to each,
+    except PING requests. MAVSDK sends a broadcast PING (target 0: "every system answer")
+    on behalf of each system it knows, about one every 3 s per system; copied to all N
+    vehicles, each answered by each, that is N^2 / 3 frames a second both ways (issue 15: 98.6%
+    of the bus at 193 UAVs). Each PING request goes to one vehicle instead, the vehicles in
+    turn, so the PING traffic grows as N and every vehicle still answers one now and then
+    (MAVSDK measures its latency from any answer; nothing else uses them).
     """
 
     def __init__(self, sysids: Sequence[int]) -> None:
         self._broadcast = tuple(vehicle_in_key(s) for s in sysids)
+        self._next_ping = 0
         self.stream = FrameStream()
         """The framer of the outgoing bytes (`skipped_bytes`: bytes in no frame)."""
 
@@ -151,10 +162,13 @@ class OutgoingRouter:
         for a, e in spans:
             frame = buf[a:e]
             target = frame_target_system(buf, a)
-            if target is None or target == 0:
-                out.extend((key, frame) for key in self._broadcast)
-            else:
+            if target is not None and target != 0:
                 out.append((vehicle_in_key(target), frame))
+            elif frame_message_id(buf, a) == PING_ID and self._broadcast:
+                out.append((self._broadcast[self._next_ping % len(self._broadcast)], frame))
+                self._next_ping += 1
+            else:
+                out.extend((key, frame) for key in self._broadcast)
         return out
 
 

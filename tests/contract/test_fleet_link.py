@@ -9,6 +9,7 @@ procedure's state machine is driven by scripted observations and command outcome
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Mapping
 from typing import TypedDict, Unpack
 
@@ -93,6 +94,28 @@ def test_target_system_is_read_from_the_payload() -> None:
 def test_each_frame_lands_unchanged_on_its_key_one_call_per_frame() -> None:
     frames = _gcs_frames()
     assert _route([f for f, _ in frames]) == _expected(frames)
+
+
+def test_a_ping_request_goes_to_one_vehicle_in_turn() -> None:
+    """Issue 15's PING storm: MAVSDK sends one broadcast PING per known system; routed to every
+    vehicle and answered by each, the PING traffic grew as N^2 (98.6% of the bus at 193 UAVs).
+    Each request now reaches one vehicle, in turn: N requests make N frames, one per vehicle,
+    at every fleet size; other broadcasts still reach every vehicle."""
+    for n in (4, 18, 94, 244):
+        sysids = tuple(range(1, n + 1))
+        router = OutgoingRouter(sysids)
+        m = _gcs()
+        pings = [bytes(m.ping_encode(1_000 * k, k, 0, 0).pack(m)) for k in range(3 * n)]
+        routed = router.feed(b"".join(pings))
+        assert [f for _, f in routed] == pings  # each once, in order
+        per_vehicle = Counter(key for key, _ in routed)
+        assert set(per_vehicle) == {f"cdf/mav/{s}/in" for s in sysids}
+        assert set(per_vehicle.values()) == {3}
+        hb = bytes(m.heartbeat_encode(6, 8, 0, 0, 4).pack(m))
+        assert len(router.feed(hb)) == n
+        # a PING answer to a vehicle's own request (target set) goes to that vehicle alone
+        answer = bytes(m.ping_encode(5, 9, 7, 1).pack(m))
+        assert router.feed(answer) == [("cdf/mav/7/in", answer)]
 
 
 @pytest.mark.parametrize("chunk", [1, 3, 7, 16, 50, 10_000])
