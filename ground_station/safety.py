@@ -47,6 +47,9 @@ PAIR_VALUES_PER_CHUNK = 1 << 22
 """Pairwise differences computed at once (x 8 bytes: 32 MB), bounding the memory of long
 flights of many UAVs (the min separation is exact whatever the chunking)."""
 
+KD_TREE_MIN_UAVS = 64
+"""From this many UAVs on, min_separation_m uses a k-d tree a sample instead of every pair."""
+
 
 @dataclass(frozen=True)
 class SafetySeries:
@@ -158,13 +161,37 @@ class SafetyModel:
 
 def min_separation_m(positions_enu_m: FloatArray) -> FloatArray:
     """(T,) the smallest 3-D distance (m) between two UAVs of each sample (T, N, 3); inf
-    with fewer than two UAVs."""
+    with fewer than two UAVs.
+
+    Up to KD_TREE_MIN_UAVS UAVs every pair is measured (in chunks of PAIR_VALUES_PER_CHUNK
+    values); above, each sample's nearest neighbours come from a k-d tree (scipy's cKDTree,
+    O(N log N) a sample and O(N) memory instead of N^2 / 2 pairs: issue 15 measured 2 GB of
+    temporaries a block at 193 UAVs). Both are exact.
+    """
     p = positions_enu_m
+    count, n = p.shape[0], p.shape[1]
+    out = np.full(count, np.inf)
+    if n < 2:
+        return out
+    if n >= KD_TREE_MIN_UAVS:
+        from scipy.spatial import cKDTree
+
+        for k in range(count):
+            sample = p[k]
+            if not np.all(np.isfinite(sample)):  # as the pairs: a NaN UAV makes the sample NaN
+                out[k] = _pairs_min(sample[None])[0]
+                continue
+            distances, _ = cKDTree(sample).query(sample, k=2)
+            out[k] = distances[:, 1].min()
+        return out
+    return _pairs_min(p)
+
+
+def _pairs_min(p: FloatArray) -> FloatArray:
+    """min_separation_m by every pair, PAIR_VALUES_PER_CHUNK values at a time."""
     count, n = p.shape[0], p.shape[1]
     iu, ju = np.triu_indices(n, k=1)
     out = np.full(count, np.inf)
-    if iu.size == 0:
-        return out
     rows = max(1, PAIR_VALUES_PER_CHUNK // (3 * iu.size))
     for k in range(0, count, rows):
         diff = p[k : k + rows, iu] - p[k : k + rows, ju]

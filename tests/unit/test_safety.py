@@ -132,6 +132,23 @@ def test_min_separation_is_exact_whatever_the_chunking(monkeypatch: pytest.Monke
     np.testing.assert_array_equal(min_separation_m(p), whole)
 
 
+@pytest.mark.parametrize("n", [64, 97, 300])
+def test_min_separation_by_kd_tree_equals_every_pair(n: int) -> None:
+    """From KD_TREE_MIN_UAVS UAVs on the k-d tree answers; it equals the every-pair minimum,
+    with two UAVs at one point (0) and a sample with a NaN position (NaN, as the pairs say)."""
+    from ground_station.safety import KD_TREE_MIN_UAVS, _pairs_min
+
+    assert n >= KD_TREE_MIN_UAVS
+    rng = np.random.default_rng(n)
+    p = rng.uniform(-50.0, 50.0, size=(12, n, 3))
+    p[3, 7] = p[3, 11]  # a collision
+    p[5, 2, 1] = np.nan
+    tree = min_separation_m(p)
+    pairs = _pairs_min(p)
+    np.testing.assert_allclose(tree, pairs, rtol=1e-12, atol=0.0)
+    assert tree[3] == 0.0 and np.isnan(tree[5]) and np.isnan(pairs[5])
+
+
 def test_no_window_no_zones_and_an_open_ended_window() -> None:
     rng = np.random.default_rng(5)
     model = _model(rng, 4, zones=())
