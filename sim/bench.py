@@ -131,11 +131,11 @@ def uniform_cost_baseline(scenario: Any) -> dict[str, Any]:
     from ground_station.errors import NoValidDeformationError
     from ground_station.planner.astar import build_problem, search
 
-    problem = build_problem(scenario)
-    blind = replace(problem, h_tables=np.zeros_like(problem.h_tables))
     limits = scenario.planner
     t0 = time.perf_counter()
     try:
+        problem = build_problem(scenario)  # refused before any search: so is the baseline
+        blind = replace(problem, h_tables=np.zeros_like(problem.h_tables))
         result = search(
             blind,
             max_expansions=limits.max_expansions,

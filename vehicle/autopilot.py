@@ -368,6 +368,8 @@ class Autopilot:
         self._armed = False
         self._armed_at_s = 0.0
         self._mission: Mission | None = None
+        self.on_mission_change: Callable[[], None] | None = None
+        """Called after every accepted set_mission (the host re-indexes who follows whom)."""
         self._leader_guidance: LeaderGuidance | None = None
         self._events: deque[AutopilotEvent] = deque(maxlen=self._config.event_queue_length)
         self._current_setpoint: Setpoint | None = None
@@ -788,6 +790,8 @@ class Autopilot:
             self._mission = None
             self._leader_guidance = None
             self._emit(t_s, "info", "Mission cleared")
+            if self.on_mission_change is not None:
+                self.on_mission_change()
             return CommandResult(True)
         cfg = self._config
         if isinstance(mission, LeaderMission):
@@ -823,6 +827,8 @@ class Autopilot:
         self._mission = mission
         self._mission_current = 0
         self._emit(t_s, "info", text)
+        if self.on_mission_change is not None:
+            self.on_mission_change()
         return CommandResult(True)
 
     def arm(self, t_s: float, state: KinematicState) -> CommandResult:

@@ -229,6 +229,9 @@ class VehicleHost:
         self._vehicles: list[_Hosted] = []
         self._by_sysid: dict[int, _Hosted] = {}
         self._peer_parsers: dict[Hashable, MavlinkCodec] = {}
+        self._peer_index: dict[int, tuple[_Hosted, ...]] | None = None
+        """Leader sysid -> the hosted followers of its messages, in row order (None: to be
+        built; any accepted mission change makes it stale)."""
         self._gcs_heartbeats = 0
         self._rejected: Counter[str] = Counter()
         limits = MotionLimits.from_airframe(self.airframe)
@@ -264,6 +267,7 @@ class VehicleHost:
             hosted = _Hosted(index, cfg, autopilot, endpoint)
             self._vehicles.append(hosted)
             self._by_sysid[cfg.sysid] = hosted
+            autopilot.on_mission_change = self._peer_index_stale
         for d in disturbances:
             if d.sysid not in self._by_sysid:
                 raise HostError(f"disturbance of vehicle {d.sysid}: not hosted here ({sysids})")
@@ -434,10 +438,26 @@ class VehicleHost:
         return messages
 
     def _deliver_to_peers(self, sender: int, message: MavlinkMessage, t_s: float) -> None:
+        """A leader's message to the hosted followers whose mission names it (indexed: issue
+        15 measured the scan of every hosted vehicle at 7% of the loop at 18 UAVs, 20% at
+        234)."""
+        index = self._peer_index
+        if index is None:
+            index = self._peer_index = self._build_peer_index()
+        for other in index.get(sender, ()):
+            other.endpoint.handle(message, t_s)
+
+    def _build_peer_index(self) -> dict[int, tuple[_Hosted, ...]]:
+        followers: dict[int, list[_Hosted]] = {}
         for other in self._vehicles:
             mission = other.autopilot.mission
-            if isinstance(mission, FollowerMission) and sender in mission.leader_sysids:
-                other.endpoint.handle(message, t_s)
+            if isinstance(mission, FollowerMission):
+                for leader in dict.fromkeys(mission.leader_sysids):
+                    followers.setdefault(leader, []).append(other)
+        return {leader: tuple(hosted) for leader, hosted in followers.items()}
+
+    def _peer_index_stale(self) -> None:
+        self._peer_index = None
 
     # --- the periodic step -------------------------------------------------------------------
 

@@ -231,3 +231,37 @@ def test_eighteen_vehicles_take_off_and_hold_together() -> None:
         x_m, y_m, up_m = host.position_enu_m(sysid)
         assert abs(up_m - 10.0) < 0.3, (sysid, up_m)
         assert math.hypot(x_m - 2.0 * sysid, y_m) < 0.3, (sysid, x_m, y_m)
+
+
+def test_peer_delivery_follows_mission_changes() -> None:
+    """Leaders' messages reach the followers whose mission names them, through an index that
+    an accepted mission change rebuilds: cleared, the follower hears nothing more; uploaded
+    again, it hears its leaders again."""
+    host = VehicleHost(
+        [
+            VehicleConfig(1),
+            VehicleConfig(2, (8.0, 0.0, 0.0)),
+            VehicleConfig(FOLLOWER, FORMATION.start(FOLLOWER), leader_sysids=frozenset(LEADERS)),
+        ]
+    )
+    gcs = Gcs(host)
+    gcs.step()
+    remote = MavlinkCodec(3, 1)
+
+    def leader_3_at(north_m: float) -> None:
+        frame = remote.encode(
+            mav.MAVLink_position_target_local_ned_message(
+                0, mav.MAV_FRAME_LOCAL_NED, 0x800, north_m, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        host.receive_peer("leader 3", frame, host.t_s)
+
+    assert gcs.upload(FOLLOWER, missions()[FOLLOWER]) == R_ACCEPTED
+    leader_3_at(1.0)
+    assert host.endpoint(FOLLOWER).leader_setpoints[3].position_enu_m == (2.0, 1.0, 3.0)
+    assert host.autopilot(FOLLOWER).set_mission(None, host.t_s).accepted
+    leader_3_at(5.0)  # no mission: not delivered
+    assert host.endpoint(FOLLOWER).leader_setpoints[3].position_enu_m == (2.0, 1.0, 3.0)
+    assert gcs.upload(FOLLOWER, missions()[FOLLOWER]) == R_ACCEPTED
+    leader_3_at(7.0)
+    assert host.endpoint(FOLLOWER).leader_setpoints[3].position_enu_m == (2.0, 7.0, 3.0)

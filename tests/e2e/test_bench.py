@@ -94,3 +94,34 @@ def test_bench_errors_are_one_line(tmp_path: Path) -> None:
     assert len(proc.stderr.strip().splitlines()) == 1 and "missing.toml" in proc.stderr
     proc = _run("--runs", "0")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_bench_baseline_and_mode(tmp_path: Path) -> None:
+    """--baseline adds the plain uniform-cost search's outcome, time and cost (the same optimum
+    on a small instance), and a refused instance is refused for both; --mode overrides the
+    file's planner.mode."""
+    a = tmp_path / "a.toml"
+    a.write_text(small_scenario_toml())
+    gate = REPO / "sim" / "scenarios" / "bench" / "gate_infeasible.toml"
+    proc = _run("--runs", "1", "--baseline", "--mode", "anytime", a, gate)
+    assert proc.returncode == 0, proc.stderr
+    small, refused = [json.loads(line) for line in proc.stdout.strip().splitlines()]
+    assert small["mode"] == "anytime" and small["outcome"] == "optimal"
+    # the plain search exceeds the file's node limit (200,000) where A* needs a few hundred
+    assert small["baseline_outcome"] == "node_limit" and small["baseline_wall_at_least_s"] > 0
+    assert refused["outcome"] == refused["baseline_outcome"] == "infeasible"
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_uniform_cost_baseline_finds_the_optimum(seed: int) -> None:
+    """On instances small enough for it, the baseline is the optimum the planner finds."""
+    from ground_station.planner.planning import plan_deformation
+    from sim.bench import uniform_cost_baseline
+    from tests.unit.test_planner_optimality import small_scenario
+
+    scenario = small_scenario(seed, "exposure", False, "static")
+    record = uniform_cost_baseline(scenario)
+    assert record["baseline_outcome"] == "optimal"
+    planned = plan_deformation(scenario, progress=False)
+    assert record["baseline_cost"] == pytest.approx(planned.cost, rel=1e-9, abs=1e-12)
+    assert record["baseline_expansions"] >= planned.expansions
