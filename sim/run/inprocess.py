@@ -59,7 +59,9 @@ import json
 import logging
 import math
 import os
+import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -558,6 +560,12 @@ def _fly_recorded(
         recorder.abort()
         raise
     recorder.close()
+    if recorder.gap_samples:
+        _LOG.warning(
+            "the recorder fell behind: %d samples lost (recorder_gap records in %s)",
+            recorder.gap_samples,
+            out / "run.mcap",
+        )
     return summary
 
 
@@ -565,6 +573,11 @@ RECORDER_BATCH_SAMPLES = 256
 """Samples per message to the recorder process (a lockstep step of 18 vehicles is ~20)."""
 RECORDER_CLOSE_TIMEOUT_S = 300.0
 """Wall time (s) the recorder process may take to write what it was sent and finish."""
+RECORDER_BACKLOG_BYTES = 256 * 2**20
+"""Sample bytes waiting for a slow recorder process at most; beyond, batches are dropped and
+the gap is recorded (a `recorder_gap.<k>` metadata record in the MCAP)."""
+
+Batch = list[tuple[str, bytes, int, int | None]]
 
 
 class RecorderProcess:
@@ -574,8 +587,14 @@ class RecorderProcess:
     The flight stays in this process; the recording, which costs about as much CPU as the
     flight (the decoded channels, the MCAP writer), runs on another core, as the recorder is
     its own process in the bus run. Samples go in batches of RECORDER_BATCH_SAMPLES, in
-    order; a full pipe makes the flight wait (nothing is dropped). The child writes
-    MCAP_PATH.part (plan.json and the scenario file attached,
+    order, through a backlog that a sender thread empties into the pipe: the flight never
+    waits for the recorder (issue 15: a starved recorder slowed a 48-UAV flight from 8.1x to
+    1.1x real time). A recorder that falls behind lags and catches up; one that falls more
+    than RECORDER_BACKLOG_BYTES behind loses the batches that do not fit, and the gap (how
+    many samples, between which wall times) is written into the record as a metadata record
+    `recorder_gap.<k>` (k = 1, 2, ...), at its place in the order, and counted in
+    `gap_samples`. The child
+    writes MCAP_PATH.part (plan.json and the scenario file attached,
     `sim.record.recorder.load_context`; log times epoch_ns, the run's epoch, + simulated
     ns) and renames it to MCAP_PATH after `close()`; after
     `abort()` (an interrupted or failed flight) the .part file stays, complete up to its last
@@ -585,7 +604,7 @@ class RecorderProcess:
     def __init__(
         self,
         mcap_path: Path,
-        plan_path: str,
+        plan_path: str | None,
         scenario_path: str | None,
         rerun: tuple[str, ...] | None = None,
         epoch_ns: int = 0,
@@ -602,20 +621,75 @@ class RecorderProcess:
         )
         self._proc.start()
         child.close()
-        self._batch: list[tuple[str, bytes, int, int | None]] = []
+        self._batch: Batch = []
+        self._batch_bytes = 0
         self.counts = ""
+        self.gap_samples = 0
+        """Samples dropped because the recorder process fell too far behind."""
+        self._backlog: deque[object] = deque()
+        self._backlog_bytes = 0
+        self._gap: list[int] | None = None  # [samples, first wall ns, last wall ns]
+        self._cond = threading.Condition()
+        self._send_error: str | None = None
+        self._sender = threading.Thread(target=self._send_loop, name="recorder-feed", daemon=True)
+        self._sender.start()
+
+    @property
+    def child_pid(self) -> int:
+        """The recorder process's pid."""
+        pid = self._proc.pid
+        assert pid is not None  # started in __init__
+        return pid
 
     def __call__(self, key: str, data: bytes, wall_ns: int, sent_t_ns: int | None) -> None:
         self._batch.append((key, data, wall_ns, sent_t_ns))
+        self._batch_bytes += len(data)
         if len(self._batch) >= RECORDER_BATCH_SAMPLES:
-            self._send(self._batch)
-            self._batch = []
+            self._enqueue(self._batch, self._batch_bytes)
+            self._batch, self._batch_bytes = [], 0
 
-    def _send(self, item: object) -> None:
-        try:
-            self._conn.send(item)
-        except OSError:  # BrokenPipeError: the child is gone
-            raise SimRunError(f"recorder process failed: {self._child_error()}") from None
+    def _enqueue(self, batch: Batch, size: int) -> None:
+        """Put a batch in the backlog, or drop it into the gap if the backlog is full."""
+        with self._cond:
+            if self._send_error is not None:
+                raise SimRunError(f"recorder process failed: {self._send_error}")
+            if self._backlog_bytes + size > RECORDER_BACKLOG_BYTES and self._backlog:
+                first, last = batch[0][2], batch[-1][2]
+                if self._gap is None:
+                    self._gap = [0, first, last]
+                self._gap[0] += len(batch)
+                self._gap[2] = last
+                self.gap_samples += len(batch)
+                return
+            if self._gap is not None:
+                self._backlog.append(("gap", *self._gap))
+                self._gap = None
+            self._backlog.append((batch, size))
+            self._backlog_bytes += size
+            self._cond.notify()
+
+    def _send_loop(self) -> None:
+        """The sender thread: the backlog into the pipe, in order, until the end marker."""
+        while True:
+            with self._cond:
+                while not self._backlog:
+                    self._cond.wait()
+                item = self._backlog.popleft()
+            if isinstance(item, tuple) and len(item) == 2:  # (batch, bytes)
+                batch, size = item
+                sent: object = batch
+            else:
+                sent, size = item, 0
+            try:
+                self._conn.send(sent)
+            except OSError:  # BrokenPipeError: the child is gone
+                with self._cond:
+                    self._send_error = self._child_error()
+                return
+            with self._cond:
+                self._backlog_bytes -= size
+            if sent is None:
+                return
 
     def _child_error(self) -> str:
         try:
@@ -630,9 +704,18 @@ class RecorderProcess:
     def close(self) -> None:
         """Send the rest, let the child finish the file; SimError if it could not."""
         if self._batch:
-            self._send(self._batch)
-            self._batch = []
-        self._send(None)
+            self._enqueue(self._batch, self._batch_bytes)
+            self._batch, self._batch_bytes = [], 0
+        with self._cond:
+            if self._gap is not None:  # the last batches were dropped: say so at the end
+                self._backlog.append(("gap", *self._gap))
+                self._gap = None
+            self._backlog.append(None)
+            self._cond.notify()
+        self._sender.join(RECORDER_CLOSE_TIMEOUT_S)
+        if self._send_error is not None or self._sender.is_alive():
+            self._proc.kill()
+            raise SimRunError(f"recorder process failed: {self._send_error or 'stalled'}")
         try:
             ready = self._conn.poll(RECORDER_CLOSE_TIMEOUT_S)
             status, text = self._conn.recv() if ready else ("error", "no answer")
@@ -648,6 +731,10 @@ class RecorderProcess:
     def abort(self) -> None:
         """Stop without finishing: the child writes what it has and keeps the .part file."""
         self._conn.close()
+        with self._cond:  # the sender thread ends at once (its next send fails)
+            self._backlog.clear()
+            self._backlog.append(None)
+            self._cond.notify()
         self._proc.join(30.0)
         if self._proc.is_alive():
             self._proc.kill()
@@ -657,7 +744,7 @@ class RecorderProcess:
 def _recorder_main(
     conn: Any,
     mcap_path: str,
-    plan_path: str,
+    plan_path: str | None,
     scenario_path: str | None,
     rerun: tuple[str, ...] | None,
     epoch_ns: int = 0,
@@ -684,6 +771,7 @@ def _recorder_main(
             core.write_header(time.time_ns())
             writer.flush(time.time_ns())
             on_sample = core.on_sample
+            gaps = n_gaps = 0
             while True:
                 try:
                     batch = conn.recv()
@@ -692,6 +780,19 @@ def _recorder_main(
                 if batch is None:
                     complete = True
                     break
+                if isinstance(batch, tuple):  # ("gap", samples, first wall ns, last wall ns)
+                    _, n, first_ns, last_ns = batch
+                    gaps += int(n)
+                    n_gaps += 1
+                    writer.metadata(
+                        f"recorder_gap.{n_gaps}",
+                        {
+                            "samples": str(n),
+                            "from_wall_ns": str(first_ns),
+                            "to_wall_ns": str(last_ns),
+                        },
+                    )
+                    continue
                 for key, data, wall_ns, sent_t_ns in batch:
                     log_ns = on_sample(key, data, wall_ns, sent_t_ns=sent_t_ns)
                     if live is not None:
@@ -709,7 +810,8 @@ def _recorder_main(
             os.fsync(stream.fileno())
         if complete:
             os.replace(part, final)
-        conn.send(("ok", core.counts.line()))
+        line = core.counts.line()
+        conn.send(("ok", line if not gaps else f"{line}, {gaps} samples lost in recorder gaps"))
     except Exception as exc:  # reported to the parent as one line
         with contextlib.suppress(OSError):
             conn.send(("error", f"{type(exc).__name__}: {' '.join(str(exc).split())}"))
