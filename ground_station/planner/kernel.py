@@ -616,6 +616,87 @@ def heap_push(
     heapq.heappush(heap, (f, h, int(np.int64(key))))
 
 
+SQRT2 = float(np.sqrt(2.0))
+
+
+@njit(cache=True)
+def unit_step_cost(
+    cur: IntArray,
+    nxt: IntArray,
+    t_c: float,
+    pc: FloatArray,
+    pn: FloatArray,
+    six: FloatArray,
+    rc: FloatArray,
+    near_bump: npt.NDArray[np.bool_],
+    x_min: float,
+    y_min: float,
+    dp: float,
+    e0_inv: FloatArray,
+    alphas: FloatArray,
+    lambda_min: float,
+    zones_xy: FloatArray,
+    zone_offsets: IntArray,
+    zone_boxes: FloatArray,
+    clearance: float,
+    bumps: FloatArray,
+    bump_reach: FloatArray,
+    cost_model: int,
+    zeta_s: float,
+    zeta_h: float,
+    dt: float,
+    gl_s: FloatArray,
+    gl_w: FloatArray,
+    gl_beta: FloatArray,
+) -> float:  # pragma: no cover - compiled
+    """The search's edge cost of one move between grid configurations cur -> nxt (6 indices
+    each) starting at t_c, or inf when it is not a valid move (a leader moving more than one
+    grid step per axis, or failing segment_valid). pc, pn (3, 2), six (6, 2), rc (N, 2),
+    near_bump (K,): scratch. The same checks and cost as astar_run's, for paths built
+    elsewhere (re-costing a spliced plan; the shape family's search has its own inlined copy
+    of this walk: as a call it was 15-40% slower there)."""
+    dist = 0.0
+    for l in range(3):
+        ddx = nxt[2 * l] - cur[2 * l]
+        ddy = nxt[2 * l + 1] - cur[2 * l + 1]
+        if abs(ddx) > 1 or abs(ddy) > 1:
+            return np.inf
+        if ddx != 0 and ddy != 0:
+            dist += SQRT2
+        elif ddx != 0 or ddy != 0:
+            dist += 1.0
+        pc[l, 0] = x_min + cur[2 * l] * dp
+        pc[l, 1] = y_min + cur[2 * l + 1] * dp
+        six[l, 0] = pc[l, 0]
+        six[l, 1] = pc[l, 1]
+        pn[l, 0] = x_min + nxt[2 * l] * dp
+        pn[l, 1] = y_min + nxt[2 * l + 1] * dp
+    qc00, qc01, qc10, qc11 = q_cd(pc, e0_inv)
+    lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
+    check_zones = successors_need_zone_test(pc, zones_xy, zone_offsets, zone_boxes, clearance, dp)
+    if not segment_valid(
+        qc00, qc01, qc10, qc11, lam_c, pn, e0_inv, lambda_min, check_zones, six, zones_xy,
+        zone_offsets, zone_boxes, clearance,
+    ):  # fmt: skip
+        return np.inf
+    cost = zeta_s * dp * dist
+    if zeta_h > 0.0 and bumps_near(pc, dp, bump_reach, near_bump):
+        pr0 = 0.0
+        pr1 = 0.0
+        pr2 = 0.0
+        if cost_model == COST_PAPER:
+            pr0 = presence_at(bumps, pc[0, 0], pc[0, 1], t_c)
+            pr1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
+            pr2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
+        else:
+            uav_positions(alphas, pc, rc)
+        cost += presence_step_cost(
+            pn, rc, pr0, pr1, pr2, t_c, alphas, bumps, cost_model, zeta_h, dt, gl_s, gl_w,
+            gl_beta,
+        )  # fmt: skip
+    return cost
+
+
 @njit(cache=True)
 def path_step_costs(
     configs: IntArray,
@@ -644,55 +725,21 @@ def path_step_costs(
 ) -> int:  # pragma: no cover - compiled
     """The search's edge cost of every step of a path of grid configurations (K + 1, 6),
     its first at step index k0 (the time of a moving presence field): out_cost[k] for step
-    k -> k + 1. Returns the index of the first step that is not a valid move of the search
-    (a leader moving more than one grid step per axis, or failing segment_valid), or -1."""
-    step_len = np.array(
-        [np.sqrt(2.0), 1.0, np.sqrt(2.0), 1.0, 0.0, 1.0, np.sqrt(2.0), 1.0, np.sqrt(2.0)]
-    )
+    k -> k + 1 (unit_step_cost). Returns the index of the first step that is not a valid
+    move of the search, or -1."""
     pc = np.empty((3, 2))
     pn = np.empty((3, 2))
     six = np.empty((6, 2))
     rc = np.empty((alphas.shape[0], 2))
     near_bump = np.zeros(bumps.shape[0], dtype=np.bool_)
     for k in range(configs.shape[0] - 1):
-        dist = 0.0
-        for l in range(3):
-            ddx = configs[k + 1, 2 * l] - configs[k, 2 * l]
-            ddy = configs[k + 1, 2 * l + 1] - configs[k, 2 * l + 1]
-            if abs(ddx) > 1 or abs(ddy) > 1:
-                return k
-            dist += step_len[(ddx + 1) * 3 + (ddy + 1)]
-            pc[l, 0] = x_min + configs[k, 2 * l] * dp
-            pc[l, 1] = y_min + configs[k, 2 * l + 1] * dp
-            six[l, 0] = pc[l, 0]
-            six[l, 1] = pc[l, 1]
-            pn[l, 0] = x_min + configs[k + 1, 2 * l] * dp
-            pn[l, 1] = y_min + configs[k + 1, 2 * l + 1] * dp
-        qc00, qc01, qc10, qc11 = q_cd(pc, e0_inv)
-        lam_c = signed_lambda1_scalar(qc00, qc01, qc10, qc11)
-        check_zones = successors_need_zone_test(
-            pc, zones_xy, zone_offsets, zone_boxes, clearance, dp
-        )
-        if not segment_valid(
-            qc00, qc01, qc10, qc11, lam_c, pn, e0_inv, lambda_min, check_zones, six, zones_xy,
-            zone_offsets, zone_boxes, clearance,
-        ):  # fmt: skip
+        t_c = (k0 + k) * dt if time_varying else 0.0
+        cost = unit_step_cost(
+            configs[k], configs[k + 1], t_c, pc, pn, six, rc, near_bump, x_min, y_min, dp,
+            e0_inv, alphas, lambda_min, zones_xy, zone_offsets, zone_boxes, clearance, bumps,
+            bump_reach, cost_model, zeta_s, zeta_h, dt, gl_s, gl_w, gl_beta,
+        )  # fmt: skip
+        if cost == np.inf:
             return k
-        cost = zeta_s * dp * dist
-        if zeta_h > 0.0 and bumps_near(pc, dp, bump_reach, near_bump):
-            t_c = (k0 + k) * dt if time_varying else 0.0
-            pr0 = 0.0
-            pr1 = 0.0
-            pr2 = 0.0
-            if cost_model == COST_PAPER:
-                pr0 = presence_at(bumps, pc[0, 0], pc[0, 1], t_c)
-                pr1 = presence_at(bumps, pc[1, 0], pc[1, 1], t_c)
-                pr2 = presence_at(bumps, pc[2, 0], pc[2, 1], t_c)
-            else:
-                uav_positions(alphas, pc, rc)
-            cost += presence_step_cost(
-                pn, rc, pr0, pr1, pr2, t_c, alphas, bumps, cost_model, zeta_h, dt, gl_s, gl_w,
-                gl_beta,
-            )  # fmt: skip
         out_cost[k] = cost
     return -1
