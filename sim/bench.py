@@ -510,20 +510,32 @@ def run_bench_signing(runs: int) -> int:
 
 
 def bench_host(runs: int, n_vehicles: int = 18, sim_s: float = 5.0) -> dict[str, Any]:
-    """Wall time per simulated second of `n_vehicles` in one `vehicle.host.VehicleHost` at
-    the default rates (armed, climbed, holding: the flying closed loop and every endpoint's
-    telemetry), after a 0.2 s warm-up that compiles the kernels; median over `runs`."""
+    """One `vehicle.host.VehicleHost` of `n_vehicles` at the default rates (armed, climbed,
+    holding: the flying closed loop and every endpoint's telemetry), after a 0.2 s warm-up
+    that compiles the kernels; median over `runs` of:
+    - wall ms per simulated second, and the real-time factor;
+    - CPU ms per vehicle per simulated second (the host's thread, `time.thread_time`);
+    - the compiled floor in the same run: CPU ms per vehicle-second of the batch physics and
+      control alone (`vehicle.flight_core.advance` on the host's states and setpoints, at the
+      host's period), and the ratio of the two (issue 15's yardstick: flat in N, near 1)."""
+    import numpy as np
+
     from vehicle.autopilot import AutopilotConfig
+    from vehicle.flight_core import advance
     from vehicle.host import VehicleConfig, VehicleHost
 
     if runs < 1:
         raise ValueError(f"runs must be >= 1 (got {runs})")
+    if n_vehicles < 1 or n_vehicles > 244:
+        raise ValueError(f"vehicles must be 1..244 (one MAVLink system-id space), got {n_vehicles}")
     per_sim_s: list[float] = []
+    cpu_per_vehicle_s: list[float] = []
+    floor_per_vehicle_s: list[float] = []
     for _ in range(runs):
         free = AutopilotConfig(require_mission_to_arm=False)
         host = VehicleHost(
             [
-                VehicleConfig(s, (2.0 * s, 0.0, 0.0), autopilot=free)
+                VehicleConfig(s, (2.0 * (s % 20), 2.0 * (s // 20), 0.0), autopilot=free)
                 for s in range(1, n_vehicles + 1)
             ]
         )
@@ -531,19 +543,40 @@ def bench_host(runs: int, n_vehicles: int = 18, sim_s: float = 5.0) -> dict[str,
             host.autopilot(sysid).arm(0.0, host.state(sysid))
             host.autopilot(sysid).takeoff(0.0, host.state(sysid), 10.0)
         host.run(0.2)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         host.run(sim_s)
         per_sim_s.append((time.perf_counter() - t0) / sim_s)
+        cpu_per_vehicle_s.append((time.thread_time() - c0) / (sim_s * n_vehicles))
+        # the floor: the same batch physics and control, nothing else, for as long
+        states = host.states()
+        pos_d = states[:, :3].copy()
+        zeros = np.zeros((n_vehicles, 3))
+        yaw_d = np.zeros(n_vehicles)
+        armed = np.ones(n_vehicles, dtype=np.bool_)
+        steps = round(sim_s / host.period_s)
+        airframe, gains = host.airframe, host.gains
+        c0 = time.thread_time()
+        for _ in range(steps):
+            advance(states, pos_d, zeros, zeros, yaw_d, armed, host.period_s, airframe, gains,
+                    out=states)  # fmt: skip
+        floor_per_vehicle_s.append((time.thread_time() - c0) / (sim_s * n_vehicles))
     median = statistics.median(per_sim_s)
+    cpu = statistics.median(cpu_per_vehicle_s)
+    floor = statistics.median(floor_per_vehicle_s)
     return {
         "vehicles": n_vehicles,
         "runs": runs,
         "wall_ms_per_sim_s_median": round(1e3 * median, 2),
         "wall_ms_per_sim_s_all": [round(1e3 * x, 2) for x in per_sim_s],
         "real_time_factor_median": round(1.0 / median, 1),
+        "cpu_ms_per_vehicle_s_median": round(1e3 * cpu, 4),
+        "floor_cpu_ms_per_vehicle_s_median": round(1e3 * floor, 4),
+        "ratio_to_floor": round(cpu / floor, 2) if floor > 0 else None,
     }
 
 
-def run_bench_host(runs: int) -> int:
-    print(json.dumps(bench_host(runs)), flush=True)
+def run_bench_host(runs: int, vehicles: Sequence[int] = (18,)) -> int:
+    """One JSON line per fleet size."""
+    for n in vehicles:
+        print(json.dumps(bench_host(runs, n)), flush=True)
     return 0

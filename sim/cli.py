@@ -101,6 +101,20 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _vehicle_counts(text: str) -> tuple[int, ...]:
+    """Fleet sizes "18,94,234": each 1..244 (one MAVLink system-id space)."""
+    counts = []
+    for part in text.split(","):
+        try:
+            n = int(part)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"expected counts like 18,94 (got {text!r})") from exc
+        if not 1 <= n <= 244:
+            raise argparse.ArgumentTypeError(f"each count must be 1..244 (got {n} in {text!r})")
+        counts.append(n)
+    return tuple(counts)
+
+
 def _add_verbosity(parser: argparse.ArgumentParser, *, top: bool) -> None:
     """-v / -q; on the subcommands too (SUPPRESS: they do not reset the top level's)."""
     default: object = 0 if top else argparse.SUPPRESS
@@ -153,9 +167,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     signing.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
     host = what.add_parser(
-        "host", help="18 vehicles in one VehicleHost: wall ms per simulated second (flying)"
+        "host",
+        help="vehicles in one VehicleHost: wall ms per simulated second, CPU ms per "
+        "vehicle-second and the compiled physics floor (flying)",
     )
     host.add_argument("--runs", type=_positive_int, default=5, help="timed runs")
+    host.add_argument(
+        "--vehicles",
+        type=_vehicle_counts,
+        default=(18,),
+        metavar="N[,N...]",
+        help="fleet sizes, one line each (1..244; default 18)",
+    )
     fuzz = sub.add_parser("fuzz", help="fuzz the bus readers' receive paths (one JSON line)")
     fuzz.add_argument("--inputs", type=_positive_int, default=100_000, help="bus samples fed")
     fuzz.add_argument("--seed", type=int, default=1, help="seed of the sample generator")
@@ -509,5 +532,5 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.target == "signing":
         return run_bench_signing(args.runs)
     if args.target == "host":
-        return run_bench_host(args.runs)
+        return run_bench_host(args.runs, args.vehicles)
     return run_bench_planner(args.scenarios, args.runs, args.mode, args.baseline)

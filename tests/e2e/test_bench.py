@@ -125,3 +125,29 @@ def test_uniform_cost_baseline_finds_the_optimum(seed: int) -> None:
     planned = plan_deformation(scenario, progress=False)
     assert record["baseline_cost"] == pytest.approx(planned.cost, rel=1e-9, abs=1e-12)
     assert record["baseline_expansions"] >= planned.expansions
+
+
+def test_bench_host_per_fleet_size_with_its_floor() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim", "bench", "host", "--runs", "1", "--vehicles", "3,6"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
+    assert [r["vehicles"] for r in records] == [3, 6]
+    for r in records:
+        assert r["cpu_ms_per_vehicle_s_median"] > r["floor_cpu_ms_per_vehicle_s_median"] > 0
+        assert r["ratio_to_floor"] > 1.0
+    bad = subprocess.run(
+        [sys.executable, "-m", "sim", "bench", "host", "--vehicles", "245"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "245" in bad.stderr
