@@ -36,6 +36,7 @@ from ground_station.planner.astar import (
     bounded_search,
     grid_indices,
     limit_error,
+    load_kernel,
     result_from_nodes,
     search_memory_bytes,
 )
@@ -79,6 +80,10 @@ def plan_anytime(
     p = problem
     if clock is None:
         clock = time.thread_time
+    # Load (or compile, the first time ever) the compiled parts outside the budget.
+    family_plan(p, max_expansions=0)
+    step_costs(p, p.start_idx[None, :])
+    load_kernel(p)
     t0 = clock()
     t0_wall = time.perf_counter()
     to_go = followers_to_go(p)

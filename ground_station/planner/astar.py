@@ -298,6 +298,11 @@ class BoundedRun:
     lower_bound: float
 
 
+def load_kernel(p: SearchProblem) -> None:
+    """Load (or compile, the first time ever) the search kernel for this problem's types."""
+    _run_kernel(p, *_new_state(), 0)
+
+
 def start_heuristic(p: SearchProblem) -> float:
     """h(start); a search cannot succeed when it is infinite (a leader is walled in)."""
     h0 = float(kernel.heuristic(p.h_tables, p.start_idx))
@@ -326,8 +331,7 @@ def bounded_search(
     start_key = int(kernel.encode(p.start_idx, 0, p.nx, p.ny, p.nt))
     nodes[start_key] = (0.0, h0, np.int64(-1), False)
     kernel.heap_push(heap, h0, h0, start_key)
-    # Load (or compile, the first time ever) the kernel outside the timed search.
-    _run_kernel(p, *_new_state(), 0)
+    load_kernel(p)  # outside the timed search
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(
         desc="A*",

@@ -349,10 +349,14 @@ class FamilyPlan:
 
 
 def family_plan(
-    problem: SearchProblem, followers: FollowersToGo | None = None
+    problem: SearchProblem,
+    followers: FollowersToGo | None = None,
+    *,
+    max_expansions: int = FAMILY_EXPANSION_LIMIT,
 ) -> FamilyPlan | None:
     """A plan of the shape family (module doc), or None when the family has none; followers:
-    their relaxed exposure to go, which guides the search (heuristic.follower_cost_to_go)."""
+    their relaxed exposure to go, which guides the search (heuristic.follower_cost_to_go).
+    max_expansions = 0 only loads (or compiles) the search."""
     p = problem
     if followers is None:
         rows = np.zeros(0, dtype=np.int64)
@@ -366,7 +370,7 @@ def family_plan(
         float(p.xs_m[1] - p.xs_m[0]), p.e0_inv, p.alphas, p.lambda_min, p.zones_xy,
         p.zone_offsets, p.zone_boxes, p.clearance_m, p.bumps, p.bump_reach, p.cost_model,
         p.zeta_s, p.zeta_h, p.dt_s, kernel.GL_S, kernel.GL_W, kernel.GL_BETA, p.h_tables,
-        rows, tables, FAMILY_EXPANSION_LIMIT, FAMILY_WEIGHT,
+        rows, tables, max_expansions, FAMILY_WEIGHT,
     )  # fmt: skip
     if chain_arr.size == 0:
         return None

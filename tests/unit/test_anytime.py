@@ -163,7 +163,7 @@ def test_anytime_without_any_plan_is_refused_like_exact(monkeypatch: pytest.Monk
     with the exact search's reason, it does not return a partial plan."""
     import ground_station.planner.anytime as anytime
 
-    monkeypatch.setattr(anytime, "family_plan", lambda problem, followers=None: None)
+    monkeypatch.setattr(anytime, "family_plan", lambda problem, followers=None, **_: None)
     problem = build_problem(small_scenario(4, "exposure", False, None))
     with pytest.raises(NoValidDeformationError) as err:
         plan_anytime(
