@@ -25,7 +25,13 @@ from ground_station.planner.anytime import (
     improve_by_windows,
     plan_anytime,
 )
-from ground_station.planner.astar import build_problem, grid_indices, search
+from ground_station.planner.astar import (
+    build_problem,
+    grid_indices,
+    search,
+    validate_all_successors,
+)
+from ground_station.planner.planning import plan_deformation
 from ground_station.planner.shape_family import build_family, family_plan
 from ground_station.scenario import load_scenario
 from tests.reference_planner import Reference, uniform_cost_search
@@ -135,22 +141,13 @@ def test_hard_instances_get_a_valid_plan_within_the_budget(name: str) -> None:
     search itself), from start to target, with cost >= lower bound >= h0."""
     scenario = load_scenario(BENCH / f"{name}.toml")
     assert scenario.planner.mode == "anytime"
+    result = plan_deformation(scenario, progress=False)  # the file's mode: anytime
+    assert result.mode == "anytime"
     problem = build_problem(scenario)
-    result = plan_anytime(
-        problem,
-        budget_s=scenario.planner.anytime_budget_s,
-        max_expansions=scenario.planner.max_expansions,
-        time_limit_s=scenario.planner.time_limit_s,
-        max_memory_mb=scenario.planner.max_memory_mb,
-        progress=False,
-        cost_model_name=scenario.cost_model,
-    )
     idx = grid_indices(problem, result.configurations_xy_m)
     np.testing.assert_array_equal(idx[0], problem.start_idx)
     np.testing.assert_array_equal(idx[-1], problem.goal_idx)
     moves = {tuple(m): k for k, m in enumerate(problem.moves)}
-    from ground_station.planner.astar import validate_all_successors
-
     valid = validate_all_successors(problem, idx[:-1])
     for k, (a, b) in enumerate(itertools.pairwise(idx)):
         assert valid[k, moves[tuple(b - a)]], f"step {k} invalid"
