@@ -241,9 +241,8 @@ def followers_to_go(p: SearchProblem) -> FollowersToGo | None:
     bounds = p.zone_offsets
     zones = tuple(p.zones_xy[bounds[z] : bounds[z + 1]] for z in range(bounds.size - 1))
     return follower_cost_to_go(
-        p.xs_m, p.ys_m, zones, p.clearance_m, p.alphas, p.positions(p.start_idx),
-        p.positions(p.goal_idx), p.bumps, zeta_h=p.zeta_h, dt_s=p.dt_s, gl_w=kernel.GL_W,
-        gl_beta=kernel.GL_BETA,
+        p.xs_m, p.ys_m, zones, p.clearance_m, p.alphas, p.positions(p.goal_idx), p.bumps,
+        zeta_h=p.zeta_h, dt_s=p.dt_s, gl_w=kernel.GL_W, gl_beta=kernel.GL_BETA,
     )  # fmt: skip
 
 
@@ -252,8 +251,7 @@ def followers_lower_bound(p: SearchProblem, to_go: FollowersToGo | None = None) 
     to_go = followers_to_go(p) if to_go is None else to_go
     if to_go is None:
         return 0.0
-    dp = float(p.xs_m[1] - p.xs_m[0])
-    return to_go.lower_bound(p.alphas, p.positions(p.start_idx), p.xs_m[0], p.ys_m[0], dp)
+    return to_go.lower_bound(p.alphas, p.positions(p.start_idx))
 
 
 def _as_anytime(exact: SearchResult, family_expansions: int, first_plan_s: float) -> SearchResult:

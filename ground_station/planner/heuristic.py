@@ -128,28 +128,40 @@ def leader_cost_to_go(
     return np.ascontiguousarray(np.asarray(dist, dtype=np.float64).reshape(3, nx, ny))
 
 
+def nearest_node(
+    xy_m: FloatArray, x0_m: float, y0_m: float, dp_m: float, nx: int, ny: int
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """(i, j) grid indices of the nearest node of each point (N, 2), by floor(x / dp + 1/2):
+    rounding half up, monotone, so a point that moves at most dp per axis moves its node at
+    most one step (numpy's round-half-even can jump two), clipped to the grid."""
+    i = np.clip(np.floor((xy_m[:, 0] - x0_m) / dp_m + 0.5), 0, nx - 1).astype(np.int64)
+    j = np.clip(np.floor((xy_m[:, 1] - y0_m) / dp_m + 0.5), 0, ny - 1).astype(np.int64)
+    return i, j
+
+
 @dataclass(frozen=True)
 class FollowersToGo:
     """rows: (n_f,) the followers' rows of the alpha matrix; tables: (n_f, nx, ny) each one's
-    relaxed exposure cost to go from every grid node (inf: walled in)."""
+    relaxed exposure cost to go from every grid node (inf: walled in); x0_m, y0_m, dp_m: the
+    grid's first node and spacing."""
 
     rows: npt.NDArray[np.int64]
     tables: FloatArray
+    x0_m: float
+    y0_m: float
+    dp_m: float
 
-    def at(self, alphas: FloatArray, leaders_xy_m: FloatArray, x0_m: float, y0_m: float,
-           dp_m: float) -> FloatArray:  # fmt: skip
+    def at(self, alphas: FloatArray, leaders_xy_m: FloatArray) -> FloatArray:
         """(n_f,) each follower's cost to go from its nearest node, for leaders (3, 2)."""
-        xy = alphas[self.rows] @ leaders_xy_m
         nx, ny = self.tables.shape[1:]
-        i = np.clip(np.rint((xy[:, 0] - x0_m) / dp_m), 0, nx - 1).astype(np.int64)
-        j = np.clip(np.rint((xy[:, 1] - y0_m) / dp_m), 0, ny - 1).astype(np.int64)
+        xy = alphas[self.rows] @ leaders_xy_m
+        i, j = nearest_node(xy, self.x0_m, self.y0_m, self.dp_m, nx, ny)
         return np.asarray(self.tables[np.arange(self.rows.size), i, j], dtype=np.float64)
 
-    def lower_bound(self, alphas: FloatArray, leaders_xy_m: FloatArray, x0_m: float,
-                    y0_m: float, dp_m: float) -> float:  # fmt: skip
+    def lower_bound(self, alphas: FloatArray, leaders_xy_m: FloatArray) -> float:
         """The followers' exposure every plan from the leaders (3, 2) pays at least: the sum
         of `at` (a walled-in follower counts 0: no claim)."""
-        to_go = self.at(alphas, leaders_xy_m, x0_m, y0_m, dp_m)
+        to_go = self.at(alphas, leaders_xy_m)
         return float(np.where(np.isfinite(to_go), to_go, 0.0).sum())
 
 
@@ -159,7 +171,6 @@ def follower_cost_to_go(
     zones: tuple[FloatArray, ...],
     clearance_m: float,
     alphas: FloatArray,
-    leaders_start_xy_m: FloatArray,
     leaders_goal_xy_m: FloatArray,
     bumps: FloatArray,
     *,
@@ -174,13 +185,13 @@ def follower_cost_to_go(
     The search's heuristic drops the followers' share of the cost; for the anytime bound this
     adds it back, one follower at a time (each is relaxed apart from the others). A follower
     with weights alpha_i >= 0 (inside the leaders' triangle) moves at most one grid step dp
-    per axis per step, so its nearest grid node walks the 8-connected grid (rounding is
-    monotone). A step's exposure is zeta_h dt sum_q w_q Pr at three Gauss-Legendre points at
-    beta(s_q) of the way (kernel.GL_S, GL_BETA): the first within beta(s_1) dp of the step's
-    start, so within dp (1/2 + beta(s_1)) of its node per axis, the last as close to its end,
-    the middle one within dp / 2 of the middle of the two nodes; each point costs at least
-    the least presence in its box (`presence_floor`). The
-    node's cell must hold a point epsilon + delta from every zone and inside the bounds (the
+    per axis per step, so its nearest grid node walks the 8-connected grid (`nearest_node`:
+    rounding half up is monotone). A step's exposure is zeta_h dt sum_q w_q Pr at three
+    Gauss-Legendre points at beta(s_q) of the way (kernel.GL_S, GL_BETA): the first within
+    beta(s_1) dp of the step's start, so within dp (1/2 + beta(s_1)) of its node per axis, the
+    last as close to its end, the middle one within dp / 2 of the middle of the two nodes;
+    each point costs at least the least presence in its box (`presence_floor`). The node's
+    cell must hold a point epsilon + delta from every zone and inside the bounds (the
     follower is inside the leaders' hull, which clears the zones: `_follower_blocked`). A
     Dijkstra from every follower's target then bounds its cost to go from any node (inf:
     walled in, 0 for a follower with a negative weight, which this does not bound); the sum
@@ -188,10 +199,11 @@ def follower_cost_to_go(
     """
     n_leaders = 3
     followers = [i for i in range(n_leaders, alphas.shape[0]) if np.all(alphas[i] >= -1e-12)]
-    if not followers or bumps.shape[0] == 0 or zeta_h <= 0.0:
-        return FollowersToGo(np.zeros(0, dtype=np.int64), np.zeros((0, xs_m.size, ys_m.size)))
     dp = float(xs_m[1] - xs_m[0])
     nx, ny = xs_m.size, ys_m.size
+    x0, y0 = float(xs_m[0]), float(ys_m[0])
+    if not followers or bumps.shape[0] == 0 or zeta_h <= 0.0:
+        return FollowersToGo(np.zeros(0, dtype=np.int64), np.zeros((0, nx, ny)), x0, y0, dp)
     gx, gy = np.meshgrid(xs_m, ys_m, indexing="ij")
     # Gauss-Legendre nodes of the step's exposure (kernel.GL_S): at beta(s) of the way, so the
     # first and last lie within beta(s_1) dp of the step's ends, the middle one at its middle.
@@ -230,20 +242,12 @@ def follower_cost_to_go(
         (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
         shape=(nx * ny, nx * ny),
     ).tocsr()
-    starts = alphas[followers] @ leaders_start_xy_m
-    goals = alphas[followers] @ leaders_goal_xy_m
-
-    def nearest(xy: FloatArray) -> npt.NDArray[np.int64]:
-        i = np.clip(np.rint((xy[:, 0] - xs_m[0]) / dp), 0, nx - 1).astype(np.int64)
-        j = np.clip(np.rint((xy[:, 1] - ys_m[0]) / dp), 0, ny - 1).astype(np.int64)
-        return np.asarray(node[i, j], dtype=np.int64)
-
-    start_nodes, goal_nodes = nearest(starts), nearest(goals)
+    i, j = nearest_node(alphas[followers] @ leaders_goal_xy_m, x0, y0, dp, nx, ny)
     # distances to each target: Dijkstra from it on the reversed graph
-    dist = dijkstra(graph.T.tocsr(), directed=True, indices=goal_nodes)
+    dist = dijkstra(graph.T.tocsr(), directed=True, indices=node[i, j])
     dist = np.maximum(dist - eps * nx * ny, 0.0)  # the eps of at most nx * ny edges
-    del start_nodes
-    return FollowersToGo(np.array(followers, dtype=np.int64), dist.reshape(len(followers), nx, ny))
+    tables = dist.reshape(len(followers), nx, ny)
+    return FollowersToGo(np.array(followers, dtype=np.int64), tables, x0, y0, dp)
 
 
 def _follower_blocked(

@@ -31,6 +31,7 @@ from ground_station.planner.astar import (
     search,
     validate_all_successors,
 )
+from ground_station.planner.heuristic import nearest_node
 from ground_station.planner.planning import plan_deformation
 from ground_station.planner.shape_family import build_family, family_plan
 from ground_station.scenario import load_scenario
@@ -126,6 +127,22 @@ def test_followers_exposure_bound_is_admissible() -> None:
         checked += 1
         positive += lower > 0.0
     assert checked >= 18 and positive >= 4, (checked, positive)
+
+
+def test_nearest_node_moves_at_most_one_step_per_grid_step() -> None:
+    """The followers' bound walks each follower's nearest node on the 8-connected grid: a
+    point that moves at most dp per axis moves its node at most one step, half-way points
+    included (numpy's round-half-even takes 0.5 -> 0 and 1.5 -> 2)."""
+    rng = np.random.default_rng(0)
+    a = np.concatenate(
+        [rng.uniform(0.0, 20.0, (2000, 2)), np.full((4, 2), 0.5) + np.arange(4)[:, None]]
+    )
+    step = np.concatenate([rng.uniform(-1.0, 1.0, (2000, 2)), np.ones((4, 2))])
+    i0, j0 = nearest_node(a, 0.0, 0.0, 1.0, 40, 40)
+    i1, j1 = nearest_node(a + step, 0.0, 0.0, 1.0, 40, 40)
+    assert np.abs(i1 - i0).max() <= 1 and np.abs(j1 - j0).max() <= 1
+    i, j = nearest_node(np.array([[0.5, 1.5]]), 0.0, 0.0, 1.0, 9, 9)
+    assert (int(i[0]), int(j[0])) == (1, 2)  # half up, both
 
 
 def test_followers_bound_is_zero_for_the_paper_model() -> None:
