@@ -142,11 +142,12 @@ class OutgoingRouter:
 
     `sysids` are the plan's vehicles: broadcast frames (target 0 or no target) go to each,
     except PING requests. MAVSDK sends a broadcast PING (target 0: "every system answer")
-    on behalf of each system it knows, about one every 3 s per system; copied to all N
-    vehicles, each answered by each, that is N^2 / 3 frames a second both ways (issue 15: 98.6%
-    of the bus at 193 UAVs). Each PING request goes to one vehicle instead, the vehicles in
-    turn, so the PING traffic grows as N and every vehicle still answers one now and then
-    (MAVSDK measures its latency from any answer; nothing else uses them).
+    on behalf of each system it knows, about one every 6 s per system (measured:
+    tests/contract/test_mavsdk_ping_routing.py); copied to all N vehicles, each answered by
+    each, that is N^2 / 6 frames a second both ways (issue 15: 98.6% of the bus at 193
+    UAVs). Each PING request goes to one vehicle instead, the vehicles in turn, so the PING
+    traffic grows as N and every vehicle still answers one now and then (MAVSDK measures its
+    latency from any answer; nothing else uses them).
     """
 
     def __init__(self, sysids: Sequence[int]) -> None:

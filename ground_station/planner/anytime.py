@@ -1,22 +1,24 @@
 """Anytime planning: a valid plan within a CPU budget, with a proven suboptimality bound.
 
-`planner.mode = "anytime"` (scenario file) plans in two steps within `planner.anytime_budget_s`
-CPU seconds:
+`planner.mode = "anytime"` (scenario file) plans within `planner.anytime_budget_s` CPU seconds
+(the compiled parts are loaded before the budget starts):
 
-1. the shape-family search (planner.shape_family): the formation flies as one shape from a
-   small family of blended and uniformly scaled start/target shapes. Its plan is valid (every
-   unit move passes the full search's checks) and its exact cost C_f is an upper bound of
-   the optimum.
-2. the exact A* (kernel.astar_run) with f_prune = C_f for the rest of the budget: it drops
+1. the shape-family search (planner.shape_family): the formation flies as one shape, blended
+   from the start to the target shape, rotated and compressed. Its plan is valid (every unit
+   move passes the full search's checks) and its exact cost C_f is an upper bound of the
+   optimum.
+2. the exact A* (kernel.astar_run) with f_prune = C_f for PROOF_SHARE of the budget: it drops
    every successor whose f reaches C_f. If it reaches the target, that plan is optimal (it
    costs less than C_f); if its open list empties, nothing cheaper than C_f exists and the
-   family's plan is optimal; if the budget (or the node or memory limit) ends it first, the
-   F of the last node it expanded is a lower bound L of the optimal cost (consistent
-   heuristic: A* expands in non-decreasing f), and the result is the family plan with the
-   bound C_f / L printed and written to plan.json.
+   family's plan is optimal.
+3. otherwise the windows (`improve_by_windows`) improve the family's plan for the rest of the
+   budget, and the result carries a proven lower bound L: the larger of the F of the last node
+   the A* expanded (consistent heuristic: A* expands in non-decreasing f) and h0 plus the
+   followers' exposure bound (heuristic.follower_cost_to_go). cost / L is printed and written
+   to plan.json.
 
 The exact mode (`planner.mode = "exact"`, the default) is unchanged: A* alone, optimal or a
-refusal. Both modes use CPU time (time.thread_time), so a loaded machine gives the same
+refusal. Both modes use CPU time (time.thread_time), so a loaded machine gives about the same
 outcome, only later.
 """
 

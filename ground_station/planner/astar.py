@@ -363,11 +363,10 @@ def bounded_search(
                 )
             if chunk <= 0:
                 break
-            before = int(counters[kernel.C_EXPANSIONS])
             status = _run_kernel(p, heap, nodes, counters, best_h_seen, chunk, f_prune)
             elapsed = clock() - t0
             memory_bytes = search_memory_bytes(len(nodes), int(counters[kernel.C_OPEN]))
-            bar.update(int(counters[kernel.C_EXPANSIONS]) - before)
+            bar.update(int(counters[kernel.C_EXPANSIONS]) - done)
             bar.set_postfix_str(
                 f"best f={best_h_seen[1]:.3f} open={int(counters[kernel.C_OPEN])}", refresh=False
             )

@@ -3,15 +3,16 @@
 The full search space is the 6-D grid of the three leaders' positions. The shape family is a
 3-D slice of it: a reference grid point (the formation's rounded centroid) and a shape, the
 three leaders' integer grid offsets from it. The shapes are the start shape blended towards
-the target shape (B + 1 blends, one grid step of change between neighbours) and each blend
-uniformly scaled about the centroid (S scales from 1 down towards lambda_min: a homothety has
-lambda_1 = s times the blend's, Theorem 1's con2). Two kinds of move:
+the target shape (about one grid step of change between neighbouring blends), each blend
+rotated about the centroid in N_ROTATIONS steps and compressed along x or along y, from 1
+down towards lambda_min (sigma_min of the map is the compression, Theorem 1's con2;
+`build_family`). Two kinds of move:
 
 - translate the shape by one grid step (8 moves: every leader makes the same unit move, so
   U_CD and lambda_1 do not change and only the swept hull is checked);
-- change to a neighbouring shape (blend +-1 or scale +-1): the leaders move by the rounded
-  offset difference, split into unit grid moves (each leader at most one grid step per axis
-  per step, as in the full search).
+- change to a neighbouring shape (blend, rotation or compression +-1): the leaders move by
+  the rounded offset difference, split into unit grid moves (each leader at most one grid
+  step per axis per step, as in the full search).
 
 Every unit move is validated and costed exactly as in the full search (kernel.segment_valid,
 kernel.presence_step_cost), so a path found here is a valid plan of the full problem and its

@@ -2,8 +2,8 @@
 
 A MAVSDK instance (ground-station configuration, one `raw://` connection, as FleetLink's) is
 fed the HEARTBEATs of N vehicles; every byte it sends goes through `OutgoingRouter`. MAVSDK
-sends about one broadcast PING per known system every 3 s, so its PING requests grow as N;
-the router used to copy each to all N vehicles (N^2 / 3 frames a second, each answered). Now
+sends about one broadcast PING per known system every 6 s, so its PING requests grow as N;
+the router used to copy each to all N vehicles (N^2 / 6 frames a second, each answered). Now
 each reaches one vehicle: the PING frames delivered equal the requests, at N = 6 and 36.
 
 MAVSDK runs in a subprocess (this file as a script) that prints one JSON line: its native
@@ -115,7 +115,7 @@ def test_mavsdk_ping_requests_reach_one_vehicle_each() -> None:
     small, large = _run_client(6), _run_client(36)
     assert small["systems"] == 6 and large["systems"] == 36
     for seen, n in ((small, 6), (large, 36)):
-        # MAVSDK's own rate: about one request per system every 3 s (N / 3 a second)
+        # MAVSDK's own rate: about one request per system every 6 s (N / 6 a second)
         assert n / 6 <= seen["requests_per_s"] <= n, seen
         # routed: one frame per request, not one per vehicle per request
         assert seen["delivered_per_s"] == pytest.approx(seen["requests_per_s"]), seen
