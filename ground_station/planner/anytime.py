@@ -39,8 +39,8 @@ from ground_station.planner.astar import (
     grid_indices,
     limit_error,
     load_kernel,
+    path_result,
     result_from_nodes,
-    search_memory_bytes,
 )
 from ground_station.planner.heuristic import FollowersToGo, follower_cost_to_go
 from ground_station.planner.result import SearchResult
@@ -121,21 +121,16 @@ def plan_anytime(
             p, configs, deadline_s=t0 + budget_s, clock=clock
         )
         lower = min(cost, max(run.lower_bound, run.h0 + followers_lower_bound(p, to_go)))
-    conf = np.array([p.positions(idx) for idx in configs])
-    distance = float(p.zeta_s * np.linalg.norm(np.diff(conf, axis=0), axis=-1).sum())
-    return SearchResult(
+    return path_result(
+        p,
+        np.array([p.positions(idx) for idx in configs]),
+        cost,
+        run.nodes,
+        run.counters,
         cost_model=cost_model_name,
-        configurations_xy_m=conf,
-        step_times_s=p.dt_s * np.arange(conf.shape[0], dtype=np.float64),
-        cost=cost,
-        cost_distance=distance,
-        cost_presence=max(cost - distance, 0.0),
         expansions=family_expansions + window_expansions + int(run.counters[kernel.C_EXPANSIONS]),
-        successors_validated=int(run.counters[kernel.C_VALIDATED]),
-        successors_generated=int(run.counters[kernel.C_GENERATED]),
         planning_time_s=time.perf_counter() - t0_wall,
         heuristic_start=run.h0,
-        search_memory_bytes=search_memory_bytes(len(run.nodes), int(run.counters[kernel.C_OPEN])),
         mode="anytime",
         lower_bound=lower,
         first_plan_s=first_plan_s,

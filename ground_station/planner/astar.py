@@ -24,6 +24,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -475,22 +476,42 @@ def result_from_nodes(
     for key in keys:
         kernel.decode(key, p.nx, p.ny, p.nt, idx)
         configs.append(p.positions(idx))
-    conf = np.asarray(configs)
-    total = float(nodes[goal_key][0])
-    distance = float(p.zeta_s * np.linalg.norm(np.diff(conf, axis=0), axis=-1).sum())
-    return SearchResult(
+    return path_result(
+        p,
+        np.asarray(configs),
+        float(nodes[goal_key][0]),
+        nodes,
+        counters,
         cost_model=cost_model_name,
-        configurations_xy_m=conf,
-        step_times_s=p.dt_s * np.arange(conf.shape[0], dtype=np.float64),
-        cost=total,
-        cost_distance=distance,
-        cost_presence=max(total - distance, 0.0),  # >= 0; clip float round-off
         expansions=int(counters[kernel.C_EXPANSIONS]),
-        successors_validated=int(counters[kernel.C_VALIDATED]),
-        successors_generated=int(counters[kernel.C_GENERATED]),
         planning_time_s=elapsed,
         heuristic_start=h0,
+    )
+
+
+def path_result(
+    p: SearchProblem,
+    configurations_xy_m: FloatArray,
+    cost: float,
+    nodes: Dict,
+    counters: IntArray,
+    **fields: Any,
+) -> SearchResult:
+    """The SearchResult of a path (K + 1, 3, 2) of the given cost: its step times, its cost
+    split into distance and presence, the search's counts (`counters`, `nodes`) and `fields`
+    (cost_model, expansions, planning_time_s, heuristic_start, and any other)."""
+    conf = configurations_xy_m
+    distance = float(p.zeta_s * np.linalg.norm(np.diff(conf, axis=0), axis=-1).sum())
+    return SearchResult(
+        configurations_xy_m=conf,
+        step_times_s=p.dt_s * np.arange(conf.shape[0], dtype=np.float64),
+        cost=cost,
+        cost_distance=distance,
+        cost_presence=max(cost - distance, 0.0),  # >= 0; clip float round-off
+        successors_validated=int(counters[kernel.C_VALIDATED]),
+        successors_generated=int(counters[kernel.C_GENERATED]),
         search_memory_bytes=search_memory_bytes(len(nodes), int(counters[kernel.C_OPEN])),
+        **fields,
     )
 
 
