@@ -526,8 +526,6 @@ def bench_host(runs: int, n_vehicles: int = 18, sim_s: float = 5.0) -> dict[str,
 
     if runs < 1:
         raise ValueError(f"runs must be >= 1 (got {runs})")
-    if n_vehicles < 1 or n_vehicles > 244:
-        raise ValueError(f"vehicles must be 1..244 (one MAVLink system-id space), got {n_vehicles}")
     per_sim_s: list[float] = []
     cpu_per_vehicle_s: list[float] = []
     floor_per_vehicle_s: list[float] = []

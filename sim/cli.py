@@ -102,15 +102,19 @@ def _positive_int(text: str) -> int:
 
 
 def _vehicle_counts(text: str) -> tuple[int, ...]:
-    """Fleet sizes "18,94,234": each 1..244 (one MAVLink system-id space)."""
+    """Fleet sizes "18,94,234": each 1..MAX_VEHICLES (one MAVLink system-id space)."""
+    from fleet_wire.ids import MAX_VEHICLES
+
     counts = []
     for part in text.split(","):
         try:
             n = int(part)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(f"expected counts like 18,94 (got {text!r})") from exc
-        if not 1 <= n <= 244:
-            raise argparse.ArgumentTypeError(f"each count must be 1..244 (got {n} in {text!r})")
+        if not 1 <= n <= MAX_VEHICLES:
+            raise argparse.ArgumentTypeError(
+                f"each count must be 1..{MAX_VEHICLES} (got {n} in {text!r})"
+            )
         counts.append(n)
     return tuple(counts)
 

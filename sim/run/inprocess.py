@@ -661,12 +661,16 @@ class RecorderProcess:
                 self._gap[2] = last
                 self.gap_samples += len(batch)
                 return
-            if self._gap is not None:
-                self._backlog.append(("gap", *self._gap))
-                self._gap = None
+            self._flush_gap()
             self._backlog.append((batch, size))
             self._backlog_bytes += size
             self._cond.notify()
+
+    def _flush_gap(self) -> None:
+        """Queue the pending gap's marker, at its place in the order (hold `_cond`)."""
+        if self._gap is not None:
+            self._backlog.append(("gap", *self._gap))
+            self._gap = None
 
     def _send_loop(self) -> None:
         """The sender thread: the backlog into the pipe, in order, until the end marker."""
@@ -707,9 +711,7 @@ class RecorderProcess:
             self._enqueue(self._batch, self._batch_bytes)
             self._batch, self._batch_bytes = [], 0
         with self._cond:
-            if self._gap is not None:  # the last batches were dropped: say so at the end
-                self._backlog.append(("gap", *self._gap))
-                self._gap = None
+            self._flush_gap()  # the last batches were dropped: say so at the end
             self._backlog.append(None)
             self._cond.notify()
         self._sender.join(RECORDER_CLOSE_TIMEOUT_S)
