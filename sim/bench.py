@@ -520,12 +520,15 @@ def bench_host(runs: int, n_vehicles: int = 18, sim_s: float = 5.0) -> dict[str,
       host's period), and the ratio of the two (issue 15's yardstick: flat in N, near 1)."""
     import numpy as np
 
+    from fleet_wire.ids import MAX_VEHICLES
     from vehicle.autopilot import AutopilotConfig
     from vehicle.flight_core import advance
     from vehicle.host import VehicleConfig, VehicleHost
 
     if runs < 1:
         raise ValueError(f"runs must be >= 1 (got {runs})")
+    if not 1 <= n_vehicles <= MAX_VEHICLES:  # the host itself would take 245, the GCS's id
+        raise ValueError(f"vehicles must be 1..{MAX_VEHICLES}, got {n_vehicles}")
     per_sim_s: list[float] = []
     cpu_per_vehicle_s: list[float] = []
     floor_per_vehicle_s: list[float] = []
