@@ -85,6 +85,21 @@ def leader_step_costs(
     return cost
 
 
+def grid_edges(
+    blocked: npt.NDArray[np.bool_], di: int, dj: int
+) -> tuple[npt.NDArray[np.int64], ...]:
+    """(ia, ja, ib, jb): every grid step (ia, ja) -> (ib, jb) = (ia + di, ja + dj) inside the
+    (nx, ny) grid of the mask with neither end blocked, in row-major order of the start."""
+    nx, ny = blocked.shape
+    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    ia, ja = gx.ravel(), gy.ravel()
+    ib, jb = ia + di, ja + dj
+    ok = (ib >= 0) & (ib < nx) & (jb >= 0) & (jb < ny)
+    ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
+    ok = ~blocked[ia, ja] & ~blocked[ib, jb]
+    return ia[ok], ja[ok], ib[ok], jb[ok]
+
+
 def leader_cost_to_go(
     xs_m: FloatArray,
     ys_m: FloatArray,
@@ -98,14 +113,8 @@ def leader_cost_to_go(
     rows: list[npt.NDArray[np.int64]] = []
     cols: list[npt.NDArray[np.int64]] = []
     weights: list[FloatArray] = []
-    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     for di, dj in NEIGHBOURS:
-        ia, ja = gx.ravel(), gy.ravel()
-        ib, jb = ia + di, ja + dj
-        ok = (ib >= 0) & (ib < nx) & (jb >= 0) & (jb < ny)
-        ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
-        ok = ~blocked[ia, ja] & ~blocked[ib, jb]
-        ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
+        ia, ja, ib, jb = grid_edges(blocked, di, dj)
         dp = float(xs_m[1] - xs_m[0]) if nx > 1 else float(ys_m[1] - ys_m[0])
         length = dp * (np.sqrt(2.0) if di and dj else 1.0)
         w = leader_step_costs(
@@ -224,12 +233,7 @@ def follower_cost_to_go(
         for dj in (-1, 0, 1):
             if di == 0 and dj == 0:
                 continue
-            ia, ja = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-            ib, jb = ia + di, ja + dj
-            ok = (ib >= 0) & (ib < nx) & (jb >= 0) & (jb < ny)
-            ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
-            ok = ~blocked[ia, ja] & ~blocked[ib, jb]
-            ia, ja, ib, jb = ia[ok], ja[ok], ib[ok], jb[ok]
+            ia, ja, ib, jb = grid_edges(blocked, di, dj)
             rows.append(node[ia, ja])
             cols.append(node[ib, jb])
             presence = (
