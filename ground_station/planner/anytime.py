@@ -50,8 +50,6 @@ from ground_station.presence import T0, T1
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-SQRT2 = math.sqrt(2.0)
-
 PROOF_SHARE = 0.3
 """Share of the budget the exact search has to find the optimum before the windows start."""
 
@@ -162,7 +160,7 @@ def octile_tables(p: SearchProblem, goal_idx: IntArray) -> FloatArray:
     for l in range(3):
         di = np.abs(i - goal_idx[2 * l])
         dj = np.abs(j - goal_idx[2 * l + 1])
-        tables[l] = p.zeta_s * dp * (np.maximum(di, dj) + (SQRT2 - 1.0) * np.minimum(di, dj))
+        tables[l] = p.zeta_s * dp * (np.maximum(di, dj) + (kernel.SQRT2 - 1.0) * np.minimum(di, dj))
     return tables
 
 

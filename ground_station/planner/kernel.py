@@ -57,6 +57,8 @@ C_BEST_H_KEY = 4
 C_OPEN = 5
 N_COUNTERS = 6
 
+SQRT2 = float(np.sqrt(2.0))
+
 # Gauss-Legendre nodes and weights on [0, 1] (exact for degree-5 polynomials).
 GL_S = np.array([0.5 - np.sqrt(0.15), 0.5, 0.5 + np.sqrt(0.15)])
 GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
@@ -614,9 +616,6 @@ def heap_push(
 ) -> None:  # pragma: no cover
     """Push onto the typed-list heap (the stdlib heapq does not accept numba typed lists)."""
     heapq.heappush(heap, (f, h, int(np.int64(key))))
-
-
-SQRT2 = float(np.sqrt(2.0))
 
 
 @njit(cache=True)
