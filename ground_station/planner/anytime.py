@@ -44,7 +44,7 @@ from ground_station.planner.astar import (
 )
 from ground_station.planner.heuristic import FollowersToGo, follower_cost_to_go
 from ground_station.planner.result import SearchResult
-from ground_station.planner.shape_family import family_plan
+from ground_station.planner.shape_family import build_family, family_plan
 from ground_station.presence import T0, T1
 
 FloatArray = npt.NDArray[np.float64]
@@ -81,13 +81,14 @@ def plan_anytime(
     if clock is None:
         clock = time.thread_time
     # Load (or compile, the first time ever) the compiled parts outside the budget.
-    family_plan(p, max_expansions=0)
+    family = build_family(p.start_idx, p.goal_idx, p.lambda_min)
+    family_plan(p, family=family, max_expansions=0)
     step_costs(p, p.start_idx[None, :])
     load_kernel(p)
     t0 = clock()
     t0_wall = time.perf_counter()
     to_go = followers_to_go(p)
-    first = family_plan(p, to_go)
+    first = family_plan(p, to_go, family=family)
     first_plan_s = time.perf_counter() - t0_wall
     upper = math.inf if first is None else first.cost
     # With a plan in hand the exact search tries for the optimum with a share of the budget and

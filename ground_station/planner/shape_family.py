@@ -353,18 +353,21 @@ def family_plan(
     problem: SearchProblem,
     followers: FollowersToGo | None = None,
     *,
+    family: ShapeFamily | None = None,
     max_expansions: int = FAMILY_EXPANSION_LIMIT,
 ) -> FamilyPlan | None:
     """A plan of the shape family (module doc), or None when the family has none; followers:
-    their relaxed exposure to go, which guides the search (heuristic.follower_cost_to_go).
-    max_expansions = 0 only loads (or compiles) the search."""
+    their relaxed exposure to go, which guides the search (heuristic.follower_cost_to_go);
+    family: the problem's `build_family`, if already built. max_expansions = 0 only loads
+    (or compiles) the search."""
     p = problem
     if followers is None:
         rows = np.zeros(0, dtype=np.int64)
         tables = np.zeros((0, 1, 1))
     else:
         rows, tables = followers.rows, followers.tables
-    family = build_family(p.start_idx, p.goal_idx, p.lambda_min)
+    if family is None:
+        family = build_family(p.start_idx, p.goal_idx, p.lambda_min)
     chain_arr, cost, expansions = family_astar(
         family.shapes, family.neighbours, family.start_shape, family.goal_shape,
         family.start_ref, family.goal_ref, p.nx, p.ny, float(p.xs_m[0]), float(p.ys_m[0]),
