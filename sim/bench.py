@@ -527,7 +527,7 @@ def bench_host(runs: int, n_vehicles: int = 18, sim_s: float = 5.0) -> dict[str,
 
     if runs < 1:
         raise ValueError(f"runs must be >= 1 (got {runs})")
-    if not 1 <= n_vehicles <= MAX_VEHICLES:  # the host itself would take 245, the GCS's id
+    if not 1 <= n_vehicles <= MAX_VEHICLES:  # one MAVLink network's vehicle ids
         raise ValueError(f"vehicles must be 1..{MAX_VEHICLES}, got {n_vehicles}")
     per_sim_s: list[float] = []
     cpu_per_vehicle_s: list[float] = []

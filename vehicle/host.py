@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet_wire.ids import VEHICLE_COMPONENT_ID
+from fleet_wire.ids import MAX_VEHICLES, VEHICLE_COMPONENT_ID, is_vehicle_sysid
 from fleet_wire.mavlink import GeodeticHome, MavlinkCodec, MavlinkMessage
 from vehicle.airframe import GRAVITY_MPS2, AirframeParams, ControlGains
 from vehicle.autopilot import Autopilot, AutopilotConfig, AutopilotEvent
@@ -143,8 +143,8 @@ class VehicleConfig:
     mission: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
 
     def __post_init__(self) -> None:
-        if not 1 <= self.sysid <= 255:
-            raise HostError(f"sysid must be 1..255, got {self.sysid}")
+        if not is_vehicle_sysid(self.sysid):  # 245..255 are the ground stations' (fleet_wire.ids)
+            raise HostError(f"sysid must be 1..{MAX_VEHICLES}, got {self.sysid}")
         if not all(math.isfinite(c) for c in self.initial_position_enu_m):
             raise HostError(f"vehicle {self.sysid}: initial position must be finite")
         if self.initial_position_enu_m[2] < 0.0:

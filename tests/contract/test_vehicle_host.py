@@ -12,7 +12,7 @@ from collections.abc import Mapping
 
 import pytest
 
-from fleet_wire.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID
+from fleet_wire.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAX_VEHICLES, QGC_SYSTEM_ID
 from fleet_wire.mavlink import (
     CMD_START_MISSION_AT,
     MavlinkCodec,
@@ -209,6 +209,10 @@ def test_host_rejects_bad_configuration() -> None:
         VehicleHost([VehicleConfig(1), VehicleConfig(1)])
     with pytest.raises(HostError):
         VehicleConfig(0)
+    VehicleConfig(MAX_VEHICLES)  # the last vehicle id is taken ...
+    for ground_station_id in (GCS_SYSTEM_ID, QGC_SYSTEM_ID, MAX_VEHICLES + 1):
+        with pytest.raises(HostError, match=f"sysid must be 1..244, got {ground_station_id}"):
+            VehicleConfig(ground_station_id)  # ... the ground stations' are refused
     host = VehicleHost([VehicleConfig(1)])
     with pytest.raises(HostError):
         host.receive(2, b"", 0.0)
