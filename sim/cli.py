@@ -5,6 +5,8 @@
     python -m sim bench decoder [--runs N]
     python -m sim bench signing [--runs N]
     python -m sim bench host [--runs N]
+    python -m sim bench flight [--vehicles 18,94,234] [--variants in_process,...] [--runs N]
+                               [--sim-s S]
     python -m sim fuzz [--inputs N] [--seed S] [--plan plan.json] [--targets a,b,...]
                        [--connect EP [--rate HZ] [--valid-frames]
                         [--bus-credentials FILE --role NAME]]
@@ -119,6 +121,29 @@ def _vehicle_counts(text: str) -> tuple[int, ...]:
     return tuple(counts)
 
 
+def _flight_variants(text: str) -> tuple[str, ...]:
+    """`bench flight --variants in_process,bus`: each one of sim.bench_flight.VARIANTS."""
+    from sim.bench_flight import VARIANTS
+
+    chosen = tuple(text.split(","))
+    for variant in chosen:
+        if variant not in VARIANTS:
+            raise argparse.ArgumentTypeError(
+                f"each variant must be one of {', '.join(VARIANTS)} (got {variant!r})"
+            )
+    return chosen
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number > 0 (got {text!r})") from exc
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0 (got {text!r})")
+    return value
+
+
 def _add_verbosity(parser: argparse.ArgumentParser, *, top: bool) -> None:
     """-v / -q; on the subcommands too (SUPPRESS: they do not reset the top level's)."""
     default: object = 0 if top else argparse.SUPPRESS
@@ -183,6 +208,20 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N[,N...]",
         help="fleet sizes, one line each (1..244; default 18)",
     )
+    flight = what.add_parser(
+        "flight",
+        help="whole flights of N UAVs (case 1 scaled): real-time factor, CPU ms per "
+        "vehicle-second against the compiled floor, frames per vehicle-second, peak RSS",
+    )
+    flight.add_argument("--runs", type=_positive_int, default=1, help="runs per line")
+    flight.add_argument("--vehicles", type=_vehicle_counts, default=(18, 94, 234),
+                        metavar="N[,N...]", help="fleet sizes (default 18,94,234)")  # fmt: skip
+    flight.add_argument("--variants", type=_flight_variants,
+                        default=("in_process", "in_process_record", "bus"),
+                        metavar="V[,V...]",
+                        help="in_process, in_process_record, bus (default: all)")  # fmt: skip
+    flight.add_argument("--sim-s", type=_positive_float, default=None, metavar="S",
+                        help="in-process variants: fly the first S simulated s only")  # fmt: skip
     fuzz = sub.add_parser("fuzz", help="fuzz the bus readers' receive paths (one JSON line)")
     fuzz.add_argument("--inputs", type=_positive_int, default=100_000, help="bus samples fed")
     fuzz.add_argument("--seed", type=int, default=1, help="seed of the sample generator")
@@ -537,4 +576,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return run_bench_signing(args.runs)
     if args.target == "host":
         return run_bench_host(args.runs, args.vehicles)
+    if args.target == "flight":
+        from sim.bench_flight import run_bench_flight
+
+        return run_bench_flight(args.vehicles, args.variants, args.runs, args.sim_s)
     return run_bench_planner(args.scenarios, args.runs, args.mode, args.baseline)

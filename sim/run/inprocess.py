@@ -276,6 +276,7 @@ def fly_in_process(
     on_procedure: Callable[[Procedure], None] | None = None,
     epoch_ns: int | None = None,
     mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
+    until_s: float | None = None,
 ) -> FlightSummary:
     """Fly every UAV of a plan in simulated time (see the module docstring).
 
@@ -285,7 +286,9 @@ def fly_in_process(
     telemetry_digest: take the bus run's digest of the vehicles' frames for the summary;
     on_procedure: called with the ground station's procedure once the flight has ended;
     epoch_ns: the run's epoch (UTC ns of t = 0), the onboard logs' time reference;
-    mission_frame: the frame of the leaders' waypoints (`ground_station.fleet.missions`).
+    mission_frame: the frame of the leaders' waypoints (`ground_station.fleet.missions`);
+    until_s: stop at this simulated time (s) whatever the phase (`sim bench flight --sim-s`:
+    a window of the flight, then not complete; None: fly to the end).
     """
     from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, MemoryShell
     from ground_station.fleet.procedure import Phase, Procedure
@@ -375,6 +378,8 @@ def fly_in_process(
     timed_out = False
     target = np.column_stack([scenario_targets(scenario, alphas), np.full(n, scenario.z_m)])
     while ground.flying and link.clock_running:
+        if until_s is not None and t_s >= until_s - 1e-9:
+            break
         if t_s >= deadline_s:
             timed_out = True
             break
@@ -546,6 +551,7 @@ def _fly_recorded(
     on_procedure: Callable[[Procedure], None] | None = None,
     epoch_ns: int = 0,
     mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
+    until_s: float | None = None,
 ) -> FlightSummary:
     """fly_in_process recording DIR/run.mcap (in a recorder process, with the live rerun view
     if `rerun` names a sink; log times epoch_ns + simulated ns) and the onboard logs."""
@@ -554,7 +560,7 @@ def _fly_recorded(
         summary = fly_in_process(
             scenario, trajectory, alphas, on_event=on_event, sink=recorder, onboard_log_dir=out,
             telemetry_digest=telemetry_digest, on_procedure=on_procedure, epoch_ns=epoch_ns,
-            mission_frame=mission_frame,
+            mission_frame=mission_frame, until_s=until_s,
         )  # fmt: skip
     except BaseException:
         recorder.abort()
