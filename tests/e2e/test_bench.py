@@ -151,3 +151,37 @@ def test_bench_host_per_fleet_size_with_its_floor() -> None:
         check=False,
     )
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "245" in bad.stderr
+
+
+def test_bench_flight_in_process_window_with_its_floor_and_frames() -> None:
+    """`sim bench flight`: a 30 s window of case 1 in-process, with and without the record;
+    the frame counts are the vehicles' stream rates (ATTITUDE at 10 Hz of simulated time)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim", "bench", "flight", "--vehicles", "18", "--sim-s", "30",
+         "--variants", "in_process,in_process_record"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
+    assert [r["variant"] for r in records] == ["in_process", "in_process_record"]
+    for r in records:
+        assert r["vehicles"] == 18 and r["sim_s"] == pytest.approx(30.0)
+        assert r["cpu_ms_per_vehicle_s"] > r["floor_cpu_ms_per_vehicle_s"] > 0
+        assert r["ratio_to_floor"] > 1.0 and r["peak_rss_mb"] > 0
+        assert r["mission_complete"] is False  # a window, not the whole flight
+    frames = records[1]["frames_per_vehicle_s"]
+    assert frames["out:ATTITUDE"] == pytest.approx(10.0, abs=0.2)
+    assert frames["out:HEARTBEAT"] >= 1.0
+    bad = subprocess.run(
+        [sys.executable, "-m", "sim", "bench", "flight", "--variants", "in_proc"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "in_proc" in bad.stderr
