@@ -22,12 +22,14 @@
 from __future__ import annotations
 
 import math
+import operator
 import re
 import struct
-from collections.abc import Hashable, Mapping
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import fastcrc
 from pymavlink.dialects.v20 import common as mav
 
 from fleet_wire.decoder import WireDecoder
@@ -188,10 +190,18 @@ class MavlinkCodec:
         """One MAVLink 2 frame carrying `message`, from this codec's system and component.
 
         Each frame takes the next sequence number (0..255, wrapping), as a link's sender does
-        (pymavlink's pack() alone does not advance it; its send() would).
+        (pymavlink's pack() alone does not advance it; its send() would). The frame is
+        pymavlink's own, byte for byte (`FrameLayout`: its payload struct, trailing-zero
+        truncation, header and CRC, without its per-frame objects), and the message is left
+        as pymavlink's pack() leaves it (its header names this sender and sequence number).
         """
-        frame: bytes = message.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) % 256
+        mav_ = self._mav
+        seq = mav_.seq
+        layout = _LAYOUTS.get(type(message))
+        if layout is None:
+            layout = _LAYOUTS[type(message)] = FrameLayout(type(message))
+        frame = layout.frame(message, seq, self.system_id, self.component_id)
+        mav_.seq = (seq + 1) % 256
         return frame
 
     def encode_all(self, messages: list[MavlinkMessage]) -> list[bytes]:
@@ -219,6 +229,83 @@ class MavlinkCodec:
             except Exception:  # pymavlink's MAVError on a frame that passed the checks
                 self.bad_frames += 1
         return out
+
+
+# --- encoding: a message class's frame layout ----------------------------------------------
+
+
+class FrameLayout:
+    """How pymavlink packs one message class into an unsigned MAVLink 2 frame, precompiled.
+
+    pymavlink's generated `pack()` builds the payload with the class's `unpacker` struct from
+    its fields in wire order (`ordered_fieldnames`: an array field as its elements, a char
+    field as its raw bytes `_<name>_raw`), then `_pack` strips the payload's trailing zero
+    bytes (keeping at least one), prepends the 10-byte header and appends the CRC-16/MCRF4XX
+    of header (without the magic), payload and the class's crc_extra, building a header
+    object, a CRC object and two bytearrays per frame. `frame` does the same in one pass and
+    gives the same bytes (`tests/contract/test_frame_layout.py` compares every message class
+    of the dialect on random values); an out-of-range field raises struct.error as there.
+    """
+
+    __slots__ = ("_crc_extra", "_id_high", "_id_low", "_payload", "_values", "msg_id")
+
+    def __init__(self, cls: type[MavlinkMessage]) -> None:
+        self.msg_id: int = cls.id
+        # (pymavlink lists fieldtypes in declaration order, array_lengths in wire order)
+        kinds = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        wire = cls.ordered_fieldnames
+        names = [f"_{name}_raw" if kinds[name] == "char" else name for name in wire]
+        counts = [
+            0 if kinds[name] == "char" else n
+            for name, n in zip(wire, cls.array_lengths, strict=True)
+        ]
+        self._values: Callable[[MavlinkMessage], tuple[Any, ...]]
+        if any(counts):
+            spec = tuple(zip(names, counts, strict=True))
+
+            def values(message: MavlinkMessage) -> tuple[Any, ...]:
+                out: list[Any] = []
+                for name, n in spec:
+                    value = getattr(message, name)
+                    if n:
+                        out.extend(value[i] for i in range(n))
+                    else:
+                        out.append(value)
+                return tuple(out)
+
+            self._values = values
+        elif len(names) == 1:
+            one = operator.attrgetter(names[0])
+            self._values = lambda message: (one(message),)
+        else:
+            self._values = operator.attrgetter(*names)
+        self._payload: struct.Struct = cls.unpacker
+        self._crc_extra = bytes((cls.crc_extra,))
+        self._id_low, self._id_high = cls.id & 0xFFFF, cls.id >> 16
+
+    def frame(self, message: MavlinkMessage, seq: int, system_id: int, component_id: int) -> bytes:
+        """The frame of `message` with this header; sets the message's header, payload and
+        CRC as pymavlink's pack() does."""
+        payload = self._payload.pack(*self._values(message)).rstrip(b"\0") or b"\0"
+        header = MAVLINK2_HEADER.pack(
+            MAVLINK2_MAGIC, len(payload), 0, 0, seq, system_id, component_id,
+            self._id_low, self._id_high,
+        )  # fmt: skip
+        body = header + payload
+        crc = _crc16(body[1:] + self._crc_extra)
+        frame = body + _CRC.pack(crc)
+        message._header = mav.MAVLink_header(
+            self.msg_id, 0, 0, len(payload), seq, system_id, component_id
+        )
+        message._payload = payload
+        message._crc = crc
+        message._msgbuf = bytearray(frame)
+        return frame
+
+
+_LAYOUTS: dict[type[MavlinkMessage], FrameLayout] = {}
+_crc16 = fastcrc.crc16.mcrf4xx
+_CRC = struct.Struct("<H")
 
 
 # --- framing: whole frames out of a byte stream ---------------------------------------------
