@@ -470,6 +470,60 @@ def _nan_to_none(value: float) -> float | None:
     return None if math.isnan(value) else value
 
 
+@dataclass(frozen=True, slots=True)
+class PeerSetpoint:
+    """A vehicle's POSITION_TARGET_LOCAL_NED as its followers read it, decoded once.
+
+    A leader broadcasts its setpoint; every follower of a host that hears it reads the same
+    message, so the host decodes it once (`of`) and hands this to each follower
+    (`VehicleEndpoint.hear_leader_setpoint`), which checks it against its own leaders and
+    limits. setpoint: in the paper's frame (ENU), stamped with the time it was heard; None
+    when a value is not finite. The magnitudes are what the limits are checked on.
+    """
+
+    sysid: int
+    setpoint: Setpoint | None
+    max_abs_position_m: float = 0.0
+    speed_xy_mps: float = 0.0
+    abs_climb_mps: float = 0.0
+    accel_mps2: float = 0.0
+
+    @staticmethod
+    def of(message: MavlinkMessage, t_s: float) -> PeerSetpoint | None:
+        """The setpoint of a POSITION_TARGET_LOCAL_NED heard at t_s; None for one a follower
+        does not use (not in MAV_FRAME_LOCAL_NED, or a position, velocity or acceleration
+        masked out: followers need all three, paper Section VI-B)."""
+        if int(message.coordinate_frame) != mav.MAV_FRAME_LOCAL_NED:
+            return None
+        mask = int(message.type_mask)
+        if mask & (_TYPEMASK_POSITION | _TYPEMASK_VELOCITY | _TYPEMASK_ACCEL):
+            return None
+        sysid = int(message.get_srcSystem())
+        ignore_yaw = bool(mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+        x, y, z = float(message.x), float(message.y), float(message.z)
+        vx, vy, vz = float(message.vx), float(message.vy), float(message.vz)
+        ax, ay, az = float(message.afx), float(message.afy), float(message.afz)
+        yaw = 0.0 if ignore_yaw else float(message.yaw)
+        # one test for the ten values: a finite sum means finite terms (a sum that overflows
+        # is dropped too, which only values far out of range can do)
+        if not math.isfinite(x + y + z + vx + vy + vz + ax + ay + az + yaw):
+            return PeerSetpoint(sysid, None)
+        return PeerSetpoint(
+            sysid,
+            Setpoint(
+                t_s=t_s,
+                position_enu_m=ned_to_enu(x, y, z),
+                velocity_enu_m_s=ned_to_enu(vx, vy, vz),
+                accel_enu_m_s2=ned_to_enu(ax, ay, az),
+                yaw_rad=0.0 if ignore_yaw else _ned_yaw(yaw),
+            ),
+            max(abs(x), abs(y), abs(z)),
+            math.hypot(vx, vy),
+            abs(vz),
+            math.sqrt(ax * ax + ay * ay + az * az),
+        )
+
+
 class VehicleEndpoint:
     """One vehicle's MAVLink endpoint core (see the module docstring for what it speaks)."""
 
@@ -693,44 +747,32 @@ class VehicleEndpoint:
             self._on_gcs_heartbeat(t_s)
 
     def _on_position_target(self, message: MavlinkMessage, t_s: float) -> None:
-        sysid = int(message.get_srcSystem())
+        peer = PeerSetpoint.of(message, t_s)
+        if peer is not None:
+            self.hear_leader_setpoint(peer)
+
+    def hear_leader_setpoint(self, peer: PeerSetpoint) -> None:
+        """A vehicle's POSITION_TARGET_LOCAL_NED, decoded once (`PeerSetpoint.of`) for all
+        the followers of one host: kept if its sender is one of this vehicle's leaders and
+        its values are within this airframe's limits (PEER_SETPOINT_TOLERANCE), counted as
+        rejected if not finite or out of range."""
+        sysid = peer.sysid
         if sysid == self.config.system_id:
             return
         if self.config.leader_sysids is not None and sysid not in self.config.leader_sysids:
             return
-        if int(message.coordinate_frame) != mav.MAV_FRAME_LOCAL_NED:
-            return
-        mask = int(message.type_mask)
-        if mask & (_TYPEMASK_POSITION | _TYPEMASK_VELOCITY | _TYPEMASK_ACCEL):
-            return  # followers need all three (paper Section VI-B)
-        ignore_yaw = bool(mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
-        x, y, z = float(message.x), float(message.y), float(message.z)
-        vx, vy, vz = float(message.vx), float(message.vy), float(message.vz)
-        ax, ay, az = float(message.afx), float(message.afy), float(message.afz)
-        yaw = 0.0 if ignore_yaw else float(message.yaw)
-        # one test for the ten values: a finite sum means finite terms (a sum that overflows
-        # is dropped too, which only values far out of range can do)
-        if not math.isfinite(x + y + z + vx + vy + vz + ax + ay + az + yaw):
+        if peer.setpoint is None:
             self._reject("peer_setpoint_non_finite")
             return
-        bound_m = self._peer_max_position_m
         if (
-            abs(x) > bound_m
-            or abs(y) > bound_m
-            or abs(z) > bound_m
-            or math.hypot(vx, vy) > self._peer_max_speed_mps
-            or abs(vz) > self._peer_max_climb_mps
-            or math.sqrt(ax * ax + ay * ay + az * az) > self._peer_max_accel_mps2
+            peer.max_abs_position_m > self._peer_max_position_m
+            or peer.speed_xy_mps > self._peer_max_speed_mps
+            or peer.abs_climb_mps > self._peer_max_climb_mps
+            or peer.accel_mps2 > self._peer_max_accel_mps2
         ):
             self._reject("peer_setpoint_out_of_range")
             return
-        self._leader_setpoints[sysid] = Setpoint(
-            t_s=t_s,
-            position_enu_m=ned_to_enu(x, y, z),
-            velocity_enu_m_s=ned_to_enu(vx, vy, vz),
-            accel_enu_m_s2=ned_to_enu(ax, ay, az),
-            yaw_rad=0.0 if ignore_yaw else _ned_yaw(yaw),
-        )
+        self._leader_setpoints[sysid] = peer.setpoint
 
     def _on_other_mission_current(self, message: MavlinkMessage, t_s: float) -> None:
         sysid = int(message.get_srcSystem())

@@ -73,7 +73,7 @@ from vehicle.airframe import GRAVITY_MPS2, AirframeParams, ControlGains
 from vehicle.autopilot import Autopilot, AutopilotConfig, AutopilotEvent
 from vehicle.battery import BatteryBank, BatteryParams, BatteryView
 from vehicle.disturbance import Disturbance
-from vehicle.endpoint import EndpointConfig, StreamRates, VehicleEndpoint
+from vehicle.endpoint import EndpointConfig, PeerSetpoint, StreamRates, VehicleEndpoint
 from vehicle.errors import VehicleError
 from vehicle.flight_core import (
     I_F,
@@ -444,7 +444,21 @@ class VehicleHost:
         index = self._peer_index
         if index is None:
             index = self._peer_index = self._build_peer_index()
-        for other in index.get(sender, ()):
+        followers = index.get(sender, ())
+        if not followers:
+            return
+        if message.get_type() == "POSITION_TARGET_LOCAL_NED":  # decoded once for all
+            try:
+                peer = PeerSetpoint.of(message, t_s)
+            except Exception:  # defence in depth, as VehicleEndpoint.handle
+                self._rejected["bad_frame"] += 1
+                _LOG.exception("vehicle %d: undecodable setpoint dropped", sender)
+                return
+            if peer is not None:
+                for other in followers:
+                    other.endpoint.hear_leader_setpoint(peer)
+            return
+        for other in followers:
             other.endpoint.handle(message, t_s)
 
     def _build_peer_index(self) -> dict[int, tuple[_Hosted, ...]]:

@@ -197,6 +197,34 @@ BAD_SETPOINTS = {
 }
 
 
+def test_a_leader_setpoint_is_decoded_once_for_all_its_followers(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Issue 15: a leader's POSITION_TARGET_LOCAL_NED is decoded once per host
+    (`PeerSetpoint.of`), and every follower keeps the same setpoint, stamped when heard."""
+    from vehicle import endpoint as endpoint_module
+
+    host = make_host()
+    gcs = Gcs(host)
+    fly_formation(host, gcs)
+    calls: list[int] = []
+    decode = endpoint_module.PeerSetpoint.of
+
+    def counted(message: object, t_s: float) -> object:
+        calls.append(1)
+        return decode(message, t_s)
+
+    monkeypatch.setattr(endpoint_module.PeerSetpoint, "of", staticmethod(counted))
+    p, v, a = (1.0, 2.0, -3.0), (0.5, 0.0, 0.0), (0.0, 0.1, 0.0)
+    host.receive_peer("another host", position_target(1, p, v, a, 0.0), host.t_s)
+    assert len(calls) == 1 and len(FOLLOWERS) > 1
+    heard = [host.endpoint(f).leader_setpoints[1] for f in FOLLOWERS]
+    assert all(sp is heard[0] for sp in heard)
+    assert heard[0].t_s == host.t_s
+    assert heard[0].position_enu_m == pytest.approx((2.0, 1.0, 3.0))  # NED -> ENU
+    assert heard[0].velocity_enu_m_s == pytest.approx((0.0, 0.5, 0.0))
+
+
 def test_nan_leader_setpoint_is_dropped_and_the_formation_flies_on() -> None:
     host = make_host()
     gcs = Gcs(host)
