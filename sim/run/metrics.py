@@ -85,6 +85,13 @@ class FlightMetrics:
         }
 
 
+METRIC_UAV_SAMPLES_PER_CHUNK = 1 << 17
+"""UAV-samples (samples x UAVs) whose figures `flight_metrics` computes at once: it bounds
+the temporaries (a shapely point, the deviation and the clearance per UAV-sample: issue 15
+measured 770 MB of peak RSS for a 94-UAV in-process flight), whatever the flight's length and
+fleet; the figures are reductions (min, max, count), exact whatever the chunking."""
+
+
 def flight_metrics(
     scenario: Scenario,
     trajectory: LeaderTrajectory,
@@ -106,13 +113,23 @@ def flight_metrics(
         return FlightMetrics(math.nan, math.nan, 0, math.inf)
     model = SafetyModel(trajectory, alphas, scenario.leaders_initial, scenario.zones, scenario.z_m)
     end = mission_end_s if not math.isnan(mission_end_s) else float(t_s[-1])
-    fig = model.evaluate(t_s, positions_enu_m, (mission_start_s, end))
-    deviation = float(fig.deviation_m[fig.in_mission].max()) if fig.in_mission.any() else math.nan
+    window = (mission_start_s, end)
+    per_chunk = max(1, METRIC_UAV_SAMPLES_PER_CHUNK // max(1, positions_enu_m.shape[1]))
+    separations, deviations, clearances = [], [], []
+    violations = 0
+    for lo in range(0, t_s.shape[0], per_chunk):
+        fig = model.evaluate(t_s[lo : lo + per_chunk], positions_enu_m[lo : lo + per_chunk], window)
+        separations.append(fig.min_separation_m.min())
+        if fig.in_mission.any():
+            deviations.append(fig.deviation_m[fig.in_mission].max())
+        violations += int(np.count_nonzero(fig.nfz_clearance_m < scenario.epsilon_m))
+        clearances.append(fig.nfz_clearance_m.min())
+    # (numpy's min and max propagate a NaN, from any chunk, as over the whole flight at once)
     return FlightMetrics(
-        min_separation_m=float(fig.min_separation_m.min()),
-        max_deviation_m=deviation,
-        nfz_violations=int(np.count_nonzero(fig.nfz_clearance_m < scenario.epsilon_m)),
-        min_nfz_clearance_m=float(fig.nfz_clearance_m.min()),
+        min_separation_m=float(np.min(separations)),
+        max_deviation_m=float(np.max(deviations)) if deviations else math.nan,
+        nfz_violations=violations,
+        min_nfz_clearance_m=float(np.min(clearances)),
     )
 
 
