@@ -10,6 +10,14 @@ MAVLink addresses a message by (system id, component id). The fleet uses:
 - vehicle i (0-based index in the scenario) is system i + 1, component 1
   (MAV_COMP_ID_AUTOPILOT1), so system ids 1..244 are available and never collide with the
   ground stations above.
+- a fleet of more than 244 vehicles flies as several MAVLink networks (sub-fleets), each
+  with its own system ids and its own ground-station link (`vehicle_address`): network 0
+  holds the three leaders (systems 1..3) and the first 241 followers (4..244); network k >= 1
+  holds the next 241 followers, again systems 4..244. The leaders' broadcasts (their
+  setpoints and mission state, which every follower combines) are relayed into every
+  network under their own ids 1..3, as a MAVLink router forwards between links, so a
+  follower's mission names its leaders 1, 2, 3 in any network. A fleet of up to 244 is
+  network 0 alone, vehicle i system i + 1, as before.
 - every vehicle declares itself a quadrotor (MAV_TYPE_QUADROTOR) flown by a PX4-compatible
   autopilot (MAV_AUTOPILOT_PX4): MAVSDK then uses PX4's custom-mode encoding for flight modes
   (see `fleet_wire.mavlink`), PX4's command conventions (NaN for unused params, takeoff without
@@ -17,6 +25,8 @@ MAVLink addresses a message by (system id, component id). The fleet uses:
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as _mav
 
@@ -40,6 +50,49 @@ VEHICLE_MAV_AUTOPILOT: int = _mav.MAV_AUTOPILOT_PX4
 
 MAX_VEHICLES = 244
 """System ids 1..244 are vehicles; 245..255 are left to ground stations."""
+
+
+LEADER_COUNT = 3
+"""The leading triangle's vehicles: indices 0..2, systems 1..3 (in every network)."""
+
+FOLLOWERS_PER_NETWORK = MAX_VEHICLES - LEADER_COUNT
+"""Followers per MAVLink network (241): systems 4..244; the leaders keep 1..3."""
+
+
+class VehicleAddress(NamedTuple):
+    """Where a vehicle is on the wire: its MAVLink network (0-based) and its system id."""
+
+    network: int
+    sysid: int
+
+
+def vehicle_address(index: int) -> VehicleAddress:
+    """The network and system id of the vehicle with this 0-based index in the scenario
+    (module docstring): (0, index + 1) for the leaders and the first 241 followers."""
+    if index < 0:
+        raise ValueError(f"vehicle index must be >= 0, got {index}")
+    if index < LEADER_COUNT:
+        return VehicleAddress(0, index + 1)
+    network, offset = divmod(index - LEADER_COUNT, FOLLOWERS_PER_NETWORK)
+    return VehicleAddress(network, LEADER_COUNT + 1 + offset)
+
+
+def network_count(n_vehicles: int) -> int:
+    """How many MAVLink networks a fleet of n_vehicles (leaders included) needs."""
+    followers = max(0, n_vehicles - LEADER_COUNT)
+    return max(1, -(-followers // FOLLOWERS_PER_NETWORK))
+
+
+def network_indices(n_vehicles: int, network: int) -> range:
+    """The scenario indices of the vehicles of one network, in system-id order (network 0:
+    the leaders first)."""
+    if not 0 <= network < network_count(n_vehicles):
+        raise ValueError(
+            f"network must be 0..{network_count(n_vehicles) - 1} for {n_vehicles} vehicles, "
+            f"got {network}"
+        )
+    first = LEADER_COUNT + network * FOLLOWERS_PER_NETWORK
+    return range(0 if network == 0 else first, min(n_vehicles, first + FOLLOWERS_PER_NETWORK))
 
 
 def vehicle_sysid(index: int) -> int:

@@ -364,18 +364,36 @@ def _check_theorem1(
     return _Finding(value >= bound - LAMBDA_TOLERANCE, float(value), bound, "", where, detail)
 
 
+SEPARATION_VALUES_PER_CHUNK = 1 << 20
+"""(segment, UAV pair) distances `_check_separation` computes at once (x ~6 arrays of 8-16
+bytes: about 100 MB), whatever the fleet."""
+
+
 def _check_separation(
     scenario: Scenario, trajectory: LeaderTrajectory, alphas: FloatArray, limits: PlanLimits
 ) -> _Finding:
     start, end = _segments(uav_waypoints_xy_m(trajectory, alphas))
     n = start.shape[1]
     iu, ju = np.triu_indices(n, k=1)
-    # r_i - r_j = (1 - beta) d_c + beta d_n: distance of the origin to the segment d_c-d_n
-    dc = start[:, iu] - start[:, ju]
-    dn = end[:, iu] - end[:, ju]
-    dist = point_segment_distance_m(np.zeros(2), dc, dn)  # (M, pairs)
-    k, p = np.unravel_index(int(np.argmin(dist)), dist.shape)
-    value = float(dist[k, p])
+    # r_i - r_j = (1 - beta) d_c + beta d_n: distance of the origin to the segment d_c-d_n,
+    # for SEPARATION_VALUES_PER_CHUNK (segment, pair) values at a time (exact; the memory
+    # bounded: all pairs at once took 1.9 GB and 13 s for 993 UAVs)
+    per_chunk = max(1, SEPARATION_VALUES_PER_CHUNK // max(1, start.shape[0]))
+    value, k, p = math.inf, 0, 0
+    for lo in range(0, iu.shape[0], per_chunk):
+        i, j = iu[lo : lo + per_chunk], ju[lo : lo + per_chunk]
+        dist = point_segment_distance_m(
+            np.zeros(2), start[:, i] - start[:, j], end[:, i] - end[:, j]
+        )
+        at = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        here = (float(dist[at]), int(at[0]), lo + int(at[1]))
+        # the minimum argmin finds over all pairs at once: the first in (segment, pair) order
+        # (a NaN, which argmin takes first, ends the search)
+        if math.isnan(here[0]):
+            value, k, p = here
+            break
+        if here[0] < value or (here[0] == value and here[1:] < (k, p)):
+            value, k, p = here
     bound = limits.min_separation_m
     seg = "waypoint 0" if trajectory.n_segments == 0 else _segment_name(trajectory, int(k))
     where = f"UAVs {iu[p] + 1} and {ju[p] + 1} on {seg}"

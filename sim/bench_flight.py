@@ -28,7 +28,8 @@ its own; nothing is shared between measurements):
 
 Per (N, variant), one JSON object: vehicles, lattice, sim_s (simulated seconds flown), wall_s,
 real_time_factor, cpu_s, cpu_ms_per_vehicle_s, floor_cpu_ms_per_vehicle_s, ratio_to_floor,
-peak_rss_mb (the largest process's), mission_complete, max_deviation_m and delta_m, and for
+peak_rss_mb (the largest process's), mission_complete, max_deviation_m and delta_m, networks
+(MAVLink networks: more than one above 244 UAVs, `fleet_wire.ids`), and for
 the recorded variants frames_per_vehicle_s (MAVLink frames on the bus per vehicle per
 simulated second by message name and direction, counted from the run's MCAP).
 `--sim-s S` flies only the first S simulated seconds (a window: the flight is then not
@@ -52,7 +53,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from fleet_wire.ids import MAX_VEHICLES
+from fleet_wire.ids import MAX_VEHICLES, network_count
 from sim.errors import SimInputError, SimRunError
 
 CASE1 = Path(__file__).resolve().parent / "scenarios" / "case1.toml"
@@ -60,6 +61,7 @@ CASE1_LATTICE = 7
 """Case 1's 15 followers are the interior points of the lattice of denominator 7."""
 VARIANTS = ("in_process", "in_process_record", "bus")
 DEFAULT_VEHICLES = (18, 94, 234)
+MAX_BENCH_VEHICLES = 10_000
 FLOOR_MAX_STEPS = 5000
 """Steps of the compiled floor at most (it is timed per vehicle-second: more adds nothing)."""
 
@@ -277,10 +279,10 @@ def bench_flight(
         raise SimInputError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
     lattice = lattice_for(n_vehicles)
     n = fleet_size(lattice)
-    if n > MAX_VEHICLES:
+    if n > MAX_VEHICLES and variant != "in_process":
         raise SimInputError(
-            f"vehicles: {n_vehicles} needs more than one MAVLink network's {MAX_VEHICLES} "
-            "system ids (sub-fleets are not implemented yet)"
+            f"vehicles: {n_vehicles} UAVs fly as {network_count(n)} MAVLink networks, which "
+            f"only the in_process variant flies so far (not {variant})"
         )
     if variant == "bus" and sim_s is not None:
         raise SimInputError("sim_s: the bus variant flies whole flights only")
@@ -313,6 +315,7 @@ def bench_flight(
             "mission_complete": measured["mission_complete"],
             "max_deviation_m": measured["max_deviation_m"],
             "delta_m": measured["delta_m"],
+            "networks": network_count(n),
         }
         if "exit_code" in measured:
             record["exit_code"] = measured["exit_code"]

@@ -103,22 +103,33 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _vehicle_counts(text: str) -> tuple[int, ...]:
-    """Fleet sizes "18,94,234": each 1..MAX_VEHICLES (one MAVLink system-id space)."""
+def _vehicle_counts(text: str, largest: int | None = None) -> tuple[int, ...]:
+    """Fleet sizes "18,94,234": each 1..largest (default MAX_VEHICLES, one MAVLink
+    system-id space)."""
     from fleet_wire.ids import MAX_VEHICLES
 
+    top = MAX_VEHICLES if largest is None else largest
     counts = []
     for part in text.split(","):
         try:
             n = int(part)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(f"expected counts like 18,94 (got {text!r})") from exc
-        if not 1 <= n <= MAX_VEHICLES:
-            raise argparse.ArgumentTypeError(
-                f"each count must be 1..{MAX_VEHICLES} (got {n} in {text!r})"
-            )
+        if not 1 <= n <= top:
+            raise argparse.ArgumentTypeError(f"each count must be 1..{top} (got {n} in {text!r})")
         counts.append(n)
     return tuple(counts)
+
+
+def _flight_counts(text: str) -> tuple[int, ...]:
+    """`bench flight --vehicles`: sizes 4..MAX_BENCH_VEHICLES (several MAVLink networks
+    above 244)."""
+    from sim.bench_flight import MAX_BENCH_VEHICLES
+
+    counts = _vehicle_counts(text, MAX_BENCH_VEHICLES)
+    if min(counts) < 4:
+        raise argparse.ArgumentTypeError(f"each count must be >= 4 (got {text!r})")
+    return counts
 
 
 def _flight_variants(text: str) -> tuple[str, ...]:
@@ -214,8 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
         "vehicle-second against the compiled floor, frames per vehicle-second, peak RSS",
     )
     flight.add_argument("--runs", type=_positive_int, default=1, help="runs per line")
-    flight.add_argument("--vehicles", type=_vehicle_counts, default=(18, 94, 234),
-                        metavar="N[,N...]", help="fleet sizes (default 18,94,234)")  # fmt: skip
+    flight.add_argument("--vehicles", type=_flight_counts, default=(18, 94, 234),
+                        metavar="N[,N...]", help="fleet sizes, 4..10000 (default 18,94,234; "
+                        "above 244: in_process only)")  # fmt: skip
     flight.add_argument("--variants", type=_flight_variants,
                         default=("in_process", "in_process_record", "bus"),
                         metavar="V[,V...]",

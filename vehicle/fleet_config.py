@@ -15,6 +15,8 @@ a user starting vehicle processes by hand writes it once for the fleet. JSON:
 
 Positions are in the paper frame (x east, y north, z up, metres from home); z = 0 is on the
 ground. Every field is checked; a bad one raises VehicleConfigError naming it and its value.
+The leaders are vehicles of the file, or none of them is: the file of a later MAVLink network
+of a fleet larger than 244 (`fleet_wire.ids`), whose followers hear the leaders relayed.
 """
 
 from __future__ import annotations
@@ -151,9 +153,12 @@ def fleet_config_from_mapping(data: object) -> FleetConfig:
         if xyz[2] < 0.0:
             raise VehicleConfigError(field, pos, "z must be >= 0 (on or above the ground)")
         vehicles.append(FleetVehicle(sysid, (xyz[0], xyz[1], xyz[2])))
-    for s in leaders:
-        if s not in seen:
-            raise VehicleConfigError("leader_sysids", list(leaders), f"{s} is not a vehicle")
+    # the leaders are the fleet's vehicles, or (a later MAVLink network of a large fleet,
+    # `fleet_wire.ids`) none of them is: their broadcasts are relayed in
+    hosted_leaders = [s for s in leaders if s in seen]
+    if hosted_leaders and len(hosted_leaders) != len(leaders):
+        missing = next(s for s in leaders if s not in seen)
+        raise VehicleConfigError("leader_sysids", list(leaders), f"{missing} is not a vehicle")
     return FleetConfig(home, airframe, takeoff, period, leaders, tuple(vehicles))
 
 

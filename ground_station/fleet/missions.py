@@ -34,7 +34,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 import numpy.typing as npt
 
-from fleet_wire.ids import vehicle_sysid
+from fleet_wire.ids import network_indices, vehicle_address
 from fleet_wire.mavlink import GeodeticHome
 from fleet_wire.mission_items import (
     FencePolygon,
@@ -93,14 +93,17 @@ class FlightPlan:
     monitor: MonitorConfig
     targets_enu_m: Mapping[int, Vec3]
     fence: tuple[MissionItemInt, ...] = ()
+    network: int = 0
+    """The MAVLink network (sub-fleet) these vehicles are (`fleet_wire.ids`): 0 holds the
+    leaders; a later one only followers, who hear the leaders relayed."""
 
     @property
     def leader_sysids(self) -> tuple[int, ...]:
-        return self.sysids[:3]
+        return self.sysids[:3] if self.network == 0 else ()
 
     @property
     def follower_sysids(self) -> tuple[int, ...]:
-        return self.sysids[3:]
+        return self.sysids[3:] if self.network == 0 else self.sysids
 
 
 def leader_waypoints(
@@ -119,16 +122,18 @@ def fleet_missions(
     alphas: FloatArray,
     z_m: float,
     home: GeodeticHome | None = None,
+    network: int = 0,
 ) -> dict[int, tuple[MissionItemInt, ...]]:
-    """Every vehicle's MISSION_ITEM_INT list by system id (leaders 1..3, then followers).
+    """The MISSION_ITEM_INT list of every vehicle of one MAVLink network by system id
+    (network 0: leaders 1..3, then followers; `fleet_wire.ids.vehicle_address`).
 
     With `home` the leaders' waypoints are in GLOBAL_RELATIVE_ALT_INT, else LOCAL_NED."""
     a = np.asarray(alphas, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 3:
         raise PlanFileError(f"alphas: expected (N >= 3, 3) weights, got shape {a.shape}")
     out: dict[int, tuple[MissionItemInt, ...]] = {}
-    for i in range(a.shape[0]):
-        sysid = vehicle_sysid(i)
+    for i in network_indices(a.shape[0], network):
+        sysid = vehicle_address(i).sysid
         if i < 3:
             items = encode_leader_mission(leader_waypoints(trajectory, i, z_m), home)
         else:
@@ -159,12 +164,16 @@ def fleet_fence(scenario: Scenario) -> FenceSpec:
     return FenceSpec((motion_space, *zones))
 
 
-def monitor_config(scenario: Scenario, alphas: FloatArray) -> MonitorConfig:
-    """The safety monitor's configuration for a plan (every vehicle, leaders first)."""
+def monitor_config(scenario: Scenario, alphas: FloatArray, network: int = 0) -> MonitorConfig:
+    """The safety monitor's configuration for a plan: the vehicles of one MAVLink network,
+    leaders first (network 0). A later network has no leaders, whose positions the
+    triangle's lambdas need: its monitor is not used (only the in-process flight flies more
+    than one network so far)."""
     a = np.asarray(alphas, dtype=np.float64)
+    rows = network_indices(a.shape[0], network)
     return MonitorConfig(
-        sysids=tuple(vehicle_sysid(i) for i in range(a.shape[0])),
-        alphas=a,
+        sysids=tuple(vehicle_address(i).sysid for i in rows),
+        alphas=a[rows.start : rows.stop],
         initial_leaders_xy_m=scenario.leaders_initial,
         zones_xy_m=scenario.zones,
         epsilon_m=scenario.epsilon_m,
@@ -188,9 +197,12 @@ def flight_plan(
     trajectory: LeaderTrajectory,
     alphas: FloatArray,
     mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
+    network: int = 0,
 ) -> FlightPlan:
-    """The flight plan of a planned (or loaded) deformation; the leaders' waypoints in
-    `mission_frame` (global: with the scenario's home; see the module docstring)."""
+    """The flight plan of a planned (or loaded) deformation for the vehicles of one MAVLink
+    network (`fleet_wire.ids.vehicle_address`: every vehicle of a fleet of up to 244); the
+    leaders' waypoints in `mission_frame` (global: with the scenario's home; see the module
+    docstring)."""
     a = np.asarray(alphas, dtype=np.float64)
     if a.shape != (scenario.n_uavs, 3):
         raise PlanFileError(
@@ -199,8 +211,8 @@ def flight_plan(
     if mission_frame not in MISSION_FRAMES:
         raise ValueError(f"mission frame: expected one of {MISSION_FRAMES}, got {mission_frame!r}")
     home = scenario_home(scenario) if mission_frame == "global" else None
-    missions = fleet_missions(trajectory, a, scenario.z_m, home)
-    config = monitor_config(scenario, a)
+    missions = fleet_missions(trajectory, a, scenario.z_m, home, network)
+    config = monitor_config(scenario, a, network)
     return FlightPlan(
         scenario=scenario,
         trajectory=trajectory,
@@ -212,6 +224,7 @@ def flight_plan(
         monitor=config,
         targets_enu_m=targets_enu_m(config, scenario.leaders_target.tolist()),
         fence=tuple(encode_fence(fleet_fence(scenario))),
+        network=network,
     )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from fleet_wire.ids import network_indices, vehicle_address
 from ground_station.fleet.missions import LEADER_SYSIDS, scenario_home
 from ground_station.scenario import Scenario
 from vehicle.airframe import AirframeParams
@@ -18,11 +19,15 @@ from vehicle.fleet_config import FleetConfig, FleetVehicle
 from vehicle.host import GUIDANCE_PERIOD_S
 
 
-def fleet_config(scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S) -> FleetConfig:
-    """The fleet of a scenario as the vehicle hosts see it: vehicle i is system i + 1, every
-    one on the ground at its initial position (m, ENU from home), the leaders the ground
-    station's (`LEADER_SYSIDS`), stepped at `period_s` (the guidance period)."""
+def fleet_config(
+    scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S, network: int = 0
+) -> FleetConfig:
+    """The vehicles of one MAVLink network of a scenario as the vehicle hosts see them
+    (`fleet_wire.ids.vehicle_address`: vehicle i is system i + 1 in a fleet of up to 244),
+    every one on the ground at its initial position (m, ENU from home), the leaders the
+    ground station's (`LEADER_SYSIDS`), stepped at `period_s` (the guidance period)."""
     af = scenario.airframe
+    everyone = scenario.everyone_initial
     return FleetConfig(
         home=scenario_home(scenario),
         airframe=AirframeParams(
@@ -37,13 +42,18 @@ def fleet_config(scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S) -> Fle
         period_s=period_s,
         leader_sysids=LEADER_SYSIDS,
         vehicles=tuple(
-            FleetVehicle(i + 1, (float(p[0]), float(p[1]), 0.0))
-            for i, p in enumerate(scenario.everyone_initial)
+            FleetVehicle(
+                vehicle_address(i).sysid, (float(everyone[i, 0]), float(everyone[i, 1]), 0.0)
+            )
+            for i in network_indices(scenario.n_uavs, network)
         ),
     )
 
 
-def fleet_file(scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S) -> dict[str, Any]:
-    """The fleet file (`vehicle.fleet_config`, fleet.json) of a scenario: `fleet_config` in
-    its JSON form (what `vehicle.fleet_config.fleet_config_from_mapping` reads back)."""
-    return fleet_config(scenario, period_s).to_dict()
+def fleet_file(
+    scenario: Scenario, period_s: float = GUIDANCE_PERIOD_S, network: int = 0
+) -> dict[str, Any]:
+    """The fleet file (`vehicle.fleet_config`, fleet.json) of one network of a scenario:
+    `fleet_config` in its JSON form (what `vehicle.fleet_config.fleet_config_from_mapping`
+    reads back)."""
+    return fleet_config(scenario, period_s, network).to_dict()

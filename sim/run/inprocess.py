@@ -73,6 +73,7 @@ import numpy.typing as npt
 from fleet_wire.bus import CLOCK_KEY, WORLD_KEY, vehicle_in_key, vehicle_out_key
 from fleet_wire.clock import DEFAULT_PERIOD_S as CLOCK_PERIOD_S
 from fleet_wire.clock import ClockTick, step_time_s
+from fleet_wire.ids import network_count
 from ground_station.fleet.missions import DEFAULT_MISSION_FRAME, MissionFrame
 from ground_station.fleet.procedure import HOLD_AFTER_S, LAND_TIMEOUT_S, START_MARGIN_S
 from ground_station.plan_io import build_plan_document, load_plan, write_json_atomic
@@ -80,7 +81,7 @@ from ground_station.planner.planning import plan_deformation
 from ground_station.scenario import Scenario, load_scenario, scenario_to_dict
 from ground_station.trajectory import LeaderTrajectory, build_leader_trajectory
 from sim.errors import SimError as SimError  # re-exported (sim.run.inprocess.SimError)
-from sim.errors import SimRunError
+from sim.errors import SimInputError, SimRunError
 from sim.run.files import fleet_file
 from sim.run.metrics import (
     FlightSummary,
@@ -93,6 +94,7 @@ from vehicle.host import GUIDANCE_PERIOD_S
 if TYPE_CHECKING:
     from ground_station.fleet.missions import FlightPlan
     from ground_station.fleet.procedure import GateSchedule, Procedure, ProcedureConfig
+    from sim.run.telemetry import FleetTelemetry
     from vehicle.autopilot import AutopilotEvent
     from vehicle.host import VehicleHost
 
@@ -238,17 +240,19 @@ def in_process_fleet(
     alphas: FloatArray,
     mission_frame: MissionFrame = DEFAULT_MISSION_FRAME,
     epoch_ns: int | None = None,
+    network: int = 0,
 ) -> InProcessFleet:
-    """The vehicles and the ground station of an in-process run, as they are at t = 0
-    (the leaders' waypoints in `mission_frame`, as `fly --mission-frame` sends them; the
+    """The vehicles and the ground station of one MAVLink network of an in-process run (the
+    whole fleet up to 244 UAVs; `fleet_wire.ids.vehicle_address`), as they are at t = 0 (the
+    leaders' waypoints in `mission_frame`, as `fly --mission-frame` sends them; the
     vehicles' SYSTEM_TIME tells epoch_ns + simulated time, as on the bus)."""
     from ground_station.fleet.missions import flight_plan
     from ground_station.fleet.procedure import ProcedureConfig, gate_schedule
     from vehicle.bus_link import build_host
     from vehicle.fleet_config import fleet_config_from_mapping
 
-    plan = flight_plan(scenario, trajectory, alphas, mission_frame)
-    fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S))
+    plan = flight_plan(scenario, trajectory, alphas, mission_frame, network)
+    fleet = fleet_config_from_mapping(fleet_file(scenario, PERIOD_S, network))
     host = build_host(fleet, tuple(v.sysid for v in fleet.vehicles), epoch_ns=epoch_ns)
     config = ProcedureConfig(
         sysids=plan.sysids,
@@ -262,6 +266,53 @@ def in_process_fleet(
         supervise=False,
     )
     return InProcessFleet(plan, host, config, gate_schedule(config))
+
+
+class _Network:
+    """One MAVLink network of the in-process flight: its vehicles' host, its ground station
+    (the procedure on the in-memory link, `MemoryShell`) and the bytes between them, with
+    the record's and the digest's taps (network 0 of a one-network fleet only)."""
+
+    def __init__(
+        self,
+        fleet: InProcessFleet,
+        wire: _Wire | None,
+        telemetry: FleetTelemetry | None,
+    ) -> None:
+        from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, MemoryShell
+        from ground_station.fleet.procedure import Procedure
+
+        self.fleet = fleet
+        self.host = fleet.host
+        self.procedure = Procedure(fleet.config)
+        self._wire = wire
+        self._telemetry = telemetry
+        self._out_keys = {s: vehicle_out_key(s) for s in self.host.sysids}
+        self.link = MemoryLink(MemoryLinkConfig(self.host.sysids), self._deliver)
+        self.ground = MemoryShell(self.link, self.procedure, fleet.plan.missions, fleet.plan.fence)
+
+    def sent_by_vehicle(self, sysid: int, data: bytes, t_s: float) -> None:
+        if self._wire is not None:
+            self._wire.vehicle(sysid, data, t_s)
+        if self._telemetry is not None:
+            self._telemetry.feed(self._out_keys[sysid], data)
+
+    def _deliver(self, sysid: int, frame: bytes, t_s: float) -> bytes:
+        """A ground station frame to vehicle `sysid`, answered at once."""
+        if self._wire is not None:
+            self._wire.ground(sysid, frame, t_s)
+        reply = self.host.receive(sysid, frame, t_s)
+        if reply:
+            self.sent_by_vehicle(sysid, reply, t_s)
+        return reply
+
+    def from_vehicle(self, sysid: int, data: bytes, t_s: float) -> None:
+        self.sent_by_vehicle(sysid, data, t_s)
+        self.link.receive(sysid, data)
+
+
+LEADER_RELAY_SOURCE = "network 0 leaders"
+"""The peer source under which the later networks' hosts hear the leaders (relayed)."""
 
 
 def fly_in_process(
@@ -280,32 +331,50 @@ def fly_in_process(
 ) -> FlightSummary:
     """Fly every UAV of a plan in simulated time (see the module docstring).
 
-    on_event: called with every autopilot event ({"t_s", "sysid", "kind", "text", "item"});
+    on_event: called with every autopilot event ({"t_s", "sysid", "kind", "text", "item"},
+    and "network" for a fleet of more than one MAVLink network);
     sink: gets every sample that would have crossed the bus, in arrival order (None: none);
     onboard_log_dir: where the vehicles' onboard logs go (None: none);
     telemetry_digest: take the bus run's digest of the vehicles' frames for the summary;
-    on_procedure: called with the ground station's procedure once the flight has ended;
+    on_procedure: called with each network's ground station procedure once the flight has
+    ended (network 0 first);
     epoch_ns: the run's epoch (UTC ns of t = 0), the onboard logs' time reference;
     mission_frame: the frame of the leaders' waypoints (`ground_station.fleet.missions`);
     until_s: stop at this simulated time (s) whatever the phase (`sim bench flight --sim-s`:
     a window of the flight, then not complete; None: fly to the end).
+
+    A fleet of more than 244 UAVs flies as several MAVLink networks (`fleet_wire.ids`), one
+    host and one ground station each, on one lockstep clock: every substep, network 0's host
+    steps first, its leaders' bytes are relayed to the other hosts (`receive_peer`), which
+    then step, so that every follower hears its leaders' setpoints of the same substep, as
+    in one host. Such a flight is not recorded yet (no sink, onboard logs or digest).
     """
-    from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, MemoryShell
-    from ground_station.fleet.procedure import Phase, Procedure
+    from ground_station.fleet.procedure import Phase
     from sim.run.telemetry import FleetTelemetry
     from sim.world.process import WorldConfig, moving_people, world_every_steps, world_state_json
 
     wall0 = time.perf_counter()
     n = scenario.n_uavs
-    fleet = in_process_fleet(scenario, trajectory, alphas, mission_frame, epoch_ns)
-    plan, host, schedule = fleet.plan, fleet.host, fleet.schedule
-    procedure = Procedure(fleet.config)
+    count = network_count(n)
+    if count > 1 and (sink is not None or onboard_log_dir is not None or telemetry_digest):
+        raise SimInputError(
+            f"record: a fleet of {n} UAVs flies as {count} MAVLink networks, which are not "
+            "recorded yet (fly it with --no-record)"
+        )
+    fleets = [
+        in_process_fleet(scenario, trajectory, alphas, mission_frame, epoch_ns, k)
+        for k in range(count)
+    ]
+    plan, host, schedule = fleets[0].plan, fleets[0].host, fleets[0].schedule
     sysids = host.sysids
-    host.enable_event_log()
     wire = _Wire(sink, sysids) if sink is not None else None
     # for the digest, as the launcher takes it off the bus
     telemetry = FleetTelemetry(sysids) if telemetry_digest else None
-    out_keys = {s: vehicle_out_key(s) for s in sysids}
+    for fleet in fleets:
+        fleet.host.enable_event_log()
+    networks = [_Network(fleets[0], wire, telemetry)]
+    networks += [_Network(f, None, None) for f in fleets[1:]]
+    hosts = [net.host for net in networks]
     people = moving_people(scenario.presence.bumps)
     world_period_s = next(f.default for f in fields(WorldConfig) if f.name == "world_period_s")
     world_every = world_every_steps(float(cast(float, world_period_s)), CLOCK_PERIOD_S)
@@ -319,57 +388,41 @@ def fly_in_process(
             OnboardLogConfig(onboard_log_dir, run_epoch_utc_us=epoch_us), cast("VehicleHost", tee)
         )
     record = _Recorder(n)
-    states = host.control_arrays()[0]  # live (k, 14) array, row order of sysids
+    # live (k, 14) arrays, row order of sysids; the networks' rows in turn are the scenario's
+    states = [h.control_arrays()[0] for h in hosts]
     failsafes = 0
     leaders = set(plan.leader_sysids)
     leaders_done: dict[int, float] = {}
 
+    def positions() -> FloatArray:
+        return states[0][:, 0:3] if count == 1 else np.vstack([s[:, 0:3] for s in states])
+
     def take_events() -> None:
         nonlocal failsafes
-        if onboard is None:
-            events = host.drain_logged_events()
-        else:
-            events, tee.drained = tee.drained, []
-        for sysid, ev in events:
-            if ev.kind == "mode" and "-> failsafe" in ev.text.split(":")[0]:
-                failsafes += 1
-            if ev.kind == "mission_complete" and sysid in leaders:
-                leaders_done.setdefault(sysid, ev.t_s)
-            if on_event is not None:
-                on_event(
-                    {"t_s": round(ev.t_s, 6), "sysid": sysid, "kind": ev.kind,
-                     "text": ev.text, "item": ev.item}
-                )  # fmt: skip
-
-    def sent_by_vehicle(sysid: int, data: bytes, t_s: float) -> None:
-        if wire is not None:
-            wire.vehicle(sysid, data, t_s)
-        if telemetry is not None:
-            telemetry.feed(out_keys[sysid], data)
-
-    def deliver(sysid: int, frame: bytes, t_s: float) -> bytes:
-        """A ground station frame to vehicle `sysid`, answered at once."""
-        if wire is not None:
-            wire.ground(sysid, frame, t_s)
-        reply = host.receive(sysid, frame, t_s)
-        if reply:
-            sent_by_vehicle(sysid, reply, t_s)
-        return reply
-
-    link = MemoryLink(MemoryLinkConfig(sysids), deliver)
-
-    def from_vehicle(sysid: int, data: bytes, t_s: float) -> None:
-        sent_by_vehicle(sysid, data, t_s)
-        link.receive(sysid, data)
-
-    ground = MemoryShell(link, procedure, plan.missions, plan.fence)
+        for k, net in enumerate(networks):
+            if onboard is None:
+                events = net.host.drain_logged_events()
+            else:
+                events, tee.drained = tee.drained, []
+            for sysid, ev in events:
+                if ev.kind == "mode" and "-> failsafe" in ev.text.split(":")[0]:
+                    failsafes += 1
+                if ev.kind == "mission_complete" and k == 0 and sysid in leaders:
+                    leaders_done.setdefault(sysid, ev.t_s)
+                if on_event is not None:
+                    event = {"t_s": round(ev.t_s, 6), "sysid": sysid, "kind": ev.kind,
+                             "text": ev.text, "item": ev.item}  # fmt: skip
+                    if count > 1:
+                        event["network"] = k
+                    on_event(event)
 
     # t = 0, the gate: every vehicle heard once, then the ground station's set-up
     t_s = 0.0
-    record.add(t_s, states[:, 0:3])
-    for sysid, data in host.keepalive().items():
-        from_vehicle(sysid, data, t_s)
-    ground.turn()
+    record.add(t_s, positions())
+    for net in networks:
+        for sysid, data in net.host.keepalive().items():
+            net.from_vehicle(sysid, data, t_s)
+        net.ground.turn()
     take_events()
 
     deadline_s = schedule.t_k2_s + TIMEOUT_MARGIN_S
@@ -377,7 +430,12 @@ def fly_in_process(
     step = 0
     timed_out = False
     target = np.column_stack([scenario_targets(scenario, alphas), np.full(n, scenario.z_m)])
-    while ground.flying and link.clock_running:
+
+    def flying() -> bool:
+        active = [net for net in networks if net.ground.flying]
+        return bool(active) and all(net.link.clock_running for net in active)
+
+    while flying():
         if until_s is not None and t_s >= until_s - 1e-9:
             break
         if t_s >= deadline_s:
@@ -391,39 +449,57 @@ def fly_in_process(
             if people and step % world_every == 0:
                 wire.world(world_state_json(t_end, people))
             wire.tick(step, t_end)
-        link.tick(step, t_end)
+        for net in networks:
+            net.link.tick(step, t_end)
         # the vehicle process's substeps (vehicle.bus_link.BusLink._advance_to)
         substeps = max(1, math.ceil((t_end - t_s) / PERIOD_S - 1e-9))
-        sent: dict[int, bytearray] = {}
+        sent: list[dict[int, bytearray]] = [{} for _ in networks]
         for j in range(1, substeps + 1):
             t = t_end if j == substeps else round(t_s + j * PERIOD_S, 9)
-            for sysid, data in host.step(t).items():
-                sent.setdefault(sysid, bytearray()).extend(data)
+            for k, h in enumerate(hosts):
+                out = h.step(t)
+                if k == 0 and count > 1:  # the leaders, relayed into every other network
+                    relayed = b"".join(out[s] for s in sorted(leaders) if s in out)
+                    if relayed:
+                        for other in hosts[1:]:
+                            other.receive_peer(LEADER_RELAY_SOURCE, relayed, t)
+                for sysid, data in out.items():
+                    sent[k].setdefault(sysid, bytearray()).extend(data)
             if onboard is not None:
                 onboard.after_step(t)
-            record.add(t, states[:, 0:3])
+            record.add(t, positions())
             take_events()
         t_s = t_end
-        for sysid, joined in sent.items():
-            from_vehicle(sysid, bytes(joined), t_s)
-        ground.turn()
+        for net, by_sysid in zip(networks, sent, strict=True):
+            for sysid, joined in by_sysid.items():
+                net.from_vehicle(sysid, bytes(joined), t_s)
+        for net in networks:
+            net.ground.turn()
         take_events()
-        if math.isnan(final_error_m) and not math.isnan(link.final_t_s):
-            final_error_m = float(np.linalg.norm(states[:, 0:3] - target, axis=1).max())
+        if math.isnan(final_error_m) and all(
+            not math.isnan(net.link.final_t_s) for net in networks
+        ):
+            final_error_m = float(np.linalg.norm(positions() - target, axis=1).max())
     if onboard is not None:
         onboard.close()
     take_events()
 
-    if timed_out and procedure.failure is None:
-        procedure.fail(f"the flight had not ended at t = {t_s:g} s (phase {procedure.phase.value})")
-    if on_procedure is not None:
-        on_procedure(procedure)
-    failure = procedure.failure
-    mission_start_s = procedure.start_at_s
+    failure: str | None = None
+    for k, net in enumerate(networks):
+        procedure = net.procedure
+        if timed_out and procedure.failure is None:
+            procedure.fail(
+                f"the flight had not ended at t = {t_s:g} s (phase {procedure.phase.value})"
+            )
+        if on_procedure is not None:
+            on_procedure(procedure)
+        if failure is None and procedure.failure is not None:
+            failure = procedure.failure if count == 1 else f"network {k}: {procedure.failure}"
+    mission_start_s = networks[0].procedure.start_at_s
     mission_end_s = max(leaders_done.values()) if len(leaders_done) == len(leaders) else math.nan
     complete = bool(
-        procedure.phase is Phase.DONE and failure is None and len(leaders_done) == len(leaders)
-        and failsafes == 0
+        all(net.procedure.phase is Phase.DONE for net in networks) and failure is None
+        and len(leaders_done) == len(leaders) and failsafes == 0
     )  # fmt: skip
     metrics = flight_metrics(
         scenario, trajectory, alphas, record.t_s, record.positions_enu_m, mission_start_s,

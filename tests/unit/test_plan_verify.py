@@ -527,3 +527,25 @@ def test_the_command_line_names_the_same_checks() -> None:
     from ground_station.cli import CHECKS
 
     assert CHECKS == CHECK_NAMES
+
+
+def test_separation_in_chunks_finds_the_whole_searchs_pair() -> None:
+    """`_check_separation` over chunks of (segment, pair) values reports the value and the
+    pair (the first in segment, pair order: lattices have many equal distances) that one
+    search over every pair at once does."""
+    from ground_station import plan_verify
+    from sim.bench_flight import scaled_case1
+
+    scenario = scaled_case1(10)  # 39 UAVs, many at equal distances
+    trajectory = build_leader_trajectory(plan_deformation(scenario, progress=False), scenario)
+    alphas = plan_alphas(scenario)
+
+    def separation(per_chunk: int) -> tuple[object, ...]:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(plan_verify, "SEPARATION_VALUES_PER_CHUNK", per_chunk)
+            c = verify_plan(scenario, trajectory, alphas).check("separation")
+        return c.passed, c.value, c.bound, c.where, c.detail
+
+    whole = separation(1 << 40)
+    for per_chunk in (64, 1000, 5000):  # 2, 31 and 156 pairs of 32 segments a chunk
+        assert separation(per_chunk) == whole, per_chunk
