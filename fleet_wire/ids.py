@@ -112,3 +112,17 @@ def vehicle_index(sysid: int) -> int:
 def is_vehicle_sysid(sysid: int) -> bool:
     """True for the system ids the fleet gives to vehicles (1..244)."""
     return 1 <= sysid <= MAX_VEHICLES
+
+
+def one_network_refusal(n_vehicles: int, who: str) -> str | None:
+    """Why `who` (a ground station, the bus run) cannot fly a fleet of n_vehicles, which
+    needs more MAVLink networks than its one (None: one network holds it). One line, for
+    the bad-input error that refuses it before anything is sent."""
+    count = network_count(n_vehicles)
+    if count == 1:
+        return None
+    return (
+        f"vehicles: {n_vehicles} UAVs need {count} MAVLink networks of up to {MAX_VEHICLES} "
+        f"(system ids); {who} flies one network so far: fly it in-process "
+        "(`sim run --in-process --no-record`)"
+    )

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fleet_wire.ids import one_network_refusal
 from ground_station.fleet.errors import FleetInputError, FlightFailedError
 from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.fleet.procedure import FAULT_HOLD_S
@@ -69,9 +70,12 @@ def load_flight_plan(source: str | Path, mission_frame: MissionFrame = "global")
         trajectory = build_leader_trajectory(result, scenario)
         alphas = plan_alphas(scenario)
         verify_plan(scenario, trajectory, alphas).raise_if_refused(str(path))
-        return flight_plan(scenario, trajectory, alphas, mission_frame)
-    scenario, trajectory, doc = load_plan(path)
-    alphas = np.asarray(doc["alphas"], dtype=np.float64)
+    else:
+        scenario, trajectory, doc = load_plan(path)
+        alphas = np.asarray(doc["alphas"], dtype=np.float64)
+    refusal = one_network_refusal(scenario.n_uavs, "the ground station")
+    if refusal is not None:
+        raise FleetInputError(f"{path}: {refusal}")
     return flight_plan(scenario, trajectory, alphas, mission_frame)
 
 

@@ -570,6 +570,12 @@ def run_in_process(
     last).
     """
     scenario, trajectory, doc = resolve_plan(scenario_path, plan_path)
+    if record and network_count(scenario.n_uavs) > 1:  # refused before anything is written
+        raise SimInputError(
+            f"record: a fleet of {scenario.n_uavs} UAVs flies as "
+            f"{network_count(scenario.n_uavs)} MAVLink networks, which are not recorded yet "
+            "(fly it with --no-record)"
+        )
     out = Path(log_dir)
     out.mkdir(parents=True, exist_ok=True)
     epoch_ns = time.time_ns()  # the run's epoch: run.mcap's log times are epoch + simulated

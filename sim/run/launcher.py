@@ -91,6 +91,7 @@ from fleet_wire import bus
 from fleet_wire import bus_access as ba
 from fleet_wire.bus import STOP_KEY
 from fleet_wire.clock import ClockMessageError, ClockTick, StopRequest
+from fleet_wire.ids import one_network_refusal
 from fleet_wire.readiness import ready_role
 from ground_station.fleet.link_loss import LinkLossConfig
 from ground_station.fleet.missions import DEFAULT_MISSION_FRAME, LEADER_SYSIDS, MissionFrame
@@ -99,7 +100,7 @@ from ground_station.plan_io import write_json_atomic
 from ground_station.scenario import Scenario
 from ground_station.trajectory import LeaderTrajectory
 from sim.bus.session import StopDrain
-from sim.errors import SimError, SimRunError
+from sim.errors import SimError, SimInputError, SimRunError
 from sim.run.files import fleet_file
 from sim.run.inprocess import resolve_plan
 from sim.run.metrics import FlightSummary, flight_metrics, scenario_targets
@@ -285,6 +286,9 @@ def launch(config: LaunchConfig) -> FlightSummary:
     """Run the fleet (see the module docstring) and write DIR/summary.json."""
     wall0 = time.perf_counter()
     scenario, trajectory, doc = resolve_plan(config.scenario_path, config.plan_path)
+    refusal = one_network_refusal(scenario.n_uavs, "the bus run")  # exit 2, before anything
+    if refusal is not None:
+        raise SimInputError(refusal)
     signing_key = None
     if config.key_file is not None:  # bad input (exit 2), before anything runs
         from fleet_wire.signing import read_key_file
