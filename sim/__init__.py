@@ -4,7 +4,8 @@ Layers, from the top down; a module imports only from its own layer or the layer
 (`tests/contract/test_import_boundaries.py` checks this, and that there is no cycle):
 
 - `sim.cli` (`python -m sim ...`): parses a command line and calls one of the below.
-- tools: `sim.fuzz`, `sim.reliability` (campaigns), `sim.bench` (benchmarks), `sim.bridge`
+- tools: `sim.fuzz`, `sim.reliability` (campaigns), `sim.bench` and `sim.bench_flight`
+  (benchmarks), `sim.bridge`
   (the UDP bridge process: any MAVLink ground station sees the fleet).
 - `sim.run`: a whole run (`sim run`): the run folder's files and metrics, the launcher that
   starts and supervises the processes on the bus, the in-process run without a bus, and what

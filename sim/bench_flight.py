@@ -239,9 +239,8 @@ def frames_per_vehicle_s(mcap_path: Path, n_vehicles: int, sim_s: float) -> dict
     """MAVLink frames on the bus per vehicle per simulated second, by message name and
     direction ("out": sent by the vehicles; "in": sent to them), from a run's MCAP raw
     channels (one stream parser per topic, as a reader must)."""
-    from pymavlink.dialects.v20 import common as mav
-
     from fleet_wire.decoder import WireDecoder
+    from fleet_wire.mavlink import mav
     from sim.record.replay import read_run
 
     decoder = WireDecoder()  # keeps each topic's partial frame apart

@@ -41,7 +41,7 @@ SIM_LAYERS: tuple[tuple[str, ...], ...] = (
     ("sim.__main__",),
     ("sim.cli",),
     ("sim.fuzz", "sim.reliability"),
-    ("sim.bench", "sim.bridge"),
+    ("sim.bench", "sim.bench_flight", "sim.bridge"),
     ("sim.run",),
     ("sim.record",),
     ("sim.view",),
