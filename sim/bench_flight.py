@@ -28,9 +28,9 @@ its own; nothing is shared between measurements):
 
 Per (N, variant), one JSON object: vehicles, lattice, sim_s (simulated seconds flown), wall_s,
 real_time_factor, cpu_s, cpu_ms_per_vehicle_s, floor_cpu_ms_per_vehicle_s, ratio_to_floor,
-peak_rss_mb (the largest process's), mission_complete, max_deviation_m and delta_m, networks
-(MAVLink networks: more than one above 244 UAVs, `fleet_wire.ids`), and for
-the recorded variants frames_per_vehicle_s (MAVLink frames on the bus per vehicle per
+peak_rss_mb (the largest process's), mission_complete, failure, max_deviation_m and delta_m,
+networks (MAVLink networks: more than one above 244 UAVs, `fleet_wire.ids`), and for the
+recorded variants frames_per_vehicle_s (MAVLink frames on the bus per vehicle per
 simulated second by message name and direction, counted from the run's MCAP).
 `--sim-s S` flies only the first S simulated seconds (a window: the flight is then not
 complete; the CPU figures are of that window).
@@ -201,6 +201,7 @@ def measure_in_process(
         "cpu_s": cpu,
         "peak_rss_mb": rss_kb / 1024,
         "mission_complete": summary.mission_complete,
+        "failure": summary.failure,
         "max_deviation_m": summary.max_deviation_m,
         "delta_m": summary.delta_m,
     }
@@ -229,6 +230,7 @@ def measure_bus(plan_path: str, out_dir: str, timeout_s: float) -> dict[str, Any
         "cpu_s": usage.ru_utime + usage.ru_stime,
         "peak_rss_mb": usage.ru_maxrss / 1024,
         "mission_complete": summary["mission_complete"],
+        "failure": summary.get("failure"),
         "max_deviation_m": summary["max_deviation_m"],
         "delta_m": summary["delta_m"],
         "exit_code": proc.returncode,
@@ -312,6 +314,7 @@ def bench_flight(
             "ratio_to_floor": round(per_vehicle_s / floor, 2) if floor > 0 else None,
             "peak_rss_mb": round(measured["peak_rss_mb"], 1),
             "mission_complete": measured["mission_complete"],
+            "failure": measured["failure"],
             "max_deviation_m": measured["max_deviation_m"],
             "delta_m": measured["delta_m"],
             "networks": network_count(n),
@@ -331,11 +334,18 @@ def run_bench_flight(
     sim_s: float | None = None,
 ) -> int:
     """One JSON line per (N, variant) (with runs > 1: the median run by CPU per
-    vehicle-second, and every run's ratio)."""
+    vehicle-second, and every run's ratio); a variant that cannot fly N yet (several MAVLink
+    networks) gets a line with `skipped` and why."""
     import statistics
 
     for n in vehicles:
         for variant in variants:
+            if fleet_size(lattice_for(n)) > MAX_VEHICLES and variant != "in_process":
+                skipped = f"{network_count(fleet_size(lattice_for(n)))} MAVLink networks: "
+                skipped += "in_process only so far"
+                line = {"benchmark": "flight", "variant": variant, "vehicles_requested": n}
+                print(json.dumps({**line, "skipped": skipped}), flush=True)
+                continue
             records = [bench_flight(n, variant, sim_s) for _ in range(runs)]
             records.sort(key=lambda r: r["cpu_ms_per_vehicle_s"])
             record = dict(records[len(records) // 2])
