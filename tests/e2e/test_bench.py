@@ -41,15 +41,22 @@ KEYS = {
 }
 
 
-def _run(*args: str | Path) -> subprocess.CompletedProcess[str]:
+def _bench(
+    target: str, *args: str | Path, timeout_s: float = 300
+) -> subprocess.CompletedProcess[str]:
+    """`python -m sim bench TARGET ARGS...`, its output captured."""
     return subprocess.run(
-        [sys.executable, "-m", "sim", "bench", "planner", *map(str, args)],
+        [sys.executable, "-m", "sim", "bench", target, *map(str, args)],
         cwd=REPO,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=timeout_s,
         check=False,
     )
+
+
+def _run(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return _bench("planner", *args)
 
 
 def test_bench_one_run_per_scenario(tmp_path: Path) -> None:
@@ -128,43 +135,22 @@ def test_uniform_cost_baseline_finds_the_optimum(seed: int) -> None:
 
 
 def test_bench_host_per_fleet_size_with_its_floor() -> None:
-    proc = subprocess.run(
-        [sys.executable, "-m", "sim", "bench", "host", "--runs", "1", "--vehicles", "3,6"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+    proc = _bench("host", "--runs", "1", "--vehicles", "3,6")
     assert proc.returncode == 0, proc.stderr
     records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
     assert [r["vehicles"] for r in records] == [3, 6]
     for r in records:
         assert r["cpu_ms_per_vehicle_s_median"] > r["floor_cpu_ms_per_vehicle_s_median"] > 0
         assert r["ratio_to_floor"] > 1.0
-    bad = subprocess.run(
-        [sys.executable, "-m", "sim", "bench", "host", "--vehicles", "245"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    bad = _bench("host", "--vehicles", "245", timeout_s=60)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "245" in bad.stderr
 
 
 def test_bench_flight_in_process_window_with_its_floor_and_frames() -> None:
     """`sim bench flight`: a 30 s window of case 1 in-process, with and without the record;
     the frame counts are the vehicles' stream rates (ATTITUDE at 10 Hz of simulated time)."""
-    proc = subprocess.run(
-        [sys.executable, "-m", "sim", "bench", "flight", "--vehicles", "18", "--sim-s", "30",
-         "--variants", "in_process,in_process_record"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )  # fmt: skip
+    proc = _bench("flight", "--vehicles", "18", "--sim-s", "30",
+                  "--variants", "in_process,in_process_record", timeout_s=600)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
     assert [r["variant"] for r in records] == ["in_process", "in_process_record"]
@@ -176,12 +162,5 @@ def test_bench_flight_in_process_window_with_its_floor_and_frames() -> None:
     frames = records[1]["frames_per_vehicle_s"]
     assert frames["out:ATTITUDE"] == pytest.approx(10.0, abs=0.2)
     assert frames["out:HEARTBEAT"] >= 1.0
-    bad = subprocess.run(
-        [sys.executable, "-m", "sim", "bench", "flight", "--variants", "in_proc"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    bad = _bench("flight", "--variants", "in_proc", timeout_s=60)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "in_proc" in bad.stderr
