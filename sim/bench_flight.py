@@ -357,3 +357,55 @@ def run_bench_flight(
                 )
             print(json.dumps(record), flush=True)
     return 0
+
+
+TABLE_HEADER = (
+    "| UAVs | networks | variant | simulated | real-time factor | CPU ms per vehicle-s | floor | "
+    "ratio | frames per vehicle-s (out / in) | peak RSS | outcome |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def table_rows(records: Sequence[dict[str, Any]]) -> list[str]:
+    """The README's table rows (TABLE_HEADER) of `bench flight` JSON records."""
+    rows = []
+    for r in records:
+        if "skipped" in r:
+            rows.append(
+                f"| {r['vehicles_requested']} | | {r['variant']} | | | | | | | | "
+                f"not flown: {r['skipped']} |"
+            )
+            continue
+        frames = r.get("frames_per_vehicle_s")
+        if frames:
+            out = sum(v for k, v in frames.items() if k.startswith("out:"))
+            into = sum(v for k, v in frames.items() if k.startswith("in:"))
+            frame_cell = f"{out:.1f} / {into:.2f}"
+        else:
+            frame_cell = ""
+        if r["mission_complete"]:
+            outcome = f"complete, deviation {r['max_deviation_m']:.3f} m (delta {r['delta_m']:g})"
+        elif "failure" not in r:  # (a record from before the field)
+            outcome = "not complete"
+        else:
+            outcome = f"not complete: {r['failure'] or 'a window of the flight'}"
+        rows.append(
+            f"| {r['vehicles']} | {r.get('networks', 1)} | {r['variant']} | {r['sim_s']:.0f} s "
+            f"| {r['real_time_factor']:.2f}x | {r['cpu_ms_per_vehicle_s']:.2f} "
+            f"| {r['floor_cpu_ms_per_vehicle_s']:.3f} | {r['ratio_to_floor']:.1f}x "
+            f"| {frame_cell} | {r['peak_rss_mb']:.0f} MB | {outcome} |"
+        )
+    return rows
+
+
+def print_table(paths: Sequence[str]) -> int:
+    """`bench flight --table F.jsonl ...`: the README's table of recorded JSON lines."""
+    print(TABLE_HEADER)
+    for path in paths:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+            records = [json.loads(line) for line in text.splitlines() if line.strip()]
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SimInputError(f"--table: cannot read {path}: {exc}") from None
+        print("\n".join(table_rows(records)))
+    return 0

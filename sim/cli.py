@@ -6,7 +6,7 @@
     python -m sim bench signing [--runs N]
     python -m sim bench host [--runs N]
     python -m sim bench flight [--vehicles 18,94,234] [--variants in_process,...] [--runs N]
-                               [--sim-s S]
+                               [--sim-s S] | --table F.jsonl ...
     python -m sim fuzz [--inputs N] [--seed S] [--plan plan.json] [--targets a,b,...]
                        [--connect EP [--rate HZ] [--valid-frames]
                         [--bus-credentials FILE --role NAME]]
@@ -232,6 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
                         default=("in_process", "in_process_record", "bus"),
                         metavar="V[,V...]",
                         help="in_process, in_process_record, bus (default: all)")  # fmt: skip
+    flight.add_argument("--table", nargs="+", metavar="F.jsonl", default=None,
+                        help="print the README's markdown table of recorded JSON lines "
+                        "instead of running")  # fmt: skip
     flight.add_argument("--sim-s", type=_positive_float, default=None, metavar="S",
                         help="in-process variants: fly the first S simulated s only")  # fmt: skip
     fuzz = sub.add_parser("fuzz", help="fuzz the bus readers' receive paths (one JSON line)")
@@ -589,7 +592,9 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.target == "host":
         return run_bench_host(args.runs, args.vehicles)
     if args.target == "flight":
-        from sim.bench_flight import run_bench_flight
+        from sim.bench_flight import print_table, run_bench_flight
 
+        if args.table:
+            return print_table(args.table)
         return run_bench_flight(args.vehicles, args.variants, args.runs, args.sim_s)
     return run_bench_planner(args.scenarios, args.runs, args.mode, args.baseline)

@@ -40,3 +40,24 @@ def test_scaling_keeps_theorem_1s_bounds(lattice: int) -> None:
     assert scenario.n_uavs == fleet_size(lattice)
     # (case1.toml prints its followers to 4 decimals)
     assert bounds(lattice) == pytest.approx(bounds(None), rel=1e-4)
+
+
+def test_the_readme_table_has_a_row_per_record() -> None:
+    from sim.bench_flight import TABLE_HEADER, table_rows
+
+    flown = {
+        "variant": "bus", "vehicles": 94, "networks": 1, "sim_s": 404.7,
+        "real_time_factor": 1.66, "cpu_ms_per_vehicle_s": 9.6656,
+        "floor_cpu_ms_per_vehicle_s": 0.1216, "ratio_to_floor": 79.53, "peak_rss_mb": 554.7,
+        "mission_complete": True, "failure": None, "max_deviation_m": 0.0554, "delta_m": 0.5,
+        "frames_per_vehicle_s": {"out:ATTITUDE": 10.0, "out:HEARTBEAT": 1.1, "in:PING": 0.02},
+    }  # fmt: skip
+    failed = dict(flown, mission_complete=False, failure="take-off TIMEOUT")
+    skipped = {"variant": "bus", "vehicles_requested": 1000, "skipped": "5 MAVLink networks"}
+    rows = table_rows([flown, failed, skipped])
+    columns = TABLE_HEADER.splitlines()[0].count("|")
+    assert [row.count("|") for row in rows] == [columns] * 3
+    assert (
+        "| 94 | 1 | bus | 405 s | 1.66x | 9.67 | 0.122 | 79.5x | 11.1 / 0.02 | 555 MB |" in rows[0]
+    )
+    assert "not complete: take-off TIMEOUT" in rows[1] and "not flown: 5 MAVLink" in rows[2]
