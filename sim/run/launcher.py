@@ -27,7 +27,9 @@ record segment (DIR/run-2.mcap, ...; a `segment` metadata record says why; summa
 lists the segments). If the ground station itself exits with an error (killed, or refusing
 to go on), the run waits for every vehicle still running to be down (their link-loss
 failsafe lands them, or the landing it commanded), at most LANDING_WAIT_S, then ends with
-exit 1. At the end every child is stopped (SIGTERM, then SIGKILL after a grace period),
+exit 1. At the end the recorder (or view) is waited for as long as its record files keep
+growing (a recorder that lags behind a large fleet finishes its record: `wait_while_writing`),
+then every child still running is stopped (SIGTERM, then SIGKILL after a grace period),
 nothing is left running. Ctrl-C (SIGINT) or SIGTERM stops everything at once.
 Every child's output goes to DIR/<name>.log (the ground station's live status
 goes to the terminal).
@@ -122,6 +124,48 @@ on its own (its link-loss failsafe) or as the ground station last commanded."""
 MAX_RECORD_SEGMENTS = 4
 """A recorder (or view) that dies is restarted into a new segment at most this many times
 in all; after that the run goes on unrecorded (and reports it)."""
+OBSERVER_STALL_S = 60.0
+"""At the end, a recorder (or view) still writing is waited for as long as its output in the
+run folder keeps growing; one whose output has not grown for this long (s of wall time) is
+stopped. A recorder that lags (issue 15: at 234 UAVs on the bus it ended minutes behind the
+flight) then finishes its record instead of being killed with it unwritten."""
+OBSERVER_DRAIN_LIMIT_S = 3600.0
+"""Wall time (s) a recorder still making progress is waited for at most, after the flight."""
+
+
+def output_bytes(out: Path) -> int:
+    """Bytes of the record files in the run folder (run*.mcap*, run*.rrd): what a lagging
+    recorder still writes grows them."""
+    total = 0
+    for path in out.glob("run*"):
+        with contextlib.suppress(OSError):
+            total += path.stat().st_size
+    return total
+
+
+def wait_while_writing(
+    proc: subprocess.Popen[bytes],
+    out: Path,
+    stall_s: float = OBSERVER_STALL_S,
+    limit_s: float = OBSERVER_DRAIN_LIMIT_S,
+    poll_s: float = 0.5,
+) -> bool:
+    """Wait for an observer process to end by itself while its record files in `out` grow;
+    True if it ended, False if it stalled (no growth for stall_s) or limit_s passed."""
+    start = last_change = time.monotonic()
+    last = output_bytes(out)
+    while True:
+        try:
+            proc.wait(timeout=poll_s)
+            return True
+        except subprocess.TimeoutExpired:
+            pass
+        now = time.monotonic()
+        size = output_bytes(out)
+        if size != last:
+            last, last_change = size, now
+        if now - last_change > stall_s or now - start > limit_s:
+            return False
 
 
 @dataclass(frozen=True)
@@ -507,11 +551,10 @@ def launch(config: LaunchConfig) -> FlightSummary:
                 break
         _drain(samples, telemetry, 0.0)
         # The recorder and the view end by themselves after the world's stop tick, once they
-        # have received everything (the world waits for their observer tokens); SIGTERM only
-        # if one does not.
+        # have received and written everything (the world waits for their observer tokens),
+        # however far behind they are while they keep writing; SIGTERM only if one stalls.
         for name in observers:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                children.children[name].proc.wait(timeout=60.0)
+            wait_while_writing(children.children[name].proc, out)
         children.stop(observers, grace_s=60.0)
         for name in observers:
             rc = children.children[name].proc.returncode
