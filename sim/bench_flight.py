@@ -64,6 +64,9 @@ DEFAULT_VEHICLES = (18, 94, 234)
 MAX_BENCH_VEHICLES = 10_000
 FLOOR_MAX_STEPS = 5000
 """Steps of the compiled floor at most (it is timed per vehicle-second: more adds nothing)."""
+FLOOR_REPEATS = 3
+"""The floor is the least of this many timings (one timing varied by 25-60% on a shared
+machine, which moved the ratio as much)."""
 
 
 def fleet_size(lattice: int) -> int:
@@ -132,7 +135,8 @@ def write_plan(lattice: int, out_dir: Path) -> Path:
 def floor_cpu_per_vehicle_s(n_vehicles: int, sim_s: float) -> float:
     """CPU s per vehicle per simulated second of the batch physics and control alone:
     `vehicle.flight_core.advance` on n_vehicles hovering states (10 m up, holding), at the
-    hosts' period, for min(sim_s / period, FLOOR_MAX_STEPS) steps, in this thread."""
+    hosts' period, for min(sim_s / period, FLOOR_MAX_STEPS) steps, in this thread; the least
+    of FLOOR_REPEATS timings."""
     import numpy as np
 
     from vehicle.airframe import GRAVITY_MPS2, AirframeParams, ControlGains
@@ -151,11 +155,14 @@ def floor_cpu_per_vehicle_s(n_vehicles: int, sim_s: float) -> float:
     steps = max(1, min(FLOOR_MAX_STEPS, round(sim_s / GUIDANCE_PERIOD_S)))
     advance(states, pos_d, zeros, zeros, yaw_d, armed, GUIDANCE_PERIOD_S, airframe, gains,
             out=states)  # fmt: skip
-    c0 = time.thread_time()
-    for _ in range(steps):
-        advance(states, pos_d, zeros, zeros, yaw_d, armed, GUIDANCE_PERIOD_S, airframe, gains,
-                out=states)  # fmt: skip
-    return (time.thread_time() - c0) / (steps * GUIDANCE_PERIOD_S * n_vehicles)
+    best = math.inf
+    for _ in range(FLOOR_REPEATS):  # the least of a few: the floor, not the machine's noise
+        c0 = time.thread_time()
+        for _ in range(steps):
+            advance(states, pos_d, zeros, zeros, yaw_d, armed, GUIDANCE_PERIOD_S, airframe,
+                    gains, out=states)  # fmt: skip
+        best = min(best, time.thread_time() - c0)
+    return best / (steps * GUIDANCE_PERIOD_S * n_vehicles)
 
 
 # ---- one measurement (in a spawned process) -----------------------------------------------
