@@ -180,7 +180,7 @@ def measure_in_process(
     import numpy as np
 
     from ground_station.plan_io import load_plan
-    from sim.run.inprocess import _fly_recorded, fly_in_process
+    from sim.run.inprocess import fly_in_process, fly_recorded
 
     scenario, trajectory, doc = load_plan(plan_path)
     alphas = np.asarray(doc["alphas"], dtype=np.float64)
@@ -190,7 +190,7 @@ def measure_in_process(
     if record:
         from sim.view.pipeline import run_folder_sink
 
-        summary = _fly_recorded(
+        summary = fly_recorded(
             scenario, trajectory, alphas, out, plan_path, None, lambda _event: None,
             run_folder_sink(("save",), out), epoch_ns=time.time_ns(), until_s=sim_s,
         )  # fmt: skip
@@ -273,6 +273,15 @@ def _measure_child(args: tuple[str, str, str, float | None, float]) -> dict[str,
     return measure_in_process(plan_path, out_dir, variant == "in_process_record", sim_s)
 
 
+def not_flown_yet(n_vehicles: int, variant: str) -> str | None:
+    """Why `variant` cannot fly the fleet for n_vehicles yet (None: it can): a fleet of
+    several MAVLink networks flies in_process only so far."""
+    n = fleet_size(lattice_for(n_vehicles))
+    if n <= MAX_VEHICLES or variant == "in_process":
+        return None
+    return f"{network_count(n)} MAVLink networks: in_process only so far"
+
+
 def bench_flight(
     n_vehicles: int,
     variant: str,
@@ -287,11 +296,9 @@ def bench_flight(
         raise SimInputError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
     lattice = lattice_for(n_vehicles)
     n = fleet_size(lattice)
-    if n > MAX_VEHICLES and variant != "in_process":
-        raise SimInputError(
-            f"vehicles: {n_vehicles} UAVs fly as {network_count(n)} MAVLink networks, which "
-            f"only the in_process variant flies so far (not {variant})"
-        )
+    why_not = not_flown_yet(n_vehicles, variant)
+    if why_not is not None:
+        raise SimInputError(f"vehicles: {n_vehicles} UAVs fly as {why_not} (not {variant})")
     if variant == "bus" and sim_s is not None:
         raise SimInputError("sim_s: the bus variant flies whole flights only")
     with tempfile.TemporaryDirectory(prefix="bench-flight-", dir=work_dir) as tmp:
@@ -347,11 +354,10 @@ def run_bench_flight(
 
     for n in vehicles:
         for variant in variants:
-            if fleet_size(lattice_for(n)) > MAX_VEHICLES and variant != "in_process":
-                skipped = f"{network_count(fleet_size(lattice_for(n)))} MAVLink networks: "
-                skipped += "in_process only so far"
+            why_not = not_flown_yet(n, variant)
+            if why_not is not None:
                 line = {"benchmark": "flight", "variant": variant, "vehicles_requested": n}
-                print(json.dumps({**line, "skipped": skipped}), flush=True)
+                print(json.dumps({**line, "skipped": why_not}), flush=True)
                 continue
             records = [bench_flight(n, variant, sim_s) for _ in range(runs)]
             records.sort(key=lambda r: r["cpu_ms_per_vehicle_s"])

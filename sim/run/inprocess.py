@@ -282,7 +282,6 @@ class _Network:
         from ground_station.fleet.memory_link import MemoryLink, MemoryLinkConfig, MemoryShell
         from ground_station.fleet.procedure import Procedure
 
-        self.fleet = fleet
         self.host = fleet.host
         self.procedure = Procedure(fleet.config)
         self._wire = wire
@@ -309,6 +308,14 @@ class _Network:
     def from_vehicle(self, sysid: int, data: bytes, t_s: float) -> None:
         self.sent_by_vehicle(sysid, data, t_s)
         self.link.receive(sysid, data)
+
+
+def _unrecorded_networks(n_uavs: int) -> SimInputError:
+    """The one-line refusal to record a fleet of several MAVLink networks (not built yet)."""
+    return SimInputError(
+        f"record: a fleet of {n_uavs} UAVs flies as {network_count(n_uavs)} MAVLink networks, "
+        "which are not recorded yet (fly it with --no-record)"
+    )
 
 
 LEADER_RELAY_SOURCE = "network 0 leaders"
@@ -357,10 +364,7 @@ def fly_in_process(
     n = scenario.n_uavs
     count = network_count(n)
     if count > 1 and (sink is not None or onboard_log_dir is not None or telemetry_digest):
-        raise SimInputError(
-            f"record: a fleet of {n} UAVs flies as {count} MAVLink networks, which are not "
-            "recorded yet (fly it with --no-record)"
-        )
+        raise _unrecorded_networks(n)
     fleets = [
         in_process_fleet(scenario, trajectory, alphas, mission_frame, epoch_ns, k)
         for k in range(count)
@@ -571,11 +575,7 @@ def run_in_process(
     """
     scenario, trajectory, doc = resolve_plan(scenario_path, plan_path)
     if record and network_count(scenario.n_uavs) > 1:  # refused before anything is written
-        raise SimInputError(
-            f"record: a fleet of {scenario.n_uavs} UAVs flies as "
-            f"{network_count(scenario.n_uavs)} MAVLink networks, which are not recorded yet "
-            "(fly it with --no-record)"
-        )
+        raise _unrecorded_networks(scenario.n_uavs)
     out = Path(log_dir)
     out.mkdir(parents=True, exist_ok=True)
     epoch_ns = time.time_ns()  # the run's epoch: run.mcap's log times are epoch + simulated
@@ -598,7 +598,7 @@ def run_in_process(
             from sim.view.pipeline import run_folder_sink
 
             view = run_folder_sink(rerun, out)
-            summary = _fly_recorded(
+            summary = fly_recorded(
                 scenario, trajectory, alphas, out, str(plan_file), scenario_path, write_event,
                 view, telemetry_digest, procedures.append, epoch_ns, mission_frame,
             )  # fmt: skip
@@ -620,7 +620,7 @@ def run_in_process(
     return summary
 
 
-def _fly_recorded(
+def fly_recorded(
     scenario: Scenario,
     trajectory: LeaderTrajectory,
     alphas: FloatArray,
