@@ -354,7 +354,6 @@ def test_replay_of_the_in_process_record(
     from sim.record.mcap_io import read_record
 
     record = read_record(out / "run.mcap")
-    epoch_s = record.epoch_ns / 1e9
     assert record.epoch_ns == summary["epoch_ns"]
     clock = [m.log_time_ns for m in record.messages if m.topic == "cdf/sim/clock"]
     assert clock == sorted(clock) and len(set(clock)) == len(clock)
@@ -365,7 +364,9 @@ def test_replay_of_the_in_process_record(
     assert min(m.log_time_ns for m in record.messages) == record.epoch_ns  # t = 0
     assert span_ns / 1e9 == pytest.approx(summary["sim_time_s"], abs=1e-6)
     assert stamps == sorted(stamps)
-    assert stamps[0] == pytest.approx(epoch_s, abs=1e-6)
+    # the tlog stamps whole microseconds (epoch_ns // 1000 at t = 0); compared in them, not
+    # in float seconds, where the truncation and the float's 0.24 us made it flaky
+    assert round(stamps[0] * 1e6) == record.epoch_ns // 1000
     assert stamps[-1] - stamps[0] == pytest.approx(summary["sim_time_s"], abs=0.11)
     # rerun: besides the simulated timeline, the UTC one at epoch + simulated time, the same
     # in the live recording and the replay
